@@ -1,0 +1,1 @@
+"""Controller design, analysis and runtime objects for the AMB spindle, and the nodes that host them."""

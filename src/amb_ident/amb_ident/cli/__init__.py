@@ -1,0 +1,1 @@
+"""Command-line tools; the library never parses argv or prints."""

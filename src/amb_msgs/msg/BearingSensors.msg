@@ -1,0 +1,11 @@
+# One sample of the spindle's sensors, published by amb_driver for sample k.
+# Axis order everywhere: V13, W13, V24, W24 (front V, front W, rear V, rear W); tip axes V, W.
+
+std_msgs/Header header     # stamp: time of the sample (simulated time in lockstep), s
+uint64 sample              # sample index k, counted from 0 at driver start, dimensionless
+float64[4] positions       # radial rotor displacement at the feedback sensors, m (V13, W13, V24, W24)
+float64[2] tip             # tool-tip displacement, m (V, W)
+float64 encoder_angle      # rotor angle from the encoder, rad, in [0, 2*pi)
+float64 spin_hz            # spin rate, Hz (revolutions per second)
+float64[2] housing_accel   # housing acceleration from the accelerometer, m/s^2 (V, W)
+bool touchdown             # true while the rotor touches a backup bearing

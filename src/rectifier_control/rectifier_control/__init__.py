@@ -1,0 +1,1 @@
+"""The single-phase boost rectifier: models, simulator, DQ controllers and power-quality metrics."""
