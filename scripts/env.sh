@@ -3,6 +3,9 @@
 #     source scripts/env.sh
 # It runs scripts/setup.sh first if the workspace has not been built yet.
 
+# colcon's and ROS's setup scripts read unset variables; lift `set -u` while they run.
+case $- in *u*) _amb_nounset=1; set +u ;; *) _amb_nounset= ;; esac
+
 if [ -n "${BASH_SOURCE:-}" ]; then
   _amb_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 else
@@ -10,7 +13,7 @@ else
 fi
 
 if [ ! -f "$_amb_root/install/setup.sh" ] || [ ! -x "$_amb_root/.venv/bin/python" ]; then
-  bash "$_amb_root/scripts/setup.sh" || { echo "[env] set-up failed" >&2; return 1; }
+  bash "$_amb_root/scripts/setup.sh" || { echo "[env] set-up failed" >&2; [ -n "$_amb_nounset" ] && set -u; return 1; }
 fi
 
 if [ -f /opt/ros/jazzy/setup.sh ] && [ -z "${AMB_USE_WHEELS:-}" ]; then
@@ -41,4 +44,5 @@ for _amb_bin in "$_amb_root"/install/*/lib/*; do
   case ":$PATH:" in *":$_amb_bin:"*) ;; *) export PATH="$_amb_bin:$PATH" ;; esac
 done
 export AMB_WORKSPACE="$_amb_root"
-unset _amb_root _amb_bin
+[ -n "$_amb_nounset" ] && set -u
+unset _amb_root _amb_bin _amb_nounset
