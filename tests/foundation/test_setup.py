@@ -2,6 +2,8 @@
 
 import os
 import subprocess
+
+import pytest
 from pathlib import Path
 
 WORKSPACE = Path(os.environ["AMB_WORKSPACE"])
@@ -18,6 +20,6 @@ def test_second_setup_run_skips_every_stage():
 def test_wheel_cmake_files_no_longer_name_the_build_machine():
     venv_share = WORKSPACE / ".venv" / "share"
     if not (WORKSPACE / ".venv" / ".amb-requirements.sha256").read_text().strip().endswith("wheels"):
-        return  # system Jazzy: nothing was repaired
+        pytest.skip("built on a system Jazzy: no wheel files to repair")
     stale = [p for p in venv_share.rglob("*.cmake") if "/opt/python/cp311-cp311" in p.read_text()]
     assert not stale, f"unrepaired CMake files: {stale[:3]}"
