@@ -1,0 +1,133 @@
+"""Starting and stopping the graph's nodes as separate processes, the way `ros2 run` would.
+
+An executable is found as ``<prefix>/lib/<package>/<name>`` through the ament index, parameters are
+passed as ``--ros-args -p name:=value``, and a node is stopped with SIGINT first (so it can finish
+cleanly), then SIGTERM, then SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+
+class NodeStartError(RuntimeError):
+    """A node executable could not be found or exited during start-up."""
+
+
+def executable_path(package: str, executable: str) -> Path:
+    """Where `ros2 run package executable` would look."""
+    try:
+        prefix = Path(get_package_prefix(package))
+    except PackageNotFoundError as err:
+        raise NodeStartError(f"package {package!r} is not in the ament index; source the workspace") from err
+    path = prefix / "lib" / package / executable
+    if not path.is_file():
+        raise NodeStartError(f"{path} not found: {package} has no executable {executable!r}")
+    return path
+
+
+def ros_parameter_value(value: Any) -> str:
+    """A Python value as the YAML text `-p name:=value` expects."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return value if value else "''"
+    return str(value)
+
+
+@dataclass
+class NodeProcess:
+    """One node executable running in its own process, with its output kept in a log file."""
+
+    package: str
+    executable: str
+    parameters: dict[str, Any] = field(default_factory=dict)
+    log_dir: Path | None = None
+    process: subprocess.Popen | None = None
+    log_path: Path | None = None
+
+    def start(self, env: dict[str, str] | None = None) -> None:
+        cmd = [str(executable_path(self.package, self.executable))]
+        if self.parameters:
+            cmd.append("--ros-args")
+            for name, value in self.parameters.items():
+                cmd += ["-p", f"{name}:={ros_parameter_value(value)}"]
+        log_dir = self.log_dir or Path(tempfile.mkdtemp(prefix="amb-nodes-"))
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log_path = log_dir / f"{self.executable}.log"
+        log = open(self.log_path, "wb")
+        self.process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                        env={**os.environ, **(env or {})}, stdin=subprocess.DEVNULL)
+        log.close()
+
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def log_text(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path and self.log_path.exists() else ""
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+        if self.process is None:
+            return None
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.process.poll() is not None:
+                break
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                continue
+        return self.process.wait()
+
+    def wait(self, timeout_s: float) -> int | None:
+        """The exit code, or None if still running after ``timeout_s``."""
+        if self.process is None:
+            return None
+        try:
+            return self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+
+
+class NodeGraph:
+    """A set of node processes started together and stopped together (a context manager)."""
+
+    def __init__(self, nodes: list[NodeProcess], log_dir: Path | None = None) -> None:
+        self.nodes = nodes
+        self.log_dir = log_dir or Path(tempfile.mkdtemp(prefix="amb-graph-"))
+        for n in nodes:
+            n.log_dir = n.log_dir or self.log_dir
+
+    def __enter__(self) -> "NodeGraph":
+        try:
+            for n in self.nodes:
+                n.start()
+        except Exception:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        # Controllers first, the driver last, so the driver never reports a stale command at exit.
+        for n in reversed(self.nodes):
+            n.stop()
+
+    def check_alive(self) -> None:
+        """Raise NodeStartError naming any node that has exited, with the end of its log."""
+        for n in self.nodes:
+            if n.process is not None and n.process.poll() is not None:
+                tail = "\n".join(n.log_text().splitlines()[-15:])
+                raise NodeStartError(f"{n.executable} exited with code {n.process.returncode}:\n{tail}")

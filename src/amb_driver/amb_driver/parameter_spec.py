@@ -1,0 +1,67 @@
+"""Declarative node parameters: name, type, default, accepted range, and whether it may change at run
+time. Nodes declare ROS parameters from these and validate every change against them, so a
+malformed value is rejected with a reason that names the parameter and the accepted range."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One node parameter. ``kind`` is one of bool, int, float, str; ``lo``/``hi`` bound numbers,
+    ``choices`` bound strings; ``runtime`` says whether it may change after start-up."""
+
+    name: str
+    kind: type
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] | None = None
+    runtime: bool = True
+
+    def accepted(self) -> str:
+        """The accepted values in words, for error messages and the parameter descriptor."""
+        if self.choices is not None:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind is bool:
+            return "true or false"
+        if self.lo is not None and self.hi is not None:
+            return f"a {self.kind.__name__} in [{self.lo:g}, {self.hi:g}]"
+        if self.lo is not None:
+            return f"a {self.kind.__name__} >= {self.lo:g}"
+        if self.hi is not None:
+            return f"a {self.kind.__name__} <= {self.hi:g}"
+        return f"a {self.kind.__name__}"
+
+    def check(self, value: Any) -> str | None:
+        """None if ``value`` is acceptable, else the reason it is not."""
+        if self.kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, self.kind) or (self.kind is int and isinstance(value, bool)):
+            return f"{self.name}: got {value!r} ({type(value).__name__}); accepted: {self.accepted()}"
+        if self.kind is float and not math.isfinite(value):
+            return f"{self.name}: got {value!r}; accepted: {self.accepted()} (finite)"
+        if self.choices is not None and value not in self.choices:
+            return f"{self.name}: got {value!r}; accepted: {self.accepted()}"
+        if self.lo is not None and value < self.lo or self.hi is not None and value > self.hi:
+            return f"{self.name}: got {value!r}; accepted: {self.accepted()}"
+        return None
+
+
+def check_parameters(specs: dict[str, ParameterSpec], changes: dict[str, Any],
+                     started: bool) -> str | None:
+    """Validate a set of changes as one: None if all are acceptable, else the first reason."""
+    for name, value in changes.items():
+        spec = specs.get(name)
+        if spec is None:
+            return f"{name}: unknown parameter; known: {', '.join(sorted(specs))}"
+        if started and not spec.runtime:
+            return f"{name}: fixed at start-up; restart the node to change it"
+        reason = spec.check(value)
+        if reason:
+            return reason
+    return None

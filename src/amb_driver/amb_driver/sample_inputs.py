@@ -1,0 +1,45 @@
+"""Per-sample inputs that arrive on their own topics (reference, add-on correction, excitation) and
+must be matched to the sensor sample they belong to by index, never by arrival order."""
+
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+
+
+class SampleAlignedInput:
+    """Values tagged with the sample they apply to. ``at(k)`` gives the value for sample k, holding
+    the latest earlier value when none was sent for k (a reference is piecewise constant)."""
+
+    def __init__(self, width: int, keep: int = 4096) -> None:
+        self.width = width
+        self.keep = keep
+        self._samples: list[int] = []
+        self._values: list[np.ndarray] = []
+        self._zero = np.zeros(width)
+
+    def put(self, sample: int, value) -> None:
+        v = np.array(value, dtype=float).reshape(self.width)
+        i = bisect.bisect_left(self._samples, sample)
+        if i < len(self._samples) and self._samples[i] == sample:
+            self._values[i] = v
+        else:
+            self._samples.insert(i, sample)
+            self._values.insert(i, v)
+
+    def has(self, sample: int) -> bool:
+        i = bisect.bisect_left(self._samples, sample)
+        return i < len(self._samples) and self._samples[i] == sample
+
+    def at(self, sample: int) -> np.ndarray:
+        """The value for ``sample`` (held from the latest earlier one), zero before the first."""
+        i = bisect.bisect_right(self._samples, sample)
+        if i == 0:
+            return self._zero
+        # Entries older than the one in force are never needed again.
+        if i - 1 > self.keep:
+            del self._samples[: i - 1]
+            del self._values[: i - 1]
+            i = 1
+        return self._values[i - 1]

@@ -1,0 +1,50 @@
+"""A test-side rclpy node that listens to and talks to the graph under test."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+
+class GraphProbe:
+    """One node in its own rclpy context, with helpers to wait for conditions and set parameters."""
+
+    def __init__(self, name: str = "test_probe") -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def set_parameters(self, node_name: str, values: dict, timeout_s: float = 20.0):
+        """Set parameters of a remote node through its rcl parameter service, as `ros2 param set`
+        does; returns the list of SetParametersResult."""
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, node_name)
+        assert self.spin_until(lambda: client.services_are_ready(), timeout_s), \
+            f"parameter services of {node_name} not ready"
+        future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+        assert self.spin_until(future.done, timeout_s), "set_parameters timed out"
+        return future.result().results
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
