@@ -7,7 +7,11 @@ from setuptools import find_packages, setup
 PACKAGE = "amb_driver"
 
 # Console scripts land in lib/amb_driver (setup.cfg), where `ros2 run amb_driver NAME` looks.
-CONSOLE_SCRIPTS: list[str] = []
+CONSOLE_SCRIPTS = [
+    "amb_driver_node = amb_driver.nodes.driver_node:main",
+    "experiment = amb_driver.cli.experiment:main",
+    "rig_info = amb_driver.cli.rig_info:main",
+]
 
 setup(
     name=PACKAGE,

@@ -1,0 +1,52 @@
+"""Driver backends: what the driver node reads sensors from and writes currents to.
+
+The simulator is the first backend; bag replay and real hardware come later behind the same
+interface, so the node cannot tell them apart."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from amb_driver.rig import Rig
+from amb_driver.simulator import SensorSample, Simulator
+
+
+class DriverBackend(Protocol):
+    """Reads one sample of sensors and applies the current command that answers it."""
+
+    Ts: float
+
+    def measure(self) -> SensorSample:
+        """The sensors at the present sample."""
+
+    def apply(self, currents: np.ndarray) -> None:
+        """Apply the command answering the present sample and advance to the next one."""
+
+    def set_spin(self, setpoint_hz: float, ramp_hz_per_s: float | None = None) -> None:
+        """Ask the spin drive for a new speed."""
+
+    def set_disturbance(self, name: str, **settings) -> None:
+        """Change one disturbance's settings; raises ValueError naming the field when invalid."""
+
+
+class SimulatorBackend:
+    """The built-in nonlinear spindle simulator as a driver backend."""
+
+    def __init__(self, rig: Rig, seed: int = 0) -> None:
+        self.rig = rig
+        self.sim = Simulator(rig, seed=seed)
+        self.Ts = self.sim.Ts
+
+    def measure(self) -> SensorSample:
+        return self.sim.measure()
+
+    def apply(self, currents: np.ndarray) -> None:
+        self.sim.step(currents)
+
+    def set_spin(self, setpoint_hz: float, ramp_hz_per_s: float | None = None) -> None:
+        self.sim.set_spin(setpoint_hz, ramp_hz_per_s)
+
+    def set_disturbance(self, name: str, **settings) -> None:
+        self.sim.set_disturbance(name, **settings)

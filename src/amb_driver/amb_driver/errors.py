@@ -1,0 +1,29 @@
+"""Error types of the amb_driver package; each names what was wrong and what would be accepted."""
+
+from __future__ import annotations
+
+
+class AmbDriverError(Exception):
+    """Base class of every error raised on purpose by amb_driver."""
+
+
+class RigConfigError(AmbDriverError, ValueError):
+    """A rig file (or a value merged into one) is malformed: names the YAML field path and the accepted range."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+
+class SettingError(AmbDriverError, ValueError):
+    """A runtime setting of the simulator (spin, disturbance, tip force) was refused: names the field and range."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+
+class CommandError(AmbDriverError, ValueError):
+    """A current command handed to the simulator has the wrong shape or non-finite entries."""

@@ -1,0 +1,730 @@
+"""The simulated spindle: nonlinear magnetic bearings on a modal flexible rotor, sampled at 10 kHz.
+
+Timing is that of a real-time target (sec. 2.1): the sensors are sampled at t_k, the controller's
+answer to that sample is applied by the amplifiers from t_{k+1} to t_{k+2} (one sample of
+computation delay, zero-order hold), and the tip force given at sample k acts over [t_k, t_{k+1}].
+
+Everything linear - the modal rotor with gyroscopics (eq. 2.15), the housing on its springs, the
+amplifiers' current loops, the bearings' linearized forces (eq. 2.2-2.3), the sensor and
+accelerometer front ends - is discretized exactly (zero-order hold, matrix exponential). What is
+left of eq. 2.1 after its linearization, the backup-bearing contact, the unbalance and the tip force
+enter as inputs held over the sample, so the nonlinear plant differs from ``linearize`` only by the
+higher-order terms of eq. 2.1 (third order about the centre: with opposing coils the law is odd).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+import scipy.linalg
+
+from amb_driver.bearing import MIN_GAP_FRACTION, amplifier_pole_rad_s, linearized_gains
+from amb_driver.disturbances import DisturbanceSet
+from amb_driver.errors import CommandError, RigConfigError, SettingError
+from amb_driver.rig import AXES, TIP_AXES, Rig, check_number
+from amb_driver.rotor import ModalRotor, assemble_rotor, modal_truncation
+from amb_driver.sensors import Digitizer, accelerometer_pole_rad_s, encoder_angle, sensor_pole_rad_s
+
+TWO_PI = 2.0 * math.pi
+MODE_STATIONS = ("front_sensor", "front_actuator", "rear_sensor", "rear_actuator", "tip")
+# The gyroscopic matrix changes with speed. Rather than a first-order correction (which would cost a
+# second matrix product every sample and drift at high speed), the exact discretization is cached
+# on a speed grid, computed lazily the first time a grid cell is visited (about 0.3 ms each, so a
+# ramp at 20 Hz/s costs about 1 us per sample). A 1 Hz cell changes the gyroscopic term by at most
+# 0.5 Hz worth of spin: at 700 Hz that moves the mode split by under 0.1 %, far below a mode's
+# half-power bandwidth. Spin-dependent forcing (unbalance, runout) uses the exact speed and angle.
+SPEED_GRID_HZ = 1.0
+STEP_CACHE_SIZE = 512
+MAX_TIP_FORCE_N = 10_000.0
+
+
+@dataclass(frozen=True, slots=True)
+class SensorSample:
+    """What the rig's data acquisition reads at sample k (SI units; axis order V13, W13, V24, W24)."""
+
+    k: int
+    positions: np.ndarray  # (4,) m, feedback probes relative to the housing
+    tip: np.ndarray  # (2,) m, tip probes V, W
+    encoder_angle: float  # rad in [0, 2 pi)
+    spin_hz: float
+    housing_accel: np.ndarray  # (2,) m/s^2, V and W
+    touchdown: bool  # latched from the first backup-bearing contact until reset
+
+
+@dataclass(frozen=True)
+class ModeInfo:
+    """One mode of the open-loop rotor-bearing-housing structure at a spin speed."""
+
+    freq_hz: float
+    damping_ratio: float
+    whirl: str  # "forward", "backward" or "none" (planar, at standstill)
+    kind: str  # "rigid", "flexible" or "housing"
+    multiplicity: int
+    shape: dict[str, float]  # V-plane displacement at MODE_STATIONS, largest along the rotor = 1
+
+
+class Layout:
+    """Indices of the continuous-time state and of the held inputs of the plant."""
+
+    def __init__(self, n_modes: int, n_disks: int, differential: bool) -> None:
+        nm = n_modes
+        self.n_modes = nm
+        self.q = slice(0, 2 * nm)  # modal displacements, V modes then W modes
+        self.qd = slice(2 * nm, 4 * nm)
+        o = 4 * nm
+        self.h = slice(o, o + 2)  # housing V, W
+        self.hd = slice(o + 2, o + 4)
+        o += 4
+        n_cur = 4 if differential else 8
+        self.cur = slice(o, o + n_cur)  # coil currents (V13+, V13-, W13+, ...) or differential currents
+        o += n_cur
+        self.sens = slice(o, o + 6)  # sensor front ends: V13, W13, V24, W24, tip V, tip W
+        o += 6
+        self.acc = slice(o, o + (0 if differential else 2))
+        o += 0 if differential else 2
+        self.n_states = o
+        # held inputs
+        self.w_cur = slice(0, n_cur)  # coil references (A) or control currents (A)
+        i = n_cur
+        self.w_res = slice(i, i + (0 if differential else 4))  # bearing force beyond its linearization
+        i += 0 if differential else 4
+        self.w_tip = slice(i, i + 2)
+        i += 2
+        n_d = 0 if differential else 2 * n_disks
+        self.w_disk = slice(i, i + n_d)
+        i += n_d
+        self.w_contact = slice(i, i + (0 if differential else 4))
+        i += 0 if differential else 4
+        self.n_inputs = i
+
+
+class Plant:
+    """Continuous-time linear part of the rig built once from the rig file.
+
+    Two forms share every matrix: the simulator's (eight coil currents, residual bearing forces,
+    disk forces and contact forces as inputs, plus the accelerometer) and the linear design model's
+    (four differential currents, inputs [i_V13, i_W13, i_V24, i_W24, f_tipV, f_tipW]).
+    """
+
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
+        stations = rig.stations()
+        rotor = rig.rotor
+        self.model = assemble_rotor(rotor, stations)
+        self.modal: ModalRotor = modal_truncation(self.model, rotor.mode_cutoff_hz, rotor.modal_damping_ratio)
+        self.disk_names = tuple(d.name for d in rotor.disks)
+        self.shape = {name: self.modal.station_shape(name) for name in stations}
+        self.gains = {side: linearized_gains(getattr(rig.bearings, side)) for side in ("front", "rear")}
+        self.sim_layout = Layout(self.modal.n_modes, len(self.disk_names), differential=False)
+        self.lin_layout = Layout(self.modal.n_modes, len(self.disk_names), differential=True)
+        self._sim_a0, self._sim_a1, self._sim_b = self._build(self.sim_layout)
+        self._lin_a0, self._lin_a1, self._lin_b = self._build(self.lin_layout)
+
+    # axis a -> (bearing side, plane 0 = V / 1 = W)
+    @staticmethod
+    def axis_side_plane(a: int) -> tuple[str, int]:
+        return ("front" if a < 2 else "rear"), a % 2
+
+    def _build(self, lay: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rig, nm = self.rig, self.modal.n_modes
+        n, m = lay.n_states, lay.n_inputs
+        a0 = np.zeros((n, n))
+        a1 = np.zeros((n, n))
+        b = np.zeros((n, m))
+        q0, qd0, h0, hd0 = lay.q.start, lay.qd.start, lay.h.start, lay.hd.start
+        om, zeta = self.modal.omega, self.modal.damping_ratio
+        mh = rig.housing.mass_kg
+        wh = TWO_PI * rig.housing.natural_frequency_hz
+        kh, ch = mh * wh * wh, 2.0 * rig.housing.damping_ratio * mh * wh
+        for p in range(2):
+            qs = slice(q0 + p * nm, q0 + (p + 1) * nm)
+            qds = slice(qd0 + p * nm, qd0 + (p + 1) * nm)
+            a0[qs, qds] = np.eye(nm)
+            a0[qds, qs] = -np.diag(om ** 2)
+            a0[qds, qds] = -np.diag(2.0 * zeta * om)
+            a0[h0 + p, hd0 + p] = 1.0
+            a0[hd0 + p, h0 + p] = -kh / mh
+            a0[hd0 + p, hd0 + p] = -ch / mh
+        # Gyroscopics (eq. 2.15): V equations get -Omega P qd_W, W equations +Omega P qd_V.
+        pm = self.modal.polar
+        a1[qd0:qd0 + nm, qd0 + nm:qd0 + 2 * nm] = -pm
+        a1[qd0 + nm:qd0 + 2 * nm, qd0:qd0 + nm] = pm
+
+        def add_force(row_scale: np.ndarray, station: str, plane: int, target: np.ndarray, col: int,
+                      reaction: bool) -> None:
+            """A force at a station (plane V or W) acting on the rotor and, if reaction, back on the housing."""
+            phi = self.shape[station]
+            target[qd0 + plane * nm:qd0 + (plane + 1) * nm, col] += phi * row_scale
+            if reaction:
+                target[hd0 + plane, col] -= row_scale / mh
+
+        def relative_row(station: str, plane: int) -> np.ndarray:
+            """State row of the rotor displacement at a station relative to the housing."""
+            r = np.zeros(n)
+            r[q0 + plane * nm:q0 + (plane + 1) * nm] = self.shape[station]
+            r[h0 + plane] = -1.0
+            return r
+
+        wa = amplifier_pole_rad_s(rig.amplifier)
+        for a in range(4):
+            side, plane = self.axis_side_plane(a)
+            g = self.gains[side]
+            station = f"{side}_actuator"
+            rel = relative_row(station, plane)
+            phi = self.shape[station]
+            # linearized bearing force k_s x_rel + k_i i (eq. 2.2-2.3), with its reaction on the housing
+            ks_force = g.negative_stiffness_n_m * rel
+            a0[qd0 + plane * nm:qd0 + (plane + 1) * nm, :] += np.outer(phi, ks_force)
+            a0[hd0 + plane, :] -= ks_force / mh
+            if lay.cur.stop - lay.cur.start == 8:
+                cols = [lay.cur.start + 2 * a, lay.cur.start + 2 * a + 1]
+                gains = [0.5 * g.current_gain_n_a, -0.5 * g.current_gain_n_a]
+                for c, kc in zip(cols, gains):
+                    a0[qd0 + plane * nm:qd0 + (plane + 1) * nm, c] += phi * kc
+                    a0[hd0 + plane, c] -= kc / mh
+                for j, c in enumerate(cols):
+                    a0[c, c] = -wa
+                    b[c, lay.w_cur.start + 2 * a + j] = wa
+                add_force(np.array(1.0), station, plane, b, lay.w_res.start + a, reaction=True)
+            else:
+                c = lay.cur.start + a
+                a0[qd0 + plane * nm:qd0 + (plane + 1) * nm, c] += phi * g.current_gain_n_a
+                a0[hd0 + plane, c] -= g.current_gain_n_a / mh
+                a0[c, c] = -wa
+                b[c, lay.w_cur.start + a] = wa
+        for plane in range(2):
+            add_force(np.array(1.0), "tip", plane, b, lay.w_tip.start + plane, reaction=False)
+        if lay.w_disk.stop > lay.w_disk.start:
+            for i, name in enumerate(self.disk_names):
+                for plane in range(2):
+                    add_force(np.array(1.0), f"disk:{name}", plane, b, lay.w_disk.start + 2 * i + plane,
+                              reaction=False)
+        if lay.w_contact.stop > lay.w_contact.start:
+            for s, side in enumerate(("front", "rear")):
+                for plane in range(2):
+                    add_force(np.array(1.0), f"{side}_backup", plane, b, lay.w_contact.start + 2 * s + plane,
+                              reaction=True)
+        # Sensor front ends: first-order lags of the displacement relative to the housing.
+        sens = [("front_sensor", 0), ("front_sensor", 1), ("rear_sensor", 0), ("rear_sensor", 1),
+                ("tip", 0), ("tip", 1)]
+        specs = [rig.sensors.front, rig.sensors.front, rig.sensors.rear, rig.sensors.rear,
+                 rig.sensors.tip, rig.sensors.tip]
+        for j, ((station, plane), spec) in enumerate(zip(sens, specs)):
+            ws = sensor_pole_rad_s(spec.bandwidth_hz)
+            row = lay.sens.start + j
+            a0[row, :] += ws * relative_row(station, plane)
+            a0[row, row] -= ws
+        if lay.acc.stop > lay.acc.start:
+            wacc = accelerometer_pole_rad_s(rig.accelerometer)
+            for plane in range(2):
+                row = lay.acc.start + plane
+                a0[row, :] += wacc * a0[hd0 + plane, :]
+                a1[row, :] += wacc * a1[hd0 + plane, :]
+                b[row, :] += wacc * b[hd0 + plane, :]
+                a0[row, row] -= wacc
+        return a0, a1, b
+
+    def sim_matrices(self, spin_hz: float) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous A, B of the simulator's form at a spin speed."""
+        return self._sim_a0 + TWO_PI * spin_hz * self._sim_a1, self._sim_b
+
+    def linear_matrices(self, spin_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Continuous A, B, C of the linear model (inputs 4 currents + 2 tip forces; outputs 4 + 2 probes)."""
+        lay = self.lin_layout
+        a = self._lin_a0 + TWO_PI * spin_hz * self._lin_a1
+        c = np.zeros((6, lay.n_states))
+        c[np.arange(6), lay.sens.start + np.arange(6)] = 1.0
+        return a, self._lin_b, c
+
+    def station_rows(self, layout: Layout, stations: list[tuple[str, int]], velocity: bool = False
+                     ) -> np.ndarray:
+        """Rows picking rotor displacement (or velocity) relative to the housing at (station, plane)."""
+        nm = self.modal.n_modes
+        base_q = layout.qd.start if velocity else layout.q.start
+        base_h = layout.hd.start if velocity else layout.h.start
+        rows = np.zeros((len(stations), layout.n_states))
+        for r, (station, plane) in enumerate(stations):
+            rows[r, base_q + plane * nm:base_q + (plane + 1) * nm] = self.shape[station]
+            rows[r, base_h + plane] = -1.0
+        return rows
+
+
+def zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization of dx/dt = A x + B w."""
+    n, m = b.shape
+    big = np.zeros((n + m, n + m))
+    big[:n, :n] = a
+    big[:n, n:] = b
+    e = scipy.linalg.expm(big * ts)
+    return e[:n, :n], e[:n, n:]
+
+
+def _mechanical_modes(plant: Plant, spin_hz: float) -> list[ModeInfo]:
+    """Modes of the rotor on the bearings' negative stiffness with the housing (currents held at bias)."""
+    lay = plant.lin_layout
+    a, _, _ = plant.linear_matrices(spin_hz)
+    mech = np.r_[np.arange(lay.q.start, lay.q.stop), np.arange(lay.qd.start, lay.qd.stop),
+                 np.arange(lay.h.start, lay.h.stop), np.arange(lay.hd.start, lay.hd.stop)]
+    am = a[np.ix_(mech, mech)]
+    nm = plant.modal.n_modes
+    nq = 2 * nm
+    mh = plant.rig.housing.mass_kg
+    nodes_v = plant.modal.shapes[0::2, :]  # displacement of every FE node per mode
+    station_rows = {s: plant.shape[s] for s in MODE_STATIONS}
+    planar = spin_hz == 0.0
+    if planar:  # both planes are identical and uncoupled: analyse the V plane, report each mode once
+        sel = np.r_[np.arange(nm), np.arange(nq, nq + nm), [2 * nq], [2 * nq + 2]]
+        am = am[np.ix_(sel, sel)]
+    lam, vec = np.linalg.eig(am)
+    modes: list[ModeInfo] = []
+    rigid = np.arange(nm) < plant.modal.n_rigid
+    for j in np.argsort(np.abs(lam)):
+        lj, x = lam[j], vec[:, j]
+        if lj.imag < -1e-9 * max(1.0, abs(lj)):
+            continue
+        if planar:
+            qv, qw, hv = x[:nm], np.zeros(nm), x[2 * nm]
+            hw = 0.0
+        else:
+            qv, qw, hv, hw = x[:nm], x[nm:nq], x[2 * nq], x[2 * nq + 1]
+        e_flex = np.sum(np.abs(qv[~rigid]) ** 2 + np.abs(qw[~rigid]) ** 2)
+        e_rigid = np.sum(np.abs(qv[rigid]) ** 2 + np.abs(qw[rigid]) ** 2)
+        e_house = mh * (abs(hv) ** 2 + abs(hw) ** 2)
+        kind = ("flexible", "rigid", "housing")[int(np.argmax([e_flex, e_rigid, e_house]))]
+        v_nodes, w_nodes = nodes_v @ qv, nodes_v @ qw
+        if planar or abs(lj.imag) < 1e-9 * max(1.0, abs(lj)):
+            whirl = "none"
+        else:
+            fwd = np.sum(np.abs(v_nodes + 1j * w_nodes) ** 2)
+            bwd = np.sum(np.abs(v_nodes - 1j * w_nodes) ** 2)
+            whirl = "forward" if fwd > bwd else "backward"
+        # A real shape for reporting: rotate the V-plane (or W if V is still) pattern to real.
+        ref = v_nodes if np.max(np.abs(v_nodes)) >= np.max(np.abs(w_nodes)) else w_nodes
+        qref = qv if ref is v_nodes else qw
+        k = int(np.argmax(np.abs(ref)))
+        rot = np.conj(ref[k]) / abs(ref[k]) if abs(ref[k]) > 0 else 1.0
+        scale = np.max(np.abs(ref))
+        shape = {s: float(np.real(row @ qref * rot) / scale) for s, row in station_rows.items()}
+        if shape["tip"] < 0:
+            shape = {s: -v for s, v in shape.items()}
+        wn = abs(lj)
+        modes.append(ModeInfo(freq_hz=float(abs(lj.imag) / TWO_PI),
+                              damping_ratio=float(-lj.real / wn) if wn > 0 else 0.0,
+                              whirl=whirl, kind=kind, multiplicity=2 if planar else 1, shape=shape))
+    return modes
+
+
+class Simulator:
+    """The nonlinear rig stepped at the sampling rate with one sample of computation delay.
+
+    Call ``measure()`` for sample k, then ``step(currents)`` with the command answering it; that
+    command drives the amplifiers over [t_{k+1}, t_{k+2}].
+    """
+
+    def __init__(self, rig: Rig, seed: int = 0) -> None:
+        self.rig = rig
+        self.Ts = rig.Ts
+        self._seed = seed
+        self.plant = Plant(rig)
+        self._build_fast_paths()
+        self._step_cache: dict[int, np.ndarray] = {}
+        self.reset(seed)
+
+    # -- construction ---------------------------------------------------------------------------
+    def _build_fast_paths(self) -> None:
+        rig, plant = self.rig, self.plant
+        lay = plant.sim_layout
+        self._lay = lay
+        self._ns, self._nw = lay.n_states, lay.n_inputs
+        act = [(f"{plant.axis_side_plane(a)[0]}_actuator", plant.axis_side_plane(a)[1]) for a in range(4)]
+        backup = [("front_backup", 0), ("front_backup", 1), ("rear_backup", 0), ("rear_backup", 1)]
+        coil_rows = np.zeros((8, lay.n_states))
+        coil_rows[np.arange(8), lay.cur.start + np.arange(8)] = 1.0
+        # (16, n): actuator gaps, backup-bearing positions, coil currents
+        self._c_probe = np.vstack([plant.station_rows(lay, act + backup), coil_rows])
+        self._c_backup_vel = plant.station_rows(lay, backup, velocity=True)
+        axes = []
+        for a in range(4):
+            side, _ = plant.axis_side_plane(a)
+            spec = getattr(rig.bearings, side)
+            g = plant.gains[side]
+            axes.append((spec.force_constant_n_m2_per_a2, spec.nominal_gap_m, MIN_GAP_FRACTION * spec.nominal_gap_m,
+                         g.negative_stiffness_n_m, 0.5 * g.current_gain_n_a, spec.bias_current_a,
+                         spec.max_coil_current_a))
+        self._axes = tuple(axes)
+        self._axis_consts = tuple(ax[:5] for ax in axes)
+        self._clearance = (rig.backup_bearings.front.clearance_m, rig.backup_bearings.rear.clearance_m)
+        self._clear2 = tuple(c * c for c in self._clearance)
+        self._bias = tuple(ax[5] for ax in axes)
+        self._imax = tuple(ax[6] for ax in axes for _ in range(2))  # per coil
+        self._imax_min = min(self._imax)
+        self._kc = rig.backup_bearings.contact_stiffness_n_m
+        self._cc = rig.backup_bearings.contact_damping_n_s_m
+        sensors = [rig.sensors.front] * 2 + [rig.sensors.rear] * 2 + [rig.sensors.tip] * 2
+        self._digitizer = Digitizer.for_channels(sensors, rig.accelerometer)
+        self._noise_rms = self._digitizer.noise_rms
+        self._w_cur, self._w_res, self._w_tip = lay.w_cur, lay.w_res, lay.w_tip
+        self._w_disk, self._w_contact = lay.w_disk, lay.w_contact
+        self._cur = lay.cur
+        self._sens = lay.sens
+        self._acc = lay.acc
+        assert lay.acc.start == lay.sens.stop
+        self._meas = slice(lay.sens.start, lay.acc.stop)  # 4 feedback + 2 tip probes, then 2 accelerometer
+
+    def _step_matrix(self, spin_hz: float) -> np.ndarray:
+        """[Phi | Gamma] of the simulator's form at the grid speed nearest to spin_hz (cached)."""
+        cell = int(round(spin_hz / SPEED_GRID_HZ))
+        m = self._step_cache.get(cell)
+        if m is None:
+            a, b = self.plant.sim_matrices(cell * SPEED_GRID_HZ)
+            phi, gam = zoh(a, b, self.Ts)
+            step = np.hstack([phi, gam])
+            # Extra rows give the next step's probe (gaps, backup positions, coil currents) for free.
+            m = np.ascontiguousarray(np.vstack([step, self._c_probe @ step]))
+            if len(self._step_cache) >= STEP_CACHE_SIZE:
+                self._step_cache.pop(next(iter(self._step_cache)))
+            self._step_cache[cell] = m
+        return m
+
+    # -- state ------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        """Back to sample 0: rotor centred at rest, spin 0, disturbances as in the rig file, fresh noise."""
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+                raise SettingError("seed", f"must be a non-negative integer, got {seed!r}")
+            self._seed = int(seed)
+        ss = np.random.SeedSequence(self._seed)
+        (s_dist,) = ss.spawn(1)
+        self._dist = DisturbanceSet(self.rig.disturbances, self.rig.sampling.rate_hz, self.plant.disk_names, s_dist,
+                                    self._noise_rms)
+        self.k = 0
+        self._z = np.zeros(self._ns + self._nw)
+        self._x = self._z[:self._ns]
+        self._w = self._z[self._ns:]
+        self._out = np.zeros(self._ns + self._c_probe.shape[0])
+        bias = [ax[5] for ax in self._axes]
+        coils = np.repeat(bias, 2)
+        self._x[self._cur] = coils
+        self._probe = (self._c_probe @ self._x).tolist()
+        self._coil_ref = coils.tolist()  # references driving the interval being integrated next
+        self._held = [0.0] * 12  # residual bearing forces (4), tip force (2), unused (2), contact forces (4)
+        self._no_disk_force = [0.0] * (self._w_disk.stop - self._w_disk.start)
+        self._tip_force = (0.0, 0.0)
+        self._spin = 0.0
+        self._spin_set = 0.0
+        self._ramp = self.rig.spin.default_ramp_hz_per_s
+        self._angle = 0.0
+        self._touchdown = False
+        self._touchdown_k: int | None = None
+        self._touchdown_axes = np.zeros(4, dtype=bool)
+        self._in_contact = False
+        self._sample: SensorSample | None = None
+        self._m_step = self._step_matrix(0.0)
+        self._m_cell = 0
+
+    @property
+    def seed(self) -> int:
+        return self._seed
+
+    @property
+    def spin_hz(self) -> float:
+        return self._spin
+
+    @property
+    def spin_setpoint_hz(self) -> float:
+        return self._spin_set
+
+    @property
+    def angle_rad(self) -> float:
+        """True rotor angle (unwrapped), rad."""
+        return self._angle
+
+    @property
+    def touchdown(self) -> bool:
+        """True once the rotor has touched a backup bearing (latched until reset)."""
+        return self._touchdown
+
+    @property
+    def touchdown_sample(self) -> int | None:
+        """Sample index of the first backup-bearing contact, or None."""
+        return self._touchdown_k
+
+    @property
+    def touchdown_axes(self) -> np.ndarray:
+        """Per axis (V13, W13, V24, W24): latched when that axis took part in a contact."""
+        return self._touchdown_axes.copy()
+
+    @property
+    def in_contact(self) -> bool:
+        """Whether the rotor is on a backup bearing at the current sample."""
+        return self._in_contact
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the continuous state of the simulator form (see ``plant.sim_layout``)."""
+        return self._x.copy()
+
+    @property
+    def coil_currents(self) -> np.ndarray:
+        """The 8 coil currents (A): V13+, V13-, W13+, W13-, V24+, V24-, W24+, W24-."""
+        return self._x[self._cur].copy()
+
+    def displacement(self, station: str) -> np.ndarray:
+        """True rotor displacement (V, W) relative to the housing at a named station, m."""
+        rows = self.plant.station_rows(self._lay, [(station, 0), (station, 1)])
+        return rows @ self._x
+
+    def disturbance(self, name: str):
+        """Current settings of one disturbance source (a frozen record from the rig module)."""
+        return self._dist.get(name)
+
+    # -- settings ---------------------------------------------------------------------------------
+    def set_spin(self, setpoint_hz: float, ramp_hz_per_s: float | None = None) -> None:
+        """Spin-drive setpoint, reached at the ramp rate in Hz/s (the rig's default when None).
+
+        ``math.inf`` sets the speed at once, from the current sample on (a convenience for tests and
+        steady-state experiments; the drive itself ramps).
+        """
+        try:
+            sp = check_number(setpoint_hz, "spin.setpoint_hz",
+                              {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"})
+            if ramp_hz_per_s is None:
+                ramp = self.rig.spin.default_ramp_hz_per_s
+            elif isinstance(ramp_hz_per_s, (int, float)) and ramp_hz_per_s == math.inf:
+                ramp = math.inf
+            else:
+                ramp = check_number(ramp_hz_per_s, "spin.ramp_hz_per_s",
+                                    {"lo": 0.0, "lo_open": True, "hi": 1e6, "unit": "Hz/s (or inf for a step)"})
+        except RigConfigError as exc:
+            raise SettingError(exc.field, exc.reason) from None
+        self._spin_set = sp
+        self._ramp = ramp
+        if ramp == math.inf:  # a step: the rotor is at the new speed from this sample on
+            self._spin = sp
+            self._sample = None
+
+    def set_disturbance(self, name: str, enabled: bool | None = None, **levels) -> None:
+        """Switch a disturbance on or off and/or change its levels; values are checked like the rig file."""
+        self._dist.set(name, self.k, enabled, **levels)
+        self._sample = None
+
+    def set_tip_force(self, f2) -> None:
+        """External tip force (V, W) in N, held from now on (for cutting forces)."""
+        f = np.asarray(f2, dtype=float) if not isinstance(f2, np.ndarray) else f2.astype(float)
+        if f.shape != (2,):
+            raise SettingError("tip_force", f"expected 2 values (V, W) in N, got shape {f.shape}")
+        if not np.all(np.isfinite(f)) or np.any(np.abs(f) > MAX_TIP_FORCE_N):
+            raise SettingError("tip_force", f"each value must be finite, in [-{MAX_TIP_FORCE_N:g}, "
+                                            f"{MAX_TIP_FORCE_N:g}] N, got {f.tolist()}")
+        self._tip_force = (float(f[0]), float(f[1]))
+
+    # -- the loop -------------------------------------------------------------------------------------
+    def measure(self) -> SensorSample:
+        """The sensor readings of the current sample k (the same object when called again)."""
+        if self._sample is not None:
+            return self._sample
+        k = self.k
+        dist = self._dist
+        analog = self._x[self._meas] + dist.measurement_row(k)
+        if dist.runout_on:
+            analog += dist.runout(self._angle)
+        if dist.output_injection_on:
+            analog[:4] += dist.output_injection(k)
+        codes = self._digitizer.convert(analog)
+        self._sample = SensorSample(k, codes[:4], codes[4:6], encoder_angle(self._angle, self.rig.encoder),
+                                    self._spin, codes[6:], self._touchdown)
+        return self._sample
+
+    def step(self, currents) -> None:
+        """Apply the command answering the sample just measured and advance to sample k + 1.
+
+        Raises CommandError (a ValueError) for anything but 4 finite currents in A.
+        """
+        is_array = isinstance(currents, np.ndarray)
+        try:
+            u = currents.tolist() if is_array else list(currents)
+        except TypeError:
+            raise CommandError(f"currents: expected a sequence of 4 numbers in A, got {currents!r}") from None
+        if len(u) != 4 or (is_array and currents.ndim != 1):
+            raise CommandError(f"currents: expected 4 control currents (V13, W13, V24, W24) in A, "
+                               f"got shape {np.shape(currents)}")
+        u0, u1, u2, u3 = u
+        if not (type(u0) is float and type(u1) is float and type(u2) is float and type(u3) is float):
+            try:
+                u0, u1, u2, u3 = (float(v) for v in u)
+            except (TypeError, ValueError):
+                raise CommandError(f"currents: expected 4 numbers in A, got {currents!r}") from None
+        if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3)):
+            raise CommandError(f"currents: every value must be finite, got {[u0, u1, u2, u3]}")
+        k = self.k
+        dist = self._dist
+        # What eq. 2.1 adds to its linearization at the state of t_k, held over [t_k, t_{k+1}].
+        # probe = [actuator gaps (4), backup positions (4), coil currents (8)] at t_k.
+        probe = self._probe
+        held = self._held
+        for a, (kf, gap, floor, ks, ki2) in enumerate(self._axis_consts):
+            xa = probe[a]
+            ip = probe[8 + 2 * a]
+            im = probe[9 + 2 * a]
+            gp = gap - xa
+            gm = gap + xa
+            if gp < floor:
+                gp = floor
+            if gm < floor:
+                gm = floor
+            held[a] = kf * (ip * ip / (gp * gp) - im * im / (gm * gm)) - ks * xa - ki2 * (ip - im)
+        # The backup bearings: a stiff, damped contact beyond the clearance (never a clip).
+        if self._in_contact:
+            held[8:12] = self._contact_forces(probe, self._x)
+        else:
+            held[8:12] = (0.0, 0.0, 0.0, 0.0)
+        # The tip force and the hammer.
+        fv, fw = self._tip_force
+        if dist.impulse_on:
+            iv, iw = dist.impulse_force(k)
+            fv += iv
+            fw += iw
+        held[4] = fv
+        held[5] = fw
+        spin0 = self._spin
+        spin1 = self._next_spin(spin0) if spin0 != self._spin_set else spin0
+        dtheta = math.pi * (spin0 + spin1) * self.Ts
+        cell = int(0.5 * (spin0 + spin1) / SPEED_GRID_HZ + 0.5)
+        if cell != self._m_cell:
+            self._m_step = self._step_matrix(cell * SPEED_GRID_HZ)
+            self._m_cell = cell
+        if dist.unbalance_on:
+            omega = dtheta / self.Ts
+            alpha = TWO_PI * (spin1 - spin0) / self.Ts
+            # The force turns by dtheta during the sample: hold its average over the sample.
+            avg = 1.0 if dtheta < 1e-6 else math.sin(0.5 * dtheta) / (0.5 * dtheta)
+            disk = dist.unbalance_forces(omega, alpha, self._angle + 0.5 * dtheta, avg)
+        else:
+            disk = self._no_disk_force
+        # Held inputs in layout order: coil references, residuals, tip force, disk forces, contacts.
+        self._w[:] = self._coil_ref + held[0:6] + disk + held[8:12]
+        out = self._out
+        np.dot(self._m_step, self._z, out=out)
+        self._x[:] = out[:self._ns]
+        self._probe = probe = out[self._ns:].tolist()
+        self._in_contact = (probe[4] * probe[4] + probe[5] * probe[5] > self._clear2[0]
+                            or probe[6] * probe[6] + probe[7] * probe[7] > self._clear2[1])
+        if self._in_contact:
+            self._latch_touchdown(probe, k + 1)
+        # The command given now drives the amplifiers over the next interval (one-sample delay).
+        if dist.current_injection_on:
+            u0, u1, u2, u3 = dist.current_offsets(k, (u0, u1, u2, u3))
+        self._coil_ref = self._coil_references(u0, u1, u2, u3, dist.coil_noise(k + 1))
+        self._spin = spin1
+        self._angle += dtheta
+        if dist.sine_on or dist.impulse_on:
+            dist.advance(k)
+        self.k = k + 1
+        self._sample = None
+
+    def _coil_references(self, u0: float, u1: float, u2: float, u3: float, noise: list[float] | None
+                         ) -> list[float]:
+        """Coil references I_b +/- i of each axis limited to [0, I_max] (bearing.coil_references), plus noise."""
+        b0, b1, b2, b3 = self._bias
+        ref = [b0 + u0, b0 - u0, b1 + u1, b1 - u1, b2 + u2, b2 - u2, b3 + u3, b3 - u3]
+        if min(ref) < 0.0 or max(ref) > self._imax_min:
+            ref = [0.0 if r < 0.0 else (imax if r > imax else r) for r, imax in zip(ref, self._imax)]
+        if noise is not None:
+            return [r + n for r, n in zip(ref, noise)]
+        return ref
+
+    def _next_spin(self, spin: float) -> float:
+        target = self._spin_set
+        d = self._ramp * self.Ts
+        if spin < target:
+            return target if spin + d >= target else spin + d
+        return target if spin - d <= target else spin - d
+
+    def _contact_forces(self, probe: list[float], x: np.ndarray) -> list[float]:
+        """Forces of the backup bearings (front V, W, rear V, W) on a rotor beyond their clearance.
+
+        A radial spring and damper act while the rotor is beyond the circular clearance; the
+        contact pushes but never pulls. Friction is not modelled.
+        """
+        out = [0.0, 0.0, 0.0, 0.0]
+        for s in range(2):
+            dv = probe[4 + 2 * s]
+            dw = probe[5 + 2 * s]
+            clear = self._clearance[s]
+            r2 = dv * dv + dw * dw
+            if r2 <= clear * clear:
+                continue
+            r = math.sqrt(r2)
+            nv, nw = dv / r, dw / r
+            vv, vw = (self._c_backup_vel[2 * s:2 * s + 2] @ x).tolist()
+            f = self._kc * (r - clear) + self._cc * (vv * nv + vw * nw)
+            if f < 0.0:
+                f = 0.0
+            out[2 * s] = -f * nv
+            out[2 * s + 1] = -f * nw
+        return out
+
+    def _latch_touchdown(self, probe: list[float], k: int) -> None:
+        """Record a contact at sample k: the first sample, and the axes that took part in it."""
+        if not self._touchdown:
+            self._touchdown = True
+            self._touchdown_k = k
+        for s in range(2):
+            clear = self._clearance[s]
+            dv = probe[4 + 2 * s]
+            dw = probe[5 + 2 * s]
+            if dv * dv + dw * dw <= clear * clear:
+                continue
+            # An axis took part when its component is at least that of a contact at 45 degrees.
+            lim = clear * math.sqrt(0.5)
+            if abs(dv) >= lim:
+                self._touchdown_axes[2 * s] = True
+            if abs(dw) >= lim:
+                self._touchdown_axes[2 * s + 1] = True
+
+    # -- linear truth -------------------------------------------------------------------------------------
+    def linearize(self, spin_hz: float) -> control.StateSpace:
+        """Discrete linear model at a spin speed, about the centre with the bias current (eq. 2.2-2.3, 2.18).
+
+        Inputs [i_V13, i_W13, i_V24, i_W24, f_tipV, f_tipW], outputs [y_V13, y_W13, y_V24, y_W24,
+        z_tipV, z_tipW]. It includes the amplifiers, the sensor bandwidths and the one-sample
+        computation delay on the four current inputs (four extra states holding the last command);
+        the tip force acts without delay.
+        """
+        spin = self._check_speed(spin_hz)
+        a, b, c = self.plant.linear_matrices(spin)
+        phi, gam = zoh(a, b, self.Ts)
+        n = phi.shape[0]
+        ad = np.zeros((n + 4, n + 4))
+        ad[:n, :n] = phi
+        ad[:n, n:] = gam[:, :4]
+        bd = np.zeros((n + 4, 6))
+        bd[:n, 4:] = gam[:, 4:]
+        bd[n:, :4] = np.eye(4)
+        cd = np.hstack([c, np.zeros((6, 4))])
+        dd = np.zeros((6, 6))
+        return control.ss(ad, bd, cd, dd, self.Ts,
+                          inputs=[f"i_{ax}" for ax in AXES] + [f"f_tip{ax}" for ax in TIP_AXES],
+                          outputs=[f"y_{ax}" for ax in AXES] + [f"z_tip{ax}" for ax in TIP_AXES])
+
+    def continuous_open_loop_poles(self, spin_hz: float) -> np.ndarray:
+        """Poles (rad/s) of the continuous linear plant at a spin speed: rotor, housing, amplifiers, sensors."""
+        a, _, _ = self.plant.linear_matrices(self._check_speed(spin_hz))
+        return np.linalg.eigvals(a)
+
+    def modes(self, spin_hz: float) -> list[ModeInfo]:
+        """Open-loop modes of the rotor on the bearings with the housing, with whirl direction and shapes."""
+        return _mechanical_modes(self.plant, self._check_speed(spin_hz))
+
+    def flexible_modes(self, spin_hz: float) -> list[ModeInfo]:
+        """The bending modes at a spin speed sorted by frequency (forward/backward pairs when spinning)."""
+        return sorted((m for m in self.modes(spin_hz) if m.kind == "flexible"), key=lambda m: m.freq_hz)
+
+    def _check_speed(self, spin_hz: float) -> float:
+        try:
+            return check_number(spin_hz, "spin_hz", {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"})
+        except RigConfigError as exc:
+            raise SettingError(exc.field, exc.reason) from None
