@@ -147,7 +147,7 @@ def test_parameters_are_validated_with_reasons(probe, tmp_path):
     try:
         results = probe.set_parameters("/amb_driver", {"spin_setpoint_hz": -5.0}, timeout_s=DISCOVERY_S)
         assert not results[0].successful and "spin_setpoint_hz" in results[0].reason
-        assert "[0, 1000]" in results[0].reason
+        assert "[0, 833]" in results[0].reason  # the rig file's rated speed
         results = probe.set_parameters("/amb_driver", {"mode": "realtime"})
         assert not results[0].successful and "start-up" in results[0].reason
         results = probe.set_parameters("/amb_driver", {"disturbances.hum.enabled": False})

@@ -34,8 +34,6 @@ from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES, Rig, load_rig
 
-MAX_SPIN_HZ = 1000.0  # 60,000 rpm; the dissertation's spindle is rated to 50,000 rpm
-
 DRIVER_PARAMETERS = [
     ParameterSpec("rig_file", str, "", "rig YAML file; empty for the built-in spindle", runtime=False),
     ParameterSpec("seed", int, 0, "seed of every random disturbance", lo=0, hi=2**31 - 1, runtime=False),
@@ -59,10 +57,18 @@ DRIVER_PARAMETERS = [
                   lo=1, hi=10_000, runtime=False),
     ParameterSpec("realtime_rate_factor", float, 1.0,
                   "real-time mode: simulated seconds per wall second", lo=1e-4, hi=1.0, runtime=False),
-    ParameterSpec("spin_setpoint_hz", float, 0.0,
-                  "spin-speed setpoint, Hz; the rig starts at it, later changes ramp", lo=0.0, hi=MAX_SPIN_HZ),
-    ParameterSpec("spin_ramp_hz_per_s", float, 100.0, "spin-speed ramp rate, Hz/s", lo=1e-3, hi=1e4),
 ]
+
+
+def spin_parameter_specs(rig: Rig) -> list[ParameterSpec]:
+    """The spin drive's setpoint, bounded by the rig's rated speed, and its ramp rate."""
+    return [
+        ParameterSpec("spin_setpoint_hz", float, 0.0,
+                      "spin-speed setpoint, Hz; the rig starts at it, later changes ramp",
+                      lo=0.0, hi=rig.spin.max_speed_hz),
+        ParameterSpec("spin_ramp_hz_per_s", float, rig.spin.default_ramp_hz_per_s,
+                      "spin-speed ramp rate, Hz/s", lo=1e-3, hi=1e4),
+    ]
 
 
 def disturbance_parameter_specs(rig: Rig) -> list[ParameterSpec]:
@@ -100,6 +106,7 @@ class DriverNode(Node):
             self.rig = load_rig(params["rig_file"] or None)
         except (OSError, AmbDriverError) as err:
             raise StartupParameterError(f"rig_file: {err}") from err
+        params.update(declare_specs(self, spin_parameter_specs(self.rig), self._apply_driver_parameters))
         declare_specs(self, disturbance_parameter_specs(self.rig), self._apply_disturbance_parameters)
         self.backend: DriverBackend = SimulatorBackend(self.rig, seed=params["seed"])
         try:
