@@ -4,13 +4,16 @@ SHELL := /bin/bash
 .SHELLFLAGS := -eu -o pipefail -c
 PYTEST_ARGS ?=
 
-.PHONY: setup test clean
+.PHONY: setup test demo clean
 
 setup:
 	@bash scripts/setup.sh
 
 test: setup
 	@source scripts/env.sh && python -m pytest tests $(PYTEST_ARGS)
+
+demo: setup
+	@source scripts/env.sh && demo --out results
 
 clean:
 	rm -rf build install log

@@ -7,7 +7,12 @@ from setuptools import find_packages, setup
 PACKAGE = "amb_control"
 
 # Console scripts land in lib/amb_control (setup.cfg), where `ros2 run amb_control NAME` looks.
-CONSOLE_SCRIPTS: list[str] = []
+CONSOLE_SCRIPTS = [
+    "amb_stabilizer_node = amb_control.nodes.stabilizer_node:main",
+    "design = amb_control.cli.design:main",
+    "analyze = amb_control.cli.analyze:main",
+    "demo = amb_control.cli.demo:main",
+]
 
 setup(
     name=PACKAGE,

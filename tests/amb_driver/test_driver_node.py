@@ -13,7 +13,7 @@ from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
 from rosgraph_msgs.msg import Clock
 
 from amb_driver.node_processes import NodeProcess
-from amb_driver.nodes.qos import EVENT_QOS, SAMPLE_QOS
+from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
 
 pytestmark = pytest.mark.ros
@@ -33,7 +33,7 @@ class Responder:
         self.enabled = True
         node = probe.node
         self.pub = node.create_publisher(CoilCurrents, "/amb/currents", SAMPLE_QOS)
-        node.create_subscription(BearingSensors, "/amb/sensors", self.on_sensors, SAMPLE_QOS)
+        node.create_subscription(BearingSensors, "/amb/sensors", self.on_sensors, MONITOR_QOS)
         node.create_subscription(FaultStatus, "/amb/fault", self.faults.append, EVENT_QOS)
         node.create_subscription(Clock, "/clock",
                                  lambda m: self.clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10)

@@ -85,7 +85,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     from rclpy.executors import SingleThreadedExecutor
 
     from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference
-    from amb_driver.nodes.qos import SAMPLE_QOS
+    from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
     touchdown = [False]
@@ -104,8 +104,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     rclpy.init(context=context)
     try:
         node = rclpy.create_node("amb_experiment", context=context)
-        node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, SAMPLE_QOS)
-        node.create_subscription(CoilCurrents, "/amb/currents", on_currents, SAMPLE_QOS)
+        node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS)
+        node.create_subscription(CoilCurrents, "/amb/currents", on_currents, MONITOR_QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         driver = NodeProcess("amb_driver", "amb_driver_node", {

@@ -29,7 +29,7 @@ from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
 from amb_driver.backends import DriverBackend, SimulatorBackend
 from amb_driver.commands import CommandCounters, check_command
 from amb_driver.errors import AmbDriverError
-from amb_driver.nodes.qos import EVENT_QOS, SAMPLE_QOS
+from amb_driver.nodes.qos import EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES, Rig, load_rig
@@ -138,7 +138,7 @@ class DriverNode(Node):
         self.pub_sensors = self.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
         self.pub_fault = self.create_publisher(FaultStatus, "/amb/fault", EVENT_QOS)
         self.sub_currents = self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents,
-                                                     SAMPLE_QOS)
+                                                     LOCKSTEP_QOS)
         self._msg = BearingSensors()
         self._msg.header.frame_id = "amb_rotor"
         self._clock_msg = Clock()

@@ -1,14 +1,36 @@
-"""The QoS profiles of the graph's topics, in one place so publishers and subscribers agree."""
+"""The QoS profiles of the graph's topics, in one place so publishers and subscribers agree.
+
+Per-sample topics (/amb/sensors, /amb/currents, references, corrections, excitation) are reliable
+and transient-local. Transient-local matters because DDS matches the two ends of a topic
+separately: a writer can see a reader (and start publishing) before that reader has matched the
+writer, and a reader drops data from writers it has not matched yet. A transient-local reader asks
+for the writer's history when it matches, so nothing published in between is lost, provided the
+writer's history is deep enough to cover the gap on a loaded machine.
+"""
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# Per-sample topics (/amb/sensors, /amb/currents, references, corrections, excitation): reliable,
-# and transient-local with a deep history, so that a controller or recorder that joins after the
-# driver started still receives every sample the driver waits on, and a slow subscriber is never
-# overrun while the lockstep loop waits for it.
-SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+_DEEP = 100_000  # samples: 10 s at 10 kHz, about 15 MB of sensor messages
+
+
+def _per_sample(depth: int) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# Publishers of per-sample topics: a deep history, for readers that match late.
+SAMPLE_QOS = _per_sample(_DEEP)
+
+# The loop partners' readers (the driver's /amb/currents, the stabilizer's /amb/sensors): in
+# lockstep one message is outstanding at a time, and a partner that joins a running graph must act
+# on the latest sample, not replay the history.
+LOCKSTEP_QOS = _per_sample(10)
+
+# Readers that must see every sample without pacing the loop (experiment runners, recorders,
+# monitors, and the stabilizer's reference, correction and excitation inputs). Fast DDS fills the
+# queue from its own threads, so a Python callback that falls behind catches up later.
+MONITOR_QOS = _per_sample(_DEEP)
 
 # Events (/amb/fault, switch events): reliable and latched for late joiners.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,

@@ -1,0 +1,83 @@
+"""Time one ``LQGiController.step()`` (issue 4: at most 15 us median).
+
+The controller is the default LQGi designed from the rig's linearization at 0 Hz reduced to 20
+states (the same path as ``design reduce-rig`` + ``design lqgi``, without fitting W_r, which does
+not change the controller), or a controller file given with ``--controller``. It runs in closed
+loop with the rig's full-order linear model at 0 Hz plus sensor noise, so the inputs are what the
+node sees; only the ``step()`` call is timed. The last line printed is one JSON object with
+``lqgi_step_us_median``.
+
+Usage: ``python benchmarks/controller_step.py [--controller FILE] [--samples N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def _default_controller():
+    from amb_control.analysis import current_to_sensor_block
+    from amb_control.cli.design import rig_truth
+    from amb_control.lqgi import LQGiController, design_lqgi
+    from amb_ident.reduction import balanced_truncation
+
+    full = current_to_sensor_block(rig_truth()(0.0))
+    reduced = balanced_truncation(full, 20)
+    return LQGiController.from_design(design_lqgi(reduced)), full
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", help="controller design file (.npz); default: design one")
+    ap.add_argument("--samples", type=int, default=50_000, help="timed steps (default 50000)")
+    args = ap.parse_args(argv)
+
+    from amb_control.analysis import current_to_sensor_block
+    from amb_control.cli.design import rig_truth
+    from amb_control.lqgi import LQGiController
+
+    if args.controller:
+        ctrl = LQGiController.from_file(args.controller)
+        plant = current_to_sensor_block(rig_truth()(0.0))
+    else:
+        ctrl, plant = _default_controller()
+
+    A, B, C = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C))
+    x = np.zeros(A.shape[0])
+    rng = np.random.default_rng(0)
+    noise = 0.05e-6 * rng.standard_normal((args.samples + 1000, C.shape[0]))
+    r = np.zeros(C.shape[0])
+    u = np.zeros(B.shape[1])
+    times = np.empty(args.samples)
+    clock = time.perf_counter_ns
+    for k in range(args.samples + 1000):
+        y = C @ x + noise[k]
+        t0 = clock()
+        ctrl.step(y, r, u)
+        t1 = clock()
+        x = A @ x + B @ u
+        if k >= 1000:  # warm-up excluded
+            times[k - 1000] = t1 - t0
+    us = times / 1e3
+    result = {
+        "lqgi_step_us_median": float(np.median(us)),
+        "lqgi_step_us_p90": float(np.percentile(us, 90)),
+        "lqgi_step_us_p99": float(np.percentile(us, 99)),
+        "controller_states": ctrl.n_states,
+        "samples": int(args.samples),
+        "saturated_samples": int(ctrl.saturated_samples),
+        "max_abs_position_um": float(np.max(np.abs(C @ x)) * 1e6),
+    }
+    print(f"LQGi step: median {result['lqgi_step_us_median']:.2f} us, "
+          f"p99 {result['lqgi_step_us_p99']:.2f} us ({ctrl.n_states} states)", file=sys.stderr)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

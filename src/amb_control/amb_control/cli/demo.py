@@ -1,0 +1,233 @@
+"""``demo``: the main job on the built-in simulator, end to end (what ``make demo`` runs).
+
+1. Design model: the rig's linearization at standstill reduced by balanced truncation, with W_r
+   fitted over the error against the truth from 0 to 350 Hz spin (``design reduce-rig``).
+2. The frequency-weighted LQGi (sec. 2.5) and, for fig. 2.29, the same design without weighting;
+   their bandwidth, sensitivity peak and ISO 14839-3 zone, robust peak, and closed-loop stability
+   against the rig's true linearization at every speed from 0 to 700 Hz in 50 Hz steps.
+3. On the ROS graph (driver and stabilizer as separate processes, lockstep): levitation and a
+   200 Hz spin, RMS error per axis next to the LQGi columns 1 and 3 of table 3.2; and a 5 µm step
+   on V13 against the model's prediction G(z) of eq. 2.34 (fig. 2.30).
+4. Plots in ``--out``: sensitivity (fig. 2.28), robustness (fig. 2.29), step response (fig. 2.30),
+   position spectra; and ``demo.json`` with every figure printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import control
+import numpy as np
+
+# The dissertation's table 3.2 (LQGi alone), µm RMS: column 1 levitating, column 3 spinning.
+TABLE_3_2_LEVITATING = {"V13": 0.41, "W13": 0.46, "V24": 0.48, "W24": 0.45}
+TABLE_3_2_SPINNING = {"V13": 4.95, "W13": 3.96, "V24": 5.56, "W24": 5.84}
+STEP_M = 20e-6
+STEP_SAMPLE = 2000
+
+
+def log(msg: str) -> None:
+    print(f"[demo {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def plot_loops(out: Path, weighted, unweighted) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.semilogx(weighted.freqs_hz, 20 * np.log10(weighted.sensitivity_sv), label="weighted LQGi")
+    ax.semilogx(unweighted.freqs_hz, 20 * np.log10(unweighted.sensitivity_sv), "--", label="unweighted LQGi")
+    ax.axhline(20 * np.log10(3.0), color="k", lw=0.8, ls=":", label="ISO 14839-3 zone A limit (9.5 dB)")
+    ax.axhline(-3.0, color="grey", lw=0.8, ls=":")
+    ax.set(xlabel="frequency (Hz)", ylabel="largest singular value of S (dB)",
+           title="Sensitivity of the LQGi loop (fig. 2.28)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    paths.append(out / "sensitivity.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.semilogx(weighted.freqs_hz, 20 * np.log10(weighted.robust_sv), label="weighted LQGi")
+    ax.semilogx(unweighted.freqs_hz, 20 * np.log10(unweighted.robust_sv), "--", label="unweighted LQGi")
+    ax.axhline(0.0, color="k", lw=0.8, ls=":", label="robust-stability bound (0 dB)")
+    ax.set(xlabel="frequency (Hz)", ylabel="largest singular value of T with W_r (dB)",
+           title="Robust stability against W_r (fig. 2.29)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    paths.append(out / "robustness.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths
+
+
+def plot_step(out: Path, t: np.ndarray, graph: np.ndarray, model: np.ndarray) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from amb_driver.rig import AXES
+    fig, axes = plt.subplots(2, 2, figsize=(8, 5), sharex=True)
+    for i, ax in enumerate(axes.flat):
+        ax.plot(t * 1e3, graph[:, i] * 1e6, label="ROS graph (nonlinear rig)")
+        ax.plot(t * 1e3, model[:, i] * 1e6, "--", label="model G(z), eq. 2.34")
+        ax.set(title=AXES[i], ylabel="position (µm)")
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("time after the step (ms)")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"{STEP_M * 1e6:g} µm reference step on V13 (fig. 2.30)")
+    fig.tight_layout()
+    path = out / "step_response.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_spectra(out: Path, runs: dict[str, np.ndarray], Ts: float) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.signal import welch
+
+    from amb_driver.rig import AXES
+    fig, axes = plt.subplots(2, 2, figsize=(8, 5), sharex=True, sharey=True)
+    for name, positions in runs.items():
+        f, pxx = welch(positions, fs=1.0 / Ts, nperseg=2048, axis=0)
+        for i, ax in enumerate(axes.flat):
+            ax.loglog(f[1:], np.sqrt(pxx[1:, i]) * 1e6, label=name, lw=0.8)
+    for i, ax in enumerate(axes.flat):
+        ax.set(title=AXES[i])
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("frequency (Hz)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("µm/√Hz")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle("Position spectra on the ROS graph, LQGi alone")
+    fig.tight_layout()
+    path = out / "position_spectra.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def run(out: Path, duration_s: float, seed: int) -> dict:
+    from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
+    from amb_control.cli.design import reduce_rig, rig_truth
+    from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
+    from amb_control.model_file import load_model
+    from amb_driver.cli.experiment import rms_um, run_on_graph
+
+    out.mkdir(parents=True, exist_ok=True)
+    model_file = out / "model_rig.npz"
+    controller_file = out / "lqgi_rig.npz"
+    log("design model: rig linearization reduced by balanced truncation, W_r over 0-350 Hz spin")
+    reduction = reduce_rig(model_file, log=log)
+    model = load_model(model_file)
+    log("LQGi design, weighted and unweighted")
+    params = LQGiDesignParams()
+    weighted = design_lqgi(model, params)
+    unweighted = design_lqgi(model, params.without_weighting())
+    save_design(controller_file, weighted, {"provenance": {"tool": "demo", "model_file": str(model_file)}})
+    a_w = analyze_loop(model.plant, weighted.feedback_controller(), model.error_bound)
+    a_u = analyze_loop(model.plant, unweighted.feedback_controller(), model.error_bound)
+    speeds = parse_speeds("0:700:50")
+    stability = stability_over_speeds(weighted.feedback_controller(), rig_truth(), speeds)
+    above_mode2 = a_u.freqs_hz > 2000.0
+    plots = plot_loops(out, a_w, a_u)
+
+    n = int(round(duration_s / model.Ts))
+    settle = int(round(0.2 / model.Ts))
+    graph_runs, rms = {}, {}
+    for label, spin in (("levitating", 0.0), ("spinning 200 Hz", 200.0)):
+        log(f"ROS graph: {label}, {settle + n} samples in lockstep")
+        g = run_on_graph(controller_file, settle + n, spin_hz=spin, seed=seed)
+        graph_runs[label] = g
+        rms[label] = {"rms_um": rms_um(g.positions[settle:]), "steps_per_s": g.steps_per_s,
+                      "touchdown": g.touchdown}
+
+    log(f"ROS graph: {STEP_M * 1e6:g} um step on V13 at sample {STEP_SAMPLE}")
+    step = np.zeros(4)
+    step[0] = STEP_M
+    n_step = STEP_SAMPLE + 1500
+    g = run_on_graph(controller_file, n_step, spin_hz=0.0, seed=seed, reference={STEP_SAMPLE: step})
+    G = weighted.closed_loop()
+    r = np.zeros((4, n_step - STEP_SAMPLE))
+    r[0] = STEP_M
+    predicted = control.forced_response(G, U=r).outputs.T
+    measured = g.positions[STEP_SAMPLE:] - g.positions[STEP_SAMPLE - 200:STEP_SAMPLE].mean(axis=0)
+    t = np.arange(n_step - STEP_SAMPLE) * model.Ts
+    plots.append(plot_step(out, t, measured, predicted))
+    plots.append(plot_spectra(out, {k: v.positions[settle:] for k, v in graph_runs.items()}, model.Ts))
+    step_error = float(np.sqrt(np.mean((measured[:, 0] - predicted[:, 0]) ** 2)))
+
+    return {
+        "model": reduction,
+        "lqgi": {**a_w.summary(), "controller_file": str(controller_file)},
+        "lqgi_unweighted": a_u.summary(),
+        "unweighted_robust_peak_above_2khz": float(a_u.robust_sv[above_mode2].max()),
+        "weighted_robust_peak_above_2khz": float(a_w.robust_sv[above_mode2].max()),
+        "stable_with_true_rig": {f"{s.speed_hz:g}": s.stable for s in stability},
+        "graph": rms,
+        "step": {"amplitude_um": STEP_M * 1e6, "rms_difference_um": step_error * 1e6},
+        "plots": [str(p) for p in plots],
+    }
+
+
+def print_report(result: dict) -> None:
+    from amb_driver.rig import AXES
+    d = result["lqgi"]
+    print("LQGi from the rig's reduced model (sec. 2.5)")
+    print(f"  bandwidth {d['bandwidth_hz']:.1f} Hz, sensitivity peak {d['sensitivity_peak']:.2f} "
+          f"({d['sensitivity_peak_db']:.1f} dB, ISO 14839-3 zone {d['iso_14839_zone']}), "
+          f"robust peak {d['robust_peak']:.2f}")
+    print(f"  unweighted: robust peak {result['lqgi_unweighted']['robust_peak']:.2f} "
+          f"(above 2 kHz {result['unweighted_robust_peak_above_2khz']:.2f})")
+    stable = result["stable_with_true_rig"]
+    print(f"  stable with the true rig at {sum(stable.values())} of {len(stable)} speeds 0-700 Hz")
+    print()
+    lev, spin = result["graph"]["levitating"], result["graph"]["spinning 200 Hz"]
+    print("RMS position error on the ROS graph, um (LQGi alone; table 3.2 columns 1 and 3)")
+    print(f"  {'axis':5} {'levitating':>11} {'table 3.2':>10} {'spin 200 Hz':>12} {'table 3.2':>10}")
+    for a in AXES:
+        print(f"  {a:5} {lev['rms_um'][a]:11.2f} {TABLE_3_2_LEVITATING[a]:10.2f} "
+              f"{spin['rms_um'][a]:12.2f} {TABLE_3_2_SPINNING[a]:10.2f}")
+    print(f"  graph rate: {lev['steps_per_s']:.0f} and {spin['steps_per_s']:.0f} steps/s")
+    print()
+    s = result["step"]
+    print(f"Step of {s['amplitude_um']:g} um on V13: graph vs model G(z), RMS difference "
+          f"{s['rms_difference_um']:.3f} um")
+    print("Plots: " + ", ".join(result["plots"]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results", help="directory for files and plots")
+    parser.add_argument("--duration", type=float, default=1.0, help="simulated seconds per graph run")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    args = parser.parse_args(argv)
+    if not 0.05 <= args.duration <= 60.0:
+        print("demo: --duration must be in [0.05, 60] s", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    result = run(out, args.duration, args.seed)
+    (out / "demo.json").write_text(json.dumps(result, indent=2))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print_report(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,35 @@
+"""Errors raised by the amb_control package.
+
+Every error says which field was wrong and what would have been accepted, so that a node can
+reject a file or a parameter with a reason a user can act on.
+"""
+
+from __future__ import annotations
+
+
+class AmbControlError(Exception):
+    """Base class of every error raised by amb_control."""
+
+
+class ModelFileError(AmbControlError):
+    """A model file is missing, malformed, or inconsistent (dimensions, sample time, values)."""
+
+
+class ControllerFileError(AmbControlError):
+    """A controller design file is missing, malformed, or inconsistent."""
+
+
+class DesignError(AmbControlError):
+    """A controller design cannot be computed or does not meet a requirement (e.g. unstable)."""
+
+
+class DesignParamsError(DesignError):
+    """A design parameter (YAML or dataclass field) is missing, of the wrong type or out of range."""
+
+
+class AnalysisError(AmbControlError, ValueError):
+    """Systems handed to the analysis do not fit together (sample time, channel counts)."""
+
+
+class ControllerStateError(AmbControlError):
+    """A saved controller state does not fit the controller it is restored into."""

@@ -1,0 +1,184 @@
+"""The `amb_stabilizer` node: the only node that closes the loop on every sample.
+
+For each /amb/sensors sample k it forms the reference r_k + c_k + x_k (reference, add-on correction
+and identification excitation, each matched to k by its sample index), calls the LQGi controller's
+``step()`` and publishes the /amb/currents message answering k (DESIGN.md, "One sample, k").
+
+``controller_file`` may change while the rotor spins. The new file is validated (format,
+dimensions, sample time, eq. 2.33 consistency, closed-loop stability against its nominal model);
+an invalid one is rejected with the reason and the running controller stays. A valid one first
+runs in the shadow of the live controller, fed the same measurements and the applied currents,
+until its observer has converged; then, at a sample boundary, its integrators are set so that its
+first output equals the live controller's next output, and it takes over without a bump.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
+from amb_control.errors import ControllerFileError, ModelFileError
+from amb_control.lqgi import LQGiController
+from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
+from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.rig import AXES
+from amb_driver.sample_inputs import SampleAlignedInput
+
+SHADOW_SAMPLES = 500  # 50 ms at 10 kHz: many observer time constants of a ~50 Hz design
+
+STABILIZER_PARAMETERS = [
+    ParameterSpec("controller_file", str, "", "LQGi design file (npz) written by `design lqgi`"),
+    ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time; a controller file must match",
+                  lo=1e-6, hi=1.0, runtime=False),
+    ParameterSpec("shadow_samples", int, SHADOW_SAMPLES,
+                  "samples a new controller runs in the shadow of the live one before it takes over",
+                  lo=1, hi=1_000_000),
+]
+
+
+class StabilizerNode(Node):
+    """Hosts one LQGiController and answers every sensor sample with a current command."""
+
+    def __init__(self) -> None:
+        super().__init__("amb_stabilizer")
+        self.controller: LQGiController | None = None
+        self.pending: LQGiController | None = None
+        self.pending_file = ""
+        self.pending_left = 0
+        params = declare_specs(self, STABILIZER_PARAMETERS, self._apply_parameters)
+        self.Ts = params["sample_time_s"]
+        self.shadow_samples = params["shadow_samples"]
+        if not params["controller_file"]:
+            raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
+        try:
+            self.controller = self._load(params["controller_file"])
+        except ValueError as err:
+            raise StartupParameterError(str(err)) from err
+        self.controller_file = params["controller_file"]
+
+        n = len(AXES)
+        self.reference = SampleAlignedInput(n)
+        self.correction = SampleAlignedInput(n)
+        self.excitation = SampleAlignedInput(n)
+        self.last_answered = -1
+        self.stale_samples = 0
+        self.refused_inputs = 0
+        self._u = np.zeros(n)
+        self._r = np.zeros(n)
+        self._out = CoilCurrents()
+        self.pub = self.create_publisher(CoilCurrents, "/amb/currents", SAMPLE_QOS)
+        self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS)
+        self.create_subscription(PositionReference, "/amb/reference",
+                                 lambda m: self._put(self.reference, m.sample, m.positions, "reference"),
+                                 MONITOR_QOS)
+        self.create_subscription(ReferenceCorrection, "/amb/addon/correction",
+                                 lambda m: self._put(self.correction, m.sample, m.correction, "correction"),
+                                 MONITOR_QOS)
+        self.create_subscription(Excitation, "/amb/excitation",
+                                 lambda m: self._put(self.excitation, m.sample, m.excitation, "excitation"),
+                                 MONITOR_QOS)
+        self.get_logger().info(f"LQGi from {self.controller_file} ({self.controller.n_states} states)")
+
+    # --- controller files ---------------------------------------------------------------------
+
+    def _load(self, path: str) -> LQGiController:
+        if not Path(path).is_file():
+            raise ValueError(f"controller_file: {path!r} does not exist")
+        try:
+            return LQGiController.from_file(path, expected_Ts=self.Ts)
+        except (ControllerFileError, ModelFileError, OSError, KeyError) as err:
+            raise ValueError(f"controller_file: {err}") from err
+
+    def _apply_parameters(self, changes: dict[str, Any]) -> None:
+        if "shadow_samples" in changes:
+            self.shadow_samples = changes["shadow_samples"]
+        if "controller_file" in changes and self.controller is not None:
+            path = changes["controller_file"]
+            candidate = self._load(path)  # raises ValueError with the reason: change rejected
+            self.pending, self.pending_file, self.pending_left = candidate, path, self.shadow_samples
+            self.get_logger().info(f"controller_file {path} accepted; shadowing for "
+                                   f"{self.shadow_samples} samples before it takes over")
+
+    # --- per-sample inputs --------------------------------------------------------------------
+
+    def _put(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
+        v = np.asarray(values, dtype=float)
+        if v.shape != (len(AXES),) or not np.all(np.isfinite(v)):
+            self.refused_inputs += 1
+            self.get_logger().warning(f"refused {what} for sample {sample}: values must be "
+                                      f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
+            return
+        buffer.put(sample, v)
+
+    def _on_sensors(self, msg: BearingSensors) -> None:
+        k = msg.sample
+        if k <= self.last_answered:
+            if k == self.last_answered:
+                self.pub.publish(self._out)  # a repeat of the sample just answered
+            else:
+                self.stale_samples += 1
+            return
+        y = msg.positions
+        if not np.all(np.isfinite(y)):
+            # Never feed NaN into the observer; hold the last command and let the driver's
+            # and the fault monitor's watchdogs judge the sensor.
+            self.refused_inputs += 1
+            self.get_logger().error(f"sample {k}: non-finite sensor values; holding the last command",
+                                    throttle_duration_sec=1.0)
+        else:
+            r = self._r
+            np.add(self.reference.at(k), self.correction.at(k), out=r)
+            r += self.excitation.at(k)
+            self._step(y, r)
+        out = self._out
+        out.header = msg.header
+        out.sample = k
+        out.currents = self._u
+        self.pub.publish(out)
+        self.last_answered = k
+
+    def _step(self, y: np.ndarray, r: np.ndarray) -> None:
+        live = self.controller
+        live.step(y, r, out=self._u)
+        pending = self.pending
+        if pending is None:
+            return
+        pending.step_tracking(y, r, self._u)
+        self.pending_left -= 1
+        if self.pending_left <= 0:
+            pending.match_output(live.output())
+            self.controller, self.pending = pending, None
+            self.controller_file = self.pending_file
+            self.get_logger().info(f"switched to {self.pending_file}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv)
+    try:
+        node = StabilizerNode()
+    except StartupParameterError as err:
+        print(f"amb_stabilizer: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""The stabilizer on the ROS graph: lockstep reproduces the offline closed loop sample for sample,
+levitation and spin levels against table 3.2, and controller files swapped while running."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from amb_msgs.msg import BearingSensors, CoilCurrents
+from amb_control.closed_loop import simulate_closed_loop
+from amb_control.cli.design import design_from_file, reduce_rig
+from amb_control.lqgi import LQGiController, LQGiDesignParams
+from amb_driver.cli.experiment import rms_um, run_on_graph
+from amb_driver.node_processes import NodeGraph, NodeProcess
+from amb_driver.nodes.qos import MONITOR_QOS
+from amb_driver.rig import load_rig
+from amb_driver.simulator import Simulator
+from graph_probe import GraphProbe
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def designs(tmp_path_factory):
+    """The default weighted LQGi from the rig's reduced model, and a second, slower design."""
+    d = tmp_path_factory.mktemp("designs")
+    reduce_rig(d / "model.npz")
+    design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
+    slow = LQGiDesignParams.from_mapping({**LQGiDesignParams().to_mapping(),
+                                          "position_weight": LQGiDesignParams().position_weight / 4})
+    design_from_file(d / "model.npz", d / "lqgi_slow.npz", slow)
+    return d
+
+
+@pytest.mark.parametrize("spin_hz,seed", [(0.0, 3), (200.0, 11)])
+def test_graph_reproduces_the_offline_closed_loop(designs, spin_hz, seed):
+    """Same simulator, same controller object, same seed: the graph's positions and currents equal
+    the offline run's to 1e-9 m (CDR carries float64 exactly; any difference would be a lost,
+    repeated or misaligned sample)."""
+    n = 1500
+    graph = run_on_graph(designs / "lqgi.npz", n, spin_hz=spin_hz, seed=seed)
+    sim = Simulator(load_rig(), seed=seed)
+    sim.set_spin(spin_hz, float("inf"))
+    offline = simulate_closed_loop(sim, LQGiController.from_file(designs / "lqgi.npz"), n)
+    assert np.max(np.abs(graph.positions - offline.positions)) < 1e-9
+    assert np.max(np.abs(graph.currents - offline.currents)) < 1e-9 * 1e3  # A; gain ~1e3 A/m scale
+
+
+def test_levitation_and_spin_levels_on_the_graph(designs):
+    """Table 3.2, LQGi alone: ~0.4-0.5 µm RMS levitating (the check: at most 0.6 µm on every
+    axis) and at least 3 µm on the front axes spinning at 200 Hz (the problem the add-ons solve).
+    0.3 s of settling, then 0.5 s measured: long enough for ~100 periods of the 200 Hz vibration."""
+    settle, n = 3000, 5000
+    lev = run_on_graph(designs / "lqgi.npz", settle + n, spin_hz=0.0, seed=1)
+    spin = run_on_graph(designs / "lqgi.npz", settle + n, spin_hz=200.0, seed=1)
+    lev_rms, spin_rms = rms_um(lev.positions[settle:]), rms_um(spin.positions[settle:])
+    assert not lev.touchdown and not spin.touchdown
+    assert all(v <= 0.6 for v in lev_rms.values()), lev_rms
+    assert spin_rms["V13"] >= 3.0 and spin_rms["W13"] >= 3.0, spin_rms
+
+
+def test_controller_file_swapped_at_runtime_without_a_bump(designs, tmp_path):
+    """Switch to a second design while levitating: accepted, no sample lost or repeated, and the
+    current command at the switch moves no more than the loop's own sample-to-sample variation.
+    A malformed and a destabilizing file are rejected with a reason and the loop runs on."""
+    bad = tmp_path / "not_a_controller.npz"
+    bad.write_bytes(b"this is not an npz file")
+    broken = tmp_path / "broken.npz"
+    shutil.copy(designs / "model.npz", broken)  # a model file, not a controller file
+
+    probe = GraphProbe("test_swap_probe")
+    sensors, currents = {}, {}
+    probe.node.create_subscription(BearingSensors, "/amb/sensors",
+                                   lambda m: sensors.setdefault(m.sample, np.array(m.positions)), MONITOR_QOS)
+    probe.node.create_subscription(CoilCurrents, "/amb/currents",
+                                   lambda m: currents.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
+    n = 12000
+    driver = NodeProcess("amb_driver", "amb_driver_node", {"max_samples": n, "wait_for_subscribers": 2})
+    stabilizer = NodeProcess("amb_control", "amb_stabilizer_node",
+                             {"controller_file": str(designs / "lqgi.npz"), "shadow_samples": 500})
+    try:
+        with NodeGraph([driver, stabilizer], log_dir=tmp_path):
+            assert probe.spin_until(lambda: len(currents) > 3000, 120), stabilizer.log_text()
+            for path, words in ((bad, "controller_file"), (broken, "controller_file")):
+                res = probe.set_parameters("/amb_stabilizer", {"controller_file": str(path)})
+                assert not res[0].successful and words in res[0].reason, res[0].reason
+            res = probe.set_parameters("/amb_stabilizer", {"controller_file": str(designs / "lqgi_slow.npz")})
+            assert res[0].successful, res[0].reason
+            assert probe.spin_until(lambda: driver.process.poll() is not None, 300), driver.log_text()
+            probe.spin_for(0.5)
+        log = stabilizer.log_text()
+    finally:
+        probe.close()
+    assert "switched to" in log
+    assert sorted(currents) == list(range(n)) and sorted(sensors) == list(range(n))
+    u = np.array([currents[k] for k in range(n)])
+    du = np.abs(np.diff(u, axis=0)).max(axis=1)
+    typical = np.percentile(du[2000:], 99.9)
+    assert du[3000:].max() <= 3 * typical, "a bump in the current command at the switch"
+    y = np.array([sensors[k] for k in range(n)])
+    assert np.abs(y[3000:]).max() < 5e-6, "the rotor left its levitation band around the switch"
