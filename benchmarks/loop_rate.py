@@ -29,8 +29,12 @@ def pong() -> None:
     from amb_msgs.msg import BearingSensors, CoilCurrents
     from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
 
+    from amb_driver.nodes.executor import graph_executor
+
     rclpy.init()
     node = rclpy.create_node("bench_pong")
+    executor = graph_executor()
+    executor.add_node(node)
     pub = node.create_publisher(CoilCurrents, "/bench/currents", SAMPLE_QOS)
     out = CoilCurrents()
 
@@ -42,7 +46,8 @@ def pong() -> None:
 
     node.create_subscription(BearingSensors, "/bench/sensors", answer, LOCKSTEP_QOS)
     try:
-        rclpy.spin(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
 
@@ -53,8 +58,12 @@ def ping(n: int) -> None:
     from amb_msgs.msg import BearingSensors, CoilCurrents
     from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
 
+    from amb_driver.nodes.executor import graph_executor
+
     rclpy.init()
     node = rclpy.create_node("bench_ping")
+    executor = graph_executor()
+    executor.add_node(node)
     pub = node.create_publisher(BearingSensors, "/bench/sensors", SAMPLE_QOS)
     msg = BearingSensors()
     state = {"k": 0, "t0": 0.0, "t1": 0.0}
@@ -79,11 +88,11 @@ def ping(n: int) -> None:
 
     node.create_subscription(CoilCurrents, "/bench/currents", on_answer, LOCKSTEP_QOS)
     while node.count_subscribers("/bench/sensors") < 1 or node.count_publishers("/bench/currents") < 1:
-        rclpy.spin_once(node, timeout_sec=0.02)
+        executor.spin_once(timeout_sec=0.02)
     time.sleep(0.5)
     send()
     while not state["t1"]:
-        rclpy.spin_once(node, timeout_sec=1.0)
+        executor.spin_once(timeout_sec=1.0)
     print(json.dumps({"round_trips_per_s": n / (state["t1"] - state["t0"])}))
 
 

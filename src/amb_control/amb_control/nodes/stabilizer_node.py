@@ -14,19 +14,22 @@ first output equals the live controller's next output, and it takes over without
 
 from __future__ import annotations
 
+import struct
 import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
 from amb_control.errors import ControllerFileError, ModelFileError
 from amb_control.lqgi import LQGiController
+from amb_driver.nodes.executor import graph_executor
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
+from amb_driver.nodes.wire import CurrentsEncoder, header_bytes, unpack_sensors
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
@@ -73,9 +76,12 @@ class StabilizerNode(Node):
         self.refused_inputs = 0
         self._u = np.zeros(n)
         self._r = np.zeros(n)
-        self._out = CoilCurrents()
+        self._wire = CurrentsEncoder()
+        self._last_answer = b""
+        self._y = np.zeros(n)
         self.pub = self.create_publisher(CoilCurrents, "/amb/currents", SAMPLE_QOS)
-        self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS)
+        # The lockstep path takes and publishes serialized messages (see amb_driver/nodes/wire.py).
+        self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference",
                                  lambda m: self._put(self.reference, m.sample, m.positions, "reference"),
                                  MONITOR_QOS)
@@ -118,15 +124,22 @@ class StabilizerNode(Node):
             return
         buffer.put(sample, v)
 
-    def _on_sensors(self, msg: BearingSensors) -> None:
-        k = msg.sample
+    def _on_sensors(self, raw: bytes) -> None:
+        try:
+            k, positions = unpack_sensors(raw)
+        except struct.error:
+            self.refused_inputs += 1
+            self.get_logger().error(f"a BearingSensors message of {len(raw)} bytes could not be decoded",
+                                    throttle_duration_sec=1.0)
+            return
         if k <= self.last_answered:
             if k == self.last_answered:
-                self.pub.publish(self._out)  # a repeat of the sample just answered
+                self.pub.publish(self._last_answer)  # a repeat of the sample just answered
             else:
                 self.stale_samples += 1
             return
-        y = msg.positions
+        y = self._y
+        y[:] = positions
         if not np.all(np.isfinite(y)):
             # Never feed NaN into the observer; hold the last command and let the driver's
             # and the fault monitor's watchdogs judge the sensor.
@@ -138,11 +151,8 @@ class StabilizerNode(Node):
             np.add(self.reference.at(k), self.correction.at(k), out=r)
             r += self.excitation.at(k)
             self._step(y, r)
-        out = self._out
-        out.header = msg.header
-        out.sample = k
-        out.currents = self._u
-        self.pub.publish(out)
+        self._last_answer = self._wire.pack(header_bytes(raw), k, self._u)
+        self.pub.publish(self._last_answer)
         self.last_answered = k
 
     def _step(self, y: np.ndarray, r: np.ndarray) -> None:
@@ -168,10 +178,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"amb_stabilizer: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = SingleThreadedExecutor()
+    executor = graph_executor()
     executor.add_node(node)
     try:
-        executor.spin()
+        # spin_once in a loop, not spin(): the events executor's spin() does not return on SIGINT.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

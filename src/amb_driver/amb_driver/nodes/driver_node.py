@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import sys
 import threading
 import time
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -29,7 +30,9 @@ from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
 from amb_driver.backends import DriverBackend, SimulatorBackend
 from amb_driver.commands import CommandCounters, check_command
 from amb_driver.errors import AmbDriverError
+from amb_driver.nodes.executor import graph_executor
 from amb_driver.nodes.qos import EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
+from amb_driver.nodes.wire import SensorsEncoder, unpack_currents
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES, Rig, load_rig
@@ -137,10 +140,10 @@ class DriverNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         self.pub_sensors = self.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
         self.pub_fault = self.create_publisher(FaultStatus, "/amb/fault", EVENT_QOS)
+        # The lockstep path publishes and takes serialized messages (see nodes/wire.py).
         self.sub_currents = self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents,
-                                                     LOCKSTEP_QOS)
-        self._msg = BearingSensors()
-        self._msg.header.frame_id = "amb_rotor"
+                                                     LOCKSTEP_QOS, raw=True)
+        self._sensors_wire = SensorsEncoder("amb_rotor")
         self._clock_msg = Clock()
         self._start_timer = self.create_timer(0.02, self._try_start)
         self._watchdog = self.create_timer(0.05, self._check_watchdog)
@@ -185,16 +188,9 @@ class DriverNode(Node):
         if self.mode == "lockstep" and s.k % self.clock_divider == 0:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nanosec
             self.pub_clock.publish(self._clock_msg)
-        m = self._msg
-        m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
-        m.sample = s.k
-        m.positions = s.positions
-        m.tip = s.tip
-        m.encoder_angle = float(s.encoder_angle)
-        m.spin_hz = float(s.spin_hz)
-        m.housing_accel = s.housing_accel
-        m.touchdown = bool(s.touchdown)
-        self.pub_sensors.publish(m)
+        self.pub_sensors.publish(self._sensors_wire.pack(
+            sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle), float(s.spin_hz),
+            s.housing_accel, bool(s.touchdown)))
         self._published_at = time.monotonic()
         if self._first_published_at is None:
             self._first_published_at = self._published_at
@@ -224,37 +220,41 @@ class DriverNode(Node):
 
     # --- commands -----------------------------------------------------------------------------
 
-    def _on_currents(self, msg: CoilCurrents) -> None:
-        values = msg.currents
+    def _on_currents(self, raw: bytes) -> None:
+        try:
+            sample, values = unpack_currents(raw)
+        except struct.error:
+            self._refuse("malformed", f"a CoilCurrents message of {len(raw)} bytes could not be decoded", -1)
+            return
         if self.mode == "realtime":
-            self._on_currents_realtime(msg)
+            self._on_currents_realtime(sample, values)
             return
         if self.finished or self.safe_state or not self.started:
             self.counters.refuse("not_running")
             return
-        refusal = check_command(msg.sample, values, self.k, len(AXES))
+        refusal = check_command(sample, values, self.k, len(AXES))
         if refusal is not None:
-            self._refuse(refusal.kind, refusal.detail, msg.sample)
+            self._refuse(refusal.kind, refusal.detail, sample)
             return
         self.counters.accepted += 1
-        self.backend.apply(np.asarray(values, dtype=float))
+        self.backend.apply(np.array(values))
         self.k += 1
         if self.max_samples and self.k >= self.max_samples:
             self._finish()
             return
         self._publish_sample()
 
-    def _on_currents_realtime(self, msg: CoilCurrents) -> None:
+    def _on_currents_realtime(self, sample: int, values: tuple[float, ...]) -> None:
         with self._lock:
-            refusal = check_command(msg.sample, msg.currents, msg.sample, len(AXES))
+            refusal = check_command(sample, values, sample, len(AXES))
             if refusal is not None:
-                self._refuse(refusal.kind, refusal.detail, msg.sample)
+                self._refuse(refusal.kind, refusal.detail, sample)
                 return
-            if msg.sample < self.k - 1 or (self._latest is not None and msg.sample <= self._latest[0]):
+            if sample < self.k - 1 or (self._latest is not None and sample <= self._latest[0]):
                 self.counters.late += 1
                 return
             self.counters.accepted += 1
-            self._latest = (msg.sample, np.array(msg.currents, dtype=float))
+            self._latest = (sample, np.array(values))
 
     def _refuse(self, kind: str, detail: str, sample: int) -> None:
         self.counters.refuse(kind)
@@ -347,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"amb_driver: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = SingleThreadedExecutor()
+    executor = graph_executor()
     executor.add_node(node)
     try:
         while rclpy.ok() and not (node.finished and node.max_samples):

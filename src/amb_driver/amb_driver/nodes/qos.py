@@ -10,7 +10,7 @@ writer's history is deep enough to cover the gap on a loaded machine.
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-_DEEP = 100_000  # samples: 10 s at 10 kHz, about 15 MB of sensor messages
+_DEEP = 10_000  # samples: 1 s at 10 kHz, several seconds of a lockstep graph in Python
 
 
 def _per_sample(depth: int) -> QoSProfile:

@@ -1,0 +1,81 @@
+"""CDR encoding of the two messages on the lockstep path, /amb/sensors and /amb/currents.
+
+The driver and the stabilizer exchange one BearingSensors and one CoilCurrents message per sample.
+Converting them to and from rosidl Python objects costs more than the control law itself, so on
+that path they are packed and unpacked as the standard serialized form (XCDR1 little endian, the
+bytes rclpy's ``serialize_message`` produces; tests hold the two to byte equality) and published
+and taken raw. Every other node sees ordinary messages.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+from rclpy.serialization import serialize_message
+
+from amb_msgs.msg import BearingSensors, CoilCurrents
+
+_STAMP = struct.Struct("<iI")          # builtin_interfaces/Time: sec, nanosec
+_U32 = struct.Struct("<I")
+_SENSORS = struct.Struct("<Q4d2ddd2d?")  # sample .. touchdown, naturally aligned after the header
+_CURRENTS = struct.Struct("<Q4d")        # sample, currents
+_ENCAPSULATION = 4                       # CDR header bytes before the payload
+
+
+def _body_offset(buf: bytes | bytearray | memoryview) -> int:
+    """Buffer offset of the first field after std_msgs/Header (8-byte aligned uint64 sample)."""
+    (length,) = _U32.unpack_from(buf, _ENCAPSULATION + 8)
+    payload = 12 + length                 # stamp (8) + string length (4) + characters and NUL
+    payload = (payload + 7) & ~7          # the uint64 that follows is 8-aligned in the payload
+    return _ENCAPSULATION + payload
+
+
+def header_bytes(buf: bytes | bytearray | memoryview) -> bytes:
+    """The serialized header (stamp and frame_id) of a BearingSensors or CoilCurrents buffer."""
+    (length,) = _U32.unpack_from(buf, _ENCAPSULATION + 8)
+    return bytes(buf[_ENCAPSULATION:_ENCAPSULATION + 12 + length])
+
+
+class SensorsEncoder:
+    """Packs one sensor sample into a reusable serialized BearingSensors buffer."""
+
+    def __init__(self, frame_id: str = "amb_rotor") -> None:
+        template = BearingSensors()
+        template.header.frame_id = frame_id
+        self._buf = bytearray(serialize_message(template))
+        self._body = _body_offset(self._buf)
+
+    def pack(self, sec: int, nanosec: int, sample: int, positions, tip, encoder_angle: float,
+             spin_hz: float, housing_accel, touchdown: bool) -> bytes:
+        buf = self._buf
+        _STAMP.pack_into(buf, _ENCAPSULATION, sec, nanosec)
+        _SENSORS.pack_into(buf, self._body, sample, positions[0], positions[1], positions[2],
+                           positions[3], tip[0], tip[1], encoder_angle, spin_hz,
+                           housing_accel[0], housing_accel[1], touchdown)
+        return bytes(buf)
+
+
+def unpack_sensors(buf: bytes) -> tuple[int, tuple[float, float, float, float]]:
+    """(sample, positions) of a serialized BearingSensors message: all the stabilizer needs."""
+    values = _SENSORS.unpack_from(buf, _body_offset(buf))
+    return values[0], values[1:5]
+
+
+class CurrentsEncoder:
+    """Packs the command answering a sample, with that sample's header, as serialized CoilCurrents."""
+
+    def pack(self, header: bytes, sample: int, currents: np.ndarray) -> bytes:
+        length = (len(header) + 7) & ~7  # the uint64 after the header is 8-aligned in the payload
+        payload = bytearray(_ENCAPSULATION + length + _CURRENTS.size)
+        payload[:_ENCAPSULATION] = b"\x00\x01\x00\x00"
+        payload[_ENCAPSULATION:_ENCAPSULATION + len(header)] = header
+        _CURRENTS.pack_into(payload, _ENCAPSULATION + length, sample, currents[0], currents[1],
+                            currents[2], currents[3])
+        return bytes(payload)
+
+
+def unpack_currents(buf: bytes) -> tuple[int, tuple[float, float, float, float]]:
+    """(sample, currents) of a serialized CoilCurrents message."""
+    values = _CURRENTS.unpack_from(buf, _body_offset(buf))
+    return values[0], values[1:5]
