@@ -58,7 +58,8 @@ encoder: {counts_per_rev: 8192}
 spin: {max_speed_hz: 833.0, default_ramp_hz_per_s: 20.0}
 
 disturbances:
-  # Levels chosen so that a ~50 Hz stabilizer leaves about the RMS errors of tables 3.1-3.2:
+  # Levels chosen so that the default LQGi (amb_control, ~50 Hz bandwidth) leaves about the RMS
+  # errors of tables 3.1-3.2 (check: `demo`, or tests/amb_control/test_stabilizer_graph.py):
   # about 0.4-0.5 um per axis levitating (hum, broadband, noise), and several um of synchronous
   # vibration spinning at 200 Hz (runout and unbalance, the rear axes larger than the front).
   unbalance:
@@ -72,8 +73,8 @@ disturbances:
     # mechanical and electrical runout of the sensor targets, 1x to 6x
     enabled: true
     scale: 1.0
-    front: {amplitude_m: [3.0e-6, 8.0e-7, 4.0e-7, 2.5e-7, 1.5e-7, 1.0e-7], phase_deg: [240.0, 40.0, 110.0, 200.0, 250.0, 320.0]}
-    rear: {amplitude_m: [3.5e-6, 7.0e-7, 3.5e-7, 2.0e-7, 1.5e-7, 1.0e-7], phase_deg: [180.0, 170.0, 20.0, 300.0, 90.0, 180.0]}
+    front: {amplitude_m: [2.2e-6, 8.0e-7, 4.0e-7, 2.5e-7, 1.5e-7, 1.0e-7], phase_deg: [240.0, 40.0, 110.0, 200.0, 250.0, 320.0]}
+    rear: {amplitude_m: [2.9e-6, 7.0e-7, 3.5e-7, 2.0e-7, 1.5e-7, 1.0e-7], phase_deg: [180.0, 170.0, 20.0, 300.0, 90.0, 180.0]}
   hum:
     # mains pickup on the feedback probes; the 180 Hz phase is three times the 60 Hz phase
     enabled: true
@@ -81,7 +82,7 @@ disturbances:
     amplitude_60hz_m: 3.0e-7
     amplitude_180hz_m: 1.2e-7
     phase_deg: [0.0, 90.0, 30.0, 120.0]
-  broadband: {enabled: true, rms_m: 2.7e-7, cutoff_hz: 300.0}
+  broadband: {enabled: true, rms_m: 1.9e-7, cutoff_hz: 300.0}
   current_noise: {enabled: true, rms_a: 0.005}
   sine: {enabled: false, target: current, amplitude: 0.1, frequency_hz: 100.0, axes: [1.0, 0.0, 0.0, 0.0]}
   chirp: {enabled: false, target: current, amplitude: 0.1, start_hz: 10.0, stop_hz: 2500.0, duration_s: 1.0, axes: [1.0, 0.0, 0.0, 0.0]}

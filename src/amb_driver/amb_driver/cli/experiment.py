@@ -142,9 +142,15 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                 if time.monotonic() > deadline:
                     raise NodeStartError(f"timed out after {timeout_s:.0f} s with "
                                          f"{len(positions)} of {n_samples} samples")
-            end = time.monotonic() + 2.0
-            while time.monotonic() < end and (len(currents) < n_samples or len(positions) < n_samples):
+            # Drain the backlog: a loaded machine can leave this process seconds behind the loop.
+            # Give up only after 5 s without a new message.
+            last_progress, seen = time.monotonic(), -1
+            while len(currents) < n_samples or len(positions) < n_samples:
                 executor.spin_once(timeout_sec=0.05)
+                if len(currents) + len(positions) != seen:
+                    last_progress, seen = time.monotonic(), len(currents) + len(positions)
+                elif time.monotonic() - last_progress > 5.0:
+                    break
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
