@@ -44,8 +44,9 @@ def test_graph_reproduces_the_offline_closed_loop(designs, spin_hz, seed):
     sim = Simulator(load_rig(), seed=seed)
     sim.set_spin(spin_hz, float("inf"))
     offline = simulate_closed_loop(sim, LQGiController.from_file(designs / "lqgi.npz"), n)
-    assert np.max(np.abs(graph.positions - offline.positions)) < 1e-9
-    assert np.max(np.abs(graph.currents - offline.currents)) < 1e-9 * 1e3  # A; gain ~1e3 A/m scale
+    assert np.max(np.abs(graph.positions - offline.positions)) < 1e-9  # m, the bound
+    # A (in practice both differences are exactly 0: the same float64 operations in the same order)
+    assert np.max(np.abs(graph.currents - offline.currents)) < 1e-9
 
 
 def test_levitation_and_spin_levels_on_the_graph(designs):
