@@ -13,3 +13,11 @@ class ReductionError(AmbIdentError):
 
 class ErrorBoundError(AmbIdentError):
     """A multiplicative error or its bound W_r (eq. 2.13-2.14) cannot be computed as asked."""
+
+
+class HoarxError(AmbIdentError):
+    """A high-order ARX model (eq. 2.7-2.8) cannot be estimated or realized from the data given."""
+
+
+class FrdError(AmbIdentError):
+    """A multisine or a frequency response (eq. 2.9-2.12) cannot be built from the data given."""
