@@ -21,3 +21,7 @@ class HoarxError(AmbIdentError):
 
 class FrdError(AmbIdentError):
     """A multisine or a frequency response (eq. 2.9-2.12) cannot be built from the data given."""
+
+
+class TipError(AmbIdentError):
+    """Tip dynamics (eq. 2.16-2.24) cannot be fitted or picked from the data given."""

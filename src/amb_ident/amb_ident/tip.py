@@ -1,0 +1,415 @@
+"""Tip dynamics of the spindle (sec. 2.3.5-2.4): mode shapes, static calibration, B_w and C_w.
+
+The cutting forces act at the tool tip, which the feedback sensors do not see, so the identified
+4x4 plant ``[A, B, C]`` is augmented with a tip-force input and a tip-displacement output
+(eq. 2.18)::
+
+    x(t+1) = A x(t) + B u(t) + B_w w(t)
+    y(t)   = C x(t)
+    z(t)   = C_w x(t)
+
+With ``A, B, C`` known, both new matrices enter the responses linearly, so they follow from an
+impulse-hammer test by the real least-squares fits of eq. 2.22-2.24. The rotor is open-loop
+unstable, so the hammer test runs inside the stabilized loop ``u = -K(z) y`` (``K = C_2 - C_1``
+of eq. 2.20-2.21 at ``r = 0``); pass that ``controller`` and the fits divide the loop out exactly
+as the dissertation does. Without a controller the data are taken as open-loop responses
+``P_21 = C (zI - A)^{-1} B_w`` and ``P_11 = C_w (zI - A)^{-1} B_w`` (for example after the
+point-wise inversion of eq. 2.12, or from a simulation).
+
+Also here: the static calibration line and the tip kinematics of eq. 2.19, the quadrature peak
+picking of mode shapes (eq. 2.16-2.17), and the forward/backward whirl frequencies picked from
+responses at several spin speeds (figs. 2.13-2.15).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import control
+import numpy as np
+from scipy.signal import find_peaks
+
+from amb_ident.error_bound import frequency_response
+from amb_ident.errors import TipError
+
+_CHUNK = 256  # frequencies per batched resolvent solve (bounds the memory of the batch)
+
+
+# -- shared frequency-domain pieces ----------------------------------------------------------------------
+
+
+def _state_matrices(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    B = np.atleast_2d(np.asarray(B, dtype=float))
+    C = np.atleast_2d(np.asarray(C, dtype=float))
+    n = A.shape[0]
+    if A.shape != (n, n) or n == 0:
+        raise TipError(f"A has shape {A.shape}; expected a non-empty square matrix")
+    if B.shape[0] != n:
+        raise TipError(f"B has {B.shape[0]} rows; A has {n} states")
+    if C.shape[1] != n:
+        raise TipError(f"C has {C.shape[1]} columns; A has {n} states")
+    return A, B, C
+
+
+def _grid(freqs_hz, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    if not np.isfinite(Ts) or Ts <= 0:
+        raise TipError(f"Ts = {Ts!r}: the sample time must be a positive number of seconds")
+    f = np.asarray(freqs_hz, dtype=float).ravel()
+    if f.size == 0 or not np.all(np.isfinite(f)):
+        raise TipError("freqs_hz must be a non-empty array of finite frequencies")
+    return f, np.exp(2j * np.pi * f * Ts)
+
+
+def _response_array(H, nf: int, rows: int | None, name: str) -> np.ndarray:
+    H = np.asarray(H, dtype=complex)
+    if H.ndim == 2:
+        H = H[:, :, None]
+    if H.ndim != 3 or H.shape[0] != nf:
+        raise TipError(f"{name} has shape {H.shape}; expected (len(freqs_hz)={nf}, outputs, inputs)")
+    if rows is not None and H.shape[1] != rows:
+        raise TipError(f"{name} has {H.shape[1]} outputs; the model has {rows}")
+    if not np.all(np.isfinite(H)):
+        raise TipError(f"{name} contains non-finite values")
+    return H
+
+
+def _controller_response(controller, freqs_hz: np.ndarray, Ts: float, m: int, p: int) -> np.ndarray | None:
+    """``K(e^{jwTs})`` of the feedback ``u = -K y``, shape ``(nf, m, p)``, or None for open-loop data."""
+    if controller is None:
+        return None
+    if isinstance(controller, (control.StateSpace, control.TransferFunction)):
+        dt = controller.dt
+        if dt is None or dt is True or dt == 0 or not np.isclose(float(dt), Ts, rtol=1e-9):
+            raise TipError(f"controller.dt = {dt!r}; it must be the plant's sample time Ts = {Ts}")
+        K = frequency_response(controller, freqs_hz)
+    else:
+        K = np.asarray(controller, dtype=complex)
+    if K.shape != (freqs_hz.size, m, p):
+        raise TipError(
+            f"controller response has shape {K.shape}; expected (len(freqs_hz), inputs, outputs) = "
+            f"({freqs_hz.size}, {m}, {p}) for u = -K y"
+        )
+    return K
+
+
+def _real_lstsq(M: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Real ``X`` minimizing ``||M X - G||_F`` for complex ``M``, ``G`` (eq. 2.23).
+
+    Eq. 2.23 writes the normal equations ``Re(M* M) X = Re(M* G)``; stacking the real and the
+    imaginary parts and solving by SVD gives the same minimizer without squaring the condition
+    number. Columns are scaled to unit norm first; directions the data cannot see (a rank-deficient
+    ``M``) get the minimum-norm answer.
+    """
+    Mr = np.vstack([M.real, M.imag])
+    Gr = np.vstack([G.real, G.imag])
+    scale = np.linalg.norm(Mr, axis=0)
+    scale[scale == 0] = 1.0
+    X, *_ = np.linalg.lstsq(Mr / scale, Gr, rcond=None)
+    return X / scale[:, None]
+
+
+def _chunks(n: int):
+    for start in range(0, n, _CHUNK):
+        yield slice(start, min(start + _CHUNK, n))
+
+
+# -- B_w and C_w (eq. 2.20-2.24) ------------------------------------------------------------------------
+
+
+def fit_tip_input_matrix(A, B, C, freqs_hz, H_yw, Ts: float, controller=None) -> np.ndarray:
+    """Tip-force input matrix ``B_w`` (n x m_w) from the hammer response to the feedback sensors.
+
+    Eq. 2.22: at every frequency ``G_yw(e^{jw}) = S(e^{jw}) C (e^{jw} I - A)^{-1} B_w`` with the
+    sensitivity ``S = (I + P_22 K)^{-1}`` of eq. 2.21 built from the identified plant
+    ``P_22 = C (zI - A)^{-1} B`` and the controller. Stacked over the grid this is linear in the
+    real ``B_w`` and solved by eq. 2.23.
+
+    ``H_yw`` is (nf, p, m_w) complex (a 2-D (nf, p) array means one tip axis). ``controller`` is
+    the stabilizing feedback ``u = -K(z) y`` active during the hammer test (``K = C_2 - C_1`` of
+    eq. 2.20 at ``r = 0``): a discrete ``control.StateSpace``/``TransferFunction`` with ``dt = Ts``
+    or its response as an (nf, m, p) array. The hammer data are closed-loop in the dissertation,
+    so pass it for measured data; ``None`` treats ``H_yw`` as the open-loop ``P_21``.
+    """
+    A, B, C = _state_matrices(A, B, C)
+    f, z = _grid(freqs_hz, Ts)
+    n, p, m = A.shape[0], C.shape[0], B.shape[1]
+    G = _response_array(H_yw, f.size, p, "H_yw")
+    K = _controller_response(controller, f, Ts, m, p)
+    M = np.empty((f.size, p, n), dtype=complex)
+    eye = np.eye(n)
+    for s in _chunks(f.size):
+        Z = z[s, None, None] * eye - A
+        CR = np.linalg.solve(np.swapaxes(Z, 1, 2), np.broadcast_to(C.T, (Z.shape[0], n, p)))
+        CR = np.swapaxes(CR, 1, 2)  # C (zI - A)^{-1}, (c, p, n)
+        if K is not None:
+            P22 = CR @ B
+            S = np.linalg.inv(np.eye(p) + P22 @ K[s])  # eq. 2.21
+            CR = S @ CR
+        M[s] = CR
+    return _real_lstsq(M.reshape(-1, n), G.reshape(-1, G.shape[2]))
+
+
+def fit_tip_output_matrix(A, B, C, Bw, freqs_hz, H_zw, Ts: float, controller=None) -> np.ndarray:
+    """Tip-displacement output matrix ``C_w`` (q x n) from the hammer response to the tip sensors.
+
+    Eq. 2.20 with ``u = -K y`` and ``y = S P_21 w`` gives
+    ``G_zw = C_w (zI - A)^{-1} (B_w - B K S P_21)``; transposed and stacked over the grid this is
+    eq. 2.24, linear in the real ``C_w^T`` and solved like eq. 2.23. ``B_w`` is the input matrix
+    already fitted by ``fit_tip_input_matrix`` (so ``P_21 = C (zI - A)^{-1} B_w`` is known).
+
+    ``H_zw`` is (nf, q, m_w) complex. ``controller`` as in ``fit_tip_input_matrix``: the loop
+    closed during the hammer test (the dissertation's case), or ``None`` for the open-loop
+    ``P_11 = C_w (zI - A)^{-1} B_w``.
+    """
+    A, B, C = _state_matrices(A, B, C)
+    f, z = _grid(freqs_hz, Ts)
+    n, p, m = A.shape[0], C.shape[0], B.shape[1]
+    Bw = np.atleast_2d(np.asarray(Bw, dtype=float))
+    if Bw.ndim != 2 or Bw.shape[0] != n:
+        raise TipError(f"Bw has shape {Bw.shape}; expected ({n}, tip inputs)")
+    G = _response_array(H_zw, f.size, None, "H_zw")
+    mw = Bw.shape[1]
+    if G.shape[2] != mw:
+        raise TipError(f"H_zw has {G.shape[2]} inputs; Bw has {mw} columns")
+    K = _controller_response(controller, f, Ts, m, p)
+    X = np.empty((f.size, n, mw), dtype=complex)
+    eye = np.eye(n)
+    for s in _chunks(f.size):
+        Z = z[s, None, None] * eye - A
+        if K is None:
+            X[s] = np.linalg.solve(Z, np.broadcast_to(Bw, (Z.shape[0], n, mw)))
+            continue
+        RBB = np.linalg.solve(Z, np.broadcast_to(np.hstack([Bw, B]), (Z.shape[0], n, mw + m)))
+        RBw, RB = RBB[:, :, :mw], RBB[:, :, mw:]
+        P21, P22 = C @ RBw, C @ RB
+        S = np.linalg.inv(np.eye(p) + P22 @ K[s])
+        X[s] = RBw - RB @ (K[s] @ (S @ P21))  # state response to w inside the loop
+    # z^T = X^T C_w^T at every frequency (eq. 2.24)
+    Xt = np.swapaxes(X, 1, 2).reshape(-1, n)
+    Gt = np.swapaxes(G, 1, 2).reshape(-1, G.shape[1])
+    return _real_lstsq(Xt, Gt).T
+
+
+def tip_responses(A, B, C, Bw, Cw, freqs_hz, Ts: float, controller=None) -> tuple[np.ndarray, np.ndarray]:
+    """The augmented model's hammer responses ``(H_yw, H_zw)``, each (nf, outputs, m_w) (eq. 2.20).
+
+    Open loop (``controller=None``): ``P_21`` and ``P_11`` of eq. 2.18. With the feedback
+    ``u = -K y``: ``S P_21`` and ``P_11 - P_12 K S P_21``, the quantities the fits of eq. 2.22
+    and 2.24 match, for comparing a fit against its data (figs. 2.21-2.24).
+    """
+    A, B, C = _state_matrices(A, B, C)
+    f, z = _grid(freqs_hz, Ts)
+    n, p, m = A.shape[0], C.shape[0], B.shape[1]
+    Bw = np.atleast_2d(np.asarray(Bw, dtype=float))
+    Cw = np.atleast_2d(np.asarray(Cw, dtype=float))
+    if Bw.shape[0] != n or Cw.shape[1] != n:
+        raise TipError(f"Bw {Bw.shape} and Cw {Cw.shape} do not fit a model with {n} states")
+    K = _controller_response(controller, f, Ts, m, p)
+    mw = Bw.shape[1]
+    Hy = np.empty((f.size, p, mw), dtype=complex)
+    Hz = np.empty((f.size, Cw.shape[0], mw), dtype=complex)
+    eye = np.eye(n)
+    for s in _chunks(f.size):
+        Z = z[s, None, None] * eye - A
+        RBB = np.linalg.solve(Z, np.broadcast_to(np.hstack([Bw, B]), (Z.shape[0], n, mw + m)))
+        RBw, RB = RBB[:, :, :mw], RBB[:, :, mw:]
+        P21 = C @ RBw
+        if K is None:
+            Hy[s], Hz[s] = P21, Cw @ RBw
+            continue
+        S = np.linalg.inv(np.eye(p) + (C @ RB) @ K[s])
+        Hy[s] = S @ P21
+        Hz[s] = Cw @ (RBw - RB @ (K[s] @ Hy[s]))
+    return Hy, Hz
+
+
+# -- static calibration (eq. 2.19) ----------------------------------------------------------------------
+
+
+def static_calibration(readings, displacements) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel least-squares calibration line ``displacement = gain * reading + offset``.
+
+    The static calibration of sec. 2.4.1-2.4.2 relates a sensor's reading to a displacement known
+    from a reference probe (the tip eddy-current sensors against the Magnescale probe), the
+    straight-line fit behind eq. 2.19 and fig. 2.19. ``readings`` and ``displacements`` are
+    (N,) or (N, channels) with the same shape; returns ``gain`` and ``offset``, each (channels,)
+    (scalars' shape (1,) for 1-D input).
+    """
+    r = np.asarray(readings, dtype=float)
+    d = np.asarray(displacements, dtype=float)
+    if r.shape != d.shape:
+        raise TipError(f"readings {r.shape} and displacements {d.shape} must have the same shape")
+    if r.ndim == 1:
+        r, d = r[:, None], d[:, None]
+    if r.ndim != 2 or r.shape[0] < 2:
+        raise TipError(f"need at least two calibration points per channel, got shape {r.shape}")
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(d))):
+        raise TipError("calibration data contain non-finite values")
+    gain = np.empty(r.shape[1])
+    offset = np.empty(r.shape[1])
+    for ch in range(r.shape[1]):
+        x = r[:, ch]
+        if np.ptp(x) == 0:
+            raise TipError(f"channel {ch}: every reading is the same, so no gain can be fitted")
+        X = np.column_stack([x, np.ones_like(x)])
+        (gain[ch], offset[ch]), *_ = np.linalg.lstsq(X, d[:, ch], rcond=None)
+    return gain, offset
+
+
+def fit_tip_kinematics(y1, y2, y_tip, offset: bool = False) -> tuple[float, float] | tuple[float, float, float]:
+    """Parameters ``a`` (rotation) and ``b`` (translation) of ``y_tip = a (y1 - y2) + b y1`` (eq. 2.19).
+
+    ``y1`` and ``y2`` are the front and rear feedback-sensor readings at several static rotor
+    positions, ``y_tip`` the tip displacement measured at each; the least-squares fit stands in
+    for the unknown sensor distances of the similar triangles (fig. 2.18). The data must hold both
+    a translation (``y1 = y2``) and a rotation for both parameters to be determined. With
+    ``offset=True`` a constant term ``c`` is fitted too and ``(a, b, c)`` returned.
+    """
+    y1 = np.asarray(y1, dtype=float).ravel()
+    y2 = np.asarray(y2, dtype=float).ravel()
+    yt = np.asarray(y_tip, dtype=float).ravel()
+    if not (y1.size == y2.size == yt.size):
+        raise TipError(f"y1, y2 and y_tip differ in length ({y1.size}, {y2.size}, {yt.size})")
+    cols = [y1 - y2, y1] + ([np.ones_like(y1)] if offset else [])
+    X = np.column_stack(cols)
+    if np.linalg.matrix_rank(X) < X.shape[1]:
+        raise TipError("the positions do not separate rotation from translation (eq. 2.19); "
+                       "include both y1 = y2 and y1 != y2 positions")
+    theta, *_ = np.linalg.lstsq(X, yt, rcond=None)
+    return tuple(float(t) for t in theta)  # type: ignore[return-value]
+
+
+# -- mode shapes by quadrature peak picking (eq. 2.16-2.17) ---------------------------------------------
+
+
+def _band(freqs_hz, H, mode_hz: float, band_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    f = np.asarray(freqs_hz, dtype=float).ravel()
+    Hc = np.asarray(H, dtype=complex)
+    if Hc.shape[0] != f.size:
+        raise TipError(f"H has {Hc.shape[0]} frequencies; freqs_hz has {f.size}")
+    if band_hz <= 0:
+        raise TipError(f"band_hz = {band_hz}: the search half-width must be positive")
+    if f.size > 1 and np.any(np.diff(f) <= 0):
+        raise TipError("freqs_hz must be strictly increasing")
+    idx = np.flatnonzero(np.abs(f - mode_hz) <= band_hz)
+    if idx.size < 3:
+        raise TipError(f"fewer than three grid points within {mode_hz} +- {band_hz} Hz")
+    return f, Hc.reshape(f.size, -1), idx
+
+
+def mode_shape_by_quadrature_peak(
+    freqs_hz,
+    H,
+    mode_hz: float,
+    band_hz: float,
+    method: Literal["real_zero", "imag_peak"] = "real_zero",
+    chain=None,
+) -> tuple[float, np.ndarray]:
+    """Natural frequency and mode shape by quadrature peak picking (eq. 2.16-2.17).
+
+    For a lightly damped mode the response at resonance is in quadrature: ``Re G(w_r) = 0``
+    (eq. 2.16), and the imaginary parts across the measured points are the mode shape
+    ``e = peak(Im G(w_r))`` (eq. 2.17) times the (common) modal participation of the input.
+
+    ``H`` is (nf, ...) complex, every trailing entry a channel (e.g. one input column to several
+    sensors, as in fig. 2.11). The search runs over ``mode_hz +- band_hz``. ``method="real_zero"``
+    (eq. 2.16) takes the zero crossing of the real part of the strongest channel nearest to its
+    magnitude peak, interpolating linearly between grid points; ``method="imag_peak"`` takes the
+    grid point where the norm of ``Im H`` across channels peaks.
+
+    Eq. 2.16 holds for the rotor's mechanical response; the electronics around it (computation
+    delay, zero-order hold, amplifier and sensor bandwidths) add phase lag, about 100 degrees at
+    1.1 kHz for a current input of this rig, which would turn the imaginary part into the real one.
+    ``chain``, a complex array broadcastable to ``H`` (e.g. (nf,) or (nf, channels)), is the known
+    response of those electronics; ``H`` is divided by it before picking. Returns ``(freq_hz, shape)``,
+    ``shape`` with ``H``'s trailing shape, divided by its largest absolute value (sign kept).
+    """
+    H = np.asarray(H, dtype=complex)
+    if chain is not None:
+        try:
+            H = H / np.broadcast_to(np.asarray(chain, dtype=complex), H.shape)
+        except ValueError:
+            raise TipError(f"chain of shape {np.shape(chain)} does not broadcast to H {H.shape}") from None
+    f, Hf, idx = _band(freqs_hz, H, mode_hz, band_hz)
+    Hb, fb = Hf[idx], f[idx]
+    if method == "imag_peak":
+        k = int(np.argmax(np.linalg.norm(Hb.imag, axis=1)))
+        f_r, e = float(fb[k]), Hb[k].imag
+    elif method == "real_zero":
+        ref = int(np.argmax(np.max(np.abs(Hb), axis=0)))
+        re = Hb[:, ref].real
+        peak = int(np.argmax(np.abs(Hb[:, ref])))
+        crossings = np.flatnonzero(np.sign(re[:-1]) * np.sign(re[1:]) <= 0)
+        if crossings.size == 0:
+            raise TipError(
+                f"the real part of the strongest channel does not cross zero within {mode_hz} +- "
+                f"{band_hz} Hz (eq. 2.16); widen the band or use method='imag_peak'"
+            )
+        k = int(crossings[np.argmin(np.abs(crossings + 0.5 - peak))])
+        r0, r1 = re[k], re[k + 1]
+        t = 0.0 if r0 == r1 else r0 / (r0 - r1)
+        f_r = float(fb[k] + t * (fb[k + 1] - fb[k]))
+        e = ((1 - t) * Hb[k] + t * Hb[k + 1]).imag
+    else:
+        raise TipError(f"method = {method!r}; expected 'real_zero' or 'imag_peak'")
+    scale = np.max(np.abs(e))
+    if scale == 0:
+        raise TipError(f"the imaginary part vanishes at {f_r:.6g} Hz; no mode shape to pick")
+    return f_r, (e / scale).reshape(H.shape[1:])
+
+
+# -- forward and backward whirl (figs. 2.13-2.15) -------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WhirlPair:
+    """The two peaks a bending mode splits into at one spin speed (gyroscopic effect, sec. 2.3.6)."""
+
+    spin_hz: float
+    backward_hz: float  # gyroscopic weakening: the lower peak
+    forward_hz: float  # gyroscopic stiffening: the higher peak
+
+    @property
+    def split_hz(self) -> float:
+        return self.forward_hz - self.backward_hz
+
+
+def whirl_frequencies(
+    freqs_hz,
+    responses_by_speed: Mapping[float, np.ndarray],
+    mode_hz: float,
+    band_hz: float,
+    min_prominence_db: float = 3.0,
+) -> list[WhirlPair]:
+    """Backward and forward whirl frequencies of one mode at each spin speed (figs. 2.13-2.15).
+
+    Each response is (nf, p, m) complex on ``freqs_hz`` (the open-loop FRD at that speed). Within
+    ``mode_hz +- band_hz`` the largest singular value is searched for its two most prominent peaks
+    (fig. 2.13-2.14): the lower is the backward whirl, the higher the forward whirl. A second peak
+    counts only with a prominence of at least ``min_prominence_db``; without one (standstill, or a
+    split below the grid's resolution) both equal the single peak. Returns one
+    ``WhirlPair`` per speed, sorted by speed (fig. 2.15).
+    """
+    pairs = []
+    for spin in sorted(responses_by_speed):
+        H = np.asarray(responses_by_speed[spin], dtype=complex)
+        if H.ndim == 2:
+            H = H[:, :, None]
+        f, _, idx = _band(freqs_hz, H.reshape(H.shape[0], -1), mode_hz, band_hz)
+        sv = np.linalg.svd(H[idx], compute_uv=False)[:, 0]
+        db = 20 * np.log10(sv)
+        floor = db.min() - 1.0  # pads the ends so a peak at the band's edge still counts
+        peaks, props = find_peaks(np.r_[floor, db, floor], prominence=0.0)
+        peaks = peaks - 1
+        if peaks.size == 0:
+            raise TipError(f"spin {spin} Hz: no peak of the response within {mode_hz} +- {band_hz} Hz")
+        order = np.argsort(props["prominences"])[::-1]
+        top = peaks[order[:1]]
+        if order.size > 1 and props["prominences"][order[1]] >= min_prominence_db:
+            top = peaks[order[:2]]
+        lo, hi = float(f[idx][top.min()]), float(f[idx][top.max()])
+        pairs.append(WhirlPair(spin_hz=float(spin), backward_hz=lo, forward_hz=hi))
+    return pairs
