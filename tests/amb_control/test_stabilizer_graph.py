@@ -102,3 +102,20 @@ def test_controller_file_swapped_at_runtime_without_a_bump(designs, tmp_path):
     assert du[3000:].max() <= 3 * typical, "a bump in the current command at the switch"
     y = np.array([sensors[k] for k in range(n)])
     assert np.abs(y[3000:]).max() < 5e-6, "the rotor left its levitation band around the switch"
+
+
+def test_experiment_levitate_json_interface(designs, capsys):
+    """`experiment levitate --json` prints one JSON object as its last line with rms_um per axis,
+    samples and steps_per_s (the interface the issue's checks rely on)."""
+    import json
+
+    from amb_driver.cli.experiment import main
+
+    code = main(["levitate", "--duration", "0.1", "--settle", "0.05", "--json",
+                 "--controller", str(designs / "lqgi.npz")])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert code == 0
+    result = json.loads(out[-1])
+    assert set(result["rms_um"]) == {"V13", "W13", "V24", "W24"}
+    assert result["samples"] == 1000 and result["steps_per_s"] > 0
+    assert all(0.0 < v < 2.0 for v in result["rms_um"].values())  # levitating: µm, not m or nm
