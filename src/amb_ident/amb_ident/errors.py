@@ -25,3 +25,7 @@ class FrdError(AmbIdentError):
 
 class TipError(AmbIdentError):
     """Tip dynamics (eq. 2.16-2.24) cannot be fitted or picked from the data given."""
+
+
+class BagError(AmbIdentError):
+    """A bag cannot be written or read as asked (unknown topic, existing path, unreadable file)."""
