@@ -8,6 +8,7 @@ from amb_driver.cli.experiment import main
 @pytest.mark.parametrize("argv,words", [
     (["levitate", "--spin-hz", "-1"], "--spin-hz"),
     (["levitate", "--spin-hz", "5000"], "--spin-hz"),
+    (["levitate", "--spin-hz", "900"], "rated speed"),  # above the rig file's 833 Hz
     (["levitate", "--duration", "0"], "--duration"),
     (["levitate", "--settle", "-2"], "--settle"),
     (["levitate", "--duration", "abc"], "--duration"),

@@ -9,6 +9,11 @@ from dataclasses import dataclass
 from typing import Any
 
 
+def _number(x: float) -> str:
+    """A bound as people write it: 2147483647 rather than 2.14748e+09, 0.001 rather than 0.0010."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
+
+
 @dataclass(frozen=True)
 class ParameterSpec:
     """One node parameter. ``kind`` is one of bool, int, float, str; ``lo``/``hi`` bound numbers,
@@ -29,13 +34,14 @@ class ParameterSpec:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         if self.kind is bool:
             return "true or false"
+        noun = {int: "an integer", float: "a number", str: "a string"}[self.kind]
         if self.lo is not None and self.hi is not None:
-            return f"a {self.kind.__name__} in [{self.lo:g}, {self.hi:g}]"
+            return f"{noun} in [{_number(self.lo)}, {_number(self.hi)}]"
         if self.lo is not None:
-            return f"a {self.kind.__name__} >= {self.lo:g}"
+            return f"{noun} >= {_number(self.lo)}"
         if self.hi is not None:
-            return f"a {self.kind.__name__} <= {self.hi:g}"
-        return f"a {self.kind.__name__}"
+            return f"{noun} <= {_number(self.hi)}"
+        return noun
 
     def check(self, value: Any) -> str | None:
         """None if ``value`` is acceptable, else the reason it is not."""

@@ -28,7 +28,8 @@ from amb_control.analysis import (
     parse_speeds,
     stability_over_speeds,
 )
-from amb_control.cli.design import UsageError, jsonable, CliParser, rig_truth
+from amb_control.cli.design import jsonable, rig_truth
+from amb_driver.cli.arguments import CliParser, UsageError
 from amb_control.errors import AmbControlError
 from amb_control.lqgi import load_controller_checked
 from amb_driver.errors import AmbDriverError
@@ -86,9 +87,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             speeds = parse_speeds(args.speeds)
         except ValueError as exc:
-            raise UsageError(f"analyze: --speeds: {exc}") from exc
+            raise UsageError(f"--speeds: {exc}") from exc
     except UsageError as exc:
-        print(exc, file=sys.stderr)
+        print(exc.report("analyze"), file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

@@ -34,45 +34,50 @@ def log(msg: str) -> None:
     print(f"[demo {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def plot_loops(out: Path, weighted, unweighted) -> list[Path]:
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (the demo runs without a display)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    return plt
 
-    paths = []
+
+def _singular_value_plot(path: Path, freqs_hz, weighted_sv, unweighted_sv, bound_db: float,
+                         bound_label: str, ylabel: str, title: str, guides_db=()) -> Path:
+    """Largest singular values of the weighted and unweighted loops against a bound, in dB."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogx(weighted.freqs_hz, 20 * np.log10(weighted.sensitivity_sv), label="weighted LQGi")
-    ax.semilogx(unweighted.freqs_hz, 20 * np.log10(unweighted.sensitivity_sv), "--", label="unweighted LQGi")
-    ax.axhline(20 * np.log10(3.0), color="k", lw=0.8, ls=":", label="ISO 14839-3 zone A limit (9.5 dB)")
-    ax.axhline(-3.0, color="grey", lw=0.8, ls=":")
-    ax.set(xlabel="frequency (Hz)", ylabel="largest singular value of S (dB)",
-           title="Sensitivity of the LQGi loop (fig. 2.28)")
+    ax.semilogx(freqs_hz, 20 * np.log10(weighted_sv), label="weighted LQGi")
+    ax.semilogx(freqs_hz, 20 * np.log10(unweighted_sv), "--", label="unweighted LQGi")
+    ax.axhline(bound_db, color="k", lw=0.8, ls=":", label=bound_label)
+    for level in guides_db:
+        ax.axhline(level, color="grey", lw=0.8, ls=":")
+    ax.set(xlabel="frequency (Hz)", ylabel=ylabel, title=title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    paths.append(out / "sensitivity.png")
     fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
+    return path
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogx(weighted.freqs_hz, 20 * np.log10(weighted.robust_sv), label="weighted LQGi")
-    ax.semilogx(unweighted.freqs_hz, 20 * np.log10(unweighted.robust_sv), "--", label="unweighted LQGi")
-    ax.axhline(0.0, color="k", lw=0.8, ls=":", label="robust-stability bound (0 dB)")
-    ax.set(xlabel="frequency (Hz)", ylabel="largest singular value of T with W_r (dB)",
-           title="Robust stability against W_r (fig. 2.29)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    paths.append(out / "robustness.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
-    return paths
+
+def plot_loops(out: Path, weighted, unweighted) -> list[Path]:
+    """Fig. 2.28 (sensitivity) and fig. 2.29 (robust stability against W_r); both analyses share
+    one frequency grid."""
+    return [
+        _singular_value_plot(out / "sensitivity.png", weighted.freqs_hz, weighted.sensitivity_sv,
+                             unweighted.sensitivity_sv, 20 * np.log10(3.0),
+                             "ISO 14839-3 zone A limit (9.5 dB)", "largest singular value of S (dB)",
+                             "Sensitivity of the LQGi loop (fig. 2.28)", guides_db=(-3.0,)),
+        _singular_value_plot(out / "robustness.png", weighted.freqs_hz, weighted.robust_sv,
+                             unweighted.robust_sv, 0.0, "robust-stability bound (0 dB)",
+                             "largest singular value of T with W_r (dB)",
+                             "Robust stability against W_r (fig. 2.29)"),
+    ]
 
 
 def plot_step(out: Path, t: np.ndarray, graph: np.ndarray, model: np.ndarray) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     from amb_driver.rig import AXES
     fig, axes = plt.subplots(2, 2, figsize=(8, 5), sharex=True)
@@ -93,9 +98,7 @@ def plot_step(out: Path, t: np.ndarray, graph: np.ndarray, model: np.ndarray) ->
 
 
 def plot_spectra(out: Path, runs: dict[str, np.ndarray], Ts: float) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from scipy.signal import welch
 
     from amb_driver.rig import AXES

@@ -38,6 +38,7 @@ from amb_control.analysis import (
 from amb_control.errors import AmbControlError, DesignParamsError, ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, save_design
 from amb_control.model_file import load_model, save_model
+from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.errors import AmbDriverError
 from amb_ident.errors import AmbIdentError, ReductionError
 
@@ -49,15 +50,6 @@ DEFAULT_ORDER = 20
 # 700 Hz are checked directly instead, by the stability sweep against the true linearization
 # (``analyze``). ``--bound-speeds`` changes the range.
 DEFAULT_BOUND_SPEEDS = "0:350:50"
-
-
-class UsageError(Exception):
-    """Bad command-line arguments or unusable input files (exit code 2)."""
-
-
-class CliParser(argparse.ArgumentParser):
-    def error(self, message: str):  # argparse would print and exit; raise to keep main() pure
-        raise UsageError(f"{self.prog}: {message}")
 
 
 @dataclass(frozen=True)
@@ -231,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _build_parser().parse_args(argv)
     except UsageError as exc:
-        print(exc, file=sys.stderr)
+        print(exc.report("design"), file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

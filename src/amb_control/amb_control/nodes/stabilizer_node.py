@@ -20,14 +20,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
 from amb_control.errors import ControllerFileError, ModelFileError
 from amb_control.lqgi import LQGiController
-from amb_driver.nodes.executor import graph_executor
+from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.wire import CurrentsEncoder, header_bytes, unpack_sensors
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -171,25 +169,7 @@ class StabilizerNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv)
-    try:
-        node = StabilizerNode()
-    except StartupParameterError as err:
-        print(f"amb_stabilizer: {err}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = graph_executor()
-    executor.add_node(node)
-    try:
-        # spin_once in a loop, not spin(): the events executor's spin() does not return on SIGINT.
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("amb_stabilizer", StabilizerNode, argv)
 
 
 if __name__ == "__main__":

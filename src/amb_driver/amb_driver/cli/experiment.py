@@ -25,19 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
-from amb_driver.rig import AXES
-
-SAMPLE_RATE_HZ = 10_000.0
-
-
-class UsageError(Exception):
-    """Bad command-line arguments (exit code 2)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        raise UsageError(f"{self.prog}: {message}")
+from amb_driver.rig import AXES, load_rig
 
 
 @dataclass
@@ -174,8 +164,9 @@ def rms_um(positions: np.ndarray) -> dict[str, float]:
 
 def levitate(args: argparse.Namespace) -> int:
     controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
-    settle = int(round(args.settle * SAMPLE_RATE_HZ))
-    n = settle + int(round(args.duration * SAMPLE_RATE_HZ))
+    rate_hz = load_rig().sampling.rate_hz  # the driver runs the built-in rig
+    settle = int(round(args.settle * rate_hz))
+    n = settle + int(round(args.duration * rate_hz))
     run = run_on_graph(controller, n, spin_hz=args.spin_hz, seed=args.seed)
     rms = rms_um(run.positions[settle:])
     result = {"rms_um": rms, "samples": int(n - settle), "steps_per_s": run.steps_per_s,
@@ -193,8 +184,8 @@ def levitate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="experiment", description="Experiments on the ROS graph.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = CliParser(prog="experiment", description="Experiments on the ROS graph.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
     lev = sub.add_parser("levitate", help="driver + stabilizer in lockstep; RMS error per axis")
     lev.add_argument("--spin-hz", type=float, default=0.0, help="spin speed, Hz (default 0)")
     lev.add_argument("--duration", type=float, default=1.0, help="measured duration, s of simulated time")
@@ -209,13 +200,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         if args.command == "levitate":
-            if not 0.0 <= args.spin_hz <= 1000.0:
-                raise UsageError("--spin-hz: accepted range is [0, 1000] Hz")
+            max_spin = load_rig().spin.max_speed_hz
+            if not 0.0 <= args.spin_hz <= max_spin:
+                raise UsageError(f"--spin-hz: accepted range is [0, {max_spin:g}] Hz (the rig's rated speed)")
             if not 0.0 < args.duration <= 3600.0 or not 0.0 <= args.settle <= 60.0:
                 raise UsageError("--duration must be in (0, 3600] s and --settle in [0, 60] s")
             return levitate(args)
     except UsageError as err:
-        print(err, file=sys.stderr)
+        print(err.report("experiment"), file=sys.stderr)
         return 2
     except NodeStartError as err:
         print(f"experiment: {err}", file=sys.stderr)

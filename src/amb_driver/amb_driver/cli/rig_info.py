@@ -22,22 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from amb_driver.errors import AmbDriverError
+from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.rig import AXES, RIG_FORMAT_VERSION, TIP_AXES, load_rig
 from amb_driver.rotor import rigid_body_properties
 from amb_driver.simulator import MODE_STATIONS, Simulator
 
 MODEL_FORMAT_VERSION = 1
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that raises instead of exiting, so main() can return the exit code."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise _UsageError(message)
-
-
-class _UsageError(Exception):
-    pass
 
 
 def _parse_speeds(text: str) -> list[float]:
@@ -47,17 +37,17 @@ def _parse_speeds(text: str) -> list[float]:
         try:
             value = float(part)
         except ValueError:
-            raise _UsageError(f"--speeds: {part!r} is not a number (expected e.g. 0,700)") from None
+            raise UsageError(f"--speeds: {part!r} is not a number (expected e.g. 0,700)") from None
         if not math.isfinite(value) or value < 0.0:
-            raise _UsageError(f"--speeds: {part!r} must be a finite speed >= 0 Hz")
+            raise UsageError(f"--speeds: {part!r} must be a finite speed >= 0 Hz")
         speeds.append(value)
     if not speeds:
-        raise _UsageError("--speeds: give at least one speed, e.g. 0,700")
+        raise UsageError("--speeds: give at least one speed, e.g. 0,700")
     return speeds
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="rig_info", description="Describe the simulated AMB spindle rig or export its "
+    parser = CliParser(prog="rig_info", description="Describe the simulated AMB spindle rig or export its "
                                                   "discrete-time linear model.")
     parser.add_argument("--rig", metavar="FILE", help="rig YAML file (default: the dissertation's spindle)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -157,15 +147,15 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
         speeds = _parse_speeds(args.speeds)
         if args.export_model is not None and args.speed is None:
-            raise _UsageError("--export-model needs --speed S (spin speed in Hz)")
+            raise UsageError("--export-model needs --speed S (spin speed in Hz)")
         if args.speed is not None and args.export_model is None:
-            raise _UsageError("--speed only applies to --export-model FILE.npz")
+            raise UsageError("--speed only applies to --export-model FILE.npz")
         if args.export_model is not None and not args.export_model.endswith(".npz"):
-            raise _UsageError(f"--export-model: {args.export_model!r} must end in .npz")
+            raise UsageError(f"--export-model: {args.export_model!r} must end in .npz")
         if args.speed is not None and (not math.isfinite(args.speed) or args.speed < 0.0):
-            raise _UsageError(f"--speed: {args.speed!r} must be a finite speed >= 0 Hz")
-    except _UsageError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+            raise UsageError(f"--speed: {args.speed!r} must be a finite speed >= 0 Hz")
+    except UsageError as exc:
+        print(exc.report(parser.prog), file=sys.stderr)
         print(parser.format_usage().rstrip(), file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
@@ -175,8 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         sim = Simulator(rig)
         for s in speeds + ([args.speed] if args.speed is not None else []):
             if s > rig.spin.max_speed_hz:
-                raise _UsageError(f"speed {s:g} Hz is above the rig's max_speed_hz {rig.spin.max_speed_hz:g} Hz")
-    except (AmbDriverError, FileNotFoundError, _UsageError) as exc:
+                raise UsageError(f"speed {s:g} Hz is above the rig's max_speed_hz {rig.spin.max_speed_hz:g} Hz")
+    except (AmbDriverError, FileNotFoundError, UsageError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
     if args.export_model is not None:

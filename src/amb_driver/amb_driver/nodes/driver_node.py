@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -30,7 +29,7 @@ from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
 from amb_driver.backends import DriverBackend, SimulatorBackend
 from amb_driver.commands import CommandCounters, check_command
 from amb_driver.errors import AmbDriverError
-from amb_driver.nodes.executor import graph_executor
+from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.wire import SensorsEncoder, unpack_currents
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -340,25 +339,9 @@ class DriverNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv)
-    try:
-        node = DriverNode()
-    except StartupParameterError as err:
-        print(f"amb_driver: {err}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = graph_executor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not (node.finished and node.max_samples):
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node._finish()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("amb_driver", DriverNode, argv,
+                    done=lambda node: node.finished and bool(node.max_samples),
+                    on_exit=lambda node: node._finish())
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import struct
 import numpy as np
 from rclpy.serialization import serialize_message
 
-from amb_msgs.msg import BearingSensors, CoilCurrents
+from amb_msgs.msg import BearingSensors
 
 _STAMP = struct.Struct("<iI")          # builtin_interfaces/Time: sec, nanosec
 _U32 = struct.Struct("<I")
