@@ -1,4 +1,4 @@
-"""Model files and controller design files (amb_control.model_file): round trips and rejections."""
+"""Model files (amb_ident.model_file) and controller design files (amb_control.controller_file): round trips and rejections."""
 
 from __future__ import annotations
 
@@ -8,9 +8,11 @@ import control
 import numpy as np
 import pytest
 
-from amb_control.errors import ControllerFileError, ModelFileError
+from amb_control.errors import ControllerFileError
+from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, load_controller_checked, save_design
-from amb_control.model_file import load_controller, load_model, save_model
+from amb_control.controller_file import load_controller
+from amb_ident.model_file import load_model, save_model
 from lqgi_test_plants import TS, toy_amb_plant
 
 

@@ -11,10 +11,6 @@ class AmbControlError(Exception):
     """Base class of every error raised by amb_control."""
 
 
-class ModelFileError(AmbControlError):
-    """A model file is missing, malformed, or inconsistent (dimensions, sample time, values)."""
-
-
 class ControllerFileError(AmbControlError):
     """A controller design file is missing, malformed, or inconsistent."""
 

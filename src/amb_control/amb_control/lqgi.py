@@ -31,7 +31,8 @@ import yaml
 
 from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof
 from amb_control.errors import ControllerFileError, ControllerStateError, DesignError, DesignParamsError
-from amb_control.model_file import ControllerFile, DesignModel, load_controller, save_controller
+from amb_control.controller_file import ControllerFile, load_controller, save_controller
+from amb_ident.model_file import DesignModel
 from amb_control.weighting import InputWeightingParams, input_weighting
 
 UM = 1e-6  # one micrometre in metres

@@ -29,3 +29,7 @@ class TipError(AmbIdentError):
 
 class BagError(AmbIdentError):
     """A bag cannot be written or read as asked (unknown topic, existing path, unreadable file)."""
+
+
+class ModelFileError(AmbIdentError):
+    """A model file is missing, malformed, or inconsistent (dimensions, sample time, values)."""

@@ -127,7 +127,7 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
     from amb_control.cli.design import reduce_rig, rig_truth
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
-    from amb_control.model_file import load_model
+    from amb_ident.model_file import load_model
     from amb_driver.cli.experiment import rms_um, run_on_graph
 
     out.mkdir(parents=True, exist_ok=True)

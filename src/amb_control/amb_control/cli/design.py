@@ -35,9 +35,10 @@ from amb_control.analysis import (
     default_frequency_grid,
     parse_speeds,
 )
-from amb_control.errors import AmbControlError, DesignParamsError, ModelFileError
+from amb_control.errors import AmbControlError, DesignParamsError
+from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, save_design
-from amb_control.model_file import load_model, save_model
+from amb_ident.model_file import load_model, save_model
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.errors import AmbDriverError
 from amb_ident.errors import AmbIdentError, ReductionError

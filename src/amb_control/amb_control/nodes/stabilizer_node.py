@@ -23,7 +23,8 @@ import numpy as np
 from rclpy.node import Node
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
-from amb_control.errors import ControllerFileError, ModelFileError
+from amb_control.errors import ControllerFileError
+from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiController
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS

@@ -1,0 +1,157 @@
+"""Controller design files (``kind = "lqgi"``): the two-degree-of-freedom controller of eq. 2.33.
+
+An ``.npz`` archive like a model file (``amb_ident.model_file``): ``Ac, Bc, Cc, Dc`` (inputs
+``[y; r - y]``, output the four currents), its ingredients ``K`` (eq. 2.31), ``L`` (eq. 2.32), the
+input weighting ``Aw, Bw, Cw, Dw`` (eq. 2.27), the nominal design model ``A, B, C, D`` (so a node can
+check closed-loop stability before switching the controller in), the optional ``Wr_*``, and the
+limits ``current_limit_a`` (per channel, A). The state partition ``[x_hat; z; w]`` sizes are in the
+metadata.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import control
+import numpy as np
+
+from amb_control.errors import ControllerFileError
+from amb_ident.model_file import (
+    AXES, CURRENT_INPUTS, SENSOR_OUTPUTS, check_format, expect_sample_time, matrix_field, read_error_bound,
+    read_npz, sample_time_field, system_arrays, write_npz,
+)
+
+CONTROLLER_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ControllerFile:
+    """The content of a controller design file (LQGi, eq. 2.33).
+
+    Attributes:
+        Ac, Bc, Cc, Dc: the controller of eq. 2.33, inputs ``[y; r - y]`` (2p), outputs u (m).
+        K: the state-feedback gain ``[K_x K_i K_w]`` of eq. 2.31 (m x n).
+        L: the observer gain of eq. 2.32 (n_plant x p).
+        weighting: the input weighting ``(A_w, B_w, C_w, D_w)`` of eq. 2.27.
+        plant: the nominal design model (eq. 2.25).
+        error_bound: W_r of eq. 2.14 or None.
+        current_limit_a: per-channel limit of the control current, A (m,).
+        n_plant, n_integrator, n_weight: sizes of the state partition ``[x_hat; z; w]``.
+        metadata: the JSON metadata.
+    """
+
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Cc: np.ndarray
+    Dc: np.ndarray
+    K: np.ndarray
+    L: np.ndarray
+    weighting: control.StateSpace
+    plant: control.StateSpace
+    error_bound: control.StateSpace | None
+    current_limit_a: np.ndarray
+    n_plant: int
+    n_integrator: int
+    n_weight: int
+    metadata: dict[str, Any]
+
+    @property
+    def Ts(self) -> float:
+        return float(self.plant.dt)
+
+
+def save_controller(
+    path: str | os.PathLike,
+    cf: ControllerFile,
+) -> Path:
+    """Write a controller design file (validated first) and return its path."""
+    metadata = dict(cf.metadata)
+    metadata.update(
+        {
+            "format_version": CONTROLLER_FORMAT_VERSION,
+            "kind": metadata.get("kind", "lqgi"),
+            "sample_time_s": cf.Ts,
+            "inputs": list(SENSOR_OUTPUTS) + [f"e_{a}" for a in AXES],
+            "outputs": list(CURRENT_INPUTS),
+            "state_partition": {
+                "plant": cf.n_plant,
+                "integrator": cf.n_integrator,
+                "weighting": cf.n_weight,
+            },
+        }
+    )
+    metadata.setdefault("provenance", {})
+    arrays = {
+        "Ac": cf.Ac, "Bc": cf.Bc, "Cc": cf.Cc, "Dc": cf.Dc, "K": cf.K, "L": cf.L,
+        "Aw": np.asarray(cf.weighting.A, float), "Bw": np.asarray(cf.weighting.B, float),
+        "Cw": np.asarray(cf.weighting.C, float), "Dw": np.asarray(cf.weighting.D, float),
+        "Ts": np.array(cf.Ts),
+        "current_limit_a": np.asarray(cf.current_limit_a, dtype=float),
+    }
+    arrays.update(system_arrays(cf.plant))
+    if cf.error_bound is not None:
+        arrays.update(system_arrays(cf.error_bound, "Wr_"))
+    arrays = {k: np.asarray(v, dtype=float) for k, v in arrays.items()}
+    _validate_controller_arrays(arrays, metadata, "<controller to save>")
+    return write_npz(path, arrays, metadata)
+
+
+def _validate_controller_arrays(arrays: dict, metadata: dict, path) -> ControllerFile:
+    err = ControllerFileError
+    check_format(metadata, "lqgi", CONTROLLER_FORMAT_VERSION, path, err)
+    Ts = sample_time_field(arrays, metadata, path, err)
+    part = metadata.get("state_partition")
+    if not isinstance(part, dict) or not all(
+        isinstance(part.get(k), int) and not isinstance(part.get(k), bool) and part.get(k) >= 0
+        for k in ("plant", "integrator", "weighting")
+    ):
+        raise err(
+            f"{path}: metadata 'state_partition' must map 'plant', 'integrator', 'weighting' to "
+            "non-negative integers"
+        )
+    n_p, n_i, n_w = part["plant"], part["integrator"], part["weighting"]
+    n = n_p + n_i + n_w
+    nu, ny = len(CURRENT_INPUTS), len(SENSOR_OUTPUTS)
+    if n_i != ny:
+        raise err(f"{path}: state_partition.integrator = {n_i}; expected one per sensor, {ny}")
+    Ac = matrix_field(arrays, "Ac", (n, n), path, err)
+    Bc = matrix_field(arrays, "Bc", (n, 2 * ny), path, err)
+    Cc = matrix_field(arrays, "Cc", (nu, n), path, err)
+    Dc = matrix_field(arrays, "Dc", (nu, 2 * ny), path, err)
+    if np.any(Dc != 0):
+        raise err(f"{path}: 'Dc' must be zero: u_k of eq. 2.33 depends on the state only")
+    K = matrix_field(arrays, "K", (nu, n), path, err)
+    L = matrix_field(arrays, "L", (n_p, ny), path, err)
+    A = matrix_field(arrays, "A", (n_p, n_p), path, err)
+    B = matrix_field(arrays, "B", (n_p, nu), path, err)
+    C = matrix_field(arrays, "C", (ny, n_p), path, err)
+    D = matrix_field(arrays, "D", (ny, nu), path, err)
+    Aw = matrix_field(arrays, "Aw", (n_w, n_w), path, err)
+    Bw = matrix_field(arrays, "Bw", (n_w, nu), path, err)
+    Cw = matrix_field(arrays, "Cw", (nu, n_w), path, err)
+    Dw = matrix_field(arrays, "Dw", (nu, nu), path, err)
+    Wr = read_error_bound(arrays, nu, Ts, path, err)
+    lim = arrays.get("current_limit_a")
+    if lim is None or lim.shape != (nu,) or not np.all(np.isfinite(lim)) or np.any(lim <= 0):
+        raise err(f"{path}: 'current_limit_a' must be {nu} finite limits > 0 A")
+    if not np.allclose(Cc, -K, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(K)))):
+        raise err(f"{path}: 'Cc' must equal -K (eq. 2.33)")
+    return ControllerFile(
+        Ac, Bc, Cc, Dc, K, L, control.ss(Aw, Bw, Cw, Dw, Ts), control.ss(A, B, C, D, Ts), Wr,
+        lim.astype(float), n_p, n_i, n_w, metadata,
+    )
+
+
+def load_controller(path: str | os.PathLike, expected_Ts: float | None = None) -> ControllerFile:
+    """Read and structurally validate a controller file (format, dimensions, sample time, values).
+
+    Closed-loop stability against the stored nominal model is checked by
+    ``amb_control.lqgi.load_controller_checked``, which builds on this.
+    """
+    arrays, metadata = read_npz(path, ControllerFileError)
+    cf = _validate_controller_arrays(arrays, metadata, path)
+    expect_sample_time(cf.Ts, expected_Ts, path, ControllerFileError)
+    return cf
