@@ -230,10 +230,20 @@ def test_impulse_reaches_the_tip_in_the_simulator(rig):
     for name in SOURCES:
         sim.set_disturbance(name, enabled=False)
     sim.set_disturbance("impulse", enabled=True, peak_force_n=200.0, duration_s=0.0003)
+    read = []
     for _ in range(10):
+        read.append(sim.measure().tip_force)
         sim.step(np.zeros(4))
     tip = sim.displacement("tip")
     assert tip[0] > 1e-8 and abs(tip[1]) < 1e-15
+    # The load cell reads the force that acts over each sample: the whole hammer impulse
+    # 2 F tau / pi (to rounding) on V, nothing on W; then a held force adds to it.
+    read = np.array(read)
+    assert np.sum(read[:, 0]) * 1e-4 == pytest.approx(2 * 200.0 * 0.0003 / math.pi, rel=1e-12)
+    np.testing.assert_array_equal(read[:, 1], 0.0)
+    sim.set_tip_force([0.0, 1.5])
+    sim.step(np.zeros(4))
+    assert sim.measure().tip_force == (0.0, 1.5)
 
 
 def test_same_seed_same_noise_and_sources_do_not_share_streams(rig):

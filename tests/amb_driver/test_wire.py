@@ -20,17 +20,18 @@ def test_sensors_match_rclpy_serialization(frame_id):
         m.header.stamp.sec, m.header.stamp.nanosec = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9))
         m.sample = int(rng.integers(0, 2**63))
         m.positions, m.tip, m.housing_accel = rng.normal(size=4), rng.normal(size=2), rng.normal(size=2)
+        m.tip_force = rng.normal(size=2)
         m.encoder_angle, m.spin_hz, m.touchdown = float(rng.random()), float(rng.random()), bool(rng.random() > .5)
         packed = SensorsEncoder(frame_id).pack(m.header.stamp.sec, m.header.stamp.nanosec, m.sample,
                                                m.positions, m.tip, m.encoder_angle, m.spin_hz,
-                                               m.housing_accel, m.touchdown)
+                                               m.housing_accel, m.tip_force, m.touchdown)
         ref = serialize_message(m)
         assert len(packed) == len(ref)
         back = deserialize_message(packed, BearingSensors)
         assert back.header == m.header and back.sample == m.sample
         assert back.encoder_angle == m.encoder_angle and back.spin_hz == m.spin_hz
         assert back.touchdown == m.touchdown
-        for field in ("positions", "tip", "housing_accel"):
+        for field in ("positions", "tip", "housing_accel", "tip_force"):
             assert np.array_equal(getattr(back, field), getattr(m, field))
         sample, positions = unpack_sensors(ref)
         assert sample == m.sample and positions == tuple(m.positions)

@@ -52,6 +52,7 @@ class SensorSample:
     spin_hz: float
     housing_accel: np.ndarray  # (2,) m/s^2, V and W
     touchdown: bool  # latched from the first backup-bearing contact until reset
+    tip_force: tuple[float, float] = (0.0, 0.0)  # N, V and W: the force acting over [t_k, t_{k+1}]
 
 
 @dataclass(frozen=True)
@@ -535,8 +536,17 @@ class Simulator:
             analog[:4] += dist.output_injection(k)
         codes = self._digitizer.convert(analog)
         self._sample = SensorSample(k, codes[:4], codes[4:6], encoder_angle(self._angle, self.rig.encoder),
-                                    self._spin, codes[6:], self._touchdown)
+                                    self._spin, codes[6:], self._touchdown, self._applied_tip_force(k))
         return self._sample
+
+    def _applied_tip_force(self, k: int) -> tuple[float, float]:
+        """The tip force over [t_k, t_{k+1}]: the held external force plus the hammer (its load cell reads it)."""
+        fv, fw = self._tip_force
+        if self._dist.impulse_on:
+            iv, iw = self._dist.impulse_force(k)
+            fv += iv
+            fw += iw
+        return fv, fw
 
     def step(self, currents) -> None:
         """Apply the command answering the sample just measured and advance to sample k + 1.
@@ -581,14 +591,7 @@ class Simulator:
             held[8:12] = self._contact_forces(probe, self._x)
         else:
             held[8:12] = (0.0, 0.0, 0.0, 0.0)
-        # The tip force and the hammer.
-        fv, fw = self._tip_force
-        if dist.impulse_on:
-            iv, iw = dist.impulse_force(k)
-            fv += iv
-            fw += iw
-        held[4] = fv
-        held[5] = fw
+        held[4], held[5] = self._applied_tip_force(k)  # the tip force and the hammer
         spin0 = self._spin
         spin1 = self._next_spin(spin0) if spin0 != self._spin_set else spin0
         dtheta = math.pi * (spin0 + spin1) * self.Ts

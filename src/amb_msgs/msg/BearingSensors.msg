@@ -8,4 +8,5 @@ float64[2] tip             # tool-tip displacement, m (V, W)
 float64 encoder_angle      # rotor angle from the encoder, rad, in [0, 2*pi)
 float64 spin_hz            # spin rate, Hz (revolutions per second)
 float64[2] housing_accel   # housing acceleration from the accelerometer, m/s^2 (V, W)
+float64[2] tip_force       # force at the tool tip (hammer load cell, cutting dynamometer), N (V, W), over [t_k, t_k+1]
 bool touchdown             # true while the rotor touches a backup bearing

@@ -189,7 +189,7 @@ class DriverNode(Node):
             self.pub_clock.publish(self._clock_msg)
         self.pub_sensors.publish(self._sensors_wire.pack(
             sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle), float(s.spin_hz),
-            s.housing_accel, bool(s.touchdown)))
+            s.housing_accel, s.tip_force, bool(s.touchdown)))
         self._published_at = time.monotonic()
         if self._first_published_at is None:
             self._first_published_at = self._published_at

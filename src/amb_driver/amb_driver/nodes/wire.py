@@ -18,7 +18,7 @@ from amb_msgs.msg import BearingSensors
 
 _STAMP = struct.Struct("<iI")          # builtin_interfaces/Time: sec, nanosec
 _U32 = struct.Struct("<I")
-_SENSORS = struct.Struct("<Q4d2ddd2d?")  # sample .. touchdown, naturally aligned after the header
+_SENSORS = struct.Struct("<Q4d2ddd2d2d?")  # sample .. touchdown, naturally aligned after the header
 _CURRENTS = struct.Struct("<Q4d")        # sample, currents
 _ENCAPSULATION = 4                       # CDR header bytes before the payload
 
@@ -47,12 +47,12 @@ class SensorsEncoder:
         self._body = _body_offset(self._buf)
 
     def pack(self, sec: int, nanosec: int, sample: int, positions, tip, encoder_angle: float,
-             spin_hz: float, housing_accel, touchdown: bool) -> bytes:
+             spin_hz: float, housing_accel, tip_force, touchdown: bool) -> bytes:
         buf = self._buf
         _STAMP.pack_into(buf, _ENCAPSULATION, sec, nanosec)
         _SENSORS.pack_into(buf, self._body, sample, positions[0], positions[1], positions[2],
                            positions[3], tip[0], tip[1], encoder_angle, spin_hz,
-                           housing_accel[0], housing_accel[1], touchdown)
+                           housing_accel[0], housing_accel[1], tip_force[0], tip_force[1], touchdown)
         return bytes(buf)
 
 
