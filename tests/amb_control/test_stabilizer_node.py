@@ -67,3 +67,68 @@ def test_answers_by_index_and_survives_bad_input(controller_file, tmp_path):
     np.testing.assert_array_equal(got, np.array(expected))  # exact: same float64 operations
     log = node.log_text()
     assert "non-finite sensor values" in log and "refused reference for sample 5" in log
+
+
+def test_excitation_lockstep_waits_for_the_samples_excitation(controller_file, tmp_path):
+    # With excitation_lockstep the answer to sample k waits for x_k, so the excitation applied is
+    # the one published whatever the timing; a source that falls silent is given up on after
+    # excitation_timeout_s, and waiting resumes when it publishes again.
+    from amb_msgs.msg import Excitation
+
+    probe = GraphProbe("test_stabilizer_excitation_probe")
+    answers: dict[int, np.ndarray] = {}
+    sensors_pub = probe.node.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
+    exc_pub = probe.node.create_publisher(Excitation, "/amb/excitation", SAMPLE_QOS)
+    probe.node.create_subscription(CoilCurrents, "/amb/currents",
+                                   lambda m: answers.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
+    node = NodeProcess("amb_control", "amb_stabilizer_node", {
+        "controller_file": str(controller_file), "excitation_lockstep": True,
+        "excitation_timeout_s": 0.5}, log_dir=tmp_path)
+    node.start()
+    rng = np.random.default_rng(8)
+    ys = rng.normal(scale=1e-6, size=(12, 4))
+    xs = rng.normal(scale=2e-6, size=(12, 4))
+
+    def sensors(k):
+        msg = BearingSensors(sample=k)
+        msg.positions = ys[k]
+        sensors_pub.publish(msg)
+
+    def excitation(k):
+        msg = Excitation(sample=k, signal="prbs")
+        msg.excitation = xs[k]
+        exc_pub.publish(msg)
+
+    try:
+        assert probe.spin_until(lambda: sensors_pub.get_subscription_count() >= 1
+                                and exc_pub.get_subscription_count() >= 1, 60), node.log_text()
+        for k in range(6):
+            sensors(k)
+            probe.spin_for(0.15)  # well below the timeout: the answer must wait for x_k
+            assert k not in answers, f"sample {k} answered before its excitation"
+            excitation(k)
+            assert probe.spin_until(lambda: k in answers, 20), f"no answer for sample {k}"
+        sensors(6)  # the source falls silent: answered after the timeout with x_5 held
+        assert probe.spin_until(lambda: 6 in answers, 20)
+        sensors(7)  # no longer waiting: answered at once
+        assert probe.spin_until(lambda: 7 in answers, 0.4)
+        excitation(9)  # the source is back
+        excitation(8)
+        for k in (8, 9):
+            sensors(k)
+            assert probe.spin_until(lambda: k in answers, 20)
+        sensors(10)
+        probe.spin_for(0.2)
+        assert 10 not in answers  # waiting again
+        excitation(10)
+        assert probe.spin_until(lambda: 10 in answers, 20)
+        assert node.running(), node.log_text()
+    finally:
+        node.stop()
+        probe.close()
+
+    ctrl = LQGiController.from_file(controller_file)
+    applied = [xs[0], xs[1], xs[2], xs[3], xs[4], xs[5], xs[5], xs[5], xs[8], xs[9], xs[10]]
+    expected = [ctrl.step(ys[k], applied[k]).copy() for k in range(11)]
+    np.testing.assert_array_equal(np.array([answers[k] for k in range(11)]), np.array(expected))
+    assert "sample 6: no excitation within excitation_timeout_s = 0.5 s" in node.log_text()

@@ -24,6 +24,7 @@ from types import TracebackType
 from typing import Any, Self
 
 import numpy as np
+import yaml
 from ament_index_python.packages import get_package_share_directory
 from rosbags.interfaces import (
     Connection,
@@ -100,10 +101,12 @@ class BagRecorder:
         *,
         qos: Qos | None = SAMPLE_QOS,
         typestore: Typestore | None = None,
+        custom_data: Mapping[str, str] | None = None,
     ) -> None:
         """Create the bag at ``path`` with one connection per ``topic -> type name`` entry.
 
         ``qos`` is the offered QoS profile stored with every connection (``None``: none stored).
+        ``custom_data`` goes into ``metadata.yaml`` (rosbag2's ``custom_data`` map) on close.
         """
         self.path = Path(path)
         if self.path.exists():
@@ -115,6 +118,8 @@ class BagRecorder:
             if type_name not in store.fielddefs:
                 raise BagError(f"topic {topic}: message type {type_name!r} is not in the typestore")
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        for key, value in (custom_data or {}).items():
+            self._writer.set_custom_data(key, value)
         try:
             self._writer.open()
             profiles = [qos] if qos is not None else []
@@ -304,6 +309,19 @@ def _open_bag(path: Path | str) -> Iterator[_OpenBag]:
         yield _OpenBag(mcap.connections, status, mcap.messages)
     finally:
         mcap.close()
+
+
+def bag_custom_data(path: Path | str) -> dict[str, str]:
+    """The ``custom_data`` map of a finalized bag's ``metadata.yaml`` (empty for an unfinalized one)."""
+    meta = Path(path) / "metadata.yaml"
+    if not meta.is_file():
+        return {}
+    try:
+        info = yaml.safe_load(meta.read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise BagError(f"bag {path}: metadata.yaml is unreadable ({err})") from err
+    data = info.get("rosbag2_bagfile_information", {}).get("custom_data") or {}
+    return {str(k): str(v) for k, v in data.items()}
 
 
 def bag_status(path: Path | str) -> BagStatus:

@@ -10,6 +10,12 @@ an invalid one is rejected with the reason and the running controller stays. A v
 runs in the shadow of the live controller, fed the same measurements and the applied currents,
 until its observer has converged; then, at a sample boundary, its integrators are set so that its
 first output equals the live controller's next output, and it takes over without a bump.
+
+With ``excitation_lockstep`` (set by the identification runs) the node answers sample k only once
+the excitation x_k has arrived, so the excitation applied is exactly the one recorded, whatever
+the timing of the processes (DESIGN.md, "Time"). If none arrives within ``excitation_timeout_s``
+(wall time) it answers with the held excitation, reports it, and stops waiting until the
+excitation source publishes again.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
@@ -43,6 +50,11 @@ STABILIZER_PARAMETERS = [
     ParameterSpec("shadow_samples", int, SHADOW_SAMPLES,
                   "samples a new controller runs in the shadow of the live one before it takes over",
                   lo=1, hi=1_000_000),
+    ParameterSpec("excitation_lockstep", bool, False,
+                  "answer sample k only once the excitation for k has arrived (identification runs)"),
+    ParameterSpec("excitation_timeout_s", float, 1.0,
+                  "wall time to wait for a sample's excitation before going on without it",
+                  lo=1e-3, hi=60.0),
 ]
 
 
@@ -58,6 +70,8 @@ class StabilizerNode(Node):
         params = declare_specs(self, STABILIZER_PARAMETERS, self._apply_parameters)
         self.Ts = params["sample_time_s"]
         self.shadow_samples = params["shadow_samples"]
+        self.excitation_lockstep = params["excitation_lockstep"]
+        self.excitation_timeout_s = params["excitation_timeout_s"]
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
         try:
@@ -73,6 +87,10 @@ class StabilizerNode(Node):
         self.last_answered = -1
         self.stale_samples = 0
         self.refused_inputs = 0
+        self.late_excitations = 0
+        self._waiting_for_excitation = self.excitation_lockstep
+        self._deferred: tuple[bytes, int, float] | None = None  # sensor buffer, k, wall time
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._u = np.zeros(n)
         self._r = np.zeros(n)
         self._wire = CurrentsEncoder()
@@ -87,9 +105,9 @@ class StabilizerNode(Node):
         self.create_subscription(ReferenceCorrection, "/amb/addon/correction",
                                  lambda m: self._put(self.correction, m.sample, m.correction, "correction"),
                                  MONITOR_QOS)
-        self.create_subscription(Excitation, "/amb/excitation",
-                                 lambda m: self._put(self.excitation, m.sample, m.excitation, "excitation"),
-                                 MONITOR_QOS)
+        self.create_subscription(Excitation, "/amb/excitation", self._on_excitation, MONITOR_QOS)
+        # Wall-time timer: in lockstep, simulated time stands still while the loop waits.
+        self.create_timer(0.05, self._check_deferred, clock=self._steady)
         self.get_logger().info(f"LQGi from {self.controller_file} ({self.controller.n_states} states)")
 
     # --- controller files ---------------------------------------------------------------------
@@ -105,6 +123,10 @@ class StabilizerNode(Node):
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         if "shadow_samples" in changes:
             self.shadow_samples = changes["shadow_samples"]
+        if "excitation_timeout_s" in changes:
+            self.excitation_timeout_s = changes["excitation_timeout_s"]
+        if "excitation_lockstep" in changes:
+            self.excitation_lockstep = self._waiting_for_excitation = changes["excitation_lockstep"]
         if "controller_file" in changes and self.controller is not None:
             path = changes["controller_file"]
             candidate = self._load(path)  # raises ValueError with the reason: change rejected
@@ -123,7 +145,45 @@ class StabilizerNode(Node):
             return
         buffer.put(sample, v)
 
+    def _on_excitation(self, m: Excitation) -> None:
+        self._put(self.excitation, m.sample, m.excitation, "excitation")
+        if self.excitation_lockstep and not self._waiting_for_excitation and m.sample > self.last_answered:
+            self._waiting_for_excitation = True  # the source is back
+        deferred = self._deferred
+        if deferred is not None and self.excitation.has(deferred[1]):
+            self._deferred = None
+            self._answer(deferred[0])
+
+    def _check_deferred(self) -> None:
+        deferred = self._deferred
+        if deferred is None:
+            return
+        if (self._steady.now().nanoseconds - deferred[2]) * 1e-9 < self.excitation_timeout_s:
+            return
+        self._deferred = None
+        self._waiting_for_excitation = False
+        self.late_excitations += 1
+        self.get_logger().error(
+            f"sample {deferred[1]}: no excitation within excitation_timeout_s = "
+            f"{self.excitation_timeout_s:g} s; going on with the held excitation and not waiting "
+            "until the excitation source publishes again")
+        self._answer(deferred[0])
+
     def _on_sensors(self, raw: bytes) -> None:
+        if self._waiting_for_excitation:
+            try:
+                k, _ = unpack_sensors(raw)
+            except struct.error:
+                k = None
+            if k is not None and k > self.last_answered and not self.excitation.has(k):
+                # Lockstep excitation: the answer waits for x_k (it comes from _on_excitation).
+                if self._deferred is not None:
+                    self.stale_samples += 1  # only outside lockstep can a newer sample overtake
+                self._deferred = (raw, k, self._steady.now().nanoseconds)
+                return
+        self._answer(raw)
+
+    def _answer(self, raw: bytes) -> None:
         try:
             k, positions = unpack_sensors(raw)
         except struct.error:

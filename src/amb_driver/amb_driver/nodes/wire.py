@@ -31,6 +31,15 @@ def _body_offset(buf: bytes | bytearray | memoryview) -> int:
     return _ENCAPSULATION + payload
 
 
+_SAMPLE = struct.Struct("<Q")
+
+
+def sample_of(buf: bytes | bytearray | memoryview) -> int:
+    """The ``sample`` index of any serialized amb_msgs message (std_msgs/Header, then uint64 sample)."""
+    (sample,) = _SAMPLE.unpack_from(buf, _body_offset(buf))
+    return sample
+
+
 def header_bytes(buf: bytes | bytearray | memoryview) -> bytes:
     """The serialized header (stamp and frame_id) of a BearingSensors or CoilCurrents buffer."""
     (length,) = _U32.unpack_from(buf, _ENCAPSULATION + 8)
