@@ -1,0 +1,293 @@
+"""The lockstep and real-time machinery every plant driver shares (amb_driver, rectifier_driver).
+
+Lockstep (DESIGN.md, "Time"): the driver owns time. For each sample k it publishes /clock and the
+plant's measurement, waits for the command answering k, applies it and steps to k+1. A command that
+does not come within ``command_timeout_s`` (wall time) is a fault: the driver reports it on its
+fault topic, goes to its safe state (the plant's safe command) and stops stepping.
+
+Real time: a fixed-rate loop applies the latest command with a zero-order hold; commands that
+answer an older sample are late, samples with no answer at all are missing, and both are counted.
+
+A subclass names its topics and supplies the plant: ``measure_and_encode(sec, nanosec)`` returns
+the serialized measurement of the present sample, ``decode_command(raw)`` the (sample, values) of a
+serialized command, ``apply(values)`` steps the plant, ``safe_command`` is what it applies in the
+safe state.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from amb_msgs.msg import FaultStatus
+from amb_driver.commands import CommandCounters, check_command
+from amb_driver.nodes.qos import EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
+from amb_driver.nodes.ros_parameters import declare_specs
+from amb_driver.parameter_spec import ParameterSpec
+
+PLANT_DRIVER_PARAMETERS = [
+    ParameterSpec("seed", int, 0, "seed of every random disturbance", lo=0, hi=2**31 - 1, runtime=False),
+    ParameterSpec("mode", str, "lockstep", "lockstep: the driver owns time; realtime: fixed-rate loop",
+                  choices=("lockstep", "realtime"), runtime=False),
+    ParameterSpec("command_timeout_s", float, 2.0,
+                  "wall time without an answering command before the driver goes to its safe state",
+                  lo=1e-3, hi=600.0),
+    ParameterSpec("startup_timeout_s", float, 120.0,
+                  "wall time to wait for the controller to come up and answer sample 0",
+                  lo=0.1, hi=3600.0),
+    ParameterSpec("wait_for_subscribers", int, 1,
+                  "measurement subscribers (controller, recorders) to wait for before sample 0",
+                  lo=0, hi=64, runtime=False),
+    ParameterSpec("max_samples", int, 0, "stop after this many samples; 0 runs until shut down",
+                  lo=0, hi=2**62, runtime=False),
+    ParameterSpec("clock_divider", int, 10,
+                  "publish /clock every N samples (1 kHz at 10 kHz sampling; header stamps are exact)",
+                  lo=1, hi=10_000, runtime=False),
+    ParameterSpec("realtime_rate_factor", float, 1.0,
+                  "real-time mode: simulated seconds per wall second", lo=1e-4, hi=1.0, runtime=False),
+]
+
+
+class PlantDriverNode(Node):
+    """Publishes a plant's measurement per sample and applies the commands that answer it."""
+
+    def __init__(self, name: str, extra_parameters: list[ParameterSpec], *, measurement_topic: str,
+                 measurement_type: type, command_topic: str, command_type: type, fault_topic: str,
+                 command_width: int) -> None:
+        super().__init__(name)
+        self.params: dict[str, Any] = declare_specs(self, PLANT_DRIVER_PARAMETERS + extra_parameters,
+                                                    self._apply_driver_parameters)
+        self.mode = self.params["mode"]
+        self.command_timeout_s = self.params["command_timeout_s"]
+        self.startup_timeout_s = self.params["startup_timeout_s"]
+        self.max_samples = self.params["max_samples"]
+        self.clock_divider = self.params["clock_divider"]
+        self.command_width = command_width
+        self.counters = CommandCounters()
+        self.k = 0                       # the sample whose answer the driver waits for
+        self.started = False
+        self.finished = False
+        self._finish_logged = False
+        self.safe_state = False
+        self._created = time.monotonic()
+        self._published_at = time.monotonic()
+        self._first_published_at: float | None = None
+        self._lock = threading.Lock()   # real-time loop vs. callbacks
+        self._latest: tuple[int, np.ndarray] | None = None
+        self._last_fault_publish: dict[str, float] = {}
+        self._measurement_topic = measurement_topic
+        self.pub_clock = self.create_publisher(Clock, "/clock", 10)
+        self.pub_measurement = self.create_publisher(measurement_type, measurement_topic, SAMPLE_QOS)
+        self.pub_fault = self.create_publisher(FaultStatus, fault_topic, EVENT_QOS)
+        # The lockstep path publishes and takes serialized messages (see nodes/wire.py).
+        self.sub_command = self.create_subscription(command_type, command_topic, self._on_command,
+                                                    LOCKSTEP_QOS, raw=True)
+        self._clock_msg = Clock()
+        self._rt_thread: threading.Thread | None = None
+
+    def start_machinery(self) -> None:
+        """Start waiting for subscribers and watching commands; call at the end of __init__."""
+        self._start_timer = self.create_timer(0.02, self._try_start)
+        self._watchdog = self.create_timer(0.05, self._check_watchdog)
+
+    # --- what a plant supplies ----------------------------------------------------------------
+
+    Ts: float
+    safe_command: np.ndarray
+
+    def measure_and_encode(self, sec: int, nanosec: int) -> bytes:
+        raise NotImplementedError
+
+    def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
+        raise NotImplementedError
+
+    def apply(self, values: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def apply_parameters(self, changes: dict[str, Any]) -> None:
+        """A plant's own runtime parameters (already validated against their specs)."""
+
+    # --- parameters ---------------------------------------------------------------------------
+
+    def _apply_driver_parameters(self, changes: dict[str, Any]) -> None:
+        if not hasattr(self, "_start_timer"):
+            return  # start-up values, read by the constructors
+        with self._lock:
+            if "command_timeout_s" in changes:
+                self.command_timeout_s = changes["command_timeout_s"]
+            if "startup_timeout_s" in changes:
+                self.startup_timeout_s = changes["startup_timeout_s"]
+            self.apply_parameters(changes)
+
+    # --- sample publication -------------------------------------------------------------------
+
+    def _publish_sample(self) -> None:
+        t = self.k * self.Ts
+        sec = int(t)
+        nanosec = int(round((t - sec) * 1e9))
+        if nanosec >= 1_000_000_000:
+            sec, nanosec = sec + 1, nanosec - 1_000_000_000
+        if self.mode == "lockstep" and self.k % self.clock_divider == 0:
+            self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nanosec
+            self.pub_clock.publish(self._clock_msg)
+        self.pub_measurement.publish(self.measure_and_encode(sec, nanosec))
+        self._published_at = time.monotonic()
+        if self._first_published_at is None:
+            self._first_published_at = self._published_at
+
+    def _try_start(self) -> None:
+        if self.started:
+            return
+        waiting = self.params["wait_for_subscribers"]
+        # Matched endpoints, not graph entries: a subscriber seen in the graph may not yet be
+        # matched to this publisher, and samples published before matching would be its history.
+        ready = (self.pub_measurement.get_subscription_count() >= waiting
+                 and (waiting == 0 or self.sub_command.get_publisher_count() >= 1))
+        if not ready:
+            if time.monotonic() - self._created > self.startup_timeout_s:
+                self._fault("startup_timeout", time.monotonic() - self._created, self.startup_timeout_s,
+                            "no controller came up within startup_timeout_s")
+                self._start_timer.cancel()
+            return
+        self.started = True
+        self._start_timer.cancel()
+        self.get_logger().info("controller present; publishing sample 0")
+        if self.mode == "lockstep":
+            self._publish_sample()
+        else:
+            self._rt_thread = threading.Thread(target=self._realtime_loop, daemon=True)
+            self._rt_thread.start()
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def _on_command(self, raw: bytes) -> None:
+        try:
+            sample, values = self.decode_command(raw)
+        except struct.error:
+            self._refuse("malformed", f"a command message of {len(raw)} bytes could not be decoded", -1)
+            return
+        if self.mode == "realtime":
+            self._on_command_realtime(sample, values)
+            return
+        if self.finished or self.safe_state or not self.started:
+            self.counters.refuse("not_running")
+            return
+        refusal = check_command(sample, values, self.k, self.command_width)
+        if refusal is not None:
+            self._refuse(refusal.kind, refusal.detail, sample)
+            return
+        self.counters.accepted += 1
+        self.apply(np.array(values))
+        self.k += 1
+        if self.max_samples and self.k >= self.max_samples:
+            self._finish()
+            return
+        self._publish_sample()
+
+    def _on_command_realtime(self, sample: int, values: tuple[float, ...]) -> None:
+        with self._lock:
+            refusal = check_command(sample, values, sample, self.command_width)
+            if refusal is not None:
+                self._refuse(refusal.kind, refusal.detail, sample)
+                return
+            if sample < self.k - 1 or (self._latest is not None and sample <= self._latest[0]):
+                self.counters.late += 1
+                return
+            self.counters.accepted += 1
+            self._latest = (sample, np.array(values))
+
+    def _refuse(self, kind: str, detail: str, sample: int) -> None:
+        self.counters.refuse(kind)
+        self.get_logger().warning(f"refused command for sample {sample}: {detail}",
+                                  throttle_duration_sec=1.0)
+        self._fault(kind, float(self.counters.refusals_by_reason[kind]), 0.0,
+                    f"refused command for sample {sample}: {detail} "
+                    f"({self.counters.refusals_by_reason[kind]} so far)",
+                    level=FaultStatus.WARN, throttle_s=1.0)
+
+    # --- real time ----------------------------------------------------------------------------
+
+    def _realtime_loop(self) -> None:
+        period = self.Ts / self.params["realtime_rate_factor"]
+        hold = self.safe_command.copy()
+        next_tick = time.monotonic()
+        last_command_at = time.monotonic()
+        self._publish_sample()
+        while rclpy.ok() and not self.finished:
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            with self._lock:
+                latest = self._latest
+                if latest is not None and latest[0] == self.k:
+                    hold = latest[1]
+                    last_command_at = time.monotonic()
+                else:
+                    self.counters.missing += 1
+                if not self.safe_state and time.monotonic() - last_command_at > self.command_timeout_s:
+                    self._enter_safe_state(time.monotonic() - last_command_at)
+                self.apply(self.safe_command if self.safe_state else hold)
+                self.k += 1
+                if self.max_samples and self.k >= self.max_samples:
+                    self.finished = True
+                    break
+                self._publish_sample()
+        self._finish()
+
+    # --- faults -------------------------------------------------------------------------------
+
+    safe_state_text = "safe command applied"
+
+    def _check_watchdog(self) -> None:
+        if self.mode != "lockstep" or not self.started or self.safe_state or self.finished:
+            return
+        waited = time.monotonic() - self._published_at
+        limit = self.command_timeout_s if self.k > 0 else max(self.command_timeout_s, self.startup_timeout_s)
+        if waited > limit:
+            self._enter_safe_state(waited)
+
+    def _enter_safe_state(self, waited: float) -> None:
+        self.safe_state = True
+        self.get_logger().error(
+            f"no command answered sample {self.k} within {waited:.3f} s: safe state, "
+            f"{self.safe_state_text}; stepping stops")
+        self._fault("command_timeout", waited, self.command_timeout_s,
+                    f"no command answered sample {self.k} within {waited:.3f} s; "
+                    f"driver in safe state ({self.safe_state_text})")
+
+    def _fault(self, code: str, residual: float, threshold: float, detail: str,
+               level: int = FaultStatus.FAULT, throttle_s: float = 0.0) -> None:
+        now = time.monotonic()
+        if throttle_s and now - self._last_fault_publish.get(code, -math.inf) < throttle_s:
+            return
+        self._last_fault_publish[code] = now
+        msg = FaultStatus(sample=self.k, level=level, code=code, source=self.get_name(),
+                          residual=float(residual), threshold=float(threshold), detail=detail)
+        t = self.k * self.Ts
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9)) % 1_000_000_000
+        self.pub_fault.publish(msg)
+
+    def finish(self) -> None:
+        """Log the command counters once (end of samples, shutdown)."""
+        self._finish()
+
+    def _finish(self) -> None:
+        self.finished = True
+        if self._finish_logged:
+            return
+        self._finish_logged = True
+        c = self.counters
+        elapsed = time.monotonic() - self._first_published_at if self._first_published_at else 0.0
+        rate = self.k / elapsed if elapsed > 0 else 0.0
+        self.get_logger().info(
+            f"done after {self.k} samples: {c.accepted} commands applied, {c.refused} refused, "
+            f"{c.late} late, {c.missing} missing; {rate:.1f} steps/s")
