@@ -1,0 +1,269 @@
+"""The boost rectifier's circuit (fig. 8.1, table 8.1) as a frozen record, and its validating YAML loader.
+
+Table 8.1 gives L = 10 mH, C = 6 mF, R = 75 ohm and "12 VAC"; sec. 8.5.2 adds the 15 V DC target,
+the 50 Hz source and the 10 kHz PWM (= sampling) frequency. What the dissertation leaves open is
+chosen here, each with its reason:
+
+- **12 V is the source's peak amplitude, not its RMS value.** With 12 V RMS the peak is 16.97 V,
+  above the 15 V target: the circuit would not boost, and the equilibrium of eq. 8.8 would need a
+  duty amplitude of about 1.1 > 1 (not realizable by the sinusoidal PWM). With 12 V peak the
+  equilibrium needs |D| = 0.76, and the experiment is feasible. The bench source was an OPA541
+  power amplifier (sec. 8.5.1), whose output is naturally specified by its amplitude.
+- **Series resistance R_esr = 1.2 ohm** = 0.2 ohm of inductor winding (a plausible DC resistance of a
+  10 mH, few-ampere iron-core choke) + the 1 ohm current shunt that sec. 8.5.1 puts in series with
+  the inductor. R_esr is the resistance of eq. 8.3 and sets the boost limit of eq. 8.9
+  (33.5 V with these values).
+- **Dead time 2 us** of a 100 us carrier period: a usual value for an IGBT module at 10 kHz (sec. 8.2.1
+  asks for "proper dead time").
+- **Forward drop 0.8 V per conducting device** (IGBT V_CE or anti-parallel diode V_F at the ~0.5 A of
+  this experiment); two devices conduct at any time in the full bridge, so the bridge sees
+  2 x 0.8 V against the current. Near the current's zero crossing the drop falls to zero over a knee
+  of 10 mA (a tanh), the diode-like non-linearity of sec. 8.5.2.1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rectifier_control.errors import CircuitConfigError
+
+CIRCUIT_FORMAT_VERSION = 1
+
+
+# ---------------------------------------------------------------------------------------------
+# Field helpers shared by every configuration record of the package
+# ---------------------------------------------------------------------------------------------
+
+def num_field(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+              hi_open: bool = False, unit: str = "", default: Any = dataclasses.MISSING) -> Any:
+    """A numeric dataclass field carrying its accepted range (checked on construction and on load)."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit}
+    return field(default=default, metadata=meta)
+
+
+def seq_field(lo: float | None = None, hi: float | None = None, *, min_len: int = 1,
+              max_len: int = 64, unit: str = "", default: Any = dataclasses.MISSING) -> Any:
+    """A tuple-of-numbers field; every entry must lie in the range."""
+    meta = {"lo": lo, "hi": hi, "lo_open": False, "hi_open": False, "unit": unit,
+            "min_len": min_len, "max_len": max_len}
+    return field(default=default, metadata=meta)
+
+
+def range_text(meta: Mapping[str, Any]) -> str:
+    """The accepted range of a field as an interval, e.g. ``(0, 1] H``."""
+    lo, hi = meta.get("lo"), meta.get("hi")
+    left = "(" if meta.get("lo_open") else "["
+    right = ")" if meta.get("hi_open") else "]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    unit = meta.get("unit") or ""
+    return f"{left}{lo_s}, {hi_s}{right}" + (f" {unit}" if unit else "")
+
+
+def check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool = False) -> float | int:
+    """``value`` as float (int) if it is a finite number in the field's range, else CircuitConfigError."""
+    rng = range_text(meta)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        kind = "an integer" if integer else "a number"
+        raise CircuitConfigError(path, f"expected {kind} in {rng}, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise CircuitConfigError(path, f"must be a finite number in {rng}, got {value!r}")
+    if integer and not v.is_integer():
+        raise CircuitConfigError(path, f"expected an integer in {rng}, got {value!r}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (v < lo or (meta.get("lo_open") and v == lo)):
+        raise CircuitConfigError(path, f"{value!r} is outside the accepted range {rng}")
+    if hi is not None and (v > hi or (meta.get("hi_open") and v == hi)):
+        raise CircuitConfigError(path, f"{value!r} is outside the accepted range {rng}")
+    return int(v) if integer else v
+
+
+def validate_fields(record: Any, prefix: str = "") -> None:
+    """Check every ranged field of a dataclass instance; frozen records call this in ``__post_init__``.
+
+    Numbers are normalized in place (an int given for a float field becomes a float; a list for a
+    tuple field becomes a tuple) so that equal configurations compare equal.
+    """
+    hints = typing.get_type_hints(type(record))
+    for f in dataclasses.fields(record):
+        if "lo" not in f.metadata:
+            continue
+        path = f"{prefix}{f.name}"
+        value = getattr(record, f.name)
+        hint = hints.get(f.name)
+        if "min_len" in f.metadata:
+            if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+                raise CircuitConfigError(path, f"expected a list of numbers in {range_text(f.metadata)}, "
+                                               f"got {value!r}")
+            n_lo, n_hi = f.metadata["min_len"], f.metadata["max_len"]
+            if not n_lo <= len(value) <= n_hi:
+                raise CircuitConfigError(path, f"expected {n_lo} to {n_hi} entries, got {len(value)}")
+            out = tuple(float(check_number(v, f"{path}[{i}]", f.metadata)) for i, v in enumerate(value))
+        else:
+            out = check_number(value, path, f.metadata, integer=hint is int)
+        object.__setattr__(record, f.name, out)
+
+
+def record_from_mapping(cls: type, data: Any, path: str) -> Any:
+    """Build the frozen record ``cls`` from a YAML mapping: unknown keys refused, ranges checked."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise CircuitConfigError(path, f"expected a mapping of fields, got {type(data).__name__}")
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise CircuitConfigError(f"{path}.{unknown[0]}", f"unknown field; accepted fields: {', '.join(names)}")
+    try:
+        return cls(**dict(data), _prefix=f"{path}.")  # type: ignore[call-arg]
+    except TypeError as exc:  # a missing required field
+        raise CircuitConfigError(path, str(exc)) from None
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Validated:
+    """Base: a frozen dataclass that checks its ranged fields when constructed.
+
+    Construction from YAML passes ``_prefix`` (the YAML path) so errors name ``circuit.load_ohm``;
+    direct construction names the bare field.
+    """
+
+    _prefix: dataclasses.InitVar[str] = ""
+
+    def __post_init__(self, _prefix: str = "") -> None:
+        validate_fields(self, _prefix)
+        self._check(_prefix)
+
+    def _check(self, prefix: str) -> None:  # cross-field checks of subclasses
+        pass
+
+
+# ---------------------------------------------------------------------------------------------
+# The circuit
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, kw_only=True)
+class CircuitSpec(_Validated):
+    """The boost rectifier of fig. 8.1 with the values of table 8.1 (see the module docstring for choices).
+
+    The source is ``v_s(t) = source_peak_v * cos(theta)``, ``theta = 2 pi source_frequency_hz t``.
+    ``carrier_hz`` is both the PWM carrier and the sampling rate (synchronized, sec. 8.2.1).
+    ``substeps`` is a simulator setting: integration sub-steps per carrier period of the switched model.
+    """
+
+    inductance_h: float = num_field(0.0, 1.0, lo_open=True, unit="H", default=10e-3)
+    r_inductor_ohm: float = num_field(0.0, 100.0, unit="ohm", default=0.2)
+    r_shunt_ohm: float = num_field(0.0, 100.0, unit="ohm", default=1.0)
+    capacitance_f: float = num_field(0.0, 10.0, lo_open=True, unit="F", default=6e-3)
+    load_ohm: float = num_field(0.0, 1e5, lo_open=True, unit="ohm", default=75.0)
+    source_peak_v: float = num_field(0.0, 1000.0, lo_open=True, unit="V", default=12.0)
+    source_frequency_hz: float = num_field(1.0, 1000.0, unit="Hz", default=50.0)
+    v_dc_setpoint_v: float = num_field(0.0, 2000.0, lo_open=True, unit="V", default=15.0)
+    carrier_hz: float = num_field(1000.0, 100_000.0, unit="Hz", default=10_000.0)
+    dead_time_s: float = num_field(0.0, 20e-6, unit="s", default=2e-6)
+    forward_drop_v: float = num_field(0.0, 5.0, unit="V", default=0.8)
+    knee_current_a: float = num_field(1e-4, 1.0, unit="A", default=0.01)
+    substeps: int = num_field(4, 200, default=20)
+
+    def _check(self, prefix: str) -> None:
+        if self.dead_time_s >= 0.25 / self.carrier_hz:
+            raise CircuitConfigError(f"{prefix}dead_time_s", f"{self.dead_time_s:g} s must be shorter than a "
+                                     f"quarter carrier period ({0.25 / self.carrier_hz:g} s)")
+        if self.source_frequency_hz > self.carrier_hz / 20.0:
+            raise CircuitConfigError(f"{prefix}source_frequency_hz", f"{self.source_frequency_hz:g} Hz must be "
+                                     f"at most carrier_hz / 20 = {self.carrier_hz / 20.0:g} Hz")
+
+    @property
+    def r_esr_ohm(self) -> float:
+        """R_esr of eq. 8.3: everything in series with the inductor (winding + current shunt)."""
+        return self.r_inductor_ohm + self.r_shunt_ohm
+
+    @property
+    def Ts(self) -> float:
+        """Sampling (= carrier) period, s."""
+        return 1.0 / self.carrier_hz
+
+    @property
+    def omega(self) -> float:
+        """Source angular frequency, rad/s."""
+        return 2.0 * math.pi * self.source_frequency_hz
+
+    @property
+    def samples_per_period(self) -> int:
+        """N of eq. 8.16: samples in one source period (200 at 50 Hz and 10 kHz)."""
+        return int(round(self.carrier_hz / self.source_frequency_hz))
+
+    @property
+    def bridge_drop_v(self) -> float:
+        """Forward drop of the two devices that conduct at any time in the full bridge, V."""
+        return 2.0 * self.forward_drop_v
+
+    def replace(self, **changes: Any) -> CircuitSpec:
+        """A copy with some fields changed (validated like a fresh record)."""
+        return dataclasses.replace(self, **changes)
+
+
+def default_config_path() -> Path | None:
+    """``config/rectifier.yaml`` of this package: the source tree first, then the installed share."""
+    here = Path(__file__).resolve().parents[1] / "config" / "rectifier.yaml"
+    if here.is_file():
+        return here
+    try:  # an installed (non-symlink) package; ament_index_python is plain Python, not rclpy
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory("rectifier_control")) / "config" / "rectifier.yaml"
+        if share.is_file():
+            return share
+    except Exception:  # noqa: BLE001 - not installed, or no ament index: fall back to the defaults
+        pass
+    return None
+
+
+def read_config(path: str | os.PathLike | None) -> tuple[dict, str]:
+    """The YAML document at ``path`` (None: the package default) as a mapping, and where it came from."""
+    if path is None:
+        path = default_config_path()
+        if path is None:
+            return {}, "<defaults>"
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise CircuitConfigError(str(p), f"cannot read the file: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise CircuitConfigError(str(p), f"not valid YAML: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise CircuitConfigError(str(p), "expected a mapping at the top level")
+    version = data.get("format_version", CIRCUIT_FORMAT_VERSION)
+    if version != CIRCUIT_FORMAT_VERSION:
+        raise CircuitConfigError("format_version", f"expected {CIRCUIT_FORMAT_VERSION}, got {version!r}")
+    return dict(data), str(p)
+
+
+def load_circuit(path: str | os.PathLike | None = None, *, check_setpoint: bool = True) -> CircuitSpec:
+    """Read the ``circuit:`` section of a rectifier YAML file (None: ``config/rectifier.yaml``).
+
+    Every field is range-checked (errors name ``circuit.<field>`` and the accepted range); with
+    ``check_setpoint`` the DC setpoint must also satisfy the boost condition (eq. 8.8-8.9).
+    """
+    data, _ = read_config(path)
+    circuit = record_from_mapping(CircuitSpec, data.get("circuit"), "circuit")
+    if check_setpoint:
+        from rectifier_control.dq import check_setpoint as _check  # late: dq imports this module
+
+        _check(circuit, circuit.v_dc_setpoint_v)
+    return circuit

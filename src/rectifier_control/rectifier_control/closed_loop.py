@@ -1,0 +1,411 @@
+"""The rectifier's controller as one object, the offline closed loop, and the experiment of fig. 8.11.
+
+:class:`RectifierController` is what a node hosts: ``step(measurement) -> duty`` once per sample,
+``mode`` in ``pi``, ``repetitive``, ``resonator`` (:meth:`set_mode`, applied at the next sample
+boundary, bumplessly), and a validated ``v_dc_setpoint``. The nominal LQR + PI loops
+(:mod:`rectifier_control.pi_control`) always run; an add-on (:mod:`~rectifier_control.repetitive`,
+:mod:`~rectifier_control.resonator`) corrects their current reference (fig. 8.6).
+
+Order per sample k (the same on the graph in lockstep): measure y_k; duty_k =
+controller.step(y_k) (which uses the add-on's correction computed at k-1 and computes the one for
+k+1); plant.step(duty_k) to k+1.
+
+**Bumpless switching.** A new add-on starts from zero output, so turning one on changes nothing at
+the switching sample. An add-on that is switched off is not cut: it keeps replaying what it has
+learnt (its error input is set to zero, so the repetitive memory and the resonator's oscillators run
+on) while its output is faded out linearly over ``handover_periods`` source periods.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rectifier_control.circuit import CircuitSpec, num_field, read_config, record_from_mapping, validate_fields
+from rectifier_control.dq import check_setpoint
+from rectifier_control.errors import CircuitConfigError, ModeError
+from rectifier_control.metrics import PowerQuality, power_quality
+from rectifier_control.pi_control import DQControllerDesign, DQLoopDesign, DQPIController, design_dq_controller
+from rectifier_control.repetitive import RepetitiveAddOn, RepetitiveDesign, RepetitiveFilters, design_repetitive
+from rectifier_control.resonator import ResonatorAddOn, ResonatorDesign, ResonatorFilters, design_resonator
+from rectifier_control.simulator import AveragedRectifier, SwitchedRectifier
+
+MODES = ("pi", "repetitive", "resonator")
+
+
+def check_mode(mode: object) -> str:
+    """``mode`` if it is one of MODES, else ModeError naming the accepted values."""
+    if not isinstance(mode, str) or mode not in MODES:
+        raise ModeError(f"unknown controller mode {mode!r}; accepted modes: {', '.join(MODES)}")
+    return mode
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerConfig:
+    """Everything the controller design reads: the ``controller:`` section of rectifier.yaml."""
+
+    dq_loops: DQLoopDesign = field(default_factory=DQLoopDesign)
+    repetitive: RepetitiveDesign = field(default_factory=RepetitiveDesign)
+    resonator: ResonatorDesign = field(default_factory=ResonatorDesign)
+    mode: str = "pi"
+    handover_periods: float = num_field(0.0, 100.0, unit="periods", default=1.0)
+
+    def __post_init__(self) -> None:
+        validate_fields(self, "controller.")
+        if self.mode not in MODES:
+            raise CircuitConfigError("controller.mode", f"{self.mode!r} is not a mode; accepted: {', '.join(MODES)}")
+
+
+def load_controller_config(path: str | os.PathLike | None = None) -> ControllerConfig:
+    """Read the ``controller:`` section of a rectifier YAML file (None: the package's rectifier.yaml)."""
+    data, _ = read_config(path)
+    sec = data.get("controller") or {}
+    if not isinstance(sec, Mapping):
+        raise CircuitConfigError("controller", "expected a mapping")
+    known = ("dq_loops", "repetitive", "resonator", "mode", "handover_periods")
+    unknown = sorted(set(sec) - set(known))
+    if unknown:
+        raise CircuitConfigError(f"controller.{unknown[0]}", f"unknown field; accepted fields: {', '.join(known)}")
+    kwargs = {
+        "dq_loops": record_from_mapping(DQLoopDesign, sec.get("dq_loops"), "controller.dq_loops"),
+        "repetitive": record_from_mapping(RepetitiveDesign, sec.get("repetitive"), "controller.repetitive"),
+        "resonator": record_from_mapping(ResonatorDesign, sec.get("resonator"), "controller.resonator"),
+    }
+    if "mode" in sec:
+        kwargs["mode"] = sec["mode"]
+    if "handover_periods" in sec:
+        kwargs["handover_periods"] = sec["handover_periods"]
+    return ControllerConfig(**kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# Design and the composite controller
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RectifierControllerDesign:
+    """The nominal loops and both add-ons, designed for one circuit and setpoint."""
+
+    circuit: CircuitSpec
+    config: ControllerConfig
+    dq: DQControllerDesign
+    repetitive: RepetitiveFilters
+    resonator: ResonatorFilters
+
+
+def design_controller(circuit: CircuitSpec | None = None, config: ControllerConfig | None = None) -> RectifierControllerDesign:
+    """Design the LQR + PI loops (sec. 8.4.1, 8.4.4) and both add-ons (sec. 8.4.2-8.4.3) on their closed loop H."""
+    circuit = circuit or CircuitSpec()
+    config = config or ControllerConfig()
+    dq = design_dq_controller(circuit, config.dq_loops)
+    rep = design_repetitive(dq.current_loop, circuit.samples_per_period, config.repetitive)
+    res = design_resonator(dq.current_loop, config.resonator)
+    return RectifierControllerDesign(circuit, config, dq, rep, res)
+
+
+class RectifierController:
+    """The composite controller: nominal DQ loops plus the add-on selected by ``mode``.
+
+    Accepts any measurement with ``source_angle``, ``input_current`` and ``dc_voltage``.
+    """
+
+    def __init__(self, design: RectifierControllerDesign, mode: str | None = None) -> None:
+        self.design = design
+        self.nominal = DQPIController(design.dq)
+        self._addons = {"repetitive": RepetitiveAddOn(design.repetitive),
+                        "resonator": ResonatorAddOn(design.resonator)}
+        self._handover = max(1, int(round(design.config.handover_periods * design.circuit.samples_per_period)))
+        self._initial_mode = check_mode(mode if mode is not None else design.config.mode)
+        self.reset()
+
+    # -- mode and setpoint ----------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    def set_mode(self, mode: str) -> None:
+        """Switch the add-on at the next sample boundary (bumpless; see the module docstring)."""
+        mode = check_mode(mode)
+        if mode == self._mode:
+            return
+        if self._mode != "pi":
+            old = self._addons[self._mode]
+            self._fading = [f for f in self._fading if f[0] is not old]
+            self._fading.append([old, self._handover])
+        if mode != "pi":
+            new = self._addons[mode]
+            self._fading = [f for f in self._fading if f[0] is not new]  # a fading one taken back starts afresh
+            new.reset()
+            # its present output (for the next sample) is zero: only the fading ones contribute
+            self._next = self._fading_sum_now()
+        self._mode = mode
+
+    def _fading_sum_now(self) -> tuple[float, float]:
+        a = b = 0.0
+        for addon, left in self._fading:
+            w = left / self._handover
+            a += w * addon.output[0]
+            b += w * addon.output[1]
+        return a, b
+
+    @property
+    def v_dc_setpoint(self) -> float:
+        return self.nominal.v_dc_setpoint
+
+    @v_dc_setpoint.setter
+    def v_dc_setpoint(self, value: float) -> None:
+        """Validated by the boost condition (eq. 8.8-8.9): SetpointError quoting the limit."""
+        self.nominal.v_dc_setpoint = value
+
+    @staticmethod
+    def check_setpoint(circuit: CircuitSpec, value: float) -> float:
+        """Validate a setpoint without applying it (for a parameter callback)."""
+        return check_setpoint(circuit, value).v_c
+
+    # -- run time -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Nominal loops to their start, every add-on emptied, the configured mode."""
+        self.nominal.reset()
+        for addon in self._addons.values():
+            addon.reset()
+        self._fading: list[list] = []
+        self._next = (0.0, 0.0)
+        self._mode = self._initial_mode
+
+    @property
+    def correction(self) -> tuple[float, float]:
+        """The add-on correction of the current reference that the next step will use."""
+        return self._next
+
+    @property
+    def i_dq(self) -> tuple[float, float]:
+        return self.nominal.i_dq
+
+    @property
+    def error(self) -> tuple[float, float]:
+        return self.nominal.error
+
+    def observe(self, measurement) -> None:
+        """Follow the plant without controlling it (open loop): fills the DQ and ripple-filter buffers."""
+        self.nominal.observe(measurement)
+
+    def step(self, measurement) -> float:
+        """The duty for this sample, in [-1, 1]."""
+        duty = self.nominal.step(measurement, self._next)
+        e_d, e_q = self.nominal.error
+        if self._mode == "pi":
+            a = b = 0.0
+        else:
+            a, b = self._addons[self._mode].step(e_d, e_q)
+        if self._fading:
+            keep = []
+            for item in self._fading:
+                addon, left = item
+                left -= 1
+                if left > 0:
+                    oa, ob = addon.step(0.0, 0.0)  # replay what it learnt
+                    w = left / self._handover
+                    a += w * oa
+                    b += w * ob
+                    item[1] = left
+                    keep.append(item)
+            self._fading = keep
+        self._next = (a, b)
+        return duty
+
+
+class OpenLoopDuty:
+    """The open-loop sinusoidal duty of fig. 8.11: the design equilibrium D_d cos - D_q sin (eq. 8.8)."""
+
+    def __init__(self, circuit: CircuitSpec, v_dc: float | None = None) -> None:
+        self.equilibrium = check_setpoint(circuit, circuit.v_dc_setpoint_v if v_dc is None else v_dc)
+        self._advance = 0.5 * circuit.omega * circuit.Ts
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, measurement) -> float:
+        th = measurement.source_angle + self._advance
+        eq = self.equilibrium
+        return max(-1.0, min(1.0, math.cos(th) * eq.d_d - math.sin(th) * eq.d_q))
+
+
+# ---------------------------------------------------------------------------------------------
+# Offline closed loop
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class RectifierRun:
+    """Samples of a run: time (s), source voltage (V), input current (A), DC voltage (V), duty,
+    DQ current (A, NaN when the controller does not expose it) and the mode per sample."""
+
+    t: np.ndarray
+    source_voltage: np.ndarray
+    current: np.ndarray
+    dc_voltage: np.ndarray
+    duty: np.ndarray
+    i_d: np.ndarray
+    i_q: np.ndarray
+    mode: list
+    Ts: float
+    samples_per_period: int
+
+    def quality(self, setpoint: float, periods: int | None = None, n_harmonics: int = 40) -> PowerQuality:
+        """Tables 8.2-8.3 figures over the last ``periods`` whole source periods (all of them by default)."""
+        return power_quality(self.current, self.source_voltage, self.dc_voltage, setpoint,
+                             self.samples_per_period, periods, n_harmonics)
+
+    def tail(self, n: int) -> RectifierRun:
+        s = slice(len(self.t) - n, None)
+        return RectifierRun(self.t[s], self.source_voltage[s], self.current[s], self.dc_voltage[s],
+                            self.duty[s], self.i_d[s], self.i_q[s], self.mode[s], self.Ts,
+                            self.samples_per_period)
+
+    @staticmethod
+    def concatenate(runs: Sequence[RectifierRun]) -> RectifierRun:
+        return RectifierRun(*(np.concatenate([getattr(r, f) for r in runs]) for f in
+                              ("t", "source_voltage", "current", "dc_voltage", "duty", "i_d", "i_q")),
+                            [m for r in runs for m in r.mode], runs[0].Ts, runs[0].samples_per_period)
+
+
+def run_rectifier(plant, controller, n_samples: int, *, observer=None) -> RectifierRun:
+    """Run ``n_samples`` of the loop from the plant's present state.
+
+    ``controller.step(measurement) -> duty`` is called once per sample; ``observer`` (optional) is an
+    object whose ``observe(measurement)`` is called first each sample (a controller following an
+    open-loop run).
+    """
+    n = int(n_samples)
+    if n < 0:
+        raise ValueError(f"n_samples must be >= 0, got {n_samples!r}")
+    t, vs, i, vc, d, i_d, i_q = (np.empty(n) for _ in range(7))
+    modes: list = [None] * n
+    has_dq = hasattr(controller, "i_dq")
+    obs_dq = observer is not None and hasattr(observer, "i_dq")
+    mode_of = getattr(controller, "mode", None)
+    for k in range(n):
+        m = plant.measure()
+        if observer is not None:
+            observer.observe(m)
+        duty = controller.step(m)
+        t[k], vs[k], i[k], vc[k], d[k] = m.time, m.source_voltage, m.input_current, m.dc_voltage, duty
+        if has_dq:
+            i_d[k], i_q[k] = controller.i_dq
+        elif obs_dq:
+            i_d[k], i_q[k] = observer.i_dq
+        else:
+            i_d[k] = i_q[k] = math.nan
+        modes[k] = controller.mode if mode_of is not None else "open_loop"
+        plant.step(duty)
+    spp = int(round(1.0 / (plant.Ts * plant.source[1]))) if plant.source[1] > 0 else 1
+    return RectifierRun(t, vs, i, vc, d, i_d, i_q, modes, plant.Ts, spp)
+
+
+# ---------------------------------------------------------------------------------------------
+# The experiment of fig. 8.11 / tables 8.2-8.3
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class ModeResult:
+    mode: str
+    quality: PowerQuality
+    run: RectifierRun  # this mode's closed-loop segment: from its switch-on to the end of its measurement
+
+
+@dataclass
+class ExperimentResult:
+    """The open-loop run and, per mode, its closed-loop segment and figures.
+
+    ``sequence`` is ``in_turn`` (one run: open loop, then each mode switched on bumplessly after the
+    previous one) or ``separate`` (each mode from the same state at the end of the open loop).
+    """
+
+    open_loop: RectifierRun
+    modes: dict
+    setpoint: float
+    settle_s: float
+    measure_periods: int
+    sequence: str = "in_turn"
+
+    def summary(self) -> dict:
+        """Per mode: THD dB (table 8.2), phase deg (table 8.3), DC error %, power factor (eq. 8.1)."""
+        return {m: {"thd_db": r.quality.thd_db, "phase_deg": r.quality.phase_deg,
+                    "vdc_error_pct": r.quality.vdc_error_pct, "power_factor": r.quality.power_factor,
+                    "vdc_mean": r.quality.vdc_mean}
+                for m, r in self.modes.items()}
+
+    def series(self, mode: str) -> RectifierRun:
+        """The time series up to the end of ``mode``'s measurement, from t = 0 (fig. 8.11)."""
+        names = list(self.modes)
+        if mode not in names:
+            raise ModeError(f"mode {mode!r} was not run; run modes: {', '.join(names)}")
+        if self.sequence == "separate":
+            parts = [self.modes[mode].run]
+        else:
+            parts = [self.modes[m].run for m in names[:names.index(mode) + 1]]
+        return RectifierRun.concatenate([self.open_loop, *parts])
+
+
+def make_plant(circuit: CircuitSpec, fidelity: str = "switched"):
+    if fidelity == "switched":
+        return SwitchedRectifier(circuit)
+    if fidelity == "averaged":
+        return AveragedRectifier(circuit)
+    raise ValueError(f"unknown fidelity {fidelity!r}; accepted: switched, averaged")
+
+
+SEQUENCES = ("in_turn", "separate")
+
+
+def run_experiment(circuit: CircuitSpec | None = None, config: ControllerConfig | None = None, *,
+                   design: RectifierControllerDesign | None = None, fidelity: str = "switched",
+                   open_loop_s: float = 1.0, settle_s: float = 1.5, measure_periods: int = 10,
+                   modes: Sequence[str] = MODES, sequence: str = "in_turn") -> ExperimentResult:
+    """Fig. 8.11 / tables 8.2-8.3: the open-loop sinusoidal duty for ``open_loop_s``, then each controller.
+
+    The capacitor starts precharged through the bridge diodes (source peak minus two forward drops);
+    during the open loop the controller only observes (to fill its DQ and filter buffers). Then each
+    mode in ``modes`` is switched on, left to settle for ``settle_s`` and measured over the following
+    ``measure_periods`` whole source periods: ``in_turn`` in one continuous run with bumpless
+    switches, ``separate`` each from a copy of the state at the end of the open loop (the three curves
+    of fig. 8.11).
+    """
+    if sequence not in SEQUENCES:
+        raise ValueError(f"unknown sequence {sequence!r}; accepted: {', '.join(SEQUENCES)}")
+    design = design or design_controller(circuit, config)
+    circuit = design.circuit
+    for m in modes:
+        check_mode(m)
+    plant = make_plant(circuit, fidelity)
+    plant.reset(dc_voltage=max(0.0, circuit.source_peak_v - circuit.bridge_drop_v))
+    ctl = RectifierController(design, mode="pi")
+    spp = circuit.samples_per_period
+    n_ol = int(round(open_loop_s / circuit.Ts))
+    ol = run_rectifier(plant, OpenLoopDuty(circuit), n_ol, observer=ctl)
+    n_settle = int(round(settle_s / circuit.Ts))
+    n_meas = int(measure_periods) * spp
+    out = {}
+    snapshot = copy.deepcopy((plant, ctl)) if sequence == "separate" else None
+    for mode in modes:
+        p, c = copy.deepcopy(snapshot) if snapshot is not None else (plant, ctl)
+        c.set_mode(mode)
+        run = run_rectifier(p, c, n_settle + n_meas)
+        q = run.tail(n_meas).quality(c.v_dc_setpoint)
+        out[mode] = ModeResult(mode, q, run)
+    return ExperimentResult(ol, out, ctl.v_dc_setpoint, settle_s, int(measure_periods), sequence)
+
+
+__all__ = [
+    "MODES", "SEQUENCES", "ControllerConfig", "ExperimentResult", "ModeResult", "OpenLoopDuty", "RectifierController",
+    "RectifierControllerDesign", "RectifierRun", "check_mode", "design_controller", "load_controller_config",
+    "make_plant", "run_experiment", "run_rectifier",
+]

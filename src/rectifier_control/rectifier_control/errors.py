@@ -1,0 +1,32 @@
+"""Errors raised by the rectifier_control package.
+
+Every error says which field (or argument) was wrong and what would have been accepted, so that a
+node can reject a file or a parameter with a reason a user can act on.
+"""
+
+from __future__ import annotations
+
+
+class RectifierError(Exception):
+    """Base class of every error raised on purpose by rectifier_control."""
+
+
+class CircuitConfigError(RectifierError, ValueError):
+    """A circuit or controller-design file (or field) is malformed: names the field and the accepted range."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+
+class SetpointError(RectifierError, ValueError):
+    """A DC-voltage setpoint has no equilibrium (eq. 8.8-8.9); the message quotes the limit."""
+
+
+class ModeError(RectifierError, ValueError):
+    """An unknown controller mode was asked for; the message names the accepted modes."""
+
+
+class DesignError(RectifierError):
+    """A controller design cannot be computed or does not meet a requirement (e.g. unstable, singular)."""

@@ -1,0 +1,331 @@
+"""The resonator add-on (sec. 8.4.3): a multiple-peak filter L(z) from an all-pass (eq. 8.18-8.21)
+in positive feedback, with an FIR inverse of the closed loop interpolated at the peaks (eq. 8.22-8.25).
+
+Structure (plug-in like fig. 8.6, with L in place of the delay chain), per DQ channel::
+
+    m = L(z) (m + F(z) e),      c(k+1) = m(k)
+
+``e`` is the DQ current error of the PI loop, ``c`` the correction added to its current reference
+one sample later (so the add-on's output for sample k+1 uses data up to k). The loop m = L (m + v)
+has the internal model L / (1 - L), infinite at the peaks where L = 1.
+
+**L filter (eq. 8.19-8.21).** ``L = (1 - A) / 2`` with A an all-pass of order 2M = 2p for p peaks. A has
+phase -(2i-1) pi at the i-th peak (so L = 1 there) and -(2i-1) pi + pi/2 at the peak minus half its
+bandwidth (the -3 dB point, |L| = 1/sqrt 2), and its phase runs monotonically from 0 to -2M pi, so
+it passes even multiples of pi (L = 0) between peaks. Eq. 8.21 is the linear system of [PT97] for
+the coefficients a_k; its condition number (reported) shows how hard the placement is, and with
+peaks clustered at 50-400 Hz of a 10 kHz rate it is about 1e14. The coefficients from eq. 8.21 are
+therefore only a first estimate: their roots are polished on the same phase conditions written per
+second-order section (the phase of a pole pair r e^{+-j phi} in the form of eq. 8.20,
+-2w - 2 atan(r sin(w -+ phi) / (1 - r cos(w -+ phi))), which has no branch cut for r < 1), and the
+filter runs as a cascade of second-order all-pass sections, never as the ill-conditioned polynomial.
+
+**F filter (eq. 8.22-8.25).** The sufficient condition ||(I - F H) L||_inf < 1 (eq. 8.22) is replaced,
+since L is about 1 at the peaks and about 0 elsewhere, by the interpolation F(e^{jw_i}) H(e^{jw_i})
+e^{-jw_i} = I at each peak (eq. 8.23; the e^{-jw} is the one-sample output delay above), with F an FIR
+F(z) = A_0 + A_1 z^-1 + ... + A_n z^-n of 2x2 matrices (eq. 8.24). Stacking real and imaginary parts
+gives the least-squares problem of eq. 8.25. The interpolation points are the peaks (heavily
+weighted) plus points spread up to the Nyquist frequency, with a small ridge, so that F stays close
+to the inverse between and above the peaks too and eq. 8.22 holds with margin (``small_gain``).
+Eq. 8.22-8.25 themselves are not legible in the reference copy of the dissertation; the forms above
+are the ones its text describes (small-gain condition, interpolation at the peaks, FIR structure,
+least squares).
+
+In the delayed-beta DQ frame (eq. 8.5) the stationary odd harmonics 3/5 and 7/9 appear at 200 and
+400 Hz, the even ones at odd multiples of 50 Hz; the peaks of sec. 8.5.2.3 therefore reach
+harmonics 2 to 9. Harmonics 11 and up (600 Hz and above in DQ) are left to the PI loops.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from scipy import optimize
+
+from rectifier_control.circuit import _Validated, num_field, seq_field
+from rectifier_control.errors import CircuitConfigError, DesignError
+
+DEFAULT_PEAKS_HZ = (50.0, 150.0, 200.0, 250.0, 300.0, 400.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResonatorDesign(_Validated):
+    """Design parameters of the resonator add-on.
+
+    peaks_hz: the L(z) peaks in the DQ frame (sec. 8.5.2.3: 50, 150, 200, 250, 300, 400 Hz);
+    bandwidth_hz: the -3 dB width of every peak; fir_taps: length n+1 of F (eq. 8.24);
+    fit_points / peak_weight / ridge: the least-squares fit of eq. 8.25 (see :func:`fir_inverse`);
+    learning_gain: scales F (1 = the interpolated inverse).
+    """
+
+    peaks_hz: tuple[float, ...] = seq_field(1.0, 5000.0, min_len=1, max_len=24, unit="Hz",
+                                            default=DEFAULT_PEAKS_HZ)
+    bandwidth_hz: float = num_field(0.1, 200.0, unit="Hz", default=10.0)
+    fir_taps: int = num_field(2, 400, default=16)
+    fit_points: int = num_field(0, 5000, default=200)
+    peak_weight: float = num_field(1.0, 1e6, default=1e3)
+    ridge: float = num_field(0.0, 1e3, default=1e-3)
+    learning_gain: float = num_field(0.0, 2.0, lo_open=True, default=1.0)
+
+    def _check(self, prefix: str) -> None:
+        p = list(self.peaks_hz)
+        if any(b <= a for a, b in zip(p, p[1:])):
+            raise CircuitConfigError(f"{prefix}peaks_hz", f"peaks must be strictly increasing, got {p}")
+        gaps = [b - a for a, b in zip([0.0] + p, p)]
+        if min(gaps) <= self.bandwidth_hz:
+            raise CircuitConfigError(f"{prefix}bandwidth_hz", f"{self.bandwidth_hz:g} Hz must be smaller than the "
+                                     f"closest spacing of the peaks (and the first peak), {min(gaps):g} Hz")
+
+
+# ---------------------------------------------------------------------------------------------
+# The all-pass / L filter (eq. 8.19-8.21)
+# ---------------------------------------------------------------------------------------------
+
+def _phase_specs(peaks_hz, bandwidth_hz: float, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """(w_i, theta_i): two points per peak, the lower -3 dB point and the peak (rad/sample, rad)."""
+    om, th = [], []
+    for i, f in enumerate(peaks_hz):
+        w = 2.0 * math.pi * f / fs
+        b = 2.0 * math.pi * bandwidth_hz / fs
+        om += [w - 0.5 * b, w]
+        th += [-(2 * i + 1) * math.pi + 0.5 * math.pi, -(2 * i + 1) * math.pi]
+    return np.array(om), np.array(th)
+
+
+def allpass_coefficients(peaks_hz, bandwidth_hz: float, fs: float) -> tuple[np.ndarray, float]:
+    """Eq. 8.21 as written: a_1..a_2M from the phase at 2M points; returns ([1, a_1..], condition number).
+
+    With beta_i = (theta_i + 2M w_i) / 2, eq. 8.21 multiplied by cos(beta_i) reads
+    sum_k a_k sin(k w_i - beta_i) = sin(beta_i), which avoids tan(beta) = inf.
+    """
+    om, th = _phase_specs(peaks_hz, bandwidth_hz, fs)
+    m2 = len(om)
+    beta = 0.5 * (th + m2 * om)
+    k = np.arange(1, m2 + 1)
+    G = np.sin(np.outer(om, k) - beta[:, None])
+    a, *_ = np.linalg.lstsq(G, np.sin(beta), rcond=None)
+    return np.concatenate([[1.0], a]), float(np.linalg.cond(G))
+
+
+def section_phase(w, r, phi):
+    """Unwrapped phase of the 2nd-order all-pass with poles r e^{+-j phi} (eq. 8.20 for one pole pair)."""
+    w = np.asarray(w, dtype=float)
+    return (-2.0 * w - 2.0 * np.arctan(r * np.sin(w - phi) / (1.0 - r * np.cos(w - phi)))
+            - 2.0 * np.arctan(r * np.sin(w + phi) / (1.0 - r * np.cos(w + phi))))
+
+
+@dataclass(frozen=True)
+class PeakFilter:
+    """L(z) = (1 - A(z)) / 2 with A the cascade of all-pass sections (r_i, phi_i) (eq. 8.19).
+
+    ``condition_number`` is that of eq. 8.21's system; ``phase_error`` the largest residual of the
+    phase conditions after polishing (rad).
+    """
+
+    radius: np.ndarray
+    angle: np.ndarray
+    condition_number: float
+    phase_error: float
+    fs: float
+
+    def allpass_phase(self, w) -> np.ndarray:
+        return sum(section_phase(w, r, p) for r, p in zip(self.radius, self.angle))
+
+    def sections(self) -> list[tuple[float, float]]:
+        """(a1, a2) of each section: A_i(z) = (a2 + a1 z^-1 + z^-2) / (1 + a1 z^-1 + a2 z^-2)."""
+        return [(-2.0 * r * math.cos(p), r * r) for r, p in zip(self.radius, self.angle)]
+
+    def allpass(self, z) -> np.ndarray:
+        z = np.asarray(z, dtype=complex)
+        out = np.ones_like(z)
+        for a1, a2 in self.sections():
+            zi = 1.0 / z
+            out = out * (a2 + a1 * zi + zi * zi) / (1.0 + a1 * zi + a2 * zi * zi)
+        return out
+
+    def response(self, f_hz) -> np.ndarray:
+        """L(e^{j 2 pi f / fs}) (complex)."""
+        z = np.exp(2j * math.pi * np.asarray(f_hz, dtype=float) / self.fs)
+        return 0.5 * (1.0 - self.allpass(z))
+
+    def transfer_function(self) -> control.TransferFunction:
+        """L(z) as a python-control TransferFunction (for analysis only; ill-conditioned polynomial)."""
+        num, den = np.array([1.0]), np.array([1.0])
+        for a1, a2 in self.sections():
+            num = np.convolve(num, [a2, a1, 1.0])
+            den = np.convolve(den, [1.0, a1, a2])
+        return control.tf(0.5 * (den - num), den, 1.0 / self.fs)
+
+
+def design_peak_filter(peaks_hz, bandwidth_hz: float, fs: float) -> PeakFilter:
+    """The L filter of eq. 8.18-8.21 with the given peaks and -3 dB bandwidth (see the module docstring)."""
+    peaks = np.asarray(peaks_hz, dtype=float)
+    if peaks.max() >= 0.5 * fs:
+        raise DesignError(f"peaks must lie below the Nyquist frequency {0.5 * fs:g} Hz")
+    om, th = _phase_specs(peaks, bandwidth_hz, fs)
+    a, cond = allpass_coefficients(peaks, bandwidth_hz, fs)
+    p = len(peaks)
+    # first estimate: the upper-half-plane roots of eq. 8.21's polynomial, if it produced p stable pairs
+    roots = np.roots(a)
+    upper = np.sort_complex(roots[roots.imag > 1e-9])
+    b = 2.0 * math.pi * bandwidth_hz / fs
+    if len(upper) == p and np.all(np.abs(upper) < 1.0):
+        r0, phi0 = np.abs(upper), np.angle(upper)
+    else:  # eq. 8.21 too ill-conditioned to give usable roots: start from the geometry of the specs
+        r0 = np.full(p, max(0.5, 1.0 - 0.5 * b))
+        phi0 = 2.0 * math.pi * peaks / fs
+
+    def residual(x):
+        r, phi = x[:p], x[p:]
+        return sum(section_phase(om, ri, pi) for ri, pi in zip(r, phi)) - th
+
+    lo = np.concatenate([np.full(p, 0.0), np.full(p, 1e-6)])
+    hi = np.concatenate([np.full(p, 1.0 - 1e-9), np.full(p, math.pi - 1e-6)])
+    x0 = np.clip(np.concatenate([r0, phi0]), lo + 1e-12, hi - 1e-12)
+    sol = optimize.least_squares(residual, x0, bounds=(lo, hi), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    err = float(np.max(np.abs(residual(sol.x))))
+    if err > 1e-6:
+        raise DesignError(f"the all-pass cannot meet the phase conditions of eq. 8.21 (residual {err:.2e} rad): "
+                          f"peaks {list(peaks)} Hz with {bandwidth_hz:g} Hz bandwidth are too close")
+    order = np.argsort(sol.x[p:])
+    return PeakFilter(radius=sol.x[:p][order], angle=sol.x[p:][order], condition_number=cond,
+                      phase_error=err, fs=fs)
+
+
+# ---------------------------------------------------------------------------------------------
+# The FIR inverse (eq. 8.22-8.25)
+# ---------------------------------------------------------------------------------------------
+
+def fir_inverse(H: control.StateSpace, freqs_hz, n_taps: int, delay: int = 1, *, fit_points: int = 200,
+                peak_weight: float = 1e3, ridge: float = 1e-3) -> np.ndarray:
+    """Taps A_0..A_{n_taps-1} (array n_taps x 2 x 2) with F(e^{jw}) H(e^{jw}) e^{-j w delay} ~ I (eq. 8.23-8.25).
+
+    Eq. 8.25: at each interpolation point sum_n A_n e^{-j n w} = e^{j w delay} H(e^{jw})^-1, real and
+    imaginary parts stacked, solved by weighted least squares. The M points are the peaks (weight
+    ``peak_weight``) and ``fit_points`` points spread evenly from 0 to the Nyquist frequency (weight
+    1), with a ridge term ``ridge * ||taps||^2``. Interpolating only the few, closely spaced peaks
+    exactly needs taps of 1e3-1e9 whose response between and above the peaks, where L is small but
+    not zero, breaks eq. 8.22; the band points and the ridge keep F near the inverse everywhere, at
+    the price of a small interpolation error at the peaks (reported by :func:`design_resonator`).
+    """
+    fs = 1.0 / H.dt
+    pts = [(float(f), peak_weight) for f in freqs_hz]
+    if fit_points > 0:
+        pts += [(float(f), 1.0) for f in np.linspace(0.0, 0.5 * fs, int(fit_points))]
+    rows, rhs = [], []
+    for f, wt in pts:
+        w = 2.0 * math.pi * f / fs
+        Hk = np.asarray(H(np.exp(1j * w)))
+        target = np.exp(1j * w * delay) * np.linalg.inv(Hk)  # 2x2
+        basis = np.exp(-1j * w * np.arange(n_taps))  # row: e^{-j n w}
+        rows += [wt * basis.real, wt * basis.imag]
+        rhs += [wt * target.real, wt * target.imag]
+    G = np.vstack([np.array(rows), math.sqrt(ridge) * np.eye(n_taps)])
+    T = np.vstack([np.stack(rhs).reshape(len(rows), 4), np.zeros((n_taps, 4))])
+    # sum_n G[i, n] A_n = T_i, for each matrix entry separately
+    X, *_ = np.linalg.lstsq(G, T, rcond=None)
+    return X.reshape(n_taps, 2, 2)
+
+
+def fir_response(taps: np.ndarray, f_hz, fs: float) -> np.ndarray:
+    """F(e^{jw}) for each frequency: array (nf, 2, 2)."""
+    w = 2.0 * math.pi * np.asarray(f_hz, dtype=float) / fs
+    E = np.exp(-1j * np.outer(w, np.arange(len(taps))))
+    return np.einsum("fn,nij->fij", E, taps)
+
+
+@dataclass(frozen=True)
+class ResonatorFilters:
+    """A designed resonator: the L filter, the FIR F, and the figures of the design."""
+
+    peak_filter: PeakFilter
+    fir: np.ndarray
+    learning_gain: float
+    delay: int
+    #: max over frequency of the largest singular value of (I - F H z^-delay) L (eq. 8.22), nominal model
+    small_gain: float
+    #: largest |F H e^{-jw} - I| at the peaks (the interpolation residual of eq. 8.23)
+    interpolation_error: float
+
+
+def design_resonator(H: control.StateSpace, design: ResonatorDesign | None = None) -> ResonatorFilters:
+    """L from eq. 8.19-8.21 and F from eq. 8.25 for the closed current loop H (2x2, discrete)."""
+    design = design or ResonatorDesign()
+    if H.ninputs != 2 or H.noutputs != 2 or not H.isdtime(strict=True):
+        raise DesignError("H must be a discrete-time 2x2 closed loop (current reference to DQ current)")
+    fs = 1.0 / H.dt
+    lf = design_peak_filter(design.peaks_hz, design.bandwidth_hz, fs)
+    delay = 1
+    taps = fir_inverse(H, design.peaks_hz, design.fir_taps, delay, fit_points=design.fit_points,
+                       peak_weight=design.peak_weight, ridge=design.ridge)
+    f = np.linspace(0.5, 0.5 * fs * 0.999, 6000)
+    f = np.union1d(f, np.asarray(design.peaks_hz))
+    z = np.exp(2j * math.pi * f / fs)
+    Hf = np.moveaxis(np.asarray(H(z)), -1, 0)  # (nf, 2, 2)
+    Ff = design.learning_gain * fir_response(taps, f, fs)
+    Lf = lf.response(f)
+    M = (np.eye(2)[None] - Ff @ Hf * (z ** -delay)[:, None, None]) * Lf[:, None, None]
+    small_gain = float(np.max(np.linalg.svd(M, compute_uv=False)))
+    Fp = fir_response(taps, design.peaks_hz, fs)
+    zp = np.exp(2j * math.pi * np.asarray(design.peaks_hz) / fs)
+    Hp = np.moveaxis(np.asarray(H(zp)), -1, 0)
+    interp = float(np.max(np.abs(Fp @ Hp * (zp ** -delay)[:, None, None] - np.eye(2)[None])))
+    return ResonatorFilters(lf, taps, float(design.learning_gain), delay, small_gain, interp)
+
+
+# ---------------------------------------------------------------------------------------------
+# Run time
+# ---------------------------------------------------------------------------------------------
+
+class ResonatorAddOn:
+    """The resonator at run time: ``step(e_dq) -> c_dq`` (the correction for the next sample).
+
+    Per channel the all-pass sections run in transposed direct form II; the algebraic loop
+    m = (s - A s) / 2, s = m + v is solved exactly each sample (A s = g s + h, g the product of the
+    sections' direct terms and h their state contribution).
+    """
+
+    def __init__(self, filters: ResonatorFilters) -> None:
+        self.filters = filters
+        self._sec = filters.peak_filter.sections()
+        self._g = math.prod(a2 for _, a2 in self._sec)
+        self._taps = np.ascontiguousarray(filters.fir * filters.learning_gain)
+        self.reset()
+
+    def reset(self) -> None:
+        n = len(self._taps)
+        self._ehist = np.zeros((n, 2))  # e(k), e(k-1), ... (row 0 newest)
+        self._st = [[[0.0, 0.0] for _ in self._sec] for _ in range(2)]  # per channel, per section
+        self._out = (0.0, 0.0)
+
+    @property
+    def output(self) -> tuple[float, float]:
+        """The correction computed by the last step (for the present sample)."""
+        return self._out
+
+    def step(self, e_d: float, e_q: float) -> tuple[float, float]:
+        eh = self._ehist
+        eh[1:] = eh[:-1]
+        eh[0, 0], eh[0, 1] = e_d, e_q
+        v = np.einsum("nij,nj->i", self._taps, eh)  # F(z) e
+        out = []
+        g = self._g
+        for ch in range(2):
+            st = self._st[ch]
+            # h: the cascade's output for input 0 (state contribution only)
+            y = 0.0
+            for (a1, a2), s_ in zip(self._sec, st):
+                y = a2 * y + s_[0]
+            m = ((1.0 - g) * v[ch] - y) / (1.0 + g)
+            x = m + v[ch]
+            for (a1, a2), s_ in zip(self._sec, st):  # advance the sections with input x
+                yo = a2 * x + s_[0]
+                s_[0] = a1 * x - a1 * yo + s_[1]
+                s_[1] = x - a2 * yo
+                x = yo
+            out.append(m)
+        self._out = (out[0], out[1])
+        return self._out

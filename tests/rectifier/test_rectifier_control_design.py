@@ -1,0 +1,85 @@
+"""Designs from the linearization: LQR + PI (sec. 8.4.1, 8.4.4), repetitive (eq. 8.11-8.17), resonator
+(eq. 8.18-8.25)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rectifier_control.circuit import CircuitSpec
+from rectifier_control.closed_loop import design_controller
+from rectifier_control.errors import DesignError
+from rectifier_control.repetitive import RepetitiveDesign, design_repetitive, q_response, q_taps
+from rectifier_control.resonator import allpass_coefficients, design_peak_filter, fir_response
+
+
+@pytest.fixture(scope="module")
+def design():
+    return design_controller(CircuitSpec())
+
+
+def test_lqr_pi_closed_loop_is_stable(design):
+    """All poles of the whole nominal loop (plant, LQR, PI, voltage PI and its ripple filter) inside the
+    unit circle, with margin: |z| < 0.9995 (no mode slower than 0.2 s)."""
+    assert np.max(np.abs(design.dq.poles())) < 0.9995
+    assert np.max(np.abs(np.linalg.eigvals(design.dq.current_loop.A))) < 0.9999
+    # the LQR alone speeds the current up: its current poles are well inside (faster than 1 ms)
+    Ad, Bd = np.asarray(design.dq.plant.A), np.asarray(design.dq.plant.B)
+    lqr = np.sort(np.abs(np.linalg.eigvals(Ad - Bd @ design.dq.Kx)))
+    assert lqr[0] < math.exp(-1e-4 / 1e-3)
+
+
+def test_pi_loops_are_diagonal_and_the_current_loop_tracks_dc(design):
+    H = design.dq.current_loop
+    assert design.dq.kp.shape == (2,) and design.dq.ki.shape == (2,)
+    # integral action: unit DC gain from reference to current, no cross-coupling at DC (1e-9)
+    assert np.allclose(np.asarray(H(1.0)), np.eye(2), atol=1e-9)
+
+
+def test_repetitive_inverse_and_delays(design):
+    rep = design.repetitive
+    assert rep.relative_degree == 1 and rep.N == 200
+    assert (rep.N1, rep.N2) == (200 - 1 - 2, 1)  # eq. 8.16-8.17 with N_q = 2
+    # F = z^d F_c inverts H exactly (eq. 8.14): F H = I at any frequency, to rounding
+    H, Fc, d = design.dq.current_loop, rep.inverse, rep.relative_degree
+    for f in (0.0, 50.0, 170.0, 1000.0, 4000.0):
+        z = np.exp(2j * math.pi * f * H.dt)
+        assert np.allclose(z ** d * np.asarray(Fc(z)) @ np.asarray(H(z)), np.eye(2), atol=1e-8)
+    assert rep.small_gain < 1.0  # eq. 8.11 for the nominal model
+    assert np.max(np.abs(np.linalg.eigvals(Fc.A))) < 1.0  # H minimum phase
+
+
+def test_q_filter_is_zero_phase_unity_at_dc():
+    taps = q_taps(2)
+    assert taps.sum() == pytest.approx(1.0) and np.allclose(taps, taps[::-1])
+    assert q_response(2, 0.0, 1e4) == 1.0 and q_response(2, 5000.0, 1e4) == pytest.approx(0.0, abs=1e-30)
+
+
+def test_repetitive_refuses_a_too_short_period(design):
+    with pytest.raises(DesignError, match="eq. 8.16"):
+        design_repetitive(design.dq.current_loop, 3, RepetitiveDesign(q_order=2))
+
+
+def test_peak_filter_has_unit_peaks_and_3db_points():
+    """Eq. 8.19-8.21: |L| = 1 at each peak and 1/sqrt(2) at peak - BW/2 (to 1e-9), |A| = 1 everywhere,
+    L near 0 between peaks and far above them."""
+    peaks = [50.0, 150.0, 200.0, 250.0, 300.0, 400.0]
+    lf = design_peak_filter(peaks, 10.0, 1e4)
+    assert np.allclose(np.abs(lf.response(peaks)), 1.0, atol=1e-9)
+    assert np.allclose(np.abs(lf.response(np.array(peaks) - 5.0)), 1 / math.sqrt(2), atol=1e-9)
+    f = np.linspace(1, 4999, 500)
+    assert np.allclose(np.abs(lf.allpass(np.exp(2j * math.pi * f / 1e4))), 1.0, atol=1e-12)
+    assert np.all(lf.radius < 1.0)  # stable all-pass
+    assert np.all(np.abs(lf.response([100.0, 175.0, 2000.0, 4000.0])) < 0.05)
+    # eq. 8.21 as written is what the dissertation warns about: badly conditioned for clustered peaks
+    _, cond = allpass_coefficients(peaks, 10.0, 1e4)
+    assert cond > 1e10
+
+
+def test_resonator_fir_inverse_meets_the_small_gain_condition(design):
+    res = design.resonator
+    assert res.small_gain < 1.0  # eq. 8.22 on the nominal model
+    assert res.interpolation_error < 0.25  # eq. 8.23 at the peaks (least squares, not exact)
+    assert np.max(np.abs(fir_response(res.fir, np.linspace(0, 5000, 201), 1e4))) < 20.0  # bounded F
