@@ -7,7 +7,10 @@ from setuptools import find_packages, setup
 PACKAGE = "rectifier_control"
 
 # Console scripts land in lib/rectifier_control (setup.cfg), where `ros2 run rectifier_control NAME` looks.
-CONSOLE_SCRIPTS: list[str] = []
+CONSOLE_SCRIPTS = [
+    "rectifier_driver_node = rectifier_control.nodes.driver_node:main",
+    "rectifier_controller_node = rectifier_control.nodes.controller_node:main",
+]
 
 setup(
     name=PACKAGE,

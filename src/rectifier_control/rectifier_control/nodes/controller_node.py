@@ -1,0 +1,120 @@
+"""The `rectifier_controller` node: answers every /rectifier/measurement sample with a duty.
+
+It hosts one ``RectifierController`` (the nominal LQR + PI loops of sec. 8.4.1 and 8.4.4 with the
+add-on that ``mode`` selects). ``mode`` and ``v_dc_setpoint`` may change while running: a change is
+validated in the parameter callback (an unknown mode or a setpoint that violates the boost condition
+of eq. 8.9 is rejected with the reason, and the running configuration stays) and takes effect at the
+next sample, bumplessly (an add-on fades out over ``handover_periods``). ``open_loop`` applies the
+equilibrium duty of eq. 8.8 open loop while the controller only observes (fig. 8.11's first second).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+from rclpy.node import Node
+
+from amb_msgs.msg import RectifierDuty, RectifierMeasurement
+from amb_driver.nodes.executor import run_node
+from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
+from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.parameter_spec import ParameterSpec
+from rectifier_control.circuit import load_circuit
+from rectifier_control.closed_loop import (MODES, OpenLoopDuty, RectifierController, design_controller,
+                                           load_controller_config)
+from rectifier_control.errors import RectifierError
+
+NODE_MODES = ("open_loop", *MODES)
+
+
+CONFIG_FILE = ParameterSpec("config_file", str, "", "rectifier YAML (circuit and controller design); "
+                            "empty for the package's rectifier.yaml", runtime=False)
+
+
+def controller_parameter_specs(v_dc_default: float) -> list[ParameterSpec]:
+    """``mode`` and ``v_dc_setpoint``, the setpoint defaulting to the configuration's."""
+    return [
+        ParameterSpec("mode", str, "pi", "open_loop (eq. 8.8 duty), pi (LQR + PI), repetitive or "
+                      "resonator add-on", choices=NODE_MODES),
+        ParameterSpec("v_dc_setpoint", float, v_dc_default, "DC output voltage setpoint, V; must satisfy "
+                      "the boost condition (eq. 8.9)", lo=0.0, hi=1000.0),
+    ]
+
+
+class RectifierControllerNode(Node):
+    """Adapts measurements and parameters to one RectifierController."""
+
+    def __init__(self) -> None:
+        super().__init__("rectifier_controller")
+        path = declare_specs(self, [CONFIG_FILE], lambda changes: None)["config_file"] or None
+        try:
+            self.circuit = load_circuit(path)
+            self.design = design_controller(self.circuit, load_controller_config(path))
+        except (OSError, RectifierError, ValueError) as err:
+            raise StartupParameterError(f"config_file: {err}") from err
+        params = declare_specs(self, controller_parameter_specs(self.circuit.v_dc_setpoint_v), self._apply)
+        self.controller = RectifierController(self.design, mode="pi")
+        self.open_loop = OpenLoopDuty(self.circuit)
+        self.mode = "pi"
+        try:
+            self._apply({"mode": params["mode"], "v_dc_setpoint": params["v_dc_setpoint"]})
+        except ValueError as err:
+            raise StartupParameterError(str(err)) from err
+        self.last_answered = -1
+        self.refused_inputs = 0
+        self._duty = 0.0
+        self._out = RectifierDuty()
+        self.pub = self.create_publisher(RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
+        self.create_subscription(RectifierMeasurement, "/rectifier/measurement", self._on_measurement,
+                                 LOCKSTEP_QOS)
+        self.get_logger().info(f"rectifier controller, mode {self.mode}, V_dc setpoint "
+                               f"{self.controller.v_dc_setpoint:g} V")
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        """Validate everything first, then apply: a rejected change leaves the controller as it was."""
+        if "v_dc_setpoint" in changes:
+            try:
+                RectifierController.check_setpoint(self.circuit, changes["v_dc_setpoint"])
+            except RectifierError as err:
+                raise ValueError(f"v_dc_setpoint: {err}") from err
+        if "v_dc_setpoint" in changes:
+            self.controller.v_dc_setpoint = changes["v_dc_setpoint"]
+        if "mode" in changes and changes["mode"] != self.mode:
+            mode = changes["mode"]
+            if mode != "open_loop":
+                self.controller.set_mode(mode)
+            self.get_logger().info(f"mode {self.mode} -> {mode} from the next sample")
+            self.mode = mode
+
+    def _on_measurement(self, m: RectifierMeasurement) -> None:
+        k = m.sample
+        if k <= self.last_answered:
+            if k == self.last_answered:
+                self.pub.publish(self._out)  # a repeat of the sample just answered
+            return
+        if not all(math.isfinite(v) for v in (m.source_voltage, m.input_current, m.dc_voltage,
+                                               m.source_angle)):
+            self.refused_inputs += 1
+            self.get_logger().error(f"sample {k}: non-finite measurement; holding the last duty",
+                                    throttle_duration_sec=1.0)
+        elif self.mode == "open_loop":
+            self.controller.observe(m)
+            self._duty = self.open_loop.step(m)
+        else:
+            self._duty = self.controller.step(m)
+        out = self._out
+        out.header = m.header
+        out.sample = k
+        out.duty = float(self._duty)
+        self.pub.publish(out)
+        self.last_answered = k
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node("rectifier_controller", RectifierControllerNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
