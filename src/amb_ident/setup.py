@@ -7,7 +7,10 @@ from setuptools import find_packages, setup
 PACKAGE = "amb_ident"
 
 # Console scripts land in lib/amb_ident (setup.cfg), where `ros2 run amb_ident NAME` looks.
-CONSOLE_SCRIPTS: list[str] = []
+CONSOLE_SCRIPTS = [
+    "ident_recorder_node = amb_ident.nodes.recorder_node:main",
+    "identify = amb_ident.cli.identify:main",
+]
 
 setup(
     name=PACKAGE,

@@ -1,0 +1,100 @@
+"""The identification recorder on the graph: driver, stabilizer and recorder in lockstep. The bag
+holds exactly what was published for the experiment's samples, every sample once, and the
+excitation in the bag is the one the stabilizer applied (its currents are reproduced offline from
+the bag's sensors and excitation to the last bit)."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation
+from amb_control.cli.design import design_from_file, reduce_rig
+from amb_control.lqgi import LQGiController, LQGiDesignParams
+from amb_driver.nodes.qos import MONITOR_QOS
+from amb_ident.bags import bag_custom_data, bag_status, read_topic
+from amb_ident.cli.identify import SETTLE_S, record_on_graph
+from amb_ident.excitation import ExcitationSettings, excitation_signal
+from amb_ident.experiment_bag import EXPERIMENT_KEY, read_experiment
+from graph_probe import GraphProbe
+
+pytestmark = pytest.mark.ros
+
+N = 1500  # 0.15 s of PRBS: long enough to cross several bag chunks and flushes
+
+
+def probe_ok(seen, ks) -> bool:
+    return all(k in seen["currents"] and k in seen["sensors"] for k in ks)
+
+
+@pytest.fixture(scope="module")
+def controller_file(tmp_path_factory):
+    d = tmp_path_factory.mktemp("recorder")
+    reduce_rig(d / "model.npz")
+    design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
+    return d / "lqgi.npz"
+
+
+def test_bag_holds_what_was_published_and_what_was_applied(controller_file, tmp_path):
+    probe = GraphProbe("test_recorder_probe")
+    seen: dict[str, dict[int, object]] = {"sensors": {}, "currents": {}, "excitation": {}}
+    probe.node.create_subscription(BearingSensors, "/amb/sensors",
+                                   lambda m: seen["sensors"].setdefault(m.sample, m), MONITOR_QOS)
+    probe.node.create_subscription(CoilCurrents, "/amb/currents",
+                                   lambda m: seen["currents"].setdefault(m.sample, m), MONITOR_QOS)
+    probe.node.create_subscription(Excitation, "/amb/excitation",
+                                   lambda m: seen["excitation"].setdefault(m.sample, m), MONITOR_QOS)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: probe.spin_until(stop.is_set, 600), daemon=True)
+    spinner.start()
+    bag = tmp_path / "prbs_bag"
+    try:
+        record_on_graph(controller_file, {"signal": "prbs", "amplitude_m": 2e-6, "seed": 3}, N, bag,
+                        log_dir=tmp_path / "logs")
+        first = int(round(SETTLE_S / 1e-4))
+        ks = range(first, first + N)
+        t0 = time.monotonic()
+        while not probe_ok(seen, ks) and time.monotonic() - t0 < 30.0:
+            time.sleep(0.1)
+    finally:
+        stop.set()
+        spinner.join(10)
+        probe.close()
+    assert probe_ok(seen, ks), "the probe missed samples of the experiment"
+
+    status = bag_status(bag)
+    assert status.finalized and status.message_counts["/amb/sensors"] == N
+    assert status.message_counts["/amb/currents"] == N and status.message_counts["/amb/excitation"] == N
+    description = json.loads(bag_custom_data(bag)[EXPERIMENT_KEY])
+    assert (description["first_sample"], description["last_sample"]) == (first, first + N - 1)
+
+    # Bag against what was published: the same messages, field by field, each sample once.
+    for topic, key, fields in (("/amb/sensors", "sensors", ("positions", "tip", "tip_force", "spin_hz")),
+                               ("/amb/currents", "currents", ("currents",)),
+                               ("/amb/excitation", "excitation", ("excitation", "signal"))):
+        rows = read_topic(bag, topic)
+        assert [int(m.sample) for _, m in rows] == list(ks), topic
+        for ts, m in rows:
+            ref = seen[key][int(m.sample)]
+            assert ts == int(m.sample) * 100_000  # bag time = sample time (0.1 ms per sample)
+            for f in fields:
+                assert np.array_equal(np.asarray(getattr(m, f)), np.asarray(getattr(ref, f))), (topic, f)
+
+    # The excitation is the deterministic PRBS of the settings, from the first sample on.
+    data = read_experiment(bag)
+    gen = excitation_signal(ExcitationSettings(signal="prbs", amplitude_m=2e-6, seed=3, duration_s=N * 1e-4))
+    np.testing.assert_array_equal(data.x, np.array([gen.value(j) for j in range(N)]))
+    assert np.all(seen["excitation"][first - 1].excitation == 0) and seen["excitation"][first - 1].signal == "none"
+
+    # What the stabilizer applied is what the bag says: replay its LQGi from the graph's start on
+    # the published sensors (zero excitation before the experiment) and compare within the bag.
+    ctrl = LQGiController.from_file(controller_file)
+    for k in range(first + N):
+        x = seen["excitation"][k].excitation if k in seen["excitation"] else np.zeros(4)
+        u = ctrl.step(np.asarray(seen["sensors"][k].positions), np.asarray(x))
+        if k >= first:
+            np.testing.assert_array_equal(u, data.u[k - first])
