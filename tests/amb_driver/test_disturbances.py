@@ -277,3 +277,32 @@ def test_runtime_changes_are_validated_with_field_and_range(rig):
     # refused changes leave the settings as they were
     assert d.spec.hum.scale == rig.disturbances.hum.scale
     assert d.spec.unbalance.masses == rig.disturbances.unbalance.masses
+
+
+def test_a_hit_asked_for_after_a_sample_was_read_starts_with_the_next(rig):
+    # The driver publishes sample k, then a parameter call arms the hammer one field at a time (as
+    # rclpy applies a SetParameters request). The load cell must read the whole hit, and the force
+    # acting over each sample must be what was read at it: the same tip motion as a hit armed
+    # before sample k + 1 was read.
+    runs = []
+    for late in (True, False):
+        sim = Simulator(rig)
+        for name in SOURCES:
+            sim.set_disturbance(name, enabled=False)
+        read, tip = [], []
+        for k in range(12):
+            if late and k == 3:
+                sim.measure()
+            if k == (3 if late else 4):
+                for field, value in (("peak_force_n", 200.0), ("duration_s", 3e-4), ("period_s", 0.0)):
+                    sim.set_disturbance("impulse", **{field: value})
+                sim.set_disturbance("impulse", enabled=True)
+            read.append(sim.measure().tip_force[0])
+            sim.step(np.zeros(4))
+            tip.append(sim.displacement("tip")[0])
+        runs.append((np.array(read), np.array(tip)))
+    (read_late, tip_late), (read_early, tip_early) = runs
+    assert np.sum(read_late) * 1e-4 == pytest.approx(2 * 200.0 * 3e-4 / math.pi, rel=1e-12)
+    assert read_late[3] == 0.0 and read_late[4] > 0.0
+    np.testing.assert_array_equal(read_late, read_early)
+    np.testing.assert_array_equal(tip_late, tip_early)

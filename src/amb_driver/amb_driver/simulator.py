@@ -414,6 +414,8 @@ class Simulator:
         self._held = [0.0] * 12  # residual bearing forces (4), tip force (2), unused (2), contact forces (4)
         self._no_disk_force = [0.0] * (self._w_disk.stop - self._w_disk.start)
         self._tip_force = (0.0, 0.0)
+        self._measured_k = -1                 # the last sample measured, and its tip force
+        self._measured_force = (0.0, 0.0)
         self._spin = 0.0
         self._spin_set = 0.0
         self._ramp = self.rig.spin.default_ramp_hz_per_s
@@ -508,12 +510,15 @@ class Simulator:
             self._sample = None
 
     def set_disturbance(self, name: str, enabled: bool | None = None, **levels) -> None:
-        """Switch a disturbance on or off and/or change its levels; values are checked like the rig file."""
-        self._dist.set(name, self.k, enabled, **levels)
+        """Switch a disturbance on or off and/or change its levels; values are checked like the rig file.
+
+        A change made after sample k was measured (and published) takes effect from sample k + 1, so
+        what was read at k (the hammer's load cell among it) is what acted over [t_k, t_k+1]."""
+        self._dist.set(name, self.k + (1 if self._measured_k == self.k else 0), enabled, **levels)
         self._sample = None
 
     def set_tip_force(self, f2) -> None:
-        """External tip force (V, W) in N, held from now on (for cutting forces)."""
+        """External tip force (V, W) in N, held from the next unmeasured sample on (for cutting forces)."""
         f = np.asarray(f2, dtype=float) if not isinstance(f2, np.ndarray) else f2.astype(float)
         if f.shape != (2,):
             raise SettingError("tip_force", f"expected 2 values (V, W) in N, got shape {f.shape}")
@@ -535,8 +540,10 @@ class Simulator:
         if dist.output_injection_on:
             analog[:4] += dist.output_injection(k)
         codes = self._digitizer.convert(analog)
+        if self._measured_k != k:  # the force read at k is the one step(k) applies, whatever changes after
+            self._measured_k, self._measured_force = k, self._applied_tip_force(k)
         self._sample = SensorSample(k, codes[:4], codes[4:6], encoder_angle(self._angle, self.rig.encoder),
-                                    self._spin, codes[6:], self._touchdown, self._applied_tip_force(k))
+                                    self._spin, codes[6:], self._touchdown, self._measured_force)
         return self._sample
 
     def _applied_tip_force(self, k: int) -> tuple[float, float]:
@@ -591,7 +598,8 @@ class Simulator:
             held[8:12] = self._contact_forces(probe, self._x)
         else:
             held[8:12] = (0.0, 0.0, 0.0, 0.0)
-        held[4], held[5] = self._applied_tip_force(k)  # the tip force and the hammer
+        # The tip force and the hammer: what the load cell read at k, if sample k was measured.
+        held[4], held[5] = self._measured_force if self._measured_k == k else self._applied_tip_force(k)
         spin0 = self._spin
         spin1 = self._next_spin(spin0) if spin0 != self._spin_set else spin0
         dtheta = math.pi * (spin0 + spin1) * self.Ts
