@@ -1,0 +1,61 @@
+"""The rectifier's driver and controller nodes in lockstep: the graph reproduces the offline closed
+loop sample for sample, and the controller's parameters are validated at runtime (an infeasible
+setpoint is refused with the boost limit, an unknown mode with the accepted ones) while a valid
+mode change takes effect without stopping the loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from amb_msgs.msg import RectifierDuty, RectifierMeasurement
+from amb_driver.node_processes import NodeGraph, NodeProcess
+from amb_driver.nodes.qos import MONITOR_QOS
+from graph_probe import GraphProbe
+from rectifier_control.circuit import load_circuit
+from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config, make_plant
+
+pytestmark = pytest.mark.ros
+
+N = 4000  # 0.4 s: 20 source periods, the DC loop well under way
+
+
+def test_graph_matches_offline_and_parameters_are_validated(tmp_path):
+    probe = GraphProbe("test_rectifier_probe")
+    duty: dict[int, float] = {}
+    meas: dict[int, RectifierMeasurement] = {}
+    probe.node.create_subscription(RectifierDuty, "/rectifier/duty", lambda m: duty.setdefault(m.sample, m.duty),
+                                   MONITOR_QOS)
+    probe.node.create_subscription(RectifierMeasurement, "/rectifier/measurement",
+                                   lambda m: meas.setdefault(m.sample, m), MONITOR_QOS)
+    driver = NodeProcess("rectifier_control", "rectifier_driver_node", {"max_samples": N + 2000,
+                                                                       "wait_for_subscribers": 2})
+    controller = NodeProcess("rectifier_control", "rectifier_controller_node", {"use_sim_time": True})
+    try:
+        with NodeGraph([controller, driver], log_dir=tmp_path) as graph:
+            assert probe.spin_until(lambda: len(duty) >= N, 120), graph.check_alive() or driver.log_text()
+            too_high = probe.set_parameters("rectifier_controller", {"v_dc_setpoint": 40.0})
+            unknown = probe.set_parameters("rectifier_controller", {"mode": "deadbeat"})
+            switched = probe.set_parameters("rectifier_controller", {"mode": "repetitive"})
+            assert probe.spin_until(lambda: len(duty) >= N + 1500 and len(meas) >= N + 1500, 120)
+            assert controller.running() and driver.running() or driver.wait(30) == 0
+    finally:
+        probe.close()
+
+    assert not too_high[0].successful and "33.54 V" in too_high[0].reason and "eq. 8.9" in too_high[0].reason
+    assert not unknown[0].successful and "pi" in unknown[0].reason and "resonator" in unknown[0].reason
+    assert switched[0].successful
+
+    # The same controller object offline, fed the same plant: the graph's duties to the last bit
+    # for the samples before the mode change (the change lands at a sample the graph chooses).
+    circuit = load_circuit()
+    ctl = RectifierController(design_controller(circuit, load_controller_config()), mode="pi")
+    plant = make_plant(circuit, "switched")
+    plant.reset(dc_voltage=max(0.0, circuit.source_peak_v - circuit.bridge_drop_v))
+    offline = []
+    for _ in range(N):
+        offline.append(ctl.step(plant.measure()))
+        plant.step(offline[-1])
+    np.testing.assert_array_equal(np.array([duty[k] for k in range(N)]), np.array(offline))
+    vdc = np.array([meas[k].dc_voltage for k in range(N, N + 1500)])
+    assert abs(vdc.mean() - 15.0) < 0.3  # 2 %: the 3 Hz voltage loop is still settling from the precharge at 0.4 s
