@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>amb_msgs</exec_depend>
   <exec_depend>amb_driver</exec_depend>
+  <exec_depend>amb_ident</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

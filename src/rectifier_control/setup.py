@@ -10,6 +10,7 @@ PACKAGE = "rectifier_control"
 CONSOLE_SCRIPTS = [
     "rectifier_driver_node = rectifier_control.nodes.driver_node:main",
     "rectifier_controller_node = rectifier_control.nodes.controller_node:main",
+    "rectifier_experiment = rectifier_control.cli.rectifier_experiment:main",
 ]
 
 setup(

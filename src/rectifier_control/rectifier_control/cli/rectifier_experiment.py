@@ -1,0 +1,268 @@
+"""``rectifier_experiment``: the experiment of fig. 8.11 and tables 8.2-8.3 on the ROS graph.
+
+``rectifier_experiment [--out DIR] [--fidelity switched|averaged] [--settle S] [--json]``
+
+The rectifier driver and controller run as separate node processes in lockstep. The controller
+starts in ``open_loop`` (the equilibrium duty of eq. 8.8) for 1 s; then ``mode`` is switched through
+its parameter service to ``pi``, ``repetitive`` and ``resonator`` in turn, each left to settle and
+measured over the last 10 source periods before the next switch. Every measurement and duty is
+recorded into a rosbag2 bag (``DIR/bag``), the figures are computed from what the graph published,
+and the same experiment is run offline with the same controller object for comparison.
+Tables like 8.2 and 8.3 go to stdout, plots of the duty, DQ currents, output voltage and harmonic
+content (figs. 8.9-8.12) into DIR; with ``--json`` the last line is one JSON object with ``thd_db``,
+``phase_deg`` and ``vdc_error_pct`` per mode (and the rest of the figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from amb_driver.cli.arguments import CliParser, UsageError
+from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
+from rectifier_control.circuit import CircuitSpec, load_circuit
+from rectifier_control.closed_loop import MODES, run_experiment
+from rectifier_control.dq import DQTransform
+from rectifier_control.metrics import harmonics, power_quality
+
+OPEN_LOOP_S = 1.0
+MEASURE_PERIODS = 10
+TOPICS = {"/rectifier/measurement": "amb_msgs/msg/RectifierMeasurement",
+          "/rectifier/duty": "amb_msgs/msg/RectifierDuty"}
+
+
+def log(msg: str) -> None:
+    print(f"[rectifier_experiment] {msg}", file=sys.stderr, flush=True)
+
+
+def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec,
+                 timeout_s: float = 900.0) -> dict:
+    """The experiment on the graph; returns the published series and the switch samples."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from amb_driver.nodes.qos import MONITOR_QOS
+    from amb_driver.nodes.wire import sample_of
+    from amb_ident.bags import BagRecorder
+
+    Ts = circuit.Ts
+    spp = circuit.samples_per_period
+    n_open = int(round(OPEN_LOOP_S / Ts))
+    n_mode = int(round(settle_s / Ts)) + MEASURE_PERIODS * spp
+    bag_path = out / "bag"
+    if bag_path.exists():
+        raise UsageError(f"--out: {bag_path} exists already; choose another directory")
+    out.mkdir(parents=True, exist_ok=True)
+    raw: dict[str, dict[int, bytes]] = {t: {} for t in TOPICS}
+    latest = [-1]  # the newest measurement sample this process has seen
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    bag = BagRecorder(bag_path, TOPICS)
+    # Each mode starts when the parameter call returns; the sample this process had seen by then
+    # is a lower bound of the switch (this process may lag the loop), and the mode runs n_mode
+    # samples from that bound, so its measurement window (the last 10 periods) is always inside it.
+    starts: dict[str, int] = {}
+    try:
+        node = rclpy.create_node("rectifier_experiment", context=context)
+        ts_ns = int(round(Ts * 1e9))
+
+        def keep(topic, is_measurement):
+            def on_message(buf: bytes) -> None:
+                k = sample_of(buf)
+                if k not in raw[topic]:
+                    raw[topic][k] = buf
+                    bag.write(topic, k * ts_ns, buf)
+                    if is_measurement and k > latest[0]:
+                        latest[0] = k
+            return on_message
+
+        from amb_msgs.msg import RectifierDuty, RectifierMeasurement
+        node.create_subscription(RectifierMeasurement, "/rectifier/measurement",
+                                 keep("/rectifier/measurement", True), MONITOR_QOS, raw=True)
+        node.create_subscription(RectifierDuty, "/rectifier/duty", keep("/rectifier/duty", False),
+                                 MONITOR_QOS, raw=True)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
+            "fidelity": fidelity, "wait_for_subscribers": 2})
+        controller = NodeProcess("rectifier_control", "rectifier_controller_node", {
+            "mode": "open_loop", "use_sim_time": True})
+        params = AsyncParameterClient(node, "rectifier_controller")
+        t0 = time.monotonic()
+        with NodeGraph([controller, driver], log_dir=out / "logs") as graph:
+            queue = list(MODES)
+            next_at, pending, end = n_open, None, None
+            while end is None or latest[0] < end or len(raw["/rectifier/duty"]) < end:
+                executor.spin_once(timeout_sec=0.02)
+                if pending is None and queue and latest[0] >= next_at - 1 and params.services_are_ready():
+                    mode = queue.pop(0)
+                    pending = (mode, params.set_parameters([Parameter("mode", value=mode)]))
+                if pending is not None and pending[1].done():
+                    result = pending[1].result().results[0]
+                    if not result.successful:
+                        raise NodeStartError(f"mode {pending[0]} refused: {result.reason}")
+                    starts[pending[0]] = latest[0] + 1
+                    next_at = starts[pending[0]] + n_mode
+                    log(f"mode {pending[0]} from sample {starts[pending[0]]} at the latest")
+                    if not queue:
+                        end = next_at
+                    pending = None
+                if driver.process.poll() is not None or not controller.running():
+                    graph.check_alive()
+                if time.monotonic() - t0 > timeout_s:
+                    raise NodeStartError(f"timed out after {timeout_s:.0f} s")
+            wall = time.monotonic() - t0
+        node.destroy_node()
+    finally:
+        bag.close()
+        rclpy.shutdown(context=context)
+    n_total = end
+
+    from rclpy.serialization import deserialize_message
+
+    from amb_msgs.msg import RectifierDuty, RectifierMeasurement
+    meas = [deserialize_message(raw["/rectifier/measurement"][k], RectifierMeasurement) for k in range(n_total)]
+    duty = np.array([deserialize_message(raw["/rectifier/duty"][k], RectifierDuty).duty for k in range(n_total)])
+    return {
+        "source_voltage": np.array([m.source_voltage for m in meas]),
+        "current": np.array([m.input_current for m in meas]),
+        "dc_voltage": np.array([m.dc_voltage for m in meas]),
+        "angle": np.array([m.source_angle for m in meas]),
+        "duty": duty, "n_mode": n_mode, "starts": starts, "bag": str(bag_path),
+        "steps_per_s": n_total / wall, "published": {t: len(v) for t, v in raw.items()},
+    }
+
+
+def dq_currents(current: np.ndarray, angle: np.ndarray, circuit: CircuitSpec) -> np.ndarray:
+    """I_d, I_q of the input current by the transform of eq. 8.5 (90-degree delayed beta)."""
+    dq = DQTransform.for_circuit(circuit)
+    return np.array([dq.update(i, th) for i, th in zip(current, angle)])
+
+
+def figures(series: dict, circuit: CircuitSpec) -> dict[str, dict]:
+    """Per mode, the figures of tables 8.2-8.3 over the last MEASURE_PERIODS before the next switch."""
+    spp = circuit.samples_per_period
+    out = {}
+    for mode in MODES:
+        end = series["starts"][mode] + series["n_mode"]
+        w = slice(end - MEASURE_PERIODS * spp, end)
+        q = power_quality(series["current"][w], series["source_voltage"][w], series["dc_voltage"][w],
+                          circuit.v_dc_setpoint_v, spp)
+        out[mode] = {"thd_db": q.thd_db, "phase_deg": q.phase_deg, "vdc_error_pct": q.vdc_error_pct,
+                     "power_factor": q.power_factor, "vdc_mean": q.vdc_mean}
+    return out
+
+
+def plot(out: Path, series: dict, circuit: CircuitSpec) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    Ts, spp = circuit.Ts, circuit.samples_per_period
+    t = np.arange(series["duty"].size) * Ts
+    idq = dq_currents(series["current"], series["angle"], circuit)
+    paths = []
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    axes[0].plot(t, series["duty"], lw=0.4)
+    axes[0].set_ylabel("duty D")
+    axes[1].plot(t, idq[:, 0], lw=0.5, label="I_d")
+    axes[1].plot(t, idq[:, 1], lw=0.5, label="I_q")
+    axes[1].set_ylabel("DQ current, A")
+    axes[1].legend(loc="upper right")
+    axes[2].plot(t, series["dc_voltage"], lw=0.6)
+    axes[2].axhline(circuit.v_dc_setpoint_v, color="k", lw=0.5, ls="--")
+    axes[2].set_ylabel("V_dc, V")
+    axes[2].set_xlabel("time, s")
+    for mode in MODES:
+        for ax in axes:
+            ax.axvline(series["starts"][mode] * Ts, color="grey", lw=0.5)
+        axes[0].annotate(mode, (series["starts"][mode] * Ts, 0.9),
+                         xycoords=("data", "axes fraction"), fontsize=8)
+    axes[0].set_title("Duty, DQ currents and output voltage on the graph (figs. 8.9-8.11)")
+    fig.tight_layout()
+    paths.append(out / "duty_dq_vdc.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    orders = np.arange(1, 41)
+    for mode in MODES:
+        end = series["starts"][mode] + series["n_mode"]
+        w = slice(end - MEASURE_PERIODS * spp, end)
+        h = np.abs(harmonics(series["current"][w], spp, 40))
+        ax.plot(orders, 20 * np.log10(h / h[0] + 1e-300), "o-", ms=3, label=mode)
+    ax.set_xlabel("harmonic of 50 Hz")
+    ax.set_ylabel("dB re fundamental")
+    ax.set_ylim(-140, 5)
+    ax.legend()
+    ax.set_title("Harmonic content of the input current (fig. 8.12)")
+    fig.tight_layout()
+    paths.append(out / "harmonics.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = CliParser(prog="rectifier_experiment", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="results/rectifier", help="output directory (default results/rectifier)")
+    p.add_argument("--fidelity", choices=("switched", "averaged"), default="switched")
+    p.add_argument("--settle", type=float, default=1.5, help="seconds each controller settles (default 1.5)")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        if not 0.2 <= args.settle <= 60.0 or not math.isfinite(args.settle):
+            raise UsageError("--settle: accepted range [0.2, 60] s")
+        circuit = load_circuit()
+        out = Path(args.out)
+        log(f"graph: open loop {OPEN_LOOP_S:g} s, then {', '.join(MODES)} ({args.settle:g} s settling, "
+            f"{MEASURE_PERIODS} periods measured each), {args.fidelity} plant")
+        series = run_on_graph(out, args.fidelity, args.settle, circuit)
+        graph = figures(series, circuit)
+        log("offline: the same experiment with the same controller object")
+        offline = run_experiment(circuit, fidelity=args.fidelity, open_loop_s=OPEN_LOOP_S,
+                                 settle_s=args.settle, measure_periods=MEASURE_PERIODS).summary()
+        plots = plot(out, series, circuit)
+    except UsageError as err:
+        print(err.report("rectifier_experiment"), file=sys.stderr)
+        return 2
+    except NodeStartError as err:
+        print(f"rectifier_experiment: {err}", file=sys.stderr)
+        return 1
+    result = {
+        "thd_db": {m: graph[m]["thd_db"] for m in MODES},
+        "phase_deg": {m: graph[m]["phase_deg"] for m in MODES},
+        "vdc_error_pct": {m: graph[m]["vdc_error_pct"] for m in MODES},
+        "power_factor": {m: graph[m]["power_factor"] for m in MODES},
+        "offline": offline, "bag": series["bag"], "published": series["published"],
+        "steps_per_s": series["steps_per_s"], "plots": [str(p) for p in plots],
+    }
+    (out / "rectifier.json").write_text(json.dumps(result, indent=2))
+    print("Boost rectifier on the ROS graph (tables 8.2-8.3), last 10 periods of each controller")
+    print(f"  {'controller':<12}{'THD dB':>9}{'table 8.2':>11}{'phase deg':>11}{'table 8.3':>11}"
+          f"{'V_dc err %':>12}{'offline THD':>13}")
+    table = {"pi": (-31, 0.648), "repetitive": (-51, 0.646), "resonator": (-56, 0.648)}
+    for m in MODES:
+        g = graph[m]
+        print(f"  {m:<12}{g['thd_db']:9.1f}{table[m][0]:11d}{g['phase_deg']:11.2f}{table[m][1]:11.3f}"
+              f"{g['vdc_error_pct']:12.3f}{offline[m]['thd_db']:13.1f}")
+    print(f"  {series['steps_per_s']:.0f} steps/s on the graph; bag {series['bag']}; plots in {out}")
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
