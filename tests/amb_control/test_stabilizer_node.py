@@ -72,7 +72,8 @@ def test_answers_by_index_and_survives_bad_input(controller_file, tmp_path):
 def test_excitation_lockstep_waits_for_the_samples_excitation(controller_file, tmp_path):
     # With excitation_lockstep the answer to sample k waits for x_k, so the excitation applied is
     # the one published whatever the timing; a source that falls silent is given up on after
-    # excitation_timeout_s, and waiting resumes when it publishes again.
+    # excitation_timeout_s (but not before its first message), and waiting resumes when it
+    # publishes again.
     from amb_msgs.msg import Excitation
 
     probe = GraphProbe("test_stabilizer_excitation_probe")
@@ -104,7 +105,9 @@ def test_excitation_lockstep_waits_for_the_samples_excitation(controller_file, t
                                 and exc_pub.get_subscription_count() >= 1, 60), node.log_text()
         for k in range(6):
             sensors(k)
-            probe.spin_for(0.15)  # well below the timeout: the answer must wait for x_k
+            # Below the timeout the answer must wait for x_k; before the source's first message it
+            # waits past the timeout too (a source still being discovered is not a silent one).
+            probe.spin_for(0.8 if k == 0 else 0.15)
             assert k not in answers, f"sample {k} answered before its excitation"
             excitation(k)
             assert probe.spin_until(lambda: k in answers, 20), f"no answer for sample {k}"

@@ -13,9 +13,10 @@ first output equals the live controller's next output, and it takes over without
 
 With ``excitation_lockstep`` (set by the identification runs) the node answers sample k only once
 the excitation x_k has arrived, so the excitation applied is exactly the one recorded, whatever
-the timing of the processes (DESIGN.md, "Time"). If none arrives within ``excitation_timeout_s``
-(wall time) it answers with the held excitation, reports it, and stops waiting until the
-excitation source publishes again.
+the timing of the processes (DESIGN.md, "Time"). Until the first excitation message arrives it
+waits without limit (the driver's start-up timeout judges a source that never comes); after that,
+if none arrives within ``excitation_timeout_s`` (wall time) it answers with the held excitation,
+reports it, and stops waiting until the excitation source publishes again.
 """
 
 from __future__ import annotations
@@ -89,6 +90,8 @@ class StabilizerNode(Node):
         self.refused_inputs = 0
         self.late_excitations = 0
         self._waiting_for_excitation = self.excitation_lockstep
+        self._excitation_seen = False   # no timeout before the source's first message
+        self._told_waiting = False
         self._deferred: tuple[bytes, int, float] | None = None  # sensor buffer, k, wall time
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._u = np.zeros(n)
@@ -146,6 +149,7 @@ class StabilizerNode(Node):
         buffer.put(sample, v)
 
     def _on_excitation(self, m: Excitation) -> None:
+        self._excitation_seen = True
         self._put(self.excitation, m.sample, m.excitation, "excitation")
         if self.excitation_lockstep and not self._waiting_for_excitation and m.sample > self.last_answered:
             self._waiting_for_excitation = True  # the source is back
@@ -159,6 +163,12 @@ class StabilizerNode(Node):
         if deferred is None:
             return
         if (self._steady.now().nanoseconds - deferred[2]) * 1e-9 < self.excitation_timeout_s:
+            return
+        if not self._excitation_seen:
+            if not self._told_waiting:
+                self._told_waiting = True
+                self.get_logger().warning(f"sample {deferred[1]}: waiting for the excitation source's "
+                                          "first message (excitation_lockstep)")
             return
         self._deferred = None
         self._waiting_for_excitation = False

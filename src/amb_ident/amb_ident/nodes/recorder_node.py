@@ -51,7 +51,13 @@ RECORDER_PARAMETERS = [
     ParameterSpec("signal", str, "prbs", "excitation: prbs, multisine (eq. 2.9), band-limited noise, "
                   "or hammer (a hit on the tip force input through the driver)", choices=SIGNALS),
     ParameterSpec("amplitude_m", float, 2e-6, "excitation amplitude per channel (PRBS level, multisine "
-                  "and noise RMS), m", lo=1e-9, hi=50e-6),
+                  "and noise RMS), m; up to 50 um flat, up to 0.1 m with a spectral shape", lo=1e-9, hi=0.1),
+    ParameterSpec("shape", str, "", "multisine, noise: amplitude-density breakpoints 'f_hz:a,f_hz:a,...' "
+                  "(log-log interpolated); empty: flat"),
+    ParameterSpec("avoid_hz", str, "", "multisine: frequencies whose lines are left out, 'f,f,...' Hz "
+                  "(mains hum)"),
+    ParameterSpec("ramp_s", float, 0.0, "fade-in and fade-out of the excitation (raised cosine), s",
+                  lo=0.0, hi=1800.0),
     ParameterSpec("band_low_hz", float, 10.0, "lowest excited frequency (multisine, noise), Hz",
                   lo=0.1, hi=4999.0),
     ParameterSpec("band_high_hz", float, 2500.0, "highest excited frequency (PRBS clock, multisine, "
@@ -74,6 +80,11 @@ RECORDER_PARAMETERS = [
                   lo=-360.0, hi=360.0),
     ParameterSpec("hammer_delay_s", float, 0.05, "hammer: quiet time recorded before the hit, s",
                   lo=0.0, hi=60.0),
+    ParameterSpec("hammer_period_s", float, 0.0, "hammer: time between hits, s; 0 hits once",
+                  lo=0.0, hi=3600.0),
+    ParameterSpec("discard_periods", int, 1, "multisine, hammer: leading periods the analysis drops "
+                  "(the loop's transient); stored with the bag", lo=0, hi=1000),
+    ParameterSpec("experiment_name", str, "", "label stored with the bag (e.g. multisine_V13)"),
     ParameterSpec("driver_node", str, "amb_driver", "the driver whose tip force input the hammer hits"),
     ParameterSpec("autostart", bool, False, "start the experiment at start_sample without a service call",
                   runtime=False),
@@ -85,6 +96,20 @@ RECORDER_PARAMETERS = [
                   "sensors (below the loop's reader depth of 10)", lo=1, hi=8, runtime=False),
     ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time", lo=1e-6, hi=1.0, runtime=False),
 ]
+
+
+def _number_list(text: str, name: str, pairs: bool = False) -> tuple:
+    """'1,2,3' as numbers, or 'f:a,f:a' as (f, a) pairs; ValueError naming the parameter."""
+    if not text.strip():
+        return ()
+    try:
+        items = [item.strip() for item in text.split(",")]
+        if pairs:
+            return tuple(tuple(float(v) for v in item.split(":", 1)) for item in items)
+        return tuple(float(item) for item in items)
+    except ValueError:
+        form = "'f_hz:a,f_hz:a,...'" if pairs else "'f,f,...' (Hz)"
+        raise ValueError(f"{name}: {text!r} is not of the form {form}") from None
 
 
 @dataclass
@@ -144,7 +169,9 @@ class RecorderNode(Node):
                 signal=p["signal"], amplitude_m=p["amplitude_m"],
                 band_hz=(p["band_low_hz"], p["band_high_hz"]), channel=p["channel"],
                 duration_s=p["duration_s"], seed=p["seed"], lines=p["multisine_lines"],
-                period_samples=p["multisine_period_samples"], Ts=self.Ts)
+                period_samples=p["multisine_period_samples"], Ts=self.Ts,
+                shape=_number_list(p["shape"], "shape", pairs=True), ramp_s=p["ramp_s"],
+                avoid_hz=_number_list(p["avoid_hz"], "avoid_hz"))
         except AmbIdentError as err:
             raise ValueError(str(err)) from err
 
@@ -169,10 +196,12 @@ class RecorderNode(Node):
         n = max(1, int(round(settings.duration_s / self.Ts)))
         path = self._bag_path()
         description = {**dataclasses.asdict(settings), "first_sample": first, "last_sample": first + n - 1,
-                       "sample_time_s": self.Ts}
+                       "sample_time_s": self.Ts, "discard_periods": self.params["discard_periods"],
+                       "name": self.params["experiment_name"] or settings.signal}
         if settings.signal == "hammer":
             description.update({k: self.params[k] for k in (
-                "hammer_peak_force_n", "hammer_duration_s", "hammer_direction_deg", "hammer_delay_s")})
+                "hammer_peak_force_n", "hammer_duration_s", "hammer_direction_deg", "hammer_delay_s",
+                "hammer_period_s")})
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             bag = BagRecorder(path, TOPICS, custom_data={EXPERIMENT_KEY: json.dumps(description)})
@@ -187,11 +216,13 @@ class RecorderNode(Node):
         self.get_logger().info(f"{settings.signal} experiment: samples {exp.first}-{exp.last} into {path}")
         return exp
 
-    def _end(self, reason: str) -> None:
+    def _end(self, reason: str, stop_hits: bool = True) -> None:
         exp = self.experiment
         if exp is None:
             return
         self.experiment = None
+        if stop_hits and exp.hammer_sample is not None and exp.hammer_requested:
+            self._stop_hammer()
         exp.bag.close()
         self.finished += 1
         self.last_bag = str(exp.bag.path)
@@ -305,7 +336,8 @@ class RecorderNode(Node):
             self._end(f"done after {exp.last - exp.first + 1} samples")
 
     def _request_hammer(self, exp: Experiment) -> None:
-        """Ask the driver for one half-sine hit on the tip (its disturbances.impulse parameters)."""
+        """Ask the driver for half-sine hits on the tip (its disturbances.impulse parameters): one, or one
+        every ``hammer_period_s`` until the experiment ends."""
         exp.hammer_requested = True
         if not self.driver_client.service_is_ready():
             self.get_logger().error(f"hammer: {self.driver_client.srv_name} is not available")
@@ -314,9 +346,17 @@ class RecorderNode(Node):
             "disturbances.impulse.peak_force_n": float(self.params["hammer_peak_force_n"]),
             "disturbances.impulse.duration_s": float(self.params["hammer_duration_s"]),
             "disturbances.impulse.direction_deg": float(self.params["hammer_direction_deg"]),
-            "disturbances.impulse.period_s": 0.0,
+            "disturbances.impulse.period_s": float(self.params["hammer_period_s"]),
             "disturbances.impulse.enabled": True,
         }
+        self._set_driver(values, "hit requested")
+
+    def _stop_hammer(self) -> None:
+        """Disarm repeated hits at the end of a hammer experiment."""
+        if self.params["hammer_period_s"] > 0 and self.driver_client.service_is_ready():
+            self._set_driver({"disturbances.impulse.enabled": False}, "hits stopped")
+
+    def _set_driver(self, values: dict[str, Any], what: str) -> None:
         request = SetParameters.Request()
         for name, value in values.items():
             if isinstance(value, bool):
@@ -325,19 +365,19 @@ class RecorderNode(Node):
                 pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
             request.parameters.append(ParameterMsg(name=name, value=pv))
         future = self.driver_client.call_async(request)
-        future.add_done_callback(self._hammer_answered)
+        future.add_done_callback(lambda f: self._driver_answered(f, what))
 
-    def _hammer_answered(self, future) -> None:
+    def _driver_answered(self, future, what: str) -> None:
         results = future.result().results if future.result() is not None else []
         failed = [r.reason for r in results if not r.successful]
         if failed or not results:
-            self.get_logger().error(f"hammer: the driver refused the hit: {failed or 'no answer'}")
+            self.get_logger().error(f"hammer: the driver refused: {failed or 'no answer'}")
         else:
-            self.get_logger().info("hammer: hit requested from the driver")
+            self.get_logger().info(f"hammer: {what}")
 
     def shutdown(self) -> None:
         """Finalize a bag still being written (SIGINT, SIGTERM, end of the node)."""
-        self._end("interrupted")
+        self._end("interrupted", stop_hits=False)  # the graph is going down; no service calls
 
 
 def _done(node: RecorderNode) -> bool:
