@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.cli.experiment import default_controller_file, ensure_controller
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
@@ -75,3 +77,218 @@ def record_on_graph(controller_file: Path, recorder_params: dict[str, Any], n_sa
         raise NodeStartError(f"bag {bag_path} was not finalized: {'; '.join(status.problems)}")
     log(f"  {bag_path.name}: {n_samples} samples in {time.monotonic() - t0:.1f} s wall")
     return bag_path
+
+
+# --- experiments on the graph ----------------------------------------------------------------
+
+def recorder_parameters(planned) -> dict[str, Any]:
+    """The recorder's parameters for one planned record (``amb_ident.excitation.PlannedExperiment``)."""
+    params: dict[str, Any] = {"experiment_name": planned.name, "discard_periods": int(planned.discard_periods),
+                              "sample_time_s": float(planned.Ts)}
+    if planned.signal == "hammer":
+        spec = planned.spec
+        params.update({
+            "signal": "hammer", "hammer_peak_force_n": float(spec.hammer_peak_force_n),
+            "hammer_duration_s": float(spec.hammer_duration_s),
+            "hammer_direction_deg": 90.0 * planned.channels[0],  # tip axis V = 0 deg, W = 90 deg
+            "hammer_period_s": planned.period * planned.Ts,
+            # The first hit lands a period into the record, so the record holds every hit whole.
+            "hammer_delay_s": planned.period * planned.Ts})
+        return params
+    s = planned.settings
+    params.update({
+        "signal": s.signal, "amplitude_m": float(s.amplitude_m), "band_low_hz": float(s.band_hz[0]),
+        "band_high_hz": float(s.band_hz[1]), "channel": int(s.channel), "seed": int(s.seed),
+        "multisine_lines": int(s.lines), "multisine_period_samples": int(s.period_samples),
+        "shape": ",".join(f"{f!r}:{a!r}" for f, a in s.shape), "ramp_s": float(s.ramp_s),
+        "avoid_hz": ",".join(repr(f) for f in s.avoid_hz)})
+    return params
+
+
+def record_samples(planned) -> int:
+    """Samples the recorder keeps for a planned record: a hammer record gets a period of lead-in
+    before its first hit and one of margin (the hit lands a sample or two after it is asked for)."""
+    return planned.n_samples + (2 * planned.period if planned.signal == "hammer" else 0)
+
+
+# --- bags to records -------------------------------------------------------------------------
+
+def record_from_bag(path: Path | str):
+    """An ``ExcitationRecord`` of the pipeline from an experiment bag (``amb_ident.experiment_bag``)."""
+    from amb_ident.excitation import ExcitationSettings, excitation_signal
+    from amb_ident.experiment_bag import read_experiment
+    from amb_ident.pipeline import ExcitationRecord
+
+    data = read_experiment(path)
+    d = data.description
+    kind = data.signal
+    discard = int(d.get("discard_periods", 0))
+    if kind == "hammer":
+        axis = int(round(float(d.get("hammer_direction_deg", 0.0)) / 90.0)) % 2
+        period = int(round(float(d.get("hammer_period_s", 0.0)) / data.Ts))
+        force = data.tip_force[:, axis]
+        hits = np.flatnonzero((force != 0) & (np.r_[0.0, force[:-1]] == 0))
+        if period <= 0 or hits.size == 0:
+            raise BagError(f"bag {path}: a hammer record needs periodic hits (hammer_period_s > 0) and "
+                           f"at least one recorded hit; found {hits.size}")
+        start = int(hits[0])
+        n = (data.n_samples - start) // period * period
+        if n < (discard + 1) * period:
+            raise BagError(f"bag {path}: {n // period} whole hit periods recorded; need more than "
+                           f"discard_periods = {discard}")
+        s = slice(start, start + n)
+        return ExcitationRecord(kind="hammer", y=data.y[s], u=data.u[s], x=data.x[s], Ts=data.Ts, r=data.r[s],
+                                tip=data.tip[s], tip_force=data.tip_force[s], channels=(axis,), period=period,
+                                discard_periods=discard, name=str(d.get("name", "hammer")),
+                                first_sample=data.first + start)
+    fields = {k: d[k] for k in ("signal", "amplitude_m", "channel", "duration_s", "seed", "lines",
+                                "period_samples", "ramp_s") if k in d}
+    settings = ExcitationSettings(**fields, band_hz=tuple(d["band_hz"]), Ts=data.Ts,
+                                  shape=tuple(tuple(p) for p in d.get("shape", ())),
+                                  avoid_hz=tuple(d.get("avoid_hz", ())))
+    freqs = period = None
+    if kind == "multisine":
+        period = settings.period_samples
+        freqs = excitation_signal(settings).design.freqs_hz
+    channels = tuple(settings.channels)
+    return ExcitationRecord(kind=kind, y=data.y, u=data.u, x=data.x, Ts=data.Ts, r=data.r, tip=data.tip,
+                            tip_force=data.tip_force, channels=channels, period=period, discard_periods=discard,
+                            freqs_hz=freqs, name=str(d.get("name", kind)), first_sample=data.first)
+
+
+# --- the pipeline, plots, report -------------------------------------------------------------
+
+def run_pipeline(records, out: Path, *, order: int | None, reduce: int | None, provenance: dict[str, Any],
+                 study: bool = False) -> dict[str, Any]:
+    from dataclasses import replace
+
+    from amb_ident.pipeline import IdentificationSettings, identify
+
+    settings = IdentificationSettings()
+    if order is not None:
+        settings = replace(settings, hoarx_order=order)
+    if reduce is not None:
+        settings = replace(settings, reduced_order=reduce)
+
+    def progress(stage: str, fraction: float) -> None:
+        if fraction in (0.0, 1.0):
+            log(f"  {stage}: {'start' if fraction == 0.0 else 'done'}")
+
+    t0 = time.monotonic()
+    result = identify(records, settings, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)
+    model_file = out / "model_identified.npz"
+    result.save(model_file, provenance=provenance)
+    log(f"model file {model_file} ({time.monotonic() - t0:.1f} s)")
+    from amb_ident.identification_plots import plot_identification
+    plots = plot_identification(result, out, records=records if study else None, log=log)
+    summary = result.summary()
+    return {
+        "model_file": str(model_file),
+        "samples": int(sum(r.n_samples for r in records)),
+        "order_high": int(result.high_order.nstates),
+        "order_reduced": int(result.reduced.nstates),
+        "unstable_poles": int(result.unstable_poles.size),
+        "summary": summary,
+        "plots": [str(p) for p in plots],
+    }
+
+
+def print_report(result: dict[str, Any]) -> None:
+    s = result["summary"]
+    print("Closed-loop identification (sec. 2.3-2.4)")
+    print(f"  {result['samples']} samples; high-order ARX realization {result['order_high']} states, "
+          f"reduced to {result['order_reduced']} with {result['unstable_poles']} unstable poles")
+    for key, value in s.items():
+        if isinstance(value, (int, float, str)):
+            print(f"  {key}: {value:.4g}" if isinstance(value, float) else f"  {key}: {value}")
+    print(f"  model file {result['model_file']}")
+
+
+# --- command line ----------------------------------------------------------------------------
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    from amb_ident.excitation import default_plan
+
+    out = Path(args.out)
+    bags = out / "bags"
+    if bags.exists() and any(bags.iterdir()):
+        raise UsageError(f"--out: {bags} holds bags already; choose a new directory")
+    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
+    plan = default_plan()
+    planned = plan.expanded(args.seed)
+    total = sum(record_samples(p) for p in planned)
+    log(f"{len(planned)} experiments, {total} samples, on the graph in lockstep; stabilizer {controller}")
+    records = []
+    for i, p in enumerate(planned):
+        log(f"experiment {i + 1}/{len(planned)}: {p.name} ({p.signal}, {record_samples(p)} samples)")
+        bag = record_on_graph(controller, recorder_parameters(p), record_samples(p), bags / p.name,
+                              seed=args.seed + i, rig_file=args.rig or "", log_dir=out / "logs" / p.name)
+        records.append(record_from_bag(bag))
+    provenance = {"tool": "identify run", "controller_file": str(controller), "rig_file": args.rig or "",
+                  "seed": args.seed, "bags": [str(bags / p.name) for p in planned]}
+    result = run_pipeline(records, out, order=args.order, reduce=args.reduce, provenance=provenance,
+                          study=args.study)
+    result["bags"] = provenance["bags"]
+    return result
+
+
+def from_bags(args: argparse.Namespace) -> dict[str, Any]:
+    records = []
+    for path in args.bags:
+        log(f"reading {path}")
+        records.append(record_from_bag(path))
+    provenance = {"tool": "identify bag", "bags": [str(p) for p in args.bags]}
+    return run_pipeline(records, Path(args.out), order=args.order, reduce=args.reduce, provenance=provenance,
+                        study=args.study)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = CliParser(prog="identify", description="Closed-loop identification (sec. 2.3-2.4).")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
+    for name, helptext in (("run", "run the experiments on the ROS graph, then the offline pipeline"),
+                           ("bag", "the offline pipeline on recorded bags")):
+        p = sub.add_parser(name, help=helptext)
+        if name == "run":
+            p.add_argument("--rig", help="rig YAML file (default: the built-in spindle)")
+            p.add_argument("--controller", help="stabilizing LQGi file (default: designed from the rig)")
+            p.add_argument("--seed", type=int, default=0)
+        else:
+            p.add_argument("bags", nargs="+", help="experiment bag directories written by the recorder")
+        p.add_argument("--order", type=int, help="high-order ARX lags (default 120)")
+        p.add_argument("--reduce", type=int, help="states of the reduced model")
+        p.add_argument("--out", default="results/identification", help="output directory")
+        p.add_argument("--study", action="store_true",
+                       help="also the error against data length and ARX order (figs. 2.5, 2.6, 2.8; slow)")
+        p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        if args.order is not None and not 1 <= args.order <= 1000:
+            raise UsageError("--order: accepted range [1, 1000] lags")
+        if args.reduce is not None and not 4 <= args.reduce <= 500:
+            raise UsageError("--reduce: accepted range [4, 500] states (at least the 4 unstable ones)")
+        result = run(args) if args.command == "run" else from_bags(args)
+    except UsageError as err:
+        print(err.report("identify"), file=sys.stderr)
+        return 2
+    except BagError as err:
+        print(f"identify: {err}", file=sys.stderr)
+        return 2
+    except (NodeStartError, AmbIdentError) as err:
+        print(f"identify: {err}", file=sys.stderr)
+        return 1
+    (Path(args.out) / "identification.json").write_text(json.dumps(result, indent=2, default=float))
+    print_report(result)
+    if args.json:
+        print(json.dumps({k: result[k] for k in ("model_file", "samples", "order_high", "order_reduced",
+                                                 "unstable_poles")} | {"summary": result["summary"]},
+                         default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
