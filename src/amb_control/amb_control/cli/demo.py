@@ -1,14 +1,19 @@
 """``demo``: the main job on the built-in simulator, end to end (what ``make demo`` runs).
 
-1. Design model: the rig's linearization at standstill reduced by balanced truncation, with W_r
-   fitted over the error against the truth from 0 to 350 Hz spin (``design reduce-rig``).
-2. The frequency-weighted LQGi (sec. 2.5) and, for fig. 2.29, the same design without weighting;
-   their bandwidth, sensitivity peak and ISO 14839-3 zone, robust peak, and closed-loop stability
-   against the rig's true linearization at every speed from 0 to 700 Hz in 50 Hz steps.
-3. On the ROS graph (driver and stabilizer as separate processes, lockstep): levitation and a
+1. Commissioning: a first LQGi from the rig's physical model (its linearization reduced by
+   balanced truncation, ``design reduce-rig``), needed to levitate the open-loop unstable rotor.
+2. Closed-loop identification on the ROS graph (sec. 2.3-2.4, ``identify run``): driver,
+   stabilizer and recorder in lockstep, one recorded bag per experiment (broadband noise, a
+   multisine per reference channel, hammer hits on both tip axes), then the high-order ARX,
+   balanced truncation, frequency response, W_r and tip fit: the identified model file.
+3. The frequency-weighted LQGi (sec. 2.5) from the identified model and, for fig. 2.29, the same
+   design without weighting; their bandwidth, sensitivity peak and ISO 14839-3 zone, robust peak,
+   and closed-loop stability against the rig's true linearization at every speed from 0 to 700 Hz
+   in 50 Hz steps.
+4. On the ROS graph (driver and stabilizer as separate processes, lockstep): levitation and a
    200 Hz spin, RMS error per axis next to the LQGi columns 1 and 3 of table 3.2; and a 5 µm step
    on V13 against the model's prediction G(z) of eq. 2.34 (fig. 2.30).
-4. Plots in ``--out``: sensitivity (fig. 2.28), robustness (fig. 2.29), step response (fig. 2.30),
+5. Plots in ``--out``: the identification's (``--out``/identification), sensitivity (fig. 2.28), robustness (fig. 2.29), step response (fig. 2.30),
    position spectra; and ``demo.json`` with every figure printed.
 """
 
@@ -127,16 +132,23 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
     from amb_control.cli.design import reduce_rig, rig_truth
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
-    from amb_ident.model_file import load_model
     from amb_driver.cli.experiment import rms_um, run_on_graph
+    from amb_ident.cli.identify import identify_on_graph
+    from amb_ident.model_file import load_model
 
     out.mkdir(parents=True, exist_ok=True)
-    model_file = out / "model_rig.npz"
-    controller_file = out / "lqgi_rig.npz"
-    log("design model: rig linearization reduced by balanced truncation, W_r over 0-350 Hz spin")
-    reduction = reduce_rig(model_file, log=log)
+    rig_model_file = out / "model_rig.npz"
+    commissioning_file = out / "lqgi_rig.npz"
+    log("commissioning LQGi from the rig's physical model (balanced truncation of its linearization)")
+    reduction = reduce_rig(rig_model_file, log=log)
+    save_design(commissioning_file, design_lqgi(load_model(rig_model_file), LQGiDesignParams()),
+                {"provenance": {"tool": "demo", "model_file": str(rig_model_file)}})
+    log("closed-loop identification on the ROS graph (identify run)")
+    ident = identify_on_graph(out / "identification", commissioning_file, seed=seed)
+    model_file = Path(ident["model_file"])
+    controller_file = out / "lqgi_identified.npz"
     model = load_model(model_file)
-    log("LQGi design, weighted and unweighted")
+    log("LQGi design from the identified model, weighted and unweighted")
     params = LQGiDesignParams()
     weighted = design_lqgi(model, params)
     unweighted = design_lqgi(model, params.without_weighting())
@@ -174,7 +186,9 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     step_error = float(np.sqrt(np.mean((measured[:, 0] - predicted[:, 0]) ** 2)))
 
     return {
-        "model": reduction,
+        "commissioning_model": reduction,
+        "identification": {k: ident[k] for k in ("model_file", "samples", "order_high", "order_reduced",
+                                                 "unstable_poles", "summary", "plots", "bags")},
         "lqgi": {**a_w.summary(), "controller_file": str(controller_file)},
         "lqgi_unweighted": a_u.summary(),
         "unweighted_robust_peak_above_2khz": float(a_u.robust_sv[above_mode2].max()),
@@ -188,8 +202,21 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
 
 def print_report(result: dict) -> None:
     from amb_driver.rig import AXES
+    i = result["identification"]
+    si = i["summary"]
+    tip = si.get("tip_comparison", {})
+    print("Closed-loop identification on the ROS graph (sec. 2.3-2.4)")
+    print(f"  {i['samples']} samples in {len(i['bags'])} recorded bags; ARX order {si['hoarx_order']} "
+          f"({i['order_high']} states) reduced to {i['order_reduced']} states")
+    print(f"  unstable poles {', '.join(f'{p:.0f}' for p in si['unstable_poles_per_s'])} 1/s; bending modes "
+          f"{', '.join(f'{f:.0f}' for f in si['bending_modes_hz'][::2])} Hz")
+    print(f"  multiplicative error against the frequency response, 10 Hz-1 kHz: {si['max_error_vs_frd']:.3f}")
+    if tip:
+        print(f"  tip fit against the hammer test: {tip['max_peak_error_db']:.2f} dB at the bending peaks, "
+              f"{tip['max_error_db']:.2f} dB elsewhere 50 Hz-2.2 kHz")
+    print()
     d = result["lqgi"]
-    print("LQGi from the rig's reduced model (sec. 2.5)")
+    print("LQGi from the identified model (sec. 2.5)")
     print(f"  bandwidth {d['bandwidth_hz']:.1f} Hz, sensitivity peak {d['sensitivity_peak']:.2f} "
           f"({d['sensitivity_peak_db']:.1f} dB, ISO 14839-3 zone {d['iso_14839_zone']}), "
           f"robust peak {d['robust_peak']:.2f}")

@@ -207,30 +207,34 @@ def print_report(result: dict[str, Any]) -> None:
 
 # --- command line ----------------------------------------------------------------------------
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+def identify_on_graph(out: Path, controller: Path, *, seed: int = 0, rig_file: str = "",
+                      order: int | None = None, reduce: int | None = None, study: bool = False) -> dict[str, Any]:
+    """Every experiment of the default plan on its own lockstep graph, then the pipeline on the bags."""
     from amb_ident.excitation import default_plan
 
-    out = Path(args.out)
     bags = out / "bags"
     if bags.exists() and any(bags.iterdir()):
         raise UsageError(f"--out: {bags} holds bags already; choose a new directory")
-    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
-    plan = default_plan()
-    planned = plan.expanded(args.seed)
+    planned = default_plan().expanded(seed)
     total = sum(record_samples(p) for p in planned)
     log(f"{len(planned)} experiments, {total} samples, on the graph in lockstep; stabilizer {controller}")
     records = []
     for i, p in enumerate(planned):
         log(f"experiment {i + 1}/{len(planned)}: {p.name} ({p.signal}, {record_samples(p)} samples)")
         bag = record_on_graph(controller, recorder_parameters(p), record_samples(p), bags / p.name,
-                              seed=args.seed + i, rig_file=args.rig or "", log_dir=out / "logs" / p.name)
+                              seed=seed + i, rig_file=rig_file, log_dir=out / "logs" / p.name)
         records.append(record_from_bag(bag))
-    provenance = {"tool": "identify run", "controller_file": str(controller), "rig_file": args.rig or "",
-                  "seed": args.seed, "bags": [str(bags / p.name) for p in planned]}
-    result = run_pipeline(records, out, order=args.order, reduce=args.reduce, provenance=provenance,
-                          study=args.study)
+    provenance = {"tool": "identify run", "controller_file": str(controller), "rig_file": rig_file,
+                  "seed": seed, "bags": [str(bags / p.name) for p in planned]}
+    result = run_pipeline(records, out, order=order, reduce=reduce, provenance=provenance, study=study)
     result["bags"] = provenance["bags"]
     return result
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
+    return identify_on_graph(Path(args.out), controller, seed=args.seed, rig_file=args.rig or "",
+                             order=args.order, reduce=args.reduce, study=args.study)
 
 
 def from_bags(args: argparse.Namespace) -> dict[str, Any]:
