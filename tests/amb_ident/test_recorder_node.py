@@ -28,7 +28,7 @@ N = 1500  # 0.15 s of PRBS: long enough to cross several bag chunks and flushes
 
 
 def probe_ok(seen, ks) -> bool:
-    return all(k in seen["currents"] and k in seen["sensors"] for k in ks)
+    return all(k in seen["currents"] and k in seen["sensors"] and k in seen["excitation"] for k in ks)
 
 
 @pytest.fixture(scope="module")
@@ -98,3 +98,12 @@ def test_bag_holds_what_was_published_and_what_was_applied(controller_file, tmp_
         u = ctrl.step(np.asarray(seen["sensors"][k].positions), np.asarray(x))
         if k >= first:
             np.testing.assert_array_equal(u, data.u[k - first])
+
+    # The pipeline's record of the bag: the same arrays, described by the bag alone.
+    from amb_ident.cli.identify import record_from_bag
+
+    rec = record_from_bag(bag)
+    assert rec.kind == "prbs" and rec.channels == (0, 1, 2, 3) and rec.first_sample == first
+    np.testing.assert_array_equal(rec.y, data.y)
+    np.testing.assert_array_equal(rec.u, data.u)
+    np.testing.assert_array_equal(rec.x, data.x)

@@ -71,10 +71,15 @@ def _held(samples: np.ndarray, values: np.ndarray, ks: np.ndarray) -> np.ndarray
 def read_experiment(path: Path | str) -> ExperimentData:
     """Read an experiment bag; a gap, a repeat or a lost tail of the sample range is a BagError."""
     path = Path(path)
+    if not path.exists():
+        raise BagError(f"bag {path} does not exist")
+    if not (path / "metadata.yaml").is_file():
+        raise BagError(f"bag {path} was not finalized (no metadata.yaml): its samples are readable "
+                       "(amb_ident.bags.read_samples) but its experiment description is lost")
     raw = bag_custom_data(path).get(EXPERIMENT_KEY)
     if raw is None:
         raise BagError(f"bag {path}: no '{EXPERIMENT_KEY}' entry in metadata.yaml custom_data "
-                       "(not an identification bag, or not finalized)")
+                       "(not an identification bag)")
     try:
         description = json.loads(raw)
         first, last = int(description["first_sample"]), int(description["last_sample"])
