@@ -33,3 +33,11 @@ class BagError(AmbIdentError):
 
 class ModelFileError(AmbIdentError):
     """A model file is missing, malformed, or inconsistent (dimensions, sample time, values)."""
+
+
+class ExcitationError(AmbIdentError, ValueError):
+    """Excitation settings out of range; the message names the field and the accepted range."""
+
+
+class IdentificationError(AmbIdentError, ValueError):
+    """Identification settings or records are unusable; the message names the field and why."""

@@ -4,29 +4,56 @@ band-limited white noise, added to the stabilizer's reference.
 Each signal is a runtime object with ``value(j) -> (4,)`` for the j-th sample of the experiment,
 deterministic from its settings (and seed), so the recorder node publishes x_j for sample
 ``first + j`` and an offline run with the same settings applies exactly the same sequence.
-``value`` must be called with j = 0, 1, 2, ... in order (the noise is generated in blocks).
+``value`` must be called with j = 0, 1, 2, ... in order (the flat noise is generated in blocks; the
+other signals read a periodic table and may be read in any order).
+
+Shaped spectra (``shape``): the stabilizer (eq. 2.33) takes the reference only through its
+integrators, so the loop from reference to control current falls by about 40 dB per decade above
+its ~50 Hz bandwidth (about 2000 A/m at 10 Hz, 30 A/m at 1 kHz, 1 A/m at 2 kHz on the simulated
+spindle). A flat reference leaves the plant input without excitation above a few hundred hertz,
+and the high-order ARX and the frequency response then have nothing to work with there. A
+multisine or a noise signal may therefore carry an amplitude-density ``shape`` (breakpoints
+``[[f_hz, a], ...]``, log-log interpolated, see ``spectral_shape``); a shaped noise is built in the
+frequency domain over one long period and is exactly band-limited. Because the loop passes a
+shaped reference's high-frequency part to the rotor only as ~1/f^2, a shaped signal may have an
+RMS of millimetres while the rotor moves by micrometres; its amplitude limit is therefore wider
+(0.1 m) than that of a flat signal (50 um, which the rotor follows at low frequency).
+
+The experiment plan: ``ExperimentSpec`` describes one experiment (signal, amplitude, band, shape,
+channels together or one at a time, duration or periods, hammer pulse), ``ExperimentPlan`` a whole
+identification run; ``ExperimentPlan.expanded()`` gives the records to take in order, each with
+its ``ExcitationSettings`` (the recorder node's parameters) or its ``HammerImpulses`` (the tip-force
+pulses the driver's impulse disturbance produces). ``amb_ident.pipeline.simulate_identification_
+experiments`` follows a plan offline; ``default_plan()`` is the plan the identification targets
+were met with (see ``amb_ident.pipeline``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.signal
 
-from amb_ident.errors import AmbIdentError
-from amb_ident.frd import Multisine, multisine
+from amb_ident.errors import ExcitationError
+from amb_ident.frd import Multisine, multisine, schroeder_phases
 
 N_CHANNELS = 4
 SIGNALS = ("prbs", "multisine", "noise", "hammer")
 PRBS_DEGREE = 15                    # m-sequence length 2^15 - 1 = 32767 clock periods
 _PRBS_TAPS = (15, 14)               # x^15 + x^14 + 1, primitive
 _NOISE_BLOCK = 8192                 # samples generated at a time
-
-
-class ExcitationError(AmbIdentError, ValueError):
-    """Excitation settings out of range; the message names the field and the accepted range."""
+FLAT_AMPLITUDE_MAX_M = 50e-6        # a flat reference is followed by the rotor at low frequency
+SHAPED_AMPLITUDE_MAX_M = 0.1        # a shaped one mostly above the loop's bandwidth (see above)
+MAX_SHAPED_PERIOD = 1 << 22         # samples of a shaped noise's period (7 min at 10 kHz)
+TIP_AXES = ("V", "W")
+AXES = ("V13", "W13", "V24", "W24")
+#: Signals whose records feed the high-order ARX of eq. 2.7.
+ARX_SIGNALS = ("prbs", "noise")
 
 
 @dataclass(frozen=True)
@@ -41,6 +68,15 @@ class ExcitationSettings:
     channel: -1 all four reference channels together (independent sequences), 0-3 one alone.
     duration_s, seed, Ts: length, random seed, sample time.
     lines, period_samples: multisine lines and samples per period.
+    shape: multisine and noise: amplitude-density breakpoints ``((f_hz, a), ...)`` (see
+        ``spectral_shape``); empty is flat. A shaped noise is exactly band-limited (built in the
+        frequency domain over one period of ``duration_s``), and a shaped signal may reach
+        ``SHAPED_AMPLITUDE_MAX_M`` (the module docstring says why).
+    avoid_hz: multisine: frequencies (e.g. mains hum and its harmonics) whose nearest lines (within
+        1.5 bins) are left out, so a disturbance line does not bias the response there.
+    ramp_s: fade-in over the first and fade-out over the last ``ramp_s`` of ``duration_s``
+        (raised cosine), so a large excitation does not kick the stabilizer's integrators when it
+        starts and stops; 0 switches it on and off at once.
     """
 
     signal: str = "prbs"
@@ -52,24 +88,61 @@ class ExcitationSettings:
     lines: int = 60
     period_samples: int = 10_000
     Ts: float = 1e-4
+    shape: tuple[tuple[float, float], ...] = ()
+    ramp_s: float = 0.0
+    avoid_hz: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         nyquist = 0.5 / self.Ts if self.Ts > 0 else math.inf
         if self.signal not in SIGNALS:
             raise ExcitationError(f"signal: {self.signal!r} is not one of {', '.join(SIGNALS)}")
-        if not (math.isfinite(self.Ts) and 0 < self.Ts <= 1.0):
+        if not (_is_number(self.Ts) and math.isfinite(self.Ts) and 0 < self.Ts <= 1.0):
             raise ExcitationError(f"Ts: {self.Ts!r} s; accepted range (0, 1] s")
-        if not (math.isfinite(self.amplitude_m) and 0 < self.amplitude_m <= 50e-6):
-            raise ExcitationError(f"amplitude_m: {self.amplitude_m!r} m; accepted range (0, 5e-05] m")
-        lo, hi = (float(b) for b in self.band_hz)
+        shape = _check_shape(self.shape)
+        object.__setattr__(self, "shape", shape)
+        if shape and self.signal not in ("multisine", "noise"):
+            raise ExcitationError(f"shape: only a multisine or a noise signal has a spectral shape, "
+                                  f"not {self.signal}")
+        top = SHAPED_AMPLITUDE_MAX_M if shape else FLAT_AMPLITUDE_MAX_M
+        if not (_is_number(self.amplitude_m) and math.isfinite(self.amplitude_m)
+                and 0 < self.amplitude_m <= top):
+            raise ExcitationError(f"amplitude_m: {self.amplitude_m!r} m; accepted range (0, {top:g}] m"
+                                  + ("" if shape else " for a flat spectrum (a shaped one allows "
+                                     f"{SHAPED_AMPLITUDE_MAX_M:g} m)"))
+        try:
+            lo, hi = (float(b) for b in self.band_hz)
+        except (TypeError, ValueError):
+            raise ExcitationError(f"band_hz: {self.band_hz!r}; expected two frequencies (low, high) "
+                                  "in Hz") from None
         if not (0 < lo < hi <= nyquist):
             raise ExcitationError(f"band_hz: ({lo:g}, {hi:g}) Hz; need 0 < low < high <= "
                                   f"{nyquist:g} Hz (Nyquist)")
-        if self.channel not in (-1, 0, 1, 2, 3):
+        if isinstance(self.channel, bool) or self.channel not in (-1, 0, 1, 2, 3):
             raise ExcitationError(f"channel: {self.channel!r}; accepted -1 (all) or 0-3 (V13, W13, V24, W24)")
-        if not (math.isfinite(self.duration_s) and self.Ts <= self.duration_s <= 3600.0):
+        if not (_is_number(self.duration_s) and math.isfinite(self.duration_s)
+                and self.Ts <= self.duration_s <= 3600.0):
             raise ExcitationError(f"duration_s: {self.duration_s!r} s; accepted range [{self.Ts:g}, 3600] s")
+        if not (_is_number(self.ramp_s) and math.isfinite(self.ramp_s)
+                and 0.0 <= self.ramp_s <= 0.5 * self.duration_s):
+            raise ExcitationError(f"ramp_s: {self.ramp_s!r} s; accepted range [0, duration_s / 2 = "
+                                  f"{0.5 * self.duration_s:g}] s")
+        try:
+            avoid = tuple(float(f) for f in self.avoid_hz)
+        except (TypeError, ValueError):
+            raise ExcitationError(f"avoid_hz: {self.avoid_hz!r}; expected a list of frequencies in Hz") from None
+        if any(not (math.isfinite(f) and f > 0) for f in avoid):
+            raise ExcitationError(f"avoid_hz: {list(avoid)}; every frequency must be > 0 Hz")
+        object.__setattr__(self, "avoid_hz", avoid)
+        if self.signal == "noise" and shape and self.n_samples > MAX_SHAPED_PERIOD:
+            raise ExcitationError(f"duration_s: {self.duration_s!r} s; a shaped noise is one period of "
+                                  f"at most {MAX_SHAPED_PERIOD} samples")
         if self.signal == "multisine":
+            if isinstance(self.period_samples, bool) or not isinstance(self.period_samples, int) \
+                    or not 16 <= self.period_samples <= 1_000_000:
+                raise ExcitationError(f"period_samples: {self.period_samples!r}; accepted range "
+                                      "[16, 1000000]")
+            if isinstance(self.lines, bool) or not isinstance(self.lines, int):
+                raise ExcitationError(f"lines: {self.lines!r}; must be an integer")
             if self.channel == -1:
                 raise ExcitationError("channel: a multisine excites one reference channel at a time (0-3); "
                                       "the frequency response needs one experiment per channel "
@@ -138,15 +211,27 @@ class Prbs:
 
 
 class MultisineExcitation:
-    """The multisine of eq. 2.9 on one channel, repeated period after period."""
+    """The multisine of eq. 2.9 on one channel, repeated period after period.
+
+    The amplitudes follow the settings' ``shape`` (flat without one), scaled so that the signal's
+    RMS over a period is ``amplitude_m``; the phases are Schroeder's for equal amplitudes
+    (``amb_ident.frd.schroeder_phases``).
+    """
 
     def __init__(self, settings: ExcitationSettings) -> None:
         lo, hi = settings.band_hz
-        freqs = multisine_frequencies(lo, hi, settings.lines, settings.period_samples, settings.Ts)
-        unit = multisine(freqs, 1.0, settings.period_samples, settings.Ts)
+        freqs = multisine_frequencies(lo, hi, settings.lines, settings.period_samples, settings.Ts,
+                                      avoid_hz=settings.avoid_hz)
+        weights = spectral_shape(freqs, settings.shape)
+        # Schroeder's phases for equal amplitudes: a shape is chosen so that the plant input is
+        # about flat, and it is the plant input's crest factor that must stay low (the
+        # stabilizer reshapes the reference; Schroeder phases of the shaped amplitudes gave a
+        # current crest factor of 20 on the spindle, these 2.7). Without a shape: the same.
+        phases = schroeder_phases(np.ones(freqs.size))
+        unit = multisine(freqs, weights, settings.period_samples, settings.Ts, phases=phases)
         rms = float(np.sqrt(np.mean(unit.signal ** 2)))
-        self.design: Multisine = multisine(freqs, settings.amplitude_m / rms, settings.period_samples,
-                                           settings.Ts)
+        self.design: Multisine = multisine(freqs, weights * (settings.amplitude_m / rms),
+                                           settings.period_samples, settings.Ts, phases=phases)
         self.channel = settings.channel
         self.period = settings.period_samples
 
@@ -157,15 +242,22 @@ class MultisineExcitation:
 
 
 def multisine_frequencies(low_hz: float, high_hz: float, lines: int, period_samples: int,
-                          Ts: float) -> np.ndarray:
-    """``lines`` distinct DFT bins of the period, log-spaced from ``low_hz`` to ``high_hz``."""
+                          Ts: float, avoid_hz=()) -> np.ndarray:
+    """``lines`` distinct DFT bins of the period, log-spaced from ``low_hz`` to ``high_hz``.
+
+    Bins within 1.5 bins of a frequency in ``avoid_hz`` are never used (fewer lines result).
+    """
     df = 1.0 / (period_samples * Ts)
     lo_bin, hi_bin = max(1, int(math.ceil(low_hz / df))), int(math.floor(high_hz / df))
     if 2 * hi_bin >= period_samples:
         hi_bin = (period_samples - 1) // 2
+    banned = np.array([b for f in avoid_hz for b in range(int(math.floor(f / df - 1.5)),
+                                                           int(math.ceil(f / df + 1.5)) + 1)
+                       if abs(b - f / df) <= 1.5], dtype=int)
     bins = np.unique(np.rint(np.geomspace(lo_bin, hi_bin, lines)).astype(int))
+    bins = np.setdiff1d(bins, banned)
     # Log spacing crowds the low end onto the same bins; fill up with the nearest free bins.
-    free = np.setdiff1d(np.arange(lo_bin, hi_bin + 1), bins)
+    free = np.setdiff1d(np.setdiff1d(np.arange(lo_bin, hi_bin + 1), bins), banned)
     while bins.size < lines and free.size:
         gaps = np.diff(np.log(bins))
         i = int(np.argmax(gaps))
@@ -216,9 +308,569 @@ class BandLimitedNoise:
 def excitation_signal(settings: ExcitationSettings):
     """The runtime signal for ``settings`` (``value(j)``); a hammer test has none (None)."""
     if settings.signal == "prbs":
-        return Prbs(settings)
-    if settings.signal == "multisine":
-        return MultisineExcitation(settings)
-    if settings.signal == "noise":
-        return BandLimitedNoise(settings)
-    return None
+        signal = Prbs(settings)
+    elif settings.signal == "multisine":
+        signal = MultisineExcitation(settings)
+    elif settings.signal == "noise":
+        signal = ShapedNoise(settings) if settings.shape else BandLimitedNoise(settings)
+    else:
+        return None
+    n_ramp = int(round(settings.ramp_s / settings.Ts))
+    return Ramped(signal, n_ramp, settings.n_samples) if n_ramp > 0 else signal
+
+
+class Ramped:
+    """``inner.value(j)`` faded in over samples 0 .. n_ramp-1 and out over the last n_ramp samples
+    of ``n_samples`` (raised cosine), zero from ``n_samples`` on."""
+
+    def __init__(self, inner, n_ramp: int, n_samples: int) -> None:
+        self.inner, self.n_ramp, self.n_samples = inner, int(n_ramp), int(n_samples)
+        self._up = 0.5 - 0.5 * np.cos(np.pi * (np.arange(self.n_ramp) + 0.5) / self.n_ramp)
+
+    def gain(self, j: int) -> float:
+        if j < 0 or j >= self.n_samples:
+            return 0.0
+        if j < self.n_ramp:
+            return float(self._up[j])
+        if j >= self.n_samples - self.n_ramp:
+            return float(self._up[self.n_samples - 1 - j])
+        return 1.0
+
+    def value(self, j: int) -> np.ndarray:
+        return self.gain(j) * self.inner.value(j)
+
+    def __getattr__(self, name: str):  # design, bins, freqs_hz ... of the inner signal
+        return getattr(self.inner, name)
+
+
+# --------------------------------------------------------------------------------------------
+# spectral shapes and the shaped noise
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+
+def _check_shape(shape: Any) -> tuple[tuple[float, float], ...]:
+    """Breakpoints ``((f_hz, a), ...)`` with f > 0 strictly increasing and a > 0, as floats."""
+    try:
+        pts = tuple((float(f), float(a)) for f, a in shape)
+    except (TypeError, ValueError):
+        raise ExcitationError(f"shape: {shape!r}; expected a list of [frequency Hz, relative "
+                              "amplitude] pairs") from None
+    for f, a in pts:
+        if not (math.isfinite(f) and f > 0 and math.isfinite(a) and a > 0):
+            raise ExcitationError(f"shape: breakpoint {[f, a]}; each needs a frequency > 0 Hz and a "
+                                  "relative amplitude > 0")
+    if any(b[0] <= a[0] for a, b in zip(pts, pts[1:])):
+        raise ExcitationError("shape: the breakpoint frequencies must increase strictly")
+    return pts
+
+
+def spectral_shape(freqs_hz, shape) -> np.ndarray:
+    """Relative amplitude density at ``freqs_hz`` from breakpoints ``[(f, a), ...]``.
+
+    Linear in log frequency and log amplitude between breakpoints (a straight segment is a power
+    law: ``[(60, 1), (2500, 1736)]`` rises as f^2), constant beyond the first and the last one.
+    An empty shape is flat (1 everywhere).
+    """
+    f = np.asarray(freqs_hz, dtype=float)
+    pts = _check_shape(shape)
+    if not pts:
+        return np.ones_like(f)
+    lf = np.log([p[0] for p in pts])
+    la = np.log([p[1] for p in pts])
+    return np.exp(np.interp(np.log(np.maximum(f, 1e-300)), lf, la))
+
+
+class ShapedNoise:
+    """Gaussian noise with a shaped amplitude spectrum, exactly band-limited, on the set channels.
+
+    One period of ``n_samples`` (the experiment's length) is built in the frequency domain: at every
+    DFT bin inside ``band_hz`` an independent complex Gaussian coefficient times
+    ``spectral_shape(f, shape)``, zero at every other bin (DC and the Nyquist bin included), then
+    an inverse FFT; each channel is scaled to an RMS of exactly ``amplitude_m`` over the period. So
+    over the experiment the signal has no power at all outside its band. ``value(j)`` may be called
+    in any order (it reads the table at ``j mod period``).
+    """
+
+    def __init__(self, settings: ExcitationSettings) -> None:
+        n = settings.n_samples
+        if n < 16:
+            raise ExcitationError(f"duration_s: {settings.duration_s!r} s; a shaped noise needs at least "
+                                  "16 samples")
+        f = np.fft.rfftfreq(n, settings.Ts)
+        lo, hi = settings.band_hz
+        inband = (f >= lo) & (f <= hi) & (f > 0)
+        if n % 2 == 0:
+            inband[-1] = False  # the Nyquist bin of an even period carries no phase
+        if not np.any(inband):
+            raise ExcitationError(f"band_hz: ({lo:g}, {hi:g}) Hz holds no DFT bin of a {n}-sample "
+                                  f"period (spacing {1.0 / (n * settings.Ts):g} Hz)")
+        self.bins = np.flatnonzero(inband)
+        self.freqs_hz = f[self.bins]
+        self.channels = settings.channels
+        rng = np.random.default_rng(settings.seed)
+        weights = spectral_shape(self.freqs_hz, settings.shape)
+        table = np.zeros((n, N_CHANNELS))
+        for c in self.channels:
+            X = np.zeros(f.size, dtype=complex)
+            X[self.bins] = weights * (rng.standard_normal(self.bins.size)
+                                      + 1j * rng.standard_normal(self.bins.size))
+            x = np.fft.irfft(X, n)
+            table[:, c] = x * (settings.amplitude_m / np.sqrt(np.mean(x**2)))
+        self._table = table
+        self.period = n
+
+    def value(self, j: int) -> np.ndarray:
+        return self._table[j % self.period].copy()
+
+
+def reference_block(signal, n: int) -> np.ndarray:
+    """``signal.value(j)`` for j = 0 .. n-1 as an (n, 4) array (zeros for ``None``), in order."""
+    out = np.zeros((n, N_CHANNELS))
+    if signal is None:
+        return out
+    if isinstance(signal, Ramped):
+        g = np.array([signal.gain(j) for j in range(n)])
+        return g[:, None] * reference_block(signal.inner, n)
+    table = getattr(signal, "_table", None)
+    if table is not None:  # periodic tables: read them at once (same values as value(j))
+        return table[np.arange(n) % table.shape[0]].copy()
+    for j in range(n):
+        out[j] = signal.value(j)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# the hammer
+
+
+def half_sine_pulse(peak_n: float, duration_s: float, Ts: float) -> np.ndarray:
+    """Per-sample averages of a half-sine force pulse: the held force carries its exact impulse
+    ``2 F tau / pi`` (the driver's hammer, ``amb_driver.disturbances``)."""
+    n = max(1, math.ceil(duration_s / Ts - 1e-9))
+    edges = np.minimum(np.arange(n + 1) * Ts, duration_s)
+    integral = duration_s / math.pi * (1.0 - np.cos(math.pi * edges / duration_s))
+    return peak_n * np.diff(integral) / Ts
+
+
+class HammerImpulses:
+    """A periodic train of half-sine hits on one tip axis: the impulse hammer of sec. 2.4.3.
+
+    Every ``period`` samples from ``first`` on (``hits`` times; ``None``: without end), a half-sine
+    of ``peak_n`` newtons and ``duration_s`` acts on tip axis ``axis`` (0 = V, 1 = W), held per
+    sample like the driver's impulse disturbance. ``force(k)`` is the force (V, W) in N acting over
+    [t_k, t_k+1] (``Simulator.set_tip_force`` semantics); ``block(n)`` all of them at once.
+    """
+
+    def __init__(self, peak_n: float, duration_s: float, axis: int, period: int, Ts: float, *,
+                 first: int = 0, hits: int | None = None) -> None:
+        if not (_is_number(peak_n) and math.isfinite(peak_n) and 0 < peak_n <= 5000.0):
+            raise ExcitationError(f"hammer_peak_force_n: {peak_n!r} N; accepted range (0, 5000] N")
+        if not (_is_number(Ts) and math.isfinite(Ts) and 0 < Ts <= 1.0):
+            raise ExcitationError(f"Ts: {Ts!r} s; accepted range (0, 1] s")
+        if not (_is_number(duration_s) and math.isfinite(duration_s) and Ts * 1e-3 < duration_s <= 0.1):
+            raise ExcitationError(f"hammer_duration_s: {duration_s!r} s; accepted range (0, 0.1] s")
+        if isinstance(axis, bool) or axis not in (0, 1):
+            raise ExcitationError(f"axis: {axis!r}; accepted 0 (V) or 1 (W)")
+        self.pulse = half_sine_pulse(float(peak_n), float(duration_s), float(Ts))
+        if isinstance(period, bool) or not isinstance(period, (int, np.integer)) \
+                or not self.pulse.size < period <= 100_000_000:
+            raise ExcitationError(f"period: {period!r} samples; must exceed the pulse's {self.pulse.size} "
+                                  "samples")
+        if isinstance(first, bool) or not isinstance(first, (int, np.integer)) or first < 0:
+            raise ExcitationError(f"first: {first!r}; must be an integer >= 0")
+        if hits is not None and (isinstance(hits, bool) or not isinstance(hits, (int, np.integer)) or hits < 1):
+            raise ExcitationError(f"hits: {hits!r}; must be a positive integer or None")
+        self.peak_n, self.duration_s, self.axis = float(peak_n), float(duration_s), int(axis)
+        self.period, self.first, self.hits, self.Ts = int(period), int(first), hits, float(Ts)
+
+    @property
+    def impulse_ns(self) -> float:
+        """The impulse of one hit, N s."""
+        return float(np.sum(self.pulse) * self.Ts)
+
+    def force(self, k: int) -> np.ndarray:
+        out = np.zeros(len(TIP_AXES))
+        j = int(k) - self.first
+        if j >= 0 and (self.hits is None or j // self.period < self.hits):
+            i = j % self.period
+            if i < self.pulse.size:
+                out[self.axis] = self.pulse[i]
+        return out
+
+    def block(self, n: int) -> np.ndarray:
+        """Forces for samples 0 .. n-1, shape (n, 2)."""
+        out = np.zeros((n, len(TIP_AXES)))
+        for s in self.hit_samples(n):
+            m = min(self.pulse.size, n - s)
+            out[s:s + m, self.axis] = self.pulse[:m]
+        return out
+
+    def hit_samples(self, n: int) -> list[int]:
+        """Samples below ``n`` at which a hit starts."""
+        last = n if self.hits is None else min(n, self.first + self.hits * self.period)
+        return list(range(self.first, max(self.first, last), self.period))
+
+
+# --------------------------------------------------------------------------------------------
+# the experiment plan
+
+
+def _plan_number(name: str, value: Any, lo: float, hi: float, unit: str = "", lo_open: bool = True) -> float:
+    ok = _is_number(value) and math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        raise ExcitationError(f"{name}: {value!r}{' ' + unit if unit else ''}; accepted range "
+                              f"{'(' if lo_open else '['}{lo:g}, {hi:g}]{' ' + unit if unit else ''}")
+    return float(value)
+
+
+def _plan_int(name: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        raise ExcitationError(f"{name}: {value!r}; accepted an integer in [{lo}, {hi}]")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    """One identification experiment (one record, or one per channel with ``one_at_a_time``).
+
+    Attributes:
+        name: label of the record(s); per-channel records get ``_V13`` ... or ``_V``/``_W``.
+        signal: ``prbs`` or ``noise`` (broadband data for the high-order ARX, eq. 2.7),
+            ``multisine`` (frequency-response data, eq. 2.9-2.12) or ``hammer`` (tip impulses,
+            sec. 2.4.3).
+        amplitude_m: reference excitation: PRBS level (+-), noise and multisine RMS per channel, m.
+        band_hz, shape, lines, seed: as in ``ExcitationSettings``.
+        channels: reference channels 0-3 (V13, W13, V24, W24); for ``hammer`` the tip axes 0-1
+            (V, W). Together a record excites all four reference channels.
+        one_at_a_time: one record per listed channel (eq. 2.10-2.11 take one multisine experiment
+            per reference channel; one hammer record per tip axis); otherwise one record with all
+            four channels together (prbs, noise).
+        duration_s: prbs and noise: the record's length, s.
+        period_s: multisine: the period of eq. 2.9 (its frequency grid is 1 / period_s); hammer:
+            the time between hits. Rounded to whole samples.
+        periods: multisine and hammer: whole periods used after the discarded ones.
+        discard_periods: multisine and hammer: leading periods dropped (the loop's transient).
+        hammer_peak_force_n, hammer_duration_s: the half-sine hit (the driver's impulse disturbance).
+        ramp_s: prbs, noise and multisine: fade-in and fade-out of the excitation
+            (``ExcitationSettings.ramp_s``). A multisine record is ``ramp_s`` longer than its
+            whole periods: the fade-in falls in the discarded periods, the fade-out after the
+            last whole period.
+    """
+
+    name: str
+    signal: str
+    amplitude_m: float = 2e-6
+    band_hz: tuple[float, float] = (10.0, 2500.0)
+    shape: tuple[tuple[float, float], ...] = ()
+    channels: tuple[int, ...] = (0, 1, 2, 3)
+    one_at_a_time: bool = False
+    duration_s: float = 1.0
+    lines: int = 60
+    period_s: float = 1.0
+    periods: int = 3
+    discard_periods: int = 1
+    hammer_peak_force_n: float = 200.0
+    hammer_duration_s: float = 3e-4
+    ramp_s: float = 0.0
+    avoid_hz: tuple[float, ...] = ()
+    seed: int = 0
+
+    def period_samples(self, Ts: float) -> int:
+        return int(round(self.period_s / Ts))
+
+    def n_samples(self, Ts: float) -> int:
+        """Samples in one record of this experiment."""
+        if self.signal in ARX_SIGNALS:
+            return max(1, int(round(self.duration_s / Ts)))
+        tail = int(round(self.ramp_s / Ts)) if self.signal == "multisine" else 0
+        return self.period_samples(Ts) * (self.periods + self.discard_periods) + tail
+
+    def n_records(self) -> int:
+        return len(self.channels) if self.one_at_a_time else 1
+
+    def validate(self, Ts: float) -> None:
+        """Raise ``ExcitationError`` naming the experiment, the field and its accepted range."""
+        try:
+            self._validate(Ts)
+        except ExcitationError as exc:
+            raise ExcitationError(f"experiment {self.name!r}: {exc}") from None
+
+    def _validate(self, Ts: float) -> None:
+        if not isinstance(self.name, str) or not self.name or not self.name.replace("_", "").isalnum():
+            raise ExcitationError(f"name: {self.name!r}; must be a word of letters, digits and "
+                                  "underscores")
+        if self.signal not in SIGNALS:
+            raise ExcitationError(f"signal: {self.signal!r} is not one of {', '.join(SIGNALS)}")
+        n_axes = len(TIP_AXES) if self.signal == "hammer" else N_CHANNELS
+        try:
+            chans = tuple(self.channels)
+        except TypeError:
+            chans = ()
+        if (not chans or len(set(chans)) != len(chans)
+                or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 0 <= c < n_axes
+                       for c in chans)):
+            raise ExcitationError(f"channels: {self.channels!r}; accepted distinct integers in "
+                                  f"[0, {n_axes - 1}]")
+        if not isinstance(self.one_at_a_time, bool):
+            raise ExcitationError(f"one_at_a_time: {self.one_at_a_time!r}; must be true or false")
+        if not self.one_at_a_time and self.signal in ("multisine", "hammer"):
+            raise ExcitationError(f"one_at_a_time: a {self.signal} record excites one channel; set it true")
+        if not self.one_at_a_time and sorted(chans) != list(range(N_CHANNELS)):
+            raise ExcitationError(f"channels: {self.channels!r}; together means all four reference "
+                                  "channels (use one_at_a_time for a subset)")
+        _plan_int("seed", self.seed, 0, 2**31 - 1)
+        if self.signal in ARX_SIGNALS:
+            _plan_number("duration_s", self.duration_s, 0.0, 3600.0, "s")
+        else:
+            _plan_number("period_s", self.period_s, 0.0, 600.0, "s")
+            _plan_int("periods", self.periods, 1, 100_000)
+            _plan_int("discard_periods", self.discard_periods, 0, 100_000)
+        if self.signal == "multisine" and self.ramp_s > 0 and (
+                self.discard_periods < 1 or self.ramp_s > self.period_s * self.discard_periods):
+            raise ExcitationError(f"ramp_s: {self.ramp_s!r} s; a multisine's fade-in must fit in its "
+                                  f"discarded periods ({self.discard_periods} x {self.period_s:g} s)")
+        if self.signal == "hammer":
+            HammerImpulses(self.hammer_peak_force_n, self.hammer_duration_s, 0,
+                           max(self.period_samples(Ts), 1), Ts)
+        else:
+            self.settings_for(chans[0] if self.one_at_a_time else -1, Ts)  # its own checks
+
+    def settings_for(self, channel: int, Ts: float, seed: int | None = None):
+        """The ``ExcitationSettings`` of this experiment's record on ``channel`` (-1 all), in a list
+        (empty for a hammer record, which has no reference excitation)."""
+        if self.signal == "hammer":
+            return []
+        return [ExcitationSettings(
+            signal=self.signal, amplitude_m=self.amplitude_m, band_hz=tuple(self.band_hz),
+            channel=channel, duration_s=self.n_samples(Ts) * Ts, seed=self.seed if seed is None else seed,
+            lines=self.lines, period_samples=self.period_samples(Ts) if self.signal == "multisine" else 10_000,
+            Ts=Ts, shape=tuple(tuple(p) for p in self.shape), ramp_s=self.ramp_s,
+            avoid_hz=tuple(self.avoid_hz) if self.signal == "multisine" else ())]
+
+    def to_mapping(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["channels"] = list(self.channels)
+        out["band_hz"] = list(self.band_hz)
+        out["shape"] = [list(p) for p in self.shape]
+        out["avoid_hz"] = list(self.avoid_hz)
+        return out
+
+    @classmethod
+    def from_mapping(cls, data: Any) -> "ExperimentSpec":
+        if not isinstance(data, dict):
+            raise ExcitationError(f"experiment: expected a mapping, got {type(data).__name__}")
+        name = data.get("name", "?")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ExcitationError(f"experiment {name!r}: unknown key(s) {unknown}; accepted keys are "
+                                  f"{sorted(known)}")
+        missing = [k for k in ("name", "signal") if k not in data]
+        if missing:
+            raise ExcitationError(f"experiment {name!r}: missing key(s) {missing}")
+        values = dict(data)
+        try:
+            for key in ("channels", "band_hz", "avoid_hz"):
+                if key in values:
+                    values[key] = tuple(values[key])
+            if "shape" in values:
+                values["shape"] = tuple(tuple(p) for p in values["shape"])
+        except TypeError as exc:
+            raise ExcitationError(f"experiment {name!r}: {exc}") from None
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class PlannedExperiment:
+    """One record to take: its name, signal, channel(s), length and generators."""
+
+    name: str
+    signal: str
+    channels: tuple[int, ...]        # reference channels; the tip axis for a hammer record
+    n_samples: int
+    period: int | None               # samples per period (multisine, hammer)
+    discard_periods: int
+    settings: ExcitationSettings | None  # the reference excitation (None for hammer)
+    spec: ExperimentSpec
+    Ts: float
+
+    def excitation(self):
+        """The runtime reference excitation (``value(j)``), or None for a hammer record."""
+        return None if self.settings is None else excitation_signal(self.settings)
+
+    def hammer(self) -> HammerImpulses | None:
+        """The tip-force hits of a hammer record (None for the others)."""
+        if self.signal != "hammer":
+            return None
+        s = self.spec
+        return HammerImpulses(s.hammer_peak_force_n, s.hammer_duration_s, self.channels[0], self.period,
+                              self.Ts, hits=s.periods + s.discard_periods)
+
+    @property
+    def frequencies_hz(self) -> np.ndarray | None:
+        """The excited frequencies of a multisine record (on its period's grid), else None."""
+        if self.signal != "multisine":
+            return None
+        return self.excitation().design.freqs_hz.copy()
+
+
+def _default_experiments() -> tuple[ExperimentSpec, ...]:
+    return DEFAULT_EXPERIMENTS
+
+
+@dataclass(frozen=True)
+class ExperimentPlan:
+    """The experiments of one identification run, in order, as data.
+
+    Attributes:
+        experiments: the experiment specifications.
+        settle_s: levitation time before the first record (the loop settles after lift-off).
+        gap_s: unexcited time between records.
+        Ts: the sample time the plan is for, s.
+    """
+
+    experiments: tuple[ExperimentSpec, ...] = field(default_factory=_default_experiments)
+    settle_s: float = 0.2
+    gap_s: float = 0.05
+    Ts: float = 1e-4
+
+    def validate(self) -> None:
+        """Raise ``ExcitationError`` naming the first field outside its accepted range."""
+        _plan_number("Ts", self.Ts, 0.0, 1.0, "s")
+        _plan_number("settle_s", self.settle_s, 0.0, 3600.0, "s", lo_open=False)
+        _plan_number("gap_s", self.gap_s, 0.0, 3600.0, "s", lo_open=False)
+        if not isinstance(self.experiments, tuple) or not self.experiments:
+            raise ExcitationError("experiments: the plan needs at least one experiment")
+        names: set[str] = set()
+        for spec in self.experiments:
+            if not isinstance(spec, ExperimentSpec):
+                raise ExcitationError(f"experiments: expected ExperimentSpec entries, got {type(spec).__name__}")
+            spec.validate(self.Ts)
+            if spec.name in names:
+                raise ExcitationError(f"experiments: the name {spec.name!r} is used twice")
+            names.add(spec.name)
+
+    def expanded(self, seed: int = 0) -> list[PlannedExperiment]:
+        """The records to take in order (per-channel experiments expanded), validated.
+
+        Record seeds are derived from ``seed`` and each experiment's own ``seed``, so one run seed
+        fixes every excitation of the run.
+        """
+        self.validate()
+        seed = _plan_int("seed", seed, 0, 2**31 - 1)
+        out: list[PlannedExperiment] = []
+        for spec in self.experiments:
+            labels = TIP_AXES if spec.signal == "hammer" else AXES
+            groups = [(c,) for c in spec.channels] if spec.one_at_a_time else [tuple(range(N_CHANNELS))]
+            for i, chans in enumerate(groups):
+                rec_seed = (seed * 7919 + spec.seed * 101 + i) % (2**31 - 1)
+                channel = chans[0] if spec.one_at_a_time else -1
+                settings = spec.settings_for(channel, self.Ts, rec_seed)
+                periodic = spec.signal in ("multisine", "hammer")
+                out.append(PlannedExperiment(
+                    name=spec.name + (f"_{labels[chans[0]]}" if spec.one_at_a_time else ""),
+                    signal=spec.signal, channels=chans, n_samples=spec.n_samples(self.Ts),
+                    period=spec.period_samples(self.Ts) if periodic else None,
+                    discard_periods=spec.discard_periods if periodic else 0,
+                    settings=settings[0] if settings else None, spec=spec, Ts=self.Ts))
+        return out
+
+    def total_samples(self) -> int:
+        """Samples of the whole run, settling and gaps included."""
+        recs = self.expanded()
+        gap = int(round(self.gap_s / self.Ts))
+        return int(round(self.settle_s / self.Ts)) + sum(r.n_samples for r in recs) + gap * (len(recs) - 1)
+
+    def total_duration_s(self) -> float:
+        return self.total_samples() * self.Ts
+
+    def with_durations(self, factor: float) -> "ExperimentPlan":
+        """This plan with every broadband record's duration scaled by ``factor`` (studies)."""
+        f = _plan_number("factor", factor, 0.0, 1000.0)
+        return replace(self, experiments=tuple(
+            replace(e, duration_s=e.duration_s * f) if e.signal in ARX_SIGNALS else e
+            for e in self.experiments))
+
+    def to_mapping(self) -> dict[str, Any]:
+        return {"Ts": self.Ts, "settle_s": self.settle_s, "gap_s": self.gap_s,
+                "experiments": [e.to_mapping() for e in self.experiments]}
+
+    @classmethod
+    def from_mapping(cls, data: Any) -> "ExperimentPlan":
+        """Build and validate from a mapping (parsed YAML); missing keys take the defaults."""
+        data = {} if data is None else data
+        if not isinstance(data, dict):
+            raise ExcitationError(f"experiment plan: expected a mapping, got {type(data).__name__}")
+        accepted = ("Ts", "experiments", "gap_s", "settle_s")
+        unknown = sorted(set(data) - set(accepted))
+        if unknown:
+            raise ExcitationError(f"experiment plan: unknown key(s) {unknown}; accepted keys are {list(accepted)}")
+        values: dict[str, Any] = {k: data[k] for k in ("Ts", "settle_s", "gap_s") if k in data}
+        if "experiments" in data:
+            if not isinstance(data["experiments"], list):
+                raise ExcitationError("experiments: expected a list of experiment mappings")
+            values["experiments"] = tuple(ExperimentSpec.from_mapping(e) for e in data["experiments"])
+        plan = cls(**values)
+        plan.validate()
+        return plan
+
+    @classmethod
+    def from_yaml(cls, path: str | os.PathLike) -> "ExperimentPlan":
+        """Load from a YAML file holding ``to_mapping``'s layout (``plan:`` may wrap it)."""
+        import yaml
+
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except OSError as exc:
+            raise ExcitationError(f"{path}: cannot read ({exc})") from exc
+        except yaml.YAMLError as exc:
+            raise ExcitationError(f"{path}: not valid YAML ({exc})") from exc
+        if isinstance(data, dict) and set(data) == {"plan"}:
+            data = data["plan"]
+        try:
+            return cls.from_mapping(data)
+        except (ExcitationError, TypeError) as exc:
+            raise ExcitationError(f"{path}: {exc}") from exc
+
+
+# The default plan: 15.6 s of 10 kHz samples (151 162 in the records, 156 162 with settling and
+# gaps), about a minute on the lockstep ROS graph at ~3000 samples/s. The figures below are the
+# default rig's, seeds 0-5 (amb_ident.pipeline and tests/amb_ident/test_pipeline.py).
+#
+# noise (4 s, all four channels together), the high-order ARX's data. Amplitude-density shape:
+#   5-60 Hz flat, 50 um RMS: the unstable poles and the 22.8 Hz housing mode; the loop passes the
+#       reference to the rotor there, so this band sets the position (47 um peak).
+#   60-2500 Hz rising as f^2, 20 mm RMS: the integrating stabilizer passes ~1/f^2 of it to the
+#       currents, so they are about white up to the bending modes (1.1 and 2.0 kHz).
+#   2.5-4.8 kHz flat, 43 mm RMS: without it the ARX polynomial is undetermined there and grows
+#       dozens of spurious unstable roots (21 with a flat 20 um PRBS); with it, none.
+#   Peak current 1.7 A (limit 8 A).
+# multisine (4 x 2.05 s, one reference channel each, eq. 2.10-2.11): 0.5 s period (2 Hz grid),
+#   200 log-spaced lines 10 Hz-2.5 kHz off the mains harmonics (60-600 Hz), the same f^2 rise
+#   above 60 Hz, 40 mm RMS; one period discarded (the fade-in falls in it), three averaged, and a
+#   0.05 s fade-out. Peak 41 um, 3.7 A. The open-loop response (eq. 2.12) is within 0.12 of the truth
+#   to 1 kHz.
+# hammer (2 x 1.46 s, one tip axis each): 600 N half-sine hits of 0.3 ms every 0.2083 s (an odd
+#   number of half cycles of 60 Hz per period, so the hum's odd harmonics cancel over an even number
+#   of periods), one discarded, six averaged. Peak 52 um at the sensors, 90 um at the tip.
+DEFAULT_EXPERIMENTS: tuple[ExperimentSpec, ...] = (
+    ExperimentSpec(name="noise", signal="noise", amplitude_m=0.0474, band_hz=(5.0, 4800.0),
+                   shape=((5.0, 1.0), (60.0, 1.0), (60.5, 0.0777), (2500.0, 132.6), (4800.0, 132.6)),
+                   duration_s=4.0, ramp_s=0.05, seed=1),
+    ExperimentSpec(name="multisine", signal="multisine", amplitude_m=0.04, one_at_a_time=True,
+                   band_hz=(10.0, 2500.0), shape=((10.0, 1.0), (60.0, 1.0), (2500.0, 1736.0)),
+                   lines=200, period_s=0.5, periods=3, discard_periods=1, ramp_s=0.05,
+                   avoid_hz=tuple(60.0 * k for k in range(1, 11)), seed=2),
+    ExperimentSpec(name="hammer", signal="hammer", channels=(0, 1), one_at_a_time=True,
+                   period_s=0.2083, periods=6, discard_periods=1, hammer_peak_force_n=600.0,
+                   hammer_duration_s=3e-4, seed=3),
+)
+
+
+def default_plan() -> ExperimentPlan:
+    """The identification run the pipeline's accuracy targets were met with."""
+    return ExperimentPlan()
