@@ -107,3 +107,55 @@ def test_bag_holds_what_was_published_and_what_was_applied(controller_file, tmp_
     np.testing.assert_array_equal(rec.y, data.y)
     np.testing.assert_array_equal(rec.u, data.u)
     np.testing.assert_array_equal(rec.x, data.x)
+
+
+def test_start_and_stop_through_the_services_and_no_change_while_recording(controller_file, tmp_path):
+    # On a running graph: ~/start begins at the next unpublished sample, parameters are frozen
+    # while recording (the change is refused with the reason), ~/stop finalizes the bag.
+    from std_srvs.srv import Trigger
+
+    from amb_driver.node_processes import NodeGraph, NodeProcess
+
+    bag = tmp_path / "manual"
+    driver = NodeProcess("amb_driver", "amb_driver_node", {"wait_for_subscribers": 2})
+    stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
+        "controller_file": str(controller_file), "use_sim_time": True, "excitation_lockstep": True})
+    recorder = NodeProcess("amb_ident", "ident_recorder_node", {
+        "signal": "noise", "amplitude_m": 1e-6, "duration_s": 600.0, "bag_path": str(bag),
+        "use_sim_time": True})
+    probe = GraphProbe("test_recorder_services_probe")
+    latest = [-1]
+    probe.node.create_subscription(BearingSensors, "/amb/sensors",
+                                   lambda m: latest.__setitem__(0, max(latest[0], m.sample)), MONITOR_QOS)
+    try:
+        with NodeGraph([driver, stabilizer, recorder], log_dir=tmp_path / "logs") as graph:
+            assert probe.spin_until(lambda: latest[0] >= 100, 120), graph.check_alive()  # the loop runs
+            start = probe.node.create_client(Trigger, "/amb_ident_recorder/start")
+            stop = probe.node.create_client(Trigger, "/amb_ident_recorder/stop")
+            assert probe.spin_until(lambda: start.service_is_ready() and stop.service_is_ready(), 60), \
+                graph.check_alive()
+
+            def call(client):
+                future = client.call_async(Trigger.Request())
+                assert probe.spin_until(future.done, 30)
+                return future.result()
+
+            assert not call(stop).success  # nothing to stop yet
+            started = call(start)
+            assert started.success and str(bag) in started.message, started.message
+            assert not call(start).success  # one experiment at a time
+            begun = latest[0]
+            assert probe.spin_until(lambda: latest[0] >= begun + 500, 60)
+            refused = probe.set_parameters("amb_ident_recorder", {"amplitude_m": 2e-6})
+            assert not refused[0].successful and "call ~/stop" in refused[0].reason
+            stopped = call(stop)
+            assert stopped.success, stopped.message
+            bad = probe.set_parameters("amb_ident_recorder", {"band_low_hz": 3000.0})
+            assert not bad[0].successful and "band_hz: (3000, 2500) Hz" in bad[0].reason
+            assert recorder.running() and driver.running()
+    finally:
+        probe.close()
+    status = bag_status(bag)
+    assert status.finalized and status.message_counts["/amb/sensors"] > 100
+    data = read_experiment(bag)  # continuous from the first sample to the stop
+    assert data.n_samples == status.message_counts["/amb/sensors"]

@@ -155,6 +155,12 @@ class BagRecorder:
         self._writer.write(connection, int(timestamp_ns), raw_cdr)
         self._counts[topic] += 1
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set (or replace) a ``custom_data`` entry of ``metadata.yaml``, written on close."""
+        if not self._open:
+            raise BagError(f"bag {self.path} is closed; cannot set custom data {key!r}")
+        self._writer.set_custom_data(key, value)
+
     def flush(self) -> None:
         """Write the pending chunk to the MCAP file and flush it to the OS.
 

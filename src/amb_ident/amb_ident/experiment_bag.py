@@ -93,6 +93,11 @@ def read_experiment(path: Path | str) -> ExperimentData:
     excitation = read_samples(path, "/amb/excitation", ("excitation",), expected=expected)
     for topic, got in (("/amb/sensors", sensors), ("/amb/currents", currents),
                        ("/amb/excitation", excitation)):
+        # Keep the experiment's range (a stopped experiment's excitation runs a few samples on).
+        keep = (got["sample"] >= first) & (got["sample"] <= last)
+        for key, value in list(got.items()):
+            if isinstance(value, np.ndarray) and value.shape[:1] == keep.shape:
+                got[key] = value[keep]
         if got["missing"] or got["duplicates"]:
             raise BagError(f"bag {path}: {topic} samples {first}-{last} are not continuous: "
                            f"missing {got['missing'][:5]}, repeated {got['duplicates'][:5]}")

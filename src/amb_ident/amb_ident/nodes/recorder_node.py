@@ -125,6 +125,7 @@ class Experiment:
     hammer_requested: bool = False
     sensors_seen: int = -1
     currents_seen: int = -1
+    description: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 class RecorderNode(Node):
@@ -210,7 +211,8 @@ class RecorderNode(Node):
         hammer = None
         if settings.signal == "hammer":
             hammer = first + int(round(self.params["hammer_delay_s"] / self.Ts))
-        exp = Experiment(first, first + n - 1, settings, signal, bag, hammer_sample=hammer)
+        exp = Experiment(first, first + n - 1, settings, signal, bag, hammer_sample=hammer,
+                         description=description)
         if self._last_reference is not None:
             bag.write("/amb/reference", first * self._ts_ns(), self._last_reference)  # the one in force
         self.get_logger().info(f"{settings.signal} experiment: samples {exp.first}-{exp.last} into {path}")
@@ -223,6 +225,10 @@ class RecorderNode(Node):
         self.experiment = None
         if stop_hits and exp.hammer_sample is not None and exp.hammer_requested:
             self._stop_hammer()
+        complete = min(exp.sensors_seen, exp.currents_seen)  # the last sample with every topic
+        if complete < exp.last:  # stopped early: the bag says how far it got
+            exp.description.update(last_sample=max(complete, exp.first - 1), stopped_early=True)
+            exp.bag.set_custom_data(EXPERIMENT_KEY, json.dumps(exp.description))
         exp.bag.close()
         self.finished += 1
         self.last_bag = str(exp.bag.path)
