@@ -13,6 +13,8 @@ from amb_ident.cli.identify import main
     (["bag", "x", "--reduce", "2"], "--reduce: accepted range [4, 500]"),
     (["bag"], "the following arguments are required: bags"),
     (["fly"], "invalid choice: 'fly'"),
+    (["whirl", "--speeds", "0,900"], "each speed must be in [0, 833] Hz"),
+    (["whirl", "--speeds", "fast"], "is not a list of spin speeds"),
 ])
 def test_bad_arguments_exit_2_with_the_reason(argv, expected, capsys):
     assert main(argv) == 2

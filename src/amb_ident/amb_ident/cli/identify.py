@@ -6,6 +6,10 @@
     experiment, each recorded into its own bag under ``DIR/bags``. Then runs the offline pipeline
     on the bags and writes the model file, the plots and ``identification.json`` into DIR.
 
+``identify whirl [--speeds 0,200,400] [--mode-hz 1100] [--out DIR] [--json]``
+    Multisines around a bending mode at several spin speeds on the graph; the forward and backward
+    whirl frequencies per speed (figs. 2.13-2.15).
+
 ``identify bag BAG... [--order N] [--reduce n] [--out DIR] [--json]``
     The offline pipeline on recorded bags: high-order ARX (eq. 2.7-2.8), balanced truncation,
     frequency response (eq. 2.10-2.12), W_r (eq. 2.13-2.14), tip dynamics (eq. 2.22-2.24).
@@ -247,9 +251,47 @@ def from_bags(args: argparse.Namespace) -> dict[str, Any]:
                         study=args.study)
 
 
+def whirl(args: argparse.Namespace) -> dict[str, Any]:
+    """Forward and backward whirl of the first bending mode at each ``--speeds`` (figs. 2.13-2.15)."""
+    from amb_ident.whirl import plot_whirl, whirl_pairs, whirl_plan
+
+    out = Path(args.out)
+    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
+    planned = whirl_plan(args.mode_hz).expanded(args.seed)
+    by_speed = {}
+    for spin in args.speeds:
+        log(f"spin {spin:g} Hz: {len(planned)} multisines around {args.mode_hz:g} Hz on the graph")
+        by_speed[spin] = [record_from_bag(record_on_graph(
+            controller, recorder_parameters(p), record_samples(p), out / "bags" / f"{p.name}_{spin:g}Hz",
+            seed=args.seed, rig_file=args.rig or "", spin_hz=spin, log_dir=out / "logs" / f"{spin:g}Hz"))
+            for p in planned]
+    pairs, freqs, responses = whirl_pairs(by_speed, args.mode_hz)
+    plots = plot_whirl(pairs, freqs, responses, out)
+    return {"whirl": [{"spin_hz": p.spin_hz, "backward_hz": p.backward_hz, "forward_hz": p.forward_hz}
+                      for p in pairs], "plots": [str(p) for p in plots]}
+
+
+def _speeds(text: str) -> list[float]:
+    try:
+        speeds = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"--speeds: {text!r} is not a list of spin speeds in Hz, e.g. 0,200,400") from None
+    if not speeds or any(not 0.0 <= v <= 833.0 for v in speeds):
+        raise UsageError(f"--speeds: {text!r}; each speed must be in [0, 833] Hz (the rig's rated speed)")
+    return speeds
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = CliParser(prog="identify", description="Closed-loop identification (sec. 2.3-2.4).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
+    w = sub.add_parser("whirl", help="forward/backward whirl of a bending mode at several spin speeds")
+    w.add_argument("--speeds", type=_speeds, default=[0.0, 200.0, 400.0], help="spin speeds, Hz (0,200,400)")
+    w.add_argument("--mode-hz", type=float, default=1100.0, help="the bending mode, Hz (default 1100)")
+    w.add_argument("--rig", help="rig YAML file (default: the built-in spindle)")
+    w.add_argument("--controller", help="stabilizing LQGi file (default: designed from the rig)")
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--out", default="results/whirl", help="output directory")
+    w.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     for name, helptext in (("run", "run the experiments on the ROS graph, then the offline pipeline"),
                            ("bag", "the offline pipeline on recorded bags")):
         p = sub.add_parser(name, help=helptext)
@@ -271,6 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        if args.command == "whirl":
+            result = whirl(args)
+            print("\n".join(f"spin {p['spin_hz']:5g} Hz: backward {p['backward_hz']:.1f} Hz, forward "
+                             f"{p['forward_hz']:.1f} Hz" for p in result["whirl"]))
+            if args.json:
+                print(json.dumps(result))
+            return 0
         if args.order is not None and not 1 <= args.order <= 1000:
             raise UsageError("--order: accepted range [1, 1000] lags")
         if args.reduce is not None and not 4 <= args.reduce <= 500:
