@@ -54,7 +54,7 @@ def test_bag_holds_what_was_published_and_what_was_applied(controller_file, tmp_
     bag = tmp_path / "prbs_bag"
     try:
         record_on_graph(controller_file, {"signal": "prbs", "amplitude_m": 2e-6, "seed": 3}, N, bag,
-                        log_dir=tmp_path / "logs")
+                        log_dir=tmp_path / "logs", other_listeners=1)  # the probe
         first = int(round(SETTLE_S / 1e-4))
         ks = range(first, first + N)
         t0 = time.monotonic()
@@ -117,7 +117,8 @@ def test_start_and_stop_through_the_services_and_no_change_while_recording(contr
     from amb_driver.node_processes import NodeGraph, NodeProcess
 
     bag = tmp_path / "manual"
-    driver = NodeProcess("amb_driver", "amb_driver_node", {"wait_for_subscribers": 2})
+    # Stabilizer, recorder and the probe: the driver starts only once all three have matched.
+    driver = NodeProcess("amb_driver", "amb_driver_node", {"wait_for_subscribers": 3})
     stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
         "controller_file": str(controller_file), "use_sim_time": True, "excitation_lockstep": True})
     recorder = NodeProcess("amb_ident", "ident_recorder_node", {
@@ -157,5 +158,8 @@ def test_start_and_stop_through_the_services_and_no_change_while_recording(contr
         probe.close()
     status = bag_status(bag)
     assert status.finalized and status.message_counts["/amb/sensors"] > 100
-    data = read_experiment(bag)  # continuous from the first sample to the stop
-    assert data.n_samples == status.message_counts["/amb/sensors"]
+    # Continuous from the first sample to the last one with every topic (the answer to the last
+    # sensor sample may not have been in when ~/stop came).
+    data = read_experiment(bag)
+    counts = status.message_counts
+    assert data.n_samples == min(counts["/amb/sensors"], counts["/amb/currents"])

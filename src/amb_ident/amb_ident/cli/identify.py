@@ -46,16 +46,18 @@ def log(msg: str) -> None:
 
 def record_on_graph(controller_file: Path, recorder_params: dict[str, Any], n_samples: int,
                     bag_path: Path, *, seed: int = 0, rig_file: str = "", spin_hz: float = 0.0,
-                    log_dir: Path | None = None, timeout_s: float = 900.0) -> Path:
+                    log_dir: Path | None = None, timeout_s: float = 900.0, other_listeners: int = 0) -> Path:
     """Run one recorded experiment of ``n_samples`` on a fresh lockstep graph; returns the bag.
 
     The experiment starts at a fixed sample after settling, so the same seed gives the same bag.
+    ``other_listeners``: further /amb/sensors subscribers already up (a test's probe); the driver
+    waits for all of them, so it cannot start before the recorder has matched.
     """
     Ts = float(recorder_params.get("sample_time_s", 1e-4))
     start = int(round(SETTLE_S / Ts))
     driver = NodeProcess("amb_driver", "amb_driver_node", {
         "seed": seed, "rig_file": rig_file, "max_samples": start + n_samples + TAIL_SAMPLES,
-        "wait_for_subscribers": 2, "spin_setpoint_hz": float(spin_hz)})
+        "wait_for_subscribers": 2 + other_listeners, "spin_setpoint_hz": float(spin_hz)})
     stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
         "controller_file": str(controller_file), "use_sim_time": True, "excitation_lockstep": True})
     recorder = NodeProcess("amb_ident", "ident_recorder_node", {
