@@ -13,7 +13,9 @@
 4. On the ROS graph (driver and stabilizer as separate processes, lockstep): levitation and a
    200 Hz spin, RMS error per axis next to the LQGi columns 1 and 3 of table 3.2; and a 5 µm step
    on V13 against the model's prediction G(z) of eq. 2.34 (fig. 2.30).
-5. Plots in ``--out``: the identification's (``--out``/identification), sensitivity (fig. 2.28), robustness (fig. 2.29), step response (fig. 2.30),
+5. The boost rectifier of ch. 8 on its own graph (``rectifier_experiment``): open loop, then the
+   PI, repetitive and resonator controllers, tables 8.2-8.3.
+6. Plots in ``--out``: the identification's (``--out``/identification), sensitivity (fig. 2.28), robustness (fig. 2.29), step response (fig. 2.30),
    position spectra; and ``demo.json`` with every figure printed.
 """
 
@@ -21,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -137,6 +141,9 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     from amb_ident.model_file import load_model
 
     out.mkdir(parents=True, exist_ok=True)
+    # The demo regenerates its own outputs: the bags of a previous run would be refused.
+    for owned in ("identification", "rectifier"):
+        shutil.rmtree(out / owned, ignore_errors=True)
     rig_model_file = out / "model_rig.npz"
     commissioning_file = out / "lqgi_rig.npz"
     log("commissioning LQGi from the rig's physical model (balanced truncation of its linearization)")
@@ -185,6 +192,14 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     plots.append(plot_spectra(out, {k: v.positions[settle:] for k, v in graph_runs.items()}, model.Ts))
     step_error = float(np.sqrt(np.mean((measured[:, 0] - predicted[:, 0]) ** 2)))
 
+    log("boost rectifier on the ROS graph (rectifier_experiment, fig. 8.11)")
+    from amb_driver.node_processes import executable_path
+    done = subprocess.run([str(executable_path("rectifier_control", "rectifier_experiment")),
+                           "--out", str(out / "rectifier"), "--json"], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"rectifier_experiment failed:\n{done.stdout}\n{done.stderr}")
+    rectifier = json.loads(done.stdout.strip().splitlines()[-1])
+
     return {
         "commissioning_model": reduction,
         "identification": {k: ident[k] for k in ("model_file", "samples", "order_high", "order_reduced",
@@ -196,6 +211,7 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
         "stable_with_true_rig": {f"{s.speed_hz:g}": s.stable for s in stability},
         "graph": rms,
         "step": {"amplitude_um": STEP_M * 1e6, "rms_difference_um": step_error * 1e6},
+        "rectifier": {k: rectifier[k] for k in ("thd_db", "phase_deg", "vdc_error_pct", "bag", "plots")},
         "plots": [str(p) for p in plots],
     }
 
@@ -236,7 +252,14 @@ def print_report(result: dict) -> None:
     s = result["step"]
     print(f"Step of {s['amplitude_um']:g} um on V13: graph vs model G(z), RMS difference "
           f"{s['rms_difference_um']:.3f} um")
-    print("Plots: " + ", ".join(result["plots"]))
+    print()
+    r = result["rectifier"]
+    print("Boost rectifier on the ROS graph (tables 8.2-8.3; rectifier_experiment)")
+    print(f"  {'controller':<12}{'THD dB':>8}{'table 8.2':>11}{'phase deg':>11}{'V_dc err %':>12}")
+    for mode, table in (("pi", -31), ("repetitive", -51), ("resonator", -56)):
+        print(f"  {mode:<12}{r['thd_db'][mode]:8.1f}{table:11d}{r['phase_deg'][mode]:11.2f}"
+              f"{r['vdc_error_pct'][mode]:12.3f}")
+    print("Plots: " + ", ".join(result["plots"] + result["rectifier"]["plots"]))
 
 
 def main(argv: list[str] | None = None) -> int:
