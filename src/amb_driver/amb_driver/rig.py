@@ -382,7 +382,8 @@ class Rig:
 # Validation helpers
 # ---------------------------------------------------------------------------------------------
 
-def _range_text(meta: Mapping[str, Any]) -> str:
+def range_text(meta: Mapping[str, Any]) -> str:
+    """The accepted range of a field as an interval, e.g. ``(0, 1] H``."""
     lo, hi = meta.get("lo"), meta.get("hi")
     left = "(" if meta.get("lo_open") else "["
     right = ")" if meta.get("hi_open") else "]"
@@ -392,22 +393,24 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     return f"{left}{lo_s}, {hi_s}{right}" + (f" {unit}" if unit else "")
 
 
-def check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool = False) -> float | int:
-    """Return value as float (or int) if it is a finite number inside the field's range, else raise."""
-    rng = _range_text(meta)
+def check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool = False,
+                 error: type[Exception] = RigConfigError) -> float | int:
+    """Return value as float (or int) if it is a finite number inside the field's range, else raise
+    ``error(path, reason)`` (another package's configuration error may be given)."""
+    rng = range_text(meta)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         kind = "an integer" if integer else "a number"
-        raise RigConfigError(path, f"expected {kind} in {rng}, got {value!r}")
+        raise error(path, f"expected {kind} in {rng}, got {value!r}")
     if integer and not float(value).is_integer():
-        raise RigConfigError(path, f"expected an integer in {rng}, got {value!r}")
+        raise error(path, f"expected an integer in {rng}, got {value!r}")
     v = float(value)
     if not math.isfinite(v):
-        raise RigConfigError(path, f"must be finite, in {rng}; got {value!r}")
+        raise error(path, f"must be finite, in {rng}; got {value!r}")
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and (v < lo or (meta.get("lo_open") and v == lo)):
-        raise RigConfigError(path, f"{value!r} is outside the accepted range {rng}")
+        raise error(path, f"{value!r} is outside the accepted range {rng}")
     if hi is not None and (v > hi or (meta.get("hi_open") and v == hi)):
-        raise RigConfigError(path, f"{value!r} is outside the accepted range {rng}")
+        raise error(path, f"{value!r} is outside the accepted range {rng}")
     return int(v) if integer else v
 
 
@@ -448,7 +451,7 @@ def _field_value(cls: type, f: dataclasses.Field, hint: Any, value: Any, path: s
             raise RigConfigError(path, f"expected a list, got {value!r}")
         length = meta.get("length")
         if length is not None and len(value) != length:
-            raise RigConfigError(path, f"expected a list of exactly {length} numbers in {_range_text(meta)}, "
+            raise RigConfigError(path, f"expected a list of exactly {length} numbers in {range_text(meta)}, "
                                        f"got {len(value)}")
         if item is float:
             return tuple(check_number(v, f"{path}[{i}]", meta) for i, v in enumerate(value))

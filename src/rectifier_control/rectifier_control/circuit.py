@@ -34,6 +34,7 @@ from typing import Any
 
 import yaml
 
+from amb_driver import rig
 from rectifier_control.errors import CircuitConfigError
 
 CIRCUIT_FORMAT_VERSION = 1
@@ -58,34 +59,9 @@ def seq_field(lo: float | None = None, hi: float | None = None, *, min_len: int 
     return field(default=default, metadata=meta)
 
 
-def range_text(meta: Mapping[str, Any]) -> str:
-    """The accepted range of a field as an interval, e.g. ``(0, 1] H``."""
-    lo, hi = meta.get("lo"), meta.get("hi")
-    left = "(" if meta.get("lo_open") else "["
-    right = ")" if meta.get("hi_open") else "]"
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
-    unit = meta.get("unit") or ""
-    return f"{left}{lo_s}, {hi_s}{right}" + (f" {unit}" if unit else "")
-
-
 def check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool = False) -> float | int:
     """``value`` as float (int) if it is a finite number in the field's range, else CircuitConfigError."""
-    rng = range_text(meta)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        kind = "an integer" if integer else "a number"
-        raise CircuitConfigError(path, f"expected {kind} in {rng}, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise CircuitConfigError(path, f"must be a finite number in {rng}, got {value!r}")
-    if integer and not v.is_integer():
-        raise CircuitConfigError(path, f"expected an integer in {rng}, got {value!r}")
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and (v < lo or (meta.get("lo_open") and v == lo)):
-        raise CircuitConfigError(path, f"{value!r} is outside the accepted range {rng}")
-    if hi is not None and (v > hi or (meta.get("hi_open") and v == hi)):
-        raise CircuitConfigError(path, f"{value!r} is outside the accepted range {rng}")
-    return int(v) if integer else v
+    return rig.check_number(value, path, meta, integer, error=CircuitConfigError)
 
 
 def validate_fields(record: Any, prefix: str = "") -> None:
@@ -103,7 +79,7 @@ def validate_fields(record: Any, prefix: str = "") -> None:
         hint = hints.get(f.name)
         if "min_len" in f.metadata:
             if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
-                raise CircuitConfigError(path, f"expected a list of numbers in {range_text(f.metadata)}, "
+                raise CircuitConfigError(path, f"expected a list of numbers in {rig.range_text(f.metadata)}, "
                                                f"got {value!r}")
             n_lo, n_hi = f.metadata["min_len"], f.metadata["max_len"]
             if not n_lo <= len(value) <= n_hi:
