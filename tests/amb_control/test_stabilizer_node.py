@@ -9,21 +9,12 @@ import numpy as np
 import pytest
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference
-from amb_control.cli.design import design_from_file, reduce_rig
-from amb_control.lqgi import LQGiController, LQGiDesignParams
+from amb_control.lqgi import LQGiController
 from amb_driver.node_processes import NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture(scope="module")
-def controller_file(tmp_path_factory):
-    d = tmp_path_factory.mktemp("stabilizer_node")
-    reduce_rig(d / "model.npz")
-    design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
-    return d / "lqgi.npz"
 
 
 def test_answers_by_index_and_survives_bad_input(controller_file, tmp_path):

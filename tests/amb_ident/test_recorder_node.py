@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation
-from amb_control.cli.design import design_from_file, reduce_rig
-from amb_control.lqgi import LQGiController, LQGiDesignParams
+from amb_control.lqgi import LQGiController
 from amb_driver.nodes.qos import MONITOR_QOS
 from amb_ident.bags import bag_custom_data, bag_status, read_topic
 from amb_ident.cli.identify import SETTLE_S, record_on_graph
@@ -29,14 +28,6 @@ N = 1500  # 0.15 s of PRBS: long enough to cross several bag chunks and flushes
 
 def probe_ok(seen, ks) -> bool:
     return all(k in seen["currents"] and k in seen["sensors"] and k in seen["excitation"] for k in ks)
-
-
-@pytest.fixture(scope="module")
-def controller_file(tmp_path_factory):
-    d = tmp_path_factory.mktemp("recorder")
-    reduce_rig(d / "model.npz")
-    design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
-    return d / "lqgi.npz"
 
 
 def test_bag_holds_what_was_published_and_what_was_applied(controller_file, tmp_path):

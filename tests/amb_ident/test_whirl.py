@@ -7,24 +7,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from amb_control.closed_loop import simulate_closed_loop
-from amb_control.cli.design import design_from_file, reduce_rig
-from amb_control.lqgi import LQGiController, LQGiDesignParams
+from amb_control.lqgi import LQGiController
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from amb_ident.excitation import reference_block
 from amb_ident.pipeline import ExcitationRecord
 from amb_ident.whirl import whirl_pairs, whirl_plan
-
-
-@pytest.fixture(scope="module")
-def controller_file(tmp_path_factory):
-    d = tmp_path_factory.mktemp("whirl")
-    reduce_rig(d / "model.npz")
-    design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
-    return d / "lqgi.npz"
 
 
 def test_whirl_split_matches_the_rig(controller_file):
