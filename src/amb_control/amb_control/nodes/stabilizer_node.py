@@ -92,7 +92,7 @@ class StabilizerNode(Node):
         self._waiting_for_excitation = self.excitation_lockstep
         self._excitation_seen = False   # no timeout before the source's first message
         self._told_waiting = False
-        self._deferred: tuple[bytes, int, float] | None = None  # sensor buffer, k, wall time
+        self._deferred: tuple | None = None  # sensor buffer, k, positions, wall time (ns)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._u = np.zeros(n)
         self._r = np.zeros(n)
@@ -156,13 +156,13 @@ class StabilizerNode(Node):
         deferred = self._deferred
         if deferred is not None and self.excitation.has(deferred[1]):
             self._deferred = None
-            self._answer(deferred[0])
+            self._answer(*deferred[:3])
 
     def _check_deferred(self) -> None:
         deferred = self._deferred
         if deferred is None:
             return
-        if (self._steady.now().nanoseconds - deferred[2]) * 1e-9 < self.excitation_timeout_s:
+        if (self._steady.now().nanoseconds - deferred[3]) * 1e-9 < self.excitation_timeout_s:
             return
         if not self._excitation_seen:
             if not self._told_waiting:
@@ -177,23 +177,9 @@ class StabilizerNode(Node):
             f"sample {deferred[1]}: no excitation within excitation_timeout_s = "
             f"{self.excitation_timeout_s:g} s; going on with the held excitation and not waiting "
             "until the excitation source publishes again")
-        self._answer(deferred[0])
+        self._answer(*deferred[:3])
 
     def _on_sensors(self, raw: bytes) -> None:
-        if self._waiting_for_excitation:
-            try:
-                k, _ = unpack_sensors(raw)
-            except struct.error:
-                k = None
-            if k is not None and k > self.last_answered and not self.excitation.has(k):
-                # Lockstep excitation: the answer waits for x_k (it comes from _on_excitation).
-                if self._deferred is not None:
-                    self.stale_samples += 1  # only outside lockstep can a newer sample overtake
-                self._deferred = (raw, k, self._steady.now().nanoseconds)
-                return
-        self._answer(raw)
-
-    def _answer(self, raw: bytes) -> None:
         try:
             k, positions = unpack_sensors(raw)
         except struct.error:
@@ -201,6 +187,15 @@ class StabilizerNode(Node):
             self.get_logger().error(f"a BearingSensors message of {len(raw)} bytes could not be decoded",
                                     throttle_duration_sec=1.0)
             return
+        if self._waiting_for_excitation and k > self.last_answered and not self.excitation.has(k):
+            # Lockstep excitation: the answer waits for x_k (it comes from _on_excitation).
+            if self._deferred is not None:
+                self.stale_samples += 1  # only outside lockstep can a newer sample overtake
+            self._deferred = (raw, k, positions, self._steady.now().nanoseconds)
+            return
+        self._answer(raw, k, positions)
+
+    def _answer(self, raw: bytes, k: int, positions) -> None:
         if k <= self.last_answered:
             if k == self.last_answered:
                 self.pub.publish(self._last_answer)  # a repeat of the sample just answered

@@ -49,6 +49,9 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
+    from rclpy.serialization import deserialize_message
+
+    from amb_msgs.msg import RectifierDuty, RectifierMeasurement
     from amb_driver.nodes.qos import MONITOR_QOS
     from amb_driver.nodes.wire import sample_of
     from amb_ident.bags import BagRecorder
@@ -84,7 +87,6 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
                         latest[0] = k
             return on_message
 
-        from amb_msgs.msg import RectifierDuty, RectifierMeasurement
         node.create_subscription(RectifierMeasurement, "/rectifier/measurement",
                                  keep("/rectifier/measurement", True), MONITOR_QOS, raw=True)
         node.create_subscription(RectifierDuty, "/rectifier/duty", keep("/rectifier/duty", False),
@@ -126,9 +128,6 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
         rclpy.shutdown(context=context)
     n_total = end
 
-    from rclpy.serialization import deserialize_message
-
-    from amb_msgs.msg import RectifierDuty, RectifierMeasurement
     meas = [deserialize_message(raw["/rectifier/measurement"][k], RectifierMeasurement) for k in range(n_total)]
     duty = np.array([deserialize_message(raw["/rectifier/duty"][k], RectifierDuty).duty for k in range(n_total)])
     return {
