@@ -11,6 +11,7 @@
   <exec_depend>amb_msgs</exec_depend>
   <exec_depend>amb_driver</exec_depend>
   <exec_depend>amb_ident</exec_depend>
+  <exec_depend>amb_control</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>

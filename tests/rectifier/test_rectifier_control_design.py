@@ -12,7 +12,8 @@ from rectifier_control.circuit import CircuitSpec
 from rectifier_control.closed_loop import design_controller
 from rectifier_control.errors import DesignError
 from rectifier_control.repetitive import RepetitiveDesign, design_repetitive, q_response, q_taps
-from rectifier_control.resonator import allpass_coefficients, design_peak_filter, fir_response
+from amb_control.allpass import allpass_coefficients, peak_phase_conditions
+from rectifier_control.resonator import design_peak_filter, fir_response
 
 
 @pytest.fixture(scope="module")
@@ -70,11 +71,11 @@ def test_peak_filter_has_unit_peaks_and_3db_points():
     assert np.allclose(np.abs(lf.response(peaks)), 1.0, atol=1e-9)
     assert np.allclose(np.abs(lf.response(np.array(peaks) - 5.0)), 1 / math.sqrt(2), atol=1e-9)
     f = np.linspace(1, 4999, 500)
-    assert np.allclose(np.abs(lf.allpass(np.exp(2j * math.pi * f / 1e4))), 1.0, atol=1e-12)
+    assert np.allclose(np.abs(lf.allpass.at(np.exp(2j * math.pi * f / 1e4))), 1.0, atol=1e-12)
     assert np.all(lf.radius < 1.0)  # stable all-pass
     assert np.all(np.abs(lf.response([100.0, 175.0, 2000.0, 4000.0])) < 0.05)
     # eq. 8.21 as written is what the dissertation warns about: badly conditioned for clustered peaks
-    _, cond = allpass_coefficients(peaks, 10.0, 1e4)
+    _, cond = allpass_coefficients(*peak_phase_conditions(peaks, 10.0, 1e4))
     assert cond > 1e10
 
 

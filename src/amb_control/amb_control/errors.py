@@ -29,3 +29,7 @@ class AnalysisError(AmbControlError, ValueError):
 
 class ControllerStateError(AmbControlError):
     """A saved controller state does not fit the controller it is restored into."""
+
+
+class OrbitError(AmbControlError, ValueError):
+    """Orbit reference settings are out of range, or the spin does not fit an encoder-synced orbit."""

@@ -247,18 +247,7 @@ class LQGiDesign:
         printed eq. 2.34 has ``+B_w K_x`` in the third block row; consistent with eq. 2.33 it
         is ``-B_w K_x``.
         """
-        Ap, Bp, Cp = (np.asarray(m, float) for m in (self.plant.A, self.plant.B, self.plant.C))
-        Aw, Bw = np.asarray(self.weighting.A, float), np.asarray(self.weighting.B, float)
-        Kx, Ki, Kw = self.Kx, self.Ki, self.Kw
-        n_p, p, n_w = self.sizes
-        A = np.block([
-            [Ap - Bp @ Kx, -Bp @ Ki, -Bp @ Kw],
-            [-Cp, np.eye(p), np.zeros((p, n_w))],
-            [-Bw @ Kx, -Bw @ Ki, Aw - Bw @ Kw],
-        ])
-        B = np.vstack([np.zeros((n_p, p)), np.eye(p), np.zeros((n_w, p))])
-        C = np.hstack([Cp, np.zeros((p, p + n_w))])
-        return control.ss(A, B, C, np.zeros((p, p)), self.Ts)
+        return reference_closed_loop(self.plant, self.weighting, self.K)
 
     def to_controller_file(self, extra_metadata: dict[str, Any] | None = None) -> ControllerFile:
         """The content of the design file (see ``model_file``)."""
@@ -277,6 +266,23 @@ class LQGiDesign:
             current_limit_a=np.full(m, float(self.params.current_limit_a)),
             n_plant=n_p, n_integrator=n_i, n_weight=n_w, metadata=metadata,
         )
+
+
+def reference_closed_loop(plant: control.StateSpace, weighting: control.StateSpace,
+                          K: np.ndarray) -> control.StateSpace:
+    """``G(z)`` of eq. 2.34, reference to sensor output, for a plant, weighting and gain ``[K_x K_i K_w]``."""
+    Ap, Bp, Cp = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C))
+    Aw, Bw = np.asarray(weighting.A, float), np.asarray(weighting.B, float)
+    n_p, p, n_w = Ap.shape[0], Cp.shape[0], Aw.shape[0]
+    Kx, Ki, Kw = K[:, :n_p], K[:, n_p : n_p + p], K[:, n_p + p :]
+    A = np.block([
+        [Ap - Bp @ Kx, -Bp @ Ki, -Bp @ Kw],
+        [-Cp, np.eye(p), np.zeros((p, n_w))],
+        [-Bw @ Kx, -Bw @ Ki, Aw - Bw @ Kw],
+    ])
+    B = np.vstack([np.zeros((n_p, p)), np.eye(p), np.zeros((n_w, p))])
+    C = np.hstack([Cp, np.zeros((p, p + n_w))])
+    return control.ss(A, B, C, np.zeros((p, p)), plant.dt)
 
 
 def to_design_units(plant: control.StateSpace) -> control.StateSpace:

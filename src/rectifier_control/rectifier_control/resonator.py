@@ -9,16 +9,10 @@ Structure (plug-in like fig. 8.6, with L in place of the delay chain), per DQ ch
 one sample later (so the add-on's output for sample k+1 uses data up to k). The loop m = L (m + v)
 has the internal model L / (1 - L), infinite at the peaks where L = 1.
 
-**L filter (eq. 8.19-8.21).** ``L = (1 - A) / 2`` with A an all-pass of order 2M = 2p for p peaks. A has
-phase -(2i-1) pi at the i-th peak (so L = 1 there) and -(2i-1) pi + pi/2 at the peak minus half its
-bandwidth (the -3 dB point, |L| = 1/sqrt 2), and its phase runs monotonically from 0 to -2M pi, so
-it passes even multiples of pi (L = 0) between peaks. Eq. 8.21 is the linear system of [PT97] for
-the coefficients a_k; its condition number (reported) shows how hard the placement is, and with
-peaks clustered at 50-400 Hz of a 10 kHz rate it is about 1e14. The coefficients from eq. 8.21 are
-therefore only a first estimate: their roots are polished on the same phase conditions written per
-second-order section (the phase of a pole pair r e^{+-j phi} in the form of eq. 8.20,
--2w - 2 atan(r sin(w -+ phi) / (1 - r cos(w -+ phi))), which has no branch cut for r < 1), and the
-filter runs as a cascade of second-order all-pass sections, never as the ill-conditioned polynomial.
+**L filter (eq. 8.19-8.21).** ``L = (1 - A) / 2`` with A an all-pass of order 2M = 2p for p peaks,
+designed from phase conditions at each peak and its lower -3 dB point; the design (eq. 8.21 as a
+first estimate, polished per second-order section) is ``amb_control.allpass``'s, shared with the AMB
+peak-filter repetitive control of sec. 3.2, which uses the same filter (eq. 3.12).
 
 **F filter (eq. 8.22-8.25).** The sufficient condition ||(I - F H) L||_inf < 1 (eq. 8.22) is replaced,
 since L is about 1 at the peaks and about 0 elsewhere, by the interpolation F(e^{jw_i}) H(e^{jw_i})
@@ -43,8 +37,8 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
-from scipy import optimize
 
+from amb_control.allpass import PeakFilter, design_peak_filter
 from rectifier_control.circuit import _Validated, num_field, seq_field
 from rectifier_control.errors import CircuitConfigError, DesignError
 
@@ -78,121 +72,6 @@ class ResonatorDesign(_Validated):
         if min(gaps) <= self.bandwidth_hz:
             raise CircuitConfigError(f"{prefix}bandwidth_hz", f"{self.bandwidth_hz:g} Hz must be smaller than the "
                                      f"closest spacing of the peaks (and the first peak), {min(gaps):g} Hz")
-
-
-# ---------------------------------------------------------------------------------------------
-# The all-pass / L filter (eq. 8.19-8.21)
-# ---------------------------------------------------------------------------------------------
-
-def _phase_specs(peaks_hz, bandwidth_hz: float, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """(w_i, theta_i): two points per peak, the lower -3 dB point and the peak (rad/sample, rad)."""
-    om, th = [], []
-    for i, f in enumerate(peaks_hz):
-        w = 2.0 * math.pi * f / fs
-        b = 2.0 * math.pi * bandwidth_hz / fs
-        om += [w - 0.5 * b, w]
-        th += [-(2 * i + 1) * math.pi + 0.5 * math.pi, -(2 * i + 1) * math.pi]
-    return np.array(om), np.array(th)
-
-
-def allpass_coefficients(peaks_hz, bandwidth_hz: float, fs: float) -> tuple[np.ndarray, float]:
-    """Eq. 8.21 as written: a_1..a_2M from the phase at 2M points; returns ([1, a_1..], condition number).
-
-    With beta_i = (theta_i + 2M w_i) / 2, eq. 8.21 multiplied by cos(beta_i) reads
-    sum_k a_k sin(k w_i - beta_i) = sin(beta_i), which avoids tan(beta) = inf.
-    """
-    om, th = _phase_specs(peaks_hz, bandwidth_hz, fs)
-    m2 = len(om)
-    beta = 0.5 * (th + m2 * om)
-    k = np.arange(1, m2 + 1)
-    G = np.sin(np.outer(om, k) - beta[:, None])
-    a, *_ = np.linalg.lstsq(G, np.sin(beta), rcond=None)
-    return np.concatenate([[1.0], a]), float(np.linalg.cond(G))
-
-
-def section_phase(w, r, phi):
-    """Unwrapped phase of the 2nd-order all-pass with poles r e^{+-j phi} (eq. 8.20 for one pole pair)."""
-    w = np.asarray(w, dtype=float)
-    return (-2.0 * w - 2.0 * np.arctan(r * np.sin(w - phi) / (1.0 - r * np.cos(w - phi)))
-            - 2.0 * np.arctan(r * np.sin(w + phi) / (1.0 - r * np.cos(w + phi))))
-
-
-@dataclass(frozen=True)
-class PeakFilter:
-    """L(z) = (1 - A(z)) / 2 with A the cascade of all-pass sections (r_i, phi_i) (eq. 8.19).
-
-    ``condition_number`` is that of eq. 8.21's system; ``phase_error`` the largest residual of the
-    phase conditions after polishing (rad).
-    """
-
-    radius: np.ndarray
-    angle: np.ndarray
-    condition_number: float
-    phase_error: float
-    fs: float
-
-    def allpass_phase(self, w) -> np.ndarray:
-        return sum(section_phase(w, r, p) for r, p in zip(self.radius, self.angle))
-
-    def sections(self) -> list[tuple[float, float]]:
-        """(a1, a2) of each section: A_i(z) = (a2 + a1 z^-1 + z^-2) / (1 + a1 z^-1 + a2 z^-2)."""
-        return [(-2.0 * r * math.cos(p), r * r) for r, p in zip(self.radius, self.angle)]
-
-    def allpass(self, z) -> np.ndarray:
-        z = np.asarray(z, dtype=complex)
-        out = np.ones_like(z)
-        for a1, a2 in self.sections():
-            zi = 1.0 / z
-            out = out * (a2 + a1 * zi + zi * zi) / (1.0 + a1 * zi + a2 * zi * zi)
-        return out
-
-    def response(self, f_hz) -> np.ndarray:
-        """L(e^{j 2 pi f / fs}) (complex)."""
-        z = np.exp(2j * math.pi * np.asarray(f_hz, dtype=float) / self.fs)
-        return 0.5 * (1.0 - self.allpass(z))
-
-    def transfer_function(self) -> control.TransferFunction:
-        """L(z) as a python-control TransferFunction (for analysis only; ill-conditioned polynomial)."""
-        num, den = np.array([1.0]), np.array([1.0])
-        for a1, a2 in self.sections():
-            num = np.convolve(num, [a2, a1, 1.0])
-            den = np.convolve(den, [1.0, a1, a2])
-        return control.tf(0.5 * (den - num), den, 1.0 / self.fs)
-
-
-def design_peak_filter(peaks_hz, bandwidth_hz: float, fs: float) -> PeakFilter:
-    """The L filter of eq. 8.18-8.21 with the given peaks and -3 dB bandwidth (see the module docstring)."""
-    peaks = np.asarray(peaks_hz, dtype=float)
-    if peaks.max() >= 0.5 * fs:
-        raise DesignError(f"peaks must lie below the Nyquist frequency {0.5 * fs:g} Hz")
-    om, th = _phase_specs(peaks, bandwidth_hz, fs)
-    a, cond = allpass_coefficients(peaks, bandwidth_hz, fs)
-    p = len(peaks)
-    # first estimate: the upper-half-plane roots of eq. 8.21's polynomial, if it produced p stable pairs
-    roots = np.roots(a)
-    upper = np.sort_complex(roots[roots.imag > 1e-9])
-    b = 2.0 * math.pi * bandwidth_hz / fs
-    if len(upper) == p and np.all(np.abs(upper) < 1.0):
-        r0, phi0 = np.abs(upper), np.angle(upper)
-    else:  # eq. 8.21 too ill-conditioned to give usable roots: start from the geometry of the specs
-        r0 = np.full(p, max(0.5, 1.0 - 0.5 * b))
-        phi0 = 2.0 * math.pi * peaks / fs
-
-    def residual(x):
-        r, phi = x[:p], x[p:]
-        return sum(section_phase(om, ri, pi) for ri, pi in zip(r, phi)) - th
-
-    lo = np.concatenate([np.full(p, 0.0), np.full(p, 1e-6)])
-    hi = np.concatenate([np.full(p, 1.0 - 1e-9), np.full(p, math.pi - 1e-6)])
-    x0 = np.clip(np.concatenate([r0, phi0]), lo + 1e-12, hi - 1e-12)
-    sol = optimize.least_squares(residual, x0, bounds=(lo, hi), xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    err = float(np.max(np.abs(residual(sol.x))))
-    if err > 1e-6:
-        raise DesignError(f"the all-pass cannot meet the phase conditions of eq. 8.21 (residual {err:.2e} rad): "
-                          f"peaks {list(peaks)} Hz with {bandwidth_hz:g} Hz bandwidth are too close")
-    order = np.argsort(sol.x[p:])
-    return PeakFilter(radius=sol.x[:p][order], angle=sol.x[p:][order], condition_number=cond,
-                      phase_error=err, fs=fs)
 
 
 # ---------------------------------------------------------------------------------------------
