@@ -9,6 +9,7 @@ PACKAGE = "amb_control"
 # Console scripts land in lib/amb_control (setup.cfg), where `ros2 run amb_control NAME` looks.
 CONSOLE_SCRIPTS = [
     "amb_stabilizer_node = amb_control.nodes.stabilizer_node:main",
+    "amb_addon_node = amb_control.nodes.addon_node:main",
     "amb_reference_node = amb_control.nodes.reference_node:main",
     "design = amb_control.cli.design:main",
     "analyze = amb_control.cli.analyze:main",

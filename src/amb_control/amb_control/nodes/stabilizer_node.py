@@ -11,6 +11,11 @@ runs in the shadow of the live controller, fed the same measurements and the app
 until its observer has converged; then, at a sample boundary, its integrators are set so that its
 first output equals the live controller's next output, and it takes over without a bump.
 
+With ``correction_lockstep`` and ``reference_lockstep`` it answers sample k only once the add-on's
+c_k and the reference r_k have arrived (from the second sample on: both are computed from sample
+k-1), so a graph with an add-on and a sensor-driven reference reproduces the offline loop exactly;
+after ``input_timeout_s`` of wall time it goes on with the held value and reports it.
+
 With ``excitation_lockstep`` (set by the identification runs) the node answers sample k only once
 the excitation x_k has arrived, so the excitation applied is exactly the one recorded, whatever
 the timing of the processes (DESIGN.md, "Time"). Until the first excitation message arrives it
@@ -56,6 +61,15 @@ STABILIZER_PARAMETERS = [
     ParameterSpec("excitation_timeout_s", float, 1.0,
                   "wall time to wait for a sample's excitation before going on without it",
                   lo=1e-3, hi=60.0),
+    ParameterSpec("correction_lockstep", bool, False,
+                  "answer sample k only once the add-on's correction for k has arrived (from the "
+                  "second sample on: the add-on answers sample k-1 with it)"),
+    ParameterSpec("reference_lockstep", bool, False,
+                  "answer sample k only once the reference for k has arrived (from the second sample "
+                  "on, for a reference source driven by the sensors)"),
+    ParameterSpec("input_timeout_s", float, 2.0,
+                  "wall time to wait for a lockstep correction or reference before going on with "
+                  "the held value", lo=1e-3, hi=60.0),
 ]
 
 
@@ -73,6 +87,11 @@ class StabilizerNode(Node):
         self.shadow_samples = params["shadow_samples"]
         self.excitation_lockstep = params["excitation_lockstep"]
         self.excitation_timeout_s = params["excitation_timeout_s"]
+        self.lockstep_inputs = {"correction": params["correction_lockstep"],
+                                "reference": params["reference_lockstep"]}
+        self.input_timeout_s = params["input_timeout_s"]
+        self._first_k: int | None = None
+        self.late_inputs = 0
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
         try:
@@ -103,10 +122,10 @@ class StabilizerNode(Node):
         # The lockstep path takes and publishes serialized messages (see amb_driver/nodes/wire.py).
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference",
-                                 lambda m: self._put(self.reference, m.sample, m.positions, "reference"),
+                                 lambda m: self._on_input(self.reference, m.sample, m.positions, "reference"),
                                  MONITOR_QOS)
         self.create_subscription(ReferenceCorrection, "/amb/addon/correction",
-                                 lambda m: self._put(self.correction, m.sample, m.correction, "correction"),
+                                 lambda m: self._on_input(self.correction, m.sample, m.correction, "correction"),
                                  MONITOR_QOS)
         self.create_subscription(Excitation, "/amb/excitation", self._on_excitation, MONITOR_QOS)
         # Wall-time timer: in lockstep, simulated time stands still while the loop waits.
@@ -130,6 +149,11 @@ class StabilizerNode(Node):
             self.excitation_timeout_s = changes["excitation_timeout_s"]
         if "excitation_lockstep" in changes:
             self.excitation_lockstep = self._waiting_for_excitation = changes["excitation_lockstep"]
+        for name in ("correction", "reference"):
+            if f"{name}_lockstep" in changes:
+                self.lockstep_inputs[name] = changes[f"{name}_lockstep"]
+        if "input_timeout_s" in changes:
+            self.input_timeout_s = changes["input_timeout_s"]
         if "controller_file" in changes and self.controller is not None:
             path = changes["controller_file"]
             candidate = self._load(path)  # raises ValueError with the reason: change rejected
@@ -148,13 +172,32 @@ class StabilizerNode(Node):
             return
         buffer.put(sample, v)
 
+    def _on_input(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
+        self._put(buffer, sample, values, what)
+        deferred = self._deferred
+        if deferred is not None and not self._missing(deferred[1]):
+            self._deferred = None
+            self._answer(*deferred[:3])
+
+    def _missing(self, k: int) -> list[str]:
+        """The lockstep inputs sample k still waits for (module docstring)."""
+        missing = []
+        if self._waiting_for_excitation and k > self.last_answered and not self.excitation.has(k):
+            missing.append("excitation")
+        if self._first_k is not None and k > self._first_k:
+            if self.lockstep_inputs["correction"] and not self.correction.has(k):
+                missing.append("correction")
+            if self.lockstep_inputs["reference"] and not self.reference.has(k):
+                missing.append("reference")
+        return missing
+
     def _on_excitation(self, m: Excitation) -> None:
         self._excitation_seen = True
         self._put(self.excitation, m.sample, m.excitation, "excitation")
         if self.excitation_lockstep and not self._waiting_for_excitation and m.sample > self.last_answered:
             self._waiting_for_excitation = True  # the source is back
         deferred = self._deferred
-        if deferred is not None and self.excitation.has(deferred[1]):
+        if deferred is not None and not self._missing(deferred[1]):
             self._deferred = None
             self._answer(*deferred[:3])
 
@@ -162,7 +205,19 @@ class StabilizerNode(Node):
         deferred = self._deferred
         if deferred is None:
             return
-        if (self._steady.now().nanoseconds - deferred[3]) * 1e-9 < self.excitation_timeout_s:
+        waited = (self._steady.now().nanoseconds - deferred[3]) * 1e-9
+        missing = self._missing(deferred[1])
+        if "excitation" not in missing:
+            if waited < self.input_timeout_s:
+                return
+            self._deferred = None
+            self.late_inputs += 1
+            self.get_logger().error(
+                f"sample {deferred[1]}: no {' or '.join(missing)} within input_timeout_s = "
+                f"{self.input_timeout_s:g} s; going on with the held value", throttle_duration_sec=1.0)
+            self._answer(*deferred[:3])
+            return
+        if waited < self.excitation_timeout_s:
             return
         if not self._excitation_seen:
             if not self._told_waiting:
@@ -187,8 +242,10 @@ class StabilizerNode(Node):
             self.get_logger().error(f"a BearingSensors message of {len(raw)} bytes could not be decoded",
                                     throttle_duration_sec=1.0)
             return
-        if self._waiting_for_excitation and k > self.last_answered and not self.excitation.has(k):
-            # Lockstep excitation: the answer waits for x_k (it comes from _on_excitation).
+        if self._first_k is None:
+            self._first_k = k
+        if k > self.last_answered and self._missing(k):
+            # Lockstep inputs: the answer waits for them (it comes from their callbacks).
             if self._deferred is not None:
                 self.stale_samples += 1  # only outside lockstep can a newer sample overtake
             self._deferred = (raw, k, positions, self._steady.now().nanoseconds)

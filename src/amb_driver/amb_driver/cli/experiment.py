@@ -41,6 +41,12 @@ class GraphRun:
     spin_hz: np.ndarray
     touchdown: bool
     steps_per_s: float
+    references: np.ndarray | None = None   # m, (n, 4): r_k as the stabilizer used it (zero if none)
+    corrections: np.ndarray | None = None  # m, (n, 4): the add-on's c_k (zero if none)
+
+    def errors(self) -> np.ndarray:
+        """Tracking error r - y, m."""
+        return (0.0 if self.references is None else self.references) - self.positions
 
 
 def default_controller_file() -> Path:
@@ -66,18 +72,23 @@ def ensure_controller(path: Path, log=sys.stderr) -> Path:
 
 def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, seed: int = 0,
                  reference: dict[int, np.ndarray] | None = None, timeout_s: float = 600.0,
-                 log_dir: Path | None = None) -> GraphRun:
+                 log_dir: Path | None = None, addon: dict | None = None,
+                 orbit: dict | None = None, driver_parameters: dict | None = None) -> GraphRun:
     """Run driver and stabilizer in lockstep for ``n_samples`` and return what they published.
 
     ``reference`` maps sample indices to reference positions (m), each held until the next; they
-    are published on /amb/reference before the driver starts, so they are in place in time."""
+    are published on /amb/reference before the driver starts, so they are in place in time.
+    ``addon`` (parameters of ``amb_addon``) adds the add-on node and ``orbit`` (parameters of
+    ``amb_reference``) the orbit reference source; the stabilizer then waits for their inputs in
+    lockstep, so the graph reproduces the offline loop."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference
+    from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference, ReferenceCorrection
     from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
+    refs, corrs = {}, {}
     touchdown = [False]
 
     def on_sensors(m: BearingSensors) -> None:
@@ -90,26 +101,41 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     def on_currents(m: CoilCurrents) -> None:
         currents[m.sample] = np.array(m.currents)
 
+    def on_reference(m) -> None:
+        refs[m.sample] = np.array(m.positions)
+
+    def on_correction(m) -> None:
+        corrs[m.sample] = np.array(m.correction)
+
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
         node = rclpy.create_node("amb_experiment", context=context)
         node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS)
         node.create_subscription(CoilCurrents, "/amb/currents", on_currents, MONITOR_QOS)
+        node.create_subscription(PositionReference, "/amb/reference", on_reference, MONITOR_QOS)
+        node.create_subscription(ReferenceCorrection, "/amb/addon/correction", on_correction, MONITOR_QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
+        extra: list[NodeProcess] = []
+        if addon is not None:
+            extra.append(NodeProcess("amb_control", "amb_addon_node", {
+                **addon, "use_sim_time": True, "reference_lockstep": orbit is not None}))
+        if orbit is not None:
+            extra.append(NodeProcess("amb_control", "amb_reference_node", {**orbit, "use_sim_time": True}))
         driver = NodeProcess("amb_driver", "amb_driver_node", {
-            "seed": seed, "max_samples": n_samples, "wait_for_subscribers": 2,
-            "spin_setpoint_hz": float(spin_hz)})
+            "seed": seed, "max_samples": n_samples, "wait_for_subscribers": 2 + len(extra),
+            "spin_setpoint_hz": float(spin_hz), **(driver_parameters or {})})
         stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
-            "controller_file": str(controller_file), "use_sim_time": True})
+            "controller_file": str(controller_file), "use_sim_time": True,
+            "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None})
         ref_pub = node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
         for k, value in sorted((reference or {}).items()):
             msg = PositionReference(sample=int(k))
             msg.positions = np.asarray(value, dtype=float)
             ref_pub.publish(msg)
         # The stabilizer starts first; the driver only once the stabilizer has the references.
-        with NodeGraph([stabilizer], log_dir=log_dir) as graph:
+        with NodeGraph([stabilizer] + extra, log_dir=log_dir) as graph:
             deadline = time.monotonic() + timeout_s
             while reference and ref_pub.get_subscription_count() < 1:
                 executor.spin_once(timeout_sec=0.05)
@@ -127,7 +153,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     if driver.process.returncode != 0:
                         graph.check_alive()
                     break  # the driver finished its samples; drain what is in flight below
-                if not stabilizer.running():
+                if not all(n.running() for n in [stabilizer] + extra):
                     graph.check_alive()
                 if time.monotonic() > deadline:
                     raise NodeStartError(f"timed out after {timeout_s:.0f} s with "
@@ -151,9 +177,20 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         raise NodeStartError(f"{len(missing)} samples missing on the graph, first {missing[:5]}")
     t = np.array([received_at[k] for k in ks])
     rate = (n_samples - 1) / (t[-1] - t[0]) if n_samples > 1 and t[-1] > t[0] else float("nan")
+    held = lambda values: _held(values, ks)  # noqa: E731
     return GraphRun(ks, np.array([positions[k] for k in ks]), np.array([currents[k] for k in ks]),
                     np.array([tip[k] for k in ks]), np.array([spin[k] for k in ks]),
-                    touchdown[0], rate)
+                    touchdown[0], rate, held(refs), held(corrs))
+
+
+def _held(values: dict[int, np.ndarray], ks: np.ndarray) -> np.ndarray:
+    """Per-sample values as the stabilizer uses them: each held until the next, zero before the first."""
+    out = np.zeros((len(ks), 4))
+    last = np.zeros(4)
+    for i, k in enumerate(ks):
+        last = values.get(int(k), last)
+        out[i] = last
+    return out
 
 
 def rms_um(positions: np.ndarray) -> dict[str, float]:
