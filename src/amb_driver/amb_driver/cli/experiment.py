@@ -6,6 +6,27 @@
     reports the RMS position error per axis in µm over the samples after ``--settle``. With
     ``--json`` the last line is ``{"rms_um": {...}, "samples": N, "steps_per_s": ...}``.
 
+``experiment table3|peak|phase_comp|orbits [--controller FILE] [--addon FILE] [--settle S] [--duration S] [--out DIR] [--json]``
+    The experiments of sec. 3.4 on the graph, with the add-on node and the orbit reference node
+    (``amb_reference``, driven by the encoder angle when spinning) in lockstep:
+
+    - ``table3`` (sec. 3.4.1): levitate; track a 200 Hz circle of 7.5 um on the front axes with the
+      rear regulated; spin at 200 Hz; spin and track; each with the LQGi alone and with the classical
+      repetitive add-on. Prints tables like 3.1 and 3.2 and writes the error spectra (figs.
+      3.13-3.15). ``--json``: last line ``{"rms_um": {"lqgi": {"levitate": {V13: ..}, ...},
+      "repetitive": {...}}}``.
+    - ``peak`` (sec. 3.4.2): spinning at 200 and at 400 Hz and tracking a circle at the spin
+      frequency, classical repetitive against the peak filter; ``phase_comp`` (sec. 3.4.3): the same
+      with the peak filter against phase compensation (60 and 180 Hz hum targeted). ``--json``:
+      ``{"max_rms_um": {controller: worst axis over the conditions}, "conditions": {...}}``.
+    - ``orbits`` (sec. 3.4.4): circles and ovals at 200 Hz, translational (front and rear) against
+      rotational (front tracks, rear regulated), with the peak-filter add-on; RMS error and control
+      effort (RMS current) per axis.
+
+    Without ``--addon`` it uses ``results/addon_rig.npz`` and, if missing, designs it from the
+    default controller and model with amb_control's ``design`` tool (repetitive, then peak and
+    phase_comp on the same inversion filter).
+
 Without ``--controller`` it uses ``results/lqgi_rig.npz`` and, if that file is missing, makes it
 with amb_control's ``design`` tool (the rig's linearization reduced by balanced truncation, then the
 LQGi), so that a first run needs no other step. Exit codes: 0 done, 1 the run failed, 2 bad
@@ -220,6 +241,180 @@ def levitate(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------
+# sec. 3.4: the add-on experiments
+
+CIRCLE_UM = 7.5  # sec. 3.4.1: a 200 Hz circle of 7.5 um amplitude on the front axes
+
+
+def orbit(frequency_hz: float, spin_hz: float, shape: str = "circle", motion: str = "rotational",
+          amplitude_um: float = CIRCLE_UM, oval_ratio: float = 0.5) -> dict:
+    """Parameters of ``amb_reference``: synchronized to the encoder when spinning, to time otherwise."""
+    return {"shape": shape, "frequency_hz": float(frequency_hz), "amplitude_m": amplitude_um * 1e-6,
+            "motion": motion, "sync": "encoder" if spin_hz > 0 else "time", "oval_ratio": oval_ratio}
+
+
+def ensure_addon(path: Path, controller: Path, log=sys.stderr) -> Path:
+    """Design the default add-on file (all three internal models) if ``path`` does not exist yet."""
+    if path.is_file():
+        return path
+    model = controller.with_name("model_rig.npz")
+    design = str(executable_path("amb_control", "design"))
+    print(f"[experiment] no add-on file at {path}; designing one for {controller}", file=log)
+    first = path.with_name(path.stem + "_repetitive.npz")
+    second = path.with_name(path.stem + "_peak.npz")
+    steps = ([design, "repetitive", "--model", str(model), "--controller", str(controller), "--out", str(first)],
+             [design, "peak", "--model", str(model), "--controller", str(controller), "--inversion", str(first),
+              "--out", str(second)],
+             [design, "phase_comp", "--model", str(model), "--controller", str(controller), "--inversion",
+              str(second), "--out", str(path)])
+    for cmd in steps:
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise NodeStartError(f"{' '.join(cmd)} failed:\n{done.stdout}\n{done.stderr}")
+    for tmp in (first, second):
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def run_condition(controller: Path, addon_file: Path | None, mode: str | None, spin_hz: float,
+                  orbit_params: dict | None, settle: int, n: int, seed: int) -> tuple[GraphRun, dict]:
+    """One graph run; returns it and the RMS tracking error (um) per axis after ``settle`` samples."""
+    addon = {"mode": mode, "design_file": str(addon_file)} if mode else None
+    run = run_on_graph(controller, settle + n, spin_hz=spin_hz, seed=seed, addon=addon, orbit=orbit_params)
+    if run.touchdown:
+        raise NodeStartError(f"the rotor touched down ({mode or 'lqgi'}, {spin_hz:g} Hz)")
+    return run, rms_um(run.errors()[settle:])
+
+
+def _log_condition(label: str, controller: str, rms: dict, steps_per_s: float) -> None:
+    print(f"[experiment] {label:<14} {controller:<11} " + "  ".join(f"{a} {v:5.2f}" for a, v in rms.items())
+          + f" um  ({steps_per_s:.0f} steps/s)", file=sys.stderr, flush=True)
+
+
+def table3(args: argparse.Namespace, controller: Path, addon_file: Path, settle: int, n: int) -> dict:
+    conditions = [("levitate", 0.0, None), ("track", 0.0, orbit(200.0, 0.0)),
+                  ("spin", 200.0, None), ("spin_track", 200.0, orbit(200.0, 200.0))]
+    rms: dict = {"lqgi": {}, "repetitive": {}}
+    spectra: dict = {}
+    for label, spin, orb in conditions:
+        for name, mode in (("lqgi", None), ("repetitive", "repetitive")):
+            run, r = run_condition(controller, addon_file, mode, spin, orb, settle, n, args.seed)
+            rms[name][label] = r
+            spectra[(label, name)] = run.errors()[settle:]
+            _log_condition(label, name, r, run.steps_per_s)
+    if args.out:
+        write_error_spectra(Path(args.out) / "table3_spectra.png", spectra, 1.0 / load_rig().sampling.rate_hz)
+    return {"rms_um": rms}
+
+
+def write_error_spectra(path: Path, errors: dict, Ts: float) -> Path:
+    """Figs. 3.13-3.15: amplitude spectra of the front V error, one panel per condition."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(dict.fromkeys(k[0] for k in errors))
+    fig, axes = plt.subplots(len(labels), 1, figsize=(8, 2.6 * len(labels)), sharex=True, squeeze=False)
+    for ax, label in zip(axes[:, 0], labels):
+        for (lab, name), e in errors.items():
+            if lab != label:
+                continue
+            x = e[:, 0] * 1e6
+            amp = 2.0 * np.abs(np.fft.rfft(x * np.hanning(len(x)))) / np.sum(np.hanning(len(x)))
+            ax.semilogy(np.fft.rfftfreq(len(x), Ts), np.maximum(amp, 1e-5), label=name, lw=0.8)
+        ax.set_xlim(0, 1500)
+        ax.set_ylabel("|r - y| V13 [um]")
+        ax.set_title(label)
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+    axes[-1, 0].set_xlabel("frequency [Hz]")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def compare_addons(args: argparse.Namespace, controller: Path, addon_file: Path, settle: int, n: int,
+                   modes: tuple[str, str]) -> dict:
+    """Secs. 3.4.2-3.4.3: spin and track at 200 and 400 Hz with two add-ons; worst-axis RMS."""
+    conditions: dict = {}
+    spectra: dict = {}
+    for spin in (200.0, 400.0):
+        label = f"spin_track_{spin:g}"
+        conditions[label] = {}
+        for mode in modes:
+            run, r = run_condition(controller, addon_file, mode, spin, orbit(spin, spin), settle, n, args.seed)
+            conditions[label][mode] = r
+            spectra[(label, mode)] = run.errors()[settle:]
+            _log_condition(label, mode, r, run.steps_per_s)
+    if args.out:
+        write_error_spectra(Path(args.out) / f"{args.command}_spectra.png", spectra,
+                            1.0 / load_rig().sampling.rate_hz)
+    worst = {mode: max(max(conditions[c][mode].values()) for c in conditions) for mode in modes}
+    return {"max_rms_um": worst, "conditions": conditions}
+
+
+def orbits(args: argparse.Namespace, controller: Path, addon_file: Path, settle: int, n: int) -> dict:
+    """Sec. 3.4.4: translational against rotational circles and ovals, error and control effort."""
+    cases: dict = {}
+    for shape in ("circle", "oval"):
+        for motion in ("translational", "rotational"):
+            label = f"{shape}_{motion}"
+            run, r = run_condition(controller, addon_file, "peak", 0.0, orbit(200.0, 0.0, shape, motion),
+                                   settle, n, args.seed)
+            effort = np.sqrt(np.mean(run.currents[settle:] ** 2, axis=0))
+            cases[label] = {"rms_um": r, "effort_a": {a: float(v) for a, v in zip(AXES, effort)},
+                            "effort_total_a": float(np.sqrt(np.sum(effort ** 2)))}
+            _log_condition(label, "peak", r, run.steps_per_s)
+    return {"orbits": cases}
+
+
+def print_addon_tables(command: str, result: dict) -> None:
+    if command == "table3":
+        for name, title in (("repetitive", "Table 3.1: RMS error with the repetitive add-on"),
+                            ("lqgi", "Table 3.2: RMS error with the LQGi alone")):
+            print(f"{title} (um): (1) levitate (2) track (3) spin (4) spin and track")
+            print("  axis     (1)    (2)    (3)    (4)")
+            rows = result["rms_um"][name]
+            for axis in AXES:
+                print(f"  {axis:<5}" + "".join(f"{rows[c][axis]:7.2f}" for c in ("levitate", "track", "spin", "spin_track")))
+    elif command in ("peak", "phase_comp"):
+        for label, row in result["conditions"].items():
+            for mode, r in row.items():
+                print(f"  {label:<16} {mode:<11} max RMS {max(r.values()):.2f} um  ("
+                      + ", ".join(f"{a} {v:.2f}" for a, v in r.items()) + ")")
+        print("worst-axis RMS: " + ", ".join(f"{m} {v:.2f} um" for m, v in result["max_rms_um"].items()))
+    else:
+        for label, c in result["orbits"].items():
+            print(f"  {label:<22} error " + ", ".join(f"{a} {v:.2f}" for a, v in c["rms_um"].items())
+                  + f" um; effort {c['effort_total_a']:.3f} A RMS ("
+                  + ", ".join(f"{a} {v:.3f}" for a, v in c["effort_a"].items()) + ")")
+
+
+def addon_experiment(args: argparse.Namespace) -> int:
+    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
+    addon_file = Path(args.addon) if args.addon else ensure_addon(
+        default_controller_file().with_name("addon_rig.npz"), controller)
+    rate_hz = load_rig().sampling.rate_hz
+    settle, n = int(round(args.settle * rate_hz)), int(round(args.duration * rate_hz))
+    if args.command == "table3":
+        result = table3(args, controller, addon_file, settle, n)
+    elif args.command == "peak":
+        result = compare_addons(args, controller, addon_file, settle, n, ("repetitive", "peak"))
+    elif args.command == "phase_comp":
+        result = compare_addons(args, controller, addon_file, settle, n, ("peak", "phase_comp"))
+    else:
+        result = orbits(args, controller, addon_file, settle, n)
+    result.update({"controller_file": str(controller), "addon_file": str(addon_file),
+                   "settle_s": args.settle, "duration_s": args.duration})
+    print_addon_tables(args.command, result)
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = CliParser(prog="experiment", description="Experiments on the ROS graph.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
@@ -230,6 +425,18 @@ def build_parser() -> argparse.ArgumentParser:
     lev.add_argument("--controller", help="LQGi design file (default results/lqgi_rig.npz)")
     lev.add_argument("--seed", type=int, default=0)
     lev.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    for name, text in (("table3", "sec. 3.4.1: LQGi alone and with the repetitive add-on, tables 3.1-3.2"),
+                       ("peak", "sec. 3.4.2: classical repetitive against the peak filter"),
+                       ("phase_comp", "sec. 3.4.3: peak filter against phase compensation"),
+                       ("orbits", "sec. 3.4.4: translational against rotational circles and ovals")):
+        e = sub.add_parser(name, help=text)
+        e.add_argument("--controller", help="LQGi design file (default results/lqgi_rig.npz)")
+        e.add_argument("--addon", help="add-on design file (default results/addon_rig.npz)")
+        e.add_argument("--settle", type=float, default=1.0, help="simulated seconds before measuring")
+        e.add_argument("--duration", type=float, default=0.5, help="measured duration, s of simulated time")
+        e.add_argument("--seed", type=int, default=0)
+        e.add_argument("--out", help="directory for the error-spectrum figures")
+        e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return parser
 
 
@@ -243,6 +450,14 @@ def main(argv: list[str] | None = None) -> int:
             if not 0.0 < args.duration <= 3600.0 or not 0.0 <= args.settle <= 60.0:
                 raise UsageError("--duration must be in (0, 3600] s and --settle in [0, 60] s")
             return levitate(args)
+        if args.command in ("table3", "peak", "phase_comp", "orbits"):
+            if not 0.0 < args.duration <= 600.0 or not 0.0 <= args.settle <= 60.0:
+                raise UsageError("--duration must be in (0, 600] s and --settle in [0, 60] s")
+            for flag in ("controller", "addon"):
+                value = getattr(args, flag)
+                if value and not Path(value).is_file():
+                    raise UsageError(f"--{flag} {value}: no such file")
+            return addon_experiment(args)
     except UsageError as err:
         print(err.report("experiment"), file=sys.stderr)
         return 2
