@@ -23,3 +23,29 @@ def controller_file(tmp_path_factory):
     reduce_rig(d / "model.npz")
     design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
     return d / "lqgi.npz"
+
+
+@pytest.fixture(scope="session")
+def addon_file(tmp_path_factory):
+    """Add-on designs (repetitive, peak, phase_comp on one inversion filter) with their LQGi.
+
+    The base stands in for the identified model: the rig reduced to 32 states (the identified
+    model's order) with W_r bounding its error at standstill, as an identification at 0 Hz does.
+    (The commissioning model's W_r also covers the gyroscopic change up to 350 Hz; it exceeds 1 at
+    the harmonics, where T_rep of eq. 3.8 tends to W_r, so no add-on can be robust against it.)"""
+    from amb_control.cli.design import design_addon, design_from_file, reduce_rig
+    from amb_control.lqgi import LQGiDesignParams
+
+    d = tmp_path_factory.mktemp("addon")
+    reduce_rig(d / "model.npz", order=32, bound_speeds_hz=[0.0])
+    controller_file = d / "lqgi.npz"
+    design_from_file(d / "model.npz", controller_file, LQGiDesignParams())
+    figures = {}
+    previous = None
+    for kind in ("repetitive", "peak", "phase_comp"):
+        out = d / f"addon_{kind}.npz"
+        figures[kind] = design_addon(kind, str(d / "model.npz"), str(controller_file), str(out),
+                                     inversion_file=previous)
+        previous = str(out)
+    return {"path": d / "addon_phase_comp.npz", "figures": figures, "model": d / "model.npz",
+            "controller": controller_file}
