@@ -33,17 +33,23 @@ class GraphProbe:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.02)
 
-    def set_parameters(self, node_name: str, values: dict, timeout_s: float = 20.0):
+    def set_parameters(self, node_name: str, values: dict, timeout_s: float = 20.0,
+                       atomically: bool = False):
         """Set parameters of a remote node through its rcl parameter service, as `ros2 param set`
-        does; returns the list of SetParametersResult."""
+        does (or all as one change with ``atomically``); returns the list of SetParametersResult."""
         from rclpy.parameter_client import AsyncParameterClient
 
         client = AsyncParameterClient(self.node, node_name)
         assert self.spin_until(lambda: client.services_are_ready(), timeout_s), \
             f"parameter services of {node_name} not ready"
-        future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+        params = [Parameter(k, value=v) for k, v in values.items()]
+        if atomically:
+            future = client.set_parameters_atomically(params)
+        else:
+            future = client.set_parameters(params)
         assert self.spin_until(future.done, timeout_s), "set_parameters timed out"
-        return future.result().results
+        result = future.result()
+        return [result.result] if atomically else result.results
 
     def close(self) -> None:
         self.node.destroy_node()

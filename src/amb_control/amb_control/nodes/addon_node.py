@@ -67,6 +67,7 @@ class AddonNode(Node):
         self._pending: tuple | None = None  # (mode, file, design, addon) at the next sample boundary
         n = len(AXES)
         self.reference = SampleAlignedInput(n)
+        self._reference_seen = False
         self._queue: deque = deque()  # (k, y, wall ns) waiting for r_k
         self._first_k: int | None = None
         self.last_k = -1
@@ -122,6 +123,7 @@ class AddonNode(Node):
             self.get_logger().warning(f"refused reference for sample {m.sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return
+        self._reference_seen = True
         self.reference.put(m.sample, v)
         self._drain()
 
@@ -149,7 +151,9 @@ class AddonNode(Node):
             self._process(k, y)
 
     def _check_queue(self) -> None:
-        if self._queue and (self._steady.now().nanoseconds - self._queue[0][2]) * 1e-9 > self.input_timeout_s:
+        # No timeout before the first reference: its link may still be matching.
+        if self._queue and self._reference_seen and \
+                (self._steady.now().nanoseconds - self._queue[0][2]) * 1e-9 > self.input_timeout_s:
             k, y, _ = self._queue.popleft()
             self.late_references += 1
             self.get_logger().error(f"sample {k}: no reference within input_timeout_s = "

@@ -14,7 +14,8 @@ first output equals the live controller's next output, and it takes over without
 With ``correction_lockstep`` and ``reference_lockstep`` it answers sample k only once the add-on's
 c_k and the reference r_k have arrived (from the second sample on: both are computed from sample
 k-1), so a graph with an add-on and a sensor-driven reference reproduces the offline loop exactly;
-after ``input_timeout_s`` of wall time it goes on with the held value and reports it.
+after ``input_timeout_s`` of wall time (counted only once the input has published at all) it goes on
+with the held value and reports it.
 
 With ``excitation_lockstep`` (set by the identification runs) the node answers sample k only once
 the excitation x_k has arrived, so the excitation applied is exactly the one recorded, whatever
@@ -91,6 +92,7 @@ class StabilizerNode(Node):
                                 "reference": params["reference_lockstep"]}
         self.input_timeout_s = params["input_timeout_s"]
         self._first_k: int | None = None
+        self._input_seen = {"correction": False, "reference": False}
         self.late_inputs = 0
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
@@ -173,6 +175,7 @@ class StabilizerNode(Node):
         buffer.put(sample, v)
 
     def _on_input(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
+        self._input_seen[what] = True
         self._put(buffer, sample, values, what)
         deferred = self._deferred
         if deferred is not None and not self._missing(deferred[1]):
@@ -208,7 +211,9 @@ class StabilizerNode(Node):
         waited = (self._steady.now().nanoseconds - deferred[3]) * 1e-9
         missing = self._missing(deferred[1])
         if "excitation" not in missing:
-            if waited < self.input_timeout_s:
+            # No timeout before an input's first message: its link may still be matching, and the
+            # driver's start-up timeout judges a source that never comes.
+            if waited < self.input_timeout_s or not all(self._input_seen[m] for m in missing):
                 return
             self._deferred = None
             self.late_inputs += 1

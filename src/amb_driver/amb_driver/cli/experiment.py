@@ -250,7 +250,7 @@ CIRCLE_UM = 7.5  # sec. 3.4.1: a 200 Hz circle of 7.5 um amplitude on the front 
 def orbit(frequency_hz: float, spin_hz: float, shape: str = "circle", motion: str = "rotational",
           amplitude_um: float = CIRCLE_UM, oval_ratio: float = 0.5) -> dict:
     """Parameters of ``amb_reference``: synchronized to the encoder when spinning, to time otherwise."""
-    return {"shape": shape, "frequency_hz": float(frequency_hz), "amplitude_m": amplitude_um * 1e-6,
+    return {"shape": shape, "frequency_hz": float(frequency_hz), "amplitude_m": amplitude_um / 1e6,
             "motion": motion, "sync": "encoder" if spin_hz > 0 else "time", "oval_ratio": oval_ratio}
 
 

@@ -41,7 +41,7 @@ PLANT_DRIVER_PARAMETERS = [
                   "wall time without an answering command before the driver goes to its safe state",
                   lo=1e-3, hi=600.0),
     ParameterSpec("startup_timeout_s", float, 120.0,
-                  "wall time to wait for the controller to come up and answer sample 0",
+                  "wall time to wait for the controller to come up and answer samples 0 and 1",
                   lo=0.1, hi=3600.0),
     ParameterSpec("wait_for_subscribers", int, 1,
                   "measurement subscribers (controller, recorders) to wait for before sample 0",
@@ -251,7 +251,10 @@ class PlantDriverNode(Node):
         if self.mode != "lockstep" or not self.started or self.safe_state or self.finished:
             return
         waited = time.monotonic() - self._published_at
-        limit = self.command_timeout_s if self.k > 0 else max(self.command_timeout_s, self.startup_timeout_s)
+        # Samples 0 and 1 include discovery: the controller's answer to 0, and to 1 the inputs other
+        # nodes compute from sample 0 (an add-on's correction, a sensor-driven reference), whose
+        # links to the controller may still be matching.
+        limit = self.command_timeout_s if self.k > 1 else max(self.command_timeout_s, self.startup_timeout_s)
         if waited > limit:
             self._enter_safe_state(waited)
 
