@@ -1,13 +1,18 @@
-"""Time one ``LQGiController.step()`` (issue 4: at most 15 us median).
+"""Time one ``LQGiController.step()`` (issue 4: at most 15 us median) and one repetitive add-on
+``RepetitiveAddon.step()`` (issue 6: at most 20 us), and the full repetitive design (issue 6: within
+60 s).
 
 The controller is the default LQGi designed from the rig's linearization at 0 Hz reduced to 20
 states (the same path as ``design reduce-rig`` + ``design lqgi``, without fitting W_r, which does
 not change the controller), or a controller file given with ``--controller``. It runs in closed
 loop with the rig's full-order linear model at 0 Hz plus sensor noise, so the inputs are what the
-node sees; only the ``step()`` call is timed. The last line printed is one JSON object with
-``lqgi_step_us_median``.
+node sees; only the ``step()`` call is timed. The add-on is the classical repetitive add-on of
+``design repetitive`` (inversion filter by gamma iteration, 100 Hz internal model) designed for the
+same controller, or the one in ``--addon FILE``; its design is timed from the controller to the
+runtime object. The last line printed is one JSON object with ``lqgi_step_us_median``,
+``repetitive_step_us_median`` and ``repetitive_design_s``.
 
-Usage: ``python benchmarks/controller_step.py [--controller FILE] [--samples N]``
+Usage: ``python benchmarks/controller_step.py [--controller FILE] [--addon FILE] [--samples N]``
 """
 
 from __future__ import annotations
@@ -28,12 +33,14 @@ def _default_controller():
 
     full = current_to_sensor_block(rig_truth()(0.0))
     reduced = balanced_truncation(full, 20)
-    return LQGiController.from_design(design_lqgi(reduced)), full
+    cf = design_lqgi(reduced).to_controller_file()
+    return LQGiController(cf), full, cf
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", help="controller design file (.npz); default: design one")
+    ap.add_argument("--addon", help="add-on design file (.npz) for the controller; default: design one")
     ap.add_argument("--samples", type=int, default=50_000, help="timed steps (default 50000)")
     args = ap.parse_args(argv)
 
@@ -41,11 +48,29 @@ def main(argv=None) -> int:
     from amb_control.cli.design import rig_truth
     from amb_control.lqgi import LQGiController
 
+    from amb_control.controller_file import load_controller
+
     if args.controller:
         ctrl = LQGiController.from_file(args.controller)
         plant = current_to_sensor_block(rig_truth()(0.0))
+        cf = load_controller(args.controller)
     else:
-        ctrl, plant = _default_controller()
+        ctrl, plant, cf = _default_controller()
+
+    from amb_control import repetitive as rep
+
+    t_design = time.perf_counter()
+    if args.addon:
+        from amb_control.addon_file import load_addon_design
+        design = load_addon_design(args.addon, check_stability=False)
+        addon = rep.RepetitiveAddon(design.F, design.models["repetitive"])
+        design_s = float("nan")
+    else:
+        G = rep.lqgi_closed_loop(cf)
+        inversion = rep.design_inversion(G)
+        model = rep.classical_internal_model(100, inversion.preview, inversion.settings.q_order, cf.Ts)
+        addon = rep.RepetitiveAddon(inversion.F, model)
+        design_s = time.perf_counter() - t_design
 
     A, B, C = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C))
     x = np.zeros(A.shape[0])
@@ -54,27 +79,40 @@ def main(argv=None) -> int:
     r = np.zeros(C.shape[0])
     u = np.zeros(B.shape[1])
     times = np.empty(args.samples)
+    addon_times = np.empty(args.samples)
+    c = np.zeros(C.shape[0])
     clock = time.perf_counter_ns
     for k in range(args.samples + 1000):
         y = C @ x + noise[k]
         t0 = clock()
-        ctrl.step(y, r, u)
+        ctrl.step(y, r + c, u)
         t1 = clock()
+        addon.step(y, r, out=c)
+        t2 = clock()
         x = A @ x + B @ u
         if k >= 1000:  # warm-up excluded
             times[k - 1000] = t1 - t0
+            addon_times[k - 1000] = t2 - t1
     us = times / 1e3
+    addon_us = addon_times / 1e3
     result = {
         "lqgi_step_us_median": float(np.median(us)),
         "lqgi_step_us_p90": float(np.percentile(us, 90)),
         "lqgi_step_us_p99": float(np.percentile(us, 99)),
         "controller_states": ctrl.n_states,
+        "repetitive_step_us_median": float(np.median(addon_us)),
+        "repetitive_step_us_p99": float(np.percentile(addon_us, 99)),
+        "repetitive_design_s": design_s,
+        "inversion_states": int(addon._nF),
         "samples": int(args.samples),
         "saturated_samples": int(ctrl.saturated_samples),
         "max_abs_position_um": float(np.max(np.abs(C @ x)) * 1e6),
     }
     print(f"LQGi step: median {result['lqgi_step_us_median']:.2f} us, "
           f"p99 {result['lqgi_step_us_p99']:.2f} us ({ctrl.n_states} states)", file=sys.stderr)
+    print(f"repetitive add-on step: median {result['repetitive_step_us_median']:.2f} us, p99 "
+          f"{result['repetitive_step_us_p99']:.2f} us (F: {addon._nF} states); design "
+          f"{design_s:.1f} s", file=sys.stderr)
     print(json.dumps(result))
     return 0
 

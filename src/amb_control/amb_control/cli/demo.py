@@ -10,13 +10,19 @@
    design without weighting; their bandwidth, sensitivity peak and ISO 14839-3 zone, robust peak,
    and closed-loop stability against the rig's true linearization at every speed from 0 to 700 Hz
    in 50 Hz steps.
-4. On the ROS graph (driver and stabilizer as separate processes, lockstep): levitation and a
-   200 Hz spin, RMS error per axis next to the LQGi columns 1 and 3 of table 3.2; and a 5 µm step
-   on V13 against the model's prediction G(z) of eq. 2.34 (fig. 2.30).
-5. The boost rectifier of ch. 8 on its own graph (``rectifier_experiment``): open loop, then the
+4. The add-ons of ch. 3 from the identified model and the LQGi (``design repetitive``, then
+   ``peak`` and ``phase_comp`` on the same inversion filter): the small-gain norms of eq. 3.2/3.11,
+   robust peaks, and stability on the rig at 0, 200 and 400 Hz.
+5. Table 3 on the ROS graph (``experiment table3``: driver, stabilizer, add-on and orbit reference
+   as separate processes in lockstep): levitating, tracking a 200 Hz circle, spinning at 200 Hz,
+   both; LQGi alone and with the repetitive add-on, printed beside tables 3.1 and 3.2; and a
+   20 µm step on V13 against the model's prediction G(z) of eq. 2.34 (fig. 2.30).
+6. The boost rectifier of ch. 8 on its own graph (``rectifier_experiment``): open loop, then the
    PI, repetitive and resonator controllers, tables 8.2-8.3.
-6. Plots in ``--out``: the identification's (``--out``/identification), sensitivity (fig. 2.28), robustness (fig. 2.29), step response (fig. 2.30),
-   position spectra; and ``demo.json`` with every figure printed.
+7. Plots in ``--out``: the identification's (``--out``/identification), sensitivity (fig. 2.28),
+   robustness (fig. 2.29), step response (fig. 2.30), the add-ons' analyses (figs. 3.4-3.5, 3.8-3.9,
+   3.11-3.12) and table 3's error spectra (figs. 3.13-3.15) in ``--out``/addon; and ``demo.json``
+   with every figure printed.
 """
 
 from __future__ import annotations
@@ -32,9 +38,13 @@ from pathlib import Path
 import control
 import numpy as np
 
-# The dissertation's table 3.2 (LQGi alone), µm RMS: column 1 levitating, column 3 spinning.
-TABLE_3_2_LEVITATING = {"V13": 0.41, "W13": 0.46, "V24": 0.48, "W24": 0.45}
-TABLE_3_2_SPINNING = {"V13": 4.95, "W13": 3.96, "V24": 5.56, "W24": 5.84}
+# The dissertation's tables 3.1 (repetitive add-on) and 3.2 (LQGi alone), µm RMS, per axis:
+# (1) levitating, (2) tracking, (3) spinning, (4) spinning and tracking.
+TABLE_3_1 = {"V13": (0.41, 0.76, 0.55, 0.66), "W13": (0.46, 0.82, 0.60, 0.77),
+             "V24": (0.48, 0.60, 0.70, 0.67), "W24": (0.45, 0.65, 0.62, 0.63)}
+TABLE_3_2 = {"V13": (0.41, 7.06, 4.95, 7.37), "W13": (0.46, 7.53, 3.96, 9.5),
+             "V24": (0.48, 0.53, 5.56, 4.9), "W24": (0.45, 0.62, 5.84, 5.5)}
+CONDITIONS = ("levitate", "track", "spin", "spin_track")
 STEP_M = 20e-6
 STEP_SAMPLE = 2000
 
@@ -106,37 +116,12 @@ def plot_step(out: Path, t: np.ndarray, graph: np.ndarray, model: np.ndarray) ->
     return path
 
 
-def plot_spectra(out: Path, runs: dict[str, np.ndarray], Ts: float) -> Path:
-    plt = _pyplot()
-    from scipy.signal import welch
-
-    from amb_driver.rig import AXES
-    fig, axes = plt.subplots(2, 2, figsize=(8, 5), sharex=True, sharey=True)
-    for name, positions in runs.items():
-        f, pxx = welch(positions, fs=1.0 / Ts, nperseg=2048, axis=0)
-        for i, ax in enumerate(axes.flat):
-            ax.loglog(f[1:], np.sqrt(pxx[1:, i]) * 1e6, label=name, lw=0.8)
-    for i, ax in enumerate(axes.flat):
-        ax.set(title=AXES[i])
-        ax.grid(True, which="both", alpha=0.3)
-    for ax in axes[1]:
-        ax.set_xlabel("frequency (Hz)")
-    for ax in axes[:, 0]:
-        ax.set_ylabel("µm/√Hz")
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle("Position spectra on the ROS graph, LQGi alone")
-    fig.tight_layout()
-    path = out / "position_spectra.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
 def run(out: Path, duration_s: float, seed: int) -> dict:
     from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
     from amb_control.cli.design import reduce_rig, rig_truth
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
-    from amb_driver.cli.experiment import rms_um, run_on_graph
+    from amb_driver.cli.experiment import run_on_graph
+    from amb_driver.node_processes import executable_path
     from amb_ident.cli.identify import identify_on_graph
     from amb_ident.model_file import load_model
 
@@ -167,15 +152,25 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     above_mode2 = a_u.freqs_hz > 2000.0
     plots = plot_loops(out, a_w, a_u)
 
-    n = int(round(duration_s / model.Ts))
-    settle = int(round(0.2 / model.Ts))
-    graph_runs, rms = {}, {}
-    for label, spin in (("levitating", 0.0), ("spinning 200 Hz", 200.0)):
-        log(f"ROS graph: {label}, {settle + n} samples in lockstep")
-        g = run_on_graph(controller_file, settle + n, spin_hz=spin, seed=seed)
-        graph_runs[label] = g
-        rms[label] = {"rms_um": rms_um(g.positions[settle:]), "steps_per_s": g.steps_per_s,
-                      "touchdown": g.touchdown}
+    log("add-ons of ch. 3 from the identified model: repetitive, then peak and phase_comp on its F")
+    from amb_control.cli.design import design_addon
+    addon_dir = out / "addon"
+    addons, previous = {}, None
+    for kind in ("repetitive", "peak", "phase_comp"):
+        addons[kind] = design_addon(kind, str(model_file), str(controller_file),
+                                    str(addon_dir / f"addon_{kind}.npz"), inversion_file=previous,
+                                    plots=str(addon_dir), log=log)
+        previous = addons[kind]["addon_file"]
+    addon_file = Path(previous)  # holds all three internal models
+
+    log("table 3 on the ROS graph (experiment table3: LQGi alone and with the repetitive add-on)")
+    done = subprocess.run([str(executable_path("amb_driver", "experiment")), "table3", "--controller",
+                           str(controller_file), "--addon", str(addon_file), "--duration", str(duration_s),
+                           "--seed", str(seed), "--out", str(addon_dir), "--json"],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"experiment table3 failed:\n{done.stdout}\n{done.stderr}")
+    table3 = json.loads(done.stdout.strip().splitlines()[-1])
 
     log(f"ROS graph: {STEP_M * 1e6:g} um step on V13 at sample {STEP_SAMPLE}")
     step = np.zeros(4)
@@ -189,11 +184,11 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     measured = g.positions[STEP_SAMPLE:] - g.positions[STEP_SAMPLE - 200:STEP_SAMPLE].mean(axis=0)
     t = np.arange(n_step - STEP_SAMPLE) * model.Ts
     plots.append(plot_step(out, t, measured, predicted))
-    plots.append(plot_spectra(out, {k: v.positions[settle:] for k, v in graph_runs.items()}, model.Ts))
+    plots += [a["plot"] for a in addons.values() if a.get("plot")]
+    plots.append(addon_dir / "table3_spectra.png")
     step_error = float(np.sqrt(np.mean((measured[:, 0] - predicted[:, 0]) ** 2)))
 
     log("boost rectifier on the ROS graph (rectifier_experiment, fig. 8.11)")
-    from amb_driver.node_processes import executable_path
     done = subprocess.run([str(executable_path("rectifier_control", "rectifier_experiment")),
                            "--out", str(out / "rectifier"), "--json"], capture_output=True, text=True)
     if done.returncode != 0:
@@ -209,7 +204,10 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
         "unweighted_robust_peak_above_2khz": float(a_u.robust_sv[above_mode2].max()),
         "weighted_robust_peak_above_2khz": float(a_w.robust_sv[above_mode2].max()),
         "stable_with_true_rig": {f"{s.speed_hz:g}": s.stable for s in stability},
-        "graph": rms,
+        "addons": {k: {f: v[f] for f in ("stability_norm", "robust_peak", "lqgi_robust_peak", "rig_stable",
+                                          "preview", "design_s")} for k, v in addons.items()},
+        "addon_file": str(addon_file),
+        "table3_rms_um": table3["rms_um"],
         "step": {"amplitude_um": STEP_M * 1e6, "rms_difference_um": step_error * 1e6},
         "rectifier": {k: rectifier[k] for k in ("thd_db", "phase_deg", "vdc_error_pct", "bag", "plots")},
         "plots": [str(p) for p in plots],
@@ -241,13 +239,20 @@ def print_report(result: dict) -> None:
     stable = result["stable_with_true_rig"]
     print(f"  stable with the true rig at {sum(stable.values())} of {len(stable)} speeds 0-700 Hz")
     print()
-    lev, spin = result["graph"]["levitating"], result["graph"]["spinning 200 Hz"]
-    print("RMS position error on the ROS graph, um (LQGi alone; table 3.2 columns 1 and 3)")
-    print(f"  {'axis':5} {'levitating':>11} {'table 3.2':>10} {'spin 200 Hz':>12} {'table 3.2':>10}")
-    for a in AXES:
-        print(f"  {a:5} {lev['rms_um'][a]:11.2f} {TABLE_3_2_LEVITATING[a]:10.2f} "
-              f"{spin['rms_um'][a]:12.2f} {TABLE_3_2_SPINNING[a]:10.2f}")
-    print(f"  graph rate: {lev['steps_per_s']:.0f} and {spin['steps_per_s']:.0f} steps/s")
+    print("Add-ons of ch. 3 from the identified model (design repetitive|peak|phase_comp)")
+    for kind, a in result["addons"].items():
+        print(f"  {kind:<11} small-gain norm {a['stability_norm']:.3f} (< 1), robust peak "
+              f"{a['robust_peak']:.2f} (LQGi alone {a['lqgi_robust_peak']:.2f}), preview m = {a['preview']}, "
+              f"rig {'stable' if a['rig_stable'] else 'UNSTABLE'} at 0/200/400 Hz")
+    print()
+    rms = result["table3_rms_um"]
+    for name, table, title in (("repetitive", TABLE_3_1, "Table 3.1: LQGi + repetitive add-on"),
+                               ("lqgi", TABLE_3_2, "Table 3.2: LQGi alone")):
+        print(f"{title}, RMS error on the ROS graph in um (dissertation in brackets):")
+        print("  axis   (1) levitate    (2) track    (3) spin 200 Hz  (4) spin + track")
+        for a in AXES:
+            print(f"  {a:5}" + "".join(f"  {rms[name][c][a]:6.2f} [{table[a][i]:5.2f}]"
+                                        for i, c in enumerate(CONDITIONS)))
     print()
     s = result["step"]
     print(f"Step of {s['amplitude_um']:g} um on V13: graph vs model G(z), RMS difference "

@@ -280,13 +280,15 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
                        "model_sha256": file_sha256(model_file)},
     }
     path = save_addon_design(out, AddonDesign(inversion.F, G, models, metadata))
+    plot = None
     if plots:
         from amb_control.addon_plots import plot_addon_analysis
-        plot_addon_analysis(analysis, Path(plots) / f"{kind}_analysis.png")
+        plot = str(plot_addon_analysis(analysis, Path(plots) / f"{kind}_analysis.png"))
     elapsed = time.monotonic() - started
     log(f"{kind} design written to {path} in {elapsed:.1f} s")
     return {**figures, "addon_file": str(path), "preview": m, "gamma": inversion.gamma,
-            "inversion_states": inversion.F.nstates, "models": sorted(models), "design_s": elapsed}
+            "inversion_states": inversion.F.nstates, "models": sorted(models), "design_s": elapsed,
+            "plot": plot}
 
 
 def _yaml_keys(path: str) -> set[str]:
