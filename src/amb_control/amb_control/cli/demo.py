@@ -167,9 +167,9 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     done = subprocess.run([str(executable_path("amb_driver", "experiment")), "table3", "--controller",
                            str(controller_file), "--addon", str(addon_file), "--duration", str(duration_s),
                            "--seed", str(seed), "--out", str(addon_dir), "--json"],
-                          capture_output=True, text=True)
+                          stdout=subprocess.PIPE, text=True)  # its progress goes to stderr as it runs
     if done.returncode != 0:
-        raise RuntimeError(f"experiment table3 failed:\n{done.stdout}\n{done.stderr}")
+        raise RuntimeError(f"experiment table3 failed:\n{done.stdout}")
     table3 = json.loads(done.stdout.strip().splitlines()[-1])
 
     log(f"ROS graph: {STEP_M * 1e6:g} um step on V13 at sample {STEP_SAMPLE}")
