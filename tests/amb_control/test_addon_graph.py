@@ -127,3 +127,43 @@ def test_table3_on_the_graph(addon_file):
     offline = dict(zip(AXES, run.rms_um(settle)))
     for axis in AXES:
         assert rms["repetitive"]["spin_track"][axis] == pytest.approx(offline[axis], abs=1e-9)
+
+
+def test_a_dead_addon_costs_one_pause_not_the_rotor(addon_file, tmp_path):
+    """Kill the add-on mid-run (SIGKILL): the stabilizer waits input_timeout_s once, then goes on
+    without corrections, so the driver never reaches its safe state and the rotor stays levitated."""
+    import signal
+
+    probe = GraphProbe("test_dead_addon_probe")
+    seen: list[int] = []
+    touchdown = [False]
+
+    def on_sensors(m):
+        seen.append(m.sample)
+        touchdown[0] |= m.touchdown
+
+    probe.node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS)
+    n = 8000
+    stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
+        "controller_file": str(addon_file["controller"]), "use_sim_time": True,
+        "correction_lockstep": True, "input_timeout_s": 0.3}, log_dir=tmp_path)
+    addon = NodeProcess("amb_control", "amb_addon_node", {
+        "mode": "repetitive", "design_file": str(addon_file["path"]), "use_sim_time": True}, log_dir=tmp_path)
+    driver = NodeProcess("amb_driver", "amb_driver_node", {
+        "max_samples": n, "wait_for_subscribers": 3, "command_timeout_s": 2.0}, log_dir=tmp_path)
+    try:
+        stabilizer.start()
+        addon.start()
+        driver.start()
+        assert probe.spin_until(lambda: len(seen) >= 2000, 120), driver.log_text() + addon.log_text()
+        addon.process.send_signal(signal.SIGKILL)
+        assert driver.wait(120) == 0, driver.log_text()
+        probe.spin_for(1.0)
+    finally:
+        for node in (driver, addon, stabilizer):
+            node.stop()
+        probe.close()
+    log = driver.log_text()
+    assert f"done after {n} samples" in log and "safe state" not in log, log
+    assert "no correction within input_timeout_s" in stabilizer.log_text()
+    assert not touchdown[0]

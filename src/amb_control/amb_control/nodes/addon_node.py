@@ -12,7 +12,10 @@ and the running add-on stays. An accepted change takes effect at the next sample
 that goes live starts from rest (a zero correction), so switching one in is bumpless.
 
 With ``reference_lockstep`` sample k is processed only once r_k has arrived (from the second sample
-on, as the stabilizer does), so the add-on's error is the one the offline loop sees.
+on, as the stabilizer does), so the add-on's error is the one the offline loop sees; after
+``input_timeout_s`` (counted once the reference source has published at all) it goes on with the
+held reference and stops waiting until the source is back in step. Its timeout is below the
+stabilizer's, so a dead reference source does not make the stabilizer give up on the add-on too.
 """
 
 from __future__ import annotations
@@ -45,8 +48,9 @@ ADDON_PARAMETERS = [
                   lo=1e-6, hi=1.0, runtime=False),
     ParameterSpec("reference_lockstep", bool, False,
                   "process sample k only once the reference for k has arrived (from the second sample on)"),
-    ParameterSpec("input_timeout_s", float, 2.0, "wall time to wait for a lockstep reference",
-                  lo=1e-3, hi=60.0),
+    ParameterSpec("input_timeout_s", float, 0.5,
+                  "wall time to wait for a lockstep reference before going on with the held one (and "
+                  "without waiting until the reference source is back in step)", lo=1e-3, hi=60.0),
 ]
 
 
@@ -68,6 +72,7 @@ class AddonNode(Node):
         n = len(AXES)
         self.reference = SampleAlignedInput(n)
         self._reference_seen = False
+        self._reference_waiting = True  # False after a timeout
         self._queue: deque = deque()  # (k, y, wall ns) waiting for r_k
         self._first_k: int | None = None
         self.last_k = -1
@@ -124,6 +129,8 @@ class AddonNode(Node):
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return
         self._reference_seen = True
+        if m.sample > self.last_k:
+            self._reference_waiting = True  # in time for a sample not yet processed: back in step
         self.reference.put(m.sample, v)
         self._drain()
 
@@ -143,7 +150,8 @@ class AddonNode(Node):
         self._drain()
 
     def _ready(self, k: int) -> bool:
-        return not (self.reference_lockstep and k > self._first_k and not self.reference.has(k))
+        return not (self.reference_lockstep and self._reference_waiting and k > self._first_k
+                    and not self.reference.has(k))
 
     def _drain(self) -> None:
         while self._queue and self._ready(self._queue[0][0]):
@@ -156,6 +164,7 @@ class AddonNode(Node):
                 (self._steady.now().nanoseconds - self._queue[0][2]) * 1e-9 > self.input_timeout_s:
             k, y, _ = self._queue.popleft()
             self.late_references += 1
+            self._reference_waiting = False
             self.get_logger().error(f"sample {k}: no reference within input_timeout_s = "
                                     f"{self.input_timeout_s:g} s; going on with the held reference",
                                     throttle_duration_sec=1.0)

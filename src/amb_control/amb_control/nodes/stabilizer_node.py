@@ -15,7 +15,8 @@ With ``correction_lockstep`` and ``reference_lockstep`` it answers sample k only
 c_k and the reference r_k have arrived (from the second sample on: both are computed from sample
 k-1), so a graph with an add-on and a sensor-driven reference reproduces the offline loop exactly;
 after ``input_timeout_s`` of wall time (counted only once the input has published at all) it goes on
-with the held value and reports it.
+with the held value, reports it, and stops waiting for that input until it publishes ahead of the
+loop again, so a dead add-on costs one pause, not the rotor.
 
 With ``excitation_lockstep`` (set by the identification runs) the node answers sample k only once
 the excitation x_k has arrived, so the excitation applied is exactly the one recorded, whatever
@@ -68,9 +69,10 @@ STABILIZER_PARAMETERS = [
     ParameterSpec("reference_lockstep", bool, False,
                   "answer sample k only once the reference for k has arrived (from the second sample "
                   "on, for a reference source driven by the sensors)"),
-    ParameterSpec("input_timeout_s", float, 2.0,
+    ParameterSpec("input_timeout_s", float, 1.0,
                   "wall time to wait for a lockstep correction or reference before going on with "
-                  "the held value", lo=1e-3, hi=60.0),
+                  "the held value (and without waiting until that input publishes again); below the "
+                  "driver's command_timeout_s, so a dead add-on does not stop the loop", lo=1e-3, hi=60.0),
 ]
 
 
@@ -93,6 +95,7 @@ class StabilizerNode(Node):
         self.input_timeout_s = params["input_timeout_s"]
         self._first_k: int | None = None
         self._input_seen = {"correction": False, "reference": False}
+        self._input_waiting = {"correction": True, "reference": True}  # False after a timeout
         self.late_inputs = 0
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
@@ -176,6 +179,8 @@ class StabilizerNode(Node):
 
     def _on_input(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
         self._input_seen[what] = True
+        if sample > self.last_answered:
+            self._input_waiting[what] = True  # in time for a sample not yet answered: back in step
         self._put(buffer, sample, values, what)
         deferred = self._deferred
         if deferred is not None and not self._missing(deferred[1]):
@@ -188,10 +193,9 @@ class StabilizerNode(Node):
         if self._waiting_for_excitation and k > self.last_answered and not self.excitation.has(k):
             missing.append("excitation")
         if self._first_k is not None and k > self._first_k:
-            if self.lockstep_inputs["correction"] and not self.correction.has(k):
-                missing.append("correction")
-            if self.lockstep_inputs["reference"] and not self.reference.has(k):
-                missing.append("reference")
+            for name, buffer in (("correction", self.correction), ("reference", self.reference)):
+                if self.lockstep_inputs[name] and self._input_waiting[name] and not buffer.has(k):
+                    missing.append(name)
         return missing
 
     def _on_excitation(self, m: Excitation) -> None:
@@ -217,9 +221,12 @@ class StabilizerNode(Node):
                 return
             self._deferred = None
             self.late_inputs += 1
+            for name in missing:
+                self._input_waiting[name] = False
             self.get_logger().error(
                 f"sample {deferred[1]}: no {' or '.join(missing)} within input_timeout_s = "
-                f"{self.input_timeout_s:g} s; going on with the held value", throttle_duration_sec=1.0)
+                f"{self.input_timeout_s:g} s; going on with the held value, not waiting until it "
+                "publishes ahead of the loop again", throttle_duration_sec=1.0)
             self._answer(*deferred[:3])
             return
         if waited < self.excitation_timeout_s:

@@ -139,17 +139,24 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         extra: list[NodeProcess] = []
+        # With side channels in lockstep the wall-time watchdogs are widened (each below the one it
+        # protects): in simulated time a loaded machine may pause a process, and a timeout would
+        # make the run differ from the offline loop.
+        timeouts = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5} if (addon or orbit) else {}
         if addon is not None:
             extra.append(NodeProcess("amb_control", "amb_addon_node", {
-                **addon, "use_sim_time": True, "reference_lockstep": orbit is not None}))
+                **addon, "use_sim_time": True, "reference_lockstep": orbit is not None,
+                "input_timeout_s": timeouts["addon"]}))
         if orbit is not None:
             extra.append(NodeProcess("amb_control", "amb_reference_node", {**orbit, "use_sim_time": True}))
         driver = NodeProcess("amb_driver", "amb_driver_node", {
             "seed": seed, "max_samples": n_samples, "wait_for_subscribers": 2 + len(extra),
-            "spin_setpoint_hz": float(spin_hz), **(driver_parameters or {})})
+            "spin_setpoint_hz": float(spin_hz),
+            **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
         stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
             "controller_file": str(controller_file), "use_sim_time": True,
-            "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None})
+            "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None,
+            **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {})})
         ref_pub = node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
         for k, value in sorted((reference or {}).items()):
             msg = PositionReference(sample=int(k))
