@@ -11,6 +11,7 @@ CONSOLE_SCRIPTS = [
     "rectifier_driver_node = rectifier_control.nodes.driver_node:main",
     "rectifier_controller_node = rectifier_control.nodes.controller_node:main",
     "rectifier_experiment = rectifier_control.cli.rectifier_experiment:main",
+    "rectifier_design = rectifier_control.cli.rectifier_design:main",
 ]
 
 setup(

@@ -13,7 +13,9 @@ from amb_driver.node_processes import NodeGraph, NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS
 from graph_probe import GraphProbe
 from rectifier_control.circuit import load_circuit
+from rectifier_control.cli.rectifier_design import write_design
 from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config, make_plant
+from rectifier_control.design_file import load_rectifier_design
 
 pytestmark = pytest.mark.ros
 
@@ -30,7 +32,9 @@ def test_graph_matches_offline_and_parameters_are_validated(tmp_path):
                                    lambda m: meas.setdefault(m.sample, m), MONITOR_QOS)
     driver = NodeProcess("rectifier_control", "rectifier_driver_node", {"max_samples": N + 2000,
                                                                        "wait_for_subscribers": 2})
-    controller = NodeProcess("rectifier_control", "rectifier_controller_node", {"use_sim_time": True})
+    write_design(tmp_path / "design.npz")
+    controller = NodeProcess("rectifier_control", "rectifier_controller_node",
+                             {"use_sim_time": True, "design_file": str(tmp_path / "design.npz")})
     try:
         with NodeGraph([controller, driver], log_dir=tmp_path) as graph:
             assert probe.spin_until(lambda: len(duty) >= N, 120), graph.check_alive() or driver.log_text()
@@ -49,7 +53,7 @@ def test_graph_matches_offline_and_parameters_are_validated(tmp_path):
     # The same controller object offline, fed the same plant: the graph's duties to the last bit
     # for the samples before the mode change (the change lands at a sample the graph chooses).
     circuit = load_circuit()
-    ctl = RectifierController(design_controller(circuit, load_controller_config()), mode="pi")
+    ctl = RectifierController(design_controller(circuit, load_controller_config()), mode="pi")  # not the file
     plant = make_plant(circuit, "switched")
     plant.reset(dc_voltage=max(0.0, circuit.source_peak_v - circuit.bridge_drop_v))
     offline = []
@@ -59,3 +63,28 @@ def test_graph_matches_offline_and_parameters_are_validated(tmp_path):
     np.testing.assert_array_equal(np.array([duty[k] for k in range(N)]), np.array(offline))
     vdc = np.array([meas[k].dc_voltage for k in range(N, N + 1500)])
     assert abs(vdc.mean() - 15.0) < 0.3  # 2 %: the 3 Hz voltage loop is still settling from the precharge at 0.4 s
+
+
+def test_design_file_round_trip_is_exact(tmp_path):
+    """The loaded design runs the controller to the last bit like the design it was written from."""
+    design, figures = write_design(tmp_path / "design.npz")
+    loaded = load_rectifier_design(figures["design_file"])
+    assert loaded.circuit == design.circuit
+    for mode in ("pi", "repetitive", "resonator"):
+        a, b = RectifierController(design, mode=mode), RectifierController(loaded, mode=mode)
+        plant_a, plant_b = make_plant(design.circuit, "averaged"), make_plant(design.circuit, "averaged")
+        for _ in range(1500):
+            da, db = a.step(plant_a.measure()), b.step(plant_b.measure())
+            assert da == db, mode
+            plant_a.step(da)
+            plant_b.step(db)
+
+
+def test_controller_node_refuses_a_missing_or_corrupt_design_file(tmp_path):
+    (tmp_path / "corrupt.npz").write_bytes(b"junk")
+    for params, reason in (({}, "design_file: required"),
+                           ({"design_file": str(tmp_path / "corrupt.npz")}, "not a readable .npz")):
+        node = NodeProcess("rectifier_control", "rectifier_controller_node", params, log_dir=tmp_path)
+        node.start()
+        assert node.wait(60) == 2, node.log_text()
+        assert reason in node.log_text()

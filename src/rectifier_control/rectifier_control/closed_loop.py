@@ -68,7 +68,12 @@ class ControllerConfig:
 def load_controller_config(path: str | os.PathLike | None = None) -> ControllerConfig:
     """Read the ``controller:`` section of a rectifier YAML file (None: the package's rectifier.yaml)."""
     data, _ = read_config(path)
-    sec = data.get("controller") or {}
+    return controller_config_from_mapping(data.get("controller"))
+
+
+def controller_config_from_mapping(sec: Mapping | None) -> ControllerConfig:
+    """The ``controller:`` section (a parsed YAML mapping) as a validated ControllerConfig."""
+    sec = sec or {}
     if not isinstance(sec, Mapping):
         raise CircuitConfigError("controller", "expected a mapping")
     known = ("dq_loops", "repetitive", "resonator", "mode", "handover_periods")

@@ -26,7 +26,8 @@ import numpy as np
 
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
-from rectifier_control.circuit import CircuitSpec, load_circuit
+from rectifier_control.circuit import CircuitSpec
+from rectifier_control.cli.rectifier_design import write_design
 from rectifier_control.closed_loop import MODES, run_experiment
 from rectifier_control.dq import DQTransform
 from rectifier_control.metrics import harmonics, power_quality
@@ -41,7 +42,7 @@ def log(msg: str) -> None:
     print(f"[rectifier_experiment] {msg}", file=sys.stderr, flush=True)
 
 
-def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec,
+def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec, design_file: Path,
                  timeout_s: float = 900.0) -> dict:
     """The experiment on the graph; returns the published series and the switch samples."""
     import rclpy
@@ -96,7 +97,7 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
         driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
             "fidelity": fidelity, "wait_for_subscribers": 2})
         controller = NodeProcess("rectifier_control", "rectifier_controller_node", {
-            "mode": "open_loop", "use_sim_time": True})
+            "mode": "open_loop", "use_sim_time": True, "design_file": str(design_file)})
         params = AsyncParameterClient(node, "rectifier_controller")
         t0 = time.monotonic()
         with NodeGraph([controller, driver], log_dir=out / "logs") as graph:
@@ -224,14 +225,16 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         if not 0.2 <= args.settle <= 60.0 or not math.isfinite(args.settle):
             raise UsageError("--settle: accepted range [0.2, 60] s")
-        circuit = load_circuit()
         out = Path(args.out)
+        design, _ = write_design(out / "controller_design.npz")
+        circuit = design.circuit
+        log(f"controller designed (rectifier_design): {out / 'controller_design.npz'}")
         log(f"graph: open loop {OPEN_LOOP_S:g} s, then {', '.join(MODES)} ({args.settle:g} s settling, "
             f"{MEASURE_PERIODS} periods measured each), {args.fidelity} plant")
-        series = run_on_graph(out, args.fidelity, args.settle, circuit)
+        series = run_on_graph(out, args.fidelity, args.settle, circuit, out / "controller_design.npz")
         graph = figures(series, circuit)
         log("offline: the same experiment with the same controller object")
-        offline = run_experiment(circuit, fidelity=args.fidelity, open_loop_s=OPEN_LOOP_S,
+        offline = run_experiment(design=design, fidelity=args.fidelity, open_loop_s=OPEN_LOOP_S,
                                  settle_s=args.settle, measure_periods=MEASURE_PERIODS).summary()
         plots = plot(out, series, circuit)
     except UsageError as err:

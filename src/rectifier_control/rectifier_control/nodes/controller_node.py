@@ -1,7 +1,8 @@
 """The `rectifier_controller` node: answers every /rectifier/measurement sample with a duty.
 
 It hosts one ``RectifierController`` (the nominal LQR + PI loops of sec. 8.4.1 and 8.4.4 with the
-add-on that ``mode`` selects). ``mode`` and ``v_dc_setpoint`` may change while running: a change is
+add-on that ``mode`` selects), loaded from the ``design_file`` that ``rectifier_design`` writes (it
+never designs at start-up; DESIGN.md, "Files"). ``mode`` and ``v_dc_setpoint`` may change while running: a change is
 validated in the parameter callback (an unknown mode or a setpoint that violates the boost condition
 of eq. 8.9 is rejected with the reason, and the running configuration stays) and takes effect at the
 next sample, bumplessly (an add-on fades out over ``handover_periods``). ``open_loop`` applies the
@@ -21,16 +22,15 @@ from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
-from rectifier_control.circuit import load_circuit
-from rectifier_control.closed_loop import (MODES, OpenLoopDuty, RectifierController, design_controller,
-                                           load_controller_config)
+from rectifier_control.closed_loop import MODES, OpenLoopDuty, RectifierController
+from rectifier_control.design_file import load_rectifier_design
 from rectifier_control.errors import RectifierError
 
 NODE_MODES = ("open_loop", *MODES)
 
 
-CONFIG_FILE = ParameterSpec("config_file", str, "", "rectifier YAML (circuit and controller design); "
-                            "empty for the package's rectifier.yaml", runtime=False)
+DESIGN_FILE = ParameterSpec("design_file", str, "", "controller design file (npz) written by "
+                            "`rectifier_design`", runtime=False)
 
 
 def controller_parameter_specs(v_dc_default: float) -> list[ParameterSpec]:
@@ -48,12 +48,14 @@ class RectifierControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("rectifier_controller")
-        path = declare_specs(self, [CONFIG_FILE], lambda changes: None)["config_file"] or None
+        path = declare_specs(self, [DESIGN_FILE], lambda changes: None)["design_file"]
+        if not path:
+            raise StartupParameterError("design_file: required; write one with `rectifier_design --out FILE`")
         try:
-            self.circuit = load_circuit(path)
-            self.design = design_controller(self.circuit, load_controller_config(path))
+            self.design = load_rectifier_design(path)
         except (OSError, RectifierError, ValueError) as err:
-            raise StartupParameterError(f"config_file: {err}") from err
+            raise StartupParameterError(f"design_file: {err}") from err
+        self.circuit = self.design.circuit
         params = declare_specs(self, controller_parameter_specs(self.circuit.v_dc_setpoint_v), self._apply)
         self.controller = RectifierController(self.design, mode="pi")
         self.open_loop = OpenLoopDuty(self.circuit)
