@@ -18,3 +18,16 @@ from amb_driver.cli.experiment import main
 def test_bad_arguments_exit_2_with_reason(argv, words, capsys):
     assert main(argv) == 2
     assert words in capsys.readouterr().err
+
+
+def test_addon_experiments_refuse_bad_arguments(tmp_path, capsys):
+    """No graph starts: the arguments are checked first, each refusal names the flag."""
+    ctrl = tmp_path / "lqgi.npz"
+    ctrl.write_bytes(b"")
+    assert main(["table3", "--controller", str(ctrl)]) == 2
+    assert "--addon: required with --controller" in capsys.readouterr().err
+    assert main(["peak", "--controller", str(ctrl), "--addon", str(tmp_path / "none.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "--addon" in err and "no such file" in err
+    assert main(["orbits", "--duration", "0"]) == 2
+    assert "--duration" in capsys.readouterr().err

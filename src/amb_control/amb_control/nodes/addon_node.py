@@ -142,8 +142,8 @@ class AddonNode(Node):
             self.get_logger().error(f"a BearingSensors message of {len(raw)} bytes could not be decoded",
                                     throttle_duration_sec=1.0)
             return
-        if k <= self.last_k:
-            return  # a repeat
+        if k <= self.last_k or (self._queue and k <= self._queue[-1][0]):
+            return  # a repeat of a sample processed or waiting
         if self._first_k is None:
             self._first_k = k
         self._queue.append((k, np.array(positions, dtype=float), self._steady.now().nanoseconds))

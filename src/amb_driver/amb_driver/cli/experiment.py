@@ -460,6 +460,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("table3", "peak", "phase_comp", "orbits"):
             if not 0.0 < args.duration <= 600.0 or not 0.0 <= args.settle <= 60.0:
                 raise UsageError("--duration must be in (0, 600] s and --settle in [0, 60] s")
+            if args.controller and not args.addon:
+                raise UsageError("--addon: required with --controller (the add-on is designed for one "
+                                 "LQGi: `design repetitive --model M --controller C --out F`)")
             for flag in ("controller", "addon"):
                 value = getattr(args, flag)
                 if value and not Path(value).is_file():
