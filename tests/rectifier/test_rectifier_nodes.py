@@ -10,7 +10,7 @@ import pytest
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
 from amb_driver.node_processes import NodeGraph, NodeProcess
-from amb_driver.nodes.qos import MONITOR_QOS
+from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
 from rectifier_control.circuit import load_circuit
 from rectifier_control.cli.rectifier_design import write_design
@@ -88,3 +88,31 @@ def test_controller_node_refuses_a_missing_or_corrupt_design_file(tmp_path):
         node.start()
         assert node.wait(60) == 2, node.log_text()
         assert reason in node.log_text()
+
+
+def test_realtime_safe_state_turns_every_gate_off(tmp_path):
+    """Real-time mode without a controller: past command_timeout_s the driver reports the fault and
+    holds every gate off; the bridge then only rectifies (about 0.2 A RMS), where a zero duty would
+    drive the full source through the inductor (3.8 A amplitude)."""
+    probe = GraphProbe("test_rectifier_safe_probe")
+    meas: dict[int, float] = {}
+    probe.node.create_subscription(RectifierMeasurement, "/rectifier/measurement",
+                                   lambda m: meas.setdefault(m.sample, m.input_current), MONITOR_QOS)
+    # a duty writer that never publishes: the driver starts only once its command reader is matched
+    probe.node.create_publisher(RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
+    n = 3000
+    driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
+        "mode": "realtime", "realtime_rate_factor": 0.2, "command_timeout_s": 0.05, "max_samples": n,
+        "fidelity": "averaged"}, log_dir=tmp_path)
+    try:
+        driver.start()
+        assert probe.spin_until(lambda: driver.process.poll() is not None, 120), driver.log_text()
+        probe.spin_for(0.5)
+    finally:
+        driver.stop()
+        probe.close()
+    log = driver.log_text()
+    assert "all gates off" in log, log
+    tail = np.array([meas[k] for k in sorted(meas) if k >= n - 1000])
+    assert len(tail) >= 900
+    assert np.sqrt(np.mean(tail ** 2)) < 0.5, np.sqrt(np.mean(tail ** 2))

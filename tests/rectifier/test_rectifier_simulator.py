@@ -129,3 +129,42 @@ def test_set_source_validates_and_keeps_the_angle_continuous():
         p.set_source(1.0, float("nan"))
     with pytest.raises(ValueError, match="amplitude"):
         p.set_source(-1.0, 50.0)
+
+
+@pytest.mark.parametrize("cls", [SwitchedRectifier, AveragedRectifier])
+def test_gates_off_blocks_above_the_source_peak(cls):
+    """All gates off with V_C above the source peak: the diodes never conduct, the current stays
+    exactly zero and the capacitor discharges into the load as exp(-t / RC) (to 1e-9 relative:
+    the exact exponential of each piece, rounding only)."""
+    c = CircuitSpec()
+    plant = cls(c)
+    plant.reset(dc_voltage=15.0)
+    n = 400
+    for _ in range(n):
+        plant.step_gates_off()
+    i, v = plant.state
+    assert i == 0.0
+    assert v == pytest.approx(15.0 * math.exp(-n * c.Ts / (c.load_ohm * c.capacitance_f)), rel=1e-9)
+
+
+@pytest.mark.parametrize("cls", [SwitchedRectifier, AveragedRectifier])
+def test_gates_off_is_a_diode_rectifier(cls):
+    """From an empty capacitor the bridge with every gate off rectifies: it charges towards the
+    source peak less the drops, the current flows only in one direction per half wave and in short
+    pulses near the peaks, far below the 3.8 A amplitude that a zero duty (zero average bridge
+    voltage) would drive through the inductor."""
+    c = CircuitSpec()
+    plant = cls(c)
+    plant.reset(dc_voltage=0.0)
+    n = int(round(1.0 / c.Ts))  # 1 s: many RC time constants of the charging, 50 source periods
+    currents, sources = np.empty(n), np.empty(n)
+    for k in range(n):
+        s = plant.measure()
+        currents[k], sources[k] = s.input_current, s.source_voltage
+        plant.step_gates_off()
+    v = plant.state[1]
+    assert 0.6 * c.source_peak_v < v < c.source_peak_v - c.bridge_drop_v  # 8.5 V switched, 9.9 averaged
+    tail = slice(n // 2, n)
+    assert np.all(currents[tail] * sources[tail] >= -1e-9)  # never against the source
+    assert np.sqrt(np.mean(currents[tail] ** 2)) < 0.5  # about 0.2 A RMS
+    assert np.mean(currents[tail] == 0.0) > 0.3  # blocked for much of each period

@@ -4,6 +4,8 @@ Both plants have the same interface, one carrier period per ``step(duty)``:
 
 - ``measure()`` -> :class:`RectifierSample` at the present sample (the carrier peak, sec. 8.2.1),
 - ``step(duty)`` applies duty D in [-1, 1] (clipped; non-finite refused) over one carrier period,
+- ``step_gates_off()`` holds all four IGBTs off for one period (the safe state of a real
+  inverter): the bridge is a diode rectifier that conducts only while |v_s| exceeds V_C,
 - ``reset()``, ``sample`` (k), ``time`` (s), ``Ts``, ``set_source(amplitude, frequency, ...)``.
 
 The source is ``v_s = offset + amplitude cos(theta)``; ``source_angle`` is theta mod 2 pi. The duty
@@ -16,7 +18,8 @@ conduct and the bridge applies +V_C, otherwise S1B and S2A and the bridge applie
 ``s_1A - s_2A`` of eq. 8.3 is +1 or -1, and the period average is D V_C, eq. 8.4). Every transition
 is followed by ``dead_time_s`` with all four IGBTs off: the inductor current then freewheels through
 the diodes, so the bridge applies sign(i_L) V_C, and if the current reaches zero the diodes block
-and it stays zero. In every state two devices conduct and drop ``2 forward_drop_v tanh(i/knee)``
+and it stays zero (for the 2 us of a dead time; with all gates off for whole periods,
+``step_gates_off``, a blocked bridge starts conducting again once |v_s| exceeds V_C). In every state two devices conduct and drop ``2 forward_drop_v tanh(i/knee)``
 against the current: the diode-like non-linearity at the zero crossing of sec. 8.5.2.1.
 
 Within each piece of constant switch state the circuit is linear (state [i_L, v_C]); each piece is
@@ -201,8 +204,18 @@ class SwitchedRectifier(_RectifierPlant):
         return p11, p12, p21, p22, g1, g2
 
     def step(self, duty: float) -> None:
-        d = _checked_duty(duty)
+        self._step(_checked_duty(duty))
+
+    def step_gates_off(self) -> None:
+        self._step(None)
+
+    def _step(self, d: float | None) -> None:
+        """One carrier period with duty d, or with all gates off (d = None)."""
         T, td = self.Ts, self._td
+        if d is None:
+            self._step_pieces([(0.0, T)], False, 0.0, 0.0, self._grid, restart=True)
+            self._end_plus = False
+            return
         if d >= 1.0:
             a, b = 0.0, T
         elif d <= -1.0:
@@ -228,8 +241,11 @@ class SwitchedRectifier(_RectifierPlant):
         if plus:
             points.add(a)
             points.add(b)
-        bps = sorted(points)
+        self._step_pieces(dead, plus, a, b, sorted(points), restart=False)
 
+    def _step_pieces(self, dead, plus: bool, a: float, b: float, bps, restart: bool) -> None:
+        """Integrate the period piece by piece; ``restart``: a blocked bridge conducts again once
+        |v_s| > V_C (whole periods with the gates off)."""
         i, v = self._i, self._v
         amp, off, w, th0 = self._amp, self._off, self._w, self._theta
         drop, inv_knee, h = self._drop, self._inv_knee, self._h
@@ -251,13 +267,15 @@ class SwitchedRectifier(_RectifierPlant):
                     is_dead = True
                     break
             if is_dead:
-                if i == 0.0:  # diodes blocking: no current, the capacitor feeds the load
+                src = off + amp * cos(th0 + w * mid)
+                if i == 0.0 and not (restart and abs(src) > v):
+                    # diodes blocking: no current, the capacitor feeds the load
                     v *= math.exp(-dt / self._tau_rc)
                     t0 = t1
                     if record:
                         trace.append((t1, i, v))
                     continue
-                s = 1 if i > 0.0 else -1
+                s = (1 if i > 0.0 else -1) if i != 0.0 else (1 if src > 0.0 else -1)
             else:
                 s = 1 if (plus and a <= mid < b) else -1
             u = off + amp * cos(th0 + w * mid) - drop * tanh(i * inv_knee)
@@ -267,7 +285,7 @@ class SwitchedRectifier(_RectifierPlant):
                 p11, p12, p21, p22, g1, g2 = self._piece(s, dt)
             i_new = p11 * i + p12 * v + g1 * u
             v = p21 * i + p22 * v + g2 * u
-            if is_dead and (i_new > 0.0) != (i > 0.0):
+            if is_dead and i_new * s < 0.0:
                 i_new = 0.0  # the freewheeling current reached zero: the diodes block
             i = i_new
             t0 = t1
@@ -309,7 +327,27 @@ class AveragedRectifier(_RectifierPlant):
         return out
 
     def step(self, duty: float) -> None:
-        d = _checked_duty(duty)
+        self._step(_checked_duty(duty))
+
+    def step_gates_off(self) -> None:
+        """The diode bridge averaged over the period: it applies sign(i) V_C while conducting (D =
+        sign(i)); a zero current stays zero unless |v_s| exceeds V_C at the sample, and a current
+        that would reverse within the period ends at zero (the diodes block)."""
+        i, v = self._i, self._v
+        if i == 0.0:
+            src = self._off + self._amp * math.cos(self._theta)
+            if abs(src) <= v:
+                self._v = v * math.exp(-self.Ts / (self._R * self._C))
+                self._advance_angle()
+                return
+            d = 1.0 if src > 0.0 else -1.0
+        else:
+            d = 1.0 if i > 0.0 else -1.0
+        self._step(d)
+        if self._i * d < 0.0:
+            self._i = 0.0
+
+    def _step(self, d: float) -> None:
         (p11, p12, p21, p22), g1, g2, P1, P2 = self._period_map(d)
         i, v = self._i, self._v
         if self._amp != 0.0:

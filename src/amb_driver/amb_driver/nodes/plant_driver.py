@@ -112,6 +112,11 @@ class PlantDriverNode(Node):
     def apply(self, values: np.ndarray) -> None:
         raise NotImplementedError
 
+    def apply_safe(self) -> None:
+        """One sample in the safe state (real-time mode); a plant whose safe state is not a
+        command (a bridge with every gate off) overrides this."""
+        self.apply(self.safe_command)
+
     def apply_parameters(self, changes: dict[str, Any]) -> None:
         """A plant's own runtime parameters (already validated against their specs)."""
 
@@ -235,7 +240,10 @@ class PlantDriverNode(Node):
                     self.counters.missing += 1
                 if not self.safe_state and time.monotonic() - last_command_at > self.command_timeout_s:
                     self._enter_safe_state(time.monotonic() - last_command_at)
-                self.apply(self.safe_command if self.safe_state else hold)
+                if self.safe_state:
+                    self.apply_safe()
+                else:
+                    self.apply(hold)
                 self.k += 1
                 if self.max_samples and self.k >= self.max_samples:
                     self.finished = True

@@ -3,7 +3,8 @@ duty in from /rectifier/duty, one sample per PWM carrier period (sec. 8.2.1).
 
 The same lockstep and real-time machinery as `amb_driver` (``PlantDriverNode``: the driver owns
 time in lockstep, a missing duty past ``command_timeout_s`` is a fault on /rectifier/fault and the
-safe state, refused duties are counted and reported). The plant is the switched circuit of eq. 8.3
+safe state, refused duties are counted and reported). The safe state is every gate off: the bridge
+becomes a diode rectifier (``step_gates_off``). The plant is the switched circuit of eq. 8.3
 or the averaged model of eq. 8.4 (``fidelity``). The capacitor starts precharged through the bridge
 diodes, as it is at power-on. A finite duty beyond [-1, 1] saturates, as the PWM does.
 """
@@ -36,7 +37,7 @@ RECTIFIER_DRIVER_PARAMETERS = [
 class RectifierDriverNode(PlantDriverNode):
     """Publishes the rectifier's measurement and applies the controller's duty."""
 
-    safe_state_text = "duty zero"
+    safe_state_text = "all gates off (the bridge a diode rectifier)"
 
     def __init__(self) -> None:
         super().__init__("rectifier_driver", RECTIFIER_DRIVER_PARAMETERS,
@@ -76,6 +77,9 @@ class RectifierDriverNode(PlantDriverNode):
 
     def apply(self, values: np.ndarray) -> None:
         self.plant.step(float(values[0]))
+
+    def apply_safe(self) -> None:
+        self.plant.step_gates_off()
 
 
 def main(argv: list[str] | None = None) -> int:
