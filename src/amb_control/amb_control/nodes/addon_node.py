@@ -97,8 +97,10 @@ class AddonNode(Node):
                 raise ValueError(f"design_file: {path!r} does not exist")
             try:
                 design = load_addon_design(path, expected_Ts=self.Ts)
-            except (AddonFileError, OSError, KeyError) as err:
+            except AddonFileError as err:
                 raise ValueError(f"design_file: {err}") from err
+            except Exception as err:  # noqa: BLE001 - whatever a damaged file raises, the node stays up
+                raise ValueError(f"design_file: {path} could not be loaded ({type(err).__name__}: {err})") from err
         if mode == "off":
             return design, None
         if design is None:
@@ -109,15 +111,19 @@ class AddonNode(Node):
         return design, RepetitiveAddon(design.F, design.models[mode])
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
-        if "input_timeout_s" in changes:
-            self.input_timeout_s = changes["input_timeout_s"]
-        if "reference_lockstep" in changes:
-            self.reference_lockstep = changes["reference_lockstep"]
+        """Validate everything first, then apply: a rejected change leaves the node as it was."""
+        pending = None
         if "mode" in changes or "design_file" in changes:
             mode = changes.get("mode", self.mode)
             path = changes.get("design_file", self.design_file)
             design, addon = self._configure(mode, path)  # raises ValueError: change rejected
-            self._pending = (mode, path, design, addon)
+            pending = (mode, path, design, addon)
+        if "input_timeout_s" in changes:
+            self.input_timeout_s = changes["input_timeout_s"]
+        if "reference_lockstep" in changes:
+            self.reference_lockstep = changes["reference_lockstep"]
+        if pending is not None:
+            self._pending = pending
 
     # --- per sample -----------------------------------------------------------------------------
 

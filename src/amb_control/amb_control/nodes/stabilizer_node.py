@@ -148,6 +148,10 @@ class StabilizerNode(Node):
             raise ValueError(f"controller_file: {err}") from err
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
+        """Validate the controller file first, then apply: a rejected change leaves the node as it was."""
+        candidate = None
+        if "controller_file" in changes and self.controller is not None:
+            candidate = self._load(changes["controller_file"])  # raises ValueError: change rejected
         if "shadow_samples" in changes:
             self.shadow_samples = changes["shadow_samples"]
         if "excitation_timeout_s" in changes:
@@ -159,9 +163,8 @@ class StabilizerNode(Node):
                 self.lockstep_inputs[name] = changes[f"{name}_lockstep"]
         if "input_timeout_s" in changes:
             self.input_timeout_s = changes["input_timeout_s"]
-        if "controller_file" in changes and self.controller is not None:
+        if candidate is not None:
             path = changes["controller_file"]
-            candidate = self._load(path)  # raises ValueError with the reason: change rejected
             self.pending, self.pending_file, self.pending_left = candidate, path, self.shadow_samples
             self.get_logger().info(f"controller_file {path} accepted; shadowing for "
                                    f"{self.shadow_samples} samples before it takes over")
