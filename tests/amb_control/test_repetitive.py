@@ -70,9 +70,21 @@ def test_a_design_file_that_fails_its_condition_is_refused(addon_file, tmp_path)
     F = design.F
     bad = type(design)(control.ss(F.A, F.B, 3.0 * np.asarray(F.C), 3.0 * np.asarray(F.D), F.dt),
                        design.G, design.models, design.metadata)
-    path = save_addon_design(tmp_path / "bad.npz", bad)
+    path = save_addon_design(tmp_path / "bad.npz", bad)  # the norm is computed from the arrays
     with pytest.raises(AddonFileError, match="small-gain condition"):
         load_addon_design(path)
+    # arrays changed after writing (the metadata still says the old, good norms): refused too
+    from amb_ident.model_file import read_npz, write_npz
+    arrays, meta = read_npz(addon_file["path"], AddonFileError)
+    arrays["F_C"] = 3.0 * arrays["F_C"]
+    edited = write_npz(tmp_path / "edited.npz", arrays, meta)
+    with pytest.raises(AddonFileError, match="checksum"):
+        load_addon_design(edited)
+    # recomputing from the arrays agrees with what the file records (to 1e-9: the same computation)
+    good = load_addon_design(addon_file["path"])
+    again = load_addon_design(addon_file["path"], recompute=True)
+    for kind, norm in good.stability_norms().items():
+        assert again.stability_norms()[kind] == pytest.approx(norm, abs=1e-9)
     (tmp_path / "corrupt.npz").write_bytes(b"not an npz")
     with pytest.raises(AddonFileError, match="not a readable"):
         load_addon_design(tmp_path / "corrupt.npz")
