@@ -90,7 +90,8 @@ def test_controller_file_swapped_at_runtime_without_a_bump(designs, tmp_path):
             res = probe.set_parameters("/amb_stabilizer", {"controller_file": str(designs / "lqgi_slow.npz")})
             assert res[0].successful, res[0].reason
             assert probe.spin_until(lambda: driver.process.poll() is not None, 300), driver.log_text()
-            probe.spin_for(0.5)
+            # drain while the publishers are alive: a loaded probe can trail the loop by seconds
+            probe.spin_until(lambda: len(currents) >= n and len(sensors) >= n, 30)
         log = stabilizer.log_text()
     finally:
         probe.close()
