@@ -27,10 +27,10 @@ from typing import Any
 import control
 import numpy as np
 import scipy.linalg as sla
-import yaml
 
 from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof
 from amb_control.errors import ControllerFileError, ControllerStateError, DesignError, DesignParamsError
+from amb_driver.config_file import fields_mapping, load_yaml_section
 from amb_control.controller_file import ControllerFile, load_controller, save_controller
 from amb_ident.model_file import DesignModel
 from amb_control.weighting import InputWeightingParams, input_weighting
@@ -107,15 +107,7 @@ class LQGiDesignParams:
     @classmethod
     def from_mapping(cls, data: dict | None) -> "LQGiDesignParams":
         """Build from a mapping (e.g. parsed YAML); missing keys take the defaults."""
-        data = {} if data is None else data
-        if not isinstance(data, dict):
-            raise DesignParamsError(f"design parameters: expected a mapping, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise DesignParamsError(
-                f"unknown design parameter(s) {unknown}; accepted keys are {sorted(known)}"
-            )
+        data = fields_mapping(data, cls, "design parameter", DesignParamsError)
         values: dict[str, Any] = {}
         for key, value in data.items():
             if key == "weighting":
@@ -129,23 +121,12 @@ class LQGiDesignParams:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "LQGiDesignParams":
         """Load from a YAML file (a mapping of the fields above; ``lqgi:`` may wrap it)."""
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise DesignParamsError(f"{path}: cannot read ({exc})") from exc
-        except yaml.YAMLError as exc:
-            raise DesignParamsError(f"{path}: not valid YAML ({exc})") from exc
-        if isinstance(data, dict) and set(data) == {"lqgi"}:
-            data = data["lqgi"]
-        try:
+        def build(data) -> "LQGiDesignParams":
             params = cls.from_mapping(data)
             params.validate()
-        except DesignParamsError as exc:
-            raise DesignParamsError(f"{path}: {exc}") from exc
-        except TypeError as exc:  # e.g. a list where a mapping belongs
-            raise DesignParamsError(f"{path}: {exc}") from exc
-        return params
+            return params
+
+        return load_yaml_section(path, "lqgi", build, DesignParamsError)
 
     def to_mapping(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -318,7 +299,7 @@ def lqr_weights(plant: control.StateSpace, weighting: control.StateSpace, params
     """
     Cp = np.asarray(plant.C, float)
     Cw, Dw = np.asarray(weighting.C, float), np.asarray(weighting.D, float)
-    n_p, p, m, n_w = Cp.shape[1], Cp.shape[0], Dw.shape[1], Cw.shape[1]
+    n_p, p, m = Cp.shape[1], Cp.shape[0], Dw.shape[1]
     Rw = params.input_weight * np.eye(m)
     Qp = params.position_weight * Cp.T @ Cp
     Qi = params.integral_weight * np.eye(p)

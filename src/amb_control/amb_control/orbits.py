@@ -12,12 +12,13 @@ the rear (V24, W24) to zero, which amplifies the motion at the tip for less cont
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from amb_control.errors import OrbitError
+from amb_driver.config_file import fields_mapping
 
 SHAPES = ("circle", "oval")
 MOTIONS = ("rotational", "translational")
@@ -75,12 +76,7 @@ class OrbitSettings:
     @classmethod
     def from_mapping(cls, data: dict[str, Any], Ts: float = 1e-4) -> "OrbitSettings":
         """Validated settings from a mapping (parameters, YAML); missing keys take the defaults."""
-        if not isinstance(data, dict):
-            raise OrbitError(f"orbit settings: expected a mapping, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise OrbitError(f"unknown orbit setting(s) {unknown}; accepted keys are {sorted(known)}")
+        data = fields_mapping(data, cls, "orbit setting", OrbitError, optional=False)
         settings = cls(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
                           for k, v in data.items()})
         settings.validate(Ts)

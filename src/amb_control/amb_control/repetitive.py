@@ -46,6 +46,7 @@ from amb_control.allpass import design_peak_filter, design_phase_compensator
 from amb_control.analysis import controller_from_2dof
 from amb_control.controller_file import ControllerFile
 from amb_control.errors import DesignError, DesignParamsError
+from amb_driver.config_file import fields_mapping
 from amb_control.lqgi import reference_closed_loop
 
 MODES = ("repetitive", "peak", "phase_comp")
@@ -160,14 +161,7 @@ class InversionSettings:
     @classmethod
     def from_mapping(cls, data: dict | None) -> "InversionSettings":
         """From a parsed YAML mapping; missing keys take the defaults, unknown keys are refused."""
-        data = {} if data is None else data
-        if not isinstance(data, dict):
-            raise DesignParamsError(f"inversion settings: expected a mapping, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise DesignParamsError(f"unknown inversion setting(s) {unknown}; accepted keys are {sorted(known)}")
-        return cls(**data)
+        return cls(**fields_mapping(data, cls, "inversion setting", DesignParamsError))
 
     def to_mapping(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}

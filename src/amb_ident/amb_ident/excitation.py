@@ -33,13 +33,13 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field, fields, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.signal
 
 from amb_ident.errors import ExcitationError
+from amb_driver.config_file import load_yaml_section
 from amb_ident.frd import Multisine, multisine, schroeder_phases
 
 N_CHANNELS = 4
@@ -820,21 +820,7 @@ class ExperimentPlan:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "ExperimentPlan":
         """Load from a YAML file holding ``to_mapping``'s layout (``plan:`` may wrap it)."""
-        import yaml
-
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise ExcitationError(f"{path}: cannot read ({exc})") from exc
-        except yaml.YAMLError as exc:
-            raise ExcitationError(f"{path}: not valid YAML ({exc})") from exc
-        if isinstance(data, dict) and set(data) == {"plan"}:
-            data = data["plan"]
-        try:
-            return cls.from_mapping(data)
-        except (ExcitationError, TypeError) as exc:
-            raise ExcitationError(f"{path}: {exc}") from exc
+        return load_yaml_section(path, "plan", cls.from_mapping, ExcitationError)
 
 
 # The default plan: 15.6 s of 10 kHz samples (151 162 in the records, 156 162 with settling and

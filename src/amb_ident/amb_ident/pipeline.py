@@ -98,6 +98,7 @@ from amb_ident.error_bound import (
     multiplicative_error,
 )
 from amb_ident.errors import AmbIdentError, IdentificationError
+from amb_driver.config_file import fields_mapping, load_yaml_section
 from amb_ident.excitation import (
     ARX_SIGNALS,
     SIGNALS,
@@ -246,14 +247,7 @@ class IdentificationSettings:
     @classmethod
     def from_mapping(cls, data: dict | None) -> "IdentificationSettings":
         """Build from a mapping (e.g. parsed YAML); missing keys take the defaults."""
-        data = {} if data is None else data
-        if not isinstance(data, dict):
-            raise IdentificationError(f"identification settings: expected a mapping, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise IdentificationError(f"unknown identification setting(s) {unknown}; accepted keys "
-                                      f"are {sorted(known)}")
+        data = fields_mapping(data, cls, "identification setting", IdentificationError)
         values: dict[str, Any] = {}
         for key, value in data.items():
             if key in _BANDS:
@@ -272,21 +266,7 @@ class IdentificationSettings:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "IdentificationSettings":
         """Load from a YAML file (a mapping of the fields above; ``identification:`` may wrap it)."""
-        import yaml
-
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise IdentificationError(f"{path}: cannot read ({exc})") from exc
-        except yaml.YAMLError as exc:
-            raise IdentificationError(f"{path}: not valid YAML ({exc})") from exc
-        if isinstance(data, dict) and set(data) == {"identification"}:
-            data = data["identification"]
-        try:
-            return cls.from_mapping(data)
-        except (IdentificationError, TypeError) as exc:
-            raise IdentificationError(f"{path}: {exc}") from exc
+        return load_yaml_section(path, "identification", cls.from_mapping, IdentificationError)
 
     def to_mapping(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
