@@ -20,7 +20,6 @@ stabilizer's, so a dead reference source does not make the stabilizer give up on
 
 from __future__ import annotations
 
-import struct
 import sys
 from collections import deque
 from pathlib import Path
@@ -36,7 +35,7 @@ from amb_control.repetitive import MODES, RepetitiveAddon
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import unpack_sensors
+from amb_driver.nodes.wire import unpack_sensors_or_report
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.sample_inputs import SampleAlignedInput
@@ -141,13 +140,11 @@ class AddonNode(Node):
         self._drain()
 
     def _on_sensors(self, raw: bytes) -> None:
-        try:
-            k, positions = unpack_sensors(raw)
-        except struct.error:
+        decoded = unpack_sensors_or_report(raw, self.get_logger())
+        if decoded is None:
             self.refused_inputs += 1
-            self.get_logger().error(f"a BearingSensors message of {len(raw)} bytes could not be decoded",
-                                    throttle_duration_sec=1.0)
             return
+        k, positions = decoded
         if k <= self.last_k or (self._queue and k <= self._queue[-1][0]):
             return  # a repeat of a sample processed or waiting
         if self._first_k is None:

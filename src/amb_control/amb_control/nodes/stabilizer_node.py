@@ -28,7 +28,6 @@ reports it, and stops waiting until the excitation source publishes again.
 
 from __future__ import annotations
 
-import struct
 import sys
 from pathlib import Path
 from typing import Any
@@ -43,7 +42,7 @@ from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiController
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
-from amb_driver.nodes.wire import CurrentsEncoder, header_bytes, unpack_sensors
+from amb_driver.nodes.wire import CurrentsEncoder, header_bytes, unpack_sensors_or_report
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
@@ -250,13 +249,11 @@ class StabilizerNode(Node):
         self._answer(*deferred[:3])
 
     def _on_sensors(self, raw: bytes) -> None:
-        try:
-            k, positions = unpack_sensors(raw)
-        except struct.error:
+        decoded = unpack_sensors_or_report(raw, self.get_logger())
+        if decoded is None:
             self.refused_inputs += 1
-            self.get_logger().error(f"a BearingSensors message of {len(raw)} bytes could not be decoded",
-                                    throttle_duration_sec=1.0)
             return
+        k, positions = decoded
         if self._first_k is None:
             self._first_k = k
         if k > self.last_answered and self._missing(k):

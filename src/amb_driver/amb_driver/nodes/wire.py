@@ -71,6 +71,17 @@ def unpack_sensors(buf: bytes) -> tuple[int, tuple[float, float, float, float]]:
     return values[0], values[1:5]
 
 
+def unpack_sensors_or_report(buf: bytes, logger) -> tuple[int, tuple[float, float, float, float]] | None:
+    """``unpack_sensors``, or None after logging (throttled) that the message could not be decoded:
+    a malformed message from the wire is refused, never fatal."""
+    try:
+        return unpack_sensors(buf)
+    except struct.error:
+        logger.error(f"a BearingSensors message of {len(buf)} bytes could not be decoded",
+                     throttle_duration_sec=1.0)
+        return None
+
+
 class CurrentsEncoder:
     """Packs the command answering a sample, with that sample's header, as serialized CoilCurrents."""
 
