@@ -546,3 +546,52 @@ class RepetitiveAddon:
             return c.copy()
         out[:] = c
         return out
+
+
+class AddonHandover:
+    """Switches add-ons without a bump (sec. 4.4: the add-on is disconnected, the LQGi stays).
+
+    A correction that stops at once leaves the LQGi's integrators holding part of a
+    millimetre-sized oscillating integral: on the rig, switching the repetitive add-on off at
+    200 Hz this way gave a 66 um transient against the LQGi's steady 16 um. So the outgoing add-on
+    keeps running and its correction fades out with a raised cosine over ``fade_samples`` (20 ms
+    gave 16.7 um), while the incoming one starts from rest and adds its own. ``None`` is "off".
+    """
+
+    def __init__(self, active: "RepetitiveAddon | None" = None, fade_samples: int = 200) -> None:
+        if fade_samples < 1:
+            raise DesignError(f"fade_samples must be >= 1, got {fade_samples}")
+        self.active = active
+        self.fade_samples = fade_samples
+        self._fading: list[list] = []   # [add-on, samples faded so far]
+        self._c = None
+
+    @property
+    def fading(self) -> bool:
+        return bool(self._fading)
+
+    def switch(self, new: "RepetitiveAddon | None") -> None:
+        """From the next step on, ``new`` runs (from rest) and the active one fades out."""
+        if self.active is not None:
+            self._fading.append([self.active, 0])
+        self.active = new
+
+    def step(self, y, r=None, out: np.ndarray | None = None) -> np.ndarray:
+        """``c_{k+1}`` from y_k and r_k, like ``RepetitiveAddon.step``."""
+        p = len(y)
+        c = out if out is not None else np.zeros(p)
+        if self.active is not None:
+            self.active.step(y, r, out=c)
+        else:
+            c[:] = 0.0
+        if self._fading:
+            n = self.fade_samples
+            buf = np.zeros(p) if self._c is None or len(self._c) != p else self._c
+            self._c = buf
+            for item in self._fading:
+                item[1] += 1
+                weight = 0.5 * (1.0 + math.cos(math.pi * min(item[1], n) / n))
+                item[0].step(y, r, out=buf)
+                c += weight * buf
+            self._fading = [item for item in self._fading if item[1] < n]
+        return c

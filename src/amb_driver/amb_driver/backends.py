@@ -9,6 +9,7 @@ from typing import Protocol
 
 import numpy as np
 
+from amb_driver.fault_injection import InjectedFault
 from amb_driver.rig import Rig
 from amb_driver.simulator import SensorSample, Simulator
 
@@ -17,6 +18,7 @@ class DriverBackend(Protocol):
     """Reads one sample of sensors and applies the current command that answers it."""
 
     Ts: float
+    spin_hz: float
 
     def measure(self) -> SensorSample:
         """The sensors at the present sample."""
@@ -30,6 +32,12 @@ class DriverBackend(Protocol):
     def set_disturbance(self, name: str, **settings) -> None:
         """Change one disturbance's settings; raises ValueError naming the field when invalid."""
 
+    def inject_fault(self, fault: InjectedFault) -> None:
+        """Inject a fault (a simulator's; hardware refuses with ValueError)."""
+
+    def clear_faults(self) -> None:
+        """Remove every injected fault."""
+
 
 class SimulatorBackend:
     """The built-in nonlinear spindle simulator as a driver backend."""
@@ -38,6 +46,10 @@ class SimulatorBackend:
         self.rig = rig
         self.sim = Simulator(rig, seed=seed)
         self.Ts = self.sim.Ts
+
+    @property
+    def spin_hz(self) -> float:
+        return self.sim.spin_hz
 
     def measure(self) -> SensorSample:
         return self.sim.measure()
@@ -50,3 +62,9 @@ class SimulatorBackend:
 
     def set_disturbance(self, name: str, **settings) -> None:
         self.sim.set_disturbance(name, **settings)
+
+    def inject_fault(self, fault: InjectedFault) -> None:
+        self.sim.inject_fault(fault)
+
+    def clear_faults(self) -> None:
+        self.sim.clear_faults()

@@ -24,6 +24,7 @@ import scipy.linalg
 from amb_driver.bearing import MIN_GAP_FRACTION, amplifier_pole_rad_s, linearized_gains
 from amb_driver.disturbances import DisturbanceSet
 from amb_driver.errors import CommandError, RigConfigError, SettingError
+from amb_driver.fault_injection import FaultSet, InjectedFault
 from amb_driver.rig import AXES, TIP_AXES, Rig, check_number
 from amb_driver.rotor import ModalRotor, assemble_rotor, modal_truncation
 from amb_driver.sensors import Digitizer, accelerometer_pole_rad_s, encoder_angle, sensor_pole_rad_s
@@ -347,6 +348,7 @@ class Simulator:
         # (16, n): actuator gaps, backup-bearing positions, coil currents
         self._c_probe = np.vstack([plant.station_rows(lay, act + backup), coil_rows])
         self._c_backup_vel = plant.station_rows(lay, backup, velocity=True)
+        self._c_tip = plant.station_rows(lay, [("tip", 0), ("tip", 1)])
         axes = []
         for a in range(4):
             side, _ = plant.axis_side_plane(a)
@@ -425,6 +427,7 @@ class Simulator:
         self._touchdown_axes = np.zeros(4, dtype=bool)
         self._in_contact = False
         self._sample: SensorSample | None = None
+        self.faults = FaultSet(self.Ts)
         self._m_step = self._step_matrix(0.0)
         self._m_cell = 0
 
@@ -517,6 +520,21 @@ class Simulator:
         self._dist.set(name, self.k + (1 if self._measured_k == self.k else 0), enabled, **levels)
         self._sample = None
 
+    def inject_fault(self, fault: InjectedFault) -> None:
+        """Inject a fault (``amb_driver.fault_injection``) from its ``at_sample`` on.
+
+        A fault starting at a sample already measured (and published) starts at the next one, so
+        what was read at k stays what acted at k."""
+        first = self.k + (1 if self._measured_k == self.k else 0)
+        if fault.at_sample < first:
+            raise SettingError("fault.at_sample", f"sample {fault.at_sample} has passed; the first sample "
+                                                  f"a fault can start at is {first}")
+        self.faults.add(fault)
+
+    def clear_faults(self) -> None:
+        """Remove every injected fault from the next unmeasured sample on."""
+        self.faults.clear()
+
     def set_tip_force(self, f2) -> None:
         """External tip force (V, W) in N, held from the next unmeasured sample on (for cutting forces)."""
         f = np.asarray(f2, dtype=float) if not isinstance(f2, np.ndarray) else f2.astype(float)
@@ -539,6 +557,8 @@ class Simulator:
             analog += dist.runout(self._angle)
         if dist.output_injection_on:
             analog[:4] += dist.output_injection(k)
+        if self.faults:
+            self.faults.measurement(k, analog)
         codes = self._digitizer.convert(analog)
         if self._measured_k != k:  # the force read at k is the one step(k) applies, whatever changes after
             self._measured_k, self._measured_force = k, self._applied_tip_force(k)
@@ -553,6 +573,12 @@ class Simulator:
             iv, iw = self._dist.impulse_force(k)
             fv += iv
             fw += iw
+        if self.faults:
+            k_tip = self.faults.tip_stiffness(k)
+            if k_tip:  # a plant change: a spring from the tip to the ground, at the state of t_k
+                tv, tw = (self._c_tip @ self._x).tolist()
+                fv -= k_tip * tv
+                fw -= k_tip * tw
         return fv, fw
 
     def step(self, currents) -> None:
@@ -628,6 +654,8 @@ class Simulator:
         # The command given now drives the amplifiers over the next interval (one-sample delay).
         if dist.current_injection_on:
             u0, u1, u2, u3 = dist.current_offsets(k, (u0, u1, u2, u3))
+        if self.faults:
+            u0, u1, u2, u3 = self.faults.currents(k, [u0, u1, u2, u3])
         self._coil_ref = self._coil_references(u0, u1, u2, u3, dist.coil_noise(k + 1))
         self._spin = spin1
         self._angle += dtheta

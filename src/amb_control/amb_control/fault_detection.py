@@ -1,0 +1,283 @@
+"""Fault detection of sec. 4.4 (fig. 4.14): a low-gain observer of the identified plant, its
+residual filtered through the nominal sensitivity, a threshold; and the watchdogs beside it.
+
+The observer weights only the model: it is the Kalman predictor with no process noise, the
+smallest observer gain that stabilizes the open-loop unstable plant (its unstable poles are
+mirrored into the unit circle, the stable ones stay where they are). Its residual
+``eps_k = y_k - C x_hat_k`` is what the measurements do that the model, driven by the applied
+currents, does not; filtered through the nominal output sensitivity ``S = (I + P K_lq)^-1`` of
+eq. 2.35 it is weighted by how much of it the loop leaves at the output.
+
+One addition to fig. 4.14, on purpose: a spinning rotor's unbalance and runout are not in the
+model (they are what the add-ons exist to cancel) and they dominate the filtered residual at the
+spin frequency and its harmonics (about 7 um at 200 Hz, against 0.5 um of the rest on the rig).
+They are periodic in the rotor angle, so above ``min_spin_hz`` the detector compares the filtered
+residual with its value one revolution earlier (a comb over the revolution, fractional delays by
+linear interpolation); a fault changes the residual at once, and the comparison sees the change in
+full during the first revolution after it. At standstill the filtered residual is used directly.
+
+Watchdogs (``Watchdogs``): touchdown, non-finite sensors or commands, and current saturation
+lasting longer than a set time, judged per sample in simulated time; stale sensor samples and stale
+commands are judged in wall time by the node, with the same ``Verdict`` records.
+
+Levels are OK, WARN, FAULT; a FAULT latches until ``reset()``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+import scipy.linalg
+
+from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof
+from amb_control.errors import DesignError
+
+OK, WARN, FAULT = 0, 1, 2
+LEVEL_NAMES = {OK: "OK", WARN: "WARN", FAULT: "FAULT"}
+
+
+def low_gain_observer_gain(plant: control.StateSpace) -> np.ndarray:
+    """Predictor gain L of ``x_{k+1} = A x_k + B u_k + L (y_k - C x_k)`` with only the model
+    weighted: the Kalman predictor with no process noise, the smallest gain that stabilizes A.
+
+    It acts on the unstable subspace only: an ordered real Schur form puts the unstable poles first,
+    ``A = U [[T11, T12], [0, T22]] U^T``, and the filter Riccati equation with zero process noise
+    (measurement weight I, which it does not depend on) is solved for ``(T11, C U_1)`` alone, where
+    it has a closed form: with ``X = A (X^-1 + C^T C)^-1 A^T`` (the matrix inversion lemma on the
+    Riccati equation), ``Y = X^-1`` solves the Stein equation ``Y = F^T Y F + F^T C^T C F`` with the
+    stable ``F = T11^-1``. ``L = U_1 L_1`` mirrors each unstable pole p to 1/conj(p) and leaves
+    T22's poles (the stable, lightly damped modes) where they are. (Riccati solvers fail here: with
+    zero process noise the equation has the non-stabilizing solution 0 too.)
+    """
+    A, C = np.asarray(plant.A, float), np.asarray(plant.C, float)
+    n, p = A.shape[0], C.shape[0]
+    T, U, n_unstable = scipy.linalg.schur(A, output="real", sort=lambda re, im: re * re + im * im > 1.0)
+    if n_unstable == 0:
+        return np.zeros((n, p))
+    T11, U1 = T[:n_unstable, :n_unstable], U[:, :n_unstable]
+    C1 = C @ U1
+    F = np.linalg.inv(T11)
+    Y = scipy.linalg.solve_discrete_lyapunov(F.T, F.T @ C1.T @ C1 @ F)
+    Y = 0.5 * (Y + Y.T)
+    if np.min(np.linalg.eigvalsh(Y)) <= 1e-12 * np.max(np.abs(Y)):
+        raise DesignError("low-gain observer: the unstable modes are not observable from the sensors")
+    X = np.linalg.inv(Y)
+    L = U1 @ (T11 @ X @ C1.T @ np.linalg.inv(C1 @ X @ C1.T + np.eye(p)))
+    rho = float(np.max(np.abs(np.linalg.eigvals(A - L @ C))))
+    if not rho < 1.0:
+        raise DesignError(f"low-gain observer: A - L C has spectral radius {rho:.6f}, must be below 1")
+    return L
+
+
+def nominal_sensitivity(plant: control.StateSpace, controller_2dof: control.StateSpace) -> control.StateSpace:
+    """The output sensitivity ``S = (I + P K_lq)^-1`` (eq. 2.35) as a discrete state-space filter."""
+    K = controller_from_2dof(controller_2dof)
+    rho = closed_loop_spectral_radius(plant, K)
+    if not rho < 1.0:
+        raise DesignError(f"the controller does not stabilize the model (spectral radius {rho:.6f})")
+    p = plant.noutputs
+    eye = control.ss(np.zeros((0, 0)), np.zeros((0, p)), np.zeros((p, 0)), np.eye(p), plant.dt)
+    return control.feedback(eye, plant * K)
+
+
+@dataclass(frozen=True)
+class ResidualDesign:
+    """What the residual generator runs: the plant model, the observer gain and the S filter."""
+
+    plant: control.StateSpace
+    L: np.ndarray
+    S: control.StateSpace
+
+    @classmethod
+    def from_controller_file(cls, cf) -> "ResidualDesign":
+        """From an LQGi design file's nominal model and controller (``ControllerFile``)."""
+        ctrl = control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
+        return cls(cf.plant, low_gain_observer_gain(cf.plant), nominal_sensitivity(cf.plant, ctrl))
+
+
+@dataclass(frozen=True)
+class ResidualSettings:
+    """Threshold (m) on the largest axis of the detection signal, and when the detector arms."""
+
+    threshold_m: float = 1.0e-6
+    warn_fraction: float = 0.5   # WARN above this fraction of the threshold
+    arm_samples: int = 2000      # observer and S filter settle before judging (0.2 s at 10 kHz)
+    min_spin_hz: float = 5.0     # below it, no comparison over the revolution
+
+
+class ResidualDetector:
+    """Steps the low-gain observer and the S filter per sample; returns the detection signal."""
+
+    def __init__(self, design: ResidualDesign, settings: ResidualSettings, Ts: float) -> None:
+        self.design, self.settings, self.Ts = design, settings, Ts
+        P, S = design.plant, design.S
+        self._A, self._B, self._C = (np.asarray(m, float) for m in (P.A, P.B, P.C))
+        self._L = np.asarray(design.L, float)
+        # [x_S'; rf] = MS [x_S; eps]
+        self._MS = np.block([[np.asarray(S.A, float), np.asarray(S.B, float)],
+                             [np.asarray(S.C, float), np.asarray(S.D, float)]])
+        self._nS = S.nstates
+        p = self._C.shape[0]
+        self._ring_len = int(math.ceil(1.0 / (settings.min_spin_hz * Ts))) + 2
+        self.reset()
+        self._p = p
+
+    def reset(self) -> None:
+        n, p = self._A.shape[0], self._C.shape[0]
+        self._x = np.zeros(n)
+        self._xs = np.zeros(self._nS + p)
+        self._ring = np.zeros((self._ring_len, p))
+        self.samples = 0
+        self.value = 0.0
+        self.eps = np.zeros(p)
+        self.filtered = np.zeros(p)
+
+    @property
+    def armed(self) -> bool:
+        """Judged only once the observer and S have settled and a slowest revolution is stored."""
+        return self.samples > max(self.settings.arm_samples, self._ring_len)
+
+    def step(self, y: np.ndarray, u: np.ndarray, spin_hz: float) -> float:
+        """Take y_k (m), the current command u_k answering it (A) and the spin rate; return the
+        detection signal of sample k (m, largest axis)."""
+        x = self._x
+        eps = y - self._C @ x
+        self._x = self._A @ x + self._B @ u + self._L @ eps
+        xs = self._xs
+        xs[self._nS:] = eps
+        out = self._MS @ xs
+        xs[:self._nS] = out[:self._nS]
+        rf = out[self._nS:]
+        i = self.samples % self._ring_len
+        self._ring[i] = rf
+        if spin_hz >= self.settings.min_spin_hz and self.samples >= self._ring_len:
+            lag = 1.0 / (spin_hz * self.Ts)       # samples per revolution
+            j = int(lag)
+            frac = lag - j
+            a = self._ring[(i - j) % self._ring_len]
+            b = self._ring[(i - j - 1) % self._ring_len]
+            signal = rf - ((1.0 - frac) * a + frac * b)
+        else:
+            signal = rf
+        self.eps, self.filtered = eps, rf
+        self.samples += 1
+        self.value = float(np.max(np.abs(signal)))
+        return self.value
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One check's judgement of one sample."""
+
+    code: str
+    level: int
+    value: float
+    threshold: float
+    detail: str
+
+
+@dataclass(frozen=True)
+class WatchdogSettings:
+    """Per-sample watchdogs (simulated time)."""
+
+    current_limit_a: float = 9.0      # |control current| treated as saturated
+    saturation_time_s: float = 0.005  # saturation longer than this is a FAULT
+
+
+@dataclass
+class Watchdogs:
+    """Touchdown, non-finite values and lasting current saturation, per sample."""
+
+    settings: WatchdogSettings
+    Ts: float
+    _saturated_since: int | None = field(default=None, init=False)
+
+    def reset(self) -> None:
+        self._saturated_since = None
+
+    def step(self, k: int, y: np.ndarray, u: np.ndarray | None, touchdown: bool) -> list[Verdict]:
+        out = []
+        if touchdown:
+            out.append(Verdict("touchdown", FAULT, 1.0, 0.0, f"sample {k}: the rotor touches a backup bearing"))
+        if not np.all(np.isfinite(y)):
+            out.append(Verdict("non_finite_sensor", FAULT, 1.0, 0.0, f"sample {k}: non-finite sensor values {list(y)}"))
+        if u is None:
+            return out
+        if not np.all(np.isfinite(u)):
+            out.append(Verdict("non_finite_command", FAULT, 1.0, 0.0, f"sample {k}: non-finite command {list(u)}"))
+            return out
+        peak = float(np.max(np.abs(u)))
+        s = self.settings
+        if peak >= s.current_limit_a:
+            if self._saturated_since is None:
+                self._saturated_since = k
+            lasted = (k - self._saturated_since + 1) * self.Ts
+            level = FAULT if lasted > s.saturation_time_s else WARN
+            out.append(Verdict("current_saturation", level, lasted, s.saturation_time_s,
+                               f"sample {k}: control current {peak:.3g} A at the limit {s.current_limit_a:g} A "
+                               f"for {lasted * 1e3:.1f} ms (limit {s.saturation_time_s * 1e3:g} ms)"))
+        else:
+            self._saturated_since = None
+        return out
+
+
+class FaultLatch:
+    """The monitor's overall level: the worst verdict since the last reset; FAULT latches."""
+
+    def __init__(self) -> None:
+        self.level = OK
+        self.first_fault: Verdict | None = None
+        self.fault_sample: int | None = None
+
+    def update(self, k: int, verdicts: list[Verdict]) -> Verdict | None:
+        """Fold in sample k's verdicts; returns the verdict that latched a FAULT, once."""
+        latched = None
+        worst = max((v.level for v in verdicts), default=OK)
+        if self.level != FAULT:
+            if worst == FAULT:
+                latched = next(v for v in verdicts if v.level == FAULT)
+                self.first_fault, self.fault_sample = latched, k
+            self.level = worst
+        return latched
+
+    def reset(self) -> None:
+        self.level = OK
+        self.first_fault = None
+        self.fault_sample = None
+
+
+def residual_verdict(k: int, value: float, settings: ResidualSettings) -> Verdict | None:
+    """The residual check of sample k (None while the detector is not armed or all is well)."""
+    if value > settings.threshold_m:
+        return Verdict("residual", FAULT, value, settings.threshold_m,
+                       f"sample {k}: filtered residual {value * 1e6:.3g} um above the threshold "
+                       f"{settings.threshold_m * 1e6:.3g} um: the plant no longer behaves like its model")
+    if value > settings.warn_fraction * settings.threshold_m:
+        return Verdict("residual", WARN, value, settings.threshold_m,
+                       f"sample {k}: filtered residual {value * 1e6:.3g} um, "
+                       f"{value / settings.threshold_m:.0%} of the threshold")
+    return None
+
+
+def detection_signal(design: ResidualDesign, settings: ResidualSettings, Ts: float, positions: np.ndarray,
+                     currents: np.ndarray, spin_hz: np.ndarray) -> np.ndarray:
+    """The detection signal of a recorded run (m per sample; zero before the detector arms), as the
+    monitor node computes it sample by sample."""
+    det = ResidualDetector(design, settings, Ts)
+    out = np.zeros(len(positions))
+    for k in range(len(positions)):
+        value = det.step(positions[k], currents[k], float(spin_hz[k]))
+        out[k] = value if det.armed else 0.0
+    return out
+
+
+def calibrated_threshold(peaks_m: dict[str, float], margin: float) -> float:
+    """The residual threshold: ``margin`` times the largest clean peak of the calibration runs."""
+    if not peaks_m:
+        raise DesignError("threshold calibration needs at least one clean run")
+    if not margin > 1.0:
+        raise DesignError(f"margin {margin!r}: must be above 1 (the threshold sits above every clean peak)")
+    return margin * max(peaks_m.values())
