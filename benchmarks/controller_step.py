@@ -9,8 +9,11 @@ loop with the rig's full-order linear model at 0 Hz plus sensor noise, so the in
 node sees; only the ``step()`` call is timed. The add-on is the classical repetitive add-on of
 ``design repetitive`` (inversion filter by gamma iteration, 100 Hz internal model) designed for the
 same controller, or the one in ``--addon FILE``; its design is timed from the controller to the
-runtime object. The last line printed is one JSON object with ``lqgi_step_us_median``,
-``repetitive_step_us_median`` and ``repetitive_design_s``.
+runtime object. Beside them, the fault monitor's per-sample work (issue 7: it must keep up with
+the 10 kHz loop): one ``ResidualDetector.step()`` (low-gain observer, S filter, revolution
+comparison) for the same controller. The last line printed is one JSON object with
+``lqgi_step_us_median``, ``repetitive_step_us_median``, ``repetitive_design_s`` and
+``residual_step_us_median``.
 
 Usage: ``python benchmarks/controller_step.py [--controller FILE] [--addon FILE] [--samples N]``
 """
@@ -72,6 +75,9 @@ def main(argv=None) -> int:
         addon = rep.RepetitiveAddon(inversion.F, model)
         design_s = time.perf_counter() - t_design
 
+    from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
+
+    detector = ResidualDetector(ResidualDesign.from_controller_file(cf), ResidualSettings(), cf.Ts)
     A, B, C = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C))
     x = np.zeros(A.shape[0])
     rng = np.random.default_rng(0)
@@ -80,6 +86,7 @@ def main(argv=None) -> int:
     u = np.zeros(B.shape[1])
     times = np.empty(args.samples)
     addon_times = np.empty(args.samples)
+    residual_times = np.empty(args.samples)
     c = np.zeros(C.shape[0])
     clock = time.perf_counter_ns
     for k in range(args.samples + 1000):
@@ -89,10 +96,13 @@ def main(argv=None) -> int:
         t1 = clock()
         addon.step(y, r, out=c)
         t2 = clock()
+        detector.step(y, u, 200.0)
+        t3 = clock()
         x = A @ x + B @ u
         if k >= 1000:  # warm-up excluded
             times[k - 1000] = t1 - t0
             addon_times[k - 1000] = t2 - t1
+            residual_times[k - 1000] = t3 - t2
     us = times / 1e3
     addon_us = addon_times / 1e3
     result = {
@@ -104,6 +114,8 @@ def main(argv=None) -> int:
         "repetitive_step_us_p99": float(np.percentile(addon_us, 99)),
         "repetitive_design_s": design_s,
         "inversion_states": int(addon._nF),
+        "residual_step_us_median": float(np.median(residual_times / 1e3)),
+        "residual_states": int(detector.design.plant.nstates + detector.design.S.nstates),
         "samples": int(args.samples),
         "saturated_samples": int(ctrl.saturated_samples),
         "max_abs_position_um": float(np.max(np.abs(C @ x)) * 1e6),
@@ -113,6 +125,8 @@ def main(argv=None) -> int:
     print(f"repetitive add-on step: median {result['repetitive_step_us_median']:.2f} us, p99 "
           f"{result['repetitive_step_us_p99']:.2f} us (F: {addon._nF} states); design "
           f"{design_s:.1f} s", file=sys.stderr)
+    print(f"fault monitor residual step: median {result['residual_step_us_median']:.2f} us "
+          f"({result['residual_states']} states)", file=sys.stderr)
     print(json.dumps(result))
     return 0
 

@@ -49,3 +49,18 @@ def addon_file(tmp_path_factory):
         previous = str(out)
     return {"path": d / "addon_phase_comp.npz", "figures": figures, "model": d / "model.npz",
             "controller": controller_file}
+
+
+@pytest.fixture(scope="session")
+def commissioning_addon_file(controller_file):
+    """A repetitive add-on designed honestly on the commissioning model and its LQGi: its small-gain
+    condition holds (eq. 3.2), but against that model's W_r, which also carries the gyroscopic change
+    up to 350 Hz, its T_rep of eq. 3.8 peaks at about 3 near the first bending mode, so it is not
+    robust and must never go live. Rig stability is checked at standstill only (the design is
+    never run)."""
+    from amb_control.cli.design import design_addon
+
+    out = controller_file.with_name("addon_commissioning_repetitive.npz")
+    figures = design_addon("repetitive", str(controller_file.with_name("model.npz")), str(controller_file),
+                           str(out), speeds_hz=(0.0,))
+    return {"path": out, "figures": figures}

@@ -51,6 +51,18 @@ class GraphProbe:
         result = future.result()
         return [result.result] if atomically else result.results
 
+    def get_parameters(self, node_name: str, names: list[str], timeout_s: float = 20.0) -> dict:
+        """The current values of parameters of a remote node, by name (as `ros2 param get` reads them)."""
+        from rclpy.parameter import parameter_value_to_python
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, node_name)
+        assert self.spin_until(lambda: client.services_are_ready(), timeout_s), \
+            f"parameter services of {node_name} not ready"
+        future = client.get_parameters(names)
+        assert self.spin_until(future.done, timeout_s), "get_parameters timed out"
+        return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+
     def close(self) -> None:
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)

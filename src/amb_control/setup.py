@@ -11,6 +11,7 @@ CONSOLE_SCRIPTS = [
     "amb_stabilizer_node = amb_control.nodes.stabilizer_node:main",
     "amb_addon_node = amb_control.nodes.addon_node:main",
     "amb_reference_node = amb_control.nodes.reference_node:main",
+    "fault_monitor_node = amb_control.nodes.fault_monitor_node:main",
     "design = amb_control.cli.design:main",
     "analyze = amb_control.cli.analyze:main",
     "demo = amb_control.cli.demo:main",

@@ -12,6 +12,7 @@ set(msg_files
   "msg/ReferenceCorrection.msg"
   "msg/Excitation.msg"
   "msg/FaultStatus.msg"
+  "msg/ControllerSwitch.msg"
   "msg/RectifierMeasurement.msg"
   "msg/RectifierDuty.msg"
 )

@@ -3,7 +3,7 @@
 <package format="3">
   <name>amb_msgs</name>
   <version>0.1.0</version>
-  <description>Messages of the AMB spindle and boost rectifier toolkit: per-sample sensors, current commands, references, add-on corrections, excitation, fault status, rectifier measurements and duty. SI units throughout.</description>
+  <description>Messages of the AMB spindle and boost rectifier toolkit: per-sample sensors, current commands, references, add-on corrections, excitation, fault status, controller switch events, rectifier measurements and duty. SI units throughout.</description>
   <maintainer email="maintainers@amb-toolkit.org">AMB toolkit maintainers</maintainer>
   <license>Apache-2.0</license>
 

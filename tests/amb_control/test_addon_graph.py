@@ -60,8 +60,8 @@ def test_addon_node_answers_k_plus_one_and_refuses_bad_parameters(addon_file, tm
             assert probe.spin_until(lambda: k + 1 in got, 20), f"no correction for {k + 1}\n{node.log_text()}"
 
         # malformed values: each refused with a reason naming the field; the add-on stays
-        # (a wrong type is refused by rclpy itself: the parameters are declared statically typed)
-        cases = [({"mode": "bogus"}, "mode: got 'bogus'"), ({"mode": 5}, "expected 'Type.STRING'"),
+        # (a wrong type too: the spec judges types, see amb_driver/nodes/ros_parameters.py)
+        cases = [({"mode": "bogus"}, "mode: got 'bogus'"), ({"mode": 5}, "mode: got 5 (int)"),
                  ({"mode": "peak"}, "holds no peak design"),
                  ({"design_file": str(tmp_path / "missing.npz")}, "does not exist"),
                  ({"design_file": str(tmp_path / "corrupt.npz")}, "not a readable")]

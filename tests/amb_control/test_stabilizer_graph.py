@@ -24,12 +24,14 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def designs(tmp_path_factory):
-    """The default weighted LQGi from the rig's reduced model, and a second, slower design."""
+    """The default weighted LQGi from the rig's reduced model, and a second, slower design (position
+    weight 0.6 times the default: bandwidth 45 instead of 50 Hz, robust peak 0.93 against W_r, so the
+    stabilizer may switch it in; a quarter of the default gives 1.04, which it refuses)."""
     d = tmp_path_factory.mktemp("designs")
     reduce_rig(d / "model.npz")
     design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
     slow = LQGiDesignParams.from_mapping({**LQGiDesignParams().to_mapping(),
-                                          "position_weight": LQGiDesignParams().position_weight / 4})
+                                          "position_weight": LQGiDesignParams().position_weight * 0.6})
     design_from_file(d / "model.npz", d / "lqgi_slow.npz", slow)
     return d
 

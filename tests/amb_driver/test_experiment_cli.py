@@ -31,3 +31,16 @@ def test_addon_experiments_refuse_bad_arguments(tmp_path, capsys):
     assert "--addon" in err and "no such file" in err
     assert main(["orbits", "--duration", "0"]) == 2
     assert "--duration" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["swap", "--settle", "0.1"], "--settle"),
+    (["swap", "--dwell", "100"], "--dwell"),
+    (["faults", "--margin", "1.0"], "--margin"),
+    (["faults", "--clean-duration", "0.1"], "--clean-duration"),
+    (["faults", "--mode", "off"], "invalid choice"),
+    (["swap", "--controller", "/nonexistent/lqgi.npz"], "--controller and --addon go together"),
+])
+def test_swap_and_faults_refuse_bad_arguments(argv, words, capsys):
+    assert main(argv) == 2
+    assert words in capsys.readouterr().err

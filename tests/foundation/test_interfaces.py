@@ -48,6 +48,7 @@ def _sample_value(field_type: str, rng: np.random.Generator):
         "uint8": 2,
         "boolean": True,
         "string": "fault at \u00b5m level",
+        "sequence<string>": ["mode", "design_file"],
     }[field_type]
 
 

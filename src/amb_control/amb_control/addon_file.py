@@ -2,15 +2,21 @@
 more internal models (npz arrays plus JSON metadata, like the model and controller files).
 
 The small-gain condition (eq. 3.2, 3.11) of every internal model is computed from the arrays when the
-file is written and recorded with a SHA-256 of those arrays. Loading checks the format, that F and
-every internal model are stable, the checksum (a file edited or damaged after it was written is
-refused) and that every recorded norm is below 1, so a node can load a design in milliseconds while
-the rotor spins (recomputing the H-infinity norms takes seconds; ``recompute=True`` does).
+file is written; the designer (``design repetitive|peak|phase_comp``) records each model's robust peak
+against W_r (eq. 3.8, ``robust_peak`` and ``robust_peak_hz``). One SHA-256 (``seal_sha256``) seals the
+arrays together with those figures and each model's preview and delay (format 2; format 1 sealed the
+arrays only and is refused). Loading checks the format, that F and every internal model are stable,
+the seal (a file whose arrays or recorded figures were edited or damaged after writing is refused)
+and that every recorded norm is below 1, so a node can load a design in milliseconds while the rotor
+spins (recomputing the H-infinity norms takes seconds; ``recompute=True`` does; the robust peak cannot
+be recomputed from the file alone, which holds neither the plant nor W_r, so it stays as recorded).
+
+Before a model goes live, ``require_robust_model`` checks its recorded robust peak is below 1 and
+``require_controller_pairing`` that the file was designed for the LQGi the stabilizer runs.
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,11 +27,14 @@ import numpy as np
 
 from amb_control.errors import ControllerFileError
 from amb_control.repetitive import MODES, InternalModel, stability_norm
-from amb_ident.model_file import (check_format, expect_sample_time, matrix_field, read_npz,
-                                  sample_time_field, system_arrays, write_npz)
+from amb_ident.model_file import (arrays_sha256, check_format, expect_sample_time, finite_or_none,
+                                  matrix_field, read_npz, sample_time_field, seal_holds, system_arrays,
+                                  write_npz)
 
-ADDON_FORMAT_VERSION = 1
+ADDON_FORMAT_VERSION = 2
 KIND = "addon"
+#: What the seal covers of each model's metadata besides the arrays.
+SEALED_MODEL_FIELDS = ("preview", "delay", "stability_norm", "robust_peak", "robust_peak_hz")
 
 
 class AddonFileError(ControllerFileError):
@@ -53,15 +62,10 @@ class AddonDesign:
         return {k: float(v["stability_norm"]) for k, v in self.metadata.get("models", {}).items()}
 
 
-def arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
-    """SHA-256 over the arrays' names, shapes and float64 bytes, in name order."""
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name], dtype=np.float64)
-        h.update(name.encode())
-        h.update(repr(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+def sealed_figures(models_meta: dict) -> dict[str, dict]:
+    """The part of ``metadata['models']`` the seal covers (``SEALED_MODEL_FIELDS`` per model)."""
+    return {kind: {k: info.get(k) if isinstance(info, dict) else None for k in SEALED_MODEL_FIELDS}
+            for kind, info in models_meta.items()}
 
 
 def save_addon_design(path: str | os.PathLike, design: AddonDesign) -> Path:
@@ -75,12 +79,16 @@ def save_addon_design(path: str | os.PathLike, design: AddonDesign) -> Path:
     arrays.update(system_arrays(design.G, "G_"))
     for kind, model in design.models.items():
         arrays.update(system_arrays(model.x0, f"{kind}_"))
-        models_meta[kind] = {**models_meta.get(kind, {}), "preview": model.preview, "delay": model.delay,
-                             "parameters": model.parameters,
-                             "stability_norm": stability_norm(design.G, design.F, model.preview, model.x0)}
+        info = {**models_meta.get(kind, {}), "preview": model.preview, "delay": model.delay,
+                "parameters": model.parameters,
+                "stability_norm": stability_norm(design.G, design.F, model.preview, model.x0)}
+        for name in ("robust_peak", "robust_peak_hz"):  # recorded by the designer (eq. 3.8)
+            info[name] = finite_or_none(info.get(name))
+        models_meta[kind] = info
     arrays = {k: np.asarray(v, float) for k, v in arrays.items()}
+    meta.pop("arrays_sha256", None)  # format 1's seal of the arrays alone
     meta.update({"kind": KIND, "format_version": ADDON_FORMAT_VERSION, "sample_time_s": design.Ts,
-                 "models": models_meta, "arrays_sha256": arrays_sha256(arrays)})
+                 "models": models_meta, "seal_sha256": arrays_sha256(arrays, sealed_figures(models_meta))})
     return write_npz(path, arrays, meta)
 
 
@@ -106,15 +114,20 @@ def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
     err = AddonFileError
     arrays, meta = read_npz(path, err)
     check_format(meta, KIND, ADDON_FORMAT_VERSION, path, err)
-    if meta.get("arrays_sha256") != arrays_sha256(arrays):
-        raise err(f"{path}: the arrays do not match the checksum written with them (file edited or damaged)")
+    if meta["format_version"] < ADDON_FORMAT_VERSION:
+        raise err(f"{path}: format_version {meta['format_version']} seals the arrays but not the recorded "
+                  "figures a node relies on (small-gain norm, robust peak); write it again with "
+                  "`design repetitive|peak|phase_comp`")
+    models_meta = meta.get("models")
+    if not isinstance(models_meta, dict) or not models_meta:
+        raise err(f"{path}: metadata 'models' must map internal-model kinds ({', '.join(MODES)}) to their data")
+    if not seal_holds(meta.get("seal_sha256"), arrays, sealed_figures(models_meta)):
+        raise err(f"{path}: the arrays and recorded figures do not match the checksum written with them "
+                  "(file edited or damaged)")
     Ts = sample_time_field(arrays, meta, path, err)
     expect_sample_time(Ts, expected_Ts, path, err)
     F = _system(arrays, "F_", Ts, path, (4, 4))
     G = _system(arrays, "G_", Ts, path, (4, 4))
-    models_meta = meta.get("models")
-    if not isinstance(models_meta, dict) or not models_meta:
-        raise err(f"{path}: metadata 'models' must map internal-model kinds ({', '.join(MODES)}) to their data")
     models = {}
     for kind, info in models_meta.items():
         if kind not in MODES:
@@ -136,3 +149,34 @@ def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
         models[kind] = model
         models_meta[kind] = info
     return AddonDesign(F, G, models, meta)
+
+
+def require_robust_model(design: AddonDesign, kind: str, path) -> None:
+    """Refuse (``AddonFileError``) a model whose recorded robust peak against W_r (eq. 3.8), written
+    by the designer and sealed with the file, is not finite and below 1."""
+    info = design.metadata.get("models", {}).get(kind, {})
+    peak, hz = finite_or_none(info.get("robust_peak")), finite_or_none(info.get("robust_peak_hz"))
+    if peak is None:
+        raise AddonFileError(f"{path}: the {kind} design records no finite robust peak against W_r "
+                             f"(eq. 3.8), so its robustness cannot be checked; design it with "
+                             f"`design {kind}` from a model file with W_r")
+    if not peak < 1.0:
+        at = f" at {hz:.4g} Hz" if hz is not None else ""
+        raise AddonFileError(f"{path}: the {kind} design is not robust against W_r (eq. 3.8): robust peak "
+                             f"{peak:.3g}{at}, must be below 1")
+
+
+def require_controller_pairing(design: AddonDesign, path, controller_sha256: str, controller: str) -> None:
+    """Refuse (``AddonFileError``) a design whose provenance names another LQGi than the one running.
+
+    The inversion filter F inverts the closed loop G of the LQGi it was designed for (eq. 2.34,
+    3.5); the small-gain and robustness figures (eq. 3.2/3.11, 3.8) hold for that loop only.
+    ``controller_sha256`` is the SHA-256 of the file the stabilizer runs, ``controller`` its path.
+    """
+    designed_for = design.metadata.get("provenance", {}).get("controller_sha256")
+    if not isinstance(designed_for, str) or not designed_for:
+        raise AddonFileError(f"{path}: records no controller_sha256 in its provenance, so it cannot be "
+                             f"paired with the stabilizer's controller {controller_sha256[:12]} ({controller})")
+    if designed_for != controller_sha256:
+        raise AddonFileError(f"{path}: designed for controller {designed_for[:12]}, the stabilizer runs "
+                             f"{controller_sha256[:12]} ({controller})")

@@ -195,6 +195,16 @@ class LoopAnalysis:
         }
 
 
+def robust_peak(plant: control.StateSpace, K_lq: control.StateSpace, error_bound: control.StateSpace,
+                freqs_hz: np.ndarray | None = None) -> tuple[float, float, np.ndarray]:
+    """``max sigma_max(T)`` with T of eq. 2.36 including W_r, the frequency (Hz) where it occurs, and
+    ``sigma_max(T)`` per frequency; the loop is robustly stable against W_r if the peak is below 1."""
+    f = default_frequency_grid(float(plant.dt)) if freqs_hz is None else np.asarray(freqs_hz, float)
+    t_sv = largest_singular_value(robust_response(plant, K_lq, error_bound, f))
+    i_t = int(np.argmax(t_sv))
+    return float(t_sv[i_t]), float(f[i_t]), t_sv
+
+
 def analyze_loop(plant: control.StateSpace, K_lq: control.StateSpace,
                  error_bound: control.StateSpace | None = None,
                  freqs_hz: np.ndarray | None = None) -> LoopAnalysis:
@@ -203,9 +213,7 @@ def analyze_loop(plant: control.StateSpace, K_lq: control.StateSpace,
     s_sv = largest_singular_value(sensitivity_response(plant, K_lq, f))
     i_s = int(np.argmax(s_sv))
     if error_bound is not None:
-        t_sv = largest_singular_value(robust_response(plant, K_lq, error_bound, f))
-        i_t = int(np.argmax(t_sv))
-        r_peak, r_hz = float(t_sv[i_t]), float(f[i_t])
+        r_peak, r_hz, t_sv = robust_peak(plant, K_lq, error_bound, f)
     else:
         t_sv, r_peak, r_hz = None, float("nan"), float("nan")
     return LoopAnalysis(

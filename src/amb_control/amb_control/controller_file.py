@@ -6,25 +6,35 @@ input weighting ``Aw, Bw, Cw, Dw`` (eq. 2.27), the nominal design model ``A, B, 
 check closed-loop stability before switching the controller in), the optional ``Wr_*``, and the
 limits ``current_limit_a`` (per channel, A). The state partition ``[x_hat; z; w]`` sizes are in the
 metadata.
+
+The writer computes the robust peak of the loop against the file's W_r (``max sigma_max(T)``, eq.
+2.36) from the arrays it writes and records it in ``design_figures`` (``robust_peak``,
+``robust_peak_hz``; None without W_r), sealed with the arrays by ``seal_sha256``. A node about to
+switch a controller in relies on that figure instead of recomputing it
+(``amb_control.lqgi.load_controller_robust``); a file whose arrays or sealed figures changed after
+writing, or that carries no seal, is flagged in ``ControllerFile.seal_error``.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import control
 import numpy as np
 
+from amb_control.analysis import controller_from_2dof, robust_peak
 from amb_control.errors import ControllerFileError
 from amb_ident.model_file import (
-    AXES, CURRENT_INPUTS, SENSOR_OUTPUTS, check_format, expect_sample_time, matrix_field, read_error_bound,
-    read_npz, sample_time_field, system_arrays, write_npz,
+    AXES, CURRENT_INPUTS, SENSOR_OUTPUTS, arrays_sha256, check_format, expect_sample_time, finite_or_none,
+    matrix_field, read_error_bound, read_npz, sample_time_field, seal_holds, system_arrays, write_npz,
 )
 
 CONTROLLER_FORMAT_VERSION = 1
+#: The recorded figures the seal covers, in ``metadata['design_figures']``.
+SEALED_FIGURES = ("robust_peak", "robust_peak_hz")
 
 
 @dataclass(frozen=True)
@@ -41,6 +51,8 @@ class ControllerFile:
         current_limit_a: per-channel limit of the control current, A (m,).
         n_plant, n_integrator, n_weight: sizes of the state partition ``[x_hat; z; w]``.
         metadata: the JSON metadata.
+        seal_error: None when the file's ``seal_sha256`` matches its arrays and recorded robust
+            figures (or the content was not read from a file), else why it does not.
     """
 
     Ac: np.ndarray
@@ -57,17 +69,38 @@ class ControllerFile:
     n_integrator: int
     n_weight: int
     metadata: dict[str, Any]
+    seal_error: str | None = None
 
     @property
     def Ts(self) -> float:
         return float(self.plant.dt)
+
+    def recorded_robust_peak(self) -> tuple[float | None, float | None]:
+        """``(robust_peak, robust_peak_hz)`` as the writer recorded them (None where missing)."""
+        figures = self.metadata.get("design_figures")
+        figures = figures if isinstance(figures, dict) else {}
+        return finite_or_none(figures.get("robust_peak")), finite_or_none(figures.get("robust_peak_hz"))
+
+
+def robust_figures(cf: ControllerFile) -> dict[str, float | None]:
+    """The robust peak of ``cf``'s loop against its W_r (eq. 2.36) and its frequency, from the arrays;
+    both None without W_r (or for a loop whose response is not finite)."""
+    if cf.error_bound is None:
+        return {"robust_peak": None, "robust_peak_hz": None}
+    K_lq = controller_from_2dof(control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts))
+    peak, hz, _ = robust_peak(cf.plant, K_lq, cf.error_bound)
+    peak = finite_or_none(peak)
+    return {"robust_peak": peak, "robust_peak_hz": finite_or_none(hz) if peak is not None else None}
 
 
 def save_controller(
     path: str | os.PathLike,
     cf: ControllerFile,
 ) -> Path:
-    """Write a controller design file (validated first) and return its path."""
+    """Write a controller design file (validated first) and return its path.
+
+    The robust figures (module docstring) are computed here from the arrays written, whatever
+    ``cf.metadata['design_figures']`` said, and sealed with them."""
     metadata = dict(cf.metadata)
     metadata.update(
         {
@@ -95,8 +128,23 @@ def save_controller(
     if cf.error_bound is not None:
         arrays.update(system_arrays(cf.error_bound, "Wr_"))
     arrays = {k: np.asarray(v, dtype=float) for k, v in arrays.items()}
-    _validate_controller_arrays(arrays, metadata, "<controller to save>")
+    figures = robust_figures(_validate_controller_arrays(arrays, metadata, "<controller to save>"))
+    metadata["design_figures"] = {**metadata.get("design_figures", {}), **figures}
+    metadata["seal_sha256"] = arrays_sha256(arrays, figures)
     return write_npz(path, arrays, metadata)
+
+
+def _seal_error(arrays: dict, metadata: dict, path) -> str | None:
+    seal = metadata.get("seal_sha256")
+    if not isinstance(seal, str):
+        return (f"{path}: carries no checksum sealing its arrays and recorded robust peak (not written "
+                "by `design lqgi` of this version, or edited); write it again with `design lqgi`")
+    recorded = metadata.get("design_figures")
+    recorded = recorded if isinstance(recorded, dict) else {}
+    if not seal_holds(seal, arrays, {k: recorded.get(k) for k in SEALED_FIGURES}):
+        return (f"{path}: the arrays and the recorded robust peak do not match the checksum written "
+                "with them (file edited or damaged)")
+    return None
 
 
 def _validate_controller_arrays(arrays: dict, metadata: dict, path) -> ControllerFile:
@@ -149,9 +197,11 @@ def load_controller(path: str | os.PathLike, expected_Ts: float | None = None) -
     """Read and structurally validate a controller file (format, dimensions, sample time, values).
 
     Closed-loop stability against the stored nominal model is checked by
-    ``amb_control.lqgi.load_controller_checked``, which builds on this.
+    ``amb_control.lqgi.load_controller_checked``, which builds on this, and robustness against W_r
+    with the seal by ``amb_control.lqgi.load_controller_robust``; ``seal_error`` says whether the
+    seal holds.
     """
     arrays, metadata = read_npz(path, ControllerFileError)
     cf = _validate_controller_arrays(arrays, metadata, path)
     expect_sample_time(cf.Ts, expected_Ts, path, ControllerFileError)
-    return cf
+    return replace(cf, seal_error=_seal_error(arrays, metadata, path))

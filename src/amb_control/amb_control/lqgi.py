@@ -455,6 +455,33 @@ def load_controller_checked(path: str | os.PathLike, expected_Ts: float | None =
     return cf
 
 
+def load_controller_robust(path: str | os.PathLike, expected_Ts: float | None = None) -> ControllerFile:
+    """Load a design file and check it may go live on the rotor: what the stabilizer runs.
+
+    ``load_controller_checked`` (format, eq. 2.33, stability with the nominal model), then robust
+    stability against the file's W_r (eq. 2.14): the robust peak ``max sigma_max(T)`` of eq. 2.36
+    recorded by the writer must be finite and below 1. The figure is trusted only under the file's
+    seal (a checksum of the arrays and that figure), so the check takes milliseconds; a file with
+    no W_r cannot be checked and is refused, like one without a seal or with a broken one.
+    """
+    cf = load_controller_checked(path, expected_Ts)
+    if cf.error_bound is None:
+        raise ControllerFileError(
+            f"{path}: holds no W_r (eq. 2.14), so robustness against the model error (eq. 2.36) cannot "
+            "be checked; design it with `design lqgi` from a model file with W_r")
+    if cf.seal_error is not None:
+        raise ControllerFileError(cf.seal_error)
+    peak, hz = cf.recorded_robust_peak()
+    if peak is None:
+        raise ControllerFileError(f"{path}: records no finite robust peak against W_r (eq. 2.36); "
+                                  "write it again with `design lqgi`")
+    if not peak < 1.0:
+        at = f" at {hz:.4g} Hz" if hz is not None else ""
+        raise ControllerFileError(f"{path}: the controller is not robust against W_r (eq. 2.36): robust "
+                                  f"peak {peak:.3g}{at}, must be below 1")
+    return cf
+
+
 def _close(a: np.ndarray, b: np.ndarray) -> bool:
     """Equal up to rounding relative to the largest entry (the file stores float64 verbatim)."""
     return bool(np.allclose(a, b, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(b))))))

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
 
@@ -40,7 +41,13 @@ def ros_parameter_value(value: Any) -> str:
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, str):
-        return value if value else "''"
+        # `-p name:=value` parses value as YAML: quote what it would not read back as this string
+        # ("off" and "no" are booleans there, "1e-3" a number).
+        try:
+            plain = yaml.safe_load(value) == value
+        except yaml.YAMLError:
+            plain = False
+        return value if value and plain else "'" + value.replace("'", "''") + "'"
     return str(value)
 
 

@@ -19,6 +19,7 @@ Controller design files build on the helpers here (``amb_control.controller_file
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -71,6 +72,43 @@ class DesignModel:
 
 # --------------------------------------------------------------------------------------------
 # shared helpers
+
+
+def arrays_sha256(arrays: dict[str, np.ndarray], figures: dict[str, Any] | None = None) -> str:
+    """SHA-256 over the arrays' names, shapes and float64 bytes, in name order.
+
+    With ``figures`` (JSON-ready values: numbers, strings, None, nested mappings) the checksum also
+    seals them, as canonical JSON after the arrays: design files record figures a node relies on
+    instead of recomputing them (the add-on's small-gain norm and robust peak, the LQGi's robust
+    peak), and a figure edited after writing must be detected like an edited array.
+    """
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name], dtype=np.float64)
+        h.update(name.encode())
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    if figures is not None:
+        h.update(b"figures")
+        h.update(json.dumps(figures, sort_keys=True, allow_nan=False).encode())
+    return h.hexdigest()
+
+
+def seal_holds(seal: Any, arrays: dict[str, np.ndarray], figures: dict[str, Any]) -> bool:
+    """Whether ``seal`` (as read from a file's metadata) is ``arrays_sha256(arrays, figures)``; False for
+    a missing seal or figures JSON cannot carry (not what a writer wrote)."""
+    try:
+        return isinstance(seal, str) and seal == arrays_sha256(arrays, figures)
+    except (TypeError, ValueError):
+        return False
+
+
+def finite_or_none(x: Any) -> float | None:
+    """A figure as JSON can carry it: a finite float, or None for a missing or non-finite one."""
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.floating, np.integer)):
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], metadata: dict) -> Path:

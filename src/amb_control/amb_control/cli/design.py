@@ -229,6 +229,11 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
     if model.plant.nstates != cf.plant.nstates or not np.allclose(model.plant.A, cf.plant.A):
         raise UsageError(f"--model {model_file}: not the model the controller {controller_file} was "
                          "designed from (its plant differs)")
+    if model.error_bound is None:
+        # The robust peak the file records is what the add-on node checks before the design goes
+        # live; without W_r it would be T unscaled, not the condition of eq. 3.8.
+        raise UsageError(f"--model {model_file}: holds no W_r (eq. 2.14), so the robustness of eq. 3.8 "
+                         "cannot be checked; give the identified model file with W_r")
     cf = replace(cf, error_bound=model.error_bound)
     G = rep.lqgi_closed_loop(cf)
     models: dict = {}
@@ -267,7 +272,9 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
         rho = closed_loop_spectral_radius(current_to_sensor_block(truth_at(float(speed)), 4), K_rep)
         rig_checks.append({"speed_hz": float(speed), "spectral_radius": rho, "stable": rho < 1.0})
         log(f"  on the rig at {speed:g} Hz: spectral radius {rho:.6f}")
-    figures = {**analysis.summary(), "rig": rig_checks, "rig_stable": all(c["stable"] for c in rig_checks)}
+    peak_hz = float(analysis.freqs_hz[int(np.argmax(analysis.robustness))])  # where eq. 3.8 is closest to 1
+    figures = {**analysis.summary(), "robust_peak_hz": peak_hz, "rig": rig_checks,
+               "rig_stable": all(c["stable"] for c in rig_checks)}
     models[kind] = model_im
     models_meta[kind] = figures
     metadata = {

@@ -5,11 +5,32 @@ For each /amb/sensors sample k it takes y_k and the reference r_k, steps the act
 /amb/addon/correction, tagged with sample k+1 (DESIGN.md, "One sample, k"). In ``off`` it publishes
 zeros, so a stabilizer in ``correction_lockstep`` always gets its answer.
 
-``mode`` (off, repetitive, peak, phase_comp) and ``design_file`` are validated together: the file
-must load (format, stable F and internal models, the small-gain condition of eq. 3.2/3.11
-recomputed) and hold the mode's internal model; otherwise the change is rejected with the reason
-and the running add-on stays. An accepted change takes effect at the next sample boundary; an add-on
-that goes live starts from rest (a zero correction), so switching one in is bumpless.
+``mode`` (off, repetitive, peak, phase_comp) and ``design_file`` are validated together before a
+design goes live, at start-up and at run time alike; a change that fails is rejected with the reason
+(back to the parameter client) and the running add-on, the parameter values and any pending switch
+stay as they were:
+
+- the file must load (format, stable F and internal models, the seal over its arrays and recorded
+  figures, the small-gain condition of eq. 3.2/3.11 as recorded) and hold the mode's internal model;
+- that model must be robust against W_r: its recorded robust peak (eq. 3.8) finite and below 1;
+- it must have been designed for the LQGi the stabilizer runs: once this node has heard the
+  stabilizer's latest ``started`` or ``applied`` event on /amb/switch, the file's provenance
+  ``controller_sha256`` must be that event's ``active_sha256`` (without one the pairing cannot be
+  checked and is logged as such), and no add-on goes live while the stabilizer is shadowing a new
+  controller it has accepted.
+
+``mode = off`` needs no design and no check, so the add-on can always be switched off (the fault
+monitor does so with ``change_reason = "fault_monitor: <code>"``). An accepted change takes effect at
+the next sample boundary, with no correction lost or repeated, and without a bump
+(``repetitive.AddonHandover``): the outgoing add-on's correction fades out over ``fade_s`` while the
+incoming one starts from rest.
+
+Every switch is published on /amb/switch (amb_msgs/ControllerSwitch, ``nodes/switch_events.py``):
+``started`` at start-up, ``accepted``, ``applied`` with the first sample whose correction comes from
+the new mode, ``rejected`` with the reason; ``change_reason`` set in the same atomic call says why.
+Health goes to /diagnostics about once a second: samples processed, late references, stale and
+refused inputs, switches, the active mode and file (WARN when references were late or inputs
+refused since the last report).
 
 With ``reference_lockstep`` sample k is processed only once r_k has arrived (from the second sample
 on, as the stabilizer does), so the add-on's error is the one the offline loop sees; after
@@ -22,6 +43,7 @@ from __future__ import annotations
 
 import sys
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +51,23 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from amb_msgs.msg import BearingSensors, PositionReference, ReferenceCorrection
-from amb_control.addon_file import AddonDesign, AddonFileError, load_addon_design
-from amb_control.repetitive import MODES, RepetitiveAddon
+from amb_msgs.msg import BearingSensors, ControllerSwitch, PositionReference, ReferenceCorrection
+from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_design, require_controller_pairing,
+                                    require_robust_model)
+from amb_control.lqgi import file_sha256
+from amb_control.nodes.switch_events import CHANGE_REASON, SWITCH_TOPIC, SwitchEvents, SwitchRequest
+from amb_control.repetitive import MODES, AddonHandover, RepetitiveAddon
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
 from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.nodes.wire import unpack_sensors_or_report
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.sample_inputs import SampleAlignedInput
+
+STABILIZER_NODE = "amb_stabilizer"
+SWITCH_PARAMETERS = ("mode", "design_file")
 
 ADDON_PARAMETERS = [
     ParameterSpec("mode", str, "off", "the active add-on", choices=("off",) + MODES),
@@ -50,7 +79,27 @@ ADDON_PARAMETERS = [
     ParameterSpec("input_timeout_s", float, 0.5,
                   "wall time to wait for a lockstep reference before going on with the held one (and "
                   "without waiting until the reference source is back in step)", lo=1e-3, hi=60.0),
+    ParameterSpec("fade_s", float, 0.02, "an outgoing add-on's correction fades out over this time "
+                  "(raised cosine), s; a cut would leave the LQGi's integrators a bump", lo=1e-4, hi=1.0),
+    ParameterSpec(CHANGE_REASON, str, "",
+                  "why the mode/design_file change set in the same (atomic) call is made, e.g. "
+                  "'fault_monitor: residual'; reported in its /amb/switch event and used by that change only"),
 ]
+
+
+@dataclass(frozen=True)
+class AddonConfig:
+    """What runs: the mode, its design file, the loaded design and the runtime add-on (None in off)."""
+
+    mode: str
+    design_file: str
+    design: AddonDesign | None
+    addon: RepetitiveAddon | None
+    sha256: str  # of the design file, "" in off
+
+    @property
+    def active(self) -> str:
+        return self.mode if self.addon is None else f"{self.mode} from {self.design_file}"
 
 
 class AddonNode(Node):
@@ -58,16 +107,21 @@ class AddonNode(Node):
 
     def __init__(self) -> None:
         super().__init__("amb_addon")
-        params = declare_specs(self, ADDON_PARAMETERS, self._apply_parameters)
+        params = declare_specs(self, ADDON_PARAMETERS, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
         self.reference_lockstep = params["reference_lockstep"]
         self.input_timeout_s = params["input_timeout_s"]
+        # The stabilizer's active controller (path, sha256) from its latest started/applied event,
+        # and the controller it is shadowing ("" for none).
+        self._stabilizer: tuple[str, str] | None = None
+        self._stabilizer_pending = ""
+        self._pairing_warned = ""
         try:
-            self.design, self.addon = self._configure(params["mode"], params["design_file"])
+            self.config = self._configure(params["mode"], params["design_file"])
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
-        self.mode, self.design_file = params["mode"], params["design_file"]
-        self._pending: tuple | None = None  # (mode, file, design, addon) at the next sample boundary
+        self._pending: tuple[AddonConfig, SwitchRequest] | None = None  # at the next sample boundary
+        self.handover = AddonHandover(self.config.addon, max(1, int(round(params["fade_s"] / self.Ts))))
         n = len(AXES)
         self.reference = SampleAlignedInput(n)
         self._reference_seen = False
@@ -75,54 +129,119 @@ class AddonNode(Node):
         self._queue: deque = deque()  # (k, y, wall ns) waiting for r_k
         self._first_k: int | None = None
         self.last_k = -1
+        self.processed = 0
         self.refused_inputs = 0
         self.late_references = 0
+        self.stale_samples = 0
+        self.refused_parameter_changes = 0
+        self._reported = (0, 0)  # late references, refused inputs at the last diagnostics report
         self.switches: list[tuple[int, str]] = []
         self._c = np.zeros(n)
         self._zero = np.zeros(n)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.pub = self.create_publisher(ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
+        self.events = SwitchEvents(self, self.Ts)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS)
+        self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
         self.create_timer(0.05, self._check_queue, clock=self._steady)
-        self.get_logger().info(f"add-on mode {self.mode}" + (f" from {self.design_file}" if self.design_file else ""))
+        self.diagnostics = NodeDiagnostics(self, "add-on", self._health)
+        self.events.publish("started", 0, SwitchRequest.startup(
+            {"mode": self.config.mode, "design_file": self.config.design_file}), self.config.active,
+            self.config.sha256)
+
+    @property
+    def mode(self) -> str:
+        return self.config.mode
+
+    @property
+    def design_file(self) -> str:
+        return self.config.design_file
 
     # --- designs ------------------------------------------------------------------------------
 
-    def _configure(self, mode: str, path: str) -> tuple[AddonDesign | None, RepetitiveAddon | None]:
-        design = None
-        if path:
-            if not Path(path).is_file():
-                raise ValueError(f"design_file: {path!r} does not exist")
-            try:
-                design = load_addon_design(path, expected_Ts=self.Ts)
-            except AddonFileError as err:
-                raise ValueError(f"design_file: {err}") from err
-            except Exception as err:  # noqa: BLE001 - whatever a damaged file raises, the node stays up
-                raise ValueError(f"design_file: {path} could not be loaded ({type(err).__name__}: {err})") from err
+    def _configure(self, mode: str, path: str) -> AddonConfig:
+        """Load and check what ``mode`` with ``path`` would run (module docstring); ValueError if unsafe."""
         if mode == "off":
-            return design, None
-        if design is None:
+            return AddonConfig(mode, path, None, None, "")
+        if not path:
             raise ValueError(f"mode {mode!r} needs a design_file holding a {mode} design")
+        if not Path(path).is_file():
+            raise ValueError(f"design_file: {path!r} does not exist")
+        try:
+            design = load_addon_design(path, expected_Ts=self.Ts)
+        except AddonFileError as err:
+            raise ValueError(f"design_file: {err}") from err
+        except Exception as err:  # noqa: BLE001 - whatever a damaged file raises, the node stays up
+            raise ValueError(f"design_file: {path} could not be loaded ({type(err).__name__}: {err})") from err
         if mode not in design.models:
             raise ValueError(f"mode {mode!r}: design_file {path} holds no {mode} design; it holds "
                              f"{', '.join(sorted(design.models))}")
-        return design, RepetitiveAddon(design.F, design.models[mode])
+        try:
+            require_robust_model(design, mode, path)
+            if self._stabilizer is not None:
+                require_controller_pairing(design, path, self._stabilizer[1], self._stabilizer[0])
+            sha = file_sha256(path)
+        except (AddonFileError, OSError) as err:
+            raise ValueError(f"design_file: {err}") from err
+        if self._stabilizer_pending:
+            raise ValueError(f"mode {mode!r}: the stabilizer is shadowing controller {self._stabilizer_pending} "
+                             "before it takes over; switch the add-on on once it has (its 'applied' event)")
+        if self._stabilizer is None:
+            self.get_logger().warning(f"{path}: pairing with the stabilizer's controller not checked: no "
+                                      f"/amb/switch event from {STABILIZER_NODE} heard yet")
+        return AddonConfig(mode, path, design, RepetitiveAddon(design.F, design.models[mode]), sha)
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         """Validate everything first, then apply: a rejected change leaves the node as it was."""
         pending = None
-        if "mode" in changes or "design_file" in changes:
-            mode = changes.get("mode", self.mode)
-            path = changes.get("design_file", self.design_file)
-            design, addon = self._configure(mode, path)  # raises ValueError: change rejected
-            pending = (mode, path, design, addon)
+        if any(name in changes for name in SWITCH_PARAMETERS):
+            config = self._configure(changes.get("mode", self.mode),
+                                     changes.get("design_file", self.design_file))  # ValueError: rejected
+            pending = (config, SwitchRequest.of(changes, self._values()))
         if "input_timeout_s" in changes:
             self.input_timeout_s = changes["input_timeout_s"]
+        if "fade_s" in changes:
+            self.handover.fade_samples = max(1, int(round(changes["fade_s"] / self.Ts)))
         if "reference_lockstep" in changes:
             self.reference_lockstep = changes["reference_lockstep"]
         if pending is not None:
+            if self._pending is not None:
+                self.get_logger().info(f"replaces the pending switch to {self._pending[0].active}")
             self._pending = pending
+            self.events.publish("accepted", self.last_k, pending[1], self.config.active, self.config.sha256)
+
+    def _values(self) -> dict[str, Any]:
+        return {"mode": self.mode, "design_file": self.design_file,
+                "input_timeout_s": self.input_timeout_s, "reference_lockstep": self.reference_lockstep}
+
+    def _on_rejected(self, changes: dict[str, Any], reason: str) -> None:
+        self.refused_parameter_changes += 1
+        if any(name in changes for name in SWITCH_PARAMETERS):
+            self.events.publish("rejected", self.last_k, SwitchRequest.of(changes, self._values()),
+                                self.config.active, self.config.sha256, reason=reason)
+
+    def _on_switch(self, m: ControllerSwitch) -> None:
+        """Follow the stabilizer's controller (for the pairing check)."""
+        if m.node != STABILIZER_NODE:
+            return
+        if m.event in ("started", "applied"):
+            self._stabilizer, self._stabilizer_pending = (m.active, m.active_sha256), ""
+            self._check_running_pairing()
+        elif m.event == "accepted" and "controller_file" in m.parameters:
+            self._stabilizer_pending = m.new_values[list(m.parameters).index("controller_file")]
+
+    def _check_running_pairing(self) -> None:
+        """Say so (once per stabilizer controller) when the running design is not paired with it."""
+        config = self.config
+        if config.design is None or self._stabilizer is None or self._pairing_warned == self._stabilizer[1]:
+            return
+        try:
+            require_controller_pairing(config.design, config.design_file, self._stabilizer[1], self._stabilizer[0])
+        except AddonFileError as err:
+            self._pairing_warned = self._stabilizer[1]
+            self.get_logger().error(f"the running {config.mode} add-on does not fit the stabilizer: {err}; "
+                                    "switch it off or to a design for that controller")
 
     # --- per sample -----------------------------------------------------------------------------
 
@@ -146,6 +265,7 @@ class AddonNode(Node):
             return
         k, positions = decoded
         if k <= self.last_k or (self._queue and k <= self._queue[-1][0]):
+            self.stale_samples += 1
             return  # a repeat of a sample processed or waiting
         if self._first_k is None:
             self._first_k = k
@@ -175,13 +295,12 @@ class AddonNode(Node):
             self._drain()
 
     def _process(self, k: int, y: np.ndarray) -> None:
-        if self._pending is not None:
-            self.mode, self.design_file, self.design, self.addon = self._pending
-            self._pending = None
+        switched = self._pending
+        if switched is not None:
+            self.config, self._pending = switched[0], None
+            self.handover.switch(self.config.addon)
             self.switches.append((k, self.mode))
-            self.get_logger().info(f"sample {k}: add-on now {self.mode}"
-                                   + (f" from {self.design_file}" if self.design_file else ""))
-        if self.addon is None:
+        if self.handover.active is None and not self.handover.fading:
             c = self._zero
         elif not np.all(np.isfinite(y)):
             self.refused_inputs += 1
@@ -189,12 +308,35 @@ class AddonNode(Node):
                                     throttle_duration_sec=1.0)
             c = self._c
         else:
-            c = self.addon.step(y, self.reference.at(k), out=self._c)
+            c = self.handover.step(y, self.reference.at(k), out=self._c)
         msg = ReferenceCorrection(sample=k + 1, controller=self.mode)
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round((k + 1) * self.Ts * 1e9)), 10**9)
         msg.correction = c.tolist()
         self.pub.publish(msg)
         self.last_k = k
+        self.processed += 1
+        if switched is not None:  # after the correction: the event is not on the loop's path
+            self.events.publish("applied", k + 1, switched[1], self.config.active, self.config.sha256)
+
+    # --- health ---------------------------------------------------------------------------------
+
+    def _health(self) -> Health:
+        counts = (self.late_references, self.refused_inputs)
+        troubled = counts != self._reported
+        self._reported = counts
+        pairing = ("unchecked" if self._stabilizer is None or self.config.design is None else
+                   "paired" if self.config.design.metadata.get("provenance", {}).get("controller_sha256")
+                   == self._stabilizer[1] else "not paired")
+        message = f"{self.config.active}, sample {self.last_k}"
+        if troubled:
+            message += " (references late or inputs refused)"
+        return Health(WARN if troubled else OK, message, {
+            "mode": self.mode, "design_file": self.design_file, "design_sha256": self.config.sha256,
+            "samples_processed": self.processed, "last_sample": self.last_k,
+            "late_references": self.late_references, "stale_samples": self.stale_samples,
+            "refused_inputs": self.refused_inputs, "refused_parameter_changes": self.refused_parameter_changes,
+            "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
+            "switch_pending": self._pending is not None, "stabilizer_pairing": pairing})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,6 +20,7 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, PositionReference
 from amb_control.errors import OrbitError
 from amb_control.orbits import MOTIONS, SHAPES, SYNCS, OrbitReference, OrbitSettings
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -62,8 +63,22 @@ class ReferenceNode(Node):
         self._msg.header.frame_id = "amb_rotor"
         self._zero = np.zeros(4)
         self._ts_ns = int(round(self.Ts * 1e9))
+        self.published = 0
+        self._reported = (0, 0)
         self.pub = self.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS)
+        self.diagnostics = NodeDiagnostics(self, "orbit reference", self._health)
+
+    def _health(self) -> Health:
+        troubles = (self.refused_samples, self.spin_mismatches)
+        level = WARN if troubles != self._reported else OK
+        self._reported = troubles
+        p = self.params
+        return Health(level, f"{p['shape']} {p['frequency_hz']:g} Hz, {p['motion']}, sync {p['sync']}"
+                      + ("" if p["enabled"] else " (disabled: zeros)")
+                      + (" (refused samples or spin mismatches)" if level == WARN else ""),
+                      {"published": self.published, "refused_samples": self.refused_samples,
+                       "spin_mismatches": self.spin_mismatches, "enabled": p["enabled"]})
 
     def _orbit(self, params: dict[str, Any]) -> OrbitReference:
         settings = OrbitSettings.from_mapping({k: params[k] for k in ORBIT_KEYS}, Ts=self.Ts)
@@ -102,6 +117,7 @@ class ReferenceNode(Node):
         msg.sample = k + 1
         msg.positions = positions
         self.pub.publish(msg)
+        self.published += 1
 
 
 def main(argv: list[str] | None = None) -> int:

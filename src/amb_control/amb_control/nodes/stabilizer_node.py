@@ -4,12 +4,27 @@ For each /amb/sensors sample k it forms the reference r_k + c_k + x_k (reference
 and identification excitation, each matched to k by its sample index), calls the LQGi controller's
 ``step()`` and publishes the /amb/currents message answering k (DESIGN.md, "One sample, k").
 
-``controller_file`` may change while the rotor spins. The new file is validated (format,
-dimensions, sample time, eq. 2.33 consistency, closed-loop stability against its nominal model);
-an invalid one is rejected with the reason and the running controller stays. A valid one first
-runs in the shadow of the live controller, fed the same measurements and the applied currents,
-until its observer has converged; then, at a sample boundary, its integrators are set so that its
-first output equals the live controller's next output, and it takes over without a bump.
+``controller_file`` may change while the rotor spins. Before a controller goes live, at start-up
+and at run time alike, it must pass ``amb_control.lqgi.load_controller_robust``: format,
+dimensions, sample time, eq. 2.33 consistency, closed-loop stability against its nominal model, and
+robust stability against the file's W_r (the robust peak of eq. 2.36 recorded by the writer, under
+the file's seal, below 1; a file without W_r or without an intact seal is refused). At run time a
+swap is also refused while the add-on is active (the latest /amb/addon/correction, heard within
+the last 0.5 s of wall time or 1000 samples, came from a mode other than off): the add-on's
+inversion filter was designed for the live LQGi (eq. 3.5), so it must be switched off first. A
+rejected change goes back to the parameter client with the reason, and the running controller, the
+parameter value and any pending switch stay as they were. A valid one first runs in the shadow of
+the live controller, fed the same measurements and the applied currents, for ``shadow_samples``
+so its observer converges; then, at a sample boundary, its integrators are set so that its first
+output equals the live controller's next output, and it takes over without a bump.
+
+Every switch is published on /amb/switch (amb_msgs/ControllerSwitch, ``nodes/switch_events.py``):
+``started`` at start-up, ``accepted`` when the shadowing begins, ``applied`` with the first sample
+the new controller answers, ``rejected`` with the reason; ``change_reason`` set in the same atomic
+call says why (the add-on node pairs its designs with the ``active_sha256`` of these events). Health
+goes to /diagnostics about once a second: samples answered, late inputs, stale samples, refused
+inputs, switches, the active file and the shadowing (WARN when inputs were late or refused since
+the last report).
 
 With ``correction_lockstep`` and ``reference_lockstep`` it answers sample k only once the add-on's
 c_k and the reference r_k have arrived (from the second sample on: both are computed from sample
@@ -29,6 +44,7 @@ reports it, and stops waiting until the excitation source publishes again.
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +55,9 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
 from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
-from amb_control.lqgi import LQGiController
+from amb_control.lqgi import LQGiController, file_sha256, load_controller_robust
+from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchRequest
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.wire import CurrentsEncoder, header_bytes, unpack_sensors_or_report
@@ -49,6 +67,9 @@ from amb_driver.rig import AXES
 from amb_driver.sample_inputs import SampleAlignedInput
 
 SHADOW_SAMPLES = 500  # 50 ms at 10 kHz: many observer time constants of a ~50 Hz design
+# The add-on counts as active while its latest correction, from a mode other than off, is this recent.
+ADDON_ACTIVE_WALL_S = 0.5
+ADDON_ACTIVE_SAMPLES = 1000
 
 STABILIZER_PARAMETERS = [
     ParameterSpec("controller_file", str, "", "LQGi design file (npz) written by `design lqgi`"),
@@ -72,6 +93,9 @@ STABILIZER_PARAMETERS = [
                   "wall time to wait for a lockstep correction or reference before going on with "
                   "the held value (and without waiting until that input publishes again); below the "
                   "driver's command_timeout_s, so a dead add-on does not stop the loop", lo=1e-3, hi=60.0),
+    ParameterSpec(CHANGE_REASON, str, "",
+                  "why the controller_file change set in the same (atomic) call is made; reported in its "
+                  "/amb/switch event and used by that change only"),
 ]
 
 
@@ -83,8 +107,11 @@ class StabilizerNode(Node):
         self.controller: LQGiController | None = None
         self.pending: LQGiController | None = None
         self.pending_file = ""
+        self.pending_sha256 = ""
+        self.pending_request: SwitchRequest | None = None
         self.pending_left = 0
-        params = declare_specs(self, STABILIZER_PARAMETERS, self._apply_parameters)
+        self._switched: SwitchRequest | None = None  # applied at the sample just answered
+        params = declare_specs(self, STABILIZER_PARAMETERS, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
         self.shadow_samples = params["shadow_samples"]
         self.excitation_lockstep = params["excitation_lockstep"]
@@ -99,19 +126,24 @@ class StabilizerNode(Node):
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
         try:
-            self.controller = self._load(params["controller_file"])
+            self.controller, self.controller_sha256 = self._load(params["controller_file"])
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
         self.controller_file = params["controller_file"]
+        self._addon_mode = ""          # the controller field of the latest add-on correction
+        self._addon_heard = (0.0, 0)   # its wall time (monotonic s) and sample
 
         n = len(AXES)
         self.reference = SampleAlignedInput(n)
         self.correction = SampleAlignedInput(n)
         self.excitation = SampleAlignedInput(n)
         self.last_answered = -1
+        self.answered = 0
         self.stale_samples = 0
         self.refused_inputs = 0
         self.late_excitations = 0
+        self.refused_parameter_changes = 0
+        self._reported = (0, 0)  # late inputs (lockstep inputs and excitation), refused inputs
         self._waiting_for_excitation = self.excitation_lockstep
         self._excitation_seen = False   # no timeout before the source's first message
         self._told_waiting = False
@@ -128,29 +160,63 @@ class StabilizerNode(Node):
         self.create_subscription(PositionReference, "/amb/reference",
                                  lambda m: self._on_input(self.reference, m.sample, m.positions, "reference"),
                                  MONITOR_QOS)
-        self.create_subscription(ReferenceCorrection, "/amb/addon/correction",
-                                 lambda m: self._on_input(self.correction, m.sample, m.correction, "correction"),
-                                 MONITOR_QOS)
+        self.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction, MONITOR_QOS)
         self.create_subscription(Excitation, "/amb/excitation", self._on_excitation, MONITOR_QOS)
         # Wall-time timer: in lockstep, simulated time stands still while the loop waits.
         self.create_timer(0.05, self._check_deferred, clock=self._steady)
+        self.events = SwitchEvents(self, self.Ts)
+        self.diagnostics = NodeDiagnostics(self, "stabilizer", self._health)
         self.get_logger().info(f"LQGi from {self.controller_file} ({self.controller.n_states} states)")
+        self.events.publish("started", 0, SwitchRequest.startup({"controller_file": self.controller_file}),
+                            self.controller_file, self.controller_sha256)
 
     # --- controller files ---------------------------------------------------------------------
 
-    def _load(self, path: str) -> LQGiController:
+    def _load(self, path: str) -> tuple[LQGiController, str]:
+        """The controller of ``path`` and the file's SHA-256, if it may go live (module docstring)."""
         if not Path(path).is_file():
             raise ValueError(f"controller_file: {path!r} does not exist")
         try:
-            return LQGiController.from_file(path, expected_Ts=self.Ts)
-        except (ControllerFileError, ModelFileError, OSError, KeyError) as err:
+            return LQGiController(load_controller_robust(path, expected_Ts=self.Ts)), file_sha256(path)
+        except (ControllerFileError, ModelFileError) as err:
             raise ValueError(f"controller_file: {err}") from err
+        except Exception as err:  # noqa: BLE001 - whatever a damaged file raises, the node stays up
+            raise ValueError(f"controller_file: {path} could not be loaded ({type(err).__name__}: {err})") from err
+
+    def _addon_active(self) -> str:
+        """The add-on's mode if it is active (module docstring), else ""."""
+        mode = self._addon_mode
+        if not mode or mode == "off":
+            return ""
+        wall, sample = self._addon_heard
+        recent = time.monotonic() - wall < ADDON_ACTIVE_WALL_S or self.last_answered - sample < ADDON_ACTIVE_SAMPLES
+        return mode if recent else ""
+
+    def _values(self) -> dict[str, Any]:
+        return {"controller_file": self.controller_file, "shadow_samples": self.shadow_samples,
+                "excitation_lockstep": self.excitation_lockstep,
+                "excitation_timeout_s": self.excitation_timeout_s,
+                "correction_lockstep": self.lockstep_inputs["correction"],
+                "reference_lockstep": self.lockstep_inputs["reference"], "input_timeout_s": self.input_timeout_s}
+
+    def _on_rejected(self, changes: dict[str, Any], reason: str) -> None:
+        self.refused_parameter_changes += 1
+        if "controller_file" in changes:
+            self.events.publish("rejected", self.last_answered, SwitchRequest.of(changes, self._values()),
+                                self.controller_file, self.controller_sha256, reason=reason)
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         """Validate the controller file first, then apply: a rejected change leaves the node as it was."""
         candidate = None
         if "controller_file" in changes and self.controller is not None:
-            candidate = self._load(changes["controller_file"])  # raises ValueError: change rejected
+            path = changes["controller_file"]
+            controller, sha = self._load(path)  # raises ValueError: change rejected
+            addon = self._addon_active()
+            if addon:
+                raise ValueError(
+                    f"controller_file: the add-on (mode {addon}) was designed for the live LQGi; switch it "
+                    "off (ros2 param set /amb_addon mode off) before swapping the stabilizer")
+            candidate = (controller, path, sha, SwitchRequest.of(changes, self._values()))
         if "shadow_samples" in changes:
             self.shadow_samples = changes["shadow_samples"]
         if "excitation_timeout_s" in changes:
@@ -163,9 +229,13 @@ class StabilizerNode(Node):
         if "input_timeout_s" in changes:
             self.input_timeout_s = changes["input_timeout_s"]
         if candidate is not None:
-            path = changes["controller_file"]
-            self.pending, self.pending_file, self.pending_left = candidate, path, self.shadow_samples
-            self.get_logger().info(f"controller_file {path} accepted; shadowing for "
+            if self.pending is not None:
+                self.get_logger().info(f"replaces the pending switch to {self.pending_file}")
+            self.pending, self.pending_file, self.pending_sha256, self.pending_request = candidate
+            self.pending_left = self.shadow_samples
+            self.events.publish("accepted", self.last_answered, self.pending_request, self.controller_file,
+                                self.controller_sha256)
+            self.get_logger().info(f"controller_file {self.pending_file}: shadowing for "
                                    f"{self.shadow_samples} samples before it takes over")
 
     # --- per-sample inputs --------------------------------------------------------------------
@@ -178,6 +248,10 @@ class StabilizerNode(Node):
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return
         buffer.put(sample, v)
+
+    def _on_correction(self, m: ReferenceCorrection) -> None:
+        self._addon_mode, self._addon_heard = m.controller, (time.monotonic(), m.sample)
+        self._on_input(self.correction, m.sample, m.correction, "correction")
 
     def _on_input(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
         self._input_seen[what] = True
@@ -287,6 +361,10 @@ class StabilizerNode(Node):
         self._last_answer = self._wire.pack(header_bytes(raw), k, self._u)
         self.pub.publish(self._last_answer)
         self.last_answered = k
+        self.answered += 1
+        if self._switched is not None:  # after the answer: the event is not on the loop's path
+            request, self._switched = self._switched, None
+            self.events.publish("applied", k + 1, request, self.controller_file, self.controller_sha256)
 
     def _step(self, y: np.ndarray, r: np.ndarray) -> None:
         live = self.controller
@@ -297,10 +375,33 @@ class StabilizerNode(Node):
         pending.step_tracking(y, r, self._u)
         self.pending_left -= 1
         if self.pending_left <= 0:
+            # From the next sample on the new controller answers, starting from the live one's output.
             pending.match_output(live.output())
             self.controller, self.pending = pending, None
-            self.controller_file = self.pending_file
-            self.get_logger().info(f"switched to {self.pending_file}")
+            self.controller_file, self.controller_sha256 = self.pending_file, self.pending_sha256
+            self._switched, self.pending_request = self.pending_request, None
+
+    # --- health ---------------------------------------------------------------------------------
+
+    def _health(self) -> Health:
+        counts = (self.late_inputs + self.late_excitations, self.refused_inputs)
+        troubled = counts != self._reported
+        self._reported = counts
+        message = f"LQGi from {self.controller_file}, sample {self.last_answered}"
+        if self.pending is not None:
+            message += f"; shadowing {self.pending_file} ({self.pending_left} samples left)"
+        if troubled:
+            message += " (inputs late or refused)"
+        return Health(WARN if troubled else OK, message, {
+            "controller_file": self.controller_file, "controller_sha256": self.controller_sha256,
+            "samples_answered": self.answered, "last_sample": self.last_answered,
+            "late_inputs": self.late_inputs, "late_excitations": self.late_excitations,
+            "stale_samples": self.stale_samples, "refused_inputs": self.refused_inputs,
+            "refused_parameter_changes": self.refused_parameter_changes,
+            "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
+            "shadowing": self.pending is not None, "shadow_file": self.pending_file if self.pending else "",
+            "shadow_samples_left": self.pending_left if self.pending else 0,
+            "addon_active": self._addon_active() or "off"})
 
 
 def main(argv: list[str] | None = None) -> int:

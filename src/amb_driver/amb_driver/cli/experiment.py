@@ -23,9 +23,29 @@
       rotational (front tracks, rear regulated), with the peak-filter add-on; RMS error and control
       effort (RMS current) per axis.
 
-    Without ``--addon`` it uses ``results/addon_rig.npz`` and, if missing, designs it from the
-    default controller and model with amb_control's ``design`` tool (repetitive, then peak and
-    phase_comp on the same inversion filter).
+    Without ``--controller`` they use the pair ``results/lqgi_addon_rig.npz`` and
+    ``results/addon_rig.npz`` and, if missing, design it with amb_control's ``design`` tool: the
+    rig reduced to 32 states with W_r at standstill (an add-on must be robust against W_r to go
+    live, and none is against the commissioning model's), its LQGi, then repetitive, peak and
+    phase_comp on one inversion filter.
+
+``experiment swap [--controller F --addon F] [--second-controller F] [--settle S] [--dwell S] [--json]``
+    Sec. 4.4's premise: spinning at 200 Hz and tracking the 200 Hz circle, the add-on is swapped
+    off -> repetitive -> peak -> phase_comp -> off and the stabilizer to a second LQGi (same model,
+    stiffer position weight; designed if missing) and back, each through the nodes' parameter
+    services ``--dwell`` apart, plus one unsafe request (the stabilizer while an add-on runs) that
+    must be refused. ``--json``: ``lost_samples``, ``worst_transient_um`` (the worst peak |r - y|
+    in the 100 ms after an applied swap), ``steady_worst_um`` (the worst peak in the 100 ms before
+    each swap, over the configurations involved), per-swap figures and ``unsafe_swap_refused``.
+
+``experiment faults [--controller F --addon F] [--mode repetitive] [--settle S] [--after S] [--clean-duration S] [--calibration S] [--margin M] [--json]``
+    Calibrates the fault monitor's residual threshold on clean offline runs of the four table-3
+    conditions (seed + 1, ``--margin`` over the largest peak), then per fault class of the
+    simulator (sensor gain, sensor dropout, actuator gain, amplifier saturation, a tip spring)
+    injects it at ``--settle`` while spinning at 200 Hz and tracking with the add-on on, and
+    finally runs the four conditions clean for ``--clean-duration`` each. ``--json``: per class
+    ``detected``, ``latency_ms``, ``addon_off``, ``levitating`` (no touchdown and peak |r - y| after
+    the fault below a quarter of the backup clearance); ``false_alarms`` over the clean runs.
 
 Without ``--controller`` it uses ``results/lqgi_rig.npz`` and, if that file is missing, makes it
 with amb_control's ``design`` tool (the rig's linearization reduced by balanced truncation, then the
@@ -64,6 +84,12 @@ class GraphRun:
     steps_per_s: float
     references: np.ndarray | None = None   # m, (n, 4): r_k as the stabilizer used it (zero if none)
     corrections: np.ndarray | None = None  # m, (n, 4): the add-on's c_k (zero if none)
+    addon_modes: list[str] | None = None    # per sample: the add-on mode that computed c_k ('' if none)
+    faults: list | None = None              # (sample, level, code, source, detail) from /amb/fault
+    switches: list | None = None            # (sample, node, event, parameters, new values, reason) from /amb/switch
+    lost_samples: int = 0                   # samples missing from the sensor, current or correction streams
+    duplicated_samples: int = 0             # samples received more than once on those streams
+    action_results: list | None = None      # (sample, node, values, successful, reason) of the runner's calls
 
     def errors(self) -> np.ndarray:
         """Tracking error r - y, m."""
@@ -85,34 +111,43 @@ def ensure_controller(path: Path, log=sys.stderr) -> Path:
     print(f"[experiment] no controller file at {path}; designing one from the rig", file=log)
     for cmd in ([design, "reduce-rig", "--out", str(model)],
                 [design, "lqgi", "--model", str(model), "--out", str(path)]):
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            raise NodeStartError(f"{' '.join(cmd)} failed:\n{done.stdout}\n{done.stderr}")
+        _run_tool(cmd)
     return path
 
 
 def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, seed: int = 0,
                  reference: dict[int, np.ndarray] | None = None, timeout_s: float = 600.0,
                  log_dir: Path | None = None, addon: dict | None = None,
-                 orbit: dict | None = None, driver_parameters: dict | None = None) -> GraphRun:
+                 orbit: dict | None = None, driver_parameters: dict | None = None,
+                 monitor: dict | None = None, actions: list | None = None,
+                 stabilizer_parameters: dict | None = None, allow_lost: bool = False) -> GraphRun:
     """Run driver and stabilizer in lockstep for ``n_samples`` and return what they published.
 
     ``reference`` maps sample indices to reference positions (m), each held until the next; they
     are published on /amb/reference before the driver starts, so they are in place in time.
     ``addon`` (parameters of ``amb_addon``) adds the add-on node and ``orbit`` (parameters of
     ``amb_reference``) the orbit reference source; the stabilizer then waits for their inputs in
-    lockstep, so the graph reproduces the offline loop."""
+    lockstep, so the graph reproduces the offline loop. ``monitor`` (parameters of
+    ``amb_fault_monitor``) adds the fault monitor. ``actions`` are ``(sample, node, {name: value})``
+    parameter changes the runner makes through the node's parameter service (atomically) once it
+    has received that sensor sample, as an operator with ``ros2 param set`` would."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
 
-    from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference, ReferenceCorrection
-    from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
+    from amb_msgs.msg import (BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus, PositionReference,
+                              ReferenceCorrection)
+    from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
-    refs, corrs = {}, {}
+    refs, corrs, modes = {}, {}, {}
+    faults, switches, action_results = [], [], []
+    duplicated = [0]
     touchdown = [False]
 
     def on_sensors(m: BearingSensors) -> None:
+        duplicated[0] += m.sample in positions
         positions[m.sample] = np.array(m.positions)
         tip[m.sample] = np.array(m.tip)
         spin[m.sample] = m.spin_hz
@@ -120,13 +155,22 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         touchdown[0] |= m.touchdown
 
     def on_currents(m: CoilCurrents) -> None:
+        duplicated[0] += m.sample in currents
         currents[m.sample] = np.array(m.currents)
 
     def on_reference(m) -> None:
         refs[m.sample] = np.array(m.positions)
 
     def on_correction(m) -> None:
+        duplicated[0] += m.sample in corrs
         corrs[m.sample] = np.array(m.correction)
+        modes[m.sample] = m.controller
+
+    def on_fault(m: FaultStatus) -> None:
+        faults.append((int(m.sample), int(m.level), m.code, m.source, m.detail))
+
+    def on_switch(m) -> None:
+        switches.append((int(m.sample), m.node, m.event, list(m.parameters), list(m.new_values), m.reason))
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -135,20 +179,33 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS)
         node.create_subscription(CoilCurrents, "/amb/currents", on_currents, MONITOR_QOS)
         node.create_subscription(PositionReference, "/amb/reference", on_reference, MONITOR_QOS)
-        node.create_subscription(ReferenceCorrection, "/amb/addon/correction", on_correction, MONITOR_QOS)
+        corr_sub = node.create_subscription(ReferenceCorrection, "/amb/addon/correction", on_correction,
+                                            MONITOR_QOS)
+        node.create_subscription(FaultStatus, "/amb/fault", on_fault, EVENT_QOS)
+        node.create_subscription(ControllerSwitch, "/amb/switch", on_switch, EVENT_QOS)
+        pending = sorted(actions or [], key=lambda a: a[0])
+        clients = {name: AsyncParameterClient(node, name) for _, name, _ in pending}
+        in_flight: list = []
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         extra: list[NodeProcess] = []
         # With side channels in lockstep the wall-time watchdogs are widened (each below the one it
         # protects): in simulated time a loaded machine may pause a process, and a timeout would
         # make the run differ from the offline loop.
-        timeouts = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5} if (addon or orbit) else {}
+        timeouts = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5} if (addon or orbit or monitor) else {}
         if addon is not None:
             extra.append(NodeProcess("amb_control", "amb_addon_node", {
                 **addon, "use_sim_time": True, "reference_lockstep": orbit is not None,
                 "input_timeout_s": timeouts["addon"]}))
         if orbit is not None:
             extra.append(NodeProcess("amb_control", "amb_reference_node", {**orbit, "use_sim_time": True}))
+        if monitor is not None:
+            # Its wall-time stale checks judge dead nodes: above the loop's own waits, so a loop
+            # that pauses for a slow process is not taken for one.
+            stale = {"sensor_timeout_s": timeouts["driver"], "command_timeout_s": timeouts["driver"]} \
+                if timeouts else {}
+            extra.append(NodeProcess("amb_control", "fault_monitor_node", {
+                "controller_file": str(controller_file), "use_sim_time": True, **stale, **monitor}))
         driver = NodeProcess("amb_driver", "amb_driver_node", {
             "seed": seed, "max_samples": n_samples, "wait_for_subscribers": 2 + len(extra),
             "spin_setpoint_hz": float(spin_hz),
@@ -156,7 +213,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
             "controller_file": str(controller_file), "use_sim_time": True,
             "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None,
-            **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {})})
+            **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {}), **(stabilizer_parameters or {})})
         ref_pub = node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
         for k, value in sorted((reference or {}).items()):
             msg = PositionReference(sample=int(k))
@@ -172,11 +229,33 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     raise NodeStartError("the stabilizer never subscribed to /amb/reference")
             if reference:
                 time.sleep(0.5)  # transient-local history reaches the new subscriber
+            # This runner hears the add-on from its first correction on (c_1 answers sample 0).
+            while addon is not None and corr_sub.get_publisher_count() < 1:
+                executor.spin_once(timeout_sec=0.05)
+                graph.check_alive()
+                if time.monotonic() > deadline:
+                    raise NodeStartError("the add-on never published on /amb/addon/correction")
             driver.log_dir = graph.log_dir
             driver.start()
             graph.nodes.insert(0, driver)
+
+            def act() -> None:
+                # An action is due once its sensor sample has been seen (the loop may run ahead).
+                while pending and pending[0][0] in positions:
+                    at, name, values = pending.pop(0)
+                    future = clients[name].set_parameters_atomically(
+                        [Parameter(k, value=v) for k, v in values.items()])
+                    in_flight.append((at, name, values, future))
+                for item in list(in_flight):
+                    if item[3].done():
+                        in_flight.remove(item)
+                        res = item[3].result()
+                        action_results.append((item[0], item[1], item[2], bool(res and res.result.successful),
+                                               res.result.reason if res else "no answer"))
+
             while len(currents) < n_samples or len(positions) < n_samples:
                 executor.spin_once(timeout_sec=0.05)
+                act()
                 if driver.process.poll() is not None:
                     if driver.process.returncode != 0:
                         graph.check_alive()
@@ -195,20 +274,36 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     last_progress, seen = time.monotonic(), len(currents) + len(positions)
                 elif time.monotonic() - last_progress > 5.0:
                     break
+            end = time.monotonic() + 2.0
+            while in_flight and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+                act()
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
 
     ks = np.arange(n_samples)
+    # The add-on answers sample k with c_{k+1}: corrections exist for samples 1 .. n-1 (and n).
     missing = [k for k in ks if k not in positions or k not in currents]
-    if missing:
+    lost = len(missing) + (sum(1 for k in ks[1:] if k not in corrs) if addon is not None else 0)
+    if missing and not allow_lost:
         raise NodeStartError(f"{len(missing)} samples missing on the graph, first {missing[:5]}")
-    t = np.array([received_at[k] for k in ks])
-    rate = (n_samples - 1) / (t[-1] - t[0]) if n_samples > 1 and t[-1] > t[0] else float("nan")
+    present = [k for k in ks if k in positions and k in currents]
+    t = np.array([received_at[k] for k in present])
+    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else float("nan")
     held = lambda values: _held(values, ks)  # noqa: E731
-    return GraphRun(ks, np.array([positions[k] for k in ks]), np.array([currents[k] for k in ks]),
-                    np.array([tip[k] for k in ks]), np.array([spin[k] for k in ks]),
-                    touchdown[0], rate, held(refs), held(corrs))
+    last_mode = [""]
+
+    def mode_at(k: int) -> str:
+        last_mode[0] = modes.get(int(k), last_mode[0])
+        return last_mode[0]
+
+    zeros4 = np.zeros(4)
+    return GraphRun(ks, np.array([positions.get(k, zeros4) for k in ks]),
+                    np.array([currents.get(k, zeros4) for k in ks]),
+                    np.array([tip.get(k, np.zeros(2)) for k in ks]), np.array([spin.get(k, 0.0) for k in ks]),
+                    touchdown[0], rate, held(refs), held(corrs), [mode_at(k) for k in ks], faults,
+                    switches, lost, duplicated[0], action_results)
 
 
 def _held(values: dict[int, np.ndarray], ks: np.ndarray) -> np.ndarray:
@@ -261,11 +356,62 @@ def orbit(frequency_hz: float, spin_hz: float, shape: str = "circle", motion: st
             "motion": motion, "sync": "encoder" if spin_hz > 0 else "time", "oval_ratio": oval_ratio}
 
 
+# The add-on experiments' default pair. Add-ons must be robust against W_r (eq. 3.8) to go live, and
+# no add-on is against the commissioning model's W_r (it covers the gyroscopic change up to 350 Hz
+# and exceeds 1 at the harmonics); so, as after an identification at standstill, their LQGi and
+# add-ons come from the rig reduced to 32 states with W_r bounding its error at 0 Hz.
+ADDON_MODEL_ARGS = ["--order", "32", "--bound-speeds", "0"]
+# The second stabilizer of `experiment swap`: the same model, a stiffer position weight.
+SECOND_LQGI_PARAMS = {"position_weight": 0.05}
+
+
+def _run_tool(cmd: list[str]) -> None:
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise NodeStartError(f"{' '.join(cmd)} failed:\n{done.stdout}\n{done.stderr}")
+
+
+def default_addon_pair(log=sys.stderr) -> tuple[Path, Path]:
+    """``results/lqgi_addon_rig.npz`` and ``results/addon_rig.npz``, designed if missing."""
+    root = default_controller_file().parent
+    model, controller, addon = root / "model_addon_rig.npz", root / "lqgi_addon_rig.npz", root / "addon_rig.npz"
+    design = str(executable_path("amb_control", "design"))
+    if not controller.is_file():
+        root.mkdir(parents=True, exist_ok=True)
+        print(f"[experiment] designing the add-on experiments' LQGi at {controller}", file=log)
+        _run_tool([design, "reduce-rig", "--out", str(model), *ADDON_MODEL_ARGS])
+        _run_tool([design, "lqgi", "--model", str(model), "--out", str(controller)])
+        addon.unlink(missing_ok=True)
+    return controller, ensure_addon(addon, controller, log)
+
+
+def second_controller(controller: Path, log=sys.stderr) -> Path:
+    """A second LQGi for the same model as ``controller`` (``SECOND_LQGI_PARAMS``), designed if missing."""
+    import yaml
+
+    out = controller.with_name(controller.stem + "_b.npz")
+    if out.is_file() and out.stat().st_mtime >= controller.stat().st_mtime:
+        return out
+    from amb_control.lqgi import load_controller_checked
+    model = load_controller_checked(controller).metadata.get("provenance", {}).get("model_file")
+    if not model or not Path(model).is_file():
+        raise NodeStartError(f"{controller}: its model file {model!r} is not there to design a second LQGi from")
+    params = out.with_suffix(".yaml")
+    params.write_text(yaml.safe_dump({"lqgi": SECOND_LQGI_PARAMS}))
+    print(f"[experiment] designing a second LQGi at {out} ({SECOND_LQGI_PARAMS})", file=log)
+    _run_tool([str(executable_path("amb_control", "design")), "lqgi", "--model", model, "--params", str(params),
+               "--out", str(out)])
+    return out
+
+
 def ensure_addon(path: Path, controller: Path, log=sys.stderr) -> Path:
-    """Design the default add-on file (all three internal models) if ``path`` does not exist yet."""
+    """Design the add-on file (all three internal models) for ``controller`` if ``path`` does not exist yet."""
     if path.is_file():
         return path
-    model = controller.with_name("model_rig.npz")
+    from amb_control.lqgi import load_controller_checked
+    model = load_controller_checked(controller).metadata.get("provenance", {}).get("model_file")
+    if not model or not Path(model).is_file():
+        raise NodeStartError(f"{controller}: its model file {model!r} is not there to design an add-on from")
     design = str(executable_path("amb_control", "design"))
     print(f"[experiment] no add-on file at {path}; designing one for {controller}", file=log)
     first = path.with_name(path.stem + "_repetitive.npz")
@@ -276,9 +422,7 @@ def ensure_addon(path: Path, controller: Path, log=sys.stderr) -> Path:
              [design, "phase_comp", "--model", str(model), "--controller", str(controller), "--inversion",
               str(second), "--out", str(path)])
     for cmd in steps:
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            raise NodeStartError(f"{' '.join(cmd)} failed:\n{done.stdout}\n{done.stderr}")
+        _run_tool(cmd)
     for tmp in (first, second):
         tmp.unlink(missing_ok=True)
     return path
@@ -299,12 +443,16 @@ def _log_condition(label: str, controller: str, rms: dict, steps_per_s: float) -
           + f" um  ({steps_per_s:.0f} steps/s)", file=sys.stderr, flush=True)
 
 
+def table3_conditions() -> list[tuple[str, float, dict | None]]:
+    """Sec. 3.4.1's four conditions: (label, spin Hz, ``amb_reference`` parameters or None)."""
+    return [("levitate", 0.0, None), ("track", 0.0, orbit(200.0, 0.0)),
+            ("spin", 200.0, None), ("spin_track", 200.0, orbit(200.0, 200.0))]
+
+
 def table3(args: argparse.Namespace, controller: Path, addon_file: Path, settle: int, n: int) -> dict:
-    conditions = [("levitate", 0.0, None), ("track", 0.0, orbit(200.0, 0.0)),
-                  ("spin", 200.0, None), ("spin_track", 200.0, orbit(200.0, 200.0))]
     rms: dict = {"lqgi": {}, "repetitive": {}}
     spectra: dict = {}
-    for label, spin, orb in conditions:
+    for label, spin, orb in table3_conditions():
         for name, mode in (("lqgi", None), ("repetitive", "repetitive")):
             run, r = run_condition(controller, addon_file, mode, spin, orb, settle, n, args.seed)
             rms[name][label] = r
@@ -378,6 +526,164 @@ def orbits(args: argparse.Namespace, controller: Path, addon_file: Path, settle:
     return {"orbits": cases}
 
 
+# --------------------------------------------------------------------------------------------
+# sec. 4.4: swapping controllers while spinning, and the fault monitor
+
+SWAP_WINDOW_S = 0.1   # the transient after a swap, and the steady window before the next one
+# `experiment faults`: each class at a size the LQGi alone survives and the monitor must catch.
+FAULT_CASES = {
+    "sensor_gain": {"fault.axis": "V13", "fault.gain": 0.5},
+    "sensor_dropout": {"fault.axis": "V13", "fault.duration_s": 0.01},
+    "actuator_gain": {"fault.axis": "V13", "fault.gain": 0.7},
+    "amplifier_saturation": {"fault.axis": "V13", "fault.limit_a": 0.3},
+    "plant_change": {"fault.tip_stiffness_n_per_m": 1e6},
+}
+MONITOR_NODE = "amb_fault_monitor"
+
+
+def peak_um(errors: np.ndarray) -> float:
+    """Largest |r - y| over the samples and axes, um."""
+    return float(np.max(np.abs(errors)) * 1e6) if len(errors) else float("nan")
+
+
+def swap(args: argparse.Namespace, controller: Path, addon_file: Path, rate_hz: float) -> dict:
+    """Spin at 200 Hz tracking the 200 Hz circle; swap the add-on off -> repetitive -> peak ->
+    phase_comp -> off and the stabilizer A -> B -> A through the parameter services; try one
+    unsafe swap (the stabilizer while an add-on runs), which must be refused."""
+    second = Path(args.second_controller) if args.second_controller else second_controller(controller)
+    dwell = int(round(args.dwell * rate_hz))
+    settle = int(round(args.settle * rate_hz))
+    window = int(round(SWAP_WINDOW_S * rate_hz))
+    plan = [("amb_addon", {"mode": "repetitive"}), ("amb_addon", {"mode": "peak"}),
+            ("amb_addon", {"mode": "phase_comp"}), ("amb_addon", {"mode": "off"}),
+            ("amb_stabilizer", {"controller_file": str(second)}),
+            ("amb_stabilizer", {"controller_file": str(controller)})]
+    actions, at = [], settle
+    for node, values in plan:
+        actions.append((at, node, {**values, "change_reason": "experiment swap"}))
+        at += dwell
+    refused_at = settle + dwell + dwell // 2  # while the peak add-on runs
+    actions.append((refused_at, "amb_stabilizer", {"controller_file": str(second),
+                                                   "change_reason": "experiment swap: unsafe on purpose"}))
+    n = at
+    run = run_on_graph(controller, n, spin_hz=200.0, seed=args.seed, addon={"mode": "off", "design_file": str(addon_file)},
+                       orbit=orbit(200.0, 200.0), actions=actions, allow_lost=True)
+    if run.touchdown:
+        raise NodeStartError("the rotor touched down during the swaps")
+    errors = run.errors()
+    applied = sorted((k, node, dict(zip(params, values))) for k, node, event, params, values, _ in run.switches
+                     if event == "applied")
+    refused = [r for r in run.action_results if r[0] == refused_at]
+    swaps, steady = [], {}
+    bounds = [a[0] for a in actions if a[0] != refused_at] + [n]
+    labels = ["lqgi A"] + ["lqgi A + repetitive", "lqgi A + peak", "lqgi A + phase_comp", "lqgi A",
+                           "lqgi B", "lqgi A"]
+    for i, (start, stop) in enumerate(zip([0] + bounds[:-1], bounds)):
+        steady[f"{i}: {labels[i]}"] = peak_um(errors[max(start, stop - window):stop])
+    for k, node, values in applied:
+        swaps.append({"sample": int(k), "node": node, "values": values,
+                      "transient_um": peak_um(errors[k:k + window])})
+    expected = len(plan)
+    result = {
+        "lost_samples": int(run.lost_samples + run.duplicated_samples),
+        "swaps_applied": len(applied), "swaps_requested": expected,
+        "worst_transient_um": max((s["transient_um"] for s in swaps), default=float("nan")),
+        "steady_worst_um": max(steady.values()),
+        "steady_peak_um": steady, "swaps": swaps,
+        "unsafe_swap_refused": bool(refused and not refused[0][3]),
+        "unsafe_swap_reason": refused[0][4] if refused else "no answer",
+        "action_results": [{"sample": a[0], "node": a[1], "values": a[2], "successful": a[3], "reason": a[4]}
+                           for a in run.action_results],
+        "second_controller_file": str(second), "steps_per_s": run.steps_per_s,
+    }
+    if len(applied) != expected:
+        print(f"[experiment] only {len(applied)} of {expected} swaps were applied: {run.action_results}",
+              file=sys.stderr)
+    return result
+
+
+def fault_monitor_parameters(threshold_m: float) -> dict:
+    return {"residual_threshold_m": float(threshold_m)}
+
+
+def faults(args: argparse.Namespace, controller: Path, addon_file: Path, rate_hz: float) -> dict:
+    """Calibrate the residual threshold offline, inject each fault class spinning and tracking with
+    the add-on on, then run the four conditions of table 3 clean and count false alarms."""
+    from amb_control.addon_file import load_addon_design
+    from amb_control.fault_calibration import Condition, calibrate_threshold
+    from amb_control.fault_detection import ResidualDesign, ResidualSettings
+    from amb_control.lqgi import load_controller_checked
+
+    rig = load_rig()
+    cf = load_controller_checked(controller, expected_Ts=rig.Ts)
+    conditions = [Condition(label, spin, orb) for label, spin, orb in table3_conditions()]
+    print(f"[experiment] calibrating the residual threshold: {args.calibration:g} s per condition, "
+          f"seed {args.seed + 1}", file=sys.stderr, flush=True)
+    cal = calibrate_threshold(rig, str(controller), ResidualDesign.from_controller_file(cf), ResidualSettings(),
+                              conditions, duration_s=args.calibration, seed=args.seed + 1, margin=args.margin,
+                              addon=load_addon_design(addon_file, expected_Ts=rig.Ts), mode=args.mode)
+    monitor = fault_monitor_parameters(cal.threshold_m)
+    addon = {"mode": args.mode, "design_file": str(addon_file)}
+    clearance = min(rig.backup_bearings.front.clearance_m, rig.backup_bearings.rear.clearance_m)
+    at = int(round(args.settle * rate_hz))
+    n = at + int(round(args.after * rate_hz))
+    cases = {}
+    for kind, values in FAULT_CASES.items():
+        run = run_on_graph(controller, n, spin_hz=200.0, seed=args.seed, addon=addon, orbit=orbit(200.0, 200.0),
+                           monitor=monitor, driver_parameters={"fault.kind": kind, "fault.at_sample": at, **values})
+        found = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 2 and f[0] >= at]
+        early = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 2 and f[0] < at]
+        detected = bool(found) and not early
+        k_det = found[0][0] if found else None
+        off = next((k for k in range(k_det or n, n) if run.addon_modes[k] == "off"), None) if detected else None
+        peak = peak_um(run.errors()[at:])
+        cases[kind] = {
+            "detected": detected, "code": found[0][2] if found else "",
+            "latency_ms": (k_det - at) / rate_hz * 1e3 if detected else None,
+            "addon_off": off is not None, "addon_off_after_ms": (off - at) / rate_hz * 1e3 if off else None,
+            "levitating": (not run.touchdown) and peak < 0.25 * clearance * 1e6,
+            "peak_error_um": peak, "fault": {"kind": kind, "at_sample": at, **values},
+            "false_alarm_before": bool(early)}
+        print(f"[experiment] {kind:<21} detected {detected} ({cases[kind]['code']}) latency "
+              f"{cases[kind]['latency_ms']} ms, add-on off {off is not None}, peak error {peak:.1f} um",
+              file=sys.stderr, flush=True)
+    clean_n = int(round(args.clean_duration * rate_hz))
+    clean = {}
+    for label, spin, orb in table3_conditions():
+        run = run_on_graph(controller, clean_n, spin_hz=spin, seed=args.seed, addon=addon, orbit=orb, monitor=monitor)
+        alarms = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 2]
+        warnings = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 1]
+        clean[label] = {"false_alarms": len(alarms), "warnings": len(warnings),
+                        "first_alarm": alarms[0][4] if alarms else ""}
+        print(f"[experiment] clean {label:<11} {len(alarms)} false alarms, {len(warnings)} warnings "
+              f"({args.clean_duration:g} s)", file=sys.stderr, flush=True)
+    return {"faults": cases, "false_alarms": sum(c["false_alarms"] for c in clean.values()), "clean": clean,
+            "threshold_m": cal.threshold_m, "calibration": {"peaks_m": cal.peaks_m, "margin": cal.margin,
+                                                            "duration_s": cal.duration_s, "seed": cal.seed},
+            "backup_clearance_m": clearance, "clean_duration_s": args.clean_duration}
+
+
+def print_swap_faults(command: str, result: dict) -> None:
+    if command == "swap":
+        for sw in result["swaps"]:
+            print(f"  sample {sw['sample']:>6} {sw['node']:<15} {sw['values']}: peak error "
+                  f"{sw['transient_um']:.2f} um in the next {SWAP_WINDOW_S * 1e3:.0f} ms")
+        for label, v in result["steady_peak_um"].items():
+            print(f"  steady {label:<24} peak error {v:.2f} um")
+        print(f"lost samples {result['lost_samples']}; worst transient {result['worst_transient_um']:.2f} um, "
+              f"steady worst {result['steady_worst_um']:.2f} um; unsafe swap refused: "
+              f"{result['unsafe_swap_refused']} ({result['unsafe_swap_reason']})")
+    else:
+        print(f"residual threshold {result['threshold_m'] * 1e6:.3f} um (margin {result['calibration']['margin']:g} "
+              "over the clean calibration peaks)")
+        for kind, c in result["faults"].items():
+            lat = "-" if c["latency_ms"] is None else f"{c['latency_ms']:.1f} ms"
+            print(f"  {kind:<21} detected {str(c['detected']):<5} ({c['code'] or '-'}) latency {lat:>8}; "
+                  f"add-on off {c['addon_off']}; levitating {c['levitating']} (peak {c['peak_error_um']:.1f} um)")
+        for label, c in result["clean"].items():
+            print(f"  clean {label:<11} false alarms {c['false_alarms']}")
+
+
 def print_addon_tables(command: str, result: dict) -> None:
     if command == "table3":
         for name, title in (("repetitive", "Table 3.1: RMS error with the repetitive add-on"),
@@ -401,9 +707,11 @@ def print_addon_tables(command: str, result: dict) -> None:
 
 
 def addon_experiment(args: argparse.Namespace) -> int:
-    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
-    addon_file = Path(args.addon) if args.addon else ensure_addon(
-        default_controller_file().with_name("addon_rig.npz"), controller)
+    if args.controller:
+        controller, addon_file = Path(args.controller), Path(args.addon)
+    else:
+        controller, addon_file = default_addon_pair()
+        addon_file = Path(args.addon) if args.addon else addon_file
     rate_hz = load_rig().sampling.rate_hz
     settle, n = int(round(args.settle * rate_hz)), int(round(args.duration * rate_hz))
     if args.command == "table3":
@@ -417,6 +725,21 @@ def addon_experiment(args: argparse.Namespace) -> int:
     result.update({"controller_file": str(controller), "addon_file": str(addon_file),
                    "settle_s": args.settle, "duration_s": args.duration})
     print_addon_tables(args.command, result)
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+def swap_faults_experiment(args: argparse.Namespace) -> int:
+    if args.controller:
+        controller, addon_file = Path(args.controller), Path(args.addon)
+    else:
+        controller, addon_file = default_addon_pair()
+    rate_hz = load_rig().sampling.rate_hz
+    result = swap(args, controller, addon_file, rate_hz) if args.command == "swap" else \
+        faults(args, controller, addon_file, rate_hz)
+    result.update({"controller_file": str(controller), "addon_file": str(addon_file)})
+    print_swap_faults(args.command, result)
     if args.json:
         print(json.dumps(result))
     return 0
@@ -444,6 +767,23 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--seed", type=int, default=0)
         e.add_argument("--out", help="directory for the error-spectrum figures")
         e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    sw = sub.add_parser("swap", help="sec. 4.4: swap add-ons and stabilizers while spinning and tracking")
+    fa = sub.add_parser("faults", help="sec. 4.4: inject each fault class; clean runs for false alarms")
+    for e in (sw, fa):
+        e.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
+        e.add_argument("--addon", help="add-on design file for it (default results/addon_rig.npz)")
+        e.add_argument("--settle", type=float, default=1.0, help="simulated seconds before the first swap or fault")
+        e.add_argument("--seed", type=int, default=0)
+        e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    sw.add_argument("--second-controller", help="the other LQGi (default: designed from the same model)")
+    sw.add_argument("--dwell", type=float, default=1.0, help="simulated seconds between swaps")
+    fa.add_argument("--mode", default="repetitive", choices=("repetitive", "peak", "phase_comp"),
+                    help="the add-on running when the fault comes")
+    fa.add_argument("--after", type=float, default=0.3, help="simulated seconds run after the fault")
+    fa.add_argument("--clean-duration", type=float, default=10.0, help="simulated seconds per clean condition")
+    fa.add_argument("--calibration", type=float, default=1.0,
+                    help="simulated seconds per condition of the offline threshold calibration")
+    fa.add_argument("--margin", type=float, default=1.5, help="threshold over the largest clean calibration peak")
     return parser
 
 
@@ -468,6 +808,23 @@ def main(argv: list[str] | None = None) -> int:
                 if value and not Path(value).is_file():
                     raise UsageError(f"--{flag} {value}: no such file")
             return addon_experiment(args)
+        if args.command in ("swap", "faults"):
+            if not 0.2 <= args.settle <= 60.0:
+                raise UsageError("--settle must be in [0.2, 60] s (the add-on and the residual settle)")
+            if args.command == "swap" and not 0.2 <= args.dwell <= 60.0:
+                raise UsageError("--dwell must be in [0.2, 60] s (a swap's transient window is 0.1 s)")
+            if args.command == "faults":
+                if not 0.05 <= args.after <= 60.0 or not 0.3 <= args.clean_duration <= 3600.0:
+                    raise UsageError("--after must be in [0.05, 60] s and --clean-duration in [0.3, 3600] s")
+                if not 0.1 <= args.calibration <= 60.0 or not 1.0 < args.margin <= 10.0:
+                    raise UsageError("--calibration must be in [0.1, 60] s and --margin in (1, 10]")
+            if bool(args.controller) != bool(args.addon):
+                raise UsageError("--controller and --addon go together (the add-on is designed for one LQGi)")
+            for flag in ("controller", "addon") + (("second_controller",) if args.command == "swap" else ()):
+                value = getattr(args, flag)
+                if value and not Path(value).is_file():
+                    raise UsageError(f"--{flag.replace('_', '-')} {value}: no such file")
+            return swap_faults_experiment(args)
     except UsageError as err:
         print(err.report("experiment"), file=sys.stderr)
         return 2

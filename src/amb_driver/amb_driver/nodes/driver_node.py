@@ -4,6 +4,12 @@
 The lockstep and real-time machinery (time ownership, start-up, watchdog and safe state, command
 checks and counters) is ``PlantDriverNode``'s, shared with the rectifier driver. In the safe state the
 control currents are zero: the coils carry their bias only.
+
+Fault injection (``amb_driver.fault_injection``, for the fault monitor of sec. 4.4): setting
+``fault.kind`` to a fault class injects one fault with the ``fault.*`` values given in the same call
+(or the current ones) from ``fault.at_sample`` (-1: the next sample); ``fault.kind none`` clears
+every fault. A fault that cannot be injected (a sample that has passed, a size out of range) is
+refused with the reason and nothing changes.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import numpy as np
 from amb_msgs.msg import BearingSensors, CoilCurrents
 from amb_driver.backends import DriverBackend, SimulatorBackend
 from amb_driver.errors import AmbDriverError
+from amb_driver.fault_injection import FAULT_KINDS, GAIN_RANGE, LIMIT_RANGE_A, STIFFNESS_RANGE_N_PER_M, InjectedFault
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.plant_driver import PlantDriverNode
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -29,6 +36,22 @@ DRIVER_PARAMETERS = [
     ParameterSpec("rig_file", str, "", "rig YAML file; empty for the built-in spindle", runtime=False),
     ParameterSpec("backend", str, "simulator", "where sensors come from and currents go",
                   choices=("simulator",), runtime=False),
+]
+
+
+FAULT_PARAMETERS = [
+    ParameterSpec("fault.kind", str, "none", "inject a fault of this class with the fault.* values; "
+                  "none clears every injected fault", choices=("none",) + FAULT_KINDS),
+    ParameterSpec("fault.at_sample", int, -1, "first sample of the fault; -1: the next sample", lo=-1, hi=2**62),
+    ParameterSpec("fault.axis", str, "V13", "axis of a sensor or actuator fault", choices=AXES),
+    ParameterSpec("fault.gain", float, 0.5, "sensor_gain, actuator_gain: the factor", lo=GAIN_RANGE[0],
+                  hi=GAIN_RANGE[1]),
+    ParameterSpec("fault.limit_a", float, 0.5, "amplifier_saturation: the control-current limit, A",
+                  lo=LIMIT_RANGE_A[0], hi=LIMIT_RANGE_A[1]),
+    ParameterSpec("fault.tip_stiffness_n_per_m", float, 1e6, "plant_change: spring from tip to ground, N/m",
+                  lo=STIFFNESS_RANGE_N_PER_M[0], hi=STIFFNESS_RANGE_N_PER_M[1]),
+    ParameterSpec("fault.duration_s", float, 0.0, "how long the fault lasts, s of simulated time; 0: until cleared",
+                  lo=0.0, hi=1e6),
 ]
 
 
@@ -83,6 +106,8 @@ class DriverNode(PlantDriverNode):
             raise StartupParameterError(f"rig_file: {err}") from err
         params.update(declare_specs(self, spin_parameter_specs(self.rig), self._apply_driver_parameters))
         declare_specs(self, disturbance_parameter_specs(self.rig), self._apply_disturbance_parameters)
+        self.fault_settings = declare_specs(self, FAULT_PARAMETERS, self._apply_fault_parameters)
+        self.injected: list[InjectedFault] = []
         self.backend: DriverBackend = SimulatorBackend(self.rig, seed=params["seed"])
         try:
             # The rig starts at the setpoint speed; later setpoint changes ramp.
@@ -92,6 +117,11 @@ class DriverNode(PlantDriverNode):
         self.Ts = self.backend.Ts
         self.safe_command = np.zeros(len(AXES))
         self._sensors_wire = SensorsEncoder("amb_rotor")
+        if self.fault_settings["fault.kind"] != "none":
+            try:
+                self._inject(self.fault_settings)
+            except ValueError as err:
+                raise StartupParameterError(str(err)) from err
         self.start_machinery()
         self.get_logger().info(
             f"rig '{self.rig.name}', {1.0 / self.Ts:.0f} Hz, {self.mode} mode, "
@@ -127,6 +157,36 @@ class DriverNode(PlantDriverNode):
         with self._lock:
             for dist, settings in grouped.items():
                 self.backend.set_disturbance(dist, **settings)
+
+
+    def _apply_fault_parameters(self, changes: dict[str, Any]) -> None:
+        if not hasattr(self, "injected"):
+            return  # start-up values, read by the constructor
+        merged = {**self.fault_settings, **changes}
+        with self._lock:
+            if "fault.kind" in changes:
+                if changes["fault.kind"] == "none":
+                    self.backend.clear_faults()
+                    self.injected.clear()
+                    self.get_logger().info("fault injection: every fault cleared")
+                else:
+                    self._inject(merged)  # raises ValueError: the change is refused
+            self.fault_settings = merged
+
+    def _inject(self, settings: dict[str, Any]) -> None:
+        at = settings["fault.at_sample"]
+        if at < 0:
+            at = self.k + 1 if self.started else 0
+        duration = settings["fault.duration_s"] or math.inf
+        fault = InjectedFault(settings["fault.kind"], int(at), settings["fault.axis"], gain=settings["fault.gain"],
+                              limit_a=settings["fault.limit_a"],
+                              tip_stiffness_n_per_m=settings["fault.tip_stiffness_n_per_m"], duration_s=duration)
+        self.backend.inject_fault(fault)  # SettingError (a ValueError) names the field
+        self.injected.append(fault)
+        self.get_logger().warning(f"fault injection: {fault.describe()}")
+
+    def health_values(self) -> dict[str, Any]:
+        return {"spin_hz": float(self.backend.spin_hz), "injected_faults": "; ".join(f.describe() for f in self.injected)}
 
 
 def main(argv: list[str] | None = None) -> int:

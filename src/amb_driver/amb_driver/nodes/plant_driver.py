@@ -8,6 +8,11 @@ fault topic, goes to its safe state (the plant's safe command) and stops steppin
 Real time: a fixed-rate loop applies the latest command with a zero-order hold; commands that
 answer an older sample are late, samples with no answer at all are missing, and both are counted.
 
+In both modes the driver also watches the controller itself: once started, if no publisher of its
+command topic is left on the graph (the controller process exited or was killed and DDS noticed),
+it goes to its safe state at once with the fault ``controller_lost``, without waiting for the
+command timeout. Health (mode, samples, command counters, safe state) goes out on /diagnostics.
+
 A subclass names its topics and supplies the plant: ``measure_and_encode(sec, nanosec)`` returns
 the serialized measurement of the present sample, ``decode_command(raw)`` the (sample, values) of a
 serialized command, ``apply(values)`` steps the plant, ``safe_command`` is what it applies in the
@@ -29,6 +34,7 @@ from rosgraph_msgs.msg import Clock
 
 from amb_msgs.msg import FaultStatus
 from amb_driver.commands import CommandCounters, check_command
+from amb_driver.nodes.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
 from amb_driver.nodes.qos import EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import declare_specs
 from amb_driver.parameter_spec import ParameterSpec
@@ -92,6 +98,10 @@ class PlantDriverNode(Node):
                                                     LOCKSTEP_QOS, raw=True)
         self._clock_msg = Clock()
         self._rt_thread: threading.Thread | None = None
+        self.safe_state_reason = ""
+        self._controller_seen = False  # controller_lost needs a controller that was there
+        self._reported_counts = (0, 0, 0)
+        self.diagnostics = NodeDiagnostics(self, "plant driver", self._health)
 
     def start_machinery(self) -> None:
         """Start waiting for subscribers and watching commands; call at the end of __init__."""
@@ -256,8 +266,18 @@ class PlantDriverNode(Node):
     safe_state_text = "safe command applied"
 
     def _check_watchdog(self) -> None:
-        if self.mode != "lockstep" or not self.started or self.safe_state or self.finished:
+        if not self.started or self.safe_state or self.finished:
             return
+        publishers = self.sub_command.get_publisher_count()
+        if publishers:
+            self._controller_seen = True
+        elif self._controller_seen:
+            with self._lock:
+                if not self.safe_state:
+                    self._enter_safe_state(time.monotonic() - self._published_at, code="controller_lost")
+            return
+        if self.mode != "lockstep":
+            return  # the real-time loop judges its own command timeout
         waited = time.monotonic() - self._published_at
         # Samples 0 and 1 include discovery: the controller's answer to 0, and to 1 the inputs other
         # nodes compute from sample 0 (an add-on's correction, a sensor-driven reference), whose
@@ -266,14 +286,15 @@ class PlantDriverNode(Node):
         if waited > limit:
             self._enter_safe_state(waited)
 
-    def _enter_safe_state(self, waited: float) -> None:
+    def _enter_safe_state(self, waited: float, code: str = "command_timeout") -> None:
         self.safe_state = True
-        self.get_logger().error(
-            f"no command answered sample {self.k} within {waited:.3f} s: safe state, "
-            f"{self.safe_state_text}; stepping stops")
-        self._fault("command_timeout", waited, self.command_timeout_s,
-                    f"no command answered sample {self.k} within {waited:.3f} s; "
-                    f"driver in safe state ({self.safe_state_text})")
+        cause = ("no publisher of commands is left on the graph (the controller exited or was killed)"
+                 if code == "controller_lost" else f"no command answered sample {self.k} within {waited:.3f} s")
+        stepping = "stepping stops" if self.mode == "lockstep" else "the loop runs on in the safe state"
+        self.safe_state_reason = cause
+        self.get_logger().error(f"{cause}: safe state, {self.safe_state_text}; {stepping}")
+        self._fault(code, waited, self.command_timeout_s,
+                    f"{cause} at sample {self.k}; driver in safe state ({self.safe_state_text})")
 
     def _fault(self, code: str, residual: float, threshold: float, detail: str,
                level: int = FaultStatus.FAULT, throttle_s: float = 0.0) -> None:
@@ -286,6 +307,30 @@ class PlantDriverNode(Node):
         t = self.k * self.Ts
         msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9)) % 1_000_000_000
         self.pub_fault.publish(msg)
+
+    def health_values(self) -> dict[str, Any]:
+        """What a plant adds to the driver's diagnostics (a subclass extends it)."""
+        return {}
+
+    def _health(self) -> Health:
+        c = self.counters
+        counts = (c.refused, c.late, c.missing)
+        troubled = counts != self._reported_counts
+        self._reported_counts = counts
+        if self.safe_state:
+            level, message = ERROR, f"safe state: {self.safe_state_reason}"
+        elif not self.started:
+            level, message = OK, "waiting for the controller"
+        elif self.finished:
+            level, message = OK, f"finished after {self.k} samples"
+        else:
+            level = WARN if troubled else OK
+            message = f"{self.mode}, sample {self.k}" + (" (commands refused, late or missing)" if troubled else "")
+        return Health(level, message, {
+            "mode": self.mode, "sample": self.k, "started": self.started, "finished": self.finished,
+            "safe_state": self.safe_state, "commands_accepted": c.accepted, "commands_refused": c.refused,
+            "commands_late": c.late, "commands_missing": c.missing,
+            **{f"refused_{kind}": n for kind, n in c.refusals_by_reason.items()}, **self.health_values()})
 
     def finish(self) -> None:
         """Log the command counters once (end of samples, shutdown)."""

@@ -2,11 +2,20 @@
 
 A change is checked against its spec and then handed to the node's ``apply`` function, which may
 reject it too by raising ValueError; either way the reason goes back to the caller (``ros2 param
-set`` prints it) and the running configuration stays as it was. Changes requested together in one
-call are validated and applied together."""
+set`` prints it), ``rejected`` (if given) hears of it, and the running configuration stays as it was.
+Changes requested together in one call are validated and applied together.
+
+Types are judged by the spec, not by rclpy: the parameters are declared with dynamic typing, so a
+value of the wrong type reaches the check and is refused with a reason naming the parameter and
+what it accepts (rclpy's own refusal names neither). The descriptor keeps the spec's type after a
+refused change. Two values the command line cannot help sending are read as what they mean: an
+integer for a float parameter (``ros2 param set /amb_driver spin_setpoint_hz 200``), and ``false``
+for a string parameter whose choices include ``off`` (YAML 1.1 reads an unquoted ``off`` as false,
+so ``ros2 param set /amb_addon mode off`` sends a boolean)."""
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -19,26 +28,61 @@ from amb_driver.parameter_spec import ParameterSpec, check_parameters
 _ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
               float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
 
+# Per node, its specs over every declare_specs group: one pre-set callback per node reads them
+# (rclpy concatenates what several pre-set callbacks return).
+_SPECS: "weakref.WeakKeyDictionary[Node, dict[str, ParameterSpec]]" = weakref.WeakKeyDictionary()
+
 
 class StartupParameterError(ValueError):
     """A parameter given at start-up (command line or parameters file) is malformed."""
 
 
+def _meant(spec: ParameterSpec | None, value: Any) -> Any:
+    """The value a command line meant (module docstring), else ``value`` unchanged."""
+    if spec is None or isinstance(value, bool) and spec.kind is not str:
+        return value
+    if spec.kind is float and isinstance(value, int):
+        return float(value)
+    if spec.kind is str and value is False and spec.choices and "off" in spec.choices:
+        return "off"
+    return value
+
+
+def _as_meant(specs: dict[str, ParameterSpec], param: Parameter) -> Parameter:
+    value = _meant(specs.get(param.name), param.value)
+    return param if value is param.value else Parameter(param.name, value=value)
+
+
+def _node_specs(node: Node) -> dict[str, ParameterSpec]:
+    specs = _SPECS.get(node)
+    if specs is None:
+        specs = _SPECS[node] = {}
+        node.add_pre_set_parameters_callback(lambda params: [_as_meant(specs, p) for p in params])
+    return specs
+
+
 def declare_specs(node: Node, specs: list[ParameterSpec],
-                  apply: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+                  apply: Callable[[dict[str, Any]], None],
+                  rejected: Callable[[dict[str, Any], str], None] | None = None) -> dict[str, Any]:
     """Declare ``specs`` on ``node``, check their start-up values, and route later changes through
-    validation and ``apply``. Returns the start-up values by name."""
+    validation and ``apply``; ``rejected(changes, reason)`` is called for every refused change.
+    Returns the start-up values by name."""
     by_name = {s.name: s for s in specs}
+    _node_specs(node).update(by_name)
     values: dict[str, Any] = {}
     for spec in specs:
         descriptor = ParameterDescriptor(
             description=spec.description, additional_constraints=spec.accepted(),
-            read_only=False, dynamic_typing=False)
-        param = node.declare_parameter(spec.name, spec.default, descriptor)
-        values[spec.name] = param.value
+            read_only=False, dynamic_typing=True)
+        value = node.declare_parameter(spec.name, spec.default, descriptor).value
+        values[spec.name] = _meant(spec, value)  # `-p name:=1` for a float means 1.0
+        if values[spec.name] is not value:
+            node.set_parameters([Parameter(spec.name, value=values[spec.name])])
     reason = check_parameters(by_name, values, started=False)
     if reason:
         raise StartupParameterError(reason)
+    for spec in specs:
+        _pin_type(node, spec)
 
     def on_set(params: list[Parameter]) -> SetParametersResult:
         # A node may declare several groups; each callback judges only its own parameters
@@ -47,22 +91,30 @@ def declare_specs(node: Node, specs: list[ParameterSpec],
         if not params:
             return SetParametersResult(successful=True)
         changes = {p.name: p.value for p in params}
-        # An integer sent for a float parameter is a float the caller wrote without a dot.
-        for p in params:
-            spec = by_name.get(p.name)
-            if spec is not None and spec.kind is float and p.type_ == Parameter.Type.INTEGER:
-                changes[p.name] = float(p.value)
         reason = check_parameters(by_name, changes, started=True)
         if reason is None:
             try:
                 apply(changes)
             except ValueError as err:
                 reason = str(err)
+        for p in params:
+            _pin_type(node, by_name[p.name])
         if reason is not None:
             node.get_logger().warning(f"parameter change rejected: {reason}")
+            if rejected is not None:
+                try:
+                    rejected(changes, reason)
+                except Exception as err:  # noqa: BLE001 - reporting a refusal must not fail it
+                    node.get_logger().error(f"reporting the rejected change failed: {err!r}")
             return SetParametersResult(successful=False, reason=reason)
         node.get_logger().info("parameters set: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
     return values
+
+
+def _pin_type(node: Node, spec: ParameterSpec) -> None:
+    """Keep the descriptor at the spec's type: with dynamic typing rclpy sets it to the type of
+    whatever was last offered, accepted or not (``describe_parameter`` returns the stored descriptor)."""
+    node.describe_parameter(spec.name).type = _ROS_TYPES[spec.kind].value

@@ -34,6 +34,7 @@ from rclpy.serialization import serialize_message
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference
+from amb_driver.nodes.diagnostics import OK, Health, NodeDiagnostics
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -160,6 +161,19 @@ class RecorderNode(Node):
             SetParameters, f"/{self.params['driver_node']}/set_parameters")
         # Excitation for the first samples of a graph that has not started yet.
         self._publish_until(self.lead - 1)
+        self.diagnostics = NodeDiagnostics(self, "identification recorder", self._health)
+
+    def _health(self) -> Health:
+        exp = self.experiment
+        values = {"experiments_finished": self.finished, "last_bag": self.last_bag,
+                  "excitation_published_until": self.published_until,
+                  "recording": exp is not None}
+        if exp is None:
+            return Health(OK, f"idle; {self.finished} experiment(s) recorded", values)
+        values.update(signal=exp.settings.signal, first_sample=exp.first, last_sample=exp.last,
+                      sensors_seen=exp.sensors_seen, currents_seen=exp.currents_seen, bag=str(exp.bag.path),
+                      **{f"recorded_{t}": c for t, c in exp.bag.counts.items()})
+        return Health(OK, f"recording {exp.settings.signal} into {exp.bag.path}", values)
 
     # --- parameters ---------------------------------------------------------------------------
 

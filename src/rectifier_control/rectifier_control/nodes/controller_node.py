@@ -18,6 +18,7 @@ from typing import Any
 from rclpy.node import Node
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -71,6 +72,9 @@ class RectifierControllerNode(Node):
         self.pub = self.create_publisher(RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
         self.create_subscription(RectifierMeasurement, "/rectifier/measurement", self._on_measurement,
                                  LOCKSTEP_QOS)
+        self.answered = 0
+        self._reported_refused = 0
+        self.diagnostics = NodeDiagnostics(self, "rectifier controller", self._health)
         self.get_logger().info(f"rectifier controller, mode {self.mode}, V_dc setpoint "
                                f"{self.controller.v_dc_setpoint:g} V")
 
@@ -112,6 +116,15 @@ class RectifierControllerNode(Node):
         out.duty = float(self._duty)
         self.pub.publish(out)
         self.last_answered = k
+        self.answered += 1
+
+    def _health(self) -> Health:
+        level = WARN if self.refused_inputs != self._reported_refused else OK
+        self._reported_refused = self.refused_inputs
+        return Health(level, f"mode {self.mode}, V_dc setpoint {self.controller.v_dc_setpoint:g} V"
+                      + (" (measurements refused)" if level == WARN else ""),
+                      {"mode": self.mode, "samples_answered": self.answered, "last_sample": self.last_answered,
+                       "refused_inputs": self.refused_inputs, "v_dc_setpoint_v": self.controller.v_dc_setpoint})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,362 @@
+"""The `amb_fault_monitor` node: fault detection of sec. 4.4 (fig. 4.14) and the loop's watchdogs.
+
+It pairs every /amb/sensors sample k with the /amb/currents command answering it and steps the
+low-gain observer residual filtered through the nominal sensitivity
+(``amb_control.fault_detection``), built from the LQGi design file the stabilizer runs. Beside it:
+touchdown, non-finite values and current saturation lasting longer than ``saturation_time_s``
+(per sample, simulated time), and stale sensor samples and stale commands (wall time, from a
+steady-clock timer, so a loop that stands still is noticed).
+
+Verdicts go out on /amb/fault (amb_msgs/FaultStatus) when a check's level changes. The first FAULT
+latches until the ``~/reset`` service (std_srvs/Trigger) is called; on it the monitor turns the
+add-on off through ``/amb_addon``'s parameter service (``mode off`` with ``change_reason``) and asks
+the driver to spin down (``spin_setpoint_hz 0``); the LQGi alone keeps the rotor levitated. (Stopping
+a cut is the same kind of call once the rig has a cutting process, ch. 4; it has none yet.)
+Health goes out on /diagnostics.
+
+The observer starts at rest, like the rotor at sample 0; the node therefore subscribes to the
+sensors only once its commands link is matched, so that a lockstep driver waiting for its sensor
+subscribers starts with the monitor fully connected. A monitor that joins a loop already running
+starts from a wrong state, which the low-gain observer corrects only in its unstable modes: give it
+an ``arm_s`` of a few of the model's slowest time constants (about 1 s on the rig).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_srvs.srv import Trigger
+
+from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
+from amb_control.errors import AmbControlError, ControllerFileError
+from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OK, WARN, FaultLatch, ResidualDesign,
+                                         ResidualDetector, ResidualSettings, Verdict, Watchdogs,
+                                         WatchdogSettings, residual_verdict)
+from amb_control.lqgi import load_controller_checked
+from amb_driver.nodes.diagnostics import ERROR, Health, NodeDiagnostics
+from amb_driver.nodes.diagnostics import OK as DIAG_OK
+from amb_driver.nodes.diagnostics import WARN as DIAG_WARN
+from amb_driver.nodes.executor import run_node
+from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
+from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.parameter_spec import ParameterSpec
+from amb_ident.errors import ModelFileError
+
+MONITOR_PARAMETERS = [
+    ParameterSpec("controller_file", str, "", "the LQGi design file the stabilizer runs (its nominal "
+                  "model and controller give the observer and S)", runtime=False),
+    ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time", lo=1e-6, hi=1.0, runtime=False),
+    ParameterSpec("residual_threshold_m", float, 3e-6,
+                  "threshold on the filtered residual, m (calibrate it: `experiment faults` prints one)",
+                  lo=1e-9, hi=1e-3),
+    ParameterSpec("warn_fraction", float, 0.5, "WARN above this fraction of the threshold", lo=0.0, hi=1.0),
+    ParameterSpec("arm_s", float, 0.2, "simulated time before the residual is judged (observer settling)",
+                  lo=0.0, hi=60.0, runtime=False),
+    ParameterSpec("min_spin_hz", float, 5.0, "spin rate above which the residual is compared over "
+                  "one revolution (unbalance and runout removed)", lo=0.1, hi=1000.0, runtime=False),
+    ParameterSpec("current_limit_a", float, 0.0, "control current treated as saturated, A; 0: 98 % of "
+                  "the controller file's limit", lo=0.0, hi=100.0),
+    ParameterSpec("saturation_time_s", float, 0.005, "saturation lasting longer than this is a FAULT, s",
+                  lo=1e-4, hi=10.0),
+    ParameterSpec("sensor_timeout_s", float, 1.0, "wall time without a sensor sample (while the driver "
+                  "is on the graph) before a FAULT; WARN at half", lo=1e-3, hi=600.0),
+    ParameterSpec("command_timeout_s", float, 1.0, "wall time a sensor sample may wait for its command "
+                  "before a FAULT; WARN at half", lo=1e-3, hi=600.0),
+    ParameterSpec("addon_node", str, "amb_addon", "node whose `mode` is set to off on a FAULT ('' for none)"),
+    ParameterSpec("driver_node", str, "amb_driver", "node asked to spin down on a FAULT ('' for none)"),
+    ParameterSpec("spin_down_on_fault", bool, True, "set the driver's spin_setpoint_hz to 0 on a FAULT"),
+]
+
+
+LATE_JOIN_ARM_S = 1.0      # arming after joining a running loop (module docstring)
+GAP_SAMPLES = 1000         # a sample still missing with this many newer ones complete is lost
+MAX_PENDING = 20_000       # unjudged samples kept per topic
+CLEAR_HOLD_SAMPLES = 1000  # 0.1 s at 10 kHz below a level before it is cleared
+CLEAR_HOLD_TICKS = 2       # wall-time checks: two timer periods (0.1 s)
+
+
+class FaultMonitorNode(Node):
+    """Judges every sample; latches the first FAULT and falls back to the robust stabilizer."""
+
+    def __init__(self) -> None:
+        super().__init__("amb_fault_monitor")
+        params = declare_specs(self, MONITOR_PARAMETERS, self._apply_parameters)
+        self.params = params
+        self.Ts = params["sample_time_s"]
+        path = params["controller_file"]
+        if not path:
+            raise StartupParameterError("controller_file: required; give the LQGi design file the stabilizer runs")
+        if not Path(path).is_file():
+            raise StartupParameterError(f"controller_file: {path!r} does not exist")
+        try:
+            cf = load_controller_checked(path, expected_Ts=self.Ts)
+            design = ResidualDesign.from_controller_file(cf)
+        except (ControllerFileError, ModelFileError, AmbControlError, OSError, KeyError) as err:
+            raise StartupParameterError(f"controller_file: {err}") from err
+        self.residual_settings = ResidualSettings(
+            threshold_m=params["residual_threshold_m"], warn_fraction=params["warn_fraction"],
+            arm_samples=int(round(params["arm_s"] / self.Ts)), min_spin_hz=params["min_spin_hz"])
+        self.detector = ResidualDetector(design, self.residual_settings, self.Ts)
+        self._controller_limit = float(np.min(cf.current_limit_a))
+        self.watchdogs = Watchdogs(self._watchdog_settings(params), self.Ts)
+        self.latch = FaultLatch()
+        self._levels: dict[str, int] = {}       # the last level published per check code
+        self._quiet: dict[str, int] = {}        # judgements below that level since
+        self._sensors: dict[int, tuple] = {}    # k -> (y, spin, touchdown, wall s) not judged yet
+        self._commands: dict[int, np.ndarray] = {}  # k -> u_k not judged yet
+        self.lost_samples = 0
+        self.judged = 0
+        self.refused_inputs = 0
+        self.last_sample = -1
+        self.peak_signal = 0.0
+        self._last_sensor_at: float | None = None
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.actions: list[str] = []
+        self.pub = self.create_publisher(FaultStatus, "/amb/fault", EVENT_QOS)
+        # The sensors are subscribed to only once the commands' link is matched: a driver waiting
+        # for its sensor subscribers then starts with both links up, and the observer sees the
+        # loop from sample 0, as it was designed to (it starts at rest, like the rotor).
+        self._currents_sub = self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS)
+        self._sensors_sub = None
+        self._subscribe_timer = self.create_timer(0.02, self._subscribe_sensors, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        # Clients made now, so the remote services are discovered before a fault needs them.
+        self._parameter_clients: dict[str, Any] = {}
+        for node in (params["addon_node"], params["driver_node"]):
+            if node:
+                name = node if node.startswith("/") else f"/{node}"
+                self._parameter_clients[name] = AsyncParameterClient(self, name)
+        self.create_timer(0.05, self._check_stale, clock=self._steady)
+        self.diagnostics = NodeDiagnostics(self, "fault monitor", self._health)
+        self.get_logger().info(f"fault monitor on {path}: low-gain observer of {cf.plant.nstates} states, "
+                               f"S of {design.S.nstates}, threshold {self.residual_settings.threshold_m * 1e6:.3g} um")
+
+    def _subscribe_sensors(self) -> None:
+        if self._currents_sub.get_publisher_count() < 1:
+            return
+        self._subscribe_timer.cancel()
+        self._sensors_sub = self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS)
+
+    def _watchdog_settings(self, params: dict) -> WatchdogSettings:
+        limit = params["current_limit_a"] or 0.98 * self._controller_limit
+        return WatchdogSettings(current_limit_a=limit, saturation_time_s=params["saturation_time_s"])
+
+    def _apply_parameters(self, changes: dict[str, Any]) -> None:
+        if not hasattr(self, "watchdogs"):
+            return
+        merged = {**self.params, **changes}
+        self.params = merged
+        s = self.residual_settings
+        self.residual_settings = ResidualSettings(merged["residual_threshold_m"], merged["warn_fraction"],
+                                                  s.arm_samples, s.min_spin_hz)
+        self.detector.settings = self.residual_settings
+        self.watchdogs.settings = self._watchdog_settings(merged)
+
+    # --- samples --------------------------------------------------------------------------------
+
+    def _on_sensors(self, m: BearingSensors) -> None:
+        self._last_sensor_at = time.monotonic()
+        if m.sample > self.last_sample:
+            y = np.array(m.positions, dtype=float)
+            self._sensors[m.sample] = (y, float(m.spin_hz), bool(m.touchdown), self._last_sensor_at)
+            if len(self._sensors) > MAX_PENDING:  # no commands for long: command_stale has said so
+                del self._sensors[next(iter(self._sensors))]
+            self._drain()
+
+    def _on_currents(self, m: CoilCurrents) -> None:
+        if m.sample > self.last_sample:
+            self._commands[m.sample] = np.array(m.currents, dtype=float)
+            if len(self._commands) > MAX_PENDING:
+                del self._commands[next(iter(self._commands))]
+            self._drain()
+
+    def _drain(self) -> None:
+        """Judge samples in order, each once both its sensors and its command are in.
+
+        The two topics come from different processes, so a command may arrive before the sensor
+        sample it answers; a sample is never skipped for that (the observer needs every u_k). Only a
+        sample missing while ``GAP_SAMPLES`` newer ones are complete counts as lost: the detector
+        restarts from the next complete one (re-arming as after a late join)."""
+        while True:
+            k = self.last_sample + 1
+            if k in self._sensors and k in self._commands:
+                self._step_sample(k, self._sensors.pop(k), self._commands.pop(k))
+                continue
+            complete = [j for j in self._sensors if j in self._commands]
+            if not complete:
+                return
+            first = min(complete)
+            if max(complete) - k < GAP_SAMPLES:
+                return  # k may still come
+            if self.judged:
+                self.lost_samples += first - k
+                self.get_logger().error(f"samples {k}-{first - 1} never came complete; the residual "
+                                        f"restarts at sample {first}", throttle_duration_sec=1.0)
+                self.detector.reset()
+            self._restart_at(first)
+            for j in [j for j in self._sensors if j < first]:
+                del self._sensors[j]
+            for j in [j for j in self._commands if j < first]:
+                del self._commands[j]
+            self._step_sample(first, self._sensors.pop(first), self._commands.pop(first))
+
+    def _restart_at(self, k: int) -> None:
+        if k == 0:
+            return
+        arm = max(self.residual_settings.arm_samples, int(round(LATE_JOIN_ARM_S / self.Ts)))
+        self.residual_settings = replace(self.residual_settings, arm_samples=arm)
+        self.detector.settings = self.residual_settings
+        self.get_logger().warning(f"judging from sample {k}, not from the loop's start: the observer starts "
+                                  f"from rest, so the residual is judged only after {arm * self.Ts:g} s")
+
+    def _step_sample(self, k: int, entry: tuple, u: np.ndarray) -> None:
+        y, spin, touchdown, _ = entry
+        verdicts = self.watchdogs.step(k, y, u, touchdown)
+        if np.all(np.isfinite(y)) and np.all(np.isfinite(u)) and np.isfinite(spin):
+            value = self.detector.step(y, u, spin)
+            if self.detector.armed:
+                self.peak_signal = max(self.peak_signal, value)
+                v = residual_verdict(k, value, self.residual_settings)
+                if v is not None:
+                    verdicts.append(v)
+        else:
+            self.refused_inputs += 1
+        self.judged += 1
+        self.last_sample = k
+        self._judge(k, verdicts)
+
+    def _check_stale(self) -> None:
+        now = time.monotonic()
+        verdicts = []
+        driver_up = self.count_publishers("/amb/sensors") > 0
+        if self._last_sensor_at is not None and driver_up:
+            waited = now - self._last_sensor_at
+            limit = self.params["sensor_timeout_s"]
+            if waited > 0.5 * limit:
+                verdicts.append(Verdict("sensor_stale", FAULT if waited > limit else WARN, waited, limit,
+                                        f"no sensor sample for {waited:.3f} s after sample {self.last_sample}"))
+        waiting = [k for k in self._sensors if k not in self._commands]
+        if waiting:
+            k = min(waiting)
+            waited = now - self._sensors[k][3]
+            limit = self.params["command_timeout_s"]
+            if waited > 0.5 * limit:
+                verdicts.append(Verdict("command_stale", FAULT if waited > limit else WARN, waited, limit,
+                                        f"sample {k} has waited {waited:.3f} s for its current command"))
+        self._judge(self.last_sample, verdicts, wall_checks=("sensor_stale", "command_stale"))
+
+    # --- verdicts and actions ---------------------------------------------------------------------
+
+    def _judge(self, k: int, verdicts: list[Verdict], wall_checks: tuple[str, ...] | None = None) -> None:
+        """Publish level changes per check: up at once, down only after ``CLEAR_HOLD`` quiet
+        judgements (so a value hovering at the WARN line does not flood /amb/fault)."""
+        by_code = {v.code: v for v in verdicts}
+        codes = wall_checks if wall_checks is not None else tuple(
+            c for c in self._levels if c not in ("sensor_stale", "command_stale"))
+        hold = CLEAR_HOLD_TICKS if wall_checks is not None else CLEAR_HOLD_SAMPLES
+        for code in set(codes) | set(by_code):
+            v = by_code.get(code)
+            level = v.level if v is not None else OK
+            current = self._levels.get(code, OK)
+            if level >= current:
+                self._quiet[code] = 0
+                if level > current:
+                    self._publish(k, v)
+                continue
+            self._quiet[code] = self._quiet.get(code, 0) + 1
+            if self._quiet[code] >= hold:
+                self._quiet[code] = 0
+                self._publish(k, v if v is not None else Verdict(code, OK, 0.0, 0.0, f"{code}: back to normal"))
+        latched = self.latch.update(k, verdicts)
+        if latched is not None:
+            self._on_fault(k, latched)
+
+    def _publish(self, k: int, v: Verdict) -> None:
+        self._levels[v.code] = v.level
+        msg = FaultStatus(sample=max(k, 0), level=v.level, code=v.code, source=self.get_name(),
+                          residual=float(v.value), threshold=float(v.threshold), detail=v.detail)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(max(k, 0) * self.Ts * 1e9)), 10**9)
+        self.pub.publish(msg)
+        log = self.get_logger()
+        text = f"{LEVEL_NAMES[v.level]} {v.code}: {v.detail}"
+        # rclpy wants one severity per call site.
+        if v.level == FAULT:
+            log.error(text)
+        elif v.level == WARN:
+            log.warning(text)
+        else:
+            log.info(text)
+
+    def _on_fault(self, k: int, v: Verdict) -> None:
+        reason = f"fault_monitor: {v.code} at sample {k}"
+        self.get_logger().error(f"FAULT latched at sample {k} ({v.code}); falling back to the LQGi alone")
+        if self.params["addon_node"]:
+            self._set_remote(self.params["addon_node"], {"mode": "off", "change_reason": reason})
+        if self.params["driver_node"] and self.params["spin_down_on_fault"]:
+            self._set_remote(self.params["driver_node"], {"spin_setpoint_hz": 0.0})
+
+    def _set_remote(self, node: str, values: dict[str, Any]) -> None:
+        name = node if node.startswith("/") else f"/{node}"
+        client = self._parameter_clients.get(name)
+        if client is None:
+            client = self._parameter_clients[name] = AsyncParameterClient(self, name)
+        what = ", ".join(f"{k} = {v!r}" for k, v in values.items())
+        if not client.services_are_ready():
+            self.actions.append(f"{name}: not reachable ({what})")
+            self.get_logger().error(f"{name} has no parameter service on the graph; could not set {what}")
+            return
+        future = client.set_parameters_atomically([Parameter(k, value=v) for k, v in values.items()])
+
+        def done(f) -> None:
+            result = f.result()
+            ok = result is not None and result.result.successful
+            text = f"{name}: {what} " + ("set" if ok else f"refused ({result.result.reason if result else 'no answer'})")
+            self.actions.append(text)
+            if ok:
+                self.get_logger().info(text)
+            else:
+                self.get_logger().error(text)
+
+        future.add_done_callback(done)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        was, at = self.latch.first_fault, self.latch.fault_sample
+        self.latch.reset()
+        self.detector.reset()
+        self.watchdogs.reset()
+        self._levels.clear()
+        self._quiet.clear()
+        self.peak_signal = 0.0
+        self._publish(self.last_sample, Verdict("reset", OK, 0.0, 0.0, "fault latch reset; residual re-arming"))
+        response.success = True
+        response.message = f"reset; cleared {was.code} latched at sample {at}" if was else "reset; no fault was latched"
+        return response
+
+    def _health(self) -> Health:
+        level = {OK: DIAG_OK, WARN: DIAG_WARN, FAULT: ERROR}[self.latch.level]
+        first = self.latch.first_fault
+        message = (f"FAULT latched: {first.code} at sample {self.latch.fault_sample}" if first
+                   else f"{LEVEL_NAMES[self.latch.level]}, residual {'armed' if self.detector.armed else 'arming'}")
+        return Health(level, message, {
+            "samples_judged": self.judged, "last_sample": self.last_sample, "level": LEVEL_NAMES[self.latch.level],
+            "latched_code": first.code if first else "", "residual_peak_m": self.peak_signal,
+            "residual_threshold_m": self.residual_settings.threshold_m, "armed": self.detector.armed,
+            "refused_inputs": self.refused_inputs, "lost_samples": self.lost_samples,
+            "actions": "; ".join(self.actions)})
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node("amb_fault_monitor", FaultMonitorNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

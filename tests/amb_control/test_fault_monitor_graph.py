@@ -1,0 +1,115 @@
+"""The `amb_fault_monitor` node on the graph (sec. 4.4): it detects an injected fault at the very
+sample the offline loop does, turns the add-on off and spins the rotor down while the LQGi keeps it
+levitated; a FAULT latches until ~/reset; stale sensors are a FAULT too."""
+
+import math
+
+import numpy as np
+import pytest
+from std_srvs.srv import Trigger
+
+from amb_msgs.msg import FaultStatus
+from amb_control.addon_file import load_addon_design
+from amb_control.fault_calibration import Condition, calibrate_threshold, monitored_run
+from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
+from amb_control.lqgi import LQGiController, load_controller_checked
+from amb_control.orbits import OrbitReference, OrbitSettings
+from amb_control.repetitive import AddonHandover, RepetitiveAddon
+from amb_driver.cli.experiment import orbit, run_on_graph, table3_conditions
+from amb_driver.fault_injection import InjectedFault
+from amb_driver.node_processes import NodeProcess
+from amb_driver.nodes.qos import EVENT_QOS
+from amb_driver.rig import load_rig
+from amb_driver.simulator import Simulator
+from diagnostic_msgs.msg import DiagnosticArray
+from graph_probe import GraphProbe
+
+AT, N = 6000, 7500
+
+
+@pytest.fixture(scope="module")
+def calibrated(addon_file):
+    rig = load_rig()
+    cf = load_controller_checked(addon_file["controller"])
+    design = ResidualDesign.from_controller_file(cf)
+    addon = load_addon_design(addon_file["path"])
+    cal = calibrate_threshold(rig, str(addon_file["controller"]), design, ResidualSettings(),
+                              [Condition(*c) for c in table3_conditions()], duration_s=0.3, seed=1,
+                              addon=addon, mode="repetitive")
+    return rig, cf, design, addon, cal.threshold_m
+
+
+def test_graph_monitor_detects_at_the_offline_sample_and_falls_back(addon_file, calibrated, tmp_path):
+    rig, cf, design, addon, threshold = calibrated
+    # Offline: the same loop, the same detector objects.
+    sim = Simulator(rig, seed=0)
+    sim.set_spin(200.0, math.inf)
+    sim.inject_fault(InjectedFault("actuator_gain", AT, "V13", gain=0.7))
+    offline = monitored_run(sim, LQGiController.from_file(addon_file["controller"]), N,
+                            ResidualDetector(design, ResidualSettings(), cf.Ts), threshold,
+                            AddonHandover(RepetitiveAddon(addon.F, addon.models["repetitive"])),
+                            OrbitReference(OrbitSettings.from_mapping(orbit(200.0, 200.0)), cf.Ts))
+    assert offline.detected_sample is not None
+    run = run_on_graph(addon_file["controller"], N, spin_hz=200.0, addon={"mode": "repetitive",
+                       "design_file": str(addon_file["path"])}, orbit=orbit(200.0, 200.0),
+                       monitor={"residual_threshold_m": threshold}, log_dir=tmp_path,
+                       driver_parameters={"fault.kind": "actuator_gain", "fault.gain": 0.7, "fault.at_sample": AT})
+    faults = [f for f in run.faults if f[3] == "amb_fault_monitor" and f[1] == FaultStatus.FAULT]
+    assert faults, run.faults
+    # Lockstep makes the graph the offline loop up to the fault: the same sample, exactly.
+    assert faults[0][0] == offline.detected_sample and faults[0][2] == "residual"
+    assert (faults[0][0] - AT) * cf.Ts <= 0.020
+    # Before the fault the monitor said nothing worse than WARN.
+    assert not [f for f in run.faults if f[3] == "amb_fault_monitor" and f[1] == FaultStatus.FAULT and f[0] < AT]
+    # The add-on went off through its parameter service, and the driver spins down.
+    off = [k for k in range(faults[0][0], N) if run.addon_modes[k] == "off"]
+    assert off, "the add-on never went off"
+    assert any(sw[2] == "applied" and "fault_monitor" in sw[5] for sw in run.switches), run.switches
+    assert run.spin_hz[-1] < 200.0
+    # Levitating on the LQGi alone: peak |r - y| below a quarter of the backup clearance.
+    assert not run.touchdown
+    assert np.max(np.abs(run.errors()[AT:])) < 0.25 * rig.backup_bearings.front.clearance_m
+
+
+def test_fault_latches_until_reset_and_stale_sensors_are_a_fault(controller_file, tmp_path):
+    probe = GraphProbe("monitor_probe")
+    faults, diag = [], {}
+    probe.node.create_subscription(FaultStatus, "/amb/fault", faults.append, EVENT_QOS)
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                   lambda m: diag.update({s.hardware_id: s for s in m.status}), 10)
+    # A threshold no real loop stays under: the residual FAULT comes right after arming.
+    monitor = NodeProcess("amb_control", "fault_monitor_node", {
+        "controller_file": str(controller_file), "use_sim_time": True, "residual_threshold_m": 1e-9,
+        "arm_s": 0.05, "addon_node": "", "driver_node": "", "sensor_timeout_s": 0.5}, log_dir=tmp_path)
+    stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {"controller_file": str(controller_file),
+                                                                    "use_sim_time": True}, log_dir=tmp_path)
+    driver = NodeProcess("amb_driver", "amb_driver_node", {"wait_for_subscribers": 2, "command_timeout_s": 30.0},
+                         log_dir=tmp_path)
+    try:
+        for n in (monitor, stabilizer, driver):
+            n.start()
+        from_monitor = lambda level: [f for f in faults if f.source == "amb_fault_monitor" and f.level == level]  # noqa: E731
+        assert probe.spin_until(lambda: from_monitor(FaultStatus.FAULT), 90.0), monitor.log_text()[-2000:]
+        assert from_monitor(FaultStatus.FAULT)[0].code == "residual"
+        assert probe.spin_until(lambda: "amb_fault_monitor" in diag and diag["amb_fault_monitor"].level[0] == 2, 10.0)
+        assert "FAULT latched: residual" in diag["amb_fault_monitor"].message
+        client = probe.node.create_client(Trigger, "/amb_fault_monitor/reset")
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(Trigger.Request())
+        assert probe.spin_until(future.done, 10.0)
+        assert future.result().success and "cleared residual" in future.result().message
+        assert probe.spin_until(lambda: any(f.code == "reset" for f in faults), 10.0)
+        # Re-armed, it latches again (the threshold is still impossible).
+        n_before = len(from_monitor(FaultStatus.FAULT))
+        assert probe.spin_until(lambda: len(from_monitor(FaultStatus.FAULT)) > n_before, 30.0)
+        # The stabilizer dies: the driver waits (lockstep), the sensors stop, the monitor says so.
+        future = client.call_async(Trigger.Request())
+        assert probe.spin_until(future.done, 10.0)
+        stabilizer.process.kill()
+        assert probe.spin_until(lambda: any(f.code in ("sensor_stale", "command_stale") and f.level == FaultStatus.FAULT
+                                            for f in from_monitor(FaultStatus.FAULT)), 20.0), \
+            [(f.code, f.level) for f in faults]
+    finally:
+        for n in (stabilizer, monitor, driver):
+            n.stop()
+        probe.close()

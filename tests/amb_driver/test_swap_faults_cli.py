@@ -1,0 +1,43 @@
+"""`experiment swap` and `experiment faults` end to end on the graph (sec. 4.4), with the JSON
+interface of issue #7, on short runs (the tool's defaults are 1 s per swap and 10 s per clean
+condition; the criteria are the same)."""
+
+import json
+
+import pytest
+
+from amb_driver.cli.experiment import main
+
+pytestmark = pytest.mark.ros
+
+
+def last_json(capsys) -> dict:
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file, capsys):
+    argv = ["swap", "--controller", str(addon_file["controller"]), "--addon", str(addon_file["path"]),
+            "--settle", "0.3", "--dwell", "0.3", "--json"]
+    assert main(argv) == 0
+    r = last_json(capsys)
+    assert r["lost_samples"] == 0
+    assert r["swaps_applied"] == r["swaps_requested"] == 6
+    # The issue's bound: the worst peak error in the 100 ms after any swap at most twice the worst
+    # steady peak of the configurations involved (the LQGi alone tracking the circle sets it).
+    assert r["worst_transient_um"] <= 2.0 * r["steady_worst_um"], r["swaps"]
+    assert r["unsafe_swap_refused"] and "switch it off" in r["unsafe_swap_reason"]
+
+
+def test_every_fault_is_caught_the_addon_goes_off_and_clean_runs_raise_no_alarm(addon_file, capsys):
+    argv = ["faults", "--controller", str(addon_file["controller"]), "--addon", str(addon_file["path"]),
+            "--settle", "0.6", "--after", "0.1", "--clean-duration", "0.3", "--calibration", "0.3", "--json"]
+    assert main(argv) == 0
+    r = last_json(capsys)
+    assert set(r["faults"]) == {"sensor_gain", "sensor_dropout", "actuator_gain", "amplifier_saturation",
+                                "plant_change"}
+    for kind, c in r["faults"].items():
+        assert c["detected"], (kind, c)
+        assert c["latency_ms"] <= 20.0, (kind, c)  # within 20 ms of simulated time
+        assert c["addon_off"], (kind, c)
+        assert c["levitating"], (kind, c)   # peak |r - y| after the fault below clearance / 4
+    assert r["false_alarms"] == 0, r["clean"]
