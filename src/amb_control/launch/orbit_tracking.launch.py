@@ -1,5 +1,6 @@
 """Track an orbit with a plug-in add-on (sec. 3.4): amb_driver, amb_stabilizer, amb_addon and
-amb_reference in lockstep, the graph that ``experiment table3`` runs.
+amb_reference in lockstep, the graph that ``experiment table3`` runs, with the fault monitor of
+sec. 4.4 beside it (``residual_threshold_m``: the threshold ``experiment faults`` calibrates).
 
     ros2 launch amb_control orbit_tracking.launch.py controller_file:=lqgi.npz addon_file:=addon.npz \\
         mode:=repetitive spin_hz:=200.0 orbit_hz:=200.0
@@ -28,12 +29,14 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("shape", default_value="circle", description="circle or oval"),
         DeclareLaunchArgument("motion", default_value="rotational", description="rotational or translational"),
         DeclareLaunchArgument("sync", default_value="encoder", description="encoder (spinning) or time (standstill)"),
+        DeclareLaunchArgument("residual_threshold_m", default_value="3e-6",
+                              description="fault monitor threshold, m (from `experiment faults`)"),
     ]
     sim = {"use_sim_time": True}
     return LaunchDescription(args + [
         Node(package="amb_driver", executable="amb_driver_node", name="amb_driver", output="screen",
              parameters=[{"spin_setpoint_hz": ParameterValue(arg("spin_hz"), value_type=float),
-                          "wait_for_subscribers": 3}]),
+                          "wait_for_subscribers": 4}]),
         Node(package="amb_control", executable="amb_stabilizer_node", name="amb_stabilizer", output="screen",
              parameters=[sim, {"controller_file": arg("controller_file"), "correction_lockstep": True,
                                "reference_lockstep": True}]),
@@ -43,4 +46,7 @@ def generate_launch_description() -> LaunchDescription:
              parameters=[sim, {"frequency_hz": ParameterValue(arg("orbit_hz"), value_type=float),
                                "amplitude_m": ParameterValue(arg("amplitude_m"), value_type=float),
                                "shape": arg("shape"), "motion": arg("motion"), "sync": arg("sync")}]),
+        Node(package="amb_control", executable="fault_monitor_node", name="amb_fault_monitor", output="screen",
+             parameters=[sim, {"controller_file": arg("controller_file"),
+                               "residual_threshold_m": ParameterValue(arg("residual_threshold_m"), value_type=float)}]),
     ])

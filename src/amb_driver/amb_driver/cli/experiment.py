@@ -533,7 +533,7 @@ SWAP_WINDOW_S = 0.1   # the transient after a swap, and the steady window before
 # `experiment faults`: each class at a size the LQGi alone survives and the monitor must catch.
 FAULT_CASES = {
     "sensor_gain": {"fault.axis": "V13", "fault.gain": 0.5},
-    "sensor_dropout": {"fault.axis": "V13", "fault.duration_s": 0.01},
+    "sensor_dropout": {"fault.axis": "V13", "fault.duration_s": 0.005},
     "actuator_gain": {"fault.axis": "V13", "fault.gain": 0.7},
     "amplifier_saturation": {"fault.axis": "V13", "fault.limit_a": 0.3},
     "plant_change": {"fault.tip_stiffness_n_per_m": 1e6},
