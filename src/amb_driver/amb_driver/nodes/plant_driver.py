@@ -333,7 +333,12 @@ class PlantDriverNode(Node):
             **{f"refused_{kind}": n for kind, n in c.refusals_by_reason.items()}, **self.health_values()})
 
     def finish(self) -> None:
-        """Log the command counters once (end of samples, shutdown)."""
+        """Log the command counters once (end of samples, shutdown). The real-time loop's thread
+        is a daemon: wait for it to log its own end before the process goes."""
+        thread = self._rt_thread
+        if thread is not None and thread is not threading.current_thread():
+            self.finished = True
+            thread.join(timeout=2.0)
         self._finish()
 
     def _finish(self) -> None:
