@@ -177,7 +177,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     try:
         node = rclpy.create_node("amb_experiment", context=context)
         node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS)
-        node.create_subscription(CoilCurrents, "/amb/currents", on_currents, MONITOR_QOS)
+        cur_sub = node.create_subscription(CoilCurrents, "/amb/currents", on_currents, MONITOR_QOS)
         node.create_subscription(PositionReference, "/amb/reference", on_reference, MONITOR_QOS)
         corr_sub = node.create_subscription(ReferenceCorrection, "/amb/addon/correction", on_correction,
                                             MONITOR_QOS)
@@ -229,12 +229,14 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     raise NodeStartError("the stabilizer never subscribed to /amb/reference")
             if reference:
                 time.sleep(0.5)  # transient-local history reaches the new subscriber
-            # This runner hears the add-on from its first correction on (c_1 answers sample 0).
-            while addon is not None and corr_sub.get_publisher_count() < 1:
+            # This runner hears the stabilizer and the add-on from their first message on (the
+            # command answering sample 0, c_1): their links to it are matched before sample 0.
+            while cur_sub.get_publisher_count() < 1 or (addon is not None and corr_sub.get_publisher_count() < 1):
                 executor.spin_once(timeout_sec=0.05)
                 graph.check_alive()
                 if time.monotonic() > deadline:
-                    raise NodeStartError("the add-on never published on /amb/addon/correction")
+                    raise NodeStartError("the stabilizer or the add-on never came up on /amb/currents, "
+                                         "/amb/addon/correction")
             driver.log_dir = graph.log_dir
             driver.start()
             graph.nodes.insert(0, driver)
@@ -267,11 +269,14 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                                          f"{len(positions)} of {n_samples} samples")
             # Drain the backlog: a loaded machine can leave this process seconds behind the loop.
             # Give up only after 5 s without a new message.
+            # With an add-on, its last correction (c_{n-1}) too: it may arrive after the last command.
             last_progress, seen = time.monotonic(), -1
-            while len(currents) < n_samples or len(positions) < n_samples:
+            while (len(currents) < n_samples or len(positions) < n_samples
+                   or (addon is not None and n_samples > 1 and n_samples - 1 not in corrs)):
                 executor.spin_once(timeout_sec=0.05)
-                if len(currents) + len(positions) != seen:
-                    last_progress, seen = time.monotonic(), len(currents) + len(positions)
+                progress = len(currents) + len(positions) + len(corrs)
+                if progress != seen:
+                    last_progress, seen = time.monotonic(), progress
                 elif time.monotonic() - last_progress > 5.0:
                     break
             end = time.monotonic() + 2.0
