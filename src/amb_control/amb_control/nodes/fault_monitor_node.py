@@ -127,7 +127,7 @@ class FaultMonitorNode(Node):
         # loop from sample 0, as it was designed to (it starts at rest, like the rotor).
         self._currents_sub = self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS)
         self._sensors_sub = None
-        self._subscribe_timer = self.create_timer(0.02, self._subscribe_sensors, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._subscribe_timer = self.create_timer(0.02, self._subscribe_sensors, clock=self._steady)
         self.create_service(Trigger, "~/reset", self._on_reset)
         # Clients made now, so the remote services are discovered before a fault needs them.
         self._parameter_clients: dict[str, Any] = {}
@@ -155,9 +155,8 @@ class FaultMonitorNode(Node):
             return
         merged = {**self.params, **changes}
         self.params = merged
-        s = self.residual_settings
-        self.residual_settings = ResidualSettings(merged["residual_threshold_m"], merged["warn_fraction"],
-                                                  s.arm_samples, s.min_spin_hz)
+        self.residual_settings = replace(self.residual_settings, threshold_m=merged["residual_threshold_m"],
+                                         warn_fraction=merged["warn_fraction"])
         self.detector.settings = self.residual_settings
         self.watchdogs.settings = self._watchdog_settings(merged)
 

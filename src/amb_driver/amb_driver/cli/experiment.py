@@ -390,6 +390,16 @@ def default_addon_pair(log=sys.stderr) -> tuple[Path, Path]:
     return controller, ensure_addon(addon, controller, log)
 
 
+def design_model_of(controller: Path, what: str) -> str:
+    """The model file ``controller`` was designed from (its provenance), to design ``what`` from."""
+    from amb_control.lqgi import load_controller_checked
+
+    model = load_controller_checked(controller).metadata.get("provenance", {}).get("model_file")
+    if not model or not Path(model).is_file():
+        raise NodeStartError(f"{controller}: its model file {model!r} is not there to design {what} from")
+    return model
+
+
 def second_controller(controller: Path, log=sys.stderr) -> Path:
     """A second LQGi for the same model as ``controller`` (``SECOND_LQGI_PARAMS``), designed if missing."""
     import yaml
@@ -397,10 +407,7 @@ def second_controller(controller: Path, log=sys.stderr) -> Path:
     out = controller.with_name(controller.stem + "_b.npz")
     if out.is_file() and out.stat().st_mtime >= controller.stat().st_mtime:
         return out
-    from amb_control.lqgi import load_controller_checked
-    model = load_controller_checked(controller).metadata.get("provenance", {}).get("model_file")
-    if not model or not Path(model).is_file():
-        raise NodeStartError(f"{controller}: its model file {model!r} is not there to design a second LQGi from")
+    model = design_model_of(controller, "a second LQGi")
     params = out.with_suffix(".yaml")
     params.write_text(yaml.safe_dump({"lqgi": SECOND_LQGI_PARAMS}))
     print(f"[experiment] designing a second LQGi at {out} ({SECOND_LQGI_PARAMS})", file=log)
@@ -413,10 +420,7 @@ def ensure_addon(path: Path, controller: Path, log=sys.stderr) -> Path:
     """Design the add-on file (all three internal models) for ``controller`` if ``path`` does not exist yet."""
     if path.is_file():
         return path
-    from amb_control.lqgi import load_controller_checked
-    model = load_controller_checked(controller).metadata.get("provenance", {}).get("model_file")
-    if not model or not Path(model).is_file():
-        raise NodeStartError(f"{controller}: its model file {model!r} is not there to design an add-on from")
+    model = design_model_of(controller, "an add-on")
     design = str(executable_path("amb_control", "design"))
     print(f"[experiment] no add-on file at {path}; designing one for {controller}", file=log)
     first = path.with_name(path.stem + "_repetitive.npz")
