@@ -25,7 +25,7 @@ def test_a_missing_bag_and_a_bag_without_an_experiment_are_refused(tmp_path, cap
     assert main(["bag", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out")]) == 2
     assert "does not exist" in capsys.readouterr().err
 
-    from amb_ident.bags import BagRecorder
+    from amb_driver.bags import BagRecorder
     with BagRecorder(tmp_path / "plain", {"/amb/currents": "amb_msgs/msg/CoilCurrents"}):
         pass
     assert main(["bag", str(tmp_path / "plain"), "--out", str(tmp_path / "out")]) == 2

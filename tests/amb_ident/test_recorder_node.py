@@ -15,7 +15,7 @@ import pytest
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation
 from amb_control.lqgi import LQGiController
 from amb_driver.nodes.qos import MONITOR_QOS
-from amb_ident.bags import bag_custom_data, bag_status, read_topic
+from amb_driver.bags import bag_custom_data, bag_status, read_topic
 from amb_ident.cli.identify import SETTLE_S, record_on_graph
 from amb_ident.excitation import ExcitationSettings, excitation_signal
 from amb_ident.experiment_bag import EXPERIMENT_KEY, read_experiment

@@ -27,3 +27,7 @@ class SettingError(AmbDriverError, ValueError):
 
 class CommandError(AmbDriverError, ValueError):
     """A current command handed to the simulator has the wrong shape or non-finite entries."""
+
+
+class BagError(AmbDriverError):
+    """A bag cannot be written or read as asked (unknown topic, existing path, unreadable file)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from amb_driver.errors import BagError  # noqa: F401  (one bag error for every package that reads bags)
+
 
 class AmbIdentError(Exception):
     """Base class of every error raised by amb_ident."""
@@ -25,10 +27,6 @@ class FrdError(AmbIdentError):
 
 class TipError(AmbIdentError):
     """Tip dynamics (eq. 2.16-2.24) cannot be fitted or picked from the data given."""
-
-
-class BagError(AmbIdentError):
-    """A bag cannot be written or read as asked (unknown topic, existing path, unreadable file)."""
 
 
 class ModelFileError(AmbIdentError):

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from amb_ident.bags import bag_custom_data, read_samples, read_topic
+from amb_driver.bags import bag_custom_data, read_samples, read_topic
 from amb_ident.errors import BagError
 
 EXPERIMENT_KEY = "amb_ident.experiment"
@@ -75,7 +75,7 @@ def read_experiment(path: Path | str) -> ExperimentData:
         raise BagError(f"bag {path} does not exist")
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"bag {path} was not finalized (no metadata.yaml): its samples are readable "
-                       "(amb_ident.bags.read_samples) but its experiment description is lost")
+                       "(amb_driver.bags.read_samples) but its experiment description is lost")
     raw = bag_custom_data(path).get(EXPERIMENT_KEY)
     if raw is None:
         raise BagError(f"bag {path}: no '{EXPERIMENT_KEY}' entry in metadata.yaml custom_data "

@@ -33,7 +33,7 @@ import numpy as np
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.cli.experiment import default_controller_file, ensure_controller
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
-from amb_ident.bags import bag_status
+from amb_driver.bags import bag_status
 from amb_ident.errors import AmbIdentError, BagError
 
 SETTLE_S = 0.2   # simulated time the stabilized rotor settles before an experiment starts

@@ -40,8 +40,8 @@ from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.nodes.wire import sample_of
 from amb_driver.parameter_spec import ParameterSpec
-from amb_ident.bags import BagRecorder
-from amb_ident.errors import AmbIdentError
+from amb_driver.bags import BagRecorder
+from amb_ident.errors import AmbIdentError, BagError
 from amb_ident.experiment_bag import EXPERIMENT_KEY, TOPICS
 from amb_ident.excitation import ExcitationSettings, excitation_signal
 
@@ -220,7 +220,7 @@ class RecorderNode(Node):
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             bag = BagRecorder(path, TOPICS, custom_data={EXPERIMENT_KEY: json.dumps(description)})
-        except (AmbIdentError, OSError) as err:
+        except (AmbIdentError, BagError, OSError) as err:
             raise ValueError(f"bag_path: {err}") from err
         hammer = None
         if settings.signal == "hammer":

@@ -55,7 +55,7 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
     from amb_msgs.msg import RectifierDuty, RectifierMeasurement
     from amb_driver.nodes.qos import MONITOR_QOS
     from amb_driver.nodes.wire import sample_of
-    from amb_ident.bags import BagRecorder
+    from amb_driver.bags import BagRecorder
 
     Ts = circuit.Ts
     spp = circuit.samples_per_period

@@ -40,7 +40,7 @@ from rosbags.rosbag2.storage_mcap import McapReader, McapWriter
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosbags.typesys.store import Typestore
 
-from amb_ident.errors import BagError
+from amb_driver.errors import BagError
 
 #: The rosbag2 metadata version written (Jazzy's).
 BAG_VERSION = 9
