@@ -9,6 +9,7 @@ PACKAGE = "amb_driver"
 # Console scripts land in lib/amb_driver (setup.cfg), where `ros2 run amb_driver NAME` looks.
 CONSOLE_SCRIPTS = [
     "amb_driver_node = amb_driver.nodes.driver_node:main",
+    "amb_bag_recorder_node = amb_driver.nodes.bag_recorder_node:main",
     "experiment = amb_driver.cli.experiment:main",
     "rig_info = amb_driver.cli.rig_info:main",
 ]
@@ -22,6 +23,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/launch", glob("launch/*.py") + glob("launch/*.xml") + glob("launch/*.yaml")),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/scenarios", glob("scenarios/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

@@ -10,6 +10,7 @@ PACKAGE = "amb_ident"
 CONSOLE_SCRIPTS = [
     "ident_recorder_node = amb_ident.nodes.recorder_node:main",
     "identify = amb_ident.cli.identify:main",
+    "report = amb_ident.cli.report:main",
 ]
 
 setup(

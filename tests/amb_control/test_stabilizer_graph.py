@@ -12,10 +12,10 @@ from amb_msgs.msg import BearingSensors, CoilCurrents
 from amb_control.closed_loop import simulate_closed_loop
 from amb_control.cli.design import design_from_file, reduce_rig
 from amb_control.lqgi import LQGiController, LQGiDesignParams
-from amb_driver.cli.experiment import rms_um, run_on_graph
+from amb_driver.cli.experiment import run_on_graph
 from amb_driver.node_processes import NodeGraph, NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS
-from amb_driver.rig import load_rig
+from amb_driver.rig import AXES, load_rig
 from amb_driver.simulator import Simulator
 from graph_probe import GraphProbe
 
@@ -58,7 +58,7 @@ def test_levitation_and_spin_levels_on_the_graph(designs):
     settle, n = 3000, 5000
     lev = run_on_graph(designs / "lqgi.npz", settle + n, spin_hz=0.0, seed=1)
     spin = run_on_graph(designs / "lqgi.npz", settle + n, spin_hz=200.0, seed=1)
-    lev_rms, spin_rms = rms_um(lev.positions[settle:]), rms_um(spin.positions[settle:])
+    lev_rms, spin_rms = (dict(zip(AXES, np.sqrt(np.mean(r.positions[settle:] ** 2, axis=0)) * 1e6)) for r in (lev, spin))
     assert not lev.touchdown and not spin.touchdown
     assert all(v <= 0.6 for v in lev_rms.values()), lev_rms
     assert spin_rms["V13"] >= 3.0 and spin_rms["W13"] >= 3.0, spin_rms

@@ -99,13 +99,14 @@ class BagRecorder:
         path: Path | str,
         topics: Mapping[str, str],
         *,
-        qos: Qos | None = SAMPLE_QOS,
+        qos: Qos | Mapping[str, Qos] | None = SAMPLE_QOS,
         typestore: Typestore | None = None,
         custom_data: Mapping[str, str] | None = None,
     ) -> None:
         """Create the bag at ``path`` with one connection per ``topic -> type name`` entry.
 
-        ``qos`` is the offered QoS profile stored with every connection (``None``: none stored).
+        ``qos`` is the offered QoS profile stored with every connection, or one per topic
+        (``None``: none stored).
         ``custom_data`` goes into ``metadata.yaml`` (rosbag2's ``custom_data`` map) on close.
         """
         self.path = Path(path)
@@ -113,26 +114,43 @@ class BagRecorder:
             raise BagError(f"bag path {self.path} exists already; refusing to overwrite it")
         if not topics:
             raise BagError(f"bag {self.path}: no topics to record")
-        store = typestore if typestore is not None else amb_typestore()
+        self._store = typestore if typestore is not None else amb_typestore()
         for topic, type_name in topics.items():
-            if type_name not in store.fielddefs:
-                raise BagError(f"topic {topic}: message type {type_name!r} is not in the typestore")
+            self._check_type(topic, type_name)
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(key, value)
+        self._connections: dict[str, Connection] = {}
+        self._counts: dict[str, int] = {}
+        self._open = True
         try:
             self._writer.open()
-            profiles = [qos] if qos is not None else []
-            self._connections: dict[str, Connection] = {
-                topic: self._writer.add_connection(
-                    topic, type_name, typestore=store, offered_qos_profiles=profiles)
-                for topic, type_name in topics.items()
-            }
-        except WriterError as err:
+            for topic, type_name in topics.items():
+                self.add_topic(topic, type_name, qos.get(topic) if isinstance(qos, Mapping) else qos)
+        except (WriterError, BagError):
+            self._open = False
             self._writer.abort()
+            raise
+
+    def _check_type(self, topic: str, type_name: str) -> None:
+        if type_name not in self._store.fielddefs:
+            raise BagError(f"topic {topic}: message type {type_name!r} is not in the typestore")
+
+    def add_topic(self, topic: str, type_name: str, qos: Qos | None = SAMPLE_QOS) -> None:
+        """Add a connection for ``topic`` (a recorder that discovers topics while recording);
+        ``qos`` is the profile its publishers offer, stored for replay (``None``: none stored)."""
+        if not self._open:
+            raise BagError(f"bag {self.path} is closed; cannot add {topic}")
+        if topic in self._connections:
+            raise BagError(f"bag {self.path}: topic {topic} is recorded already")
+        self._check_type(topic, type_name)
+        try:
+            self._connections[topic] = self._writer.add_connection(
+                topic, type_name, typestore=self._store,
+                offered_qos_profiles=[qos] if qos is not None else [])
+        except WriterError as err:
             raise BagError(f"bag {self.path}: {err}") from err
-        self._counts = dict.fromkeys(topics, 0)
-        self._open = True
+        self._counts[topic] = 0
 
     @property
     def counts(self) -> dict[str, int]:

@@ -31,3 +31,13 @@ class CommandError(AmbDriverError, ValueError):
 
 class BagError(AmbDriverError):
     """A bag cannot be written or read as asked (unknown topic, existing path, unreadable file)."""
+
+
+class ReplayError(AmbDriverError, ValueError):
+    """A bag cannot be replayed as asked: names the replay setting (bag, start_s, loop, topics) and
+    what would be accepted, or, for a change a replay refuses, what cannot change."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")

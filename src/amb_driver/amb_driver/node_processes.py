@@ -48,6 +48,8 @@ def ros_parameter_value(value: Any) -> str:
         except yaml.YAMLError:
             plain = False
         return value if value and plain else "'" + value.replace("'", "''") + "'"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join("'" + str(v).replace("'", "''") + "'" for v in value) + "]"
     return str(value)
 
 

@@ -16,8 +16,10 @@ def _number(x: float) -> str:
 
 @dataclass(frozen=True)
 class ParameterSpec:
-    """One node parameter. ``kind`` is one of bool, int, float, str; ``lo``/``hi`` bound numbers,
-    ``choices`` bound strings; ``runtime`` says whether it may change after start-up."""
+    """One node parameter. ``kind`` is one of bool, int, float, str, or list (an array of strings,
+    whose default must not be empty: ROS cannot type an empty array); ``lo``/``hi`` bound numbers,
+    ``choices`` bound strings (each entry of a list); ``runtime`` says whether it may change after
+    start-up."""
 
     name: str
     kind: type
@@ -34,7 +36,7 @@ class ParameterSpec:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         if self.kind is bool:
             return "true or false"
-        noun = {int: "an integer", float: "a number", str: "a string"}[self.kind]
+        noun = {int: "an integer", float: "a number", str: "a string", list: "a list of strings"}[self.kind]
         if self.lo is not None and self.hi is not None:
             return f"{noun} in [{_number(self.lo)}, {_number(self.hi)}]"
         if self.lo is not None:
@@ -47,6 +49,11 @@ class ParameterSpec:
         """None if ``value`` is acceptable, else the reason it is not."""
         if self.kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
+        if self.kind is list:
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                return f"{self.name}: got {value!r}; accepted: {self.accepted()}"
+            wrong = [v for v in value if self.choices is not None and v not in self.choices]
+            return f"{self.name}: got {wrong[0]!r}; accepted entries: {self.accepted()}" if wrong else None
         if not isinstance(value, self.kind) or (self.kind is int and isinstance(value, bool)):
             return f"{self.name}: got {value!r} ({type(value).__name__}); accepted: {self.accepted()}"
         if self.kind is float and not math.isfinite(value):

@@ -39,3 +39,7 @@ class ExcitationError(AmbIdentError, ValueError):
 
 class IdentificationError(AmbIdentError, ValueError):
     """Identification settings or records are unusable; the message names the field and why."""
+
+
+class RunReportError(AmbIdentError):
+    """A recorded run cannot be reported: its path is missing, holds no bag, or no bag is readable."""

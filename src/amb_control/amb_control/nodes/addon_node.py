@@ -57,7 +57,7 @@ from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_desi
 from amb_control.lqgi import file_sha256
 from amb_control.nodes.switch_events import CHANGE_REASON, SWITCH_TOPIC, SwitchEvents, SwitchRequest
 from amb_control.repetitive import MODES, AddonHandover, RepetitiveAddon
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -139,7 +139,7 @@ class AddonNode(Node):
         self._c = np.zeros(n)
         self._zero = np.zeros(n)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.pub = self.create_publisher(ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
+        self.pub = create_counted_publisher(self, ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
         self.events = SwitchEvents(self, self.Ts)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS)

@@ -42,7 +42,7 @@ from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OK, WARN, FaultLatc
                                          ResidualDetector, ResidualSettings, Verdict, Watchdogs,
                                          WatchdogSettings, residual_verdict)
 from amb_control.lqgi import load_controller_checked
-from amb_driver.nodes.diagnostics import ERROR, Health, NodeDiagnostics
+from amb_driver.nodes.diagnostics import ERROR, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.diagnostics import OK as DIAG_OK
 from amb_driver.nodes.diagnostics import WARN as DIAG_WARN
 from amb_driver.nodes.executor import run_node
@@ -121,7 +121,7 @@ class FaultMonitorNode(Node):
         self._last_sensor_at: float | None = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.actions: list[str] = []
-        self.pub = self.create_publisher(FaultStatus, "/amb/fault", EVENT_QOS)
+        self.pub = create_counted_publisher(self, FaultStatus, "/amb/fault", EVENT_QOS)
         # The sensors are subscribed to only once the commands' link is matched: a driver waiting
         # for its sensor subscribers then starts with both links up, and the observer sees the
         # loop from sample 0, as it was designed to (it starts at rest, like the rotor).

@@ -20,7 +20,7 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, PositionReference
 from amb_control.errors import OrbitError
 from amb_control.orbits import MOTIONS, SHAPES, SYNCS, OrbitReference, OrbitSettings
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher, publication_counts
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -63,9 +63,8 @@ class ReferenceNode(Node):
         self._msg.header.frame_id = "amb_rotor"
         self._zero = np.zeros(4)
         self._ts_ns = int(round(self.Ts * 1e9))
-        self.published = 0
         self._reported = (0, 0)
-        self.pub = self.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
+        self.pub = create_counted_publisher(self, PositionReference, "/amb/reference", SAMPLE_QOS)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS)
         self.diagnostics = NodeDiagnostics(self, "orbit reference", self._health)
 
@@ -77,7 +76,7 @@ class ReferenceNode(Node):
         return Health(level, f"{p['shape']} {p['frequency_hz']:g} Hz, {p['motion']}, sync {p['sync']}"
                       + ("" if p["enabled"] else " (disabled: zeros)")
                       + (" (refused samples or spin mismatches)" if level == WARN else ""),
-                      {"published": self.published, "refused_samples": self.refused_samples,
+                      {"published": publication_counts(self)["/amb/reference"], "refused_samples": self.refused_samples,
                        "spin_mismatches": self.spin_mismatches, "enabled": p["enabled"]})
 
     def _orbit(self, params: dict[str, Any]) -> OrbitReference:
@@ -117,7 +116,6 @@ class ReferenceNode(Node):
         msg.sample = k + 1
         msg.positions = positions
         self.pub.publish(msg)
-        self.published += 1
 
 
 def main(argv: list[str] | None = None) -> int:

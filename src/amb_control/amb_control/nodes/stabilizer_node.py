@@ -57,7 +57,7 @@ from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiController, file_sha256, load_controller_robust
 from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchRequest
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.wire import CurrentsEncoder, header_bytes, unpack_sensors_or_report
@@ -154,7 +154,7 @@ class StabilizerNode(Node):
         self._wire = CurrentsEncoder()
         self._last_answer = b""
         self._y = np.zeros(n)
-        self.pub = self.create_publisher(CoilCurrents, "/amb/currents", SAMPLE_QOS)
+        self.pub = create_counted_publisher(self, CoilCurrents, "/amb/currents", SAMPLE_QOS)
         # The lockstep path takes and publishes serialized messages (see amb_driver/nodes/wire.py).
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference",

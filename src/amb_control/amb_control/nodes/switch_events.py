@@ -18,6 +18,7 @@ from typing import Any
 from rclpy.node import Node
 
 from amb_msgs.msg import ControllerSwitch
+from amb_driver.nodes.diagnostics import create_counted_publisher
 from amb_driver.nodes.qos import EVENT_QOS
 
 SWITCH_TOPIC = "/amb/switch"
@@ -59,7 +60,7 @@ class SwitchEvents:
     def __init__(self, node: Node, sample_time_s: float) -> None:
         self._node = node
         self._Ts = sample_time_s
-        self._pub = node.create_publisher(ControllerSwitch, SWITCH_TOPIC, EVENT_QOS)
+        self._pub = create_counted_publisher(node, ControllerSwitch, SWITCH_TOPIC, EVENT_QOS)
         self.counts = {"started": 0, "accepted": 0, "applied": 0, "rejected": 0}
 
     def publish(self, event: str, sample: int, request: SwitchRequest, active: str, active_sha256: str,

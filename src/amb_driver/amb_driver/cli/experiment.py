@@ -69,6 +69,9 @@ import numpy as np
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
+from amb_driver.run_metrics import RunArrays, compute_metrics, nest_by_run
+from amb_driver.run_metrics import held as held_values
+from amb_driver.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
 
 
 @dataclass
@@ -90,6 +93,8 @@ class GraphRun:
     lost_samples: int = 0                   # samples missing from the sensor, current or correction streams
     duplicated_samples: int = 0             # samples received more than once on those streams
     action_results: list | None = None      # (sample, node, values, successful, reason) of the runner's calls
+    bag: Path | None = None                 # the run's bag, when recorded
+    published: dict | None = None           # messages published per topic, from the nodes' own counters
 
     def errors(self) -> np.ndarray:
         """Tracking error r - y, m."""
@@ -120,7 +125,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                  log_dir: Path | None = None, addon: dict | None = None,
                  orbit: dict | None = None, driver_parameters: dict | None = None,
                  monitor: dict | None = None, actions: list | None = None,
-                 stabilizer_parameters: dict | None = None, allow_lost: bool = False) -> GraphRun:
+                 stabilizer_parameters: dict | None = None, allow_lost: bool = False,
+                 record: Path | None = None, description: dict | None = None,
+                 label: str = "") -> GraphRun:
     """Run driver and stabilizer in lockstep for ``n_samples`` and return what they published.
 
     ``reference`` maps sample indices to reference positions (m), each held until the next; they
@@ -130,7 +137,12 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     lockstep, so the graph reproduces the offline loop. ``monitor`` (parameters of
     ``amb_fault_monitor``) adds the fault monitor. ``actions`` are ``(sample, node, {name: value})``
     parameter changes the runner makes through the node's parameter service (atomically) once it
-    has received that sensor sample, as an operator with ``ros2 param set`` would."""
+    has received that sensor sample, as an operator with ``ros2 param set`` would.
+
+    ``record`` adds the bag recorder (``amb_bag_recorder``) writing every topic of the run into
+    that bag directory, with ``description`` as its ``amb.run`` entry; it starts first and stops
+    last, and ``published`` collects the nodes' own publication counts from their final reports.
+    ``label`` names the run in the progress lines (every ``PROGRESS_S`` of wall time)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -138,6 +150,10 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
 
     from amb_msgs.msg import (BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus, PositionReference,
                               ReferenceCorrection)
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from amb_driver.nodes.diagnostics import FINAL_KEY, publication_totals
     from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
@@ -172,6 +188,14 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     def on_switch(m) -> None:
         switches.append((int(m.sample), m.node, m.event, list(m.parameters), list(m.new_values), m.reason))
 
+    finals: dict[str, dict[str, str]] = {}  # node -> the values of its final report
+
+    def on_diagnostics(m: DiagnosticArray) -> None:
+        for status in m.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if FINAL_KEY in values:
+                finals[status.hardware_id] = values
+
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
@@ -183,6 +207,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                                             MONITOR_QOS)
         node.create_subscription(FaultStatus, "/amb/fault", on_fault, EVENT_QOS)
         node.create_subscription(ControllerSwitch, "/amb/switch", on_switch, EVENT_QOS)
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics,
+                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         pending = sorted(actions or [], key=lambda a: a[0])
         clients = {name: AsyncParameterClient(node, name) for _, name, _ in pending}
         in_flight: list = []
@@ -206,8 +232,13 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                 if timeouts else {}
             extra.append(NodeProcess("amb_control", "fault_monitor_node", {
                 "controller_file": str(controller_file), "use_sim_time": True, **stale, **monitor}))
+        recorder = None
+        if record is not None:
+            recorder = NodeProcess("amb_driver", "amb_bag_recorder_node", {
+                "bag_path": str(record), "description": json.dumps(description or {}), "use_sim_time": False})
         driver = NodeProcess("amb_driver", "amb_driver_node", {
-            "seed": seed, "max_samples": n_samples, "wait_for_subscribers": 2 + len(extra),
+            "seed": seed, "max_samples": n_samples,
+            "wait_for_subscribers": 2 + len(extra) + (recorder is not None),
             "spin_setpoint_hz": float(spin_hz),
             **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
         stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
@@ -219,8 +250,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             msg = PositionReference(sample=int(k))
             msg.positions = np.asarray(value, dtype=float)
             ref_pub.publish(msg)
-        # The stabilizer starts first; the driver only once the stabilizer has the references.
-        with NodeGraph([stabilizer] + extra, log_dir=log_dir) as graph:
+        # The recorder starts first and stops last (NodeGraph stops in reverse order), then the
+        # stabilizer; the driver only once the stabilizer has the references.
+        with NodeGraph(([recorder] if recorder else []) + [stabilizer] + extra, log_dir=log_dir) as graph:
             deadline = time.monotonic() + timeout_s
             while reference and ref_pub.get_subscription_count() < 1:
                 executor.spin_once(timeout_sec=0.05)
@@ -239,7 +271,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                                          "/amb/addon/correction")
             driver.log_dir = graph.log_dir
             driver.start()
-            graph.nodes.insert(0, driver)
+            graph.nodes.insert(1 if recorder else 0, driver)
+            progress = Progress(label or "run", n_samples, 1.0 / load_rig().sampling.rate_hz)
 
             def act() -> None:
                 # An action is due once its sensor sample has been seen (the loop may run ahead).
@@ -258,6 +291,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             while len(currents) < n_samples or len(positions) < n_samples:
                 executor.spin_once(timeout_sec=0.05)
                 act()
+                progress.report(len(positions))
                 if driver.process.poll() is not None:
                     if driver.process.returncode != 0:
                         graph.check_alive()
@@ -283,6 +317,11 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             while in_flight and time.monotonic() < end:
                 executor.spin_once(timeout_sec=0.05)
                 act()
+        # Every node sends a final report with its publication counts as it exits.
+        names = [NODE_NAMES[n.executable] for n in graph.nodes]
+        end = time.monotonic() + 5.0
+        while any(name not in finals for name in names) and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
@@ -296,7 +335,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     present = [k for k in ks if k in positions and k in currents]
     t = np.array([received_at[k] for k in present])
     rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else float("nan")
-    held = lambda values: _held(values, ks)  # noqa: E731
+    def held(values: dict[int, np.ndarray]) -> np.ndarray:
+        samples = sorted(values)
+        return held_values(samples, [values[k] for k in samples] or np.zeros((0, 4)), n_samples)
     last_mode = [""]
 
     def mode_at(k: int) -> str:
@@ -304,47 +345,195 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         return last_mode[0]
 
     zeros4 = np.zeros(4)
+    published = None
+    if record is not None:
+        missing_reports = [name for name in names if name not in finals]
+        if missing_reports:
+            raise NodeStartError(f"no final report (publication counts) from {', '.join(missing_reports)}")
+        published = publication_totals(finals, RECORDER_NODE)
+        if reference:
+            published["/amb/reference"] = published.get("/amb/reference", 0) + len(reference)
     return GraphRun(ks, np.array([positions.get(k, zeros4) for k in ks]),
                     np.array([currents.get(k, zeros4) for k in ks]),
                     np.array([tip.get(k, np.zeros(2)) for k in ks]), np.array([spin.get(k, 0.0) for k in ks]),
                     touchdown[0], rate, held(refs), held(corrs), [mode_at(k) for k in ks], faults,
-                    switches, lost, duplicated[0], action_results)
+                    switches, lost, duplicated[0], action_results, bag=record, published=published)
 
 
-def _held(values: dict[int, np.ndarray], ks: np.ndarray) -> np.ndarray:
-    """Per-sample values as the stabilizer uses them: each held until the next, zero before the first."""
-    out = np.zeros((len(ks), 4))
-    last = np.zeros(4)
-    for i, k in enumerate(ks):
-        last = values.get(int(k), last)
-        out[i] = last
-    return out
+PROGRESS_S = 10.0    # wall time between progress lines of a long run
+RECORDER_NODE = "amb_bag_recorder"
+# Node names of the executables run_on_graph starts (hardware_id of their diagnostics).
+NODE_NAMES = {"amb_driver_node": "amb_driver", "amb_stabilizer_node": "amb_stabilizer", "amb_addon_node": "amb_addon",
+              "amb_reference_node": "amb_reference", "fault_monitor_node": "amb_fault_monitor",
+              "amb_bag_recorder_node": RECORDER_NODE}
 
 
-def rms_um(positions: np.ndarray) -> dict[str, float]:
-    """RMS position error about the zero (levitation) reference, per axis, in µm."""
-    values = np.sqrt(np.mean(positions ** 2, axis=0)) * 1e6
-    return {axis: float(v) for axis, v in zip(AXES, values)}
+class Progress:
+    """Progress of a long run on stderr, in simulated and wall time, every ``PROGRESS_S``."""
+
+    def __init__(self, label: str, n_samples: int, Ts: float) -> None:
+        self.label, self.n, self.Ts = label, n_samples, Ts
+        self.start = self.last = time.monotonic()
+
+    def report(self, done: int) -> None:
+        now = time.monotonic()
+        if now - self.last >= PROGRESS_S:
+            self.last = now
+            print(f"[experiment] {self.label}: {done * self.Ts:.2f} of {self.n * self.Ts:.2f} s simulated "
+                  f"({100.0 * done / self.n:.0f} %), {now - self.start:.0f} s wall", file=sys.stderr, flush=True)
 
 
 def levitate(args: argparse.Namespace) -> int:
-    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
-    rate_hz = load_rig().sampling.rate_hz  # the driver runs the built-in rig
-    settle = int(round(args.settle * rate_hz))
-    n = settle + int(round(args.duration * rate_hz))
-    run = run_on_graph(controller, n, spin_hz=args.spin_hz, seed=args.seed)
-    rms = rms_um(run.positions[settle:])
-    result = {"rms_um": rms, "samples": int(n - settle), "steps_per_s": run.steps_per_s,
-              "spin_hz": args.spin_hz, "touchdown": run.touchdown, "controller_file": str(controller)}
+    """The shipped ``levitate`` scenario with the command line's spin, durations and controller."""
+    scenario = load_scenario(resolve_scenario("levitate"))
+    run_args = {"spin_hz": args.spin_hz, "settle_s": args.settle, "duration_s": args.duration, "seed": args.seed}
+    done = run_scenario(scenario, Path(args.record) if args.record else None, run_args,
+                        controller=Path(args.controller) if args.controller else None)
+    run, graph = done.result["runs"]["levitate"], done.graphs["levitate"]
+    result = {"rms_um": run["rms_um"], "samples": run["samples"], "steps_per_s": graph.steps_per_s,
+              "spin_hz": args.spin_hz, "touchdown": graph.touchdown, "controller_file": str(done.controller),
+              **{k: done.result[k] for k in ("bag", "published") if k in done.result}}
+    if not args.json:
+        settle = run_args["settle_s"]
+        print(f"levitation at {args.spin_hz:g} Hz spin, {run['samples']} samples after {settle:g} s settling "
+              f"({graph.steps_per_s:.0f} steps/s on the graph)")
+        for axis, v in run["rms_um"].items():
+            print(f"  {axis}: {v:6.3f} um RMS")
+        if graph.touchdown:
+            print("  touchdown: the rotor touched a backup bearing")
+    else:
+        print(json.dumps(result))
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# scenarios: experiment run SCENARIO.yaml
+
+
+@dataclass
+class ScenarioRun:
+    """What ``run_scenario`` returns: the JSON result, each run's GraphRun and the files used."""
+
+    result: dict
+    graphs: dict[str, GraphRun]
+    controller: Path
+    addon_file: Path | None
+
+
+def scenario_files(scenario: Scenario, controller: Path | None = None,
+                   addon_file: Path | None = None) -> tuple[Path, Path | None]:
+    """The controller and add-on files of a scenario (designed if they are the defaults and missing)."""
+    if controller is not None:
+        return controller, addon_file or (Path(scenario.addon_file) if scenario.addon_file else None)
+    if scenario.controller == "commissioning":
+        return ensure_controller(default_controller_file()), Path(scenario.addon_file) if scenario.addon_file else None
+    if scenario.controller == "addon_pair":
+        pair = default_addon_pair()
+        return pair[0], addon_file or (Path(scenario.addon_file) if scenario.addon_file else pair[1])
+    return Path(scenario.controller), addon_file or (Path(scenario.addon_file) if scenario.addon_file else None)
+
+
+def run_bag_path(record: Path, run_name: str) -> Path:
+    """A run's bag directory inside the scenario's record directory: its name's parts as folders."""
+    return record.joinpath(*run_name.split("/"))
+
+
+def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict | None = None,
+                 controller: Path | None = None, addon_file: Path | None = None) -> ScenarioRun:
+    """Run every run of ``scenario`` on its own graph, recorded into ``record``/<run name> if given.
+
+    ``overrides`` replace run fields (``settle_s``, ``duration_s``, ``seed``, ``spin_hz``) in every
+    run. Returns the metrics per run (``runs``) and nested by the run names' parts (one key per
+    metric), with, when recorded, ``bag`` (the record directory), ``bags`` and ``published``
+    (messages per topic over every run, from the nodes' own counters)."""
+    import dataclasses
+
+    controller, addon_file = scenario_files(scenario, controller, addon_file)
+    runs = [dataclasses.replace(r, **{k: v for k, v in (overrides or {}).items() if v is not None})
+            for r in scenario.runs]
+    if any(r.addon is not None and "design_file" not in r.addon for r in runs) and addon_file is None:
+        raise UsageError(f"scenario {scenario.name}: a run has an add-on but no add-on file is given "
+                         "(addon_file in the scenario, or --addon)")
+    if record is not None:
+        taken = [run_bag_path(record, r.name) for r in runs if run_bag_path(record, r.name).exists()]
+        if taken:
+            raise UsageError(f"--record {record}: {taken[0]} exists already; record into a new directory")
+        record.mkdir(parents=True, exist_ok=True)
+        if scenario.source is not None:
+            (record / "scenario.yaml").write_text(scenario.source.read_text())
+    rate_hz = load_rig().sampling.rate_hz
+    per_run: dict[str, dict] = {}
+    graphs: dict[str, GraphRun] = {}
+    bags: dict[str, str] = {}
+    published: dict[str, int] = {}
+    started = time.monotonic()
+    for i, run in enumerate(runs):
+        settle = int(round(run.settle_s * rate_hz))
+        n = settle + int(round(run.duration_s * rate_hz))
+        addon = ({"design_file": str(addon_file), **run.addon} if run.addon is not None else None)
+        orb = None
+        if run.orbit is not None:
+            o = run.orbit
+            orb = {**orbit(o["frequency_hz"], run.spin_hz, o.get("shape", "circle"), o.get("motion", "rotational"),
+                           o.get("amplitude_um", CIRCLE_UM), o.get("oval_ratio", 0.5)),
+                   **{k: o[k] for k in ("phase_deg", "ramp_s") if k in o}}
+        actions = [(int(round(a.at_s * rate_hz)), a.node, dict(a.values)) for a in run.timeline]
+        references = {int(round(at * rate_hz)): np.array(pos) for at, pos in run.references}
+        description = {"scenario": scenario.name, "run": run.name, "sample_time_s": 1.0 / rate_hz,
+                       "n_samples": n, "settle_samples": settle, "metrics": list(scenario.metrics),
+                       "spin_hz": run.spin_hz, "labels": run.labels, "controller_file": str(controller),
+                       "addon_file": str(addon_file) if addon_file else ""}
+        bag = run_bag_path(record, run.name) if record is not None else None
+        label = f"{scenario.name} {run.name} ({i + 1}/{len(runs)})"
+        print(f"[experiment] {label}: {n / rate_hz:g} s simulated" + (f", recording into {bag}" if bag else ""),
+              file=sys.stderr, flush=True)
+        graph = run_on_graph(controller, n, spin_hz=run.spin_hz, seed=run.seed, reference=references or None,
+                             addon=addon, orbit=orb, monitor=run.monitor, actions=actions,
+                             driver_parameters=run.driver, stabilizer_parameters=run.stabilizer,
+                             record=bag, description=description, label=label)
+        arrays = RunArrays(graph.samples, graph.positions, graph.currents, graph.references, graph.corrections,
+                           graph.tip, graph.spin_hz, 1.0 / rate_hz, touchdown=graph.touchdown)
+        per_run[run.name] = compute_metrics(arrays, scenario.metrics, settle)
+        graphs[run.name] = graph
+        failed = [r for r in graph.action_results or [] if not r[3]]
+        for r in failed:
+            print(f"[experiment] {run.name}: {r[1]} refused {r[2]} at sample {r[0]}: {r[4]}", file=sys.stderr)
+        if graph.touchdown:
+            print(f"[experiment] {run.name}: the rotor touched down", file=sys.stderr)
+        if "rms_um" in per_run[run.name]:
+            _log_condition(run.name, "", per_run[run.name]["rms_um"], graph.steps_per_s)
+        if bag is not None:
+            bags[run.name] = str(bag)
+            for topic, count in (graph.published or {}).items():
+                published[topic] = published.get(topic, 0) + count
+    print(f"[experiment] {scenario.name}: {len(runs)} run(s) in {time.monotonic() - started:.0f} s wall",
+          file=sys.stderr, flush=True)
+    result = {"scenario": scenario.name, "runs": per_run, **nest_by_run(per_run),
+              "controller_file": str(controller), "addon_file": str(addon_file) if addon_file else ""}
+    if record is not None:
+        result.update(bag=str(record), bags=bags, published=published)
+        (record / "metrics.json").write_text(json.dumps(result, indent=2))
+    return ScenarioRun(result, graphs, controller, addon_file)
+
+
+def scenario_experiment(args: argparse.Namespace) -> int:
+    scenario = load_scenario(resolve_scenario(args.scenario))
+    overrides = {"settle_s": args.settle, "duration_s": args.duration, "seed": args.seed}
+    done = run_scenario(scenario, Path(args.record) if args.record else None, overrides,
+                        controller=Path(args.controller) if args.controller else None,
+                        addon_file=Path(args.addon) if args.addon else None)
+    result = done.result
+    metric_names = list(scenario.metrics)
+    print(f"scenario {scenario.name}: {len(result['runs'])} run(s)" + (f", bags in {result['bag']}" if "bag" in result else ""))
+    for name, metrics in result["runs"].items():
+        shown = []
+        for m in metric_names:
+            v = metrics[m]
+            shown.append(f"{m} " + (", ".join(f"{a} {x:.3g}" for a, x in v.items()) if isinstance(v, dict)
+                                     else f"{v:.4g}" if isinstance(v, float) else str(v)))
+        print(f"  {name}: " + "; ".join(shown))
     if args.json:
         print(json.dumps(result))
-    else:
-        print(f"levitation at {args.spin_hz:g} Hz spin, {n - settle} samples after {args.settle:g} s settling "
-              f"({run.steps_per_s:.0f} steps/s on the graph)")
-        for axis, v in rms.items():
-            print(f"  {axis}: {v:6.3f} um RMS")
-        if run.touchdown:
-            print("  touchdown: the rotor touched a backup bearing")
     return 0
 
 
@@ -437,16 +626,6 @@ def ensure_addon(path: Path, controller: Path, log=sys.stderr) -> Path:
     return path
 
 
-def run_condition(controller: Path, addon_file: Path | None, mode: str | None, spin_hz: float,
-                  orbit_params: dict | None, settle: int, n: int, seed: int) -> tuple[GraphRun, dict]:
-    """One graph run; returns it and the RMS tracking error (um) per axis after ``settle`` samples."""
-    addon = {"mode": mode, "design_file": str(addon_file)} if mode else None
-    run = run_on_graph(controller, settle + n, spin_hz=spin_hz, seed=seed, addon=addon, orbit=orbit_params)
-    if run.touchdown:
-        raise NodeStartError(f"the rotor touched down ({mode or 'lqgi'}, {spin_hz:g} Hz)")
-    return run, rms_um(run.errors()[settle:])
-
-
 def _log_condition(label: str, controller: str, rms: dict, steps_per_s: float) -> None:
     print(f"[experiment] {label:<14} {controller:<11} " + "  ".join(f"{a} {v:5.2f}" for a, v in rms.items())
           + f" um  ({steps_per_s:.0f} steps/s)", file=sys.stderr, flush=True)
@@ -456,20 +635,6 @@ def table3_conditions() -> list[tuple[str, float, dict | None]]:
     """Sec. 3.4.1's four conditions: (label, spin Hz, ``amb_reference`` parameters or None)."""
     return [("levitate", 0.0, None), ("track", 0.0, orbit(200.0, 0.0)),
             ("spin", 200.0, None), ("spin_track", 200.0, orbit(200.0, 200.0))]
-
-
-def table3(args: argparse.Namespace, controller: Path, addon_file: Path, settle: int, n: int) -> dict:
-    rms: dict = {"lqgi": {}, "repetitive": {}}
-    spectra: dict = {}
-    for label, spin, orb in table3_conditions():
-        for name, mode in (("lqgi", None), ("repetitive", "repetitive")):
-            run, r = run_condition(controller, addon_file, mode, spin, orb, settle, n, args.seed)
-            rms[name][label] = r
-            spectra[(label, name)] = run.errors()[settle:]
-            _log_condition(label, name, r, run.steps_per_s)
-    if args.out:
-        write_error_spectra(Path(args.out) / "table3_spectra.png", spectra, 1.0 / load_rig().sampling.rate_hz)
-    return {"rms_um": rms}
 
 
 def write_error_spectra(path: Path, errors: dict, Ts: float) -> Path:
@@ -498,41 +663,6 @@ def write_error_spectra(path: Path, errors: dict, Ts: float) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
-
-def compare_addons(args: argparse.Namespace, controller: Path, addon_file: Path, settle: int, n: int,
-                   modes: tuple[str, str]) -> dict:
-    """Secs. 3.4.2-3.4.3: spin and track at 200 and 400 Hz with two add-ons; worst-axis RMS."""
-    conditions: dict = {}
-    spectra: dict = {}
-    for spin in (200.0, 400.0):
-        label = f"spin_track_{spin:g}"
-        conditions[label] = {}
-        for mode in modes:
-            run, r = run_condition(controller, addon_file, mode, spin, orbit(spin, spin), settle, n, args.seed)
-            conditions[label][mode] = r
-            spectra[(label, mode)] = run.errors()[settle:]
-            _log_condition(label, mode, r, run.steps_per_s)
-    if args.out:
-        write_error_spectra(Path(args.out) / f"{args.command}_spectra.png", spectra,
-                            1.0 / load_rig().sampling.rate_hz)
-    worst = {mode: max(max(conditions[c][mode].values()) for c in conditions) for mode in modes}
-    return {"max_rms_um": worst, "conditions": conditions}
-
-
-def orbits(args: argparse.Namespace, controller: Path, addon_file: Path, settle: int, n: int) -> dict:
-    """Sec. 3.4.4: translational against rotational circles and ovals, error and control effort."""
-    cases: dict = {}
-    for shape in ("circle", "oval"):
-        for motion in ("translational", "rotational"):
-            label = f"{shape}_{motion}"
-            run, r = run_condition(controller, addon_file, "peak", 0.0, orbit(200.0, 0.0, shape, motion),
-                                   settle, n, args.seed)
-            effort = np.sqrt(np.mean(run.currents[settle:] ** 2, axis=0))
-            cases[label] = {"rms_um": r, "effort_a": {a: float(v) for a, v in zip(AXES, effort)},
-                            "effort_total_a": float(np.sqrt(np.sum(effort ** 2)))}
-            _log_condition(label, "peak", r, run.steps_per_s)
-    return {"orbits": cases}
 
 
 # --------------------------------------------------------------------------------------------
@@ -716,23 +846,37 @@ def print_addon_tables(command: str, result: dict) -> None:
 
 
 def addon_experiment(args: argparse.Namespace) -> int:
-    if args.controller:
-        controller, addon_file = Path(args.controller), Path(args.addon)
-    else:
-        controller, addon_file = default_addon_pair()
-        addon_file = Path(args.addon) if args.addon else addon_file
-    rate_hz = load_rig().sampling.rate_hz
-    settle, n = int(round(args.settle * rate_hz)), int(round(args.duration * rate_hz))
+    """table3, peak, phase_comp, orbits: the shipped scenario of that name, in the shape of the
+    dissertation's tables; with ``--out`` the error spectra of figs. 3.13-3.15."""
+    scenario = load_scenario(resolve_scenario(args.command))
+    overrides = {"settle_s": args.settle, "duration_s": args.duration, "seed": args.seed}
+    done = run_scenario(scenario, Path(args.record) if args.record else None, overrides,
+                        controller=Path(args.controller) if args.controller else None,
+                        addon_file=Path(args.addon) if args.addon else None)
+    for name, graph in done.graphs.items():
+        if graph.touchdown:
+            raise NodeStartError(f"the rotor touched down ({name})")
+    runs, nested = done.result["runs"], done.result
     if args.command == "table3":
-        result = table3(args, controller, addon_file, settle, n)
-    elif args.command == "peak":
-        result = compare_addons(args, controller, addon_file, settle, n, ("repetitive", "peak"))
-    elif args.command == "phase_comp":
-        result = compare_addons(args, controller, addon_file, settle, n, ("peak", "phase_comp"))
+        result = {"rms_um": nested["rms_um"]}
+    elif args.command in ("peak", "phase_comp"):
+        conditions = nested["rms_um"]
+        modes = list(dict.fromkeys(m for c in conditions.values() for m in c))
+        result = {"max_rms_um": {m: max(max(c[m].values()) for c in conditions.values()) for m in modes},
+                  "conditions": conditions}
     else:
-        result = orbits(args, controller, addon_file, settle, n)
-    result.update({"controller_file": str(controller), "addon_file": str(addon_file),
-                   "settle_s": args.settle, "duration_s": args.duration})
+        result = {"orbits": {name: {k: r[k] for k in ("rms_um", "effort_a", "effort_total_a")}
+                             for name, r in runs.items()}}
+    if args.out and args.command != "orbits":
+        settle = {r.name: int(round((args.settle if args.settle is not None else r.settle_s)
+                                    * load_rig().sampling.rate_hz)) for r in scenario.runs}
+        spectra = {tuple(name.split("/")[::-1]) if args.command == "table3" else tuple(name.split("/")):
+                   graph.errors()[settle[name]:] for name, graph in done.graphs.items()}
+        write_error_spectra(Path(args.out) / f"{args.command}_spectra.png", spectra,
+                            1.0 / load_rig().sampling.rate_hz)
+    result.update({"controller_file": str(done.controller), "addon_file": str(done.addon_file),
+                   "settle_s": args.settle, "duration_s": args.duration,
+                   **{k: done.result[k] for k in ("bag", "bags", "published") if k in done.result}})
     print_addon_tables(args.command, result)
     if args.json:
         print(json.dumps(result))
@@ -763,7 +907,18 @@ def build_parser() -> argparse.ArgumentParser:
     lev.add_argument("--settle", type=float, default=0.2, help="simulated seconds before measuring")
     lev.add_argument("--controller", help="LQGi design file (default results/lqgi_rig.npz)")
     lev.add_argument("--seed", type=int, default=0)
+    lev.add_argument("--record", help="record the run into this directory (a rosbag2 bag per run)")
     lev.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    run = sub.add_parser("run", help="run a scenario file (or a shipped scenario by name)")
+    run.add_argument("scenario", help="SCENARIO.yaml, or the name of a shipped one: "
+                     "levitate, table3, peak, phase_comp, orbits, spin_up")
+    run.add_argument("--record", help="record every run into this directory (a rosbag2 bag per run)")
+    run.add_argument("--controller", help="LQGi design file (default: the scenario's)")
+    run.add_argument("--addon", help="add-on design file (default: the scenario's)")
+    run.add_argument("--settle", type=float, help="simulated seconds before measuring, every run")
+    run.add_argument("--duration", type=float, help="measured duration, s, every run")
+    run.add_argument("--seed", type=int, help="seed of the rig's disturbances, every run")
+    run.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     for name, text in (("table3", "sec. 3.4.1: LQGi alone and with the repetitive add-on, tables 3.1-3.2"),
                        ("peak", "sec. 3.4.2: classical repetitive against the peak filter"),
                        ("phase_comp", "sec. 3.4.3: peak filter against phase compensation"),
@@ -771,10 +926,11 @@ def build_parser() -> argparse.ArgumentParser:
         e = sub.add_parser(name, help=text)
         e.add_argument("--controller", help="LQGi design file (default results/lqgi_rig.npz)")
         e.add_argument("--addon", help="add-on design file (default results/addon_rig.npz)")
-        e.add_argument("--settle", type=float, default=1.0, help="simulated seconds before measuring")
-        e.add_argument("--duration", type=float, default=0.5, help="measured duration, s of simulated time")
+        e.add_argument("--settle", type=float, help="simulated seconds before measuring (the scenario's: 1)")
+        e.add_argument("--duration", type=float, help="measured duration, s of simulated time (the scenario's: 0.5)")
         e.add_argument("--seed", type=int, default=0)
         e.add_argument("--out", help="directory for the error-spectrum figures")
+        e.add_argument("--record", help="record every run into this directory (a rosbag2 bag per run)")
         e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     sw = sub.add_parser("swap", help="sec. 4.4: swap add-ons and stabilizers while spinning and tracking")
     fa = sub.add_parser("faults", help="sec. 4.4: inject each fault class; clean runs for false alarms")
@@ -796,6 +952,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def check_durations(args: argparse.Namespace) -> None:
+    if args.duration is not None and not 0.0 < args.duration <= 600.0:
+        raise UsageError("--duration must be in (0, 600] s")
+    if args.settle is not None and not 0.0 <= args.settle <= 60.0:
+        raise UsageError("--settle must be in [0, 60] s")
+    if args.seed is not None and not 0 <= args.seed <= 2**31 - 1:
+        raise UsageError("--seed must be in [0, 2147483647]")
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
@@ -806,9 +971,15 @@ def main(argv: list[str] | None = None) -> int:
             if not 0.0 < args.duration <= 3600.0 or not 0.0 <= args.settle <= 60.0:
                 raise UsageError("--duration must be in (0, 3600] s and --settle in [0, 60] s")
             return levitate(args)
+        if args.command == "run":
+            check_durations(args)
+            for flag in ("controller", "addon"):
+                value = getattr(args, flag)
+                if value and not Path(value).is_file():
+                    raise UsageError(f"--{flag} {value}: no such file")
+            return scenario_experiment(args)
         if args.command in ("table3", "peak", "phase_comp", "orbits"):
-            if not 0.0 < args.duration <= 600.0 or not 0.0 <= args.settle <= 60.0:
-                raise UsageError("--duration must be in (0, 600] s and --settle in [0, 60] s")
+            check_durations(args)
             if args.controller and not args.addon:
                 raise UsageError("--addon: required with --controller (the add-on is designed for one "
                                  "LQGi: `design repetitive --model M --controller C --out F`)")
@@ -836,6 +1007,9 @@ def main(argv: list[str] | None = None) -> int:
             return swap_faults_experiment(args)
     except UsageError as err:
         print(err.report("experiment"), file=sys.stderr)
+        return 2
+    except ScenarioError as err:
+        print(f"experiment: {err}", file=sys.stderr)
         return 2
     except NodeStartError as err:
         print(f"experiment: {err}", file=sys.stderr)

@@ -5,6 +5,10 @@ it reports while a lockstep loop stands still) it calls the node's ``report()``,
 level, a one-line message and the figures to publish (loop counts, late or missing messages,
 rejected inputs, active mode). The status is named ``<node name>: <what>`` with the node name as
 hardware id, as ros2 diagnostic aggregators expect.
+
+Every node also counts what it publishes, per topic (``create_counted_publisher``), and reports the
+counts as ``published <topic>`` values; at exit its last report is marked ``final``. A recording
+of a run is checked against these counts: the bag must hold every message the nodes say they sent.
 """
 
 from __future__ import annotations
@@ -13,17 +17,22 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from rclpy.duration import Duration
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 # Levels as integers (the message field is a byte).
 OK, WARN, ERROR, STALE = (int.from_bytes(b, "little") for b in (
     DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE))
 
-# Reliable, not latched: a monitor that joins late wants the next report, not old ones.
-DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Reliable, and transient-local with a short history: a recorder (a transient-local reader) gets
+# the reports sent before it matched, so its bag holds every one the node counts; a monitor that
+# reads volatile, as `ros2 topic echo` does, gets only the next ones.
+DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass
@@ -43,6 +52,61 @@ def _text(value: Any) -> str:
     return str(value)
 
 
+#: The value key of a node's own count of messages published on a topic.
+PUBLISHED_PREFIX = "published "
+#: Set in a node's last report, sent as it exits.
+FINAL_KEY = "final"
+#: A recorder's count of its own reports that are in its bag (its final one goes out after closing).
+OWN_IN_BAG_KEY = "own diagnostics in bag"
+
+
+def publication_totals(finals: Mapping[str, Mapping[str, str]], recorder: str) -> dict[str, int]:
+    """Messages published per topic over every node, from the values of their final reports;
+    for the ``recorder`` node, /diagnostics counts only its reports that are in its bag."""
+    totals: dict[str, int] = {}
+    for name, values in finals.items():
+        for key, value in values.items():
+            if key.startswith(PUBLISHED_PREFIX):
+                topic = key[len(PUBLISHED_PREFIX):]
+                if name == recorder and topic == "/diagnostics":
+                    value = values.get(OWN_IN_BAG_KEY, value)
+                totals[topic] = totals.get(topic, 0) + int(value)
+    return totals
+
+
+class CountedPublisher:
+    """An rclpy publisher that counts its messages into the node's publication counts."""
+
+    def __init__(self, publisher: Any, counts: dict[str, int]) -> None:
+        self._publisher = publisher
+        self._counts = counts
+        self.topic = publisher.topic_name
+        counts.setdefault(self.topic, 0)
+
+    def publish(self, msg: Any) -> None:
+        self._publisher.publish(msg)
+        self._counts[self.topic] += 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._publisher, name)
+
+
+def publication_counts(node: Node) -> dict[str, int]:
+    """Messages ``node`` has published per topic through its counted publishers."""
+    return node.__dict__.setdefault("_amb_publication_counts", {})
+
+
+def _counted_publishers(node: Node) -> list[CountedPublisher]:
+    return node.__dict__.setdefault("_amb_counted_publishers", [])
+
+
+def create_counted_publisher(node: Node, msg_type: type, topic: str, qos: Any) -> CountedPublisher:
+    """``node.create_publisher`` whose messages are counted (``publication_counts``)."""
+    pub = CountedPublisher(node.create_publisher(msg_type, topic, qos), publication_counts(node))
+    _counted_publishers(node).append(pub)
+    return pub
+
+
 class NodeDiagnostics:
     """Publishes ``report()`` on /diagnostics every ``period_s`` of wall time and on ``publish()``."""
 
@@ -50,17 +114,44 @@ class NodeDiagnostics:
         self._node = node
         self._report = report
         self._name = f"{node.get_name()}: {what}"
-        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self._pub = create_counted_publisher(node, DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.published = 0
-        node.create_timer(period_s, self.publish, clock=self._steady)
+        self._timer = node.create_timer(period_s, self.publish, clock=self._steady)
+        self._final_sent = False
 
-    def publish(self) -> None:
+    @property
+    def published(self) -> int:
+        """Reports sent so far."""
+        return publication_counts(self._node)["/diagnostics"]
+
+    def publish(self, final: bool = False, extra: Mapping[str, Any] | None = None) -> None:
+        """Send one report; ``final`` marks the last one, whose own message is in its count."""
         health = self._report()
+        counts = dict(publication_counts(self._node))
+        if final:
+            counts["/diagnostics"] += 1
+        values = {**health.values, **(extra or {}),
+                  **{f"{PUBLISHED_PREFIX}{topic}": n for topic, n in sorted(counts.items())}}
+        if final:
+            values[FINAL_KEY] = True
         status = DiagnosticStatus(level=bytes([health.level]), name=self._name, message=health.message,
                                   hardware_id=self._node.get_name())
-        status.values = [KeyValue(key=str(k), value=_text(v)) for k, v in health.values.items()]
+        status.values = [KeyValue(key=str(k), value=_text(v)) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)
-        self.published += 1
+
+    def stop(self) -> None:
+        """No more periodic reports (a recorder closing its bag)."""
+        self._timer.cancel()
+
+    def final(self, timeout_s: float = 2.0, extra: Mapping[str, Any] | None = None) -> None:
+        """Send the last report and wait until every matched reader has every message this node
+        published (``wait_for_all_acked``), so that nothing is lost when the process ends."""
+        if self._final_sent:
+            return
+        self._final_sent = True
+        self.stop()
+        self.publish(final=True, extra=extra)
+        for pub in _counted_publishers(self._node):
+            pub.wait_for_all_acked(Duration(seconds=timeout_s))

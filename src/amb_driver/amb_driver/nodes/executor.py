@@ -8,7 +8,9 @@ ratio they report is the graph's own overhead.
 
 from __future__ import annotations
 
+import signal
 import sys
+import time
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -16,8 +18,13 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
+from amb_driver.nodes.diagnostics import NodeDiagnostics
 from amb_driver.nodes.ros_parameters import StartupParameterError
+
+#: Longest a node keeps spinning after a stop signal to take in what is still arriving.
+DRAIN_LIMIT_S = 3.0
 
 N = TypeVar("N", bound=Node)
 
@@ -28,10 +35,20 @@ def graph_executor(context: rclpy.Context | None = None) -> rclpy.executors.Exec
 
 def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = None,
              done: Callable[[N], bool] = lambda node: False,
-             on_exit: Callable[[N], None] = lambda node: None) -> int:
-    """Run one node until SIGINT, shutdown or ``done(node)``: exit code 0, or 2 with the reason on
-    stderr when a start-up parameter is malformed."""
-    rclpy.init(args=argv)
+             on_exit: Callable[[N], None] = lambda node: None,
+             draining: Callable[[N], bool] | None = None) -> int:
+    """Run one node until SIGINT, SIGTERM, shutdown or ``done(node)``: exit code 0, or 2 with the
+    reason on stderr when a start-up parameter is malformed.
+
+    The stop signals only set a flag (rclpy's own handlers would shut the context down first), so
+    the exit is orderly: ``draining(node)``, if given, keeps the node spinning while it returns
+    True (up to ``DRAIN_LIMIT_S``: a recorder taking in the last messages), then ``on_exit``, then
+    the node's final diagnostics report with its publication counts, sent while the context lives.
+    """
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         node = make_node()
     except StartupParameterError as err:
@@ -41,13 +58,22 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     executor = graph_executor()
     executor.add_node(node)
     try:
-        # spin_once in a loop, not spin(): the events executor's spin() does not return on SIGINT.
-        while rclpy.ok() and not done(node):
+        # spin_once in a loop, not spin(): the events executor's spin() does not return on a signal.
+        while rclpy.ok() and not stop and not done(node):
             executor.spin_once(timeout_sec=0.1)
+        if draining is not None:
+            end = time.monotonic() + DRAIN_LIMIT_S
+            while rclpy.ok() and draining(node) and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.02)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)  # a second signal now ends the process at once
         on_exit(node)
+        diagnostics = getattr(node, "diagnostics", None)
+        if isinstance(diagnostics, NodeDiagnostics) and rclpy.ok():
+            diagnostics.final()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

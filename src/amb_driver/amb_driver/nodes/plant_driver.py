@@ -34,8 +34,8 @@ from rosgraph_msgs.msg import Clock
 
 from amb_msgs.msg import FaultStatus
 from amb_driver.commands import CommandCounters, check_command
-from amb_driver.nodes.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
-from amb_driver.nodes.qos import EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
+from amb_driver.nodes.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.nodes.qos import CLOCK_QOS, EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 
@@ -58,7 +58,8 @@ PLANT_DRIVER_PARAMETERS = [
                   "publish /clock every N samples (1 kHz at 10 kHz sampling; header stamps are exact)",
                   lo=1, hi=10_000, runtime=False),
     ParameterSpec("realtime_rate_factor", float, 1.0,
-                  "real-time mode: simulated seconds per wall second", lo=1e-4, hi=1.0, runtime=False),
+                  "real-time mode: simulated seconds per wall second (above 1: faster than real time, "
+                  "for a replay)", lo=1e-4, hi=100.0, runtime=False),
 ]
 
 
@@ -90,9 +91,9 @@ class PlantDriverNode(Node):
         self._latest: tuple[int, np.ndarray] | None = None
         self._last_fault_publish: dict[str, float] = {}
         self._measurement_topic = measurement_topic
-        self.pub_clock = self.create_publisher(Clock, "/clock", 10)
-        self.pub_measurement = self.create_publisher(measurement_type, measurement_topic, SAMPLE_QOS)
-        self.pub_fault = self.create_publisher(FaultStatus, fault_topic, EVENT_QOS)
+        self.pub_clock = create_counted_publisher(self, Clock, "/clock", CLOCK_QOS)
+        self.pub_measurement = create_counted_publisher(self, measurement_type, measurement_topic, SAMPLE_QOS)
+        self.pub_fault = create_counted_publisher(self, FaultStatus, fault_topic, EVENT_QOS)
         # The lockstep path publishes and takes serialized messages (see nodes/wire.py).
         self.sub_command = self.create_subscription(command_type, command_topic, self._on_command,
                                                     LOCKSTEP_QOS, raw=True)
@@ -130,6 +131,10 @@ class PlantDriverNode(Node):
     def apply_parameters(self, changes: dict[str, Any]) -> None:
         """A plant's own runtime parameters (already validated against their specs)."""
 
+    def publish_side_messages(self, k: int) -> None:
+        """Publish what belongs to sample k and must be out before its measurement (a replay's
+        recorded side topics); nothing by default."""
+
     # --- parameters ---------------------------------------------------------------------------
 
     def _apply_driver_parameters(self, changes: dict[str, Any]) -> None:
@@ -153,6 +158,7 @@ class PlantDriverNode(Node):
         if self.mode == "lockstep" and self.k % self.clock_divider == 0:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nanosec
             self.pub_clock.publish(self._clock_msg)
+        self.publish_side_messages(self.k)
         self.pub_measurement.publish(self.measure_and_encode(sec, nanosec))
         self._published_at = time.monotonic()
         if self._first_published_at is None:

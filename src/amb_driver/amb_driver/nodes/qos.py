@@ -36,3 +36,8 @@ MONITOR_QOS = _per_sample(_DEEP)
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# /clock from a lockstep driver: reliable with the deep history, so a recorder that matches late
+# still gets every tick. Nodes on simulated time read it best-effort and volatile (rclpy's time
+# source), which this profile serves too, without replaying its history to them.
+CLOCK_QOS = SAMPLE_QOS

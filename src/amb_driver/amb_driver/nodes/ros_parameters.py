@@ -26,7 +26,7 @@ from rclpy.parameter import Parameter
 from amb_driver.parameter_spec import ParameterSpec, check_parameters
 
 _ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
-              float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
+              float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING, list: Parameter.Type.STRING_ARRAY}
 
 # Per node, its specs over every declare_specs group: one pre-set callback per node reads them
 # (rclpy concatenates what several pre-set callbacks return).

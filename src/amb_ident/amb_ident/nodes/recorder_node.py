@@ -34,7 +34,7 @@ from rclpy.serialization import serialize_message
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference
-from amb_driver.nodes.diagnostics import OK, Health, NodeDiagnostics
+from amb_driver.nodes.diagnostics import OK, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -150,7 +150,7 @@ class RecorderNode(Node):
         self._template = Excitation()
         self._template.header.frame_id = "amb_rotor"
 
-        self.pub = self.create_publisher(Excitation, "/amb/excitation", SAMPLE_QOS)
+        self.pub = create_counted_publisher(self, Excitation, "/amb/excitation", SAMPLE_QOS)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
         self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS,

@@ -18,7 +18,7 @@ from typing import Any
 from rclpy.node import Node
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics
+from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
@@ -69,7 +69,7 @@ class RectifierControllerNode(Node):
         self.refused_inputs = 0
         self._duty = 0.0
         self._out = RectifierDuty()
-        self.pub = self.create_publisher(RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
+        self.pub = create_counted_publisher(self, RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
         self.create_subscription(RectifierMeasurement, "/rectifier/measurement", self._on_measurement,
                                  LOCKSTEP_QOS)
         self.answered = 0

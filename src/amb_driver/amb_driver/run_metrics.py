@@ -1,0 +1,326 @@
+"""The figures of merit of one experiment run, computed from per-sample arrays (tables 3.1-3.2, sec. 3.4).
+
+One pure module (numpy only) so that the live experiment runner, which computes them from what it
+received on the graph, and the ``report`` tool, which computes them from the run's bag alone, get
+the same floats from the same samples. ``arrays_from_bag`` turns a recorded run back into those
+arrays; it reads bags through ``amb_driver.bags`` and never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from amb_driver.rig import AXES
+
+#: The sample time assumed for a bag without its run description: the rig's 10 kHz.
+DEFAULT_TS = 1e-4
+
+#: The ``custom_data`` key of a run bag's ``metadata.yaml`` holding the run description (JSON).
+RUN_KEY = "amb.run"
+
+#: Recorded topics the arrays come from.
+SENSORS_TOPIC = "/amb/sensors"
+CURRENTS_TOPIC = "/amb/currents"
+REFERENCE_TOPIC = "/amb/reference"
+CORRECTION_TOPIC = "/amb/addon/correction"
+
+#: The metric names ``compute_metrics`` accepts, each with what it is.
+METRICS: dict[str, str] = {
+    "rms_um": "per axis, RMS tracking error r - y after settling, um (tables 3.1-3.2)",
+    "max_rms_um": "worst axis of rms_um, um (secs. 3.4.2-3.4.3)",
+    "peak_um": "largest |r - y| over the samples after settling and the four axes, um",
+    "effort_a": "per axis, RMS control current after settling, A (sec. 3.4.4)",
+    "effort_total_a": "root-sum-square of effort_a over the four axes, A (sec. 3.4.4)",
+    "samples": "sensor samples measured after settling (those present in the record)",
+    "touchdown": "whether any sensor sample of the whole run (settling included) flagged touchdown",
+}
+
+
+@dataclass(frozen=True)
+class RunArrays:
+    """Every sample of one run, indexed by sample k = 0..n-1; NaN where a sample was not received.
+
+    ``references`` and ``corrections`` are as the stabilizer uses them: each message held from its
+    sample on, zero before the first (see ``held``); zeros when the run had none. ``touchdown`` is
+    whether any sensor sample flagged a touchdown (None: not known), the one figure that is not
+    per sample here, so that ``compute_metrics`` can report it.
+    """
+
+    samples: np.ndarray      # (n,) sample indices
+    positions: np.ndarray    # (n, 4) m, axis order AXES
+    currents: np.ndarray     # (n, 4) A
+    references: np.ndarray   # (n, 4) m, held
+    corrections: np.ndarray  # (n, 4) m, held
+    tip: np.ndarray          # (n, 2) m
+    spin_hz: np.ndarray      # (n,) Hz
+    Ts: float                # s
+    touchdown: bool | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.samples)
+        shapes = {"positions": (n, 4), "currents": (n, 4), "references": (n, 4),
+                  "corrections": (n, 4), "tip": (n, 2), "spin_hz": (n,)}
+        for name, shape in shapes.items():
+            got = np.shape(getattr(self, name))
+            if got != shape:
+                raise ValueError(f"RunArrays.{name}: shape {got}, expected {shape} for {n} samples")
+        if not (np.isfinite(self.Ts) and self.Ts > 0):
+            raise ValueError(f"RunArrays.Ts: {self.Ts!r} s; accepted: a positive sample time")
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return len(self.samples)
+
+    def errors(self) -> np.ndarray:
+        """The tracking error r - y per sample and axis, m."""
+        return self.references - self.positions
+
+
+def held(samples_of_messages: Sequence[int] | np.ndarray, values: Sequence | np.ndarray, n: int,
+         ) -> np.ndarray:
+    """Per-sample values 0..n-1 from messages that apply from their sample on until the next one.
+
+    ``values`` is (m, k), one row per message of ``samples_of_messages`` (m,). Zero before the first
+    message; of several messages for one sample the later in the given order wins (as a dict filled
+    in arrival order). Messages for samples at or beyond ``n`` are ignored. Returns (n, k).
+    """
+    ks = np.asarray(samples_of_messages, dtype=np.int64).reshape(-1)
+    vals = np.asarray(values, dtype=float)
+    if vals.shape[:1] != ks.shape:
+        raise ValueError(f"held: {len(ks)} sample indices for {vals.shape[0] if vals.ndim else 0} "
+                         "value rows")
+    out = np.zeros((int(n),) + vals.shape[1:])
+    if len(ks) == 0 or n <= 0:
+        return out
+    order = np.argsort(ks, kind="stable")
+    last = np.searchsorted(ks[order], np.arange(int(n)), side="right") - 1
+    have = last >= 0
+    out[have] = vals[order[last[have]]]
+    return out
+
+
+def _rms(column: np.ndarray) -> float:
+    x = np.ascontiguousarray(column[np.isfinite(column)])
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+def _per_axis(values: np.ndarray, scale: float) -> dict[str, float]:
+    return {axis: _rms(values[:, i]) * scale for i, axis in enumerate(AXES)}
+
+
+def _peak_um(errors: np.ndarray) -> float:
+    x = np.abs(errors[np.all(np.isfinite(errors), axis=1)])
+    return float(np.max(x) * 1e6) if len(x) else float("nan")
+
+
+def _values(per_axis: Mapping[str, float]) -> np.ndarray:
+    return np.array(list(per_axis.values()), dtype=float)
+
+
+def _max(per_axis: Mapping[str, float]) -> float:
+    return float(np.max(_values(per_axis)))
+
+
+def _touchdown(arrays: RunArrays) -> bool:
+    if arrays.touchdown is None:
+        raise ValueError("metric 'touchdown': not known for these arrays (RunArrays.touchdown is None)")
+    return bool(arrays.touchdown)
+
+
+def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int) -> dict[str, Any]:
+    """The metrics ``names`` (keys of ``METRICS``) of a run over the samples from ``settle_samples`` on.
+
+    Per-axis metrics are ``{axis: float}`` in ``AXES`` order, the others plain floats (``samples``
+    an int, ``touchdown`` a bool from ``arrays.touchdown``). Samples missing from the record (NaN)
+    are left out; a metric over no samples is NaN. Raises ValueError for an unknown name (listing
+    the accepted ones) or a settle that leaves no sample.
+    """
+    unknown = [name for name in names if name not in METRICS]
+    if unknown:
+        raise ValueError(f"unknown metric {unknown[0]!r}; accepted: {', '.join(METRICS)}")
+    settle = int(settle_samples)
+    if arrays.n == 0:
+        raise ValueError("the run has no samples to compute metrics over")
+    if settle < 0 or settle >= arrays.n:
+        raise ValueError(f"settle_samples {settle_samples} leaves no sample of the run's {arrays.n}; "
+                         f"accepted: 0 to {arrays.n - 1}")
+    errors = arrays.errors()[settle:]
+    currents = arrays.currents[settle:]
+    present = np.all(np.isfinite(arrays.positions[settle:]), axis=1)
+    cache: dict[str, Any] = {}
+
+    def rms_um() -> dict[str, float]:
+        if "rms_um" not in cache:
+            cache["rms_um"] = _per_axis(errors, 1e6)
+        return cache["rms_um"]
+
+    def effort_a() -> dict[str, float]:
+        if "effort_a" not in cache:
+            cache["effort_a"] = _per_axis(currents, 1.0)
+        return cache["effort_a"]
+
+    compute: dict[str, Callable[[], Any]] = {
+        "rms_um": rms_um,
+        "max_rms_um": lambda: _max(rms_um()),
+        "peak_um": lambda: _peak_um(errors),
+        "effort_a": effort_a,
+        "effort_total_a": lambda: float(np.sqrt(np.sum(np.square(_values(effort_a()))))),
+        "samples": lambda: int(np.count_nonzero(present)),
+        "touchdown": lambda: _touchdown(arrays),
+    }
+    assert set(compute) == set(METRICS)
+    return {name: compute[name]() for name in names}
+
+
+def nest_by_run(per_run: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """``{run: {metric: value}}`` regrouped as ``{metric: {part: {part: value}}}``, the run name split
+    on "/" (``"lqgi/levitate"`` -> ``["lqgi"]["levitate"]``), as ``experiment --json`` nests tables.
+
+    Raises ValueError for an empty name part or a run name that is a prefix of another (``"a"`` and
+    ``"a/b"``), which would need one key to be both a value and a table.
+    """
+    out: dict[str, Any] = {}
+    leaves: dict[tuple[str, tuple[str, ...]], str] = {}
+    for run, metrics in per_run.items():
+        parts = tuple(run.split("/"))
+        if any(not p for p in parts):
+            raise ValueError(f"run name {run!r}: empty part between '/'")
+        for metric, value in metrics.items():
+            node = out.setdefault(metric, {})
+            for depth, part in enumerate(parts):
+                prefix = (metric, parts[:depth + 1])
+                if prefix in leaves:
+                    raise ValueError(f"run names {leaves[prefix]!r} and {run!r} collide in metric "
+                                     f"{metric!r}: one is a prefix of the other")
+                if depth == len(parts) - 1:
+                    if part in node:
+                        raise ValueError(f"run names collide at {run!r} in metric {metric!r}: "
+                                         "one is a prefix of the other")
+                    node[part] = value
+                    leaves[prefix] = run
+                else:
+                    node = node.setdefault(part, {})
+    return out
+
+
+def _ranges(ranges: Sequence[tuple[int, int]], limit: int = 8) -> str:
+    text = [f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:limit]]
+    if len(ranges) > limit:
+        text.append(f"and {len(ranges) - limit} more ranges")
+    count = sum(b - a + 1 for a, b in ranges)
+    return f"{', '.join(text)} ({count} samples)"
+
+
+def run_description(path: Path | str) -> tuple[dict[str, Any], list[str]]:
+    """The ``amb.run`` description of a bag (``{}`` if unavailable) and why it is unavailable."""
+    from amb_driver.bags import bag_custom_data
+    from amb_driver.errors import BagError
+
+    path = Path(path)
+    try:
+        raw = bag_custom_data(path).get(RUN_KEY)
+    except BagError as err:
+        return {}, [f"no run description: {err}"]
+    if raw is None:
+        if not (path / "metadata.yaml").is_file():
+            return {}, [f"no run description ('{RUN_KEY}'): metadata.yaml is missing, the bag was "
+                        "not finalized; run name, metrics and settling unknown"]
+        return {}, [f"no run description: metadata.yaml has no '{RUN_KEY}' custom data"]
+    try:
+        desc = json.loads(raw)
+    except json.JSONDecodeError as err:
+        return {}, [f"run description '{RUN_KEY}' is not JSON ({err})"]
+    if not isinstance(desc, dict):
+        return {}, [f"run description '{RUN_KEY}' is not a JSON object"]
+    return desc, []
+
+
+def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[str]]:
+    """A run's arrays from its bag alone, its ``amb.run`` description (``{}`` if missing) and problems.
+
+    Samples are 0..n-1 with n the description's ``n_samples`` or else the highest sensor sample + 1.
+    Positions, tip, spin and currents of samples not in the bag are NaN and the problems name the
+    missing ranges; references and corrections are held (``held``) from every message in bag order.
+    The sample time is the description's, else ``DEFAULT_TS`` (said in the problems). A topic may be
+    absent; a bag that cannot be opened at all raises ``amb_driver.errors.BagError``.
+    """
+    from amb_driver.bags import bag_status, read_samples, read_topic
+
+    path = Path(path)
+    status = bag_status(path)
+    problems = list(status.problems)
+    desc, why = run_description(path)
+    problems += why
+    try:
+        Ts = float(desc["sample_time_s"])
+        if not (np.isfinite(Ts) and Ts > 0):
+            raise ValueError(Ts)
+    except (KeyError, TypeError, ValueError):
+        Ts = DEFAULT_TS
+        problems.append(f"sample time unknown: {DEFAULT_TS:g} s assumed (10 kHz, the rig's rate)")
+    n_known: int | None = None
+    if "n_samples" in desc:
+        try:
+            n_known = int(desc["n_samples"])
+        except (TypeError, ValueError):
+            problems.append(f"run description: n_samples {desc['n_samples']!r} is not an integer")
+    expected = (0, n_known - 1) if n_known else None
+
+    def samples_of(topic: str, fields: Sequence[str]) -> dict[str, Any] | None:
+        if topic not in status.types:
+            return None
+        out = read_samples(path, topic, fields, expected=expected)
+        if out["missing"]:
+            problems.append(f"{topic}: samples {_ranges(out['missing'])} missing")
+        if out["duplicates"]:
+            problems.append(f"{topic}: {len(out['duplicates'])} samples recorded more than once "
+                            f"(first kept), first {out['duplicates'][0]}")
+        return out
+
+    sensors = samples_of(SENSORS_TOPIC, ("positions", "tip", "spin_hz", "touchdown"))
+    if sensors is None:
+        problems.append(f"{SENSORS_TOPIC} is not in the bag: no positions")
+    n = n_known if n_known is not None else (
+        int(sensors["sample"][-1]) + 1 if sensors is not None and len(sensors["sample"]) else 0)
+    currents = samples_of(CURRENTS_TOPIC, ("currents",))
+    if currents is None:
+        problems.append(f"{CURRENTS_TOPIC} is not in the bag: no currents")
+
+    def place(rows: dict[str, Any] | None, name: str, width: int | None, topic: str) -> np.ndarray:
+        shape = (n,) if width is None else (n, width)
+        out = np.full(shape, np.nan)
+        if rows is None or not len(rows["sample"]):
+            return out
+        ks = rows["sample"].astype(np.int64)
+        inside = ks < n
+        if name == "positions" and not np.all(inside):
+            problems.append(f"{topic}: {int(np.count_nonzero(~inside))} samples at or beyond "
+                            f"n_samples {n} ignored")
+        out[ks[inside]] = np.asarray(rows[name], dtype=float)[inside]
+        return out
+
+    def hold(topic: str, name: str) -> np.ndarray:
+        if topic not in status.types:
+            return np.zeros((n, 4))
+        rows = read_topic(path, topic)
+        return held([int(m.sample) for _, m in rows],
+                    np.array([getattr(m, name) for _, m in rows], dtype=float).reshape(-1, 4), n)
+
+    touchdown = None
+    if sensors is not None:
+        flags = np.asarray(sensors["touchdown"], dtype=bool)
+        touchdown = bool(np.any(flags[sensors["sample"].astype(np.int64) < n]))
+    arrays = RunArrays(
+        samples=np.arange(n), positions=place(sensors, "positions", 4, SENSORS_TOPIC),
+        currents=place(currents, "currents", 4, CURRENTS_TOPIC),
+        references=hold(REFERENCE_TOPIC, "positions"), corrections=hold(CORRECTION_TOPIC, "correction"),
+        tip=place(sensors, "tip", 2, SENSORS_TOPIC), spin_hz=place(sensors, "spin_hz", None, SENSORS_TOPIC),
+        Ts=Ts, touchdown=touchdown)
+    return arrays, desc, problems

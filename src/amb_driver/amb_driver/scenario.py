@@ -1,0 +1,347 @@
+"""Scenario files: an experiment on the ROS graph as data (``experiment run SCENARIO.yaml``).
+
+A scenario names the controller (and add-on file), the metrics to compute and the topics to
+record, and lists its runs. Each run is one graph (driver, stabilizer, and as asked the add-on, the
+orbit reference and the fault monitor) for ``settle_s + duration_s`` of simulated time, with the
+nodes' start-up parameters and a timeline of actions in simulated time: parameter changes of any
+node (spin setpoint and ramp, disturbance switches, fault injections, add-on modes, orbit
+settings) and reference positions. Metrics are computed over the samples after ``settle_s``.
+
+Loading validates everything before anything runs; an error names the file, the line and the
+field (``table3.yaml:14: runs[2].spin_hz: got 900.0; accepted: a number in [0, 700]``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from amb_driver.errors import AmbDriverError
+from amb_driver.rig import load_rig
+
+SCENARIO_VERSION = 1
+#: Nodes a run can have, by the key that configures them in a run and their node name.
+NODES = {"driver": "amb_driver", "stabilizer": "amb_stabilizer", "addon": "amb_addon",
+         "orbit": "amb_reference", "monitor": "amb_fault_monitor"}
+CONTROLLERS = ("commissioning", "addon_pair")
+ADDON_MODES = ("off", "repetitive", "peak", "phase_comp")
+ORBIT_FIELDS = {"shape": str, "frequency_hz": float, "amplitude_um": float, "motion": str,
+                "oval_ratio": float, "phase_deg": float, "ramp_s": float}
+DEFAULT_TOPICS = ("/amb/*", "/clock", "/diagnostics", "/rosout")
+_NAME = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
+
+
+class ScenarioError(AmbDriverError, ValueError):
+    """A scenario file is malformed: names the file, the line and the field."""
+
+
+@dataclass(frozen=True)
+class Action:
+    """A parameter change of ``node`` at simulated time ``at_s``, made through its parameter service."""
+
+    at_s: float
+    node: str
+    values: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Run:
+    """One graph run of a scenario."""
+
+    name: str
+    spin_hz: float = 0.0
+    settle_s: float = 1.0
+    duration_s: float = 0.5
+    seed: int = 0
+    addon: dict[str, Any] | None = None      # amb_addon parameters (mode, design_file)
+    orbit: dict[str, Any] | None = None      # orbit fields (ORBIT_FIELDS)
+    monitor: dict[str, Any] | None = None    # amb_fault_monitor parameters
+    driver: dict[str, Any] = field(default_factory=dict)
+    stabilizer: dict[str, Any] = field(default_factory=dict)
+    references: tuple[tuple[float, tuple[float, ...]], ...] = ()   # (at_s, positions m)
+    timeline: tuple[Action, ...] = ()
+    labels: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario file."""
+
+    name: str
+    description: str
+    controller: str                 # 'commissioning', 'addon_pair' or a controller file
+    addon_file: str                 # '' for the pair's (or none)
+    metrics: tuple[str, ...]
+    topics: tuple[str, ...]
+    runs: tuple[Run, ...]
+    source: Path | None = None
+
+    def run(self, name: str) -> Run:
+        for r in self.runs:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+
+# --- YAML with line numbers ------------------------------------------------------------------
+
+def _lines(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict[tuple, int]:
+    """The 1-based line of every value in a composed YAML document, by its path of keys/indices."""
+    out = {} if out is None else out
+    out[path] = node.start_mark.line + 1
+    if isinstance(node, yaml.MappingNode):
+        for key, value in node.value:
+            out[path + (key.value,)] = key.start_mark.line + 1
+            _lines(value, path + (key.value,), out)
+            out[path + (key.value,)] = key.start_mark.line + 1
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _lines(item, path + (i,), out)
+    return out
+
+
+class _Checker:
+    """Reads typed fields out of the loaded document, raising ScenarioError with file:line."""
+
+    def __init__(self, source: str, lines: dict[tuple, int]) -> None:
+        self.source, self.lines = source, lines
+
+    def fail(self, path: tuple, reason: str) -> ScenarioError:
+        line = self.lines.get(path)
+        while line is None and path:
+            path = path[:-1]
+            line = self.lines.get(path)
+        where = f"{self.source}:{line}" if line else self.source
+        return ScenarioError(f"{where}: {self.name(path)}: {reason}")
+
+    @staticmethod
+    def name(path: tuple) -> str:
+        text = ""
+        for p in path:
+            text += f"[{p}]" if isinstance(p, int) else (f".{p}" if text else str(p))
+        return text or "(document)"
+
+    def mapping(self, value: Any, path: tuple, known: set[str], required: tuple[str, ...] = ()) -> dict:
+        if not isinstance(value, dict):
+            raise self.fail(path, f"got {type(value).__name__}; accepted: a mapping")
+        for key in value:
+            if key not in known:
+                raise self.fail(path + (key,), f"unknown field; known: {', '.join(sorted(known))}")
+        for key in required:
+            if key not in value:
+                raise self.fail(path, f"missing field {key!r}")
+        return value
+
+    def number(self, value: Any, path: tuple, lo: float, hi: float, lo_open: bool = False,
+               integer: bool = False) -> float:
+        kind = "an integer" if integer else "a number"
+        accepted = f"{kind} in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
+        if isinstance(value, bool) or not ok_type:
+            raise self.fail(path, f"got {value!r}; accepted: {accepted}")
+        if not math.isfinite(value) or value < lo or value > hi or (lo_open and value == lo):
+            raise self.fail(path, f"got {value!r}; accepted: {accepted}")
+        return int(value) if integer else float(value)
+
+    def text(self, value: Any, path: tuple, choices: tuple[str, ...] | None = None) -> str:
+        if not isinstance(value, str) or (choices is not None and value not in choices):
+            accepted = "one of " + ", ".join(repr(c) for c in choices) if choices else "a string"
+            raise self.fail(path, f"got {value!r}; accepted: {accepted}")
+        return value
+
+    def parameters(self, value: Any, path: tuple) -> dict[str, Any]:
+        """Node parameters: names to scalars or lists of strings (the node checks the ranges)."""
+        if value is None:
+            return {}
+        if not isinstance(value, dict):
+            raise self.fail(path, f"got {type(value).__name__}; accepted: a mapping of parameter names to values")
+        for key, v in value.items():
+            scalar = isinstance(v, (bool, int, float, str))
+            strings = isinstance(v, list) and v and all(isinstance(x, str) for x in v)
+            if not isinstance(key, str) or not (scalar or strings):
+                raise self.fail(path + (key,), f"got {v!r}; accepted: a bool, number, string or list of strings")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise self.fail(path + (key,), f"got {v!r}; accepted: a finite number")
+        return dict(value)
+
+
+# --- loading ---------------------------------------------------------------------------------
+
+RUN_FIELDS = {"name", "spin_hz", "settle_s", "duration_s", "seed", "addon", "orbit", "monitor", "driver",
+              "stabilizer", "references", "timeline", "labels"}
+TOP_FIELDS = {"scenario", "version", "description", "controller", "addon_file", "metrics", "record", "defaults",
+              "runs"}
+
+
+def _orbit(c: _Checker, value: Any, path: tuple, Ts: float) -> dict[str, Any]:
+    value = c.mapping(value, path, set(ORBIT_FIELDS), required=("frequency_hz",))
+    out: dict[str, Any] = {}
+    for key, kind in ORBIT_FIELDS.items():
+        if key not in value:
+            continue
+        if kind is str:
+            choices = {"shape": ("circle", "oval"), "motion": ("rotational", "translational")}[key]
+            out[key] = c.text(value[key], path + (key,), choices)
+        else:
+            lo, hi, lo_open = {"frequency_hz": (0.0, 0.5 / Ts, True), "amplitude_um": (0.0, 100.0, True),
+                               "oval_ratio": (0.0, 10.0, True), "phase_deg": (-360.0, 360.0, False),
+                               "ramp_s": (0.0, 3600.0, False)}[key]
+            out[key] = c.number(value[key], path + (key,), lo, hi, lo_open=lo_open)
+            if key == "frequency_hz" and out[key] >= hi:
+                raise c.fail(path + (key,), f"got {out[key]!r}; accepted: below the Nyquist frequency {hi:g} Hz")
+    return out
+
+
+def _run(c: _Checker, value: Any, path: tuple, defaults: dict, max_spin: float, Ts: float) -> Run:
+    value = c.mapping(value, path, RUN_FIELDS, required=("name",))
+    merged = {**defaults, **value}
+    name = c.text(value["name"], path + ("name",))
+    if not _NAME.match(name):
+        raise c.fail(path + ("name",), f"got {name!r}; accepted: letters, digits, _ . - and / between parts")
+
+    def where(key: str) -> tuple:
+        return path + (key,) if key in value else ("defaults", key)
+
+    spin = c.number(merged.get("spin_hz", 0.0), where("spin_hz"), 0.0, max_spin)
+    settle = c.number(merged.get("settle_s", 1.0), where("settle_s"), 0.0, 60.0)
+    duration = c.number(merged.get("duration_s", 0.5), where("duration_s"), 0.0, 3600.0, lo_open=True)
+    seed = c.number(merged.get("seed", 0), where("seed"), 0, 2**31 - 1, integer=True)
+    end_s = settle + duration
+    addon = None
+    if merged.get("addon") is not None:
+        addon = c.parameters(merged["addon"], where("addon"))
+        c.text(addon.get("mode"), where("addon") + ("mode",), ADDON_MODES)
+    orbit = _orbit(c, merged["orbit"], where("orbit"), Ts) if merged.get("orbit") is not None else None
+    monitor = c.parameters(merged["monitor"], where("monitor")) if merged.get("monitor") is not None else None
+    driver = c.parameters(merged.get("driver"), where("driver"))
+    stabilizer = c.parameters(merged.get("stabilizer"), where("stabilizer"))
+    for key, params in (("driver", driver), ("stabilizer", stabilizer)):
+        if "max_samples" in params or "controller_file" in params and key == "stabilizer":
+            bad = "max_samples" if "max_samples" in params else "controller_file"
+            raise c.fail(where(key) + (bad,), "set by the scenario (duration_s, controller); not a run parameter")
+    references = []
+    refs = merged.get("references") or []
+    if not isinstance(refs, list):
+        raise c.fail(where("references"), "accepted: a list of {at_s, positions_um: [V13, W13, V24, W24]}")
+    for i, ref in enumerate(refs):
+        rp = where("references") + (i,)
+        ref = c.mapping(ref, rp, {"at_s", "positions_um"}, required=("at_s", "positions_um"))
+        at = c.number(ref["at_s"], rp + ("at_s",), 0.0, end_s)
+        pos = ref["positions_um"]
+        if not isinstance(pos, list) or len(pos) != 4:
+            raise c.fail(rp + ("positions_um",), f"got {pos!r}; accepted: four numbers, um (V13, W13, V24, W24)")
+        references.append((at, tuple(c.number(p, rp + ("positions_um", j), -100.0, 100.0) * 1e-6
+                                     for j, p in enumerate(pos))))
+    timeline = []
+    actions = merged.get("timeline") or []
+    if not isinstance(actions, list):
+        raise c.fail(where("timeline"), "accepted: a list of {at_s, node, set: {parameter: value}}")
+    present = {"amb_driver", "amb_stabilizer"} | ({"amb_addon"} if addon is not None else set()) \
+        | ({"amb_reference"} if orbit is not None else set()) | ({"amb_fault_monitor"} if monitor is not None else set())
+    for i, act in enumerate(actions):
+        ap = where("timeline") + (i,)
+        act = c.mapping(act, ap, {"at_s", "node", "set"}, required=("at_s", "node", "set"))
+        at = c.number(act["at_s"], ap + ("at_s",), 0.0, end_s)
+        if at >= end_s:
+            raise c.fail(ap + ("at_s",), f"got {at!r}; accepted: before the end of the run ({end_s:g} s)")
+        node = c.text(act["node"], ap + ("node",), tuple(NODES.values()))
+        if node not in present:
+            raise c.fail(ap + ("node",), f"{node} is not in this run (it has {', '.join(sorted(present))})")
+        values = c.parameters(act["set"], ap + ("set",))
+        if not values:
+            raise c.fail(ap + ("set",), "accepted: at least one parameter")
+        timeline.append(Action(at, node, values))
+    labels = merged.get("labels") or {}
+    if not isinstance(labels, dict) or not all(isinstance(v, (str, int, float)) for v in labels.values()):
+        raise c.fail(where("labels"), "accepted: a mapping of names to strings")
+    return Run(name, spin, settle, duration, seed, addon, orbit, monitor, driver, stabilizer, tuple(references),
+               tuple(sorted(timeline, key=lambda a: a.at_s)), {str(k): str(v) for k, v in labels.items()})
+
+
+def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str] | None = None) -> Scenario:
+    """Validate a scenario document; ``metrics`` are the metric names accepted (name -> meaning)."""
+    if metrics is None:
+        from amb_driver.run_metrics import METRICS as metrics
+    try:
+        composed = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"{source}:{mark.line + 1}" if mark is not None else source
+        raise ScenarioError(f"{where}: not valid YAML ({getattr(err, 'problem', None) or err})") from None
+    c = _Checker(source, _lines(composed) if composed is not None else {})
+    data = c.mapping(data, (), TOP_FIELDS, required=("scenario", "runs"))
+    version = data.get("version", SCENARIO_VERSION)
+    if version != SCENARIO_VERSION:
+        raise c.fail(("version",), f"got {version!r}; accepted: {SCENARIO_VERSION}")
+    name = c.text(data["scenario"], ("scenario",))
+    controller = c.text(data.get("controller", "addon_pair"), ("controller",))
+    addon_file = c.text(data.get("addon_file", ""), ("addon_file",))
+    listed = data.get("metrics", ["rms_um"])
+    if not isinstance(listed, list) or not listed:
+        raise c.fail(("metrics",), f"accepted: a list of metric names out of {', '.join(metrics)}")
+    for i, m in enumerate(listed):
+        c.text(m, ("metrics", i), tuple(metrics))
+    topics: tuple[str, ...] = DEFAULT_TOPICS
+    if "record" in data:
+        rec = c.mapping(data["record"], ("record",), {"topics"})
+        t = rec.get("topics")
+        if not isinstance(t, list) or not t or not all(isinstance(x, str) and x.startswith("/") for x in t):
+            raise c.fail(("record", "topics"), f"got {t!r}; accepted: a list of topic names, a trailing * "
+                         "matches a prefix")
+        topics = tuple(t)
+    defaults = c.mapping(data.get("defaults") or {}, ("defaults",), RUN_FIELDS - {"name"})
+    runs_data = data["runs"]
+    if not isinstance(runs_data, list) or not runs_data:
+        raise c.fail(("runs",), "accepted: a non-empty list of runs")
+    rig = load_rig()
+    runs = tuple(_run(c, r, ("runs", i), defaults, rig.spin.max_speed_hz, rig.Ts) for i, r in enumerate(runs_data))
+    seen: set[str] = set()
+    for i, r in enumerate(runs):
+        if r.name in seen:
+            raise c.fail(("runs", i, "name"), f"{r.name!r} is used twice; run names must be unique")
+        seen.add(r.name)
+    if controller not in CONTROLLERS and not controller.endswith(".npz"):
+        raise c.fail(("controller",), f"got {controller!r}; accepted: one of {', '.join(CONTROLLERS)} or a "
+                     "controller file (.npz)")
+    if any(r.addon is not None and r.addon.get("mode") != "off" for r in runs) and controller.endswith(".npz") \
+            and not addon_file and not all("design_file" in (r.addon or {}) for r in runs if r.addon):
+        raise c.fail(("addon_file",), "required with a controller file when a run has an add-on (an add-on is "
+                     "designed for one LQGi)")
+    return Scenario(name, str(data.get("description", "")), controller, addon_file, tuple(listed), topics, runs)
+
+
+def load_scenario(path: Path | str, metrics: dict[str, str] | None = None) -> Scenario:
+    """Read and validate a scenario file; ``ScenarioError`` names the line and field."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot read it ({err.strerror or err})") from None
+    scenario = parse_scenario(text, str(path), metrics)
+    return Scenario(**{**scenario.__dict__, "source": path})
+
+
+def builtin_scenario_dir() -> Path:
+    """Where the scenario files shipped with amb_driver are installed (share/amb_driver/scenarios)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory("amb_driver")) / "scenarios"
+
+
+def resolve_scenario(name_or_path: str) -> Path:
+    """A scenario file path, or the shipped scenario of that name (``table3`` -> .../table3.yaml)."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return path
+    shipped = builtin_scenario_dir() / f"{name_or_path}.yaml"
+    if shipped.is_file():
+        return shipped
+    known = sorted(p.stem for p in builtin_scenario_dir().glob("*.yaml"))
+    raise ScenarioError(f"{name_or_path}: no such file and no shipped scenario of that name "
+                        f"(shipped: {', '.join(known)})")
