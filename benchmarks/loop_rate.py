@@ -3,9 +3,11 @@
 ``raw_pingpong_per_s``: two bare rclpy processes, one publishing a BearingSensors message and
 waiting for the CoilCurrents answer, the other answering, over the same topics' QoS
 (amb_driver.nodes.qos.SAMPLE_QOS). ``graph_steps_per_s``: amb_driver (simulator) and amb_stabilizer
-(LQGi) in lockstep, the rate the driver reports between its first and last sample. Both run in this
-one invocation, alternately, ``--repeats`` times each; the medians are printed, and the last line is
-one JSON object with both and their ratio.
+(LQGi) in lockstep, the rate the driver reports between its first and last sample.
+``graph_steps_per_s_recording``: the same graph with the bag recorder (``amb_bag_recorder``)
+writing every topic into a bag. All three run in this one invocation, in turn, ``--repeats``
+times each; the medians are printed, and the last line is one JSON object with them, the ratio of
+the graph to the raw peer and ``recording_cost`` (1 - recording / plain; issue #8 allows 0.10).
 
 Run inside ``source scripts/env.sh``: ``python benchmarks/loop_rate.py [--samples 20000]``.
 """
@@ -108,14 +110,15 @@ def raw_pingpong(n: int) -> float:
     return json.loads(done.stdout.strip().splitlines()[-1])["round_trips_per_s"]
 
 
-def graph(n: int, controller: Path) -> float:
+def graph(n: int, controller: Path, record: bool = False) -> float:
     from amb_driver.node_processes import NodeGraph, NodeProcess
 
     log_dir = Path(tempfile.mkdtemp(prefix="amb-bench-"))
-    driver = NodeProcess("amb_driver", "amb_driver_node", {"max_samples": n, "wait_for_subscribers": 1})
+    driver = NodeProcess("amb_driver", "amb_driver_node", {"max_samples": n, "wait_for_subscribers": 1 + record})
     stabilizer = NodeProcess("amb_control", "amb_stabilizer_node",
                              {"controller_file": str(controller), "use_sim_time": True})
-    with NodeGraph([driver, stabilizer], log_dir=log_dir):
+    recorder = [NodeProcess("amb_driver", "amb_bag_recorder_node", {"bag_path": str(log_dir / "bag")})] if record else []
+    with NodeGraph(recorder + [driver, stabilizer], log_dir=log_dir):
         code = driver.wait(timeout_s=900)
     text = driver.log_text()
     found = re.search(r"done after (\d+) samples.*?([\d.]+) steps/s", text)
@@ -141,13 +144,16 @@ def main() -> None:
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
-    raw, steps = [], []
+    raw, steps, recording = [], [], []
     for i in range(args.repeats):
         raw.append(raw_pingpong(args.samples))
         steps.append(graph(args.samples, controller))
-        print(f"run {i + 1}: raw ping-pong {raw[-1]:.0f}/s, graph {steps[-1]:.0f} steps/s", flush=True)
-    r, g = statistics.median(raw), statistics.median(steps)
-    print(json.dumps({"graph_steps_per_s": g, "raw_pingpong_per_s": r, "ratio": g / r,
+        recording.append(graph(args.samples, controller, record=True))
+        print(f"run {i + 1}: raw ping-pong {raw[-1]:.0f}/s, graph {steps[-1]:.0f} steps/s, "
+              f"recording {recording[-1]:.0f} steps/s", flush=True)
+    r, g, rec = statistics.median(raw), statistics.median(steps), statistics.median(recording)
+    print(json.dumps({"graph_steps_per_s": g, "graph_steps_per_s_recording": rec, "raw_pingpong_per_s": r,
+                      "ratio": g / r, "recording_cost": 1.0 - rec / g,
                       "samples": args.samples, "repeats": args.repeats}))
 
 

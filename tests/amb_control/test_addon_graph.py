@@ -5,9 +5,7 @@ loop."""
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
 
 import numpy as np
 import pytest
@@ -19,7 +17,7 @@ from amb_control.lqgi import LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import RepetitiveAddon
 from amb_driver.cli.experiment import orbit as experiment_orbit
-from amb_driver.node_processes import NodeProcess, executable_path
+from amb_driver.node_processes import NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.rig import AXES, load_rig
 from amb_driver.simulator import Simulator
@@ -98,16 +96,12 @@ def test_addon_node_refuses_an_unknown_mode_at_start(addon_file, tmp_path):
     assert "mode: got 'lms'" in node.log_text()
 
 
-def test_table3_on_the_graph(addon_file):
-    """Tables 3.1-3.2 on the graph (short runs: 0.6 s settling, 0.3 s measured). With the add-on at
-    most 1.0 um RMS on every axis in all four conditions; the LQGi alone at least 3 um on the front
-    axes when tracking or spinning (the issue's floor; the dissertation: 0.4-0.8 and 4-9.5 um)."""
-    cmd = [str(executable_path("amb_driver", "experiment")), "table3", "--controller",
-           str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", "0.6",
-           "--duration", "0.3", "--json"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    rms = json.loads(done.stdout.strip().splitlines()[-1])["rms_um"]
+def test_table3_on_the_graph(addon_file, recorded_table3):
+    """Tables 3.1-3.2 on the graph (``experiment run table3``, short runs: 0.6 s settling, 0.3 s
+    measured, recorded). With the add-on at most 1.0 um RMS on every axis in all four conditions;
+    the LQGi alone at least 3 um on the front axes when tracking or spinning (the issue's floor; the
+    dissertation: 0.4-0.8 and 4-9.5 um)."""
+    rms = recorded_table3["result"]["rms_um"]
     for cond in ("levitate", "track", "spin", "spin_track"):
         assert set(rms["repetitive"][cond]) == set(AXES)
         assert max(rms["repetitive"][cond].values()) <= 1.0, (cond, rms["repetitive"][cond])

@@ -1,7 +1,7 @@
 """Driver backends: what the driver node reads sensors from and writes currents to.
 
-The simulator is the first backend; bag replay and real hardware come later behind the same
-interface, so the node cannot tell them apart."""
+The simulator and bag replay (``amb_driver.replay.ReplayBackend``) are backends; real hardware
+comes later behind the same interface, so the node cannot tell them apart."""
 
 from __future__ import annotations
 

@@ -63,16 +63,20 @@ class NodeProcess:
     log_dir: Path | None = None
     process: subprocess.Popen | None = None
     log_path: Path | None = None
+    node_name: str | None = None   # `-r __node:=NAME`: a second instance of the same node
+    _interrupted: bool = field(default=False, repr=False)
 
     def start(self, env: dict[str, str] | None = None) -> None:
         cmd = [str(executable_path(self.package, self.executable))]
-        if self.parameters:
+        if self.parameters or self.node_name:
             cmd.append("--ros-args")
             for name, value in self.parameters.items():
                 cmd += ["-p", f"{name}:={ros_parameter_value(value)}"]
+            if self.node_name:
+                cmd += ["-r", f"__node:={self.node_name}"]
         log_dir = self.log_dir or Path(tempfile.mkdtemp(prefix="amb-nodes-"))
         log_dir.mkdir(parents=True, exist_ok=True)
-        self.log_path = log_dir / f"{self.executable}.log"
+        self.log_path = log_dir / f"{self.node_name or self.executable}.log"
         log = open(self.log_path, "wb")
         self.process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                         env={**os.environ, **(env or {})}, stdin=subprocess.DEVNULL)
@@ -84,6 +88,12 @@ class NodeProcess:
     def log_text(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path and self.log_path.exists() else ""
 
+    def interrupt(self) -> None:
+        """Send SIGINT once (the node exits in order); ``stop`` then waits without sending it again."""
+        if self.process is not None and self.process.poll() is None and not self._interrupted:
+            self.process.send_signal(signal.SIGINT)
+            self._interrupted = True
+
     def stop(self, timeout_s: float = 10.0) -> int | None:
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
         if self.process is None:
@@ -91,7 +101,10 @@ class NodeProcess:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             if self.process.poll() is not None:
                 break
-            self.process.send_signal(sig)
+            if sig == signal.SIGINT and self._interrupted:
+                pass  # sent already: a second SIGINT would cut the node's orderly exit short
+            else:
+                self.process.send_signal(sig)
             try:
                 self.process.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
@@ -111,8 +124,9 @@ class NodeProcess:
 class NodeGraph:
     """A set of node processes started together and stopped together (a context manager)."""
 
-    def __init__(self, nodes: list[NodeProcess], log_dir: Path | None = None) -> None:
+    def __init__(self, nodes: list[NodeProcess], log_dir: Path | None = None, stop_last: int = 1) -> None:
         self.nodes = nodes
+        self.stop_last = stop_last
         self.log_dir = log_dir or Path(tempfile.mkdtemp(prefix="amb-graph-"))
         for n in nodes:
             n.log_dir = n.log_dir or self.log_dir
@@ -130,8 +144,16 @@ class NodeGraph:
         self.stop()
 
     def stop(self) -> None:
-        # Controllers first, the driver last, so the driver never reports a stale command at exit.
-        for n in reversed(self.nodes):
+        """All nodes but the first ``stop_last`` together (each exits in order, sending its final
+        report, and their waits overlap), then those one by one from the last: the controllers
+        before the driver, so it never reports a stale command at exit, and a recorder listed
+        first after everything it records."""
+        rest = self.nodes[self.stop_last:]
+        for n in rest:
+            n.interrupt()
+        for n in rest:
+            n.stop()
+        for n in reversed(self.nodes[:self.stop_last]):
             n.stop()
 
     def check_alive(self) -> None:

@@ -16,8 +16,8 @@ def _number(x: float) -> str:
 
 @dataclass(frozen=True)
 class ParameterSpec:
-    """One node parameter. ``kind`` is one of bool, int, float, str, or list (an array of strings,
-    whose default must not be empty: ROS cannot type an empty array); ``lo``/``hi`` bound numbers,
+    """One node parameter. ``kind`` is one of bool, int, float, str, or list (an array of strings);
+    ``lo``/``hi`` bound numbers,
     ``choices`` bound strings (each entry of a list); ``runtime`` says whether it may change after
     start-up."""
 

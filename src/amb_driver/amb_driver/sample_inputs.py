@@ -8,6 +8,17 @@ import bisect
 import numpy as np
 
 
+def sample_stamp(k: int, Ts: float) -> tuple[int, int]:
+    """The header stamp (sec, nanosec) of sample k at sample time Ts, as the drivers stamp it (and
+    a replay restamps a recorded sample renumbered to k)."""
+    t = k * Ts
+    sec = int(t)
+    nanosec = int(round((t - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return sec, nanosec
+
+
 class SampleAlignedInput:
     """Values tagged with the sample they apply to. ``at(k)`` gives the value for sample k, holding
     the latest earlier value when none was sent for k (a reference is piecewise constant)."""

@@ -271,9 +271,10 @@ def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str
         composed = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
+        mark, context = getattr(err, "problem_mark", None), getattr(err, "context_mark", None)
         where = f"{source}:{mark.line + 1}" if mark is not None else source
-        raise ScenarioError(f"{where}: not valid YAML ({getattr(err, 'problem', None) or err})") from None
+        started = f"; {err.context} started at line {context.line + 1}" if context is not None else ""
+        raise ScenarioError(f"{where}: not valid YAML ({getattr(err, 'problem', None) or err}{started})") from None
     c = _Checker(source, _lines(composed) if composed is not None else {})
     data = c.mapping(data, (), TOP_FIELDS, required=("scenario", "runs"))
     version = data.get("version", SCENARIO_VERSION)

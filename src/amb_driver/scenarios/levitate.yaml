@@ -4,7 +4,7 @@ scenario: levitate
 version: 1
 description: Levitation with the commissioning LQGi, sec. 2.5
 controller: commissioning
-metrics: [rms_um, peak_um, effort_a]
+metrics: [rms_um, peak_um, effort_a, samples]
 runs:
   - name: levitate
     spin_hz: 0.0

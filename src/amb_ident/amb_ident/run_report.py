@@ -413,9 +413,8 @@ def report_run(path: Path | str, out_dir: Path | str | None = None) -> RunReport
         raise RunReportError("no bag could be read: " + "; ".join(unreadable))
     scenarios = list(dict.fromkeys(str(s.description["scenario"]) for s, _ in done
                                    if s.description.get("scenario")))
-    if len(scenarios) > 1:
-        problems.append(f"the bags name different scenarios: {', '.join(scenarios)}")
-    scenario = (scenarios[0] if scenarios else None) or _scenario_file_name(run_dir) or run_dir.name
+    # A directory may hold several scenarios' runs (the demo records a few into one): all named.
+    scenario = " + ".join(scenarios) or _scenario_file_name(run_dir) or run_dir.name
     metrics = {s.name: s.metrics for s, _ in done if s.described}
     try:
         nested = nest_by_run(metrics)

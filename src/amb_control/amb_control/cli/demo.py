@@ -19,6 +19,10 @@
    20 µm step on V13 against the model's prediction G(z) of eq. 2.34 (fig. 2.30).
 6. The boost rectifier of ch. 8 on its own graph (``rectifier_experiment``): open loop, then the
    PI, repetitive and resonator controllers, tables 8.2-8.3.
+6a. Every graph run of steps 5-6 and the run-up scenario (``spin_up``: 50 to 300 Hz under the
+   commissioning LQGi) recorded by the bag recorder into ``--out``/``--run`` (one rosbag2 bag per
+   run), and ``report``'s Markdown report of them, computed from the bags alone, in
+   ``--out``/``--run``/report.md.
 7. Plots in ``--out``: the identification's (``--out``/identification), sensitivity (fig. 2.28),
    robustness (fig. 2.29), step response (fig. 2.30), the add-ons' analyses (figs. 3.4-3.5, 3.8-3.9,
    3.11-3.12) and table 3's error spectra (figs. 3.13-3.15) in ``--out``/addon; and ``demo.json``
@@ -116,7 +120,7 @@ def plot_step(out: Path, t: np.ndarray, graph: np.ndarray, model: np.ndarray) ->
     return path
 
 
-def run(out: Path, duration_s: float, seed: int) -> dict:
+def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict:
     from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
     from amb_control.cli.design import reduce_rig, rig_truth
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
@@ -127,7 +131,8 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
 
     out.mkdir(parents=True, exist_ok=True)
     # The demo regenerates its own outputs: the bags of a previous run would be refused.
-    for owned in ("identification", "rectifier"):
+    run_dir = out / run_name
+    for owned in ("identification", "rectifier", run_name):
         shutil.rmtree(out / owned, ignore_errors=True)
     rig_model_file = out / "model_rig.npz"
     commissioning_file = out / "lqgi_rig.npz"
@@ -164,9 +169,10 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     addon_file = Path(previous)  # holds all three internal models
 
     log("table 3 on the ROS graph (experiment table3: LQGi alone and with the repetitive add-on)")
-    done = subprocess.run([str(executable_path("amb_driver", "experiment")), "table3", "--controller",
-                           str(controller_file), "--addon", str(addon_file), "--duration", str(duration_s),
-                           "--seed", str(seed), "--out", str(addon_dir), "--json"],
+    experiment = str(executable_path("amb_driver", "experiment"))
+    done = subprocess.run([experiment, "table3", "--controller", str(controller_file), "--addon", str(addon_file),
+                           "--duration", str(duration_s), "--seed", str(seed), "--out", str(addon_dir),
+                           "--record", str(run_dir / "table3"), "--json"],
                           stdout=subprocess.PIPE, text=True)  # its progress goes to stderr as it runs
     if done.returncode != 0:
         raise RuntimeError(f"experiment table3 failed:\n{done.stdout}")
@@ -176,7 +182,11 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     step = np.zeros(4)
     step[0] = STEP_M
     n_step = STEP_SAMPLE + 1500
-    g = run_on_graph(controller_file, n_step, spin_hz=0.0, seed=seed, reference={STEP_SAMPLE: step})
+    g = run_on_graph(controller_file, n_step, spin_hz=0.0, seed=seed, reference={STEP_SAMPLE: step},
+                     record=run_dir / "step", description={
+                         "scenario": "demo", "run": "step", "sample_time_s": model.Ts, "n_samples": n_step,
+                         "settle_samples": STEP_SAMPLE, "metrics": ["rms_um", "peak_um", "effort_a"], "spin_hz": 0.0,
+                         "labels": {"step_um_V13": f"{STEP_M * 1e6:g}"}, "controller_file": str(controller_file)})
     G = weighted.closed_loop()
     r = np.zeros((4, n_step - STEP_SAMPLE))
     r[0] = STEP_M
@@ -187,6 +197,17 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
     plots += [a["plot"] for a in addons.values() if a.get("plot")]
     plots.append(addon_dir / "table3_spectra.png")
     step_error = float(np.sqrt(np.mean((measured[:, 0] - predicted[:, 0]) ** 2)))
+
+    log("run-up from 50 to 300 Hz under the commissioning LQGi (experiment run spin_up), recorded")
+    done = subprocess.run([experiment, "run", "spin_up", "--controller", str(commissioning_file), "--seed", str(seed),
+                           "--record", str(run_dir / "spin_up"), "--json"], stdout=subprocess.PIPE, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"experiment run spin_up failed:\n{done.stdout}")
+    spin_up = json.loads(done.stdout.strip().splitlines()[-1])
+
+    log(f"report of the recorded runs from their bags alone (report {run_dir})")
+    from amb_ident.run_report import report_run
+    report = report_run(run_dir)
 
     log("boost rectifier on the ROS graph (rectifier_experiment, fig. 8.11)")
     done = subprocess.run([str(executable_path("rectifier_control", "rectifier_experiment")),
@@ -209,6 +230,12 @@ def run(out: Path, duration_s: float, seed: int) -> dict:
         "addon_file": str(addon_file),
         "table3_rms_um": table3["rms_um"],
         "step": {"amplitude_um": STEP_M * 1e6, "rms_difference_um": step_error * 1e6},
+        "spin_up": spin_up["runs"]["spin_up"],
+        "recorded": {"run_dir": str(run_dir), "report": str(report.report_path), "bags": len(report.runs),
+                     "published": {k: table3["published"].get(k, 0) + spin_up["published"].get(k, 0)
+                                   + g.published.get(k, 0) for k in set(table3["published"]) | set(g.published)
+                                   | set(spin_up["published"])},
+                     "problems": report.problems},
         "rectifier": {k: rectifier[k] for k in ("thd_db", "phase_deg", "vdc_error_pct", "bag", "plots")},
         "plots": [str(p) for p in plots],
     }
@@ -264,6 +291,12 @@ def print_report(result: dict) -> None:
     for mode, table in (("pi", -31), ("repetitive", -51), ("resonator", -56)):
         print(f"  {mode:<12}{r['thd_db'][mode]:8.1f}{table:11d}{r['phase_deg'][mode]:11.2f}"
               f"{r['vdc_error_pct'][mode]:12.3f}")
+    su = result["spin_up"]
+    print(f"Run-up 50-300 Hz, commissioning LQGi: worst-axis RMS {su['max_rms_um']:.2f} um, peak {su['peak_um']:.2f} um")
+    print()
+    rec = result["recorded"]
+    print(f"Recorded: {rec['bags']} bags in {rec['run_dir']} ({sum(rec['published'].values())} messages); "
+          f"report {rec['report']}" + (f"; problems: {rec['problems']}" if rec["problems"] else ""))
     print("Plots: " + ", ".join(result["plots"] + result["rectifier"]["plots"]))
 
 
@@ -272,13 +305,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results", help="directory for files and plots")
     parser.add_argument("--duration", type=float, default=1.0, help="simulated seconds per graph run")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--run", default="demo", help="name of the recorded run's directory in --out")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     args = parser.parse_args(argv)
     if not 0.05 <= args.duration <= 60.0:
         print("demo: --duration must be in [0.05, 60] s", file=sys.stderr)
         return 2
     out = Path(args.out)
-    result = run(out, args.duration, args.seed)
+    if not args.run or "/" in args.run or args.run in ("identification", "rectifier", "addon"):
+        print("demo: --run must be a plain directory name other than identification, rectifier, addon",
+              file=sys.stderr)
+        return 2
+    result = run(out, args.duration, args.seed, args.run)
     (out / "demo.json").write_text(json.dumps(result, indent=2))
     if args.json:
         print(json.dumps(result))

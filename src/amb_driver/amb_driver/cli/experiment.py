@@ -151,6 +151,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     from amb_msgs.msg import (BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus, PositionReference,
                               ReferenceCorrection)
     from diagnostic_msgs.msg import DiagnosticArray
+    from std_srvs.srv import Trigger
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from amb_driver.nodes.diagnostics import FINAL_KEY, publication_totals
@@ -237,7 +238,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             recorder = NodeProcess("amb_driver", "amb_bag_recorder_node", {
                 "bag_path": str(record), "description": json.dumps(description or {}), "use_sim_time": False})
         driver = NodeProcess("amb_driver", "amb_driver_node", {
-            "seed": seed, "max_samples": n_samples,
+            "seed": seed, "max_samples": n_samples, "wait_for_start": True,
             "wait_for_subscribers": 2 + len(extra) + (recorder is not None),
             "spin_setpoint_hz": float(spin_hz),
             **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
@@ -250,9 +251,12 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             msg = PositionReference(sample=int(k))
             msg.positions = np.asarray(value, dtype=float)
             ref_pub.publish(msg)
-        # The recorder starts first and stops last (NodeGraph stops in reverse order), then the
-        # stabilizer; the driver only once the stabilizer has the references.
-        with NodeGraph(([recorder] if recorder else []) + [stabilizer] + extra, log_dir=log_dir) as graph:
+        # Every process starts at once; the driver holds sample 0 until this runner calls its
+        # ~/start, once the stabilizer has the references and the runner's links are matched. The
+        # recorder stops last, after the driver, after everything else (NodeGraph.stop).
+        start = node.create_client(Trigger, "/amb_driver/start")
+        with NodeGraph(([recorder] if recorder else []) + [driver, stabilizer] + extra, log_dir=log_dir,
+                       stop_last=2 if recorder else 1) as graph:
             deadline = time.monotonic() + timeout_s
             while reference and ref_pub.get_subscription_count() < 1:
                 executor.spin_once(timeout_sec=0.05)
@@ -269,9 +273,17 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                 if time.monotonic() > deadline:
                     raise NodeStartError("the stabilizer or the add-on never came up on /amb/currents, "
                                          "/amb/addon/correction")
-            driver.log_dir = graph.log_dir
-            driver.start()
-            graph.nodes.insert(1 if recorder else 0, driver)
+            while not start.service_is_ready():
+                executor.spin_once(timeout_sec=0.05)
+                graph.check_alive()
+                if time.monotonic() > deadline:
+                    raise NodeStartError("the driver's ~/start service never came up")
+            started = start.call_async(Trigger.Request())
+            while not started.done():
+                executor.spin_once(timeout_sec=0.05)
+                graph.check_alive()
+            if not started.result().success:
+                raise NodeStartError(f"the driver refused to start: {started.result().message}")
             progress = Progress(label or "run", n_samples, 1.0 / load_rig().sampling.rate_hz)
 
             def act() -> None:

@@ -20,9 +20,7 @@ loses at most that much; SIGINT and SIGTERM drain what is still arriving and fin
 
 from __future__ import annotations
 
-import importlib
 import json
-import struct
 import sys
 import time
 from pathlib import Path
@@ -40,6 +38,7 @@ from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, OK, OWN_IN_BAG_KEY, He
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import CLOCK_QOS, EVENT_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.nodes.wire import message_class, stamp_ns
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.run_metrics import RUN_KEY
 
@@ -100,12 +99,6 @@ def bag_qos(profile: QoSProfile) -> Qos:
 def topic_matches(topic: str, patterns: list[str]) -> bool:
     """Whether ``topic`` is named by one of ``patterns`` (exact, or a prefix ending in ``*``)."""
     return any(topic.startswith(p[:-1]) if p.endswith("*") else topic == p for p in patterns)
-
-
-def message_class(type_name: str) -> type:
-    """The Python class of ``pkg/msg/Type`` (rclpy needs it even for a raw subscription)."""
-    package, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
 class BagRecorderNode(Node):
@@ -186,9 +179,8 @@ class BagRecorderNode(Node):
         if self.closed:
             return
         if stamped and len(raw) >= 12:
-            sec, nanosec = struct.unpack_from("<iI", raw, 4)  # after the 4-byte CDR encapsulation
-            self.stamp_ns = max(self.stamp_ns, sec * 1_000_000_000 + nanosec)
-            ts = sec * 1_000_000_000 + nanosec
+            ts = stamp_ns(raw)
+            self.stamp_ns = max(self.stamp_ns, ts)
         else:
             ts = self.stamp_ns
         self.bag.write(topic, ts, raw)

@@ -13,14 +13,14 @@ of a run is checked against these counts: the bag must hold every message the no
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from rclpy.duration import Duration
-
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -145,7 +145,7 @@ class NodeDiagnostics:
         """No more periodic reports (a recorder closing its bag)."""
         self._timer.cancel()
 
-    def final(self, timeout_s: float = 2.0, extra: Mapping[str, Any] | None = None) -> None:
+    def final(self, timeout_s: float = 0.5, extra: Mapping[str, Any] | None = None) -> None:
         """Send the last report and wait until every matched reader has every message this node
         published (``wait_for_all_acked``), so that nothing is lost when the process ends."""
         if self._final_sent:
@@ -153,5 +153,8 @@ class NodeDiagnostics:
         self._final_sent = True
         self.stop()
         self.publish(final=True, extra=extra)
+        # Readers acknowledge on the writer's heartbeat (Fast DDS: every few seconds); the data
+        # itself is out at once. One budget for all publishers: mostly a short wait, at worst this.
+        end = time.monotonic() + timeout_s
         for pub in _counted_publishers(self._node):
-            pub.wait_for_all_acked(Duration(seconds=timeout_s))
+            pub.wait_for_all_acked(Duration(nanoseconds=max(0, int((end - time.monotonic()) * 1e9))))

@@ -10,6 +10,14 @@ Fault injection (``amb_driver.fault_injection``, for the fault monitor of sec. 4
 (or the current ones) from ``fault.at_sample`` (-1: the next sample); ``fault.kind none`` clears
 every fault. A fault that cannot be injected (a sample that has passed, a size out of range) is
 refused with the reason and nothing changes.
+
+Replay (``backend replay``, ``amb_driver.replay``): the sensors come from the /amb/sensors of the
+bag ``replay.bag`` from ``replay.start_s`` on, numbered from 0, with the recorded messages of
+``replay.topics`` republished per sample just before the sensors of that sample; ``replay.loop``
+wraps at the end, else the driver stops there (``max_samples`` 0: the whole recording). Lockstep
+replays as fast as the controller answers, ``mode realtime`` at the recorded timing
+(``realtime_rate_factor`` 1) or at a rate factor. Spin, disturbances and faults are the
+recording's: changing them is refused with the reason.
 """
 
 from __future__ import annotations
@@ -17,25 +25,38 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from amb_msgs.msg import BearingSensors, CoilCurrents
 from amb_driver.backends import DriverBackend, SimulatorBackend
-from amb_driver.errors import AmbDriverError
+from amb_driver.errors import AmbDriverError, ReplayError
 from amb_driver.fault_injection import FAULT_KINDS, GAIN_RANGE, LIMIT_RANGE_A, STIFFNESS_RANGE_N_PER_M, InjectedFault
+from amb_driver.nodes.diagnostics import create_counted_publisher
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.plant_driver import PlantDriverNode
+from amb_driver.nodes.qos import SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import SensorsEncoder, unpack_currents
+from amb_driver.nodes.wire import SensorsEncoder, message_class, unpack_currents
 from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.replay import ReplayBackend, ReplaySettings, load_recording
 from amb_driver.rig import AXES, Rig, load_rig
 
 DRIVER_PARAMETERS = [
     ParameterSpec("rig_file", str, "", "rig YAML file; empty for the built-in spindle", runtime=False),
-    ParameterSpec("backend", str, "simulator", "where sensors come from and currents go",
-                  choices=("simulator",), runtime=False),
+    ParameterSpec("backend", str, "simulator", "where sensors come from and currents go: the built-in "
+                  "simulator, or replay of a recorded bag (replay.*)", choices=("simulator", "replay"),
+                  runtime=False),
+    ParameterSpec("replay.bag", str, "", "backend replay: the bag whose /amb/sensors are replayed (required)",
+                  runtime=False),
+    ParameterSpec("replay.start_s", float, 0.0, "backend replay: start this far into the recording, s",
+                  lo=0.0, hi=1e9, runtime=False),
+    ParameterSpec("replay.loop", bool, False, "backend replay: wrap to the start at the end of the recording "
+                  "(else the driver stops there)", runtime=False),
+    ParameterSpec("replay.topics", list, [], "backend replay: recorded per-sample topics republished "
+                  "besides /amb/sensors, each sample's just before its sensors", runtime=False),
 ]
 
 
@@ -105,15 +126,28 @@ class DriverNode(PlantDriverNode):
         except (OSError, AmbDriverError) as err:
             raise StartupParameterError(f"rig_file: {err}") from err
         params.update(declare_specs(self, spin_parameter_specs(self.rig), self._apply_driver_parameters))
-        declare_specs(self, disturbance_parameter_specs(self.rig), self._apply_disturbance_parameters)
+        disturbance_specs = disturbance_parameter_specs(self.rig)
+        disturbances = declare_specs(self, disturbance_specs, self._apply_disturbance_parameters)
         self.fault_settings = declare_specs(self, FAULT_PARAMETERS, self._apply_fault_parameters)
         self.injected: list[InjectedFault] = []
-        self.backend: DriverBackend = SimulatorBackend(self.rig, seed=params["seed"])
-        try:
-            # The rig starts at the setpoint speed; later setpoint changes ramp.
-            self.backend.set_spin(params["spin_setpoint_hz"], math.inf)
-        except ValueError as err:
-            raise StartupParameterError(f"spin_setpoint_hz: {err}") from err
+        self.replay: ReplayBackend | None = None
+        self._side_publishers: dict[str, Any] = {}
+        if params["backend"] == "replay":
+            self.backend: DriverBackend = self._open_replay(params)
+        else:
+            self.backend = SimulatorBackend(self.rig, seed=params["seed"])
+            try:
+                # The rig starts at the setpoint speed; later setpoint changes ramp.
+                self.backend.set_spin(params["spin_setpoint_hz"], math.inf)
+            except ValueError as err:
+                raise StartupParameterError(f"spin_setpoint_hz: {err}") from err
+        # Start-up values of disturbances that differ from the rig file's go to the simulator.
+        changed = {s.name: disturbances[s.name] for s in disturbance_specs if disturbances[s.name] != s.default}
+        if changed:
+            try:
+                self._set_disturbances(changed)
+            except ValueError as err:
+                raise StartupParameterError(str(err)) from err
         self.Ts = self.backend.Ts
         self.safe_command = np.zeros(len(AXES))
         self._sensors_wire = SensorsEncoder("amb_rotor")
@@ -123,9 +157,52 @@ class DriverNode(PlantDriverNode):
             except ValueError as err:
                 raise StartupParameterError(str(err)) from err
         self.start_machinery()
+        source = f"rig '{self.rig.name}'" if self.replay is None else f"replay of {params['replay.bag']}"
         self.get_logger().info(
-            f"rig '{self.rig.name}', {1.0 / self.Ts:.0f} Hz, {self.mode} mode, "
+            f"{source}, {1.0 / self.Ts:.0f} Hz, {self.mode} mode, "
             f"waiting for {params['wait_for_subscribers']} sensor subscriber(s)")
+
+    def _open_replay(self, params: dict[str, Any]) -> ReplayBackend:
+        """The replay backend from the replay.* parameters; StartupParameterError naming the one
+        that is wrong (a bag that is missing, unreadable, has gaps, or a start past its end)."""
+        if not params["replay.bag"]:
+            raise StartupParameterError("replay.bag: required with backend replay; accepted: the path "
+                                        "of a recorded bag (a directory or an .mcap file)")
+        if params["spin_setpoint_hz"] != 0.0:
+            raise StartupParameterError("spin_setpoint_hz: a replay cannot change the recorded run; "
+                                        "the spin is the recording's (leave it at 0)")
+        if self.fault_settings["fault.kind"] != "none":
+            raise StartupParameterError("fault.kind: a replay cannot change the recorded run; accepted "
+                                        "with backend replay: 'none'")
+        try:
+            settings = ReplaySettings(Path(params["replay.bag"]), params["replay.start_s"],
+                                      params["replay.loop"], tuple(params["replay.topics"]))
+            recording = load_recording(settings, self.rig.Ts)
+        except ReplayError as err:
+            raise StartupParameterError(f"replay.{err}") from err
+        replay = ReplayBackend(recording, self.rig.Ts)
+        n = recording.n
+        if not settings.loop:
+            if self.max_samples > n:
+                raise StartupParameterError(
+                    f"max_samples: got {self.max_samples}; accepted with backend replay and without "
+                    f"replay.loop: an integer in [0, {n}] (the samples recorded from replay.start_s)")
+            self.max_samples = self.max_samples or n
+        for problem in recording.problems:
+            self.get_logger().warning(f"replay.bag: {problem}")
+        for topic, side in recording.side.items():
+            try:
+                msg_type = message_class(side.type_name)
+            except (ImportError, AttributeError) as err:
+                raise StartupParameterError(f"replay.topics: {topic} is recorded as {side.type_name}, "
+                                            f"which this installation cannot publish ({err})") from err
+            self._side_publishers[topic] = create_counted_publisher(self, msg_type, topic, SAMPLE_QOS)
+        self.replay = replay
+        self.get_logger().info(
+            f"replaying recorded samples {recording.first_sample}-{recording.last_sample} as 0-{n - 1}"
+            + (", looping" if settings.loop else "")
+            + (f"; with {', '.join(recording.side)}" if recording.side else ""))
+        return replay
 
     # --- the plant ----------------------------------------------------------------------------
 
@@ -141,15 +218,32 @@ class DriverNode(PlantDriverNode):
     def apply(self, values: np.ndarray) -> None:
         self.backend.apply(values)
 
+    def publish_side_messages(self, k: int) -> None:
+        if self.replay is not None:
+            for topic, raw in self.replay.side_messages(k):
+                self._side_publishers[topic].publish(raw)
+
     # --- parameters ---------------------------------------------------------------------------
+
+    def _refuse_under_replay(self, changes: dict[str, Any]) -> None:
+        replay = getattr(self, "replay", None)
+        if replay is not None:
+            replay.refuse(", ".join(sorted(changes)))  # ReplayError, a ValueError: refused
 
     def apply_parameters(self, changes: dict[str, Any]) -> None:
         if "spin_setpoint_hz" in changes or "spin_ramp_hz_per_s" in changes:
+            self._refuse_under_replay({k: v for k, v in changes.items() if k.startswith("spin_")})
             setpoint = changes.get("spin_setpoint_hz", self.get_parameter("spin_setpoint_hz").value)
             ramp = changes.get("spin_ramp_hz_per_s", self.get_parameter("spin_ramp_hz_per_s").value)
             self.backend.set_spin(setpoint, ramp)
 
     def _apply_disturbance_parameters(self, changes: dict[str, Any]) -> None:
+        if not hasattr(self, "_sensors_wire"):
+            return  # start-up values: applied by the constructor once the backend exists
+        self._set_disturbances(changes)
+
+    def _set_disturbances(self, changes: dict[str, Any]) -> None:
+        self._refuse_under_replay(changes)
         grouped: dict[str, dict[str, Any]] = {}
         for name, value in changes.items():
             _, dist, field = name.split(".", 2)
@@ -162,6 +256,7 @@ class DriverNode(PlantDriverNode):
     def _apply_fault_parameters(self, changes: dict[str, Any]) -> None:
         if not hasattr(self, "injected"):
             return  # start-up values, read by the constructor
+        self._refuse_under_replay(changes)
         merged = {**self.fault_settings, **changes}
         with self._lock:
             if "fault.kind" in changes:
@@ -186,7 +281,12 @@ class DriverNode(PlantDriverNode):
         self.get_logger().warning(f"fault injection: {fault.describe()}")
 
     def health_values(self) -> dict[str, Any]:
-        return {"spin_hz": float(self.backend.spin_hz), "injected_faults": "; ".join(f.describe() for f in self.injected)}
+        values = {"spin_hz": float(self.backend.spin_hz),
+                  "injected_faults": "; ".join(f.describe() for f in self.injected)}
+        if self.replay is not None:
+            k = self.replay.k if self.replay.loop else min(self.replay.k, self.replay.recording.n - 1)
+            values["replay_recorded_sample"] = self.replay.recorded_sample(k)
+        return values
 
 
 def main(argv: list[str] | None = None) -> int:

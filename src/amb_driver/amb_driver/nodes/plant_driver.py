@@ -31,6 +31,7 @@ import numpy as np
 import rclpy
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
 
 from amb_msgs.msg import FaultStatus
 from amb_driver.commands import CommandCounters, check_command
@@ -38,6 +39,7 @@ from amb_driver.nodes.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostic
 from amb_driver.nodes.qos import CLOCK_QOS, EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import declare_specs
 from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.sample_inputs import sample_stamp
 
 PLANT_DRIVER_PARAMETERS = [
     ParameterSpec("seed", int, 0, "seed of every random disturbance", lo=0, hi=2**31 - 1, runtime=False),
@@ -52,6 +54,10 @@ PLANT_DRIVER_PARAMETERS = [
     ParameterSpec("wait_for_subscribers", int, 1,
                   "measurement subscribers (controller, recorders) to wait for before sample 0",
                   lo=0, hi=64, runtime=False),
+    ParameterSpec("wait_for_start", bool, False,
+                  "hold sample 0 until ~/start (std_srvs/Trigger) is called, besides the subscribers "
+                  "(an experiment runner starts every process at once and presses start when ready)",
+                  runtime=False),
     ParameterSpec("max_samples", int, 0, "stop after this many samples; 0 runs until shut down",
                   lo=0, hi=2**62, runtime=False),
     ParameterSpec("clock_divider", int, 10,
@@ -97,6 +103,8 @@ class PlantDriverNode(Node):
         # The lockstep path publishes and takes serialized messages (see nodes/wire.py).
         self.sub_command = self.create_subscription(command_type, command_topic, self._on_command,
                                                     LOCKSTEP_QOS, raw=True)
+        self._start_requested = not self.params["wait_for_start"]
+        self.create_service(Trigger, "~/start", self._on_start_request)
         self._clock_msg = Clock()
         self._rt_thread: threading.Thread | None = None
         self.safe_state_reason = ""
@@ -150,11 +158,7 @@ class PlantDriverNode(Node):
     # --- sample publication -------------------------------------------------------------------
 
     def _publish_sample(self) -> None:
-        t = self.k * self.Ts
-        sec = int(t)
-        nanosec = int(round((t - sec) * 1e9))
-        if nanosec >= 1_000_000_000:
-            sec, nanosec = sec + 1, nanosec - 1_000_000_000
+        sec, nanosec = sample_stamp(self.k, self.Ts)
         if self.mode == "lockstep" and self.k % self.clock_divider == 0:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nanosec
             self.pub_clock.publish(self._clock_msg)
@@ -164,13 +168,23 @@ class PlantDriverNode(Node):
         if self._first_published_at is None:
             self._first_published_at = self._published_at
 
+    def _on_start_request(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success = not self.started and not self.finished
+        if self.started or self.finished:
+            response.message = f"already {'finished' if self.finished else 'running'} (sample {self.k})"
+        else:
+            self._start_requested = True
+            response.message = (f"starting once {self.params['wait_for_subscribers']} measurement "
+                                "subscriber(s) and a controller are matched")
+        return response
+
     def _try_start(self) -> None:
         if self.started:
             return
         waiting = self.params["wait_for_subscribers"]
         # Matched endpoints, not graph entries: a subscriber seen in the graph may not yet be
         # matched to this publisher, and samples published before matching would be its history.
-        ready = (self.pub_measurement.get_subscription_count() >= waiting
+        ready = (self._start_requested and self.pub_measurement.get_subscription_count() >= waiting
                  and (waiting == 0 or self.sub_command.get_publisher_count() >= 1))
         if not ready:
             if time.monotonic() - self._created > self.startup_timeout_s:

@@ -99,3 +99,19 @@ def unpack_currents(buf: bytes) -> tuple[int, tuple[float, float, float, float]]
     """(sample, currents) of a serialized CoilCurrents message."""
     values = _CURRENTS.unpack_from(buf, _body_offset(buf))
     return values[0], values[1:5]
+
+
+def stamp_ns(raw: bytes | bytearray | memoryview) -> int:
+    """The time stamp of a serialized message whose first field is a builtin_interfaces/Time (every
+    amb_msgs message through its std_msgs/Header, rosgraph_msgs/Clock), in ns."""
+    sec, nanosec = _STAMP.unpack_from(raw, _ENCAPSULATION)
+    return sec * 1_000_000_000 + nanosec
+
+
+def message_class(type_name: str) -> type:
+    """The Python class of ``pkg/msg/Type``; rclpy needs it for a subscription or publisher even
+    when the messages go raw. ImportError or AttributeError if this installation lacks it."""
+    import importlib
+
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)

@@ -1,0 +1,97 @@
+"""Scenario files (amb_driver.scenario): the shipped ones load, malformed ones are refused with the
+file, the line and the field named, and nothing runs."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from amb_driver.node_processes import executable_path
+from amb_driver.rig import load_rig
+from amb_driver.scenario import ScenarioError, builtin_scenario_dir, load_scenario, parse_scenario
+
+GOOD = """\
+scenario: probe
+metrics: [rms_um, peak_um]
+controller: commissioning
+defaults:
+  settle_s: 0.2
+  duration_s: 0.1
+runs:
+  - name: a/levitate
+  - name: a/spin
+    spin_hz: 200.0
+    timeline:
+      - {at_s: 0.25, node: amb_driver, set: {spin_setpoint_hz: 250.0}}
+    references:
+      - {at_s: 0.1, positions_um: [1.0, 0, 0, 0]}
+"""
+
+
+def test_shipped_scenarios_load_and_cover_the_built_in_experiments():
+    names = {p.stem for p in builtin_scenario_dir().glob("*.yaml")}
+    assert {"levitate", "table3", "peak", "phase_comp", "orbits", "spin_up"} <= names
+    for path in builtin_scenario_dir().glob("*.yaml"):
+        scenario = load_scenario(path)
+        assert scenario.name == path.stem and scenario.runs
+    table3 = load_scenario(builtin_scenario_dir() / "table3.yaml")
+    assert [r.name for r in table3.runs] == [f"{c}/{k}" for k in ("levitate", "track", "spin", "spin_track")
+                                             for c in ("lqgi", "repetitive")]
+    assert table3.run("repetitive/spin_track").addon == {"mode": "repetitive"}
+    assert table3.run("lqgi/spin_track").orbit["amplitude_um"] == 7.5
+
+
+def test_a_good_scenario_is_read_as_written():
+    s = parse_scenario(GOOD, "probe.yaml")
+    spin = s.run("a/spin")
+    assert (spin.settle_s, spin.duration_s, spin.spin_hz) == (0.2, 0.1, 200.0)  # defaults merged
+    assert spin.timeline[0].node == "amb_driver" and spin.timeline[0].values == {"spin_setpoint_hz": 250.0}
+    assert spin.references == ((0.1, (1e-6, 0.0, 0.0, 0.0)),)
+    assert s.metrics == ("rms_um", "peak_um")
+
+
+@pytest.mark.parametrize("edit, where, words", [
+    # (replace this text, expected "file:line: field" prefix, words the reason must contain)
+    (("    spin_hz: 200.0", "    spin_hz: 900.0"), "probe.yaml:10: runs[1].spin_hz",
+     f"[0, {load_rig().spin.max_speed_hz:g}]"),  # the rig's rated speed
+    (("    spin_hz: 200.0", "    spin_hz: fast"), "probe.yaml:10: runs[1].spin_hz", "a number"),
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    spinhz: 3"), "probe.yaml:11: runs[1].spinhz", "unknown field"),
+    (("[rms_um, peak_um]", "[rms_um, thd_db]"), "probe.yaml:2: metrics[1]", "rms_um"),
+    (("node: amb_driver", "node: amb_addon"), "probe.yaml:12: runs[1].timeline[0].node", "not in this run"),
+    (("at_s: 0.25", "at_s: 0.5"), "probe.yaml:12: runs[1].timeline[0].at_s", "[0, 0.3]"),
+    (("[1.0, 0, 0, 0]", "[1.0, 0, 0]"), "probe.yaml:14: runs[1].references[0].positions_um", "four numbers"),
+    (("  - name: a/spin", "  - name: a/levitate"), "probe.yaml:9: runs[1].name", "used twice"),
+    (("  duration_s: 0.1", "  duration_s: 0"), "probe.yaml:6: defaults.duration_s", "(0, 3600]"),
+    (("controller: commissioning", "controller: mine"), "probe.yaml:3: controller", "addon_pair"),
+    (("scenario: probe\n", ""), "probe.yaml:1: (document)", "missing field 'scenario'"),
+])
+def test_malformed_scenarios_name_the_line_and_the_field(edit, where, words):
+    text = GOOD.replace(*edit)
+    assert text != GOOD
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(text, "probe.yaml")
+    message = str(err.value)
+    assert message.startswith(where), message
+    assert words in message, message
+
+
+def test_broken_yaml_names_the_line():
+    with pytest.raises(ScenarioError, match=r"^probe.yaml:4: not valid YAML .*started at line 3"):
+        parse_scenario("scenario: x\nruns:\n  - {name: a, spin_hz: [1, 2\n", "probe.yaml")
+
+
+def test_experiment_run_refuses_a_malformed_scenario_before_starting_anything(tmp_path: Path):
+    """Exit code 2 and the file:line: field message on stderr; no bag directory is created."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(GOOD.replace("spin_hz: 200.0", "spin_hz: -5"))
+    record = tmp_path / "rec"
+    done = subprocess.run([str(executable_path("amb_driver", "experiment")), "run", str(bad), "--record",
+                           str(record), "--json"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert f"{bad}:10: runs[1].spin_hz: got -5.0" in done.stderr or f"{bad}:10: runs[1].spin_hz: got -5" in done.stderr
+    assert not record.exists()
+    missing = subprocess.run([str(executable_path("amb_driver", "experiment")), "run", "no_such_scenario"],
+                             capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and "shipped: " in missing.stderr and "table3" in missing.stderr
