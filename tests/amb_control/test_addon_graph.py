@@ -96,6 +96,7 @@ def test_addon_node_refuses_an_unknown_mode_at_start(addon_file, tmp_path):
     assert "mode: got 'lms'" in node.log_text()
 
 
+@pytest.mark.timeout(900)  # the first to ask for the recorded table 3 pays for its eight graphs
 def test_table3_on_the_graph(addon_file, recorded_table3):
     """Tables 3.1-3.2 on the graph (``experiment run table3``, short runs: 0.6 s settling, 0.3 s
     measured, recorded). With the add-on at most 1.0 um RMS on every axis in all four conditions;

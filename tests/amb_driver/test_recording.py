@@ -29,6 +29,7 @@ def _bags(record: Path) -> dict[str, Path]:
     return {str(p.parent.relative_to(record)): p.parent for p in sorted(record.rglob("metadata.yaml"))}
 
 
+@pytest.mark.timeout(900)  # run alone, this test pays for the recorded table 3
 def test_recorded_table3_holds_every_published_message_once(recorded_table3):
     """Per topic, the messages in the eight bags equal what the nodes counted as published (their
     final reports); every run's sensor and current sample indices run 0..n-1 without a gap or a

@@ -179,6 +179,14 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
     return {name: compute[name]() for name in names}
 
 
+def amplitude_spectrum(x: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies (Hz) and single-sided amplitude of ``x`` (Hann window, mean removed, scaled so
+    that a sine of amplitude A on a line shows A): the error spectra of figs. 3.13-3.15."""
+    w = np.hanning(len(x))
+    amp = 2.0 * np.abs(np.fft.rfft((x - np.mean(x)) * w)) / np.sum(w)
+    return np.fft.rfftfreq(len(x), Ts), amp
+
+
 def nest_by_run(per_run: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     """``{run: {metric: value}}`` regrouped as ``{metric: {part: {part: value}}}``, the run name split
     on "/" (``"lqgi/levitate"`` -> ``["lqgi"]["levitate"]``), as ``experiment --json`` nests tables.

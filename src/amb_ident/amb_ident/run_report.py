@@ -23,7 +23,7 @@ import yaml
 
 from amb_driver.errors import BagError
 from amb_driver.rig import AXES
-from amb_driver.run_metrics import METRICS, RunArrays, arrays_from_bag, compute_metrics, nest_by_run
+from amb_driver.run_metrics import METRICS, RunArrays, amplitude_spectrum, arrays_from_bag, compute_metrics, nest_by_run
 from amb_ident.errors import RunReportError
 
 #: Runs at least this long get a spectrogram, s.
@@ -167,14 +167,6 @@ def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
-
-
-def amplitude_spectrum(x: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Frequencies (Hz) and single-sided amplitude of ``x`` (Hann window, scaled so that a sine of
-    amplitude A on a line shows A), as the error spectra of figs. 3.13-3.15."""
-    w = np.hanning(len(x))
-    amp = 2.0 * np.abs(np.fft.rfft((x - np.mean(x)) * w)) / np.sum(w)
-    return np.fft.rfftfreq(len(x), Ts), amp
 
 
 def _f_max(Ts: float) -> float:

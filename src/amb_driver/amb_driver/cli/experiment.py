@@ -69,7 +69,7 @@ import numpy as np
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
-from amb_driver.run_metrics import RunArrays, compute_metrics, nest_by_run
+from amb_driver.run_metrics import RunArrays, amplitude_spectrum, compute_metrics, nest_by_run
 from amb_driver.run_metrics import held as held_values
 from amb_driver.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
 
@@ -661,9 +661,8 @@ def write_error_spectra(path: Path, errors: dict, Ts: float) -> Path:
         for (lab, name), e in errors.items():
             if lab != label:
                 continue
-            x = e[:, 0] * 1e6
-            amp = 2.0 * np.abs(np.fft.rfft(x * np.hanning(len(x)))) / np.sum(np.hanning(len(x)))
-            ax.semilogy(np.fft.rfftfreq(len(x), Ts), np.maximum(amp, 1e-5), label=name, lw=0.8)
+            f, amp = amplitude_spectrum(e[:, 0] * 1e6, Ts)
+            ax.semilogy(f, np.maximum(amp, 1e-5), label=name, lw=0.8)
         ax.set_xlim(0, 1500)
         ax.set_ylabel("|r - y| V13 [um]")
         ax.set_title(label)
