@@ -101,8 +101,10 @@ def test_table3_on_the_graph(addon_file, recorded_table3):
     """Tables 3.1-3.2 on the graph (``experiment run table3``, short runs: 0.6 s settling, 0.3 s
     measured, recorded). With the add-on at most 1.0 um RMS on every axis in all four conditions;
     the LQGi alone at least 3 um on the front axes when tracking or spinning (the issue's floor; the
-    dissertation: 0.4-0.8 and 4-9.5 um)."""
+    dissertation: 0.4-0.8 and 4-9.5 um); levitating, the LQGi alone at most 0.6 um (table 3.2:
+    0.41-0.48 um)."""
     rms = recorded_table3["result"]["rms_um"]
+    assert max(rms["lqgi"]["levitate"].values()) <= 0.6, rms["lqgi"]["levitate"]
     for cond in ("levitate", "track", "spin", "spin_track"):
         assert set(rms["repetitive"][cond]) == set(AXES)
         assert max(rms["repetitive"][cond].values()) <= 1.0, (cond, rms["repetitive"][cond])

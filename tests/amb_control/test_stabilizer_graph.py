@@ -15,7 +15,7 @@ from amb_control.lqgi import LQGiController, LQGiDesignParams
 from amb_driver.cli.experiment import run_on_graph
 from amb_driver.node_processes import NodeGraph, NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS
-from amb_driver.rig import AXES, load_rig
+from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from graph_probe import GraphProbe
 
@@ -49,19 +49,6 @@ def test_graph_reproduces_the_offline_closed_loop(designs, spin_hz, seed):
     assert np.max(np.abs(graph.positions - offline.positions)) < 1e-9  # m, the issue's bound
     # A (in practice both differences are exactly 0: the same float64 operations in the same order)
     assert np.max(np.abs(graph.currents - offline.currents)) < 1e-9
-
-
-def test_levitation_and_spin_levels_on_the_graph(designs):
-    """Table 3.2, LQGi alone: ~0.4-0.5 µm RMS levitating (the check: at most 0.6 µm on every
-    axis) and at least 3 µm on the front axes spinning at 200 Hz (the problem the add-ons solve).
-    0.3 s of settling, then 0.5 s measured: long enough for ~100 periods of the 200 Hz vibration."""
-    settle, n = 3000, 5000
-    lev = run_on_graph(designs / "lqgi.npz", settle + n, spin_hz=0.0, seed=1)
-    spin = run_on_graph(designs / "lqgi.npz", settle + n, spin_hz=200.0, seed=1)
-    lev_rms, spin_rms = (dict(zip(AXES, np.sqrt(np.mean(r.positions[settle:] ** 2, axis=0)) * 1e6)) for r in (lev, spin))
-    assert not lev.touchdown and not spin.touchdown
-    assert all(v <= 0.6 for v in lev_rms.values()), lev_rms
-    assert spin_rms["V13"] >= 3.0 and spin_rms["W13"] >= 3.0, spin_rms
 
 
 def test_controller_file_swapped_at_runtime_without_a_bump(designs, tmp_path):

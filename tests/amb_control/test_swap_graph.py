@@ -170,9 +170,13 @@ def test_addon_refuses_malformed_and_unsafe_changes_and_reports_its_switches(add
             assert res.successful, res.reason
             watch.wait_for(lambda: len(watch.of("amb_addon", "applied")) == 2, "the second applied event", graph)
             watch.loop_advances(watch.corrections, watch.last_sample("amb_addon"), graph)
+            # Reports come once a second from each node: wait for ones sent after the switches and
+            # after the loop's first 1000 samples (a loaded machine runs the loop slowly).
             watch.wait_for(lambda: {"amb_addon", "amb_stabilizer"} <= set(watch.status)
-                           and watch.values(watch.status["amb_addon"]).get("switches_applied") == "2",
-                           "diagnostics after the switches", graph, timeout_s=10.0)
+                           and watch.values(watch.status["amb_addon"]).get("switches_applied") == "2"
+                           and int(watch.values(watch.status["amb_addon"]).get("samples_processed", 0)) > 1000
+                           and int(watch.values(watch.status["amb_stabilizer"]).get("samples_answered", 0)) > 1000,
+                           "diagnostics after the switches", graph, timeout_s=20.0)
     finally:
         watch.probe.close()
 
@@ -297,8 +301,9 @@ def test_stabilizer_refuses_unsafe_swaps_and_swaps_once_the_addon_is_off(addon_f
             watch.loop_advances(watch.currents, max(watch.last_sample("amb_addon"),
                                                     watch.last_sample("amb_stabilizer")), graph)
             watch.wait_for(lambda: "amb_stabilizer" in watch.status and
-                           watch.values(watch.status["amb_stabilizer"]).get("switches_applied") == "1",
-                           "the stabilizer's diagnostics after the swap", graph, timeout_s=10.0)
+                           watch.values(watch.status["amb_stabilizer"]).get("switches_applied") == "1"
+                           and int(watch.values(watch.status["amb_stabilizer"]).get("samples_answered", 0)) > 1000,
+                           "the stabilizer's diagnostics after the swap", graph, timeout_s=20.0)
     finally:
         watch.probe.close()
 

@@ -14,6 +14,7 @@ from ruamel.yaml import YAML
 from amb_driver.bags import (
     BagError,
     BagRecorder,
+    bag_custom_data,
     amb_typestore,
     bag_status,
     read_samples,
@@ -279,3 +280,17 @@ def test_empty_unclosed_bag_says_topic_is_missing(tmp_path: Path) -> None:
     assert status.message_counts == {} and not status.finalized
     with pytest.raises(BagError, match=r"/amb/sensors is not in bag .*metadata.yaml is missing"):
         read_topic(crashed, "/amb/sensors")
+
+
+def test_a_bag_that_was_never_closed_keeps_its_custom_data(tmp_path: Path) -> None:
+    """The description is on disk from the start (custom_data.json beside the MCAP file), so a
+    killed run still says what it was and how long it should have been; metadata.yaml wins once
+    the bag is closed, and a later set_custom_data replaces the entry in both."""
+    bag = tmp_path / "live"
+    rec = BagRecorder(bag, TOPICS, custom_data={"amb.run": '{"n_samples": 250}'})
+    assert bag_custom_data(bag) == {"amb.run": '{"n_samples": 250}'}
+    rec.set_custom_data("amb.run", '{"n_samples": 120}')
+    assert bag_custom_data(bag) == {"amb.run": '{"n_samples": 120}'}
+    rec.close()
+    (bag / "custom_data.json").write_text('{"amb.run": "stale"}')
+    assert bag_custom_data(bag) == {"amb.run": '{"n_samples": 120}'}  # metadata.yaml's

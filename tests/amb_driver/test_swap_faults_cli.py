@@ -30,7 +30,10 @@ def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file,
 
 def test_every_fault_is_caught_the_addon_goes_off_and_clean_runs_raise_no_alarm(addon_file, capsys):
     argv = ["faults", "--controller", str(addon_file["controller"]), "--addon", str(addon_file["path"]),
-            "--settle", "0.6", "--after", "0.1", "--clean-duration", "0.3", "--calibration", "0.3", "--json"]
+            "--settle", "0.6", "--after", "0.1", "--clean-duration", "0.3", "--calibration", "0.3",
+            # the hardest clean condition only (the largest calibration peak: spinning and tracking);
+            # the tool's default runs all four, 10 s each (README, "Swaps and faults")
+            "--clean-conditions", "spin_track", "--json"]
     assert main(argv) == 0
     r = last_json(capsys)
     assert set(r["faults"]) == {"sensor_gain", "sensor_dropout", "actuator_gain", "amplifier_saturation",
@@ -40,4 +43,4 @@ def test_every_fault_is_caught_the_addon_goes_off_and_clean_runs_raise_no_alarm(
         assert c["latency_ms"] <= 20.0, (kind, c)  # within 20 ms of simulated time
         assert c["addon_off"], (kind, c)
         assert c["levitating"], (kind, c)   # peak |r - y| after the fault below clearance / 4
-    assert r["false_alarms"] == 0, r["clean"]
+    assert r["false_alarms"] == 0 and set(r["clean"]) == {"spin_track"}, r["clean"]

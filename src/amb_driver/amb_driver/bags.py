@@ -15,6 +15,7 @@ complete record (the chunk being written when the process died) is reported as l
 from __future__ import annotations
 
 import functools
+import json
 import struct
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -44,6 +45,8 @@ from amb_driver.errors import BagError
 
 #: The rosbag2 metadata version written (Jazzy's).
 BAG_VERSION = 9
+#: The custom data of a bag, written when it opens (``metadata.yaml`` only comes on close).
+CUSTOM_DATA_FILE = "custom_data.json"
 
 #: rmw's infinite duration as rosbag2 writes it into version 9 metadata.
 _INFINITE = QosTime(sec=9_223_372_036, nsec=854_775_807)
@@ -107,7 +110,9 @@ class BagRecorder:
 
         ``qos`` is the offered QoS profile stored with every connection, or one per topic
         (``None``: none stored).
-        ``custom_data`` goes into ``metadata.yaml`` (rosbag2's ``custom_data`` map) on close.
+        ``custom_data`` goes into ``metadata.yaml`` (rosbag2's ``custom_data`` map) on close, and
+        at once into ``custom_data.json`` beside the MCAP file (``CUSTOM_DATA_FILE``), so that a bag
+        killed before it was closed still says what it was (rosbag2 ignores the extra file).
         """
         self.path = Path(path)
         if self.path.exists():
@@ -118,13 +123,16 @@ class BagRecorder:
         for topic, type_name in topics.items():
             self._check_type(topic, type_name)
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        self._custom: dict[str, str] = {}
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(key, value)
+            self._custom[key] = value
         self._connections: dict[str, Connection] = {}
         self._counts: dict[str, int] = {}
         self._open = True
         try:
             self._writer.open()
+            self._write_custom_data()
             for topic, type_name in topics.items():
                 self.add_topic(topic, type_name, qos.get(topic) if isinstance(qos, Mapping) else qos)
         except (WriterError, BagError):
@@ -178,6 +186,14 @@ class BagRecorder:
         if not self._open:
             raise BagError(f"bag {self.path} is closed; cannot set custom data {key!r}")
         self._writer.set_custom_data(key, value)
+        self._custom[key] = value
+        self._write_custom_data()
+
+    def _write_custom_data(self) -> None:
+        if self._custom:
+            tmp = self.path / f".{CUSTOM_DATA_FILE}.tmp"
+            tmp.write_text(json.dumps(self._custom, indent=1))
+            tmp.replace(self.path / CUSTOM_DATA_FILE)  # atomic: a kill leaves the old or the new one
 
     def flush(self) -> None:
         """Write the pending chunk to the MCAP file and flush it to the OS.
@@ -336,10 +352,16 @@ def _open_bag(path: Path | str) -> Iterator[_OpenBag]:
 
 
 def bag_custom_data(path: Path | str) -> dict[str, str]:
-    """The ``custom_data`` map of a finalized bag's ``metadata.yaml`` (empty for an unfinalized one)."""
+    """The ``custom_data`` map of a bag: its ``metadata.yaml``'s, or for a bag that was not closed
+    the ``custom_data.json`` its writer left (empty if neither is there)."""
     meta = Path(path) / "metadata.yaml"
     if not meta.is_file():
-        return {}
+        side = Path(path) / CUSTOM_DATA_FILE
+        try:
+            data = json.loads(side.read_text()) if side.is_file() else {}
+        except (OSError, json.JSONDecodeError) as err:
+            raise BagError(f"bag {path}: {CUSTOM_DATA_FILE} is unreadable ({err})") from err
+        return {str(k): str(v) for k, v in data.items()}
     try:
         info = yaml.safe_load(meta.read_text()) or {}
     except (OSError, yaml.YAMLError) as err:

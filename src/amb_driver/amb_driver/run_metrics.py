@@ -238,8 +238,8 @@ def run_description(path: Path | str) -> tuple[dict[str, Any], list[str]]:
         return {}, [f"no run description: {err}"]
     if raw is None:
         if not (path / "metadata.yaml").is_file():
-            return {}, [f"no run description ('{RUN_KEY}'): metadata.yaml is missing, the bag was "
-                        "not finalized; run name, metrics and settling unknown"]
+            return {}, [f"no run description ('{RUN_KEY}'): the bag was not finalized and left none "
+                        "in custom_data.json; run name, metrics and settling unknown"]
         return {}, [f"no run description: metadata.yaml has no '{RUN_KEY}' custom data"]
     try:
         desc = json.loads(raw)

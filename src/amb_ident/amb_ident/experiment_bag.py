@@ -74,8 +74,9 @@ def read_experiment(path: Path | str) -> ExperimentData:
     if not path.exists():
         raise BagError(f"bag {path} does not exist")
     if not (path / "metadata.yaml").is_file():
-        raise BagError(f"bag {path} was not finalized (no metadata.yaml): its samples are readable "
-                       "(amb_driver.bags.read_samples) but its experiment description is lost")
+        raise BagError(f"bag {path} was not finalized (no metadata.yaml): the experiment may be cut "
+                       "short; its samples are readable (amb_driver.bags.read_samples) and its "
+                       "description is in custom_data.json, but identification needs a whole experiment")
     raw = bag_custom_data(path).get(EXPERIMENT_KEY)
     if raw is None:
         raise BagError(f"bag {path}: no '{EXPERIMENT_KEY}' entry in metadata.yaml custom_data "

@@ -38,12 +38,12 @@
     in the 100 ms after an applied swap), ``steady_worst_um`` (the worst peak in the 100 ms before
     each swap, over the configurations involved), per-swap figures and ``unsafe_swap_refused``.
 
-``experiment faults [--controller F --addon F] [--mode repetitive] [--settle S] [--after S] [--clean-duration S] [--calibration S] [--margin M] [--json]``
+``experiment faults [--controller F --addon F] [--mode repetitive] [--settle S] [--after S] [--clean-duration S] [--clean-conditions C,..] [--calibration S] [--margin M] [--json]``
     Calibrates the fault monitor's residual threshold on clean offline runs of the four table-3
     conditions (seed + 1, ``--margin`` over the largest peak), then per fault class of the
     simulator (sensor gain, sensor dropout, actuator gain, amplifier saturation, a tip spring)
     injects it at ``--settle`` while spinning at 200 Hz and tracking with the add-on on, and
-    finally runs the four conditions clean for ``--clean-duration`` each. ``--json``: per class
+    finally runs the four conditions (or ``--clean-conditions``) clean for ``--clean-duration`` each. ``--json``: per class
     ``detected``, ``latency_ms``, ``addon_off``, ``levitating`` (no touchdown and peak |r - y| after
     the fault below a quarter of the backup clearance); ``false_alarms`` over the clean runs.
 
@@ -800,6 +800,8 @@ def faults(args: argparse.Namespace, controller: Path, addon_file: Path, rate_hz
     clean_n = int(round(args.clean_duration * rate_hz))
     clean = {}
     for label, spin, orb in table3_conditions():
+        if label not in args.clean_conditions:
+            continue
         run = run_on_graph(controller, clean_n, spin_hz=spin, seed=args.seed, addon=addon, orbit=orb, monitor=monitor)
         alarms = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 2]
         warnings = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 1]
@@ -957,6 +959,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the add-on running when the fault comes")
     fa.add_argument("--after", type=float, default=0.3, help="simulated seconds run after the fault")
     fa.add_argument("--clean-duration", type=float, default=10.0, help="simulated seconds per clean condition")
+    fa.add_argument("--clean-conditions", default="levitate,track,spin,spin_track", type=lambda s: s.split(","),
+                    help="the table-3 conditions run clean, comma-separated (default all four)")
     fa.add_argument("--calibration", type=float, default=1.0,
                     help="simulated seconds per condition of the offline threshold calibration")
     fa.add_argument("--margin", type=float, default=1.5, help="threshold over the largest clean calibration peak")
@@ -1007,6 +1011,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.command == "faults":
                 if not 0.05 <= args.after <= 60.0 or not 0.3 <= args.clean_duration <= 3600.0:
                     raise UsageError("--after must be in [0.05, 60] s and --clean-duration in [0.3, 3600] s")
+                known = [c[0] for c in table3_conditions()]
+                if not args.clean_conditions or any(c not in known for c in args.clean_conditions):
+                    raise UsageError(f"--clean-conditions: got {','.join(args.clean_conditions)}; accepted: "
+                                     f"a comma-separated selection of {', '.join(known)}")
                 if not 0.1 <= args.calibration <= 60.0 or not 1.0 < args.margin <= 10.0:
                     raise UsageError("--calibration must be in [0.1, 60] s and --margin in (1, 10]")
             if bool(args.controller) != bool(args.addon):

@@ -145,7 +145,7 @@ class NodeDiagnostics:
         """No more periodic reports (a recorder closing its bag)."""
         self._timer.cancel()
 
-    def final(self, timeout_s: float = 0.5, extra: Mapping[str, Any] | None = None) -> None:
+    def final(self, timeout_s: float = 0.2, extra: Mapping[str, Any] | None = None) -> None:
         """Send the last report and wait until every matched reader has every message this node
         published (``wait_for_all_acked``), so that nothing is lost when the process ends."""
         if self._final_sent:
