@@ -66,6 +66,8 @@ def test_a_good_scenario_is_read_as_written():
     (("  duration_s: 0.1", "  duration_s: 0"), "probe.yaml:6: defaults.duration_s", "(0, 3600]"),
     (("controller: commissioning", "controller: mine"), "probe.yaml:3: controller", "addon_pair"),
     (("scenario: probe\n", ""), "probe.yaml:1: (document)", "missing field 'scenario'"),
+    (("controller: commissioning", "controller: commissioning\nrig: /no/such/rig.yaml"), "probe.yaml:4: rig",
+     "/no/such/rig.yaml"),
 ])
 def test_malformed_scenarios_name_the_line_and_the_field(edit, where, words):
     text = GOOD.replace(*edit)

@@ -1,7 +1,7 @@
 """Scenario files: an experiment on the ROS graph as data (``experiment run SCENARIO.yaml``).
 
-A scenario names the controller (and add-on file), the metrics to compute and the topics to
-record, and lists its runs. Each run is one graph (driver, stabilizer, and as asked the add-on, the
+A scenario names the rig (a rig file, or the built-in spindle), the controller (and add-on file),
+the metrics to compute and the topics to record, and lists its runs. Each run is one graph (driver, stabilizer, and as asked the add-on, the
 orbit reference and the fault monitor) for ``settle_s + duration_s`` of simulated time, with the
 nodes' start-up parameters and a timeline of actions in simulated time: parameter changes of any
 node (spin setpoint and ramp, disturbance switches, fault injections, add-on modes, orbit
@@ -74,6 +74,7 @@ class Scenario:
 
     name: str
     description: str
+    rig: str                        # rig file for the driver; '' the built-in spindle
     controller: str                 # 'commissioning', 'addon_pair' or a controller file
     addon_file: str                 # '' for the pair's (or none)
     metrics: tuple[str, ...]
@@ -174,7 +175,7 @@ class _Checker:
 
 RUN_FIELDS = {"name", "spin_hz", "settle_s", "duration_s", "seed", "addon", "orbit", "monitor", "driver",
               "stabilizer", "references", "timeline", "labels"}
-TOP_FIELDS = {"scenario", "version", "description", "controller", "addon_file", "metrics", "record", "defaults",
+TOP_FIELDS = {"scenario", "version", "description", "rig", "controller", "addon_file", "metrics", "record", "defaults",
               "runs"}
 
 
@@ -300,7 +301,11 @@ def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str
     runs_data = data["runs"]
     if not isinstance(runs_data, list) or not runs_data:
         raise c.fail(("runs",), "accepted: a non-empty list of runs")
-    rig = load_rig()
+    rig_file = c.text(data.get("rig", ""), ("rig",))
+    try:
+        rig = load_rig(rig_file or None)
+    except (OSError, AmbDriverError) as err:
+        raise c.fail(("rig",), f"{rig_file}: {err}") from None
     runs = tuple(_run(c, r, ("runs", i), defaults, rig.spin.max_speed_hz, rig.Ts) for i, r in enumerate(runs_data))
     seen: set[str] = set()
     for i, r in enumerate(runs):
@@ -314,7 +319,11 @@ def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str
             and not addon_file and not all("design_file" in (r.addon or {}) for r in runs if r.addon):
         raise c.fail(("addon_file",), "required with a controller file when a run has an add-on (an add-on is "
                      "designed for one LQGi)")
-    return Scenario(name, str(data.get("description", "")), controller, addon_file, tuple(listed), topics, runs)
+    for i, r in enumerate(runs):
+        if "rig_file" in r.driver:
+            raise c.fail(("runs", i, "driver", "rig_file"), "set by the scenario's rig field; not a run parameter")
+    return Scenario(name, str(data.get("description", "")), rig_file, controller, addon_file, tuple(listed), topics,
+                    runs)
 
 
 def load_scenario(path: Path | str, metrics: dict[str, str] | None = None) -> Scenario:

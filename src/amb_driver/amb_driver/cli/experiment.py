@@ -127,7 +127,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                  monitor: dict | None = None, actions: list | None = None,
                  stabilizer_parameters: dict | None = None, allow_lost: bool = False,
                  record: Path | None = None, description: dict | None = None,
-                 label: str = "") -> GraphRun:
+                 record_topics: tuple[str, ...] | None = None, label: str = "") -> GraphRun:
     """Run driver and stabilizer in lockstep for ``n_samples`` and return what they published.
 
     ``reference`` maps sample indices to reference positions (m), each held until the next; they
@@ -140,7 +140,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     has received that sensor sample, as an operator with ``ros2 param set`` would.
 
     ``record`` adds the bag recorder (``amb_bag_recorder``) writing every topic of the run into
-    that bag directory, with ``description`` as its ``amb.run`` entry; it starts first and stops
+    that bag directory (``record_topics``, default the recorder's: /amb/*, /clock, /diagnostics,
+    /rosout), with ``description`` as its ``amb.run`` entry; it starts first and stops
     last, and ``published`` collects the nodes' own publication counts from their final reports.
     ``label`` names the run in the progress lines (every ``PROGRESS_S`` of wall time)."""
     import rclpy
@@ -236,7 +237,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         recorder = None
         if record is not None:
             recorder = NodeProcess("amb_driver", "amb_bag_recorder_node", {
-                "bag_path": str(record), "description": json.dumps(description or {}), "use_sim_time": False})
+                "bag_path": str(record), "description": json.dumps(description or {}), "use_sim_time": False,
+                **({"topics": list(record_topics)} if record_topics else {})})
         driver = NodeProcess("amb_driver", "amb_driver_node", {
             "seed": seed, "max_samples": n_samples, "wait_for_start": True,
             "wait_for_subscribers": 2 + len(extra) + (recorder is not None),
@@ -473,7 +475,7 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
         record.mkdir(parents=True, exist_ok=True)
         if scenario.source is not None:
             (record / "scenario.yaml").write_text(scenario.source.read_text())
-    rate_hz = load_rig().sampling.rate_hz
+    rate_hz = load_rig(scenario.rig or None).sampling.rate_hz
     per_run: dict[str, dict] = {}
     graphs: dict[str, GraphRun] = {}
     bags: dict[str, str] = {}
@@ -501,8 +503,9 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
               file=sys.stderr, flush=True)
         graph = run_on_graph(controller, n, spin_hz=run.spin_hz, seed=run.seed, reference=references or None,
                              addon=addon, orbit=orb, monitor=run.monitor, actions=actions,
-                             driver_parameters=run.driver, stabilizer_parameters=run.stabilizer,
-                             record=bag, description=description, label=label)
+                             driver_parameters={**({"rig_file": scenario.rig} if scenario.rig else {}), **run.driver},
+                             stabilizer_parameters=run.stabilizer, record=bag, description=description,
+                             record_topics=scenario.topics, label=label)
         arrays = RunArrays(graph.samples, graph.positions, graph.currents, graph.references, graph.corrections,
                            graph.tip, graph.spin_hz, 1.0 / rate_hz, touchdown=graph.touchdown)
         per_run[run.name] = compute_metrics(arrays, scenario.metrics, settle)
