@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections import Counter
 import shutil
 import subprocess
 import sys
@@ -232,9 +233,8 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
         "step": {"amplitude_um": STEP_M * 1e6, "rms_difference_um": step_error * 1e6},
         "spin_up": spin_up["runs"]["spin_up"],
         "recorded": {"run_dir": str(run_dir), "report": str(report.report_path), "bags": len(report.runs),
-                     "published": {k: table3["published"].get(k, 0) + spin_up["published"].get(k, 0)
-                                   + g.published.get(k, 0) for k in set(table3["published"]) | set(g.published)
-                                   | set(spin_up["published"])},
+                     "published": dict(sum((Counter(c) for c in (table3["published"], spin_up["published"],
+                                                                 g.published)), Counter())),
                      "problems": report.problems},
         "rectifier": {k: rectifier[k] for k in ("thd_db", "phase_deg", "vdc_error_pct", "bag", "plots")},
         "plots": [str(p) for p in plots],
