@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 import scipy.linalg
 
@@ -28,6 +28,9 @@ from amb_driver.fault_injection import FaultSet, InjectedFault
 from amb_driver.rig import AXES, TIP_AXES, Rig, check_number
 from amb_driver.rotor import ModalRotor, assemble_rotor, modal_truncation
 from amb_driver.sensors import Digitizer, accelerometer_pole_rad_s, encoder_angle, sensor_pole_rad_s
+
+if TYPE_CHECKING:
+    import control
 
 TWO_PI = 2.0 * math.pi
 MODE_STATIONS = ("front_sensor", "front_actuator", "rear_sensor", "rear_actuator", "tip")
@@ -733,6 +736,9 @@ class Simulator:
         computation delay on the four current inputs (four extra states holding the last command);
         the tip force acts without delay.
         """
+        import control  # here, not at module level: the driver node never linearizes, and importing
+        # python-control (with the scipy and matplotlib parts it pulls in) is most of its start-up
+
         spin = self._check_speed(spin_hz)
         a, b, c = self.plant.linear_matrices(spin)
         phi, gam = zoh(a, b, self.Ts)
