@@ -68,8 +68,8 @@ def commissioning_addon_file(controller_file):
 
 @pytest.fixture(scope="session")
 def recorded_table3(addon_file, tmp_path_factory):
-    """``experiment run table3 --record DIR --json`` once (short runs: 0.6 s settling, 0.3 s
-    measured): its JSON result and the record directory, shared by the table-3 checks and the
+    """``experiment run table3 --record DIR --json`` once (short runs: 0.6 s settling, 0.2 s
+    measured, 40 periods of the 200 Hz lines): its JSON result and the record directory, shared by the table-3 checks and the
     recording checks (eight graphs take about two minutes, too long to run twice)."""
     import json
     import subprocess
@@ -79,7 +79,7 @@ def recorded_table3(addon_file, tmp_path_factory):
     record = tmp_path_factory.mktemp("table3") / "run"
     cmd = [str(executable_path("amb_driver", "experiment")), "run", "table3", "--controller",
            str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", "0.6",
-           "--duration", "0.3", "--record", str(record), "--json"]
+           "--duration", "0.2", "--record", str(record), "--json"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
     print(done.stderr[-1500:])  # the runs' wall times, shown with -s or on a failure

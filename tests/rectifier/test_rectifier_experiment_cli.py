@@ -1,4 +1,4 @@
-"""rectifier_experiment on the graph, shortened (0.3 s of settling per controller): the figures come
+"""rectifier_experiment on the graph, shortened (0.5 s of settling per controller): the figures come
 from what the graph published, agree with the offline run of the same controller object, the bag
 holds every published sample, and bad arguments exit 2 with the reason."""
 
@@ -15,13 +15,15 @@ pytestmark = pytest.mark.ros
 
 
 def test_graph_figures_agree_with_the_offline_run(tmp_path, capsys):
-    assert main(["--out", str(tmp_path / "rx"), "--settle", "0.3", "--json"]) == 0
+    # 0.5 s: the parameter call that switches a mode lands a few ms after the sample this process
+    # saw (it may lag the loop); at 0.3 s the DC voltage was still moving enough for that to show
+    assert main(["--out", str(tmp_path / "rx"), "--settle", "0.5", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for mode in ("pi", "repetitive", "resonator"):
         # The graph switches modes through parameter calls a few samples away from the offline
-        # run's switch; after 0.3 s of settling that moves THD by well under 1 dB.
+        # run's switch; after 0.5 s of settling that moves THD by well under 1 dB.
         assert abs(result["thd_db"][mode] - result["offline"][mode]["thd_db"]) < 1.0, mode
-        # Not yet settled after 0.3 s (the issue's 1 degree and 1 % hold after the full 1.5 s,
+        # Not yet settled after 0.5 s (the issue's 1 degree and 1 % hold after the full 1.5 s,
         # tests/rectifier/test_rectifier_closed_loop.py); the graph must still track the offline run.
         assert abs(result["phase_deg"][mode] - result["offline"][mode]["phase_deg"]) < 0.5, mode
         assert abs(result["vdc_error_pct"][mode] - result["offline"][mode]["vdc_error_pct"]) < 0.5, mode
