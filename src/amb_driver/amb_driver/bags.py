@@ -411,6 +411,16 @@ def _field(msg: Any, name: str) -> Any:
     return msg
 
 
+def sample_ranges_text(ranges: Sequence[tuple[int, int]], limit: int | None = None) -> str:
+    """Inclusive sample ranges (``read_samples``' ``missing``) as text: ``40-44, 70``; past
+    ``limit`` ranges, how many more there are."""
+    shown = ranges if limit is None else ranges[:limit]
+    text = [str(a) if a == b else f"{a}-{b}" for a, b in shown]
+    if len(ranges) > len(shown):
+        text.append(f"and {len(ranges) - len(shown)} more ranges")
+    return ", ".join(text)
+
+
 def read_samples(path: Path | str, topic: str, fields: Sequence[str] = ("positions",), *,
                  expected: tuple[int, int] | None = None) -> dict[str, Any]:
     """The ``fields`` of ``topic``'s messages as numpy arrays ordered by their ``sample`` index.

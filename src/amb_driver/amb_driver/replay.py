@@ -34,14 +34,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
 
-from amb_driver.bags import amb_typestore, bag_status, read_samples, read_topic
+from amb_driver.bags import amb_typestore, bag_status, read_samples, read_topic, sample_ranges_text
 from amb_driver.errors import BagError, ReplayError
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.sample_inputs import sample_stamp
@@ -69,10 +68,6 @@ SAMPLE_TIME_TOLERANCE = 1e-3
 def _stamp_ns(k: int, Ts: float) -> int:
     sec, nanosec = sample_stamp(k, Ts)
     return sec * 1_000_000_000 + nanosec
-
-
-def _ranges_text(ranges: Sequence[tuple[int, int]]) -> str:
-    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in ranges)
 
 
 @dataclass(frozen=True)
@@ -194,7 +189,7 @@ def load_recording(settings: ReplaySettings, sample_time_s: float | None = None)
     if gaps or repeats:
         what = []
         if gaps:
-            what.append(f"misses samples {_ranges_text(gaps)}")
+            what.append(f"misses samples {sample_ranges_text(gaps)}")
         if repeats:
             shown = ", ".join(str(s) for s in repeats[:10]) + (", ..." if len(repeats) > 10 else "")
             what.append(f"repeats samples {shown}")

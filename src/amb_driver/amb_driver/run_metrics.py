@@ -115,7 +115,8 @@ def _per_axis(values: np.ndarray, scale: float) -> dict[str, float]:
     return {axis: _rms(values[:, i]) * scale for i, axis in enumerate(AXES)}
 
 
-def _peak_um(errors: np.ndarray) -> float:
+def peak_um(errors: np.ndarray) -> float:
+    """Largest |r - y| over the (finite) samples and axes, um; NaN without samples."""
     x = np.abs(errors[np.all(np.isfinite(errors), axis=1)])
     return float(np.max(x) * 1e6) if len(x) else float("nan")
 
@@ -169,7 +170,7 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
     compute: dict[str, Callable[[], Any]] = {
         "rms_um": rms_um,
         "max_rms_um": lambda: _max(rms_um()),
-        "peak_um": lambda: _peak_um(errors),
+        "peak_um": lambda: peak_um(errors),
         "effort_a": effort_a,
         "effort_total_a": lambda: float(np.sqrt(np.sum(np.square(_values(effort_a()))))),
         "samples": lambda: int(np.count_nonzero(present)),
@@ -219,11 +220,9 @@ def nest_by_run(per_run: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def _ranges(ranges: Sequence[tuple[int, int]], limit: int = 8) -> str:
-    text = [f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:limit]]
-    if len(ranges) > limit:
-        text.append(f"and {len(ranges) - limit} more ranges")
-    count = sum(b - a + 1 for a, b in ranges)
-    return f"{', '.join(text)} ({count} samples)"
+    from amb_driver.bags import sample_ranges_text
+
+    return f"{sample_ranges_text(ranges, limit)} ({sum(b - a + 1 for a, b in ranges)} samples)"
 
 
 def run_description(path: Path | str) -> tuple[dict[str, Any], list[str]]:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from amb_driver.bags import bag_custom_data, read_samples, read_topic
+from amb_driver.run_metrics import held
 from amb_ident.errors import BagError
 
 EXPERIMENT_KEY = "amb_ident.experiment"
@@ -57,17 +58,6 @@ class ExperimentData:
         return int(self.y.shape[0])
 
 
-def _held(samples: np.ndarray, values: np.ndarray, ks: np.ndarray) -> np.ndarray:
-    """Piecewise-constant values at ``ks`` (zero before the first), as the stabilizer applies them."""
-    out = np.zeros((ks.size, 4))
-    if samples.size == 0:
-        return out
-    idx = np.searchsorted(samples, ks, side="right") - 1
-    ok = idx >= 0
-    out[ok] = values[idx[ok]]
-    return out
-
-
 def read_experiment(path: Path | str) -> ExperimentData:
     """Read an experiment bag; a gap, a repeat or a lost tail of the sample range is a BagError."""
     path = Path(path)
@@ -102,13 +92,11 @@ def read_experiment(path: Path | str) -> ExperimentData:
         if got["missing"] or got["duplicates"]:
             raise BagError(f"bag {path}: {topic} samples {first}-{last} are not continuous: "
                            f"missing {got['missing'][:5]}, repeated {got['duplicates'][:5]}")
-    ks = np.arange(first, last + 1)
     refs = read_topic(path, "/amb/reference")
     ref_samples = np.array([int(m.sample) for _, m in refs], dtype=np.int64)
     ref_values = np.array([np.asarray(m.positions, dtype=float) for _, m in refs]).reshape(-1, 4)
-    order = np.argsort(ref_samples, kind="stable")
     return ExperimentData(
         path=path, description=description, first=first, y=sensors["positions"], u=currents["currents"],
-        x=excitation["excitation"], r=_held(ref_samples[order], ref_values[order], ks),
+        x=excitation["excitation"], r=held(ref_samples - first, ref_values, last - first + 1),
         tip=sensors["tip"], tip_force=sensors["tip_force"], spin_hz=sensors["spin_hz"], Ts=Ts,
         problems=list(sensors["problems"]))

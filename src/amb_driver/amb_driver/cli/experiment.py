@@ -69,7 +69,7 @@ import numpy as np
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
-from amb_driver.run_metrics import RunArrays, amplitude_spectrum, compute_metrics, nest_by_run
+from amb_driver.run_metrics import RunArrays, amplitude_spectrum, compute_metrics, nest_by_run, peak_um
 from amb_driver.run_metrics import held as held_values
 from amb_driver.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
 
@@ -692,11 +692,6 @@ FAULT_CASES = {
     "plant_change": {"fault.tip_stiffness_n_per_m": 1e6},
 }
 MONITOR_NODE = "amb_fault_monitor"
-
-
-def peak_um(errors: np.ndarray) -> float:
-    """Largest |r - y| over the samples and axes, um."""
-    return float(np.max(np.abs(errors)) * 1e6) if len(errors) else float("nan")
 
 
 def swap(args: argparse.Namespace, controller: Path, addon_file: Path, rate_hz: float) -> dict:
