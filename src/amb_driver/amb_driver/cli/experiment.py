@@ -280,12 +280,22 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                 graph.check_alive()
                 if time.monotonic() > deadline:
                     raise NodeStartError("the driver's ~/start service never came up")
-            started = start.call_async(Trigger.Request())
-            while not started.done():
+            # A loaded machine can lose the answer (Fast DDS gives up sending a response whose
+            # reader is not matched yet, "failed to send response (timeout)") while the driver
+            # does start: sample 0 arriving counts as the answer, and an unanswered call is
+            # repeated (the driver then answers "already running").
+            started, asked = start.call_async(Trigger.Request()), time.monotonic()
+            while not started.done() and not positions:
                 executor.spin_once(timeout_sec=0.05)
-                graph.check_alive()
-            if not started.result().success:
-                raise NodeStartError(f"the driver refused to start: {started.result().message}")
+                if not positions:
+                    graph.check_alive()
+                if time.monotonic() - asked > 3.0:
+                    started, asked = start.call_async(Trigger.Request()), time.monotonic()
+                if time.monotonic() > deadline:
+                    raise NodeStartError("the driver never answered ~/start")
+            answer = started.result() if started.done() else None
+            if answer is not None and not answer.success and not answer.message.startswith("already"):
+                raise NodeStartError(f"the driver refused to start: {answer.message}")
             progress = Progress(label or "run", n_samples, 1.0 / load_rig().sampling.rate_hz)
 
             def act() -> None:
