@@ -85,7 +85,7 @@ BUILD_STAMP="$ROOT/install/.amb-build.sha256"
 build_inputs() {
   find src -type f \( -name package.xml -o -name setup.py -o -name setup.cfg -o -name CMakeLists.txt \
        -o -name '*.msg' -o -name '*.srv' -o -name '*.action' \) -print0 | sort -z | xargs -0 sha256sum
-  find src -path '*/launch/*' -o -path '*/config/*' -o -path '*/resource/*' | sort
+  find src -path '*/launch/*' -o -path '*/config/*' -o -path '*/resource/*' -o -path '*/scenarios/*' | sort
   cat "$VENV_STAMP"
 }
 want="$(build_inputs | sha256sum | cut -d' ' -f1)"

@@ -17,7 +17,7 @@ from amb_control.fault_detection import (FAULT, OK, WARN, FaultLatch, ResidualDe
 from amb_control.lqgi import LQGiController, load_controller_checked
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import AddonHandover, RepetitiveAddon
-from amb_driver.cli.experiment import FAULT_CASES, orbit, table3_conditions
+from amb_driver.cli.experiment import fault_cases, orbit, table3_conditions
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
@@ -141,10 +141,10 @@ def test_every_fault_class_is_caught_within_20_ms_offline_and_the_lqgi_keeps_lev
     assert 1e-7 < cal.threshold_m < 1e-5  # a sensor-noise-to-micrometre band: sanity of the calibration
     at, n = 8000, 8000 + 1500
     clearance = rig.backup_bearings.front.clearance_m
-    for kind, values in FAULT_CASES.items():
+    for kind, values in fault_cases().items():
         sim = Simulator(rig, seed=0)
         sim.set_spin(200.0, math.inf)
-        fields = {k.split(".", 1)[1]: v for k, v in values.items()}
+        fields = {k: v for k, v in values.items() if k != "kind"}
         if "duration_s" not in fields:
             fields["duration_s"] = math.inf
         sim.inject_fault(InjectedFault(kind, at, **fields))

@@ -32,7 +32,7 @@ runs:
 
 def test_shipped_scenarios_load_and_cover_the_built_in_experiments():
     names = {p.stem for p in builtin_scenario_dir().glob("*.yaml")}
-    assert {"levitate", "table3", "peak", "phase_comp", "orbits", "spin_up"} <= names
+    assert {"levitate", "table3", "peak", "phase_comp", "orbits", "spin_up", "swap", "faults"} <= names
     for path in builtin_scenario_dir().glob("*.yaml"):
         scenario = load_scenario(path)
         assert scenario.name == path.stem and scenario.runs
@@ -41,6 +41,21 @@ def test_shipped_scenarios_load_and_cover_the_built_in_experiments():
                                              for c in ("lqgi", "repetitive")]
     assert table3.run("repetitive/spin_track").addon == {"mode": "repetitive"}
     assert table3.run("lqgi/spin_track").orbit["amplitude_um"] == 7.5
+    # sec. 4.4: six swaps one second apart and the unsafe one, expected refused
+    swap = load_scenario(builtin_scenario_dir() / "swap.yaml").run("swap")
+    assert [a.expect for a in swap.timeline].count("refused") == 1 and len(swap.timeline) == 7
+    assert swap.timeline[2].values["controller_file"] == "{second_controller}"
+    # every fault class of the simulator once, injected at the run's settle sample, and table 3's
+    # four conditions clean, under a calibrated monitor
+    faults = load_scenario(builtin_scenario_dir() / "faults.yaml")
+    from amb_driver.fault_injection import FAULT_KINDS
+    assert sorted(r.fault["kind"] for r in faults.runs if r.fault) == sorted(FAULT_KINDS)
+    assert [r.name for r in faults.runs if not r.fault] == [f"clean/{c}" for c in ("levitate", "track", "spin",
+                                                                                   "spin_track")]
+    sensor = faults.run("fault/sensor_gain")
+    assert sensor.driver_parameters(1e4) == {"fault.kind": "sensor_gain", "fault.axis": "V13", "fault.gain": 0.5,
+                                             "fault.at_sample": 10000}
+    assert faults.monitor_calibration.margin == 1.5 and all(r.monitor == {} for r in faults.runs)
 
 
 def test_a_good_scenario_is_read_as_written():
@@ -68,6 +83,24 @@ def test_a_good_scenario_is_read_as_written():
     (("scenario: probe\n", ""), "probe.yaml:1: (document)", "missing field 'scenario'"),
     (("controller: commissioning", "controller: commissioning\nrig: /no/such/rig.yaml"), "probe.yaml:4: rig",
      "/no/such/rig.yaml"),
+    # sec. 4.4's additions: a fault block checked against the driver's fault.* parameters, file
+    # placeholders, what a timeline call is expected to do, the monitor calibration
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    fault: {kind: sensor_gain, gain: 3.0}"),
+     "probe.yaml:11: runs[1].fault.gain", "a number in [0, 2]"),
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    fault: {kind: none}"), "probe.yaml:11: runs[1].fault.kind",
+     "leave the fault out"),
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    fault: {axis: V13}"), "probe.yaml:11: runs[1].fault",
+     "missing field 'kind'"),
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    fault: {kind: sensor_gain}\n    driver: {fault.gain: 0.5}"),
+     "probe.yaml:12: runs[1].driver.fault.gain", "fault block"),
+    (("{spin_setpoint_hz: 250.0}", "{spin_setpoint_hz: 250.0}, expect: maybe"),
+     "probe.yaml:12: runs[1].timeline[0].expect", "'accepted', 'refused'"),
+    (("node: amb_driver, set: {spin_setpoint_hz: 250.0}", "node: amb_stabilizer, set: {controller_file: '{lqgi}'}"),
+     "probe.yaml:12: runs[1].timeline[0].set.controller_file", "unknown placeholder {lqgi}"),
+    (("controller: commissioning", "controller: commissioning\nmonitor_calibration: {margin: 1.5}"),
+     "probe.yaml:4: monitor_calibration", "no run has a monitor"),
+    (("controller: commissioning", "controller: commissioning\nmonitor_calibration: {margin: 1.0}"),
+     "probe.yaml:4: monitor_calibration.margin", "(1, 100]"),
 ])
 def test_malformed_scenarios_name_the_line_and_the_field(edit, where, words):
     text = GOOD.replace(*edit)

@@ -15,13 +15,23 @@ def last_json(capsys) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
-def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file, capsys):
+def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file, capsys, tmp_path):
     argv = ["swap", "--controller", str(addon_file["controller"]), "--addon", str(addon_file["path"]),
-            "--settle", "0.3", "--dwell", "0.3", "--json"]
+            "--settle", "0.3", "--dwell", "0.3", "--record", str(tmp_path / "swap"), "--json"]
     assert main(argv) == 0
     r = last_json(capsys)
     assert r["lost_samples"] == 0
     assert r["swaps_applied"] == r["swaps_requested"] == 6
+    # the swap scenario's event metrics from its bag alone equal the live run's exactly: the same
+    # /amb/switch events and samples through the same run_metrics code (tolerance 0)
+    from amb_ident.run_report import report_run
+
+    report = report_run(tmp_path / "swap")
+    assert not [p for run in report.runs for p in run.problems], [run.problems for run in report.runs]
+    bag = report.metrics["swap"]
+    assert bag["switch_transients_um"] == r["swaps"] and bag["steady_peak_um"] == r["steady_peak_um"]
+    assert (bag["worst_transient_um"], bag["switches_applied"], bag["switches_rejected"]) == \
+        (r["worst_transient_um"], 6, 1)
     # The bound: the worst peak error in the 100 ms after any swap at most twice the worst
     # steady peak of the configurations involved (the LQGi alone tracking the circle sets it).
     assert r["worst_transient_um"] <= 2.0 * r["steady_worst_um"], r["swaps"]

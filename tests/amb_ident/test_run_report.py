@@ -1,5 +1,6 @@
 """Run reports (amb_ident.run_report, the ``report`` CLI): a run directory of two recorded runs and
-one bag whose writer was killed, reported from the bags alone with the runner's metrics."""
+one bag whose writer was killed, reported from the bags alone with the runner's metrics; a fault run
+with a controller swap whose switch and fault events come back from its bag."""
 
 from __future__ import annotations
 
@@ -12,11 +13,19 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from amb_driver.bags import BagRecorder
-from amb_driver.run_metrics import RunArrays, compute_metrics, held
+from amb_driver.run_metrics import (
+    MONITOR_NODE,
+    FaultEvent,
+    RunArrays,
+    SwitchEvent,
+    arrays_from_bag,
+    compute_metrics,
+    held,
+)
 from amb_ident.cli.report import main
 from amb_ident.errors import RunReportError
 from amb_ident.run_report import metrics_json, report_run
-from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference
+from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus, PositionReference
 
 TOPICS = {
     "/amb/sensors": "amb_msgs/msg/BearingSensors",
@@ -104,6 +113,7 @@ def test_report_of_a_run_directory(run_dir, tmp_path: Path) -> None:
     for name in ("lqgi/levitate", "lqgi/spin", "killed (no description)", "bytes after it are lost"):
         assert name in md
     assert "| V13 | 2.121 |" in md  # the rms table: axis x run, levitate first
+    assert "## Switches" not in md  # no run asked for the per-switch metrics
     names = sorted(p.name for p in report.figures)
     assert names == ["control_effort.png", "error_spectra.png", "orbits.png",
                      "spectrogram_01_lqgi_levitate.png"]  # the 0.3 s spin run is too short for one
@@ -135,3 +145,120 @@ def test_cli_json_line_equals_metrics_json(run_dir, tmp_path: Path, capsys) -> N
     assert str(missing) in capsys.readouterr().err
     assert main([]) == 2
     assert "report: error:" in capsys.readouterr().err
+
+
+EVENT_TOPICS = {**TOPICS, "/amb/switch": "amb_msgs/msg/ControllerSwitch",
+                "/amb/fault": "amb_msgs/msg/FaultStatus"}
+EVENT_METRICS = ["rms_um", "lost_samples", "switches_applied", "switches_rejected",
+                 "switch_transients_um", "worst_transient_um", "steady_peak_um", "steady_worst_um",
+                 "alarms", "alarms_before", "warnings", "fault_detected", "detection_latency_ms",
+                 "alarm_code", "addon_off_after_ms"]
+SWITCHES = (
+    SwitchEvent(0, "amb_stabilizer", "started", ("controller_file",), ("lqgi.yaml",), "start-up",
+                "lqgi.yaml"),
+    SwitchEvent(300, "amb_addon", "applied", ("mode", "design_file"), ("repetitive", "r.yaml"),
+                "swap", "repetitive from r.yaml"),
+    SwitchEvent(350, "amb_addon", "rejected", ("mode",), ("nonsense",), "mode 'nonsense': unknown",
+                "repetitive from r.yaml"),
+    SwitchEvent(402, "amb_addon", "applied", ("mode",), ("off",), "fault_monitor: residual", "off"),
+)
+FAULTS = (
+    FaultEvent(390, 1, "residual", MONITOR_NODE, "residual above half the threshold"),
+    FaultEvent(395, 2, "command_timeout", "amb_driver", "no command for 5 ms"),
+    FaultEvent(400, 2, "residual", MONITOR_NODE, "residual 2e-06 m above threshold 1e-06 m"),
+)
+
+
+def _event_run(root: Path, name: str, events: bool) -> RunArrays:
+    """A 0.6 s fault run at 1 kHz, injection (settle) at sample 200: a 1 um 50 Hz sine error on V13
+    and, when ``events``, a 7 um spike on W13 after the add-on swap at 300, the events above on
+    /amb/switch and /amb/fault; without, a bag that does not record those topics."""
+    n, settle = 600, 200
+    k = np.arange(n)
+    positions = np.zeros((n, 4))
+    positions[:, 0] = -1e-6 * np.sin(2 * np.pi * 50.0 * k * TS)
+    if events:
+        positions[310, 1] = -7e-6
+    currents = np.random.default_rng(3).normal(0.0, 0.2, (n, 4))
+    desc = {"scenario": "fault", "run": name, "sample_time_s": TS, "n_samples": n,
+            "settle_samples": settle, "metrics": EVENT_METRICS, "spin_hz": 0.0, "labels": {}}
+    ts = int(TS * 1e9)
+    with BagRecorder(root / name, EVENT_TOPICS if events else TOPICS,
+                     custom_data={"amb.run": json.dumps(desc)}) as rec:
+        _write(rec, range(n), positions, currents, 0.0)
+        for e in SWITCHES if events else ():
+            rec.write("/amb/switch", T0_NS + e.sample * ts + 2, serialize_message(ControllerSwitch(
+                sample=e.sample, node=e.node, event=e.event, parameters=list(e.parameters),
+                old_values=[""] * len(e.parameters), new_values=list(e.new_values), reason=e.reason,
+                active=e.active, active_sha256="ab" * 32)))
+        for f in FAULTS if events else ():
+            rec.write("/amb/fault", T0_NS + f.sample * ts + 3, serialize_message(FaultStatus(
+                sample=f.sample, level=f.level, code=f.code, source=f.source, residual=2e-6,
+                threshold=1e-6, detail=f.detail)))
+    return RunArrays(samples=k, positions=positions, currents=currents, references=np.zeros((n, 4)),
+                     corrections=np.zeros((n, 4)), tip=np.zeros((n, 2)), spin_hz=np.zeros(n), Ts=TS,
+                     touchdown=False, switches=SWITCHES if events else (),
+                     faults=FAULTS if events else ())
+
+
+def _row(md: str, section: str, first_cell: str) -> dict[str, str]:
+    """The cells of the row starting with ``first_cell`` in ``section``'s table, by column header."""
+    lines = md.split(section + "\n", 1)[1].split("\n## ", 1)[0].splitlines()
+    table = [line for line in lines if line.startswith("| ")]
+    header = [c.strip() for c in table[0].strip("|").split(" | ")]
+    row = next(line for line in table if line.startswith(f"| {first_cell} |"))
+    return dict(zip(header, (c.strip() for c in row.strip("|").split(" | "))))
+
+
+def test_switch_and_fault_events_from_the_bag(tmp_path: Path) -> None:
+    """The bag's /amb/switch and /amb/fault messages give the arrays' events as recorded, hence the
+    same event metrics as the runner's arrays (compared exactly: the same samples and events through
+    the same function); report.md puts the per-switch lists into their own Switches tables."""
+    root = tmp_path / "record"
+    written = {"fault/swap": _event_run(root, "fault/swap", True),
+               "fault/quiet": _event_run(root, "fault/quiet", False)}
+    arrays, desc, problems = arrays_from_bag(root / "fault" / "swap")
+    assert problems == [] and desc["run"] == "fault/swap"
+    assert arrays.switches == SWITCHES and arrays.faults == FAULTS  # plain str and int fields
+    assert all(type(e.sample) is int and type(e.parameters) is tuple for e in arrays.switches)
+    m = compute_metrics(arrays, EVENT_METRICS, 200)
+    assert m == compute_metrics(written["fault/swap"], EVENT_METRICS, 200)
+    # The figures themselves, so that equal-but-empty events cannot pass: latency (400 - 200) * 1 ms,
+    # rel=1e-12 for the two float products; the spike of 7 um after the swap at 300 (the 1 um sine
+    # stays below it), rel=1e-12 for the scaling by 1e6.
+    assert (m["switches_applied"], m["switches_rejected"], m["alarms"], m["alarms_before"],
+            m["warnings"], m["fault_detected"], m["alarm_code"]) == (2, 1, 1, 0, 1, True, "residual")
+    assert m["detection_latency_ms"] == pytest.approx(200.0, rel=1e-12)
+    assert m["addon_off_after_ms"] == pytest.approx(202.0, rel=1e-12)
+    assert [t["sample"] for t in m["switch_transients_um"]] == [300, 402]
+    assert m["switch_transients_um"][0]["peak_um"] == pytest.approx(7.0, rel=1e-12)
+    assert [(s["from"], s["to"]) for s in m["steady_peak_um"]] == [(200, 300), (300, 402), (402, 600)]
+
+    report = report_run(root, tmp_path / "out")
+    # the quiet run recorded no /amb/switch, /amb/fault: its event counts are said to be from none
+    assert [p.split(" count no events")[0].split(":")[0] for p in report.problems] == \
+        ["bag `fault/quiet`", "bag `fault/quiet`"], report.problems
+    assert all("is not in the bag" in p for p in report.problems)
+    for name, arrays in written.items():
+        # NaN in the quiet run (no transient, no alarm): compared as JSON text, exact for floats.
+        assert (json.dumps(report.metrics[name])
+                == json.dumps(compute_metrics(arrays, EVENT_METRICS, 200)))
+    assert json.dumps(metrics_json(report)["runs"]) == json.dumps(report.metrics)
+    quiet = report.metrics["fault/quiet"]
+    assert quiet["switches_applied"] == quiet["alarms"] == 0 and quiet["alarm_code"] == ""
+
+    md = report.report_path.read_text()
+    assert "## Switches" in md and "### fault/swap: transients after the applied switches" in md
+    assert "| 300 | 0.3000 | amb_addon | repetitive from r.yaml | 7.000 |" in md
+    assert "| 402 | 0.4020 | amb_addon | off |" in md
+    assert "| 300 | 402 | 0.3000 | 0.4020 |" in md  # a steady stretch: from, to in samples and s
+    assert "### fault/quiet: transients" not in md  # it had no switch, only its one steady stretch
+    assert "### fault/quiet: steady error" in md
+    other = md.split("## Other metrics\n", 1)[1].split("\n## ", 1)[0]
+    assert "switch_transients_um" not in other and "{" not in other and "[" not in other
+    swap = _row(md, "## Other metrics", "fault/swap")
+    assert (swap["fault_detected"], swap["alarm_code"], swap["switches_applied"],
+            swap["detection_latency_ms"]) == ("yes", "residual", "2", "200.000")
+    quiet_row = _row(md, "## Other metrics", "fault/quiet")
+    assert (quiet_row["fault_detected"], quiet_row["alarm_code"],
+            quiet_row["detection_latency_ms"]) == ("no", "none", "NaN")

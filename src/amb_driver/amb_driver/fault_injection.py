@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 from amb_driver.errors import SettingError
+from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 
 FAULT_KINDS = ("sensor_gain", "sensor_dropout", "actuator_gain", "amplifier_saturation", "plant_change")
@@ -33,6 +34,22 @@ ACTUATOR_FAULTS = ("actuator_gain", "amplifier_saturation")
 GAIN_RANGE = (0.0, 2.0)
 LIMIT_RANGE_A = (0.0, 100.0)
 STIFFNESS_RANGE_N_PER_M = (0.0, 1e9)
+
+#: The driver's fault.* parameters (also what a scenario's run `fault:` block may set).
+FAULT_PARAMETERS = [
+    ParameterSpec("fault.kind", str, "none", "inject a fault of this class with the fault.* values; "
+                  "none clears every injected fault", choices=("none",) + FAULT_KINDS),
+    ParameterSpec("fault.at_sample", int, -1, "first sample of the fault; -1: the next sample", lo=-1, hi=2**62),
+    ParameterSpec("fault.axis", str, "V13", "axis of a sensor or actuator fault", choices=AXES),
+    ParameterSpec("fault.gain", float, 0.5, "sensor_gain, actuator_gain: the factor", lo=GAIN_RANGE[0],
+                  hi=GAIN_RANGE[1]),
+    ParameterSpec("fault.limit_a", float, 0.5, "amplifier_saturation: the control-current limit, A",
+                  lo=LIMIT_RANGE_A[0], hi=LIMIT_RANGE_A[1]),
+    ParameterSpec("fault.tip_stiffness_n_per_m", float, 1e6, "plant_change: spring from tip to ground, N/m",
+                  lo=STIFFNESS_RANGE_N_PER_M[0], hi=STIFFNESS_RANGE_N_PER_M[1]),
+    ParameterSpec("fault.duration_s", float, 0.0, "how long the fault lasts, s of simulated time; 0: until cleared",
+                  lo=0.0, hi=1e6),
+]
 
 
 @dataclass(frozen=True)

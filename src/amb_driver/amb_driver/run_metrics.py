@@ -1,9 +1,17 @@
-"""The figures of merit of one experiment run, computed from per-sample arrays (tables 3.1-3.2, sec. 3.4).
+"""The figures of merit of one experiment run, computed from per-sample arrays (tables 3.1-3.2, sec. 3.4)
+and from the run's controller switches and fault verdicts (sec. 4.4).
 
 One pure module (numpy only) so that the live experiment runner, which computes them from what it
 received on the graph, and the ``report`` tool, which computes them from the run's bag alone, get
 the same floats from the same samples. ``arrays_from_bag`` turns a recorded run back into those
 arrays; it reads bags through ``amb_driver.bags`` and never imports rclpy.
+
+The event metrics express the controller-swap and fault-detection experiments of sec. 4.4 (fig.
+4.14: on a detected fault the add-on is disconnected and the LQGi alone keeps the rotor levitated):
+the error transient after each applied switch and the steady error before the next, and whether,
+how soon and with which code the fault monitor raised its alarm and the add-on went off. They come
+from the /amb/switch and /amb/fault events in ``RunArrays.switches`` and ``RunArrays.faults``, so
+the live run and its bag give the same figures.
 """
 
 from __future__ import annotations
@@ -29,6 +37,20 @@ SENSORS_TOPIC = "/amb/sensors"
 CURRENTS_TOPIC = "/amb/currents"
 REFERENCE_TOPIC = "/amb/reference"
 CORRECTION_TOPIC = "/amb/addon/correction"
+SWITCH_TOPIC = "/amb/switch"
+FAULT_TOPIC = "/amb/fault"
+
+#: The node whose /amb/fault verdicts are the fault detection of sec. 4.4 (the driver's own
+#: watchdog verdicts on the same topic do not count as alarms).
+MONITOR_NODE = "amb_fault_monitor"
+#: The add-on node, whose switch to "off" is the reconfiguration of fig. 4.14.
+ADDON_NODE = "amb_addon"
+#: The window after an applied switch its transient is measured over, and the window before the
+#: next switch (or the run's end) the steady error is measured over, s.
+SWITCH_WINDOW_S = 0.1
+
+#: FaultStatus levels (amb_msgs/FaultStatus).
+_WARN, _FAULT = 1, 2
 
 #: The metric names ``compute_metrics`` accepts, each with what it is.
 METRICS: dict[str, str] = {
@@ -39,7 +61,57 @@ METRICS: dict[str, str] = {
     "effort_total_a": "root-sum-square of effort_a over the four axes, A (sec. 3.4.4)",
     "samples": "sensor samples measured after settling (those present in the record)",
     "touchdown": "whether any sensor sample of the whole run (settling included) flagged touchdown",
+    "lost_samples": "samples of the whole run (settling included) missing positions or currents",
+    "switches_applied": "controller switches applied (/amb/switch 'applied') after settling (sec. 4.4)",
+    "switches_rejected": "controller switch requests rejected (/amb/switch 'rejected') after settling",
+    "switch_transients_um": "per applied switch after settling, peak |r - y| over SWITCH_WINDOW_S "
+                            "from its sample, um: [{sample, node, active, peak_um}]",
+    "worst_transient_um": "largest of switch_transients_um's peaks, um (NaN without switches)",
+    "steady_peak_um": "per stretch between applied switches after settling, peak |r - y| over its "
+                      "last SWITCH_WINDOW_S, um: [{from, to, peak_um}]",
+    "steady_worst_um": "largest of steady_peak_um's peaks, um",
+    "alarms": "FAULT verdicts of the fault monitor after settling (a fault run's injection) (sec. 4.4)",
+    "alarms_before": "FAULT verdicts of the fault monitor before settling (false alarms)",
+    "warnings": "WARN verdicts of the fault monitor after settling",
+    "fault_detected": "whether the monitor raised a FAULT after settling and none before (sec. 4.4)",
+    "detection_latency_ms": "from settling (the injection) to the monitor's first FAULT, ms",
+    "alarm_code": "code of the monitor's first FAULT after settling ('' without one)",
+    "addon_off_after_ms": "from settling to the add-on's first switch to 'off' at or after the "
+                          "first alarm, ms (fig. 4.14)",
 }
+
+
+#: The metrics counted from /amb/switch and from /amb/fault events.
+SWITCH_METRICS = {"switches_applied", "switches_rejected", "switch_transients_um", "worst_transient_um",
+                  "steady_peak_um", "steady_worst_um", "addon_off_after_ms"}
+FAULT_METRICS = {"alarms", "alarms_before", "warnings", "fault_detected", "detection_latency_ms", "alarm_code",
+                 "addon_off_after_ms"}
+
+
+@dataclass(frozen=True)
+class SwitchEvent:
+    """A controller switch reported on /amb/switch (amb_msgs/ControllerSwitch)."""
+
+    # See the .msg: for "applied" the first sample the new configuration's output is for.
+    sample: int
+    node: str                   # "amb_stabilizer", "amb_addon"
+    event: str                  # "started", "accepted", "applied", "rejected"
+    parameters: tuple[str, ...]
+    new_values: tuple[str, ...]
+    reason: str
+    # What runs afterwards: add-on "off" or "<mode> from <file>", stabilizer the controller file.
+    active: str
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """A health verdict on /amb/fault (amb_msgs/FaultStatus)."""
+
+    sample: int
+    level: int                  # 0 OK, 1 WARN, 2 FAULT
+    code: str
+    source: str                 # node that raised it
+    detail: str
 
 
 @dataclass(frozen=True)
@@ -48,8 +120,9 @@ class RunArrays:
 
     ``references`` and ``corrections`` are as the stabilizer uses them: each message held from its
     sample on, zero before the first (see ``held``); zeros when the run had none. ``touchdown`` is
-    whether any sensor sample flagged a touchdown (None: not known), the one figure that is not
-    per sample here, so that ``compute_metrics`` can report it.
+    whether any sensor sample flagged a touchdown (None: not known), not per sample here, so that
+    ``compute_metrics`` can report it; likewise ``switches`` and ``faults``, the /amb/switch and
+    /amb/fault events in the order received (empty when the run had none).
     """
 
     samples: np.ndarray      # (n,) sample indices
@@ -61,6 +134,8 @@ class RunArrays:
     spin_hz: np.ndarray      # (n,) Hz
     Ts: float                # s
     touchdown: bool | None = None
+    switches: tuple[SwitchEvent, ...] = ()
+    faults: tuple[FaultEvent, ...] = ()
 
     def __post_init__(self) -> None:
         n = len(self.samples)
@@ -135,6 +210,21 @@ def _touchdown(arrays: RunArrays) -> bool:
     return bool(arrays.touchdown)
 
 
+def _finite_max(values: Sequence[float]) -> float:
+    finite = [v for v in values if np.isfinite(v)]
+    return float(max(finite)) if finite else float("nan")
+
+
+def _first(events: Sequence[Any]) -> Any:
+    """The event with the lowest sample (of several for one sample the first received), or None."""
+    return min(events, key=lambda e: e.sample) if events else None
+
+
+def _switch_window(Ts: float) -> int:
+    """SWITCH_WINDOW_S in samples (at least one)."""
+    return max(int(round(SWITCH_WINDOW_S / Ts)), 1)
+
+
 def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int) -> dict[str, Any]:
     """The metrics ``names`` (keys of ``METRICS``) of a run over the samples from ``settle_samples`` on.
 
@@ -142,6 +232,13 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
     an int, ``touchdown`` a bool from ``arrays.touchdown``). Samples missing from the record (NaN)
     are left out; a metric over no samples is NaN. Raises ValueError for an unknown name (listing
     the accepted ones) or a settle that leaves no sample.
+
+    The event metrics (sec. 4.4) count the events of ``arrays.switches`` and ``arrays.faults`` at
+    samples from the settle on; in a fault run the settle is the injection sample, so alarms before
+    it are false alarms and latencies are measured from it. Counts are ints, ``fault_detected`` a
+    bool, ``alarm_code`` a str, and ``switch_transients_um``/``steady_peak_um`` lists of dicts of
+    plain values (JSON as they are); a latency or peak without its event is NaN. The windows are
+    ``SWITCH_WINDOW_S`` rounded to samples.
     """
     unknown = [name for name in names if name not in METRICS]
     if unknown:
@@ -155,6 +252,11 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
     errors = arrays.errors()[settle:]
     currents = arrays.currents[settle:]
     present = np.all(np.isfinite(arrays.positions[settle:]), axis=1)
+    Ts, n, w = arrays.Ts, arrays.n, _switch_window(arrays.Ts)
+    applied = [e for e in arrays.switches if e.event == "applied" and e.sample >= settle]
+    monitor = [f for f in arrays.faults if f.source == MONITOR_NODE]
+    alarms = [f for f in monitor if f.level == _FAULT and f.sample >= settle]
+    first_alarm = _first(alarms)
     cache: dict[str, Any] = {}
 
     def rms_um() -> dict[str, float]:
@@ -167,6 +269,35 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
             cache["effort_a"] = _per_axis(currents, 1.0)
         return cache["effort_a"]
 
+    def transients() -> list[dict[str, Any]]:
+        if "transients" not in cache:
+            all_errors = arrays.errors()
+            cache["transients"] = [
+                {"sample": int(e.sample), "node": e.node, "active": e.active,
+                 "peak_um": peak_um(all_errors[e.sample:e.sample + w])} for e in applied]
+        return cache["transients"]
+
+    def steady() -> list[dict[str, Any]]:
+        if "steady" not in cache:
+            all_errors = arrays.errors()
+            cuts = sorted({int(e.sample) for e in applied if settle < e.sample < n})
+            edges = [settle, *cuts, n]
+            cache["steady"] = [{"from": a, "to": b, "peak_um": peak_um(all_errors[max(a, b - w):b])}
+                               for a, b in zip(edges[:-1], edges[1:])]
+        return cache["steady"]
+
+    def addon_off_after_ms() -> float:
+        if first_alarm is None:
+            return float("nan")
+        off = _first([e for e in arrays.switches if e.event == "applied" and e.node == ADDON_NODE
+                      and e.active == "off" and e.sample >= first_alarm.sample])
+        return float("nan") if off is None else (off.sample - settle) * Ts * 1e3
+
+    def lost_samples() -> int:
+        have = (np.all(np.isfinite(arrays.positions), axis=1)
+                & np.all(np.isfinite(arrays.currents), axis=1))
+        return int(np.count_nonzero(~have))
+
     compute: dict[str, Callable[[], Any]] = {
         "rms_um": rms_um,
         "max_rms_um": lambda: _max(rms_um()),
@@ -175,6 +306,23 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
         "effort_total_a": lambda: float(np.sqrt(np.sum(np.square(_values(effort_a()))))),
         "samples": lambda: int(np.count_nonzero(present)),
         "touchdown": lambda: _touchdown(arrays),
+        "lost_samples": lost_samples,
+        "switches_applied": lambda: len(applied),
+        "switches_rejected": lambda: sum(1 for e in arrays.switches
+                                         if e.event == "rejected" and e.sample >= settle),
+        "switch_transients_um": transients,
+        "worst_transient_um": lambda: _finite_max([t["peak_um"] for t in transients()]),
+        "steady_peak_um": steady,
+        "steady_worst_um": lambda: _finite_max([s["peak_um"] for s in steady()]),
+        "alarms": lambda: len(alarms),
+        "alarms_before": lambda: sum(1 for f in monitor if f.level == _FAULT and f.sample < settle),
+        "warnings": lambda: sum(1 for f in monitor if f.level == _WARN and f.sample >= settle),
+        "fault_detected": lambda: bool(alarms) and not any(
+            f.level == _FAULT and f.sample < settle for f in monitor),
+        "detection_latency_ms": lambda: (float("nan") if first_alarm is None
+                                         else (first_alarm.sample - settle) * Ts * 1e3),
+        "alarm_code": lambda: "" if first_alarm is None else first_alarm.code,
+        "addon_off_after_ms": addon_off_after_ms,
     }
     assert set(compute) == set(METRICS)
     return {name: compute[name]() for name in names}
@@ -255,7 +403,9 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
     Samples are 0..n-1 with n the description's ``n_samples`` or else the highest sensor sample + 1.
     Positions, tip, spin and currents of samples not in the bag are NaN and the problems name the
     missing ranges; references and corrections are held (``held``) from every message in bag order.
-    The sample time is the description's, else ``DEFAULT_TS`` (said in the problems). A topic may be
+    The switch and fault events are every /amb/switch and /amb/fault message in bag order, as plain
+    python values; without the topic, none (said in the problems when the run's metrics count them). The
+    sample time is the description's, else ``DEFAULT_TS`` (said in the problems). A topic may be
     absent; a bag that cannot be opened at all raises ``amb_driver.errors.BagError``.
     """
     from amb_driver.bags import bag_status, read_samples, read_topic
@@ -320,6 +470,25 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         return held([int(m.sample) for _, m in rows],
                     np.array([getattr(m, name) for _, m in rows], dtype=float).reshape(-1, 4), n)
 
+    wanted = set(desc.get("metrics", [])) if isinstance(desc.get("metrics"), list) else set()
+
+    def events(topic: str, metrics: set[str]) -> list[Any]:
+        if topic in status.types:
+            return [m for _, m in read_topic(path, topic)]
+        if wanted & metrics:
+            problems.append(f"{topic} is not in the bag: {', '.join(sorted(wanted & metrics))} count no events")
+        return []
+
+    switches = tuple(
+        SwitchEvent(sample=int(m.sample), node=str(m.node), event=str(m.event),
+                    parameters=tuple(str(p) for p in m.parameters),
+                    new_values=tuple(str(v) for v in m.new_values), reason=str(m.reason),
+                    active=str(m.active))
+        for m in events(SWITCH_TOPIC, SWITCH_METRICS))
+    faults = tuple(
+        FaultEvent(sample=int(m.sample), level=int(m.level), code=str(m.code), source=str(m.source),
+                   detail=str(m.detail))
+        for m in events(FAULT_TOPIC, FAULT_METRICS))
     touchdown = None
     if sensors is not None:
         flags = np.asarray(sensors["touchdown"], dtype=bool)
@@ -329,5 +498,5 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         currents=place(currents, "currents", 4, CURRENTS_TOPIC),
         references=hold(REFERENCE_TOPIC, "positions"), corrections=hold(CORRECTION_TOPIC, "correction"),
         tip=place(sensors, "tip", 2, SENSORS_TOPIC), spin_hz=place(sensors, "spin_hz", None, SENSORS_TOPIC),
-        Ts=Ts, touchdown=touchdown)
+        Ts=Ts, touchdown=touchdown, switches=switches, faults=faults)
     return arrays, desc, problems

@@ -6,6 +6,12 @@ orbit reference and the fault monitor) for ``settle_s + duration_s`` of simulate
 nodes' start-up parameters and a timeline of actions in simulated time: parameter changes of any
 node (spin setpoint and ramp, disturbance switches, fault injections, add-on modes, orbit
 settings) and reference positions. Metrics are computed over the samples after ``settle_s``.
+A run's ``fault`` is injected by the driver at ``settle_s`` (the fault-detection runs of sec. 4.4,
+whose metrics count from the injection); ``monitor_calibration`` sets the fault monitor's residual
+threshold from clean offline runs before any graph starts. String values may name the run's files:
+``{controller}``, ``{addon_file}`` and ``{second_controller}`` (a second LQGi designed from the same
+model, for the stabilizer swaps of sec. 4.4). A timeline action says whether its parameter call is
+expected to be ``accepted`` (the default) or ``refused`` (an unsafe swap, on purpose).
 
 Loading validates everything before anything runs; an error names the file, the line and the
 field (``table3.yaml:14: runs[2].spin_hz: got 900.0; accepted: a number in [0, 700]``).
@@ -22,6 +28,7 @@ from typing import Any
 import yaml
 
 from amb_driver.errors import AmbDriverError
+from amb_driver.fault_injection import FAULT_PARAMETERS
 from amb_driver.rig import load_rig
 
 SCENARIO_VERSION = 1
@@ -33,6 +40,14 @@ ADDON_MODES = ("off", "repetitive", "peak", "phase_comp")
 ORBIT_FIELDS = {"shape": str, "frequency_hz": float, "amplitude_um": float, "motion": str,
                 "oval_ratio": float, "phase_deg": float, "ramp_s": float}
 DEFAULT_TOPICS = ("/amb/*", "/clock", "/diagnostics", "/rosout")
+#: Placeholders a string value may hold, replaced by the run's files when it runs.
+PLACEHOLDERS = ("controller", "addon_file", "second_controller")
+#: What a timeline action's parameter call is expected to do.
+EXPECT = ("accepted", "refused")
+#: A run's ``fault`` block: the driver's fault.* parameters without the prefix (the sample is settle_s).
+FAULT_FIELDS = {spec.name.removeprefix("fault."): spec for spec in FAULT_PARAMETERS if spec.name != "fault.at_sample"}
+CALIBRATION_MODES = ("repetitive", "peak", "phase_comp")
+_PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
 
 
@@ -47,6 +62,7 @@ class Action:
     at_s: float
     node: str
     values: dict[str, Any]
+    expect: str = "accepted"    # or "refused"
 
 
 @dataclass(frozen=True)
@@ -66,6 +82,26 @@ class Run:
     references: tuple[tuple[float, tuple[float, ...]], ...] = ()   # (at_s, positions m)
     timeline: tuple[Action, ...] = ()
     labels: dict[str, str] = field(default_factory=dict)
+    fault: dict[str, Any] | None = None      # injected at settle_s: kind and the other FAULT_FIELDS
+
+    def driver_parameters(self, rate_hz: float) -> dict[str, Any]:
+        """The driver's start-up parameters of this run: ``driver`` and the fault, if any, as
+        ``fault.*`` parameters injected at the settle sample."""
+        fault = {f"fault.{k}": v for k, v in (self.fault or {}).items()}
+        if fault:
+            fault["fault.at_sample"] = int(round(self.settle_s * rate_hz))
+        return {**self.driver, **fault}
+
+
+@dataclass(frozen=True)
+class MonitorCalibration:
+    """The fault monitor's residual threshold from clean offline runs of table 3's four conditions
+    (``amb_control.fault_calibration``): ``margin`` times the largest clean residual peak."""
+
+    duration_s: float = 1.0
+    margin: float = 1.5
+    seed: int = 1
+    mode: str = "repetitive"    # the add-on running in the calibration runs
 
 
 @dataclass(frozen=True)
@@ -81,6 +117,7 @@ class Scenario:
     topics: tuple[str, ...]
     runs: tuple[Run, ...]
     source: Path | None = None
+    monitor_calibration: MonitorCalibration | None = None
 
     def run(self, name: str) -> Run:
         for r in self.runs:
@@ -168,15 +205,48 @@ class _Checker:
                 raise self.fail(path + (key,), f"got {v!r}; accepted: a bool, number, string or list of strings")
             if isinstance(v, float) and not math.isfinite(v):
                 raise self.fail(path + (key,), f"got {v!r}; accepted: a finite number")
+            for text in ([v] if isinstance(v, str) else v if isinstance(v, list) else []):
+                for name in _PLACEHOLDER.findall(text):
+                    if name not in PLACEHOLDERS:
+                        raise self.fail(path + (key,), f"unknown placeholder {{{name}}}; accepted: "
+                                        + ", ".join(f"{{{p}}}" for p in PLACEHOLDERS))
         return dict(value)
 
 
 # --- loading ---------------------------------------------------------------------------------
 
 RUN_FIELDS = {"name", "spin_hz", "settle_s", "duration_s", "seed", "addon", "orbit", "monitor", "driver",
-              "stabilizer", "references", "timeline", "labels"}
+              "stabilizer", "references", "timeline", "labels", "fault"}
 TOP_FIELDS = {"scenario", "version", "description", "rig", "controller", "addon_file", "metrics", "record", "defaults",
-              "runs"}
+              "runs", "monitor_calibration"}
+
+
+def _fault(c: _Checker, value: Any, path: tuple) -> dict[str, Any]:
+    value = c.mapping(value, path, set(FAULT_FIELDS), required=("kind",))
+    out: dict[str, Any] = {}
+    for key, v in value.items():
+        spec = FAULT_FIELDS[key]
+        if spec.kind is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        reason = spec.check(v)
+        if reason is not None:
+            raise c.fail(path + (key,), reason.split(": ", 1)[1])
+        out[key] = v
+    if out["kind"] == "none":
+        raise c.fail(path + ("kind",), "got 'none'; accepted: one of "
+                     + ", ".join(repr(k) for k in FAULT_FIELDS["kind"].choices if k != "none")
+                     + " (leave the fault out for a clean run)")
+    return out
+
+
+def _calibration(c: _Checker, value: Any, path: tuple) -> MonitorCalibration:
+    value = c.mapping(value, path, {"duration_s", "margin", "seed", "mode"})
+    d = MonitorCalibration()
+    return MonitorCalibration(
+        duration_s=c.number(value.get("duration_s", d.duration_s), path + ("duration_s",), 0.0, 600.0, lo_open=True),
+        margin=c.number(value.get("margin", d.margin), path + ("margin",), 1.0, 100.0, lo_open=True),
+        seed=c.number(value.get("seed", d.seed), path + ("seed",), 0, 2**31 - 1, integer=True),
+        mode=c.text(value.get("mode", d.mode), path + ("mode",), CALIBRATION_MODES))
 
 
 def _orbit(c: _Checker, value: Any, path: tuple, Ts: float) -> dict[str, Any]:
@@ -246,7 +316,7 @@ def _run(c: _Checker, value: Any, path: tuple, defaults: dict, max_spin: float, 
         | ({"amb_reference"} if orbit is not None else set()) | ({"amb_fault_monitor"} if monitor is not None else set())
     for i, act in enumerate(actions):
         ap = where("timeline") + (i,)
-        act = c.mapping(act, ap, {"at_s", "node", "set"}, required=("at_s", "node", "set"))
+        act = c.mapping(act, ap, {"at_s", "node", "set", "expect"}, required=("at_s", "node", "set"))
         at = c.number(act["at_s"], ap + ("at_s",), 0.0, end_s)
         if at >= end_s:
             raise c.fail(ap + ("at_s",), f"got {at!r}; accepted: before the end of the run ({end_s:g} s)")
@@ -256,12 +326,18 @@ def _run(c: _Checker, value: Any, path: tuple, defaults: dict, max_spin: float, 
         values = c.parameters(act["set"], ap + ("set",))
         if not values:
             raise c.fail(ap + ("set",), "accepted: at least one parameter")
-        timeline.append(Action(at, node, values))
+        expect = c.text(act.get("expect", "accepted"), ap + ("expect",), EXPECT)
+        timeline.append(Action(at, node, values, expect))
     labels = merged.get("labels") or {}
     if not isinstance(labels, dict) or not all(isinstance(v, (str, int, float)) for v in labels.values()):
         raise c.fail(where("labels"), "accepted: a mapping of names to strings")
+    fault = _fault(c, merged["fault"], where("fault")) if merged.get("fault") is not None else None
+    if fault is not None and any(k.startswith("fault.") for k in driver):
+        bad = next(k for k in driver if k.startswith("fault."))
+        raise c.fail(where("driver") + (bad,), "set by the run's fault block (injected at settle_s); "
+                     "not a driver parameter here")
     return Run(name, spin, settle, duration, seed, addon, orbit, monitor, driver, stabilizer, tuple(references),
-               tuple(sorted(timeline, key=lambda a: a.at_s)), {str(k): str(v) for k, v in labels.items()})
+               tuple(sorted(timeline, key=lambda a: a.at_s)), {str(k): str(v) for k, v in labels.items()}, fault)
 
 
 def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str] | None = None) -> Scenario:
@@ -322,8 +398,12 @@ def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str
     for i, r in enumerate(runs):
         if "rig_file" in r.driver:
             raise c.fail(("runs", i, "driver", "rig_file"), "set by the scenario's rig field; not a run parameter")
+    calibration = (_calibration(c, data["monitor_calibration"], ("monitor_calibration",))
+                   if data.get("monitor_calibration") is not None else None)
+    if calibration is not None and not any(r.monitor is not None for r in runs):
+        raise c.fail(("monitor_calibration",), "no run has a monitor to calibrate")
     return Scenario(name, str(data.get("description", "")), rig_file, controller, addon_file, tuple(listed), topics,
-                    runs)
+                    runs, monitor_calibration=calibration)
 
 
 def load_scenario(path: Path | str, metrics: dict[str, str] | None = None) -> Scenario:

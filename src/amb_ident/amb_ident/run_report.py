@@ -4,8 +4,10 @@
 them back (``amb_driver.run_metrics.arrays_from_bag``) and computes each run's metrics with the same
 function the live runner used, so the report repeats its figures exactly. Figures: the error
 amplitude spectra (figs. 3.13-3.15), a spectrogram of the front V error with the spin frequency
-(figs. 5.9, 6.8, 7.10), the orbits (front and rear) and the control effort (fig. 3.21). A bag that
-was not finalized, or lacks a topic, is reported with what is missing, never as an exception.
+(figs. 5.9, 6.8, 7.10), the orbits (front and rear) and the control effort (fig. 3.21). The bags'
+/amb/switch and /amb/fault events give the switch and fault metrics of sec. 4.4; the per-switch
+transients and steady errors get their own tables. A bag that was not finalized, or lacks a topic,
+is reported with what is missing, never as an exception.
 No rclpy; matplotlib with the Agg backend.
 """
 
@@ -32,6 +34,8 @@ SPECTROGRAM_MIN_S = 0.5
 F_MAX_HZ = 1500.0
 #: Orbit window when the rotor does not spin, s.
 ORBIT_STANDSTILL_S = 0.02
+#: The list-valued metrics, reported in the "Switches" section rather than in a table cell.
+LIST_METRICS = ("switch_transients_um", "steady_peak_um")
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,7 @@ class RunSummary:
     labels: dict[str, str]
     metrics: dict[str, Any]
     problems: list[str]
+    sample_time_s: float      # Ts of the arrays: the description's, else DEFAULT_TS
 
     @property
     def described(self) -> bool:
@@ -147,7 +152,7 @@ def _summarize(bag: Path, rel: str) -> tuple[RunSummary, RunArrays]:
         received=int(np.count_nonzero(np.all(np.isfinite(arrays.positions), axis=1))),
         touchdown=arrays.touchdown, spin_hz=float(np.median(spin)) if len(spin) else float("nan"),
         settle_samples=settle, labels={str(k): str(v) for k, v in labels.items()}, metrics=metrics,
-        problems=problems)
+        problems=problems, sample_time_s=arrays.Ts)
     return summary, arrays
 
 
@@ -308,7 +313,17 @@ def _cell(value: Any) -> str:
         return "NaN" if not np.isfinite(value) else f"{value:.3f}"
     if isinstance(value, dict):
         return ", ".join(f"{k} {_cell(v)}" for k, v in value.items())
-    return str(value).replace("|", "\\|")
+    # Text (alarm codes, active designs, run names) on one line, its pipes escaped.
+    return " ".join(str(value).splitlines()).replace("|", "\\|")
+
+
+def _scalar(metrics: dict[str, Any], name: str) -> Any:
+    """A metric's cell value: empty when the run did not compute it, "none" for an empty text
+    (``alarm_code`` without an alarm), so the two are told apart."""
+    if name not in metrics:
+        return ""
+    value = metrics[name]
+    return "none" if isinstance(value, str) and not value else value
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
@@ -323,6 +338,31 @@ def _axis_table(runs: list[RunSummary], metric: str, total: str | None) -> list[
     if total and any(total in r.metrics for r in have):
         rows.append([total, *(r.metrics.get(total, "") for r in have)])
     return _table(["axis", *(r.name for r in have)], rows)
+
+
+def _switches(runs: list[RunSummary]) -> list[str]:
+    """The "Switches" section: per run with them, its transient after each applied switch and its
+    steady error before each (``switch_transients_um``, ``steady_peak_um``), a table each."""
+    have = [r for r in runs if any(r.metrics.get(m) for m in LIST_METRICS)]
+    if not have:
+        return []
+    lines = ["## Switches", "",
+             "Peak |r - y| over the samples and axes in the window after each applied controller "
+             "switch (`switch_transients_um`) and in the window before each switch or the run's end "
+             "(`steady_peak_um`).", ""]
+    for r in have:
+        Ts = r.sample_time_s
+        if r.metrics.get("switch_transients_um"):
+            lines += [f"### {r.name}: transients after the applied switches", ""]
+            lines += _table(["sample", "time [s]", "node", "active", "peak |r-y| [um]"],
+                            [[t["sample"], f"{t['sample'] * Ts:.4f}", t["node"], t["active"],
+                              t["peak_um"]] for t in r.metrics["switch_transients_um"]])
+        if r.metrics.get("steady_peak_um"):
+            lines += [f"### {r.name}: steady error before each switch and the run's end", ""]
+            lines += _table(["from", "to", "from [s]", "to [s]", "peak |r-y| [um]"],
+                            [[s["from"], s["to"], f"{s['from'] * Ts:.4f}", f"{s['to'] * Ts:.4f}",
+                              s["peak_um"]] for s in r.metrics["steady_peak_um"]])
+    return lines
 
 
 def _markdown(report: RunReport, out_dir: Path) -> str:
@@ -343,13 +383,15 @@ def _markdown(report: RunReport, out_dir: Path) -> str:
     if any("effort_a" in r.metrics for r in runs):
         lines += ["## Control effort: RMS current after settling [A] (`effort_a`)", ""]
         lines += _axis_table(runs, "effort_a", "effort_total_a")
-    scalars = [m for m in METRICS if m not in ("rms_um", "max_rms_um", "effort_a", "effort_total_a")
+    scalars = [m for m in METRICS if m not in ("rms_um", "max_rms_um", "effort_a", "effort_total_a",
+                                               *LIST_METRICS)
                and any(m in r.metrics for r in runs)]
     if scalars:
         lines += ["## Other metrics", ""]
         lines += _table(["run", *scalars],
-                        [[r.name, *(r.metrics.get(m, "") for m in scalars)]
+                        [[r.name, *(_scalar(r.metrics, m) for m in scalars)]
                          for r in runs if r.metrics])
+    lines += _switches(runs)
     lines += ["## Problems", ""]
     lines += [f"- {p}" for p in report.problems] or ["None: every bag finalized and complete."]
     lines += ["", "## Figures", ""]

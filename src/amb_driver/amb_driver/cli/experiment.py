@@ -29,23 +29,29 @@
     live, and none is against the commissioning model's), its LQGi, then repetitive, peak and
     phase_comp on one inversion filter.
 
-``experiment swap [--controller F --addon F] [--second-controller F] [--settle S] [--dwell S] [--json]``
-    Sec. 4.4's premise: spinning at 200 Hz and tracking the 200 Hz circle, the add-on is swapped
-    off -> repetitive -> peak -> phase_comp -> off and the stabilizer to a second LQGi (same model,
-    stiffer position weight; designed if missing) and back, each through the nodes' parameter
-    services ``--dwell`` apart, plus one unsafe request (the stabilizer while an add-on runs) that
-    must be refused. ``--json``: ``lost_samples``, ``worst_transient_um`` (the worst peak |r - y|
-    in the 100 ms after an applied swap), ``steady_worst_um`` (the worst peak in the 100 ms before
-    each swap, over the configurations involved), per-swap figures and ``unsafe_swap_refused``.
+``experiment swap [--controller F --addon F] [--second-controller F] [--settle S] [--dwell S] [--record DIR] [--json]``
+    The shipped ``swap`` scenario (sec. 4.4's premise): spinning at 200 Hz and tracking the 200 Hz
+    circle, the add-on is swapped off -> repetitive -> peak -> phase_comp -> off and the stabilizer
+    to a second LQGi (same model, stiffer position weight; designed if missing) and back, each
+    through the nodes' parameter services ``--dwell`` apart, plus one unsafe request (the stabilizer
+    while an add-on runs) that must be refused. ``--json``: ``lost_samples``, ``worst_transient_um``
+    (the worst peak |r - y| in the 100 ms after an applied swap), ``steady_worst_um`` (the worst peak
+    in the 100 ms before each swap, over the configurations involved), per-swap figures and
+    ``unsafe_swap_refused``.
 
-``experiment faults [--controller F --addon F] [--mode repetitive] [--settle S] [--after S] [--clean-duration S] [--clean-conditions C,..] [--calibration S] [--margin M] [--json]``
-    Calibrates the fault monitor's residual threshold on clean offline runs of the four table-3
-    conditions (seed + 1, ``--margin`` over the largest peak), then per fault class of the
-    simulator (sensor gain, sensor dropout, actuator gain, amplifier saturation, a tip spring)
-    injects it at ``--settle`` while spinning at 200 Hz and tracking with the add-on on, and
-    finally runs the four conditions (or ``--clean-conditions``) clean for ``--clean-duration`` each. ``--json``: per class
-    ``detected``, ``latency_ms``, ``addon_off``, ``levitating`` (no touchdown and peak |r - y| after
-    the fault below a quarter of the backup clearance); ``false_alarms`` over the clean runs.
+``experiment faults [--controller F --addon F] [--mode repetitive] [--settle S] [--after S] [--clean-duration S] [--clean-conditions C,..] [--calibration S] [--margin M] [--record DIR] [--json]``
+    The shipped ``faults`` scenario: calibrates the fault monitor's residual threshold on clean
+    offline runs of the four table-3 conditions (seed + 1, ``--margin`` over the largest peak), then
+    per fault class of the simulator (sensor gain, sensor dropout, actuator gain, amplifier
+    saturation, a tip spring) injects it at ``--settle`` while spinning at 200 Hz and tracking with
+    the add-on on, and finally runs the four conditions (or ``--clean-conditions``) clean for
+    ``--clean-duration`` each. ``--json``: per class ``detected``, ``latency_ms``, ``addon_off``,
+    ``levitating`` (no touchdown and peak |r - y| after the fault below a quarter of the backup
+    clearance); ``false_alarms`` over the clean runs.
+
+``experiment run SCENARIO [--record DIR] [--json]`` runs any scenario file (``amb_driver.scenario``)
+or a shipped one by name; the named experiments above are shortcuts for the shipped files with their
+command lines' times.
 
 Without ``--controller`` it uses ``results/lqgi_rig.npz`` and, if that file is missing, makes it
 with amb_control's ``design`` tool (the rig's linearization reduced by balanced truncation, then the
@@ -57,6 +63,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -69,9 +76,11 @@ import numpy as np
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
-from amb_driver.run_metrics import RunArrays, amplitude_spectrum, compute_metrics, nest_by_run, peak_um
+from amb_driver.run_metrics import (SWITCH_WINDOW_S, FaultEvent, RunArrays, SwitchEvent,
+                                     amplitude_spectrum, compute_metrics, nest_by_run)
 from amb_driver.run_metrics import held as held_values
-from amb_driver.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
+from amb_driver.scenario import (PLACEHOLDERS, MonitorCalibration, Run, Scenario, ScenarioError, load_scenario,
+                                 resolve_scenario)
 
 
 @dataclass
@@ -89,12 +98,22 @@ class GraphRun:
     corrections: np.ndarray | None = None  # m, (n, 4): the add-on's c_k (zero if none)
     addon_modes: list[str] | None = None    # per sample: the add-on mode that computed c_k ('' if none)
     faults: list | None = None              # (sample, level, code, source, detail) from /amb/fault
-    switches: list | None = None            # (sample, node, event, parameters, new values, reason) from /amb/switch
+    switches: list | None = None            # (sample, node, event, parameters, new values, reason, active) from /amb/switch
     lost_samples: int = 0                   # samples missing from the sensor, current or correction streams
     duplicated_samples: int = 0             # samples received more than once on those streams
     action_results: list | None = None      # (sample, node, values, successful, reason) of the runner's calls
     bag: Path | None = None                 # the run's bag, when recorded
     published: dict | None = None           # messages published per topic, from the nodes' own counters
+
+    def arrays(self, Ts: float) -> RunArrays:
+        """What the run saw as ``run_metrics`` arrays, events included: the same figures the
+        ``report`` tool computes from the run's bag."""
+        return RunArrays(self.samples, self.positions, self.currents, self.references, self.corrections, self.tip,
+                         self.spin_hz, Ts, touchdown=self.touchdown,
+                         switches=tuple(SwitchEvent(int(k), node, event, tuple(params), tuple(values), reason, active)
+                                        for k, node, event, params, values, reason, active in self.switches or []),
+                         faults=tuple(FaultEvent(int(k), int(level), code, source, detail)
+                                      for k, level, code, source, detail in self.faults or []))
 
     def errors(self) -> np.ndarray:
         """Tracking error r - y, m."""
@@ -188,7 +207,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         faults.append((int(m.sample), int(m.level), m.code, m.source, m.detail))
 
     def on_switch(m) -> None:
-        switches.append((int(m.sample), m.node, m.event, list(m.parameters), list(m.new_values), m.reason))
+        switches.append((int(m.sample), m.node, m.event, list(m.parameters), list(m.new_values), m.reason,
+                         m.active))
 
     finals: dict[str, dict[str, str]] = {}  # node -> the values of its final report
 
@@ -462,17 +482,85 @@ def run_bag_path(record: Path, run_name: str) -> Path:
     return record.joinpath(*run_name.split("/"))
 
 
+class ScenarioFiles:
+    """The files a scenario's ``{placeholder}`` strings name; the second LQGi designed on first use."""
+
+    def __init__(self, controller: Path, addon_file: Path | None, second: Path | None = None) -> None:
+        self.controller, self.addon_file, self.second = controller, addon_file, second
+
+    def value(self, name: str) -> str:
+        if name == "controller":
+            return str(self.controller)
+        if name == "addon_file":
+            if self.addon_file is None:
+                raise UsageError("{addon_file}: the scenario has no add-on file (addon_file, or --addon)")
+            return str(self.addon_file)
+        if self.second is None:
+            self.second = second_controller(self.controller)
+        return str(self.second)
+
+    def fill(self, values: dict) -> dict:
+        """``values`` with every ``{controller}``, ``{addon_file}``, ``{second_controller}`` replaced."""
+        def one(v):
+            if isinstance(v, list):
+                return [one(x) for x in v]
+            if not isinstance(v, str) or "{" not in v:
+                return v
+            for name in PLACEHOLDERS:
+                if "{" + name + "}" in v:
+                    v = v.replace("{" + name + "}", self.value(name))
+            return v
+        return {k: one(v) for k, v in values.items()}
+
+
+def timeline_outcomes(run: Run, actions: list, results: list) -> list[dict]:
+    """Each timeline action of ``run`` with what its parameter call did against what was expected."""
+    left, out = list(results), []
+    for action, (k, node, values) in zip(run.timeline, actions):
+        r = next((r for r in left if r[0] == k and r[1] == node and r[2] == values), None)
+        if r is not None:
+            left.remove(r)
+        outcome = "no answer" if r is None else "accepted" if r[3] else "refused"
+        out.append({"at_s": action.at_s, "sample": k, "node": node, "set": values, "expect": action.expect,
+                    "outcome": outcome, "reason": r[4] if r is not None else "", "as_expected": outcome == action.expect})
+    return out
+
+
+def calibrate_monitor(controller: Path, addon_file: Path | None, cal: MonitorCalibration, rig_file: str = ""):
+    """The fault monitor's residual threshold from clean offline runs of table 3's four conditions
+    with the add-on in ``cal.mode`` (``amb_control.fault_calibration``, sec. 4.4)."""
+    from amb_control.addon_file import load_addon_design
+    from amb_control.fault_calibration import Condition, calibrate_threshold
+    from amb_control.fault_detection import ResidualDesign, ResidualSettings
+    from amb_control.lqgi import load_controller_checked
+
+    if addon_file is None:
+        raise UsageError("monitor_calibration: needs the add-on file its calibration runs use (addon_file, or --addon)")
+    rig = load_rig(rig_file or None)
+    cf = load_controller_checked(controller, expected_Ts=rig.Ts)
+    print(f"[experiment] calibrating the residual threshold: {cal.duration_s:g} s per condition, seed {cal.seed}, "
+          f"add-on {cal.mode}", file=sys.stderr, flush=True)
+    return calibrate_threshold(rig, str(controller), ResidualDesign.from_controller_file(cf), ResidualSettings(),
+                               [Condition(label, spin, orb) for label, spin, orb in table3_conditions()],
+                               duration_s=cal.duration_s, seed=cal.seed, margin=cal.margin,
+                               addon=load_addon_design(addon_file, expected_Ts=rig.Ts), mode=cal.mode)
+
+
 def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict | None = None,
-                 controller: Path | None = None, addon_file: Path | None = None) -> ScenarioRun:
+                 controller: Path | None = None, addon_file: Path | None = None,
+                 second_controller_file: Path | None = None) -> ScenarioRun:
     """Run every run of ``scenario`` on its own graph, recorded into ``record``/<run name> if given.
 
     ``overrides`` replace run fields (``settle_s``, ``duration_s``, ``seed``, ``spin_hz``) in every
     run. Returns the metrics per run (``runs``) and nested by the run names' parts (one key per
-    metric), with, when recorded, ``bag`` (the record directory), ``bags`` and ``published``
-    (messages per topic over every run, from the nodes' own counters)."""
+    metric), ``timeline`` (each run's actions with their outcome against ``expect``) and
+    ``unexpected_actions``, the calibration when the scenario has one, and, when recorded, ``bag``
+    (the record directory), ``bags`` and ``published`` (messages per topic over every run, from the
+    nodes' own counters)."""
     import dataclasses
 
     controller, addon_file = scenario_files(scenario, controller, addon_file)
+    files = ScenarioFiles(controller, addon_file, second_controller_file)
     runs = [dataclasses.replace(r, **{k: v for k, v in (overrides or {}).items() if v is not None})
             for r in scenario.runs]
     if any(r.addon is not None and "design_file" not in r.addon for r in runs) and addon_file is None:
@@ -486,7 +574,13 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
         if scenario.source is not None:
             (record / "scenario.yaml").write_text(scenario.source.read_text())
     rate_hz = load_rig(scenario.rig or None).sampling.rate_hz
+    calibration = None
+    if scenario.monitor_calibration is not None and any(
+            r.monitor is not None and "residual_threshold_m" not in r.monitor for r in runs):
+        calibration = calibrate_monitor(controller, addon_file, scenario.monitor_calibration, scenario.rig)
+        print(f"[experiment] residual threshold {calibration.threshold_m * 1e6:.3f} um", file=sys.stderr, flush=True)
     per_run: dict[str, dict] = {}
+    timeline: dict[str, list[dict]] = {}
     graphs: dict[str, GraphRun] = {}
     bags: dict[str, str] = {}
     published: dict[str, int] = {}
@@ -494,35 +588,43 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
     for i, run in enumerate(runs):
         settle = int(round(run.settle_s * rate_hz))
         n = settle + int(round(run.duration_s * rate_hz))
-        addon = ({"design_file": str(addon_file), **run.addon} if run.addon is not None else None)
+        addon = ({"design_file": str(addon_file), **files.fill(run.addon)} if run.addon is not None else None)
+        monitor = None if run.monitor is None else {
+            **({"residual_threshold_m": calibration.threshold_m} if calibration is not None else {}),
+            **files.fill(run.monitor)}
         orb = None
         if run.orbit is not None:
             o = run.orbit
             orb = {**orbit(o["frequency_hz"], run.spin_hz, o.get("shape", "circle"), o.get("motion", "rotational"),
                            o.get("amplitude_um", CIRCLE_UM), o.get("oval_ratio", 0.5)),
                    **{k: o[k] for k in ("phase_deg", "ramp_s") if k in o}}
-        actions = [(int(round(a.at_s * rate_hz)), a.node, dict(a.values)) for a in run.timeline]
+        actions = [(int(round(a.at_s * rate_hz)), a.node, files.fill(a.values)) for a in run.timeline]
         references = {int(round(at * rate_hz)): np.array(pos) for at, pos in run.references}
         description = {"scenario": scenario.name, "run": run.name, "sample_time_s": 1.0 / rate_hz,
                        "n_samples": n, "settle_samples": settle, "metrics": list(scenario.metrics),
                        "spin_hz": run.spin_hz, "labels": run.labels, "controller_file": str(controller),
-                       "addon_file": str(addon_file) if addon_file else ""}
+                       "addon_file": str(addon_file) if addon_file else "",
+                       "fault": run.fault or {}, "monitor": monitor or {},
+                       "timeline": [{"at_s": a.at_s, "sample": k, "node": node, "set": values, "expect": a.expect}
+                                    for a, (k, node, values) in zip(run.timeline, actions)]}
         bag = run_bag_path(record, run.name) if record is not None else None
         label = f"{scenario.name} {run.name} ({i + 1}/{len(runs)})"
         print(f"[experiment] {label}: {n / rate_hz:g} s simulated" + (f", recording into {bag}" if bag else ""),
               file=sys.stderr, flush=True)
         graph = run_on_graph(controller, n, spin_hz=run.spin_hz, seed=run.seed, reference=references or None,
-                             addon=addon, orbit=orb, monitor=run.monitor, actions=actions,
-                             driver_parameters={**({"rig_file": scenario.rig} if scenario.rig else {}), **run.driver},
-                             stabilizer_parameters=run.stabilizer, record=bag, description=description,
+                             addon=addon, orbit=orb, monitor=monitor, actions=actions,
+                             driver_parameters={**({"rig_file": scenario.rig} if scenario.rig else {}),
+                                                **files.fill(run.driver_parameters(rate_hz))},
+                             stabilizer_parameters=files.fill(run.stabilizer), record=bag, description=description,
                              record_topics=scenario.topics, label=label)
-        arrays = RunArrays(graph.samples, graph.positions, graph.currents, graph.references, graph.corrections,
-                           graph.tip, graph.spin_hz, 1.0 / rate_hz, touchdown=graph.touchdown)
-        per_run[run.name] = compute_metrics(arrays, scenario.metrics, settle)
+        per_run[run.name] = compute_metrics(graph.arrays(1.0 / rate_hz), scenario.metrics, settle)
         graphs[run.name] = graph
-        failed = [r for r in graph.action_results or [] if not r[3]]
-        for r in failed:
-            print(f"[experiment] {run.name}: {r[1]} refused {r[2]} at sample {r[0]}: {r[4]}", file=sys.stderr)
+        if run.timeline:
+            timeline[run.name] = timeline_outcomes(run, actions, graph.action_results or [])
+            for o in timeline[run.name]:
+                if not o["as_expected"]:
+                    print(f"[experiment] {run.name}: {o['node']} {o['outcome']} {o['set']} at {o['at_s']:g} s "
+                          f"(expected {o['expect']}): {o['reason']}", file=sys.stderr)
         if graph.touchdown:
             print(f"[experiment] {run.name}: the rotor touched down", file=sys.stderr)
         if "rms_um" in per_run[run.name]:
@@ -534,7 +636,15 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
     print(f"[experiment] {scenario.name}: {len(runs)} run(s) in {time.monotonic() - started:.0f} s wall",
           file=sys.stderr, flush=True)
     result = {"scenario": scenario.name, "runs": per_run, **nest_by_run(per_run),
+              "timeline": timeline,
+              "unexpected_actions": sum(not o["as_expected"] for t in timeline.values() for o in t),
               "controller_file": str(controller), "addon_file": str(addon_file) if addon_file else ""}
+    if files.second is not None:
+        result["second_controller_file"] = str(files.second)
+    if calibration is not None:
+        result["monitor_calibration"] = {"threshold_m": calibration.threshold_m, "peaks_m": calibration.peaks_m,
+                                         "margin": calibration.margin, "duration_s": calibration.duration_s,
+                                         "seed": calibration.seed, "mode": scenario.monitor_calibration.mode}
     if record is not None:
         result.update(bag=str(record), bags=bags, published=published)
         (record / "metrics.json").write_text(json.dumps(result, indent=2))
@@ -554,11 +664,17 @@ def scenario_experiment(args: argparse.Namespace) -> int:
         shown = []
         for m in metric_names:
             v = metrics[m]
+            if isinstance(v, list):
+                v = f"{len(v)} entries (--json)"
             shown.append(f"{m} " + (", ".join(f"{a} {x:.3g}" for a, x in v.items()) if isinstance(v, dict)
                                      else f"{v:.4g}" if isinstance(v, float) else str(v)))
         print(f"  {name}: " + "; ".join(shown))
     if args.json:
         print(json.dumps(result))
+    if result["unexpected_actions"]:
+        print(f"experiment: {result['unexpected_actions']} timeline action(s) did not do what the scenario "
+              "expects (listed above)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -692,144 +808,118 @@ def write_error_spectra(path: Path, errors: dict, Ts: float) -> Path:
 # --------------------------------------------------------------------------------------------
 # sec. 4.4: swapping controllers while spinning, and the fault monitor
 
-SWAP_WINDOW_S = 0.1   # the transient after a swap, and the steady window before the next one
-# `experiment faults`: each class at a size the LQGi alone survives and the monitor must catch.
-FAULT_CASES = {
-    "sensor_gain": {"fault.axis": "V13", "fault.gain": 0.5},
-    "sensor_dropout": {"fault.axis": "V13", "fault.duration_s": 0.005},
-    "actuator_gain": {"fault.axis": "V13", "fault.gain": 0.7},
-    "amplifier_saturation": {"fault.axis": "V13", "fault.limit_a": 0.3},
-    "plant_change": {"fault.tip_stiffness_n_per_m": 1e6},
-}
-MONITOR_NODE = "amb_fault_monitor"
+def retimed_swaps(run: Run, first_s: float, dwell_s: float) -> Run:
+    """The swap run with its first action at ``first_s`` and ``dwell_s`` between actions (the file's
+    spacing scaled), the settling and the end moved with them."""
+    import dataclasses
+
+    t0, spacing = run.timeline[0].at_s, run.timeline[1].at_s - run.timeline[0].at_s
+    scale = dwell_s / spacing
+
+    def at(t: float) -> float:
+        return first_s + (t - t0) * scale
+
+    settle = max(0.0, at(run.settle_s))
+    return dataclasses.replace(run, settle_s=settle, duration_s=at(run.settle_s + run.duration_s) - settle,
+                               timeline=tuple(dataclasses.replace(a, at_s=at(a.at_s)) for a in run.timeline))
 
 
-def swap(args: argparse.Namespace, controller: Path, addon_file: Path, rate_hz: float) -> dict:
-    """Spin at 200 Hz tracking the 200 Hz circle; swap the add-on off -> repetitive -> peak ->
-    phase_comp -> off and the stabilizer A -> B -> A through the parameter services; try one
-    unsafe swap (the stabilizer while an add-on runs), which must be refused."""
-    second = Path(args.second_controller) if args.second_controller else second_controller(controller)
-    dwell = int(round(args.dwell * rate_hz))
-    settle = int(round(args.settle * rate_hz))
-    window = int(round(SWAP_WINDOW_S * rate_hz))
-    plan = [("amb_addon", {"mode": "repetitive"}), ("amb_addon", {"mode": "peak"}),
-            ("amb_addon", {"mode": "phase_comp"}), ("amb_addon", {"mode": "off"}),
-            ("amb_stabilizer", {"controller_file": str(second)}),
-            ("amb_stabilizer", {"controller_file": str(controller)})]
-    actions, at = [], settle
-    for node, values in plan:
-        actions.append((at, node, {**values, "change_reason": "experiment swap"}))
-        at += dwell
-    refused_at = settle + dwell + dwell // 2  # while the peak add-on runs
-    actions.append((refused_at, "amb_stabilizer", {"controller_file": str(second),
-                                                   "change_reason": "experiment swap: unsafe on purpose"}))
-    n = at
-    run = run_on_graph(controller, n, spin_hz=200.0, seed=args.seed, addon={"mode": "off", "design_file": str(addon_file)},
-                       orbit=orbit(200.0, 200.0), actions=actions, allow_lost=True)
-    if run.touchdown:
+def swap(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict:
+    """The shipped ``swap`` scenario, its first swap at ``--settle`` and ``--dwell`` between swaps:
+    the add-on off -> repetitive -> peak -> phase_comp -> off and the stabilizer A -> B -> A while
+    spinning at 200 Hz tracking the 200 Hz circle, and one unsafe swap that must be refused."""
+    import dataclasses
+
+    scenario = load_scenario(resolve_scenario("swap"))
+    scenario = dataclasses.replace(scenario, runs=tuple(retimed_swaps(r, args.settle, args.dwell) for r in scenario.runs))
+    done = run_scenario(scenario, Path(args.record) if args.record else None, {"seed": args.seed},
+                        controller=controller, addon_file=addon_file,
+                        second_controller_file=Path(args.second_controller) if args.second_controller else None)
+    (name, graph), = done.graphs.items()
+    if graph.touchdown:
         raise NodeStartError("the rotor touched down during the swaps")
-    errors = run.errors()
-    applied = sorted((k, node, dict(zip(params, values))) for k, node, event, params, values, _ in run.switches
-                     if event == "applied")
-    refused = [r for r in run.action_results if r[0] == refused_at]
-    swaps, steady = [], {}
-    bounds = [a[0] for a in actions if a[0] != refused_at] + [n]
-    labels = ["lqgi A"] + ["lqgi A + repetitive", "lqgi A + peak", "lqgi A + phase_comp", "lqgi A",
-                           "lqgi B", "lqgi A"]
-    for i, (start, stop) in enumerate(zip([0] + bounds[:-1], bounds)):
-        steady[f"{i}: {labels[i]}"] = peak_um(errors[max(start, stop - window):stop])
-    for k, node, values in applied:
-        swaps.append({"sample": int(k), "node": node, "values": values,
-                      "transient_um": peak_um(errors[k:k + window])})
-    expected = len(plan)
+    m, timeline = done.result["runs"][name], done.result["timeline"][name]
+    refused = [o for o in timeline if o["expect"] == "refused"]
+    requested = [o for o in timeline if o["expect"] == "accepted"]
     result = {
-        "lost_samples": int(run.lost_samples + run.duplicated_samples),
-        "swaps_applied": len(applied), "swaps_requested": expected,
-        "worst_transient_um": max((s["transient_um"] for s in swaps), default=float("nan")),
-        "steady_worst_um": max(steady.values()),
-        "steady_peak_um": steady, "swaps": swaps,
-        "unsafe_swap_refused": bool(refused and not refused[0][3]),
-        "unsafe_swap_reason": refused[0][4] if refused else "no answer",
-        "action_results": [{"sample": a[0], "node": a[1], "values": a[2], "successful": a[3], "reason": a[4]}
-                           for a in run.action_results],
-        "second_controller_file": str(second), "steps_per_s": run.steps_per_s,
-    }
-    if len(applied) != expected:
-        print(f"[experiment] only {len(applied)} of {expected} swaps were applied: {run.action_results}",
+        # stricter than the metric: the add-on's corrections and repeats count too
+        "lost_samples": int(graph.lost_samples + graph.duplicated_samples),
+        "swaps_applied": m["switches_applied"], "swaps_requested": len(requested),
+        "worst_transient_um": m["worst_transient_um"], "steady_worst_um": m["steady_worst_um"],
+        "swaps": m["switch_transients_um"], "steady_peak_um": m["steady_peak_um"],
+        "unsafe_swap_refused": bool(refused) and all(o["outcome"] == "refused" for o in refused),
+        "unsafe_swap_reason": refused[0]["reason"] if refused else "no unsafe swap in the scenario",
+        "timeline": timeline, "second_controller_file": done.result.get("second_controller_file", ""),
+        "steps_per_s": graph.steps_per_s, **{k: done.result[k] for k in ("bag", "published") if k in done.result}}
+    if result["swaps_applied"] != len(requested):
+        print(f"[experiment] only {result['swaps_applied']} of {len(requested)} swaps were applied: {timeline}",
               file=sys.stderr)
     return result
 
 
-def fault_monitor_parameters(threshold_m: float) -> dict:
-    return {"residual_threshold_m": float(threshold_m)}
+def fault_cases() -> dict[str, dict]:
+    """The fault classes and sizes of the shipped ``faults`` scenario: kind -> its ``fault`` block."""
+    return {r.fault["kind"]: dict(r.fault) for r in load_scenario(resolve_scenario("faults")).runs if r.fault}
 
 
-def faults(args: argparse.Namespace, controller: Path, addon_file: Path, rate_hz: float) -> dict:
-    """Calibrate the residual threshold offline, inject each fault class spinning and tracking with
-    the add-on on, then run the four conditions of table 3 clean and count false alarms."""
-    from amb_control.addon_file import load_addon_design
-    from amb_control.fault_calibration import Condition, calibrate_threshold
-    from amb_control.fault_detection import ResidualDesign, ResidualSettings
-    from amb_control.lqgi import load_controller_checked
+def faults(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict:
+    """The shipped ``faults`` scenario with the command line's times: calibrate the residual
+    threshold offline, inject each fault class at ``--settle`` spinning and tracking with the add-on
+    in ``--mode``, then run the chosen table-3 conditions clean and count false alarms."""
+    import dataclasses
 
-    rig = load_rig()
-    cf = load_controller_checked(controller, expected_Ts=rig.Ts)
-    conditions = [Condition(label, spin, orb) for label, spin, orb in table3_conditions()]
-    print(f"[experiment] calibrating the residual threshold: {args.calibration:g} s per condition, "
-          f"seed {args.seed + 1}", file=sys.stderr, flush=True)
-    cal = calibrate_threshold(rig, str(controller), ResidualDesign.from_controller_file(cf), ResidualSettings(),
-                              conditions, duration_s=args.calibration, seed=args.seed + 1, margin=args.margin,
-                              addon=load_addon_design(addon_file, expected_Ts=rig.Ts), mode=args.mode)
-    monitor = fault_monitor_parameters(cal.threshold_m)
-    addon = {"mode": args.mode, "design_file": str(addon_file)}
-    clearance = min(rig.backup_bearings.front.clearance_m, rig.backup_bearings.rear.clearance_m)
-    at = int(round(args.settle * rate_hz))
-    n = at + int(round(args.after * rate_hz))
-    cases = {}
-    for kind, values in FAULT_CASES.items():
-        run = run_on_graph(controller, n, spin_hz=200.0, seed=args.seed, addon=addon, orbit=orbit(200.0, 200.0),
-                           monitor=monitor, driver_parameters={"fault.kind": kind, "fault.at_sample": at, **values})
-        found = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 2 and f[0] >= at]
-        early = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 2 and f[0] < at]
-        detected = bool(found) and not early
-        k_det = found[0][0] if found else None
-        off = next((k for k in range(k_det or n, n) if run.addon_modes[k] == "off"), None) if detected else None
-        peak = peak_um(run.errors()[at:])
-        cases[kind] = {
-            "detected": detected, "code": found[0][2] if found else "",
-            "latency_ms": (k_det - at) / rate_hz * 1e3 if detected else None,
-            "addon_off": off is not None, "addon_off_after_ms": (off - at) / rate_hz * 1e3 if off else None,
-            "levitating": (not run.touchdown) and peak < 0.25 * clearance * 1e6,
-            "peak_error_um": peak, "fault": {"kind": kind, "at_sample": at, **values},
-            "false_alarm_before": bool(early)}
-        print(f"[experiment] {kind:<21} detected {detected} ({cases[kind]['code']}) latency "
-              f"{cases[kind]['latency_ms']} ms, add-on off {off is not None}, peak error {peak:.1f} um",
-              file=sys.stderr, flush=True)
-    clean_n = int(round(args.clean_duration * rate_hz))
-    clean = {}
-    for label, spin, orb in table3_conditions():
-        if label not in args.clean_conditions:
+    scenario = load_scenario(resolve_scenario("faults"))
+    runs = []
+    for r in scenario.runs:
+        group, label = r.name.split("/", 1)
+        if group == "clean" and label not in args.clean_conditions:
             continue
-        run = run_on_graph(controller, clean_n, spin_hz=spin, seed=args.seed, addon=addon, orbit=orb, monitor=monitor)
-        alarms = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 2]
-        warnings = [f for f in run.faults if f[3] == MONITOR_NODE and f[1] == 1]
-        clean[label] = {"false_alarms": len(alarms), "warnings": len(warnings),
-                        "first_alarm": alarms[0][4] if alarms else ""}
-        print(f"[experiment] clean {label:<11} {len(alarms)} false alarms, {len(warnings)} warnings "
-              f"({args.clean_duration:g} s)", file=sys.stderr, flush=True)
-    return {"faults": cases, "false_alarms": sum(c["false_alarms"] for c in clean.values()), "clean": clean,
-            "threshold_m": cal.threshold_m, "calibration": {"peaks_m": cal.peaks_m, "margin": cal.margin,
-                                                            "duration_s": cal.duration_s, "seed": cal.seed},
-            "backup_clearance_m": clearance, "clean_duration_s": args.clean_duration}
+        times = {"duration_s": args.clean_duration} if group == "clean" else \
+            {"settle_s": args.settle, "duration_s": args.after}
+        runs.append(dataclasses.replace(r, seed=args.seed, addon={**r.addon, "mode": args.mode}, **times))
+    cal = dataclasses.replace(scenario.monitor_calibration, duration_s=args.calibration, margin=args.margin,
+                              seed=args.seed + 1, mode=args.mode)
+    scenario = dataclasses.replace(scenario, runs=tuple(runs), monitor_calibration=cal)
+    done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
+                        addon_file=addon_file)
+    rig = load_rig()
+    clearance = min(rig.backup_bearings.front.clearance_m, rig.backup_bearings.rear.clearance_m)
+    cases, clean = {}, {}
+    for r in runs:
+        group, label = r.name.split("/", 1)
+        m = done.result["runs"][r.name]
+        if group == "clean":
+            clean[label] = {"false_alarms": m["alarms"], "warnings": m["warnings"], "first_alarm": m["alarm_code"]}
+            print(f"[experiment] clean {label:<11} {m['alarms']} false alarms, {m['warnings']} warnings "
+                  f"({r.duration_s:g} s)", file=sys.stderr, flush=True)
+            continue
+        detected, off = m["fault_detected"], m["addon_off_after_ms"]
+        cases[label] = {
+            "detected": detected, "code": m["alarm_code"],
+            "latency_ms": m["detection_latency_ms"] if detected else None,
+            "addon_off": bool(detected and math.isfinite(off)),
+            "addon_off_after_ms": off if detected and math.isfinite(off) else None,
+            "levitating": (not m["touchdown"]) and m["peak_um"] < 0.25 * clearance * 1e6,
+            "peak_error_um": m["peak_um"], "fault": {**r.fault, "at_sample": int(round(r.settle_s * rig.sampling.rate_hz))},
+            "false_alarm_before": m["alarms_before"] > 0}
+        print(f"[experiment] {label:<21} detected {detected} ({m['alarm_code']}) latency "
+              f"{m['detection_latency_ms']:.1f} ms, add-on off {cases[label]['addon_off']}, peak error {m['peak_um']:.1f} um",
+              file=sys.stderr, flush=True)
+    c = done.result["monitor_calibration"]
+    return {"faults": cases, "false_alarms": sum(v["false_alarms"] for v in clean.values()), "clean": clean,
+            "threshold_m": c["threshold_m"], "calibration": {k: c[k] for k in ("peaks_m", "margin", "duration_s", "seed")},
+            "backup_clearance_m": clearance, "clean_duration_s": args.clean_duration,
+            **{k: done.result[k] for k in ("bag", "published") if k in done.result}}
 
 
 def print_swap_faults(command: str, result: dict) -> None:
     if command == "swap":
         for sw in result["swaps"]:
-            print(f"  sample {sw['sample']:>6} {sw['node']:<15} {sw['values']}: peak error "
-                  f"{sw['transient_um']:.2f} um in the next {SWAP_WINDOW_S * 1e3:.0f} ms")
-        for label, v in result["steady_peak_um"].items():
-            print(f"  steady {label:<24} peak error {v:.2f} um")
+            print(f"  sample {sw['sample']:>6} {sw['node']:<15} now {sw['active']}: peak error "
+                  f"{sw['peak_um']:.2f} um in the next {SWITCH_WINDOW_S * 1e3:.0f} ms")
+        for seg in result["steady_peak_um"]:
+            print(f"  steady samples {seg['from']:>6}-{seg['to']:<6} peak error {seg['peak_um']:.2f} um "
+                  f"in the last {SWITCH_WINDOW_S * 1e3:.0f} ms")
         print(f"lost samples {result['lost_samples']}; worst transient {result['worst_transient_um']:.2f} um, "
               f"steady worst {result['steady_worst_um']:.2f} um; unsafe swap refused: "
               f"{result['unsafe_swap_refused']} ({result['unsafe_swap_reason']})")
@@ -909,9 +999,7 @@ def swap_faults_experiment(args: argparse.Namespace) -> int:
         controller, addon_file = Path(args.controller), Path(args.addon)
     else:
         controller, addon_file = default_addon_pair()
-    rate_hz = load_rig().sampling.rate_hz
-    result = swap(args, controller, addon_file, rate_hz) if args.command == "swap" else \
-        faults(args, controller, addon_file, rate_hz)
+    result = swap(args, controller, addon_file) if args.command == "swap" else faults(args, controller, addon_file)
     result.update({"controller_file": str(controller), "addon_file": str(addon_file)})
     print_swap_faults(args.command, result)
     if args.json:
@@ -960,6 +1048,7 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--addon", help="add-on design file for it (default results/addon_rig.npz)")
         e.add_argument("--settle", type=float, default=1.0, help="simulated seconds before the first swap or fault")
         e.add_argument("--seed", type=int, default=0)
+        e.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
         e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     sw.add_argument("--second-controller", help="the other LQGi (default: designed from the same model)")
     sw.add_argument("--dwell", type=float, default=1.0, help="simulated seconds between swaps")

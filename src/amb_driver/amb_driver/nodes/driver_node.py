@@ -33,7 +33,7 @@ import numpy as np
 from amb_msgs.msg import BearingSensors, CoilCurrents
 from amb_driver.backends import DriverBackend, SimulatorBackend
 from amb_driver.errors import AmbDriverError, ReplayError
-from amb_driver.fault_injection import FAULT_KINDS, GAIN_RANGE, LIMIT_RANGE_A, STIFFNESS_RANGE_N_PER_M, InjectedFault
+from amb_driver.fault_injection import FAULT_PARAMETERS, InjectedFault
 from amb_driver.nodes.diagnostics import create_counted_publisher
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.plant_driver import PlantDriverNode
@@ -60,20 +60,6 @@ DRIVER_PARAMETERS = [
 ]
 
 
-FAULT_PARAMETERS = [
-    ParameterSpec("fault.kind", str, "none", "inject a fault of this class with the fault.* values; "
-                  "none clears every injected fault", choices=("none",) + FAULT_KINDS),
-    ParameterSpec("fault.at_sample", int, -1, "first sample of the fault; -1: the next sample", lo=-1, hi=2**62),
-    ParameterSpec("fault.axis", str, "V13", "axis of a sensor or actuator fault", choices=AXES),
-    ParameterSpec("fault.gain", float, 0.5, "sensor_gain, actuator_gain: the factor", lo=GAIN_RANGE[0],
-                  hi=GAIN_RANGE[1]),
-    ParameterSpec("fault.limit_a", float, 0.5, "amplifier_saturation: the control-current limit, A",
-                  lo=LIMIT_RANGE_A[0], hi=LIMIT_RANGE_A[1]),
-    ParameterSpec("fault.tip_stiffness_n_per_m", float, 1e6, "plant_change: spring from tip to ground, N/m",
-                  lo=STIFFNESS_RANGE_N_PER_M[0], hi=STIFFNESS_RANGE_N_PER_M[1]),
-    ParameterSpec("fault.duration_s", float, 0.0, "how long the fault lasts, s of simulated time; 0: until cleared",
-                  lo=0.0, hi=1e6),
-]
 
 
 def spin_parameter_specs(rig: Rig) -> list[ParameterSpec]:
