@@ -32,10 +32,11 @@ runs:
 
 def test_shipped_scenarios_load_and_cover_the_built_in_experiments():
     names = {p.stem for p in builtin_scenario_dir().glob("*.yaml")}
-    assert {"levitate", "table3", "peak", "phase_comp", "orbits", "spin_up", "swap", "faults"} <= names
+    assert {"levitate", "table3", "peak", "phase_comp", "orbits", "spin_up", "swap", "faults", "identification",
+            "whirl"} <= names
     for path in builtin_scenario_dir().glob("*.yaml"):
         scenario = load_scenario(path)
-        assert scenario.name == path.stem and scenario.runs
+        assert scenario.name == path.stem and (bool(scenario.runs) != (scenario.identification is not None))
     table3 = load_scenario(builtin_scenario_dir() / "table3.yaml")
     assert [r.name for r in table3.runs] == [f"{c}/{k}" for k in ("levitate", "track", "spin", "spin_track")
                                              for c in ("lqgi", "repetitive")]
@@ -101,6 +102,13 @@ def test_a_good_scenario_is_read_as_written():
      "probe.yaml:4: monitor_calibration", "no run has a monitor"),
     (("controller: commissioning", "controller: commissioning\nmonitor_calibration: {margin: 1.0}"),
      "probe.yaml:4: monitor_calibration.margin", "(1, 100]"),
+    # an excitation (the identification recorder in the run): inside the run, its own fields only
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    excitation: {at_s: 0.1, duration_s: 0.5, signal: prbs}"),
+     "probe.yaml:11: runs[1].excitation.duration_s", "(0, 0.2]"),
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    excitation: {at_s: 0.1, duration_s: 0.1}"),
+     "probe.yaml:11: runs[1].excitation", "missing field 'signal'"),
+    (("    spin_hz: 200.0", "    spin_hz: 200.0\n    excitation: {at_s: 0.1, duration_s: 0.1, signal: prbs, bag_path: x}"),
+     "probe.yaml:11: runs[1].excitation.bag_path", "set by the scenario"),
 ])
 def test_malformed_scenarios_name_the_line_and_the_field(edit, where, words):
     text = GOOD.replace(*edit)
@@ -130,3 +138,29 @@ def test_experiment_run_refuses_a_malformed_scenario_before_starting_anything(tm
     missing = subprocess.run([str(executable_path("amb_driver", "experiment")), "run", "no_such_scenario"],
                              capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "shipped: " in missing.stderr and "table3" in missing.stderr
+
+
+@pytest.mark.parametrize("text, where, words", [
+    ("scenario: i\nidentification: {kind: plan}\nruns: [{name: a}]\n", "i.yaml:3: runs", "not for an identification"),
+    ("scenario: i\nidentification: {kind: fit}\n", "i.yaml:2: identification.kind", "'plan', 'whirl'"),
+    ("scenario: i\nidentification:\n  plan: [1, 2]\n", "i.yaml:3: identification.plan", "identify plan"),
+    ("scenario: i\nidentification:\n  kind: whirl\n  speeds_hz: [0, 900]\n", "i.yaml:4: identification.speeds_hz[1]",
+     f"[0, {load_rig().spin.max_speed_hz:g}]"),
+    ("scenario: i\nidentification:\n  kind: plan\n  mode_hz: 900\n", "i.yaml:4: identification.mode_hz", "kind: whirl"),
+    ("scenario: i\nidentification:\n  reduce: 2\n", "i.yaml:3: identification.reduce", "[4, 500]"),
+    ("scenario: i\ncontroller: addon_pair\nidentification: {}\n", "i.yaml:2: controller", "commissioning"),
+    ("scenario: i\n", "i.yaml:1: (document)", "missing field 'runs' (or 'identification'"),
+])
+def test_malformed_identification_scenarios_name_the_line_and_the_field(text, where, words):
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(text, "i.yaml")
+    assert str(err.value).startswith(where) and words in str(err.value), str(err.value)
+
+
+def test_the_identification_runs_are_shipped_scenarios():
+    """`identify run` and `identify whirl` run these files (the default plan; 0/200/400 Hz around
+    the 1.1 kHz bending mode, figs. 2.13-2.15)."""
+    ident = load_scenario(builtin_scenario_dir() / "identification.yaml")
+    assert ident.identification.kind == "plan" and ident.identification.plan is None and not ident.runs
+    whirl = load_scenario(builtin_scenario_dir() / "whirl.yaml").identification
+    assert (whirl.kind, whirl.speeds_hz, whirl.mode_hz) == ("whirl", (0.0, 200.0, 400.0), 1100.0)

@@ -66,6 +66,17 @@ class Action:
 
 
 @dataclass(frozen=True)
+class Excitation:
+    """A reference excitation from ``at_s`` for ``duration_s`` (sec. 2.3): amb_ident's
+    identification recorder with ``parameters`` (signal, amplitude_m, band_low_hz, ...; it checks
+    them at start), recording its experiment bag for ``identify bag``."""
+
+    at_s: float
+    duration_s: float
+    parameters: dict[str, Any]
+
+
+@dataclass(frozen=True)
 class Run:
     """One graph run of a scenario."""
 
@@ -83,6 +94,7 @@ class Run:
     timeline: tuple[Action, ...] = ()
     labels: dict[str, str] = field(default_factory=dict)
     fault: dict[str, Any] | None = None      # injected at settle_s: kind and the other FAULT_FIELDS
+    excitation: Excitation | None = None
 
     def driver_parameters(self, rate_hz: float) -> dict[str, Any]:
         """The driver's start-up parameters of this run: ``driver`` and the fault, if any, as
@@ -105,6 +117,24 @@ class MonitorCalibration:
 
 
 @dataclass(frozen=True)
+class Identification:
+    """The closed-loop identification of sec. 2.3-2.4 as a scenario (``identify run|whirl``): its
+    records come from an excitation plan, each on its own graph with the identification recorder,
+    then the offline pipeline. ``plan`` is None for ``amb_ident.excitation.default_plan()``, else
+    the mapping of ``ExperimentPlan.to_mapping`` (checked by amb_ident when it runs; ``plan_at``
+    is its ``file:line`` for that error)."""
+
+    kind: str = "plan"                          # "plan" (identify run) or "whirl" (identify whirl)
+    plan: dict[str, Any] | None = None
+    plan_at: str = ""
+    seed: int = 0
+    order: int | None = None                    # high-order ARX lags (the pipeline's default)
+    reduce: int | None = None                   # reduced states (the pipeline's default)
+    speeds_hz: tuple[float, ...] = (0.0, 200.0, 400.0)   # whirl: spin speeds
+    mode_hz: float = 1100.0                     # whirl: the bending mode
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario file."""
 
@@ -118,6 +148,7 @@ class Scenario:
     runs: tuple[Run, ...]
     source: Path | None = None
     monitor_calibration: MonitorCalibration | None = None
+    identification: Identification | None = None
 
     def run(self, name: str) -> Run:
         for r in self.runs:
@@ -216,9 +247,12 @@ class _Checker:
 # --- loading ---------------------------------------------------------------------------------
 
 RUN_FIELDS = {"name", "spin_hz", "settle_s", "duration_s", "seed", "addon", "orbit", "monitor", "driver",
-              "stabilizer", "references", "timeline", "labels", "fault"}
+              "stabilizer", "references", "timeline", "labels", "fault", "excitation"}
+#: Recorder parameters a run's excitation may not set: the scenario sets them.
+EXCITATION_SET = ("autostart", "start_sample", "exit_when_done", "bag_path", "sample_time_s", "use_sim_time")
 TOP_FIELDS = {"scenario", "version", "description", "rig", "controller", "addon_file", "metrics", "record", "defaults",
-              "runs", "monitor_calibration"}
+              "runs", "monitor_calibration", "identification"}
+IDENTIFICATION_KINDS = ("plan", "whirl")
 
 
 def _fault(c: _Checker, value: Any, path: tuple) -> dict[str, Any]:
@@ -237,6 +271,51 @@ def _fault(c: _Checker, value: Any, path: tuple) -> dict[str, Any]:
                      + ", ".join(repr(k) for k in FAULT_FIELDS["kind"].choices if k != "none")
                      + " (leave the fault out for a clean run)")
     return out
+
+
+def _identification(c: _Checker, value: Any, path: tuple, max_spin: float, Ts: float) -> Identification:
+    value = c.mapping(value, path, {"kind", "plan", "seed", "order", "reduce", "speeds_hz", "mode_hz"})
+    d = Identification()
+    kind = c.text(value.get("kind", d.kind), path + ("kind",), IDENTIFICATION_KINDS)
+    plan = value.get("plan", "default")
+    if plan != "default" and not isinstance(plan, dict):
+        raise c.fail(path + ("plan",), f"got {plan!r}; accepted: default, or a plan {{Ts, settle_s, gap_s, "
+                     "experiments: [...]}} (the layout `identify plan` prints)")
+    if kind == "whirl" and "plan" in value:
+        raise c.fail(path + ("plan",), "a whirl's multisines come from mode_hz; no plan")
+    for key in ("speeds_hz", "mode_hz") if kind == "plan" else ():
+        if key in value:
+            raise c.fail(path + (key,), "only for kind: whirl")
+    speeds = value.get("speeds_hz", list(d.speeds_hz))
+    if not isinstance(speeds, list) or not speeds:
+        raise c.fail(path + ("speeds_hz",), f"got {speeds!r}; accepted: a list of spin speeds in [0, {max_spin:g}] Hz")
+    optional = {}
+    for key, lo, hi in (("order", 1, 1000), ("reduce", 4, 500)):
+        if value.get(key) is not None:
+            optional[key] = c.number(value[key], path + (key,), lo, hi, integer=True)
+    line = c.lines.get(path + ("plan",))
+    return Identification(
+        kind=kind, plan=None if plan == "default" else dict(plan),
+        plan_at=f"{c.source}:{line}" if line else c.source,
+        seed=c.number(value.get("seed", d.seed), path + ("seed",), 0, 2**31 - 1, integer=True),
+        speeds_hz=tuple(c.number(v, path + ("speeds_hz", i), 0.0, max_spin) for i, v in enumerate(speeds)),
+        mode_hz=c.number(value.get("mode_hz", d.mode_hz), path + ("mode_hz",), 0.0, 0.5 / Ts, lo_open=True),
+        **optional)
+
+
+def _excitation(c: _Checker, value: Any, path: tuple, end_s: float) -> Excitation:
+    value = c.parameters(value, path)
+    for key in ("at_s", "duration_s"):
+        if key not in value:
+            raise c.fail(path, f"missing field {key!r}")
+    at = c.number(value.pop("at_s"), path + ("at_s",), 0.0, end_s)
+    duration = c.number(value.pop("duration_s"), path + ("duration_s",), 0.0, end_s - at, lo_open=True)
+    for key in EXCITATION_SET:
+        if key in value:
+            raise c.fail(path + (key,), "set by the scenario (at_s, the run's record); not an excitation parameter")
+    if not value.get("signal"):
+        raise c.fail(path, "missing field 'signal' (prbs, multisine, noise or hammer)")
+    return Excitation(at, duration, value)
 
 
 def _calibration(c: _Checker, value: Any, path: tuple) -> MonitorCalibration:
@@ -332,12 +411,15 @@ def _run(c: _Checker, value: Any, path: tuple, defaults: dict, max_spin: float, 
     if not isinstance(labels, dict) or not all(isinstance(v, (str, int, float)) for v in labels.values()):
         raise c.fail(where("labels"), "accepted: a mapping of names to strings")
     fault = _fault(c, merged["fault"], where("fault")) if merged.get("fault") is not None else None
+    excitation = (_excitation(c, merged["excitation"], where("excitation"), end_s)
+                  if merged.get("excitation") is not None else None)
     if fault is not None and any(k.startswith("fault.") for k in driver):
         bad = next(k for k in driver if k.startswith("fault."))
         raise c.fail(where("driver") + (bad,), "set by the run's fault block (injected at settle_s); "
                      "not a driver parameter here")
     return Run(name, spin, settle, duration, seed, addon, orbit, monitor, driver, stabilizer, tuple(references),
-               tuple(sorted(timeline, key=lambda a: a.at_s)), {str(k): str(v) for k, v in labels.items()}, fault)
+               tuple(sorted(timeline, key=lambda a: a.at_s)), {str(k): str(v) for k, v in labels.items()}, fault,
+               excitation)
 
 
 def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str] | None = None) -> Scenario:
@@ -353,7 +435,7 @@ def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str
         started = f"; {err.context} started at line {context.line + 1}" if context is not None else ""
         raise ScenarioError(f"{where}: not valid YAML ({getattr(err, 'problem', None) or err}{started})") from None
     c = _Checker(source, _lines(composed) if composed is not None else {})
-    data = c.mapping(data, (), TOP_FIELDS, required=("scenario", "runs"))
+    data = c.mapping(data, (), TOP_FIELDS, required=("scenario",))
     version = data.get("version", SCENARIO_VERSION)
     if version != SCENARIO_VERSION:
         raise c.fail(("version",), f"got {version!r}; accepted: {SCENARIO_VERSION}")
@@ -374,14 +456,28 @@ def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str
                          "matches a prefix")
         topics = tuple(t)
     defaults = c.mapping(data.get("defaults") or {}, ("defaults",), RUN_FIELDS - {"name"})
-    runs_data = data["runs"]
-    if not isinstance(runs_data, list) or not runs_data:
-        raise c.fail(("runs",), "accepted: a non-empty list of runs")
     rig_file = c.text(data.get("rig", ""), ("rig",))
     try:
         rig = load_rig(rig_file or None)
     except (OSError, AmbDriverError) as err:
         raise c.fail(("rig",), f"{rig_file}: {err}") from None
+    if "identification" in data:
+        for key in ("runs", "defaults", "metrics", "record", "monitor_calibration", "addon_file"):
+            if key in data:
+                raise c.fail((key,), "not for an identification scenario (its records come from the plan; "
+                             "the pipeline reports its own figures)")
+        controller = c.text(data.get("controller", "commissioning"), ("controller",))
+        if controller != "commissioning" and not controller.endswith(".npz"):
+            raise c.fail(("controller",), f"got {controller!r}; accepted: commissioning or a controller file "
+                         "(.npz) to identify under")
+        ident = _identification(c, data["identification"], ("identification",), rig.spin.max_speed_hz, rig.Ts)
+        return Scenario(name, str(data.get("description", "")), rig_file, controller, "", (), (), (),
+                        identification=ident)
+    if "runs" not in data:
+        raise c.fail((), "missing field 'runs' (or 'identification' for an identification scenario)")
+    runs_data = data["runs"]
+    if not isinstance(runs_data, list) or not runs_data:
+        raise c.fail(("runs",), "accepted: a non-empty list of runs")
     runs = tuple(_run(c, r, ("runs", i), defaults, rig.spin.max_speed_hz, rig.Ts) for i, r in enumerate(runs_data))
     seen: set[str] = set()
     for i, r in enumerate(runs):

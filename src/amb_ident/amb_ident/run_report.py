@@ -25,7 +25,7 @@ import yaml
 
 from amb_driver.errors import BagError
 from amb_driver.rig import AXES
-from amb_driver.run_metrics import METRICS, RunArrays, amplitude_spectrum, arrays_from_bag, compute_metrics, nest_by_run
+from amb_driver.run_metrics import METRICS, RUN_KEY, RunArrays, amplitude_spectrum, arrays_from_bag, compute_metrics, nest_by_run
 from amb_ident.errors import RunReportError
 
 #: Runs at least this long get a spectrogram, s.
@@ -84,6 +84,18 @@ def metrics_json(report: RunReport) -> dict[str, Any]:
 
 def _is_bag(path: Path) -> bool:
     return path.is_dir() and (any(path.glob("*.mcap")) or (path / "metadata.yaml").is_file())
+
+
+def _is_excitation_record(bag: Path) -> bool:
+    """Whether ``bag`` is an identification recorder's experiment bag without a run description."""
+    from amb_driver.bags import bag_custom_data
+    from amb_ident.experiment_bag import EXPERIMENT_KEY
+
+    try:
+        data = bag_custom_data(bag)
+    except BagError:
+        return False
+    return EXPERIMENT_KEY in data and RUN_KEY not in data
 
 
 def find_bags(path: Path) -> tuple[list[Path], bool]:
@@ -423,6 +435,9 @@ def report_run(path: Path | str, out_dir: Path | str | None = None) -> RunReport
         raise RunReportError(f"{path} does not exist")
     bags, single = find_bags(path)
     run_dir = bags[0].parent if single else path
+    if not single:
+        # A run's excitation records (amb_ident experiment bags, for `identify bag`) are not runs.
+        bags = [b for b in bags if not _is_excitation_record(b)] or bags
     out = Path(out_dir) if out_dir is not None else run_dir
     done: list[tuple[RunSummary, RunArrays]] = []
     problems: list[str] = []

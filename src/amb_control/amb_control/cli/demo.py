@@ -127,7 +127,7 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
     from amb_driver.cli.experiment import run_on_graph
     from amb_driver.node_processes import executable_path
-    from amb_ident.cli.identify import identify_on_graph
+    from amb_ident.cli.identify import identification_scenario, identify_on_graph, scenario_plan
     from amb_ident.model_file import load_model
 
     out.mkdir(parents=True, exist_ok=True)
@@ -141,8 +141,9 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
     reduction = reduce_rig(rig_model_file, log=log)
     save_design(commissioning_file, design_lqgi(load_model(rig_model_file), LQGiDesignParams()),
                 {"provenance": {"tool": "demo", "model_file": str(rig_model_file)}})
-    log("closed-loop identification on the ROS graph (identify run)")
-    ident = identify_on_graph(out / "identification", commissioning_file, seed=seed)
+    log("closed-loop identification on the ROS graph (identify run, the shipped identification scenario)")
+    ident = identify_on_graph(out / "identification", commissioning_file, seed=seed,
+                              plan=scenario_plan(identification_scenario("identification", "plan")))
     model_file = Path(ident["model_file"])
     controller_file = out / "lqgi_identified.npz"
     model = load_model(model_file)

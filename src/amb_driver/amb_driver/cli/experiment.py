@@ -51,7 +51,8 @@
 
 ``experiment run SCENARIO [--record DIR] [--json]`` runs any scenario file (``amb_driver.scenario``)
 or a shipped one by name; the named experiments above are shortcuts for the shipped files with their
-command lines' times.
+command lines' times. An identification scenario (``identification``, ``whirl``) is handed to
+amb_ident's ``identify run|whirl --scenario`` with ``--record`` as its output directory.
 
 Without ``--controller`` it uses ``results/lqgi_rig.npz`` and, if that file is missing, makes it
 with amb_control's ``design`` tool (the rig's linearization reduced by balanced truncation, then the
@@ -146,7 +147,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                  monitor: dict | None = None, actions: list | None = None,
                  stabilizer_parameters: dict | None = None, allow_lost: bool = False,
                  record: Path | None = None, description: dict | None = None,
-                 record_topics: tuple[str, ...] | None = None, label: str = "") -> GraphRun:
+                 record_topics: tuple[str, ...] | None = None, label: str = "",
+                 excitation: dict | None = None) -> GraphRun:
     """Run driver and stabilizer in lockstep for ``n_samples`` and return what they published.
 
     ``reference`` maps sample indices to reference positions (m), each held until the next; they
@@ -162,7 +164,11 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     that bag directory (``record_topics``, default the recorder's: /amb/*, /clock, /diagnostics,
     /rosout), with ``description`` as its ``amb.run`` entry; it starts first and stops
     last, and ``published`` collects the nodes' own publication counts from their final reports.
-    ``label`` names the run in the progress lines (every ``PROGRESS_S`` of wall time)."""
+    ``label`` names the run in the progress lines (every ``PROGRESS_S`` of wall time).
+    ``excitation`` (parameters of amb_ident's ``amb_ident_recorder``, with ``start_sample``,
+    ``duration_s`` and ``bag_path``) adds the identification recorder, which excites the reference
+    on /amb/excitation from that sample on (sec. 2.3) and records its experiment bag; the stabilizer
+    then waits for the excitation of every sample (``excitation_lockstep``)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -240,7 +246,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         # With side channels in lockstep the wall-time watchdogs are widened (each below the one it
         # protects): in simulated time a loaded machine may pause a process, and a timeout would
         # make the run differ from the offline loop.
-        timeouts = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5} if (addon or orbit or monitor) else {}
+        timeouts = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5} if (addon or orbit or monitor or excitation) \
+            else {}
         if addon is not None:
             extra.append(NodeProcess("amb_control", "amb_addon_node", {
                 **addon, "use_sim_time": True, "reference_lockstep": orbit is not None,
@@ -254,6 +261,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                 if timeouts else {}
             extra.append(NodeProcess("amb_control", "fault_monitor_node", {
                 "controller_file": str(controller_file), "use_sim_time": True, **stale, **monitor}))
+        if excitation is not None:
+            extra.append(NodeProcess("amb_ident", "ident_recorder_node", {
+                **excitation, "autostart": True, "exit_when_done": False, "use_sim_time": True}))
         recorder = None
         if record is not None:
             recorder = NodeProcess("amb_driver", "amb_bag_recorder_node", {
@@ -267,6 +277,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
             "controller_file": str(controller_file), "use_sim_time": True,
             "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None,
+            "excitation_lockstep": excitation is not None,
             **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {}), **(stabilizer_parameters or {})})
         ref_pub = node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
         for k, value in sorted((reference or {}).items()):
@@ -409,7 +420,7 @@ RECORDER_NODE = "amb_bag_recorder"
 # Node names of the executables run_on_graph starts (hardware_id of their diagnostics).
 NODE_NAMES = {"amb_driver_node": "amb_driver", "amb_stabilizer_node": "amb_stabilizer", "amb_addon_node": "amb_addon",
               "amb_reference_node": "amb_reference", "fault_monitor_node": "amb_fault_monitor",
-              "amb_bag_recorder_node": RECORDER_NODE}
+              "amb_bag_recorder_node": RECORDER_NODE, "ident_recorder_node": "amb_ident_recorder"}
 
 
 class Progress:
@@ -475,6 +486,21 @@ def scenario_files(scenario: Scenario, controller: Path | None = None,
         pair = default_addon_pair()
         return pair[0], addon_file or (Path(scenario.addon_file) if scenario.addon_file else pair[1])
     return Path(scenario.controller), addon_file or (Path(scenario.addon_file) if scenario.addon_file else None)
+
+
+def excitation_parameters(run: Run, rate_hz: float, record: Path | None, files: "ScenarioFiles") -> dict | None:
+    """The identification recorder's parameters for a run's ``excitation``: from ``at_s`` for
+    ``duration_s``, its experiment bag in ``record``/excitation/<run name> (for ``identify bag``),
+    or a temporary directory when the run is not recorded."""
+    if run.excitation is None:
+        return None
+    import tempfile
+
+    e = run.excitation
+    root = record / "excitation" if record is not None else Path(tempfile.mkdtemp(prefix="amb_excitation_"))
+    return {**files.fill(e.parameters), "start_sample": int(round(e.at_s * rate_hz)), "duration_s": e.duration_s,
+            "sample_time_s": 1.0 / rate_hz, "experiment_name": e.parameters.get("experiment_name", run.name),
+            "bag_path": str(root.joinpath(*run.name.split("/")))}
 
 
 def run_bag_path(record: Path, run_name: str) -> Path:
@@ -559,6 +585,9 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
     nodes' own counters)."""
     import dataclasses
 
+    if scenario.identification is not None:
+        raise UsageError(f"scenario {scenario.name}: an identification scenario; run it with "
+                         "`experiment run` or `identify run|whirl --scenario`")
     controller, addon_file = scenario_files(scenario, controller, addon_file)
     files = ScenarioFiles(controller, addon_file, second_controller_file)
     runs = [dataclasses.replace(r, **{k: v for k, v in (overrides or {}).items() if v is not None})
@@ -605,6 +634,8 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                        "spin_hz": run.spin_hz, "labels": run.labels, "controller_file": str(controller),
                        "addon_file": str(addon_file) if addon_file else "",
                        "fault": run.fault or {}, "monitor": monitor or {},
+                       "excitation": ({"at_s": run.excitation.at_s, "duration_s": run.excitation.duration_s,
+                                       **run.excitation.parameters} if run.excitation else {}),
                        "timeline": [{"at_s": a.at_s, "sample": k, "node": node, "set": values, "expect": a.expect}
                                     for a, (k, node, values) in zip(run.timeline, actions)]}
         bag = run_bag_path(record, run.name) if record is not None else None
@@ -616,7 +647,8 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                              driver_parameters={**({"rig_file": scenario.rig} if scenario.rig else {}),
                                                 **files.fill(run.driver_parameters(rate_hz))},
                              stabilizer_parameters=files.fill(run.stabilizer), record=bag, description=description,
-                             record_topics=scenario.topics, label=label)
+                             record_topics=scenario.topics, label=label,
+                             excitation=excitation_parameters(run, rate_hz, record, files))
         per_run[run.name] = compute_metrics(graph.arrays(1.0 / rate_hz), scenario.metrics, settle)
         graphs[run.name] = graph
         if run.timeline:
@@ -651,8 +683,31 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
     return ScenarioRun(result, graphs, controller, addon_file)
 
 
+def identification_experiment(scenario: Scenario, args: argparse.Namespace) -> int:
+    """An identification scenario runs through amb_ident's ``identify run|whirl`` (its recorder
+    node, experiment bags and offline pipeline): ``--record DIR`` is its output directory (bags in
+    ``DIR/bags``), and its JSON line, printed last, names ``bag``."""
+    given = [flag for flag in ("settle", "duration", "addon") if getattr(args, flag) is not None]
+    if given:
+        raise UsageError(f"--{given[0]}: not for an identification scenario (its records come from its plan)")
+    command = "run" if scenario.identification.kind == "plan" else "whirl"
+    out = args.record or str(Path("results") / scenario.name)
+    cmd = [str(executable_path("amb_ident", "identify")), command, "--scenario", str(scenario.source), "--out", out]
+    if args.controller:
+        cmd += ["--controller", args.controller]
+    if args.seed is not None:
+        cmd += ["--seed", str(args.seed)]
+    if args.json:
+        cmd.append("--json")
+    print(f"[experiment] {scenario.name}: identification scenario, running identify {command} into {out}",
+          file=sys.stderr, flush=True)
+    return subprocess.run(cmd).returncode
+
+
 def scenario_experiment(args: argparse.Namespace) -> int:
     scenario = load_scenario(resolve_scenario(args.scenario))
+    if scenario.identification is not None:
+        return identification_experiment(scenario, args)
     overrides = {"settle_s": args.settle, "duration_s": args.duration, "seed": args.seed}
     done = run_scenario(scenario, Path(args.record) if args.record else None, overrides,
                         controller=Path(args.controller) if args.controller else None,

@@ -1,14 +1,19 @@
 """``identify``: closed-loop identification of the spindle (sec. 2.3-2.4), on the ROS graph or from bags.
 
-``identify run [--rig FILE] [--controller FILE] [--out DIR] [--seed N] [--json]``
+``identify run [--scenario FILE] [--rig FILE] [--controller FILE] [--out DIR] [--seed N] [--json]``
     Runs each experiment of the identification plan on the ROS graph: driver, stabilizer (with
     ``excitation_lockstep``) and recorder as separate processes in lockstep, one graph per
     experiment, each recorded into its own bag under ``DIR/bags``. Then runs the offline pipeline
-    on the bags and writes the model file, the plots and ``identification.json`` into DIR.
+    on the bags and writes the model file, the plots and ``identification.json`` into DIR. The
+    plan, seed, controller and pipeline settings come from an identification scenario file
+    (``amb_driver.scenario``; default the shipped ``identification``); the flags override it.
 
-``identify whirl [--speeds 0,200,400] [--mode-hz 1100] [--out DIR] [--json]``
+``identify whirl [--scenario FILE] [--speeds 0,200,400] [--mode-hz 1100] [--out DIR] [--json]``
     Multisines around a bending mode at several spin speeds on the graph; the forward and backward
-    whirl frequencies per speed (figs. 2.13-2.15).
+    whirl frequencies per speed (figs. 2.13-2.15). Default scenario: the shipped ``whirl``.
+
+``identify plan [--scenario FILE]``
+    Prints the scenario's excitation plan as YAML in the layout a scenario's ``plan:`` takes.
 
 ``identify bag BAG... [--order N] [--reduce n] [--out DIR] [--json]``
     The offline pipeline on recorded bags: high-order ARX (eq. 2.7-2.8), balanced truncation,
@@ -34,6 +39,7 @@ from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.cli.experiment import default_controller_file, ensure_controller
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
 from amb_driver.bags import bag_status
+from amb_driver.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
 from amb_ident.errors import AmbIdentError, BagError
 
 SETTLE_S = 0.2   # simulated time the stabilized rotor settles before an experiment starts
@@ -213,15 +219,52 @@ def print_report(result: dict[str, Any]) -> None:
 
 # --- command line ----------------------------------------------------------------------------
 
+def identification_scenario(name_or_path: str, kind: str, command: str = "") -> Scenario:
+    """An identification scenario of ``kind`` ("plan" or "whirl"), by file or shipped name."""
+    scenario = load_scenario(resolve_scenario(name_or_path))
+    ident = scenario.identification
+    if ident is None or ident.kind != kind:
+        what = "no identification" if ident is None else f"identification kind {ident.kind!r}"
+        command = command or ("run" if kind == "plan" else "whirl")
+        raise UsageError(f"--scenario {name_or_path}: has {what}; `identify {command}` needs kind {kind!r}")
+    return scenario
+
+
+def scenario_plan(scenario: Scenario):
+    """The scenario's ``ExperimentPlan``: the default plan, or its ``plan:`` validated, an error
+    naming the file and line of the plan."""
+    from amb_ident.errors import ExcitationError
+    from amb_ident.excitation import ExperimentPlan, default_plan
+
+    ident = scenario.identification
+    if ident.plan is None:
+        return default_plan()
+    try:
+        return ExperimentPlan.from_mapping(ident.plan)
+    except ExcitationError as err:
+        raise ScenarioError(f"{ident.plan_at}: identification.plan: {err}") from None
+
+
+def scenario_controller(scenario: Scenario, given: str | None) -> Path:
+    """``--controller``, else the scenario's file, else the commissioning LQGi (designed if missing)."""
+    if given:
+        return Path(given)
+    if scenario.controller.endswith(".npz"):
+        return Path(scenario.controller)
+    return ensure_controller(default_controller_file())
+
+
 def identify_on_graph(out: Path, controller: Path, *, seed: int = 0, rig_file: str = "",
-                      order: int | None = None, reduce: int | None = None, study: bool = False) -> dict[str, Any]:
-    """Every experiment of the default plan on its own lockstep graph, then the pipeline on the bags."""
+                      order: int | None = None, reduce: int | None = None, study: bool = False,
+                      plan=None) -> dict[str, Any]:
+    """Every experiment of ``plan`` (default: ``default_plan()``) on its own lockstep graph, then
+    the pipeline on the bags."""
     from amb_ident.excitation import default_plan
 
     bags = out / "bags"
     if bags.exists() and any(bags.iterdir()):
         raise UsageError(f"--out: {bags} holds bags already; choose a new directory")
-    planned = default_plan().expanded(seed)
+    planned = (plan or default_plan()).expanded(seed)
     total = sum(record_samples(p) for p in planned)
     log(f"{len(planned)} experiments, {total} samples, on the graph in lockstep; stabilizer {controller}")
     records = []
@@ -238,9 +281,15 @@ def identify_on_graph(out: Path, controller: Path, *, seed: int = 0, rig_file: s
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
-    return identify_on_graph(Path(args.out), controller, seed=args.seed, rig_file=args.rig or "",
-                             order=args.order, reduce=args.reduce, study=args.study)
+    scenario = identification_scenario(args.scenario, "plan")
+    ident = scenario.identification
+    plan = scenario_plan(scenario)
+    result = identify_on_graph(Path(args.out), scenario_controller(scenario, args.controller),
+                               seed=ident.seed if args.seed is None else args.seed,
+                               rig_file=args.rig or scenario.rig, order=args.order or ident.order,
+                               reduce=args.reduce or ident.reduce, study=args.study, plan=plan)
+    result["scenario"] = scenario.name
+    return result
 
 
 def from_bags(args: argparse.Namespace) -> dict[str, Any]:
@@ -257,19 +306,25 @@ def whirl(args: argparse.Namespace) -> dict[str, Any]:
     """Forward and backward whirl of the first bending mode at each ``--speeds`` (figs. 2.13-2.15)."""
     from amb_ident.whirl import plot_whirl, whirl_pairs, whirl_plan
 
+    scenario = identification_scenario(args.scenario, "whirl")
+    ident = scenario.identification
+    speeds = args.speeds or list(ident.speeds_hz)
+    mode_hz = ident.mode_hz if args.mode_hz is None else args.mode_hz
+    seed = ident.seed if args.seed is None else args.seed
     out = Path(args.out)
-    controller = Path(args.controller) if args.controller else ensure_controller(default_controller_file())
-    planned = whirl_plan(args.mode_hz).expanded(args.seed)
+    controller = scenario_controller(scenario, args.controller)
+    planned = whirl_plan(mode_hz).expanded(seed)
     by_speed = {}
-    for spin in args.speeds:
-        log(f"spin {spin:g} Hz: {len(planned)} multisines around {args.mode_hz:g} Hz on the graph")
+    for spin in speeds:
+        log(f"spin {spin:g} Hz: {len(planned)} multisines around {mode_hz:g} Hz on the graph")
         by_speed[spin] = [record_from_bag(record_on_graph(
             controller, recorder_parameters(p), record_samples(p), out / "bags" / f"{p.name}_{spin:g}Hz",
-            seed=args.seed, rig_file=args.rig or "", spin_hz=spin, log_dir=out / "logs" / f"{spin:g}Hz"))
+            seed=seed, rig_file=args.rig or scenario.rig, spin_hz=spin, log_dir=out / "logs" / f"{spin:g}Hz"))
             for p in planned]
-    pairs, freqs, responses = whirl_pairs(by_speed, args.mode_hz)
+    pairs, freqs, responses = whirl_pairs(by_speed, mode_hz)
     plots = plot_whirl(pairs, freqs, responses, out)
-    return {"whirl": [{"spin_hz": p.spin_hz, "backward_hz": p.backward_hz, "forward_hz": p.forward_hz}
+    return {"scenario": scenario.name, "bag": str(out / "bags"),
+            "whirl": [{"spin_hz": p.spin_hz, "backward_hz": p.backward_hz, "forward_hz": p.forward_hz}
                       for p in pairs], "plots": [str(p) for p in plots]}
 
 
@@ -287,20 +342,24 @@ def build_parser() -> argparse.ArgumentParser:
     parser = CliParser(prog="identify", description="Closed-loop identification (sec. 2.3-2.4).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
     w = sub.add_parser("whirl", help="forward/backward whirl of a bending mode at several spin speeds")
-    w.add_argument("--speeds", type=_speeds, default=[0.0, 200.0, 400.0], help="spin speeds, Hz (0,200,400)")
-    w.add_argument("--mode-hz", type=float, default=1100.0, help="the bending mode, Hz (default 1100)")
-    w.add_argument("--rig", help="rig YAML file (default: the built-in spindle)")
-    w.add_argument("--controller", help="stabilizing LQGi file (default: designed from the rig)")
-    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--scenario", default="whirl", help="identification scenario, kind whirl (default the shipped whirl)")
+    w.add_argument("--speeds", type=_speeds, help="spin speeds, Hz (the scenario's; shipped 0,200,400)")
+    w.add_argument("--mode-hz", type=float, help="the bending mode, Hz (the scenario's; shipped 1100)")
+    w.add_argument("--rig", help="rig YAML file (default: the scenario's, else the built-in spindle)")
+    w.add_argument("--controller", help="stabilizing LQGi file (default: the scenario's, else designed from the rig)")
+    w.add_argument("--seed", type=int, help="run seed (the scenario's; shipped 0)")
     w.add_argument("--out", default="results/whirl", help="output directory")
     w.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     for name, helptext in (("run", "run the experiments on the ROS graph, then the offline pipeline"),
                            ("bag", "the offline pipeline on recorded bags")):
         p = sub.add_parser(name, help=helptext)
         if name == "run":
-            p.add_argument("--rig", help="rig YAML file (default: the built-in spindle)")
-            p.add_argument("--controller", help="stabilizing LQGi file (default: designed from the rig)")
-            p.add_argument("--seed", type=int, default=0)
+            p.add_argument("--scenario", default="identification",
+                           help="identification scenario (default the shipped identification: the default plan)")
+            p.add_argument("--rig", help="rig YAML file (default: the scenario's, else the built-in spindle)")
+            p.add_argument("--controller", help="stabilizing LQGi file (default: the scenario's, else designed "
+                           "from the rig)")
+            p.add_argument("--seed", type=int, help="run seed (the scenario's; shipped 0)")
         else:
             p.add_argument("bags", nargs="+", help="experiment bag directories written by the recorder")
         p.add_argument("--order", type=int, help="high-order ARX lags (default 120)")
@@ -309,12 +368,24 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--study", action="store_true",
                        help="also the error against data length and ARX order (figs. 2.5, 2.6, 2.8; slow)")
         p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    pl = sub.add_parser("plan", help="print a scenario's excitation plan as YAML (the layout plan: takes)")
+    pl.add_argument("--scenario", default="identification", help="identification scenario (default the shipped one)")
     return parser
+
+
+def print_plan(args: argparse.Namespace) -> int:
+    import yaml
+
+    plan = scenario_plan(identification_scenario(args.scenario, "plan", "plan"))
+    print(yaml.safe_dump({"plan": plan.to_mapping()}, sort_keys=False), end="")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        if args.command == "plan":
+            return print_plan(args)
         if args.command == "whirl":
             result = whirl(args)
             print("\n".join(f"spin {p['spin_hz']:5g} Hz: backward {p['backward_hz']:.1f} Hz, forward "
@@ -330,6 +401,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as err:
         print(err.report("identify"), file=sys.stderr)
         return 2
+    except ScenarioError as err:
+        print(f"identify: {err}", file=sys.stderr)
+        return 2
     except BagError as err:
         print(f"identify: {err}", file=sys.stderr)
         return 2
@@ -340,7 +414,9 @@ def main(argv: list[str] | None = None) -> int:
     print_report(result)
     if args.json:
         print(json.dumps({k: result[k] for k in ("model_file", "samples", "order_high", "order_reduced",
-                                                 "unstable_poles")} | {"summary": result["summary"]},
+                                                 "unstable_poles")} | {"summary": result["summary"]}
+                         | ({"scenario": result["scenario"], "bag": str(Path(args.out) / "bags")}
+                            if "scenario" in result else {}),
                          default=float))
     return 0
 
