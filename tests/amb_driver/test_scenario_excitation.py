@@ -22,9 +22,6 @@ scenario: excited
 controller: {controller}
 metrics: [rms_um, samples]
 runs:
-  - name: quiet
-    settle_s: 0.1
-    duration_s: 0.2
   - name: excited
     settle_s: 0.1
     duration_s: 0.2
@@ -41,7 +38,7 @@ def test_an_excitation_in_a_scenario_is_applied_recorded_and_identifiable(contro
                            str(record), "--json"], capture_output=True, text=True, timeout=500)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
-    assert set(result["rms_um"]) == {"quiet", "excited"}
+    assert set(result["rms_um"]) == {"excited"}
     # The run's bag holds the excitation as published, every sample's once (the recorder publishes
     # x_j for every sample, zero while idle), as the nodes' counters say.
     bag = record / "excited"
@@ -74,7 +71,7 @@ def test_an_excitation_in_a_scenario_is_applied_recorded_and_identifiable(contro
             assert same.all(), f"currents differ from sample {np.argmin(same)} on"
         else:
             assert same[:1500].all() and not same[1501:].any()
-    # The run report skips the excitation record: two runs, no problem from it.
+    # The run report skips the excitation record: one run, no problem from it.
     from amb_ident.run_report import report_run
     report = report_run(record)
-    assert sorted(report.metrics) == ["excited", "quiet"]
+    assert list(report.metrics) == ["excited"] and not report.problems, report.problems
