@@ -66,6 +66,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -491,7 +492,7 @@ def scenario_files(scenario: Scenario, controller: Path | None = None,
 def excitation_parameters(run: Run, rate_hz: float, record: Path | None, files: "ScenarioFiles") -> dict | None:
     """The identification recorder's parameters for a run's ``excitation``: from ``at_s`` for
     ``duration_s``, its experiment bag in ``record``/excitation/<run name> (for ``identify bag``),
-    or a temporary directory when the run is not recorded."""
+    or in a temporary directory, removed after the run, when the run is not recorded."""
     if run.excitation is None:
         return None
     import tempfile
@@ -639,6 +640,7 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                        "timeline": [{"at_s": a.at_s, "sample": k, "node": node, "set": values, "expect": a.expect}
                                     for a, (k, node, values) in zip(run.timeline, actions)]}
         bag = run_bag_path(record, run.name) if record is not None else None
+        excitation = excitation_parameters(run, rate_hz, record, files)
         label = f"{scenario.name} {run.name} ({i + 1}/{len(runs)})"
         print(f"[experiment] {label}: {n / rate_hz:g} s simulated" + (f", recording into {bag}" if bag else ""),
               file=sys.stderr, flush=True)
@@ -647,8 +649,9 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                              driver_parameters={**({"rig_file": scenario.rig} if scenario.rig else {}),
                                                 **files.fill(run.driver_parameters(rate_hz))},
                              stabilizer_parameters=files.fill(run.stabilizer), record=bag, description=description,
-                             record_topics=scenario.topics, label=label,
-                             excitation=excitation_parameters(run, rate_hz, record, files))
+                             record_topics=scenario.topics, label=label, excitation=excitation)
+        if excitation is not None and record is None:
+            shutil.rmtree(Path(excitation["bag_path"]).parents[len(run.name.split("/")) - 1], ignore_errors=True)
         per_run[run.name] = compute_metrics(graph.arrays(1.0 / rate_hz), scenario.metrics, settle)
         graphs[run.name] = graph
         if run.timeline:
