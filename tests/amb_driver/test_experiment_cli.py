@@ -44,3 +44,35 @@ def test_addon_experiments_refuse_bad_arguments(tmp_path, capsys):
 def test_swap_and_faults_refuse_bad_arguments(argv, words, capsys):
     assert main(argv) == 2
     assert words in capsys.readouterr().err
+
+
+def test_a_lost_service_answer_is_read_off_the_switch_events():
+    """Timeline outcomes: the parameter service's answer when there is one; when a loaded machine
+    lost it, the node's own /amb/switch event of the same request ("accepted"/"rejected", same
+    parameters and values, at or after the action's sample); a node without switch events stays
+    "no answer" and is reported as not expected."""
+    from amb_driver.cli.experiment import timeline_outcomes
+    from amb_driver.scenario import parse_scenario
+
+    run = parse_scenario("""scenario: t
+runs:
+  - name: r
+    addon: {mode: "off"}
+    settle_s: 0.1
+    duration_s: 1.0
+    timeline:
+      - {at_s: 0.2, node: amb_addon, set: {mode: repetitive, change_reason: why}}
+      - {at_s: 0.5, node: amb_stabilizer, set: {controller_file: /b.npz}, expect: refused}
+      - {at_s: 0.6, node: amb_driver, set: {spin_setpoint_hz: 10.0}}
+""", "t.yaml").runs[0]
+    actions = [(int(round(a.at_s * 1e4)), a.node, dict(a.values)) for a in run.timeline]
+    switches = [(1999, "amb_addon", "accepted", ["mode"], ["peak"], "earlier", "off"),        # another request
+                (2001, "amb_addon", "accepted", ["mode"], ["repetitive"], "why", "off"),
+                (5003, "amb_stabilizer", "rejected", ["controller_file"], ["/b.npz"], "an add-on runs", "/a.npz")]
+    lost = timeline_outcomes(run, actions, [], switches)
+    assert [(o["outcome"], o["as_expected"]) for o in lost] == [("accepted", True), ("refused", True),
+                                                                ("no answer", False)]
+    assert lost[1]["reason"].startswith("an add-on runs")
+    answered = timeline_outcomes(run, actions, [(2000, "amb_addon", dict(run.timeline[0].values), False, "bad mode")],
+                                 switches)
+    assert answered[0]["outcome"] == "refused" and answered[0]["reason"] == "bad mode"  # the answer wins

@@ -540,16 +540,32 @@ class ScenarioFiles:
         return {k: one(v) for k, v in values.items()}
 
 
-def timeline_outcomes(run: Run, actions: list, results: list) -> list[dict]:
-    """Each timeline action of ``run`` with what its parameter call did against what was expected."""
+def timeline_outcomes(run: Run, actions: list, results: list, switches: list = ()) -> list[dict]:
+    """Each timeline action of ``run`` with what its parameter call did against what was expected.
+
+    A loaded machine can lose a service answer (as the driver's ~/start showed); for the nodes
+    that report their switches, the /amb/switch event of the request ("accepted" or "rejected",
+    same node, parameters and values, at or after the action's sample) then tells the outcome.
+    """
+    from amb_control.nodes.switch_events import SwitchRequest
+
     left, out = list(results), []
+    events = [e for e in switches if e[2] in ("accepted", "rejected")]
     for action, (k, node, values) in zip(run.timeline, actions):
         r = next((r for r in left if r[0] == k and r[1] == node and r[2] == values), None)
         if r is not None:
             left.remove(r)
-        outcome = "no answer" if r is None else "accepted" if r[3] else "refused"
+            outcome, reason = ("accepted" if r[3] else "refused"), r[4]
+        else:
+            asked = SwitchRequest.of(values, {})   # as the node reports it
+            e = next((e for e in events if e[1] == node and e[0] >= k and tuple(e[3]) == asked.parameters
+                      and tuple(e[4]) == asked.new_values), None)
+            if e is not None:
+                events.remove(e)
+            outcome = "no answer" if e is None else "accepted" if e[2] == "accepted" else "refused"
+            reason = "" if e is None else f"{e[5]} (from /amb/switch: the service's answer was lost)"
         out.append({"at_s": action.at_s, "sample": k, "node": node, "set": values, "expect": action.expect,
-                    "outcome": outcome, "reason": r[4] if r is not None else "", "as_expected": outcome == action.expect})
+                    "outcome": outcome, "reason": reason, "as_expected": outcome == action.expect})
     return out
 
 
@@ -655,7 +671,7 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
         per_run[run.name] = compute_metrics(graph.arrays(1.0 / rate_hz), scenario.metrics, settle)
         graphs[run.name] = graph
         if run.timeline:
-            timeline[run.name] = timeline_outcomes(run, actions, graph.action_results or [])
+            timeline[run.name] = timeline_outcomes(run, actions, graph.action_results or [], graph.switches or [])
             for o in timeline[run.name]:
                 if not o["as_expected"]:
                     print(f"[experiment] {run.name}: {o['node']} {o['outcome']} {o['set']} at {o['at_s']:g} s "
