@@ -73,6 +73,10 @@ runs:
     assert [(o["outcome"], o["as_expected"]) for o in lost] == [("accepted", True), ("refused", True),
                                                                 ("no answer", False)]
     assert lost[1]["reason"].startswith("an add-on runs")
+    # the node may have processed only the sample before the action's when the request came
+    late = [(1999, "amb_addon", "accepted", ["mode"], ["repetitive"], "why", "off")]
+    assert timeline_outcomes(run, actions, [], late)[0]["outcome"] == "accepted"
+    assert timeline_outcomes(run, actions, [], [(1998, *late[0][1:])])[0]["outcome"] == "no answer"
     answered = timeline_outcomes(run, actions, [(2000, "amb_addon", dict(run.timeline[0].values), False, "bad mode")],
                                  switches)
     assert answered[0]["outcome"] == "refused" and answered[0]["reason"] == "bad mode"  # the answer wins

@@ -69,6 +69,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -489,16 +490,10 @@ def scenario_files(scenario: Scenario, controller: Path | None = None,
     return Path(scenario.controller), addon_file or (Path(scenario.addon_file) if scenario.addon_file else None)
 
 
-def excitation_parameters(run: Run, rate_hz: float, record: Path | None, files: "ScenarioFiles") -> dict | None:
+def excitation_parameters(run: Run, rate_hz: float, root: Path, files: "ScenarioFiles") -> dict:
     """The identification recorder's parameters for a run's ``excitation``: from ``at_s`` for
-    ``duration_s``, its experiment bag in ``record``/excitation/<run name> (for ``identify bag``),
-    or in a temporary directory, removed after the run, when the run is not recorded."""
-    if run.excitation is None:
-        return None
-    import tempfile
-
+    ``duration_s``, its experiment bag in ``root``/<run name> (for ``identify bag``)."""
     e = run.excitation
-    root = record / "excitation" if record is not None else Path(tempfile.mkdtemp(prefix="amb_excitation_"))
     return {**files.fill(e.parameters), "start_sample": int(round(e.at_s * rate_hz)), "duration_s": e.duration_s,
             "sample_time_s": 1.0 / rate_hz, "experiment_name": e.parameters.get("experiment_name", run.name),
             "bag_path": str(root.joinpath(*run.name.split("/")))}
@@ -545,7 +540,9 @@ def timeline_outcomes(run: Run, actions: list, results: list, switches: list = (
 
     A loaded machine can lose a service answer (as the driver's ~/start showed); for the nodes
     that report their switches, the /amb/switch event of the request ("accepted" or "rejected",
-    same node, parameters and values, at or after the action's sample) then tells the outcome.
+    same node, parameters and values) then tells the outcome. Its sample is the last the node had
+    processed when the request came: in lockstep, at least the one before the action's (the
+    driver publishes sensor sample k only once the loop has answered k - 1).
     """
     from amb_control.nodes.switch_events import SwitchRequest
 
@@ -558,7 +555,7 @@ def timeline_outcomes(run: Run, actions: list, results: list, switches: list = (
             outcome, reason = ("accepted" if r[3] else "refused"), r[4]
         else:
             asked = SwitchRequest.of(values, {})   # as the node reports it
-            e = next((e for e in events if e[1] == node and e[0] >= k and tuple(e[3]) == asked.parameters
+            e = next((e for e in events if e[1] == node and e[0] >= k - 1 and tuple(e[3]) == asked.parameters
                       and tuple(e[4]) == asked.new_values), None)
             if e is not None:
                 events.remove(e)
@@ -656,18 +653,25 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                        "timeline": [{"at_s": a.at_s, "sample": k, "node": node, "set": values, "expect": a.expect}
                                     for a, (k, node, values) in zip(run.timeline, actions)]}
         bag = run_bag_path(record, run.name) if record is not None else None
-        excitation = excitation_parameters(run, rate_hz, record, files)
+        # An excitation's experiment bag goes beside the run's bags, or into a scratch directory
+        # removed after the run when nothing is recorded.
+        scratch = Path(tempfile.mkdtemp(prefix="amb_excitation_")) if run.excitation and record is None else None
+        excitation = None if run.excitation is None else \
+            excitation_parameters(run, rate_hz, scratch or record / "excitation", files)
         label = f"{scenario.name} {run.name} ({i + 1}/{len(runs)})"
         print(f"[experiment] {label}: {n / rate_hz:g} s simulated" + (f", recording into {bag}" if bag else ""),
               file=sys.stderr, flush=True)
-        graph = run_on_graph(controller, n, spin_hz=run.spin_hz, seed=run.seed, reference=references or None,
-                             addon=addon, orbit=orb, monitor=monitor, actions=actions,
-                             driver_parameters={**({"rig_file": scenario.rig} if scenario.rig else {}),
-                                                **files.fill(run.driver_parameters(rate_hz))},
-                             stabilizer_parameters=files.fill(run.stabilizer), record=bag, description=description,
-                             record_topics=scenario.topics, label=label, excitation=excitation)
-        if excitation is not None and record is None:
-            shutil.rmtree(Path(excitation["bag_path"]).parents[len(run.name.split("/")) - 1], ignore_errors=True)
+        try:
+            graph = run_on_graph(controller, n, spin_hz=run.spin_hz, seed=run.seed, reference=references or None,
+                                 addon=addon, orbit=orb, monitor=monitor, actions=actions,
+                                 driver_parameters={**({"rig_file": scenario.rig} if scenario.rig else {}),
+                                                    **files.fill(run.driver_parameters(rate_hz))},
+                                 stabilizer_parameters=files.fill(run.stabilizer), record=bag,
+                                 description=description, record_topics=scenario.topics, label=label,
+                                 excitation=excitation)
+        finally:
+            if scratch is not None:
+                shutil.rmtree(scratch, ignore_errors=True)
         per_run[run.name] = compute_metrics(graph.arrays(1.0 / rate_hz), scenario.metrics, settle)
         graphs[run.name] = graph
         if run.timeline:
@@ -974,7 +978,8 @@ def faults(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict
             "addon_off": bool(detected and math.isfinite(off)),
             "addon_off_after_ms": off if detected and math.isfinite(off) else None,
             "levitating": (not m["touchdown"]) and m["peak_um"] < 0.25 * clearance * 1e6,
-            "peak_error_um": m["peak_um"], "fault": {**r.fault, "at_sample": int(round(r.settle_s * rig.sampling.rate_hz))},
+            "peak_error_um": m["peak_um"],
+            "fault": {**r.fault, "at_sample": r.driver_parameters(rig.sampling.rate_hz)["fault.at_sample"]},
             "false_alarm_before": m["alarms_before"] > 0}
         print(f"[experiment] {label:<21} detected {detected} ({m['alarm_code']}) latency "
               f"{m['detection_latency_ms']:.1f} ms, add-on off {cases[label]['addon_off']}, peak error {m['peak_um']:.1f} um",
