@@ -315,6 +315,9 @@ class PlantDriverNode(Node):
         self.get_logger().error(f"{cause}: safe state, {self.safe_state_text}; {stepping}")
         self._fault(code, waited, self.command_timeout_s,
                     f"{cause} at sample {self.k}; driver in safe state ({self.safe_state_text})")
+        # The change of state goes out at once, not at the next diagnostics period: a supervisor
+        # reading /diagnostics learns of the safe state as soon as the fault topic says so.
+        self.diagnostics.publish()
 
     def _fault(self, code: str, residual: float, threshold: float, detail: str,
                level: int = FaultStatus.FAULT, throttle_s: float = 0.0) -> None:
