@@ -18,6 +18,7 @@ Before a model goes live, ``require_robust_model`` checks its recorded robust pe
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,8 +69,16 @@ def sealed_figures(models_meta: dict) -> dict[str, dict]:
             for kind, info in models_meta.items()}
 
 
-def save_addon_design(path: str | os.PathLike, design: AddonDesign) -> Path:
-    """Write the design file the add-on node reads, with each model's small-gain norm computed here."""
+def save_addon_design(path: str | os.PathLike, design: AddonDesign,
+                      norms: Mapping[str, float] | None = None) -> Path:
+    """Write the design file the add-on node reads, with each model's small-gain norm (eq. 3.2/3.11)
+    computed here from the arrays it writes.
+
+    ``norms`` are norms already computed from exactly these F, G and model arrays (the designer's
+    analysis of its new model, the sealed figures of the file the other models come from): they
+    are written as given instead of being computed a second time (seconds of AB13DD each).
+    """
+    norms = norms or {}
     if not design.models:
         raise AddonFileError("an add-on design needs at least one internal model")
     meta = dict(design.metadata)
@@ -81,7 +90,8 @@ def save_addon_design(path: str | os.PathLike, design: AddonDesign) -> Path:
         arrays.update(system_arrays(model.x0, f"{kind}_"))
         info = {**models_meta.get(kind, {}), "preview": model.preview, "delay": model.delay,
                 "parameters": model.parameters,
-                "stability_norm": stability_norm(design.G, design.F, model.preview, model.x0)}
+                "stability_norm": float(norms[kind]) if kind in norms
+                else stability_norm(design.G, design.F, model.preview, model.x0)}
         for name in ("robust_peak", "robust_peak_hz"):  # recorded by the designer (eq. 3.8)
             info[name] = finite_or_none(info.get(name))
         models_meta[kind] = info

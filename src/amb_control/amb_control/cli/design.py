@@ -237,6 +237,7 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
     cf = replace(cf, error_bound=model.error_bound)
     G = rep.lqgi_closed_loop(cf)
     models: dict = {}
+    norms: dict[str, float] = {}  # small-gain norms known for exactly the arrays the file gets
     if inversion_file:
         previous = load_addon_design(inversion_file, expected_Ts=cf.Ts)
         if previous.G.nstates != G.nstates or not np.allclose(previous.G.A, G.A):
@@ -248,6 +249,9 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
                                         tuple(tuple(h) for h in meta.get("history", ())))
         models.update(previous.models)
         models_meta = dict(previous.metadata.get("models", {}))
+        if all(np.array_equal(getattr(previous.G, x), getattr(G, x)) for x in "ABCD"):
+            # the same loop to the last bit: the norms sealed with those arrays are theirs
+            norms.update({k: info["stability_norm"] for k, info in models_meta.items()})
         log(f"inversion filter from {inversion_file}: preview m = {inversion.preview}, {inversion.F.nstates} states")
     else:
         log("inversion filter F (eq. 3.5) by gamma iteration:")
@@ -286,7 +290,8 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
                        "controller_sha256": file_sha256(controller_file), "model_file": str(model_file),
                        "model_sha256": file_sha256(model_file)},
     }
-    path = save_addon_design(out, AddonDesign(inversion.F, G, models, metadata))
+    norms[kind] = analysis.stability_norm  # eq. 3.2/3.11 of these very arrays (analyze_addon)
+    path = save_addon_design(out, AddonDesign(inversion.F, G, models, metadata), norms)
     plot = None
     if plots:
         from amb_control.addon_plots import plot_addon_analysis

@@ -172,7 +172,6 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     on /amb/excitation from that sample on (sec. 2.3) and records its experiment bag; the stabilizer
     then waits for the excitation of every sample (``excitation_lockstep``)."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
@@ -183,6 +182,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from amb_driver.nodes.diagnostics import FINAL_KEY, publication_totals
+    from amb_driver.nodes.executor import graph_executor
     from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
@@ -242,7 +242,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         pending = sorted(actions or [], key=lambda a: a[0])
         clients = {name: AsyncParameterClient(node, name) for _, name, _ in pending}
         in_flight: list = []
-        executor = SingleThreadedExecutor(context=context)
+        # The nodes' own executor: this process hears every sample's messages, and rclpy's
+        # wait-set executor would make it the slowest process of the loop.
+        executor = graph_executor(context)
         executor.add_node(node)
         extra: list[NodeProcess] = []
         # With side channels in lockstep the wall-time watchdogs are widened (each below the one it

@@ -30,7 +30,18 @@ N = TypeVar("N", bound=Node)
 
 
 def graph_executor(context: rclpy.Context | None = None) -> rclpy.executors.Executor:
-    return EventsExecutor(context=context)
+    """An events executor for ``context`` (the default context if None)."""
+    # EventsExecutor() enables faulthandler on sys.stderr, which needs a file descriptor: a runner
+    # called in-process with its stderr captured (a test, a notebook) hands it the real one.
+    stderr = sys.stderr
+    try:
+        stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        sys.stderr = sys.__stderr__
+    try:
+        return EventsExecutor(context=context)
+    finally:
+        sys.stderr = stderr
 
 
 def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = None,

@@ -46,13 +46,13 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
                  timeout_s: float = 900.0) -> dict:
     """The experiment on the graph; returns the published series and the switch samples."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
     from rclpy.serialization import deserialize_message
 
     from amb_msgs.msg import RectifierDuty, RectifierMeasurement
+    from amb_driver.nodes.executor import graph_executor
     from amb_driver.nodes.qos import MONITOR_QOS
     from amb_driver.nodes.wire import sample_of
     from amb_driver.bags import BagRecorder
@@ -92,7 +92,7 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
                                  keep("/rectifier/measurement", True), MONITOR_QOS, raw=True)
         node.create_subscription(RectifierDuty, "/rectifier/duty", keep("/rectifier/duty", False),
                                  MONITOR_QOS, raw=True)
-        executor = SingleThreadedExecutor(context=context)
+        executor = graph_executor(context)  # the nodes' own: this process hears every sample
         executor.add_node(node)
         driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
             "fidelity": fidelity, "wait_for_subscribers": 2})
