@@ -6,9 +6,8 @@ import time
 from collections.abc import Callable
 
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-
-from amb_driver.nodes.executor import graph_executor
 
 
 class GraphProbe:
@@ -18,7 +17,7 @@ class GraphProbe:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(name, context=self.context)
-        self.executor = graph_executor(self.context)  # the graph's nodes' own executor
+        self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
     def spin_until(self, done: Callable[[], bool], timeout_s: float) -> bool:

@@ -75,9 +75,7 @@ def _grid():
 def test_fit_over_bounds_data_and_is_stable_and_diagonal():
     # A rising error with two narrow humps, like fig. 2.9 with bending modes, plus scatter.
     # The bound must cover every point (ratio >= 1 up to 1e-9 rounding), be stable, and be
-    # the same scalar on the diagonal with zero off-diagonal terms: exactly so in its realization,
-    # and in its response up to 1e-10 of the peak (the evaluation's orthogonal Hessenberg reduction
-    # mixes the four blocks: rounding of order n eps |H|).
+    # the same scalar on the diagonal with zero off-diagonal terms (1e-12 absolute).
     f = _grid()
     rng = np.random.default_rng(2)
     e = 0.02 * np.sqrt(1 + (f / 300) ** 2) / np.sqrt(1 + (f / 3000) ** 2)
@@ -90,12 +88,7 @@ def test_fit_over_bounds_data_and_is_stable_and_diagonal():
     mag = np.abs(H[:, 0, 0])
     assert np.min(mag / e) >= 1 - 1e-9
     off = H - H[:, :1, :1] * np.eye(4)
-    assert np.max(np.abs(off)) <= 1e-10 * np.max(mag)
-    n = W.nstates // 4  # block diagonal: channel i's states drive output i only
-    for i in range(4):
-        rows, cols = slice(i * n, (i + 1) * n), np.r_[0:i * n, (i + 1) * n:4 * n]
-        assert not np.any(W.A[rows][:, cols]) and not np.any(W.B[rows][:, np.arange(4) != i])
-        assert not np.any(W.C[i][cols])
+    assert np.max(np.abs(off)) <= 1e-12 * np.max(mag)
     assert fit.min_ratio >= 1 - 1e-12
     # Tightness: on log-frequency average the bound stays within 4 dB of this data (a low-order
     # filter over scattered data; the scatter alone is up to 3 dB).

@@ -19,16 +19,15 @@ from scipy.optimize import least_squares
 
 from amb_ident.errors import ErrorBoundError
 
+_CHUNK = 256  # frequencies per batched linear solve (bounds the memory of the batch)
 FIT_BINS = 300  # log-frequency bins the W_r fit runs on
 
 
 def frequency_response(sys, freqs_hz: np.ndarray) -> np.ndarray:
     """Complex frequency response of a discrete-time LTI system, shape ``(nf, outputs, inputs)``.
 
-    Evaluates ``C (zI - A)^{-1} B + D`` at ``z = exp(j 2 pi f Ts)`` by Laub's method (SLICOT TB05AD
-    through python-control): one orthogonal Hessenberg reduction of A, then a Hessenberg solve per
-    frequency, O(n^2) a point where a dense solve is O(n^3), and as accurate for the lightly damped
-    and defective (delay-chain) state matrices of the add-on loops.
+    Evaluates ``C (zI - A)^{-1} B + D`` at ``z = exp(j 2 pi f Ts)`` by batched linear solves,
+    which stays accurate for lightly damped and defective (delay-chain) state matrices.
     """
     freqs = np.asarray(freqs_hz, dtype=float).ravel()
     if isinstance(sys, control.TransferFunction):
@@ -38,8 +37,20 @@ def frequency_response(sys, freqs_hz: np.ndarray) -> np.ndarray:
     dt = sys.dt
     if dt is None or dt is True or dt == 0:
         raise ErrorBoundError(f"sys.dt = {dt!r}: a discrete-time system with a sample time is needed")
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    n = A.shape[0]
     z = np.exp(2j * np.pi * freqs * float(dt))
-    return np.moveaxis(np.asarray(sys.horner(z), dtype=complex), -1, 0)
+    out = np.empty((freqs.size, D.shape[0], D.shape[1]), dtype=complex)
+    if n == 0:
+        out[:] = D
+        return out
+    eye = np.eye(n)
+    for start in range(0, freqs.size, _CHUNK):
+        zc = z[start : start + _CHUNK]
+        M = zc[:, None, None] * eye - A
+        X = np.linalg.solve(M, np.broadcast_to(B, (zc.size,) + B.shape))
+        out[start : start + _CHUNK] = C @ X + D
+    return out
 
 
 def _truth_response(truth, freqs_hz: np.ndarray) -> np.ndarray:
