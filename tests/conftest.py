@@ -68,19 +68,22 @@ def commissioning_addon_file(controller_file):
 
 @pytest.fixture(scope="session")
 def recorded_table3(addon_file, tmp_path_factory):
-    """``experiment run table3 --record DIR --json`` once (short runs: 0.6 s settling, 0.2 s
-    measured, 40 periods of the 200 Hz lines): its JSON result and the record directory, shared by the table-3 checks and the
-    recording checks (eight graphs take about two minutes, too long to run twice)."""
+    """``experiment run table3 --record DIR --json`` once (short runs: 0.3 s settling, 0.2 s
+    measured, 40 periods of the 200 Hz lines; offline, every run's worst-axis RMS measured from
+    0.3 s is within 3 % of the one measured from 0.6 s): its JSON result and the record directory,
+    shared by the table-3 checks and the recording checks (eight graphs, too long to run twice)."""
     import json
     import subprocess
 
     from amb_driver.node_processes import executable_path
 
     record = tmp_path_factory.mktemp("table3") / "run"
+    settle_s, duration_s = 0.3, 0.2
     cmd = [str(executable_path("amb_driver", "experiment")), "run", "table3", "--controller",
-           str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", "0.6",
-           "--duration", "0.2", "--record", str(record), "--json"]
+           str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", str(settle_s),
+           "--duration", str(duration_s), "--record", str(record), "--json"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
     print(done.stderr[-1500:])  # the runs' wall times, shown with -s or on a failure
-    return {"result": json.loads(done.stdout.strip().splitlines()[-1]), "record": record, "stderr": done.stderr}
+    return {"result": json.loads(done.stdout.strip().splitlines()[-1]), "record": record, "stderr": done.stderr,
+            "settle_samples": round(settle_s * 1e4), "n_samples": round((settle_s + duration_s) * 1e4)}

@@ -98,7 +98,7 @@ def test_addon_node_refuses_an_unknown_mode_at_start(addon_file, tmp_path):
 
 @pytest.mark.timeout(900)  # the first to ask for the recorded table 3 pays for its eight graphs
 def test_table3_on_the_graph(addon_file, recorded_table3):
-    """Tables 3.1-3.2 on the graph (``experiment run table3``, short runs: 0.6 s settling, 0.2 s
+    """Tables 3.1-3.2 on the graph (``experiment run table3``, short runs: 0.3 s settling, 0.2 s
     measured, recorded). With the add-on at most 1.0 um RMS on every axis in all four conditions;
     the LQGi alone at least 3 um on the front axes when tracking or spinning (the issue's floor; the
     dissertation: 0.4-0.8 and 4-9.5 um); levitating, the LQGi alone at most 0.6 um (table 3.2:
@@ -112,7 +112,8 @@ def test_table3_on_the_graph(addon_file, recorded_table3):
         assert min(rms["lqgi"][cond]["V13"], rms["lqgi"][cond]["W13"]) >= 3.0, (cond, rms["lqgi"][cond])
 
     # The graph is the offline loop: the same controller objects, seed and order of operations.
-    settle, n = 6000, 2000
+    settle = recorded_table3["settle_samples"]
+    n = recorded_table3["n_samples"] - settle
     sim = Simulator(load_rig(), seed=0)
     sim.set_spin(200.0, math.inf)
     design = load_addon_design(addon_file["path"], check_stability=False)

@@ -48,7 +48,7 @@ def test_recorded_table3_holds_every_published_message_once(recorded_table3):
         description = json.loads(yaml.safe_load((bag / "metadata.yaml").read_text())
                                  ["rosbag2_bagfile_information"]["custom_data"]["amb.run"])
         n = description["n_samples"]
-        assert n == 8000 and description["run"] == name
+        assert n == recorded_table3["n_samples"] and description["run"] == name
         for topic in ("/amb/sensors", "/amb/currents"):
             s = read_samples(bag, topic, fields=(), expected=(0, n - 1))
             assert s["missing"] == [] and s["duplicates"] == [] and len(s["sample"]) == n, (name, topic)
@@ -62,7 +62,8 @@ def test_recorded_table3_holds_every_published_message_once(recorded_table3):
             "/diagnostics", "/amb/switch"} <= set(published)
     for topic, n in published.items():
         assert counts.get(topic, 0) == n, (topic, counts.get(topic), n)
-    assert published["/amb/sensors"] == 8 * 8000 and published["/clock"] == 8 * 800
+    n = recorded_table3["n_samples"]
+    assert published["/amb/sensors"] == 8 * n and published["/clock"] == 8 * n // 10
     assert counts["/rosout"] > 0  # recorded too; rcl publishes it, so no node counts it
 
 
