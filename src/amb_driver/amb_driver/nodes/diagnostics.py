@@ -13,6 +13,7 @@ of a run is checked against these counts: the bag must hold every message the no
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -82,10 +83,14 @@ class CountedPublisher:
         self._counts = counts
         self.topic = publisher.topic_name
         counts.setdefault(self.topic, 0)
+        # A real-time driver publishes from its loop thread and its executor (diagnostics on
+        # entering the safe state, and periodically): the count must not lose an increment.
+        self._lock = threading.Lock()
 
     def publish(self, msg: Any) -> None:
-        self._publisher.publish(msg)
-        self._counts[self.topic] += 1
+        with self._lock:
+            self._publisher.publish(msg)
+            self._counts[self.topic] += 1
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._publisher, name)
