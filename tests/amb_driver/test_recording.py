@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 from amb_msgs.msg import BearingSensors
+from diagnostic_msgs.msg import DiagnosticArray
 from amb_driver.bags import bag_status, read_samples, read_topic
 from amb_driver.node_processes import NodeGraph, NodeProcess, executable_path
 from amb_driver.nodes.qos import MONITOR_QOS
@@ -148,13 +149,27 @@ def test_stop_signals_finalize_the_bag_and_a_killed_recorder_leaves_a_readable_o
     probe = GraphProbe("test_recording_signals_probe")
     seen: list[int] = []
     probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: seen.append(m.sample), MONITOR_QOS)
+    # What each recorder has taken in, from its own reports: the signals go out once every one
+    # holds 3001 sensor samples (on a loaded machine a recorder can trail the loop by more than
+    # its drain limit; the check is that stopping loses nothing it took in).
+    taken: dict[str, int] = {}
+
+    def on_diagnostics(m: DiagnosticArray) -> None:
+        for status in m.status:
+            for kv in status.values:
+                if kv.key == "recorded /amb/sensors":
+                    taken[status.hardware_id] = int(kv.value)
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 100)
+    names = [rec.node_name for rec in recorders.values()]
     try:
         with NodeGraph([*recorders.values(), driver, stabilizer], log_dir=tmp_path / "logs") as graph:
             deadline = time.monotonic() + 120
-            while (not seen or seen[-1] < 3000) and time.monotonic() < deadline:
+            while (not seen or seen[-1] < 3000 or min(taken.get(n, 0) for n in names) < 3001) \
+                    and time.monotonic() < deadline:
                 probe.spin_for(0.1)
                 graph.check_alive()
             assert seen and seen[-1] >= 3000, "the loop did not run"
+            assert min(taken.get(n, 0) for n in names) >= 3001, taken
             for sig, rec in recorders.items():
                 rec.process.send_signal(sig)
             codes = {sig: rec.wait(15.0) for sig, rec in recorders.items()}
