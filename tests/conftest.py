@@ -76,9 +76,11 @@ def recorded_table3(addon_file, tmp_path_factory):
     import subprocess
 
     from amb_driver.node_processes import executable_path
+    from amb_driver.rig import load_rig
 
     record = tmp_path_factory.mktemp("table3") / "run"
     settle_s, duration_s = 0.3, 0.2
+    rate_hz = load_rig().sampling.rate_hz
     cmd = [str(executable_path("amb_driver", "experiment")), "run", "table3", "--controller",
            str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", str(settle_s),
            "--duration", str(duration_s), "--record", str(record), "--json"]
@@ -86,4 +88,4 @@ def recorded_table3(addon_file, tmp_path_factory):
     assert done.returncode == 0, done.stderr[-3000:]
     print(done.stderr[-1500:])  # the runs' wall times, shown with -s or on a failure
     return {"result": json.loads(done.stdout.strip().splitlines()[-1]), "record": record, "stderr": done.stderr,
-            "settle_samples": round(settle_s * 1e4), "n_samples": round((settle_s + duration_s) * 1e4)}
+            "settle_samples": round(settle_s * rate_hz), "n_samples": round((settle_s + duration_s) * rate_hz)}

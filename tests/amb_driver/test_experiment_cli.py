@@ -49,7 +49,7 @@ def test_swap_and_faults_refuse_bad_arguments(argv, words, capsys):
 def test_a_lost_service_answer_is_read_off_the_switch_events():
     """Timeline outcomes: the parameter service's answer when there is one; when a loaded machine
     lost it, the node's own /amb/switch event of the same request ("accepted"/"rejected", same
-    parameters and values, at or after the action's sample); a node without switch events stays
+    parameters and values, at or after the sample before the action's); a node without switch events stays
     "no answer" and is reported as not expected."""
     from amb_driver.cli.experiment import timeline_outcomes
     from amb_driver.scenario import parse_scenario
