@@ -31,11 +31,33 @@ def test_thd_improves_from_pi_to_repetitive_by_15_db(experiment):
     assert s["pi"]["thd_db"] < -25.0  # PI alone already well shaped (table 8.2: -31 dB)
 
 
+def dq_frequency_hz(h: int, f1: float = 50.0) -> float:
+    """Where the odd harmonic h of the input current lands in the delayed-beta DQ frame (eq. 8.5):
+    h = 1 mod 4 is a positive sequence there, at (h - 1) f1; h = 3 mod 4 a negative one, at (h + 1) f1."""
+    return (h - 1) * f1 if h % 4 == 1 else (h + 1) * f1
+
+
+def test_repetitive_leaves_each_odd_harmonic_at_its_q_residual(experiment, design):
+    """At a harmonic (z^-N = 1) with F H = I, eq. 8.11-8.16 leave e_rep = (1 - q) e_pi, q = cos(w/2)^(2 Nq) of
+    eq. 8.15 at the harmonic's DQ frequency: -42 dB for the 3rd and 5th, -30 dB for the 7th and 9th, -23 dB
+    for the 11th and 13th. 3 dB tolerance: the bridge is non-linear, so the harmonic source changes as the
+    low harmonics are removed (the measured deviations are 0.3-2.2 dB up to the 13th, growing above)."""
+    from rectifier_control.repetitive import q_response
+    assert design.repetitive.small_gain < 1e-9  # F H = I on the nominal model: the premise above
+    pi = np.array(experiment.modes["pi"].quality.harmonics_db)
+    rep = np.array(experiment.modes["repetitive"].quality.harmonics_db)
+    nq = design.config.repetitive.q_order
+    for h in (3, 5, 7, 9, 11, 13):
+        expected = 20.0 * np.log10(1.0 - q_response(nq, dq_frequency_hz(h), 1.0 / design.circuit.Ts))
+        assert rep[h - 1] - pi[h - 1] == pytest.approx(expected, abs=3.0), h
+
+
 @pytest.mark.xfail(strict=True, reason=(
-    "physics of the faithful model: the six peaks (50-400 Hz in the DQ frame) reach the 2nd-9th harmonics "
-    "only; the dead-time/forward-drop non-linearity leaves the 11th-21st at the PI level (-46 to -56 dB), "
-    "so the resonator ends near -42 dB while the repetitive, which covers all harmonics, reaches -59 dB. "
-    "Table 8.2 (-56 vs -51 dB) is from hardware whose spectrum above the 9th harmonic is not known."))
+    "table 8.2's ordering is not reachable with eq. 8.11-8.17 on a plant that fits its other rows: the six peaks "
+    "(50-400 Hz in the DQ frame) reach harmonics 2-9 only, so L's -56 dB caps the plant's content above the 9th; "
+    "the repetitive leaves each odd harmonic at its Q residual (the test above: at most -30 dB up to the 9th, "
+    "-23 dB above), about -61 dB from PI's -31 dB. In this simulator the dead-time/forward-drop non-linearity "
+    "leaves the 11th-21st at -46 to -65 dB under PI: resonator -42 dB, repetitive -59 dB."))
 def test_resonator_at_least_as_good_as_repetitive(experiment):
     s = experiment.summary()
     assert s["resonator"]["thd_db"] <= s["repetitive"]["thd_db"]
