@@ -12,6 +12,7 @@ CONSOLE_SCRIPTS = [
     "rectifier_controller_node = rectifier_control.nodes.controller_node:main",
     "rectifier_experiment = rectifier_control.cli.rectifier_experiment:main",
     "rectifier_design = rectifier_control.cli.rectifier_design:main",
+    "rectifier_sync = rectifier_control.cli.rectifier_sync:main",
 ]
 
 setup(

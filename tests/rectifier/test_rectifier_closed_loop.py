@@ -7,7 +7,7 @@ import pytest
 
 from rectifier_control.circuit import CircuitSpec
 from rectifier_control.closed_loop import (
-    MODES, RectifierController, design_controller, run_experiment, run_rectifier,
+    MODES, RectifierController, SourceSynchronism, design_controller, run_experiment, run_rectifier, source_offset_run,
 )
 from rectifier_control.errors import ModeError, SetpointError
 from rectifier_control.simulator import AveragedRectifier
@@ -150,3 +150,47 @@ def test_mode_switches_are_bumpless(design):
         jump = abs(after.duty[0] - before.duty[-1])
         assert jump <= 1.5 * normal
         assert np.max(np.abs(np.diff(after.duty))) <= 1.5 * normal
+
+
+@pytest.mark.parametrize("mode", ["repetitive", "resonator"])
+def test_an_addon_is_refused_while_the_source_is_out_of_synchronism(design, mode):
+    p = AveragedRectifier(design.circuit)
+    p.reset(dc_voltage=15.0)
+    p.set_source(design.circuit.source_peak_v, 50.05)
+    ctl = RectifierController(design, "pi")
+    run_rectifier(p, ctl, 400)
+    assert ctl.sync.frequency_hz == pytest.approx(50.05, abs=1e-9)
+    with pytest.raises(ModeError, match=r"50\.05.*sec\. 8\.5\.1"):
+        ctl.set_mode(mode)
+    assert ctl.mode == "pi"
+    p.set_source(design.circuit.source_peak_v, 50.0)
+    run_rectifier(p, ctl, 400)
+    ctl.set_mode(mode)  # synchronized again: accepted
+    assert ctl.mode == mode
+
+
+def test_losing_synchronism_fades_the_resonator_out_before_it_diverges(design):
+    """At +0.05 Hz the resonator left running drives the current past 3 A, six times its synchronized
+    0.53 A peak, within 3 s: the loop diverges (sec. 8.5.1's synchronized sampling is what it relies on).
+    With the check it is faded out from the first sample at the new frequency (one sample moves the
+    period's average by 0.25 mHz, far past the 1 uHz tolerance), and the PI loops keep the peak below
+    twice the synchronized one (the fade's transient included)."""
+    checked = source_offset_run(design, "resonator", 50.05, 3.0)
+    assert checked.mode_after == "pi" and "off the 50 Hz the add-ons were designed for" in checked.fallback_reason
+    assert checked.run.mode.index("pi") == 1  # sample 1: the first whose angle advanced at 50.05 Hz
+    assert checked.synchronized_peak_a == pytest.approx(0.53, abs=0.02)
+    assert checked.divergence_s() is None
+
+    unchecked = source_offset_run(design, "resonator", 50.05, 3.0, checked=False)
+    assert unchecked.mode_after == "resonator" and unchecked.fallback_reason is None
+    assert unchecked.peak_a > 3.0 and unchecked.divergence_s() < 3.0
+
+
+def test_source_frequency_is_measured_over_one_period():
+    s = SourceSynchronism(50.0, 1e-4, 200, 1e-6)
+    for k in range(200):
+        s.update((2 * np.pi * 49.99 * 1e-4 * k) % (2 * np.pi))
+        assert s.frequency_hz is None and s.mismatch() is None  # not measured yet: no verdict
+    s.update((2 * np.pi * 49.99 * 1e-4 * 200) % (2 * np.pi))
+    assert s.frequency_hz == pytest.approx(49.99, abs=1e-9)
+    assert "-0.01 Hz off the 50 Hz" in s.mismatch()

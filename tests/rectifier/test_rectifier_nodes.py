@@ -116,3 +116,36 @@ def test_realtime_safe_state_turns_every_gate_off(tmp_path):
     tail = np.array([meas[k] for k in sorted(meas) if k >= n - 1000])
     assert len(tail) >= 900
     assert np.sqrt(np.mean(tail ** 2)) < 0.5, np.sqrt(np.mean(tail ** 2))
+
+
+def test_controller_node_keeps_the_addons_off_a_source_out_of_synchronism(tmp_path):
+    """A driver whose source runs at 50.05 Hz against a design for 50 Hz (two free-running clocks): the
+    resonator asked for at start-up is faded out once the first period has been measured, the node's
+    ``mode`` parameter follows to ``pi`` and its log says why, and asking for the repetitive is refused
+    with the measured frequency; the loop runs on under the PI loops to the driver's last sample."""
+    import yaml
+    from rectifier_control.circuit import read_config
+    data, _ = read_config(None)
+    data["circuit"]["source_frequency_hz"] = 50.05
+    (tmp_path / "fast_source.yaml").write_text(yaml.safe_dump(data))
+    write_design(tmp_path / "design.npz")  # for 50 Hz
+    probe = GraphProbe("test_rectifier_sync_probe")
+    duty: dict[int, float] = {}
+    probe.node.create_subscription(RectifierDuty, "/rectifier/duty", lambda m: duty.setdefault(m.sample, m.duty),
+                                   MONITOR_QOS)
+    driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
+        "max_samples": 3000, "wait_for_subscribers": 1, "circuit_file": str(tmp_path / "fast_source.yaml")})
+    controller = NodeProcess("rectifier_control", "rectifier_controller_node", {
+        "use_sim_time": True, "design_file": str(tmp_path / "design.npz"), "mode": "resonator"})
+    try:
+        with NodeGraph([controller, driver], log_dir=tmp_path) as graph:
+            assert probe.spin_until(lambda: len(duty) >= 1000, 120), graph.check_alive() or driver.log_text()
+            mode = probe.get_parameters("rectifier_controller", ["mode"])
+            refused = probe.set_parameters("rectifier_controller", {"mode": "repetitive"})
+            assert probe.spin_until(lambda: len(duty) >= 3000, 120)
+            assert controller.running()
+    finally:
+        probe.close()
+    assert mode["mode"] == "pi"
+    assert "sample 200: add-on resonator faded out to pi: the source is at 50.05" in controller.log_text()
+    assert not refused[0].successful and "50.05" in refused[0].reason and "sec. 8.5.1" in refused[0].reason

@@ -22,6 +22,7 @@ circuit:
 controller:
   mode: pi                     # pi | repetitive | resonator
   handover_periods: 1.0        # an add-on switched off fades out over this many source periods
+  sync_tolerance_hz: 1.0e-6    # add-ons only while the source period is N samples to this (sec. 8.5.1)
   dq_loops:                    # sec. 8.4.1 (LQR + two diagonal PI) and 8.4.4 (outer voltage PI)
     current_scale_a: 0.05      # LQR weights by Bryson's rule
     voltage_scale_v: 1.0

@@ -10,6 +10,11 @@ Order per sample k (the same on the graph in lockstep): measure y_k; duty_k =
 controller.step(y_k) (which uses the add-on's correction computed at k-1 and computes the one for
 k+1); plant.step(duty_k) to k+1.
 
+**Synchronism.** Both add-ons assume that one source period is exactly the N samples they were
+designed for (:class:`SourceSynchronism`); an add-on is refused while the measured source frequency is
+off the design's by more than ``sync_tolerance_hz``, and one that is running is faded out to ``pi``
+as soon as it is (``fallback_reason`` says why).
+
 **Bumpless switching.** A new add-on starts from zero output, so turning one on changes nothing at
 the switching sample. An add-on that is switched off is not cut: it keeps replaying what it has
 learnt (its error input is set to zero, so the repetitive memory and the resonator's oscillators run
@@ -21,8 +26,9 @@ from __future__ import annotations
 import copy
 import math
 import os
+from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -58,6 +64,7 @@ class ControllerConfig:
     resonator: ResonatorDesign = field(default_factory=ResonatorDesign)
     mode: str = "pi"
     handover_periods: float = num_field(0.0, 100.0, unit="periods", default=1.0)
+    sync_tolerance_hz: float = num_field(0.0, 1.0, unit="Hz", default=1e-6)
 
     def __post_init__(self) -> None:
         validate_fields(self, "controller.")
@@ -76,7 +83,7 @@ def controller_config_from_mapping(sec: Mapping | None) -> ControllerConfig:
     sec = sec or {}
     if not isinstance(sec, Mapping):
         raise CircuitConfigError("controller", "expected a mapping")
-    known = ("dq_loops", "repetitive", "resonator", "mode", "handover_periods")
+    known = ("dq_loops", "repetitive", "resonator", "mode", "handover_periods", "sync_tolerance_hz")
     unknown = sorted(set(sec) - set(known))
     if unknown:
         raise CircuitConfigError(f"controller.{unknown[0]}", f"unknown field; accepted fields: {', '.join(known)}")
@@ -87,8 +94,9 @@ def controller_config_from_mapping(sec: Mapping | None) -> ControllerConfig:
     }
     if "mode" in sec:
         kwargs["mode"] = sec["mode"]
-    if "handover_periods" in sec:
-        kwargs["handover_periods"] = sec["handover_periods"]
+    for name in ("handover_periods", "sync_tolerance_hz"):
+        if name in sec:
+            kwargs[name] = sec[name]
     return ControllerConfig(**kwargs)
 
 
@@ -117,6 +125,55 @@ def design_controller(circuit: CircuitSpec | None = None, config: ControllerConf
     return RectifierControllerDesign(circuit, config, dq, rep, res)
 
 
+class SourceSynchronism:
+    """Whether one source period is the N samples the add-ons were designed for.
+
+    The repetitive add-on's period delay (eq. 8.16), the resonator's peaks at multiples of the design
+    frequency (eq. 8.19) and the quarter-period delay of the beta signal (eq. 8.5) all assume it; the
+    bench of sec. 8.5.1 made it so, its FPGA synchronizing the PWM and the sampling with the source.
+    Off synchronism the add-ons lose stability, not only accuracy: on the averaged plant the current
+    passes twice its synchronized peak 2.6 s after the source moves by +0.05 Hz under the resonator,
+    7.5 s under the repetitive (``rectifier_sync``), while the PI loops do not care. The frequency is
+    measured from the source angle's advance over the last N samples.
+    """
+
+    def __init__(self, design_frequency_hz: float, Ts: float, samples: int, tolerance_hz: float) -> None:
+        self.design_frequency_hz = float(design_frequency_hz)
+        self.tolerance_hz = float(tolerance_hz)
+        self._Ts = float(Ts)
+        self._n = int(samples)
+        self.reset()
+
+    def reset(self) -> None:
+        self._phase: deque[float] = deque(maxlen=self._n + 1)  # unwrapped source angle, newest last
+        self._theta: float | None = None
+
+    def update(self, theta: float) -> None:
+        """Take the source angle of the present sample (rad, any branch)."""
+        if self._theta is None:
+            self._phase.append(0.0)
+        else:
+            step = (theta - self._theta + math.pi) % (2.0 * math.pi) - math.pi
+            self._phase.append(self._phase[-1] + step)
+        self._theta = theta
+
+    @property
+    def frequency_hz(self) -> float | None:
+        """The source frequency over the last N samples; None before N + 1 angles were seen."""
+        if len(self._phase) <= self._n:
+            return None
+        return (self._phase[-1] - self._phase[0]) / (2.0 * math.pi * self._n * self._Ts)
+
+    def mismatch(self) -> str | None:
+        """None while synchronized (or not measured yet), else why the add-ons may not run."""
+        f = self.frequency_hz
+        if f is None or abs(f - self.design_frequency_hz) <= self.tolerance_hz:
+            return None
+        return (f"the source is at {f:.6f} Hz, {f - self.design_frequency_hz:+.3g} Hz off the "
+                f"{self.design_frequency_hz:g} Hz the add-ons were designed for; they need the sampling "
+                f"synchronized with the source within {self.tolerance_hz:g} Hz (sec. 8.5.1)")
+
+
 class RectifierController:
     """The composite controller: nominal DQ loops plus the add-on selected by ``mode``.
 
@@ -129,6 +186,9 @@ class RectifierController:
         self._addons = {"repetitive": RepetitiveAddOn(design.repetitive),
                         "resonator": ResonatorAddOn(design.resonator)}
         self._handover = max(1, int(round(design.config.handover_periods * design.circuit.samples_per_period)))
+        c = design.circuit
+        self.sync = SourceSynchronism(c.source_frequency_hz, c.Ts, c.samples_per_period,
+                                      design.config.sync_tolerance_hz)
         self._initial_mode = check_mode(mode if mode is not None else design.config.mode)
         self.reset()
 
@@ -138,10 +198,16 @@ class RectifierController:
         return self._mode
 
     def set_mode(self, mode: str) -> None:
-        """Switch the add-on at the next sample boundary (bumpless; see the module docstring)."""
+        """Switch the add-on at the next sample boundary (bumpless; see the module docstring).
+
+        An add-on is refused with a ModeError while the source is out of synchronism."""
         mode = check_mode(mode)
         if mode == self._mode:
             return
+        if mode != "pi":
+            reason = self.sync.mismatch()
+            if reason is not None:
+                raise ModeError(f"mode {mode!r} refused: {reason}")
         if self._mode != "pi":
             old = self._addons[self._mode]
             self._fading = [f for f in self._fading if f[0] is not old]
@@ -185,6 +251,9 @@ class RectifierController:
         self._fading: list[list] = []
         self._next = (0.0, 0.0)
         self._mode = self._initial_mode
+        self.sync.reset()
+        #: why the last running add-on was faded out to ``pi`` on its own (None: never)
+        self.fallback_reason: str | None = None
 
     @property
     def correction(self) -> tuple[float, float]:
@@ -201,10 +270,17 @@ class RectifierController:
 
     def observe(self, measurement) -> None:
         """Follow the plant without controlling it (open loop): fills the DQ and ripple-filter buffers."""
+        self.sync.update(measurement.source_angle)
         self.nominal.observe(measurement)
 
     def step(self, measurement) -> float:
-        """The duty for this sample, in [-1, 1]."""
+        """The duty for this sample, in [-1, 1]; a running add-on is faded out if synchronism is lost."""
+        self.sync.update(measurement.source_angle)
+        if self._mode != "pi":
+            reason = self.sync.mismatch()
+            if reason is not None:
+                self.fallback_reason = f"add-on {self._mode} faded out to pi: {reason}"
+                self.set_mode("pi")
         duty = self.nominal.step(measurement, self._next)
         e_d, e_q = self.nominal.error
         if self._mode == "pi":
@@ -360,6 +436,48 @@ class ExperimentResult:
         return RectifierRun.concatenate([self.open_loop, *parts])
 
 
+@dataclass
+class SourceOffsetRun:
+    """What losing synchronism does: the loop synchronized, then with the source moved off."""
+
+    mode: str
+    frequency_hz: float
+    checked: bool
+    synchronized_peak_a: float  # peak |i_L| over the last synchronized second
+    run: RectifierRun           # from the moment the source moved
+    mode_after: str             # the controller's mode at the end
+    fallback_reason: str | None
+
+    @property
+    def peak_a(self) -> float:
+        return float(np.max(np.abs(self.run.current)))
+
+    def divergence_s(self, factor: float = 2.0) -> float | None:
+        """Seconds after the move until |i_L| first exceeds ``factor`` times the synchronized peak."""
+        over = np.flatnonzero(np.abs(self.run.current) > factor * self.synchronized_peak_a)
+        return float(over[0] * self.run.Ts) if len(over) else None
+
+
+def source_offset_run(design: RectifierControllerDesign, mode: str, frequency_hz: float, seconds: float, *,
+                      checked: bool = True, fidelity: str = "averaged", synchronized_s: float = 1.0) -> SourceOffsetRun:
+    """The loop under ``mode`` at the design frequency for ``synchronized_s`` (after 0.2 s of ``pi`` from
+    the setpoint), then with the source at ``frequency_hz`` for ``seconds``. ``checked=False`` runs
+    it without the synchronism check (its tolerance raised to 1 Hz), to see what the check prevents."""
+    if not checked:
+        design = replace(design, config=replace(design.config, sync_tolerance_hz=1.0))
+    c = design.circuit
+    plant = make_plant(c, fidelity)
+    plant.reset(dc_voltage=c.v_dc_setpoint_v)
+    ctl = RectifierController(design, "pi")
+    run_rectifier(plant, ctl, int(round(0.2 / c.Ts)))
+    ctl.set_mode(mode)
+    before = run_rectifier(plant, ctl, int(round(synchronized_s / c.Ts)))
+    peak = float(np.max(np.abs(before.current[-min(len(before.current), int(round(1.0 / c.Ts))):])))
+    plant.set_source(plant.source[0], frequency_hz)
+    after = run_rectifier(plant, ctl, int(round(seconds / c.Ts)))
+    return SourceOffsetRun(mode, float(frequency_hz), checked, peak, after, ctl.mode, ctl.fallback_reason)
+
+
 def make_plant(circuit: CircuitSpec, fidelity: str = "switched"):
     if fidelity == "switched":
         return SwitchedRectifier(circuit)
@@ -411,6 +529,6 @@ def run_experiment(circuit: CircuitSpec | None = None, config: ControllerConfig 
 
 __all__ = [
     "MODES", "SEQUENCES", "ControllerConfig", "ExperimentResult", "ModeResult", "OpenLoopDuty", "RectifierController",
-    "RectifierControllerDesign", "RectifierRun", "check_mode", "design_controller", "load_controller_config",
-    "make_plant", "run_experiment", "run_rectifier",
+    "RectifierControllerDesign", "RectifierRun", "SourceOffsetRun", "SourceSynchronism", "check_mode",
+    "design_controller", "load_controller_config", "make_plant", "run_experiment", "run_rectifier", "source_offset_run",
 ]

@@ -25,7 +25,8 @@ class SetpointError(RectifierError, ValueError):
 
 
 class ModeError(RectifierError, ValueError):
-    """An unknown controller mode was asked for; the message names the accepted modes."""
+    """A controller mode was refused: an unknown one (the message names the accepted modes) or an add-on
+    while the source is out of synchronism (the message quotes the measured frequency and the tolerance)."""
 
 
 class DesignError(RectifierError):

@@ -7,6 +7,11 @@ validated in the parameter callback (an unknown mode or a setpoint that violates
 of eq. 8.9 is rejected with the reason, and the running configuration stays) and takes effect at the
 next sample, bumplessly (an add-on fades out over ``handover_periods``). ``open_loop`` applies the
 equilibrium duty of eq. 8.8 open loop while the controller only observes (fig. 8.11's first second).
+
+The add-ons need the sampling synchronized with the source (``SourceSynchronism``): one is refused
+while the measured source frequency is off the design's, and a running one that loses synchronism
+is faded out to ``pi`` at once; the node then sets its own ``mode`` parameter to ``pi``, logs the
+reason and reports it on /diagnostics (WARN).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import sys
 from typing import Any
 
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
 from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
@@ -74,6 +80,8 @@ class RectifierControllerNode(Node):
                                  LOCKSTEP_QOS)
         self.answered = 0
         self._reported_refused = 0
+        self.fallbacks = 0
+        self._reported_fallbacks = 0
         self.diagnostics = NodeDiagnostics(self, "rectifier controller", self._health)
         self.get_logger().info(f"rectifier controller, mode {self.mode}, V_dc setpoint "
                                f"{self.controller.v_dc_setpoint:g} V")
@@ -110,6 +118,8 @@ class RectifierControllerNode(Node):
             self._duty = self.open_loop.step(m)
         else:
             self._duty = self.controller.step(m)
+            if self.controller.mode != self.mode:
+                self._fell_back(k)
         out = self._out
         out.header = m.header
         out.sample = k
@@ -118,13 +128,31 @@ class RectifierControllerNode(Node):
         self.last_answered = k
         self.answered += 1
 
+    def _fell_back(self, k: int) -> None:
+        """The controller faded its add-on out on its own (synchronism lost): the ``mode`` parameter
+        follows, so `ros2 param get` and the next change start from what runs."""
+        reason = self.controller.fallback_reason
+        self.get_logger().error(f"sample {k}: {reason}")
+        self.fallbacks += 1
+        self.mode = self.controller.mode
+        self.set_parameters([Parameter("mode", Parameter.Type.STRING, self.mode)])
+
     def _health(self) -> Health:
-        level = WARN if self.refused_inputs != self._reported_refused else OK
-        self._reported_refused = self.refused_inputs
-        return Health(level, f"mode {self.mode}, V_dc setpoint {self.controller.v_dc_setpoint:g} V"
-                      + (" (measurements refused)" if level == WARN else ""),
+        refused = self.refused_inputs != self._reported_refused
+        fell_back = self.fallbacks != self._reported_fallbacks
+        self._reported_refused, self._reported_fallbacks = self.refused_inputs, self.fallbacks
+        level = WARN if refused or fell_back else OK
+        freq = self.controller.sync.frequency_hz
+        message = f"mode {self.mode}, V_dc setpoint {self.controller.v_dc_setpoint:g} V"
+        if refused:
+            message += " (measurements refused)"
+        if fell_back:
+            message += f" ({self.controller.fallback_reason})"
+        return Health(level, message,
                       {"mode": self.mode, "samples_answered": self.answered, "last_sample": self.last_answered,
-                       "refused_inputs": self.refused_inputs, "v_dc_setpoint_v": self.controller.v_dc_setpoint})
+                       "refused_inputs": self.refused_inputs, "v_dc_setpoint_v": self.controller.v_dc_setpoint,
+                       "addon_fallbacks": self.fallbacks,
+                       "source_frequency_hz": "not measured" if freq is None else freq})
 
 
 def main(argv: list[str] | None = None) -> int:
