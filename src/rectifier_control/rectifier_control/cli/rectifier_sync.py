@@ -12,7 +12,7 @@ add-on is faded out to ``pi``, and the table gives the sample it happened at and
 The bench of sec. 8.5.1 synchronized PWM and sampling with the source; ``docs/architecture.md``
 quotes these figures.
 
-Exit codes: 0 done, 2 bad arguments or configuration.
+Exit codes: 0 done, 1 the design failed, 2 bad arguments or configuration.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import sys
 from amb_driver.cli.arguments import CliParser, UsageError
 from rectifier_control.circuit import load_circuit
 from rectifier_control.closed_loop import MODES, design_controller, load_controller_config, source_offset_run
-from rectifier_control.errors import CircuitConfigError
+from rectifier_control.errors import CircuitConfigError, RectifierError
 
 ADDONS = tuple(m for m in MODES if m != "pi")
 CHECKED_S = 2.0
@@ -63,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     except (CircuitConfigError, OSError) as err:
         print(f"rectifier_sync: {err}", file=sys.stderr)
         return 2
+    except RectifierError as err:
+        print(f"rectifier_sync: {err}", file=sys.stderr)
+        return 1
 
     f0 = design.circuit.source_frequency_hz
     print(f"Add-ons off synchronism (averaged plant, designed for {f0:g} Hz; source moved after 1 s synchronized)")
