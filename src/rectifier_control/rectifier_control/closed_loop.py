@@ -39,7 +39,7 @@ from rectifier_control.metrics import PowerQuality, power_quality
 from rectifier_control.pi_control import DQControllerDesign, DQLoopDesign, DQPIController, design_dq_controller
 from rectifier_control.repetitive import RepetitiveAddOn, RepetitiveDesign, RepetitiveFilters, design_repetitive
 from rectifier_control.resonator import ResonatorAddOn, ResonatorDesign, ResonatorFilters, design_resonator
-from rectifier_control.simulator import AveragedRectifier, SwitchedRectifier
+from rectifier_control.simulator import make_plant
 
 MODES = ("pi", "repetitive", "resonator")
 
@@ -476,14 +476,6 @@ def source_offset_run(design: RectifierControllerDesign, mode: str, frequency_hz
     plant.set_source(plant.source[0], frequency_hz)
     after = run_rectifier(plant, ctl, int(round(seconds / c.Ts)))
     return SourceOffsetRun(mode, float(frequency_hz), checked, peak, after, ctl.mode, ctl.fallback_reason)
-
-
-def make_plant(circuit: CircuitSpec, fidelity: str = "switched"):
-    if fidelity == "switched":
-        return SwitchedRectifier(circuit)
-    if fidelity == "averaged":
-        return AveragedRectifier(circuit)
-    raise ValueError(f"unknown fidelity {fidelity!r}; accepted: switched, averaged")
 
 
 SEQUENCES = ("in_turn", "separate")

@@ -361,3 +361,12 @@ class AveragedRectifier(_RectifierPlant):
         self._i = p11 * di + p12 * dv + x1i + g1 * self._off
         self._v = p21 * di + p22 * dv + x1v + g2 * self._off
         self._advance_angle()
+
+
+def make_plant(circuit: CircuitSpec, fidelity: str = "switched") -> _RectifierPlant:
+    """The plant of the given fidelity: ``switched`` (eq. 8.3) or ``averaged`` (eq. 8.4)."""
+    if fidelity == "switched":
+        return SwitchedRectifier(circuit)
+    if fidelity == "averaged":
+        return AveragedRectifier(circuit)
+    raise ValueError(f"unknown fidelity {fidelity!r}; accepted: switched, averaged")

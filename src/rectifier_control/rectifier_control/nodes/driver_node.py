@@ -23,7 +23,7 @@ from amb_driver.nodes.plant_driver import PlantDriverNode
 from amb_driver.nodes.ros_parameters import StartupParameterError
 from amb_driver.parameter_spec import ParameterSpec
 from rectifier_control.circuit import load_circuit
-from rectifier_control.closed_loop import make_plant
+from rectifier_control.simulator import make_plant
 from rectifier_control.errors import RectifierError
 
 RECTIFIER_DRIVER_PARAMETERS = [
