@@ -41,7 +41,7 @@ def _float_list(text: str, name: str) -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = CliParser(prog="rectifier_sync", description=__doc__.splitlines()[0].strip("`"))
+    p = CliParser(prog="rectifier_sync", description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("--config", help="rectifier YAML (circuit and controller); default: the package's")
     p.add_argument("--modes", default=",".join(ADDONS), help=f"add-ons to run (default {','.join(ADDONS)})")
     p.add_argument("--offsets-hz", default="0.001,0.02,0.05,-0.05",
