@@ -159,7 +159,7 @@ def test_an_addon_is_refused_while_the_source_is_out_of_synchronism(design, mode
     p.set_source(design.circuit.source_peak_v, 50.05)
     ctl = RectifierController(design, "pi")
     run_rectifier(p, ctl, 400)
-    assert ctl.sync.frequency_hz == pytest.approx(50.05, abs=1e-9)
+    assert ctl.sync.frequency_hz == pytest.approx(50.05, abs=1e-9)  # the plant's angle is exact: rounding only
     with pytest.raises(ModeError, match=r"50\.05.*sec\. 8\.5\.1"):
         ctl.set_mode(mode)
     assert ctl.mode == "pi"
@@ -178,7 +178,7 @@ def test_losing_synchronism_fades_the_resonator_out_before_it_diverges(design):
     checked = source_offset_run(design, "resonator", 50.05, 3.0)
     assert checked.mode_after == "pi" and "off the 50 Hz the add-ons were designed for" in checked.fallback_reason
     assert checked.run.mode.index("pi") == 1  # sample 1: the first whose angle advanced at 50.05 Hz
-    assert checked.synchronized_peak_a == pytest.approx(0.53, abs=0.02)
+    assert checked.synchronized_peak_a == pytest.approx(0.53, abs=0.02)  # the experiment's loop (0.528 A), +-4 %
     assert checked.divergence_s() is None
 
     unchecked = source_offset_run(design, "resonator", 50.05, 3.0, checked=False)
