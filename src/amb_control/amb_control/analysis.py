@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 
-import control
 import numpy as np
 
 from amb_control.errors import AnalysisError
-from amb_ident.error_bound import frequency_response
+from amb_ident.model_file import SystemMatrices
+
+if TYPE_CHECKING:  # imported where a response or a StateSpace is computed: a node's start-up checks need neither
+    import control
 
 #: ISO 14839-3 zone limits on the sensitivity peak (linear): A <= 3 (9.5 dB), B <= 4, C <= 5.
 ISO_14839_ZONES = (("A", 3.0), ("B", 4.0), ("C", 5.0))
@@ -51,14 +53,19 @@ def controller_from_2dof(controller: control.StateSpace) -> control.StateSpace:
     transfer functions from y and from ``r - y``. ``K_lq = C_2 - C_1`` gives ``u = -K_lq y``,
     the sign convention of eq. 2.35.
     """
+    return feedback_matrices_from_2dof(controller).ss()
+
+
+def feedback_matrices_from_2dof(controller) -> SystemMatrices:
+    """``controller_from_2dof`` as plain matrices (any object with A, B, C, D and dt)."""
     B = np.asarray(controller.B, float)
     D = np.asarray(controller.D, float)
     p2 = B.shape[1]
     if p2 % 2:
         raise AnalysisError(f"a 2-DOF controller has an even number of inputs, got {p2}")
     p = p2 // 2
-    return control.ss(controller.A, B[:, p:] - B[:, :p], controller.C, D[:, p:] - D[:, :p],
-                      controller.dt)
+    return SystemMatrices(np.asarray(controller.A, float), B[:, p:] - B[:, :p], np.asarray(controller.C, float),
+                          D[:, p:] - D[:, :p], float(controller.dt))
 
 
 def _feedback_matrices(plant: control.StateSpace, K_lq: control.StateSpace):
@@ -95,6 +102,8 @@ def _check_pair(plant: control.StateSpace, K_lq: control.StateSpace) -> None:
 
 def sensitivity_response(plant, K_lq, freqs_hz) -> np.ndarray:
     """``S(e^{jw}) = (I + P K_lq)^{-1}`` (eq. 2.35), shape ``(nf, p, p)``."""
+    from amb_ident.error_bound import frequency_response
+
     _check_pair(plant, K_lq)
     P = frequency_response(plant, freqs_hz)
     K = frequency_response(K_lq, freqs_hz)
@@ -109,6 +118,8 @@ def robust_response(plant, K_lq, error_bound, freqs_hz) -> np.ndarray:
     uncertainty is u, the one out of it enters through ``P W_r``. ``error_bound=None`` gives
     ``W_r = I`` (the unscaled input complementary sensitivity).
     """
+    from amb_ident.error_bound import frequency_response
+
     _check_pair(plant, K_lq)
     P = frequency_response(plant, freqs_hz)
     K = frequency_response(K_lq, freqs_hz)
@@ -239,6 +250,8 @@ class SpeedStability:
 
 def current_to_sensor_block(sys: control.StateSpace, n: int = 4) -> control.StateSpace:
     """The first ``n`` inputs (control currents) to the first ``n`` outputs (sensors)."""
+    import control
+
     return control.ss(sys.A, np.asarray(sys.B)[:, :n], np.asarray(sys.C)[:n],
                       np.asarray(sys.D)[:n, :n], sys.dt)
 

@@ -19,18 +19,22 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 
 from amb_control.analysis import controller_from_2dof, robust_peak
 from amb_control.errors import ControllerFileError
 from amb_ident.model_file import (
-    AXES, CURRENT_INPUTS, SENSOR_OUTPUTS, arrays_sha256, check_format, expect_sample_time, finite_or_none,
-    matrix_field, read_error_bound, read_npz, sample_time_field, seal_holds, system_arrays, write_npz,
+    AXES, CURRENT_INPUTS, SENSOR_OUTPUTS, SystemMatrices, arrays_sha256, check_format, error_bound_matrices,
+    expect_sample_time, finite_or_none, matrix_field, read_npz, sample_time_field, seal_holds, system_arrays,
+    write_npz,
 )
+
+if TYPE_CHECKING:
+    import control
 
 CONTROLLER_FORMAT_VERSION = 1
 #: The recorded figures the seal covers, in ``metadata['design_figures']``.
@@ -45,9 +49,11 @@ class ControllerFile:
         Ac, Bc, Cc, Dc: the controller of eq. 2.33, inputs ``[y; r - y]`` (2p), outputs u (m).
         K: the state-feedback gain ``[K_x K_i K_w]`` of eq. 2.31 (m x n).
         L: the observer gain of eq. 2.32 (n_plant x p).
-        weighting: the input weighting ``(A_w, B_w, C_w, D_w)`` of eq. 2.27.
-        plant: the nominal design model (eq. 2.25).
-        error_bound: W_r of eq. 2.14 or None.
+        weighting_matrices: the input weighting ``(A_w, B_w, C_w, D_w)`` of eq. 2.27.
+        plant_matrices: the nominal design model (eq. 2.25).
+        error_bound_matrices: W_r of eq. 2.14 or None.
+        (``weighting``, ``plant`` and ``error_bound`` are the same as ``control.StateSpace``, built on
+        first use: a node that only loads and checks the file never imports python-control.)
         current_limit_a: per-channel limit of the control current, A (m,).
         n_plant, n_integrator, n_weight: sizes of the state partition ``[x_hat; z; w]``.
         metadata: the JSON metadata.
@@ -61,9 +67,9 @@ class ControllerFile:
     Dc: np.ndarray
     K: np.ndarray
     L: np.ndarray
-    weighting: control.StateSpace
-    plant: control.StateSpace
-    error_bound: control.StateSpace | None
+    weighting_matrices: SystemMatrices
+    plant_matrices: SystemMatrices
+    error_bound_matrices: SystemMatrices | None
     current_limit_a: np.ndarray
     n_plant: int
     n_integrator: int
@@ -73,7 +79,19 @@ class ControllerFile:
 
     @property
     def Ts(self) -> float:
-        return float(self.plant.dt)
+        return float(self.plant_matrices.dt)
+
+    @cached_property
+    def weighting(self) -> control.StateSpace:
+        return self.weighting_matrices.ss()
+
+    @cached_property
+    def plant(self) -> control.StateSpace:
+        return self.plant_matrices.ss()
+
+    @cached_property
+    def error_bound(self) -> control.StateSpace | None:
+        return None if self.error_bound_matrices is None else self.error_bound_matrices.ss()
 
     def recorded_robust_peak(self) -> tuple[float | None, float | None]:
         """``(robust_peak, robust_peak_hz)`` as the writer recorded them (None where missing)."""
@@ -85,9 +103,9 @@ class ControllerFile:
 def robust_figures(cf: ControllerFile) -> dict[str, float | None]:
     """The robust peak of ``cf``'s loop against its W_r (eq. 2.36) and its frequency, from the arrays;
     both None without W_r (or for a loop whose response is not finite)."""
-    if cf.error_bound is None:
+    if cf.error_bound_matrices is None:
         return {"robust_peak": None, "robust_peak_hz": None}
-    K_lq = controller_from_2dof(control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts))
+    K_lq = controller_from_2dof(SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts))
     peak, hz, _ = robust_peak(cf.plant, K_lq, cf.error_bound)
     peak = finite_or_none(peak)
     return {"robust_peak": peak, "robust_peak_hz": finite_or_none(hz) if peak is not None else None}
@@ -119,14 +137,14 @@ def save_controller(
     metadata.setdefault("provenance", {})
     arrays = {
         "Ac": cf.Ac, "Bc": cf.Bc, "Cc": cf.Cc, "Dc": cf.Dc, "K": cf.K, "L": cf.L,
-        "Aw": np.asarray(cf.weighting.A, float), "Bw": np.asarray(cf.weighting.B, float),
-        "Cw": np.asarray(cf.weighting.C, float), "Dw": np.asarray(cf.weighting.D, float),
         "Ts": np.array(cf.Ts),
         "current_limit_a": np.asarray(cf.current_limit_a, dtype=float),
     }
-    arrays.update(system_arrays(cf.plant))
-    if cf.error_bound is not None:
-        arrays.update(system_arrays(cf.error_bound, "Wr_"))
+    W = cf.weighting_matrices
+    arrays.update({"Aw": W.A, "Bw": W.B, "Cw": W.C, "Dw": W.D})
+    arrays.update(system_arrays(cf.plant_matrices))
+    if cf.error_bound_matrices is not None:
+        arrays.update(system_arrays(cf.error_bound_matrices, "Wr_"))
     arrays = {k: np.asarray(v, dtype=float) for k, v in arrays.items()}
     figures = robust_figures(_validate_controller_arrays(arrays, metadata, "<controller to save>"))
     metadata["design_figures"] = {**metadata.get("design_figures", {}), **figures}
@@ -181,14 +199,14 @@ def _validate_controller_arrays(arrays: dict, metadata: dict, path) -> Controlle
     Bw = matrix_field(arrays, "Bw", (n_w, nu), path, err)
     Cw = matrix_field(arrays, "Cw", (nu, n_w), path, err)
     Dw = matrix_field(arrays, "Dw", (nu, nu), path, err)
-    Wr = read_error_bound(arrays, nu, Ts, path, err)
+    Wr = error_bound_matrices(arrays, nu, Ts, path, err)
     lim = arrays.get("current_limit_a")
     if lim is None or lim.shape != (nu,) or not np.all(np.isfinite(lim)) or np.any(lim <= 0):
         raise err(f"{path}: 'current_limit_a' must be {nu} finite limits > 0 A")
     if not np.allclose(Cc, -K, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(K)))):
         raise err(f"{path}: 'Cc' must equal -K (eq. 2.33)")
     return ControllerFile(
-        Ac, Bc, Cc, Dc, K, L, control.ss(Aw, Bw, Cw, Dw, Ts), control.ss(A, B, C, D, Ts), Wr,
+        Ac, Bc, Cc, Dc, K, L, SystemMatrices(Aw, Bw, Cw, Dw, Ts), SystemMatrices(A, B, C, D, Ts), Wr,
         lim.astype(float), n_p, n_i, n_w, metadata,
     )
 

@@ -22,18 +22,20 @@ import math
 import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 import scipy.linalg as sla
 
-from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof
+from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof, feedback_matrices_from_2dof
 from amb_control.errors import ControllerFileError, ControllerStateError, DesignError, DesignParamsError
 from amb_driver.config_file import fields_mapping, load_yaml_section
 from amb_control.controller_file import ControllerFile, load_controller, save_controller
-from amb_ident.model_file import DesignModel
+from amb_ident.model_file import DesignModel, SystemMatrices
 from amb_control.weighting import InputWeightingParams, input_weighting
+
+if TYPE_CHECKING:  # imported by the design functions that build StateSpace objects: the runtime needs none
+    import control
 
 UM = 1e-6  # one micrometre in metres
 
@@ -212,7 +214,7 @@ class LQGiDesign:
         """The 2-DOF controller of eq. 2.33: inputs ``[y; r - y]``, output ``u``."""
         Ac, Bc, Cc = lqgi_controller_matrices(self.plant, self.weighting, self.K, self.L)
         p, m = self.plant.noutputs, self.plant.ninputs
-        return control.ss(Ac, Bc, Cc, np.zeros((m, 2 * p)), self.Ts)
+        return SystemMatrices(Ac, Bc, Cc, np.zeros((m, 2 * p)), self.Ts).ss()
 
     def feedback_controller(self) -> control.StateSpace:
         """``K_lq(z)`` of fig. 2.25 with ``u = -K_lq y`` at ``r = 0`` (eq. 2.35-2.36)."""
@@ -243,7 +245,8 @@ class LQGiDesign:
         metadata.update(extra_metadata or {})
         return ControllerFile(
             Ac=Ac, Bc=Bc, Cc=Cc, Dc=np.zeros((m, 2 * p)), K=self.K, L=self.L,
-            weighting=self.weighting, plant=self.plant, error_bound=self.error_bound,
+            weighting_matrices=SystemMatrices.of(self.weighting), plant_matrices=SystemMatrices.of(self.plant),
+            error_bound_matrices=None if self.error_bound is None else SystemMatrices.of(self.error_bound),
             current_limit_a=np.full(m, float(self.params.current_limit_a)),
             n_plant=n_p, n_integrator=n_i, n_weight=n_w, metadata=metadata,
         )
@@ -263,11 +266,13 @@ def reference_closed_loop(plant: control.StateSpace, weighting: control.StateSpa
     ])
     B = np.vstack([np.zeros((n_p, p)), np.eye(p), np.zeros((n_w, p))])
     C = np.hstack([Cp, np.zeros((p, p + n_w))])
-    return control.ss(A, B, C, np.zeros((p, p)), plant.dt)
+    return SystemMatrices(A, B, C, np.zeros((p, p)), plant.dt).ss()
 
 
 def to_design_units(plant: control.StateSpace) -> control.StateSpace:
     """The plant with its outputs in um (``C / 1 um``), the units the Riccati equations use."""
+    import control
+
     return control.ss(plant.A, plant.B, np.asarray(plant.C, float) / UM,
                       np.asarray(plant.D, float) / UM, plant.dt)
 
@@ -375,6 +380,8 @@ def design_lqgi(
         metadata["provenance"] = {"model": dict(model.metadata)}
     else:
         plant = model
+    import control
+
     if not isinstance(plant, control.StateSpace):
         raise DesignError(
             f"model must be a DesignModel or control.StateSpace, got {type(plant).__name__}")
@@ -441,12 +448,12 @@ def load_controller_checked(path: str | os.PathLike, expected_Ts: float | None =
     the controller must stabilize the stored nominal model (spectral radius below 1).
     """
     cf = load_controller(path, expected_Ts)
-    Ac, Bc, _ = lqgi_controller_matrices(cf.plant, cf.weighting, cf.K, cf.L)
+    Ac, Bc, _ = lqgi_controller_matrices(cf.plant_matrices, cf.weighting_matrices, cf.K, cf.L)
     if not (_close(cf.Ac, Ac) and _close(cf.Bc, Bc)):
         raise ControllerFileError(f"{path}: 'Ac'/'Bc' are not eq. 2.33 built from the stored K, L, "
                                   "plant and weighting (file corrupted or edited)")
-    ctrl = control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
-    rho = closed_loop_spectral_radius(cf.plant, controller_from_2dof(ctrl))
+    K_lq = feedback_matrices_from_2dof(SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts))
+    rho = closed_loop_spectral_radius(cf.plant_matrices, K_lq)
     if not rho < 1.0:
         raise ControllerFileError(
             f"{path}: the controller does not stabilize its nominal model "
@@ -465,7 +472,7 @@ def load_controller_robust(path: str | os.PathLike, expected_Ts: float | None = 
     no W_r cannot be checked and is refused, like one without a seal or with a broken one.
     """
     cf = load_controller_checked(path, expected_Ts)
-    if cf.error_bound is None:
+    if cf.error_bound_matrices is None:
         raise ControllerFileError(
             f"{path}: holds no W_r (eq. 2.14), so robustness against the model error (eq. 2.36) cannot "
             "be checked; design it with `design lqgi` from a model file with W_r")
@@ -539,8 +546,8 @@ class LQGiController:
         M[n:, :n] = cf.Cc
         self._M = np.ascontiguousarray(M)
         # Plant-input direction of the observer and the weighting filter (for the clipped current).
-        Bp = np.asarray(cf.plant.B, float)
-        Bw = np.asarray(cf.weighting.B, float)
+        Bp = np.asarray(cf.plant_matrices.B, float)
+        Bw = np.asarray(cf.weighting_matrices.B, float)
         self._Bu = np.vstack([Bp, np.zeros((n_i, m)), Bw])
         self._Ki = cf.K[:, n_p : n_p + n_i]
         self._K = cf.K

@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 import scipy.linalg as sla
 
 from amb_control.errors import DesignParamsError
+
+if TYPE_CHECKING:  # imported by the two design functions below: loading a controller file needs neither
+    import control
 
 
 @dataclass(frozen=True)
@@ -108,6 +111,8 @@ def scalar_weight(params: InputWeightingParams, Ts: float) -> control.StateSpace
     bilinear transform with their characteristic frequency pre-warped, so the corner and the peak
     sit at the stated frequencies.
     """
+    import control
+
     params.validate(Ts)
     if not params.enabled:
         return control.ss([], [], [], [[1.0]], Ts)
@@ -136,6 +141,8 @@ def input_weighting(params: InputWeightingParams, Ts: float, n_inputs: int) -> c
     ``D_w`` must be invertible: the LQR of eq. 2.30 then has the positive definite input weight
     ``D_w^T R_w D_w``. A bilinear-transformed biproper filter always has ``D_w != 0``.
     """
+    import control
+
     if not isinstance(n_inputs, int) or n_inputs < 1:
         raise DesignParamsError(f"n_inputs = {n_inputs!r}: must be a positive integer")
     w = scalar_weight(params, Ts)

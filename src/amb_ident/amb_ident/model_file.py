@@ -25,12 +25,14 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import control
 import numpy as np
 
 from amb_ident.errors import ModelFileError
+
+if TYPE_CHECKING:  # python-control is imported where a StateSpace is built: a node loading a file needs none
+    import control
 
 MODEL_FORMAT_VERSION = 1
 MODEL_KIND = "amb_model"
@@ -68,6 +70,41 @@ class DesignModel:
     @property
     def Ts(self) -> float:
         return float(self.plant.dt)
+
+
+class SystemMatrices(NamedTuple):
+    """A discrete-time state-space model as a file holds it: A, B, C, D and the sample time.
+
+    What a node checks at start-up (poles, closed-loop matrices) without importing python-control,
+    whose import costs a node about a second; :meth:`ss` builds the ``control.StateSpace``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+
+    @classmethod
+    def of(cls, sys) -> SystemMatrices:
+        """The matrices of any state-space object (``control.StateSpace`` or another SystemMatrices)."""
+        return cls(*(np.asarray(getattr(sys, k), dtype=float) for k in ("A", "B", "C", "D")), float(sys.dt))
+
+    @property
+    def nstates(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def ninputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def noutputs(self) -> int:
+        return self.C.shape[0]
+
+    def ss(self) -> control.StateSpace:
+        import control
+
+        return control.ss(self.A, self.B, self.C, self.D, self.dt)
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,6 +239,13 @@ def system_arrays(sys: control.StateSpace, prefix: str = "") -> dict[str, np.nda
 
 
 def read_error_bound(arrays, n_ch: int, Ts: float, path, error) -> control.StateSpace | None:
+    """W_r of eq. 2.14 from a file's ``Wr_*`` arrays (validated: shapes, stable), or None."""
+    Wr = error_bound_matrices(arrays, n_ch, Ts, path, error)
+    return None if Wr is None else Wr.ss()
+
+
+def error_bound_matrices(arrays, n_ch: int, Ts: float, path, error) -> SystemMatrices | None:
+    """``read_error_bound`` without building the StateSpace."""
     present = [k for k in ("Wr_A", "Wr_B", "Wr_C", "Wr_D") if k in arrays]
     if not present:
         return None
@@ -216,7 +260,7 @@ def read_error_bound(arrays, n_ch: int, Ts: float, path, error) -> control.State
     Dr = matrix_field(arrays, "Wr_D", (n_ch, n_ch), path, error)
     if nr and np.max(np.abs(np.linalg.eigvals(Ar))) >= 1.0:
         raise error(f"{path}: W_r (eq. 2.14) must be stable; Wr_A has a pole on or outside |z| = 1")
-    return control.ss(Ar, Br, Cr, Dr, Ts)
+    return SystemMatrices(Ar, Br, Cr, Dr, float(Ts))
 
 
 # --------------------------------------------------------------------------------------------
@@ -286,7 +330,7 @@ def _validate_model_arrays(arrays: dict, metadata: dict, path) -> DesignModel:
         got = metadata.get(key)
         if got is not None and list(got) != list(want):
             raise ModelFileError(f"{path}: metadata '{key}' = {got}; expected {list(want)}")
-    return DesignModel(control.ss(A, B, C, D, Ts), Bw, Cw, Wr, metadata)
+    return DesignModel(SystemMatrices(A, B, C, D, float(Ts)).ss(), Bw, Cw, Wr, metadata)
 
 
 def load_model(path: str | os.PathLike, expected_Ts: float | None = None) -> DesignModel:

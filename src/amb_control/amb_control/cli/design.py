@@ -45,7 +45,7 @@ from amb_control.analysis import (
 from amb_control.errors import AmbControlError, ControllerFileError, DesignParamsError
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, save_design
-from amb_ident.model_file import load_model, save_model
+from amb_ident.model_file import SystemMatrices, load_model, save_model
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.errors import AmbDriverError
 from amb_ident.errors import AmbIdentError, ReductionError
@@ -234,7 +234,7 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
         # live; without W_r it would be T unscaled, not the condition of eq. 3.8.
         raise UsageError(f"--model {model_file}: holds no W_r (eq. 2.14), so the robustness of eq. 3.8 "
                          "cannot be checked; give the identified model file with W_r")
-    cf = replace(cf, error_bound=model.error_bound)
+    cf = replace(cf, error_bound_matrices=SystemMatrices.of(model.error_bound))
     G = rep.lqgi_closed_loop(cf)
     models: dict = {}
     norms: dict[str, float] = {}  # small-gain norms known for exactly the arrays the file gets
