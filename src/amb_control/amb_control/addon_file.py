@@ -21,16 +21,18 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 
 from amb_control.errors import ControllerFileError
 from amb_control.repetitive import MODES, InternalModel, stability_norm
-from amb_ident.model_file import (arrays_sha256, check_format, expect_sample_time, finite_or_none,
+from amb_ident.model_file import (SystemMatrices, arrays_sha256, check_format, expect_sample_time, finite_or_none,
                                   matrix_field, read_npz, sample_time_field, seal_holds, system_arrays,
                                   write_npz)
+
+if TYPE_CHECKING:
+    import control
 
 ADDON_FORMAT_VERSION = 2
 KIND = "addon"
@@ -46,7 +48,7 @@ class AddonFileError(ControllerFileError):
 class AddonDesign:
     """What an add-on design file holds. ``metadata['models'][kind]`` has each model's figures."""
 
-    F: control.StateSpace
+    F: control.StateSpace  # SystemMatrices when loaded with matrices_only
     G: control.StateSpace
     models: dict[str, InternalModel]
     metadata: dict[str, Any] = field(default_factory=dict)
@@ -102,7 +104,7 @@ def save_addon_design(path: str | os.PathLike, design: AddonDesign,
     return write_npz(path, arrays, meta)
 
 
-def _system(arrays: dict, prefix: str, Ts: float, path, shape_io: tuple[int, int]) -> control.StateSpace:
+def _system(arrays: dict, prefix: str, Ts: float, path, shape_io: tuple[int, int]) -> SystemMatrices:
     err = AddonFileError
     A = arrays.get(prefix + "A")
     n = A.shape[0] if A is not None and A.ndim == 2 else None
@@ -115,12 +117,17 @@ def _system(arrays: dict, prefix: str, Ts: float, path, shape_io: tuple[int, int
     D = matrix_field(arrays, prefix + "D", (p, m), path, err)
     if n and np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
         raise err(f"{path}: '{prefix[:-1]}' must be stable (a pole on or outside |z| = 1)")
-    return control.ss(A, B, C, D, Ts)
+    return SystemMatrices(A, B, C, D, float(Ts))
 
 
 def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
-                      check_stability: bool = True, recompute: bool = False) -> AddonDesign:
-    """Read and validate an add-on design file (see the module docstring)."""
+                      check_stability: bool = True, recompute: bool = False,
+                      matrices_only: bool = False) -> AddonDesign:
+    """Read and validate an add-on design file (see the module docstring).
+
+    ``matrices_only``: F, G and each model's X0 stay ``SystemMatrices`` instead of becoming
+    ``control.StateSpace``; enough to run the design (``RepetitiveAddon``), and python-control is
+    not imported (the add-on node loads this way; its import is a second of the node's start)."""
     err = AddonFileError
     arrays, meta = read_npz(path, err)
     check_format(meta, KIND, ADDON_FORMAT_VERSION, path, err)
@@ -149,16 +156,19 @@ def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise err(f"{path}: models.{kind}.{name} = {value!r}; must be an integer >= 1")
         x0 = _system(arrays, f"{kind}_", Ts, path, (1, 1))
+        if not matrices_only:
+            x0 = x0.ss()
         model = InternalModel(kind, preview, delay, x0, dict(info.get("parameters", {})))
         if check_stability:
-            norm = stability_norm(G, F, preview, x0) if recompute else info.get("stability_norm")
+            norm = (stability_norm(G.ss(), F.ss(), preview, SystemMatrices.of(x0).ss()) if recompute
+                    else info.get("stability_norm"))
             if not isinstance(norm, (int, float)) or isinstance(norm, bool) or not norm < 1.0:
                 raise err(f"{path}: the {kind} design fails its small-gain condition (eq. 3.2/3.11): "
                           f"norm {norm if not isinstance(norm, float) else round(norm, 4)}, must be below 1")
             info = {**info, "stability_norm": float(norm)}
         models[kind] = model
         models_meta[kind] = info
-    return AddonDesign(F, G, models, meta)
+    return AddonDesign(F, G, models, meta) if matrices_only else AddonDesign(F.ss(), G.ss(), models, meta)
 
 
 def require_robust_model(design: AddonDesign, kind: str, path) -> None:

@@ -37,17 +37,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 
-from amb_control.allpass import design_peak_filter, design_phase_compensator
 from amb_control.analysis import controller_from_2dof
 from amb_control.controller_file import ControllerFile
 from amb_control.errors import DesignError, DesignParamsError
 from amb_driver.config_file import fields_mapping
 from amb_control.lqgi import reference_closed_loop
+
+if TYPE_CHECKING:  # the design functions import it: the add-on node running a loaded design needs none
+    import control
 
 MODES = ("repetitive", "peak", "phase_comp")
 N_AXES = 4
@@ -69,6 +70,8 @@ def zero_phase_lowpass(q_order: int) -> np.ndarray:
 
 def fir_state_space(taps, Ts: float, n_ch: int = 1) -> control.StateSpace:
     """The causal FIR ``sum_j taps[j] z^-j`` as a state space, the same on ``n_ch`` channels."""
+    import control
+
     taps = np.asarray(taps, float)
     n = len(taps) - 1
     if n == 0:
@@ -86,6 +89,8 @@ def delay_state_space(samples: int, Ts: float, n_ch: int = 1) -> control.StateSp
 
 
 def _diagonal(siso: control.StateSpace, n_ch: int = N_AXES) -> control.StateSpace:
+    import control
+
     return control.append(*[siso] * n_ch)
 
 
@@ -95,6 +100,8 @@ def hinf_norm(sys: control.StateSpace) -> float:
     ``control.norm`` returns inf for any pole within 1e-5 of the unit circle, which the lightly damped
     housing mode of the closed loop (|z| = 0.9996) comes close to; AB13DD itself handles it.
     """
+    import control
+
     if sys.nstates and np.max(np.abs(np.linalg.eigvals(np.asarray(sys.A, float)))) >= 1.0:
         return math.inf
     return float(control.linfnorm(sys, tol=1e-8)[0])
@@ -192,6 +199,8 @@ def model_matching_plant(G: control.StateSpace, preview: int, alpha: float,
     from w is ``[(z^-m I - G F) W; alpha F W]``, eq. 3.5 with the causal weight ``W = z^-Nq q``
     (``|W| = |q|``).
     """
+    import control
+
     Ts = G.dt
     p = G.noutputs
     Wq = fir_state_space(weight_taps, Ts, p)
@@ -219,6 +228,7 @@ def hinf_model_matching(P: control.StateSpace, n_ch: int, tolerance: float = 0.0
     computed independently, is at most gamma: SB10DD can return a controller at a gamma it does
     not reach.
     """
+    import control
     from slycot import sb10dd
 
     A, B, C, D = (np.asarray(x, float) for x in (P.A, P.B, P.C, P.D))
@@ -261,6 +271,8 @@ def hinf_model_matching(P: control.StateSpace, n_ch: int, tolerance: float = 0.0
 def stability_norm(G: control.StateSpace, F: control.StateSpace, preview: int,
                    weight: control.StateSpace) -> float:
     """``|| W (z^-m I - G F) ||_inf`` with a SISO weight W on every axis: eq. 3.2 (W = q), eq. 3.11 (W = L)."""
+    import control
+
     Ts = G.dt
     p = G.noutputs
     E = control.parallel(delay_state_space(preview, Ts, p), -control.series(F, G))
@@ -334,6 +346,8 @@ class InternalModel:
 
     def state_space(self, n_ch: int = N_AXES) -> control.StateSpace:
         """D as a diagonal ``n_ch x n_ch`` state space (for closed-loop stability checks)."""
+        import control
+
         X = control.series(delay_state_space(self.delay, self.Ts), self.x0)
         D = control.feedback(X, delay_state_space(self.preview, self.Ts), sign=+1)
         return _diagonal(D, n_ch)
@@ -357,6 +371,8 @@ def classical_internal_model(period_samples: int, preview: int, q_order: int, Ts
 def peak_internal_model(period_samples: int, preview: int, peaks_hz, bandwidth_hz: float,
                         Ts: float) -> InternalModel:
     """Eq. 3.9 with the preview: ``X = z^(-N+m) L``; the peaks must be harmonics of fs/N."""
+    from amb_control.allpass import design_peak_filter
+
     _check_period(period_samples, preview, 0, "peak")
     base = 1.0 / (period_samples * Ts)
     peaks = [float(p) for p in peaks_hz]
@@ -372,6 +388,10 @@ def peak_internal_model(period_samples: int, preview: int, peaks_hz, bandwidth_h
 
 def phase_comp_internal_model(preview: int, targets_hz, bandwidth_hz: float, Ts: float) -> InternalModel:
     """Eq. 3.17 in causal form: ``X = z^-1 AP L`` with AP the phase of ``z^(m+1)`` at the targets."""
+    import control
+
+    from amb_control.allpass import design_peak_filter, design_phase_compensator
+
     targets = [float(f) for f in targets_hz]
     L = design_peak_filter(targets, bandwidth_hz, 1.0 / Ts)
     AP = design_phase_compensator(targets, preview + 1, 1.0 / Ts)
@@ -393,6 +413,8 @@ def addon_feedback_controller(cf: ControllerFile, F: control.StateSpace,
                               model: InternalModel) -> control.StateSpace:
     """``K_rep`` of eq. 3.7 with ``u = -K_rep y`` at ``r = 0``: the LQGi with ``c = F D (-y)`` added
     to its reference (the two share the LQGi's states, so this is one interconnection)."""
+    import control
+
     p = cf.plant.noutputs
     ctrl = control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
     FD = control.series(model.state_space(p), F)                       # y -> F D y
@@ -407,6 +429,8 @@ def addon_feedback_controller(cf: ControllerFile, F: control.StateSpace,
 def addon_controller_response(cf: ControllerFile, F: control.StateSpace, model: InternalModel,
                               freqs_hz) -> np.ndarray:
     """``K_rep(e^{jw}) = K_lq + C_1 F D`` (eq. 3.7), ``(nf, m, p)``; C_1 is the LQGi's reference path."""
+    import control
+
     p = cf.plant.noutputs
     ctrl = control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
     K_lq = _freq_response(controller_from_2dof(ctrl), freqs_hz)
@@ -466,6 +490,8 @@ def analysis_grid(Ts: float, model: InternalModel | None = None) -> np.ndarray:
 def analyze_addon(cf: ControllerFile, inversion: InversionFilter, model: InternalModel,
                   freqs_hz=None) -> AddonAnalysis:
     """The figures of sec. 3.1.2 for one internal model, against the controller file's nominal model."""
+    import control
+
     G = lqgi_closed_loop(cf)
     norm = stability_norm(G, inversion.F, model.preview, model.weight())
     f = analysis_grid(cf.Ts, model) if freqs_hz is None else np.asarray(freqs_hz, float)

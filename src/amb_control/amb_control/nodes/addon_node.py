@@ -169,7 +169,7 @@ class AddonNode(Node):
         if not Path(path).is_file():
             raise ValueError(f"design_file: {path!r} does not exist")
         try:
-            design = load_addon_design(path, expected_Ts=self.Ts)
+            design = load_addon_design(path, expected_Ts=self.Ts, matrices_only=True)
         except AddonFileError as err:
             raise ValueError(f"design_file: {err}") from err
         except Exception as err:  # noqa: BLE001 - whatever a damaged file raises, the node stays up
