@@ -143,8 +143,10 @@ def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
                   "(file edited or damaged)")
     Ts = sample_time_field(arrays, meta, path, err)
     expect_sample_time(Ts, expected_Ts, path, err)
-    F = _system(arrays, "F_", Ts, path, (4, 4))
-    G = _system(arrays, "G_", Ts, path, (4, 4))
+    # the systems as the design runs them: plain matrices, or StateSpace objects built once here
+    system = (lambda m: m) if matrices_only else SystemMatrices.ss
+    F = system(_system(arrays, "F_", Ts, path, (4, 4)))
+    G = system(_system(arrays, "G_", Ts, path, (4, 4)))
     models = {}
     for kind, info in models_meta.items():
         if kind not in MODES:
@@ -155,20 +157,21 @@ def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
         for name, value in (("preview", preview), ("delay", delay)):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise err(f"{path}: models.{kind}.{name} = {value!r}; must be an integer >= 1")
-        x0 = _system(arrays, f"{kind}_", Ts, path, (1, 1))
-        if not matrices_only:
-            x0 = x0.ss()
+        x0 = system(_system(arrays, f"{kind}_", Ts, path, (1, 1)))
         model = InternalModel(kind, preview, delay, x0, dict(info.get("parameters", {})))
         if check_stability:
-            norm = (stability_norm(G.ss(), F.ss(), preview, SystemMatrices.of(x0).ss()) if recompute
-                    else info.get("stability_norm"))
+            if recompute:
+                G_ss, F_ss, x0_ss = (SystemMatrices.ss(s) if matrices_only else s for s in (G, F, x0))
+                norm = stability_norm(G_ss, F_ss, preview, x0_ss)
+            else:
+                norm = info.get("stability_norm")
             if not isinstance(norm, (int, float)) or isinstance(norm, bool) or not norm < 1.0:
                 raise err(f"{path}: the {kind} design fails its small-gain condition (eq. 3.2/3.11): "
                           f"norm {norm if not isinstance(norm, float) else round(norm, 4)}, must be below 1")
             info = {**info, "stability_norm": float(norm)}
         models[kind] = model
         models_meta[kind] = info
-    return AddonDesign(F, G, models, meta) if matrices_only else AddonDesign(F.ss(), G.ss(), models, meta)
+    return AddonDesign(F, G, models, meta)
 
 
 def require_robust_model(design: AddonDesign, kind: str, path) -> None:

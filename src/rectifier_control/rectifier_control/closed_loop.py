@@ -472,7 +472,7 @@ def source_offset_run(design: RectifierControllerDesign, mode: str, frequency_hz
     run_rectifier(plant, ctl, int(round(0.2 / c.Ts)))
     ctl.set_mode(mode)
     before = run_rectifier(plant, ctl, int(round(synchronized_s / c.Ts)))
-    peak = float(np.max(np.abs(before.current[-min(len(before.current), int(round(1.0 / c.Ts))):])))
+    peak = float(np.max(np.abs(before.current[-int(round(1.0 / c.Ts)):])))  # the last second (or all of it)
     plant.set_source(plant.source[0], frequency_hz)
     after = run_rectifier(plant, ctl, int(round(seconds / c.Ts)))
     return SourceOffsetRun(mode, float(frequency_hz), checked, peak, after, ctl.mode, ctl.fallback_reason)
