@@ -11,8 +11,8 @@ import pytest
 from amb_control.addon_file import load_addon_design
 from amb_control.analysis import controller_from_2dof, sensitivity_response
 from amb_control.fault_calibration import Condition, calibrate_threshold, monitored_run
-from amb_control.fault_detection import (FAULT, OK, WARN, FaultLatch, ResidualDesign, ResidualDetector,
-                                         ResidualSettings, Verdict, Watchdogs, WatchdogSettings,
+from amb_control.fault_detection import (FAULT, OBSERVER_SETTLE_S, OK, WARN, FaultLatch, ResidualDesign,
+                                         ResidualDetector, ResidualSettings, Verdict, Watchdogs, WatchdogSettings,
                                          low_gain_observer_gain)
 from amb_control.lqgi import LQGiController, load_controller_checked
 from amb_control.orbits import OrbitReference, OrbitSettings
@@ -84,6 +84,45 @@ def test_residual_of_the_model_itself_vanishes_and_a_periodic_disturbance_is_com
     det0 = ResidualDetector(design, settings, cf.Ts)
     values0 = [det0.step(y, u, 0.0) for y, u in linear_loop(cf, 3000, lambda k: np.zeros(4))]
     assert max(values0) < 1e-15  # model = plant, no disturbance: nothing to see
+
+
+def test_a_controller_swap_restarts_s_and_restarts_the_observer_only_for_a_new_model(cf, addon_file):
+    # The monitor follows the stabilizer's swaps with change_design: S (eq. 2.35) belongs to the
+    # controller that answers. Checked exactly (same arithmetic, tolerance 0) against detectors
+    # that start where the swapped one should stand.
+    # arm_samples above the revolution ring's length (0.2 s for min_spin_hz 5), so it alone decides.
+    settings = ResidualSettings(arm_samples=2500)
+    design = ResidualDesign.from_controller_file(cf)
+    rng = np.random.default_rng(11)
+    swap = 3000
+    data = list(linear_loop(cf, swap + round(OBSERVER_SETTLE_S / cf.Ts) + 500, lambda k: 1e-7 * rng.standard_normal(4)))
+    # The same model (a design file swapped for one with the same nominal model): the observer goes
+    # on, only S and the revolution ring restart, and the detector re-arms after arm_samples.
+    det, ref = ResidualDetector(design, settings, cf.Ts), ResidualDetector(design, settings, cf.Ts)
+    for y, u in data[:swap]:
+        det.step(y, u, 0.0), ref.step(y, u, 0.0)
+    assert det.armed and det.change_design(design) is True and not det.armed
+    armed = []
+    for y, u in data[swap:]:
+        det.step(y, u, 0.0), ref.step(y, u, 0.0)
+        np.testing.assert_array_equal(det.eps, ref.eps)  # the observer was kept
+        armed.append(det.armed)
+    assert armed.index(True) == settings.arm_samples  # judged again from the 2501st sample after the swap
+    # A new model (the stabilizer swapped to the 32-state LQGi): the observer restarts from rest and
+    # the detector re-arms as after a late join, OBSERVER_SETTLE_S later.
+    other = ResidualDesign.from_controller_file(load_controller_checked(addon_file["controller"]))
+    det = ResidualDetector(design, settings, cf.Ts)
+    for y, u in data[:swap]:
+        det.step(y, u, 0.0)
+    fresh = ResidualDetector(other, settings, cf.Ts)
+    fresh.restart()
+    assert det.change_design(other) is False and det.design is other
+    values, armed = [], []
+    for y, u in data[swap:]:
+        values.append((det.step(y, u, 0.0), fresh.step(y, u, 0.0)))
+        armed.append((det.armed, fresh.armed))
+    assert all(a == b for a, b in values) and all(a == b for a, b in armed)
+    assert [a for a, _ in armed].index(True) == round(OBSERVER_SETTLE_S / cf.Ts)
 
 
 def test_watchdogs_and_latch():

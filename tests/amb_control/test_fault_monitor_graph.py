@@ -1,6 +1,7 @@
 """The `amb_fault_monitor` node on the graph (sec. 4.4): it detects an injected fault at the very
 sample the offline loop does, turns the add-on off and spins the rotor down while the LQGi keeps it
-levitated; a FAULT latches until ~/reset; stale sensors are a FAULT too."""
+levitated; it follows the stabilizer's controller swaps; a FAULT latches until ~/reset; stale
+sensors are a FAULT too."""
 
 import math
 
@@ -10,7 +11,7 @@ from std_srvs.srv import Trigger
 
 from amb_msgs.msg import FaultStatus
 from amb_control.addon_file import load_addon_design
-from amb_control.fault_calibration import Condition, calibrate_threshold, monitored_run
+from amb_control.fault_calibration import Condition, StabilizerSwap, calibrate_threshold, monitored_run
 from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
 from amb_control.lqgi import LQGiController, load_controller_checked
 from amb_control.orbits import OrbitReference, OrbitSettings
@@ -69,6 +70,54 @@ def test_graph_monitor_detects_at_the_offline_sample_and_falls_back(addon_file, 
     # Levitating on the LQGi alone: peak |r - y| below a quarter of the backup clearance.
     assert not run.touchdown
     assert np.max(np.abs(run.errors()[AT:])) < 0.25 * rig.backup_bearings.front.clearance_m
+
+
+def test_graph_monitor_follows_a_stabilizer_swap_and_detects_at_the_offline_sample(addon_file, controller_file,
+                                                                                   tmp_path):
+    """The stabilizer swaps from the 32-state LQGi to the commissioning one while the rotor spins;
+    the monitor judges from the applied sample on against the new file's model and S (eq. 2.35),
+    re-arms, and catches a fault injected after the swap at the sample, and with the residual, that
+    the offline loop replaying the same swap gives."""
+    rig = load_rig()
+    old_cf, new_cf = load_controller_checked(addon_file["controller"]), load_controller_checked(controller_file)
+    old, new = ResidualDesign.from_controller_file(old_cf), ResidualDesign.from_controller_file(new_cf)
+    threshold = calibrate_threshold(rig, str(controller_file), new, ResidualSettings(), [Condition("spin", 200.0)],
+                                    duration_s=0.3, seed=1).threshold_m
+    shadow, request_at = 500, 1000
+    # The fault comes after the re-arming: the model changes with the file, so the observer
+    # restarts and the residual is judged only after OBSERVER_SETTLE_S (1 s) plus the shadowing,
+    # wherever the swap lands (the runner asks once it has seen sample 1000, the loop runs on).
+    at = 14000
+    n = at + 1000
+    run = run_on_graph(addon_file["controller"], n, spin_hz=200.0, monitor={"residual_threshold_m": threshold},
+                       stabilizer_parameters={"shadow_samples": shadow}, log_dir=tmp_path,
+                       actions=[(request_at, "amb_stabilizer", {"controller_file": str(controller_file),
+                                                                "change_reason": "test: commissioning LQGi"})],
+                       driver_parameters={"fault.kind": "actuator_gain", "fault.gain": 0.7, "fault.at_sample": at})
+    ((accepted, *_),) = [sw for sw in run.switches if sw[1] == "amb_stabilizer" and sw[2] == "accepted"]
+    ((applied, *_),) = [sw for sw in run.switches if sw[1] == "amb_stabilizer" and sw[2] == "applied"]
+    assert applied == accepted + shadow + 1 and applied + 10000 + shadow < at, (accepted, applied)
+    report = run.final_reports["amb_fault_monitor"]
+    assert report["residual_controller"] == str(controller_file) and report["residual_swaps"] == "1"
+    assert report["late_swap_samples"] == "0" and report["residual_off"] == ""
+    # Offline: the same loop with the same swap (BumplessTransfer, requested before the sample after
+    # the accepted event's) and a detector that follows it.
+    sim = Simulator(rig, seed=0)
+    sim.set_spin(200.0, math.inf)
+    sim.inject_fault(InjectedFault("actuator_gain", at, "V13", gain=0.7))
+    offline = monitored_run(sim, LQGiController(old_cf), n, ResidualDetector(old, ResidualSettings(), rig.Ts),
+                            threshold, swap=StabilizerSwap(accepted + 1, LQGiController(new_cf), shadow, new))
+    assert offline.switch_sample == applied and offline.detected_sample is not None
+    assert (offline.detected_sample - at) * rig.Ts <= 0.020
+    faults = [f for f in run.faults if f[3] == "amb_fault_monitor" and f[1] == FaultStatus.FAULT]
+    assert faults and faults[0][2] == "residual", run.faults
+    # Lockstep: the graph is the offline loop, so the same sample exactly, and the FAULT's detail
+    # quotes the offline detection signal of that sample (to the 3 digits it prints).
+    k = offline.detected_sample
+    assert faults[0][0] == k
+    assert f"filtered residual {offline.signal[k] * 1e6:.3g} um above" in faults[0][4], (faults[0], offline.signal[k])
+    assert not [f for f in run.faults if f[3] == "amb_fault_monitor" and f[1] == FaultStatus.FAULT and f[0] < at]
+    assert not run.touchdown
 
 
 def test_fault_latches_until_reset_and_stale_sensors_are_a_fault(controller_file, tmp_path):

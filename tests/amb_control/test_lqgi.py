@@ -11,6 +11,7 @@ import pytest
 
 from amb_control.errors import ControllerStateError, DesignError, DesignParamsError
 from amb_control.lqgi import (
+    BumplessTransfer,
     LQGiController,
     LQGiDesignParams,
     augmented_system,
@@ -334,3 +335,34 @@ def test_shadow_tracking_then_match_output_switches_without_a_bump(plant, design
     y = C @ x
     u_live, u_new = live.step(y, r), incoming.step(y, r)
     assert np.max(np.abs(u_new - u_live)) <= 1e-6 * np.max(np.abs(u_live)) + 1e-12
+
+
+def test_bumpless_transfer_shadows_for_the_requested_samples_then_answers_with_the_live_output(plant, design):
+    # What the stabilizer node runs on a swap (and an offline loop can replay): the new controller
+    # shadows for exactly `shadow` samples, then its first command is the one the outgoing
+    # controller would have given (match_output solves a square K_i system: 1e-9 relative).
+    A, B, C = (np.asarray(x) for x in (plant.A, plant.B, plant.C))
+    other = design_lqgi(plant, replace(PARAMS, position_weight=3e-3))
+    transfer = BumplessTransfer(LQGiController.from_design(design))
+    outgoing = LQGiController.from_design(design)  # the live controller had there been no swap
+    incoming = LQGiController.from_design(other)
+    rng = np.random.default_rng(7)
+    x, r = np.zeros(A.shape[0]), np.zeros(4)
+    request, shadow = 400, 250
+    switched_at = []
+    for k in range(1000):
+        y = C @ x + 1e-8 * rng.standard_normal(4)
+        if k == request:
+            transfer.request(incoming, shadow)
+        u = transfer.step(y, r)
+        u_out = outgoing.step(y, r)
+        if k <= request + shadow - 1:
+            np.testing.assert_array_equal(u, u_out)  # the live one answers throughout the shadow
+        if k == request + shadow:
+            np.testing.assert_allclose(u, u_out, rtol=1e-9, atol=1e-15)
+        if transfer.switched:
+            switched_at.append(k)
+        x = A @ x + B @ u
+    assert switched_at == [request + shadow - 1] and transfer.live is incoming and transfer.pending is None
+    with pytest.raises(ValueError, match=r"shadow_samples: got 0; accepted: an integer >= 1"):
+        transfer.request(outgoing, 0)

@@ -20,7 +20,7 @@ from amb_control.addon_file import AddonDesign
 from amb_control.closed_loop import simulate_closed_loop
 from amb_control.fault_detection import (ResidualDesign, ResidualSettings, calibrated_threshold,
                                          detection_signal)
-from amb_control.lqgi import LQGiController
+from amb_control.lqgi import BumplessTransfer, LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import RepetitiveAddon
 from amb_driver.rig import Rig
@@ -80,18 +80,38 @@ class MonitoredRun:
     signal: np.ndarray        # detection signal per sample (0 before arming), m
     detected_sample: int | None
     touchdown: bool
+    switch_sample: int | None = None  # with a swap: the first sample the new controller answered
 
 
-def monitored_run(sim: Simulator, controller: LQGiController, n_samples: int, detector, threshold_m: float,
-                  handover=None, reference_source=None) -> MonitoredRun:
+@dataclass(frozen=True)
+class StabilizerSwap:
+    """A controller swap in an offline monitored run, as the stabilizer makes it on the graph: the
+    request lands before sample ``request_sample``, ``controller`` shadows the live one for
+    ``shadow_samples`` and then answers; the detector judges against ``design`` from that sample on."""
+
+    request_sample: int
+    controller: LQGiController
+    shadow_samples: int
+    design: ResidualDesign
+
+
+def monitored_run(sim: Simulator, controller: LQGiController | BumplessTransfer, n_samples: int, detector,
+                  threshold_m: float, handover=None, reference_source=None,
+                  swap: StabilizerSwap | None = None) -> MonitoredRun:
     """Step ``simulate_closed_loop`` one sample at a time with ``detector`` (a ``ResidualDetector``)
     fed y_k and u_k; at the first armed sample above ``threshold_m`` the add-on ``handover``
     (``AddonHandover``) switches off from the next sample on, as the monitor's parameter call does
-    on the graph (there it lands a few samples later, when the call arrives)."""
+    on the graph (there it lands a few samples later, when the call arrives). With ``swap`` the
+    controller is a ``BumplessTransfer`` and the detector follows the swap as the monitor node does;
+    ``switch_sample`` is then the first sample the new controller answered."""
+    if swap is not None and not isinstance(controller, BumplessTransfer):
+        controller = BumplessTransfer(controller)
     positions, errors, currents = (np.empty((n_samples, 4)) for _ in range(3))
     signal = np.zeros(n_samples)
-    detected, touchdown = None, False
+    detected, touchdown, switch_sample = None, False, None
     for k in range(n_samples):
+        if swap is not None and k == swap.request_sample:
+            controller.request(swap.controller, swap.shadow_samples)
         run = simulate_closed_loop(sim, controller, 1, addon=handover, reference_source=reference_source)
         positions[k], errors[k], currents[k] = run.positions[0], run.errors()[0], run.currents[0]
         touchdown |= run.touchdown
@@ -102,4 +122,7 @@ def monitored_run(sim: Simulator, controller: LQGiController, n_samples: int, de
                 detected = k
                 if handover is not None:
                     handover.switch(None)
-    return MonitoredRun(positions, errors, currents, signal, detected, touchdown)
+        if swap is not None and controller.switched:  # judged from the next sample on against the new S
+            detector.change_design(swap.design)
+            switch_sample = k + 1
+    return MonitoredRun(positions, errors, currents, signal, detected, touchdown, switch_sample)

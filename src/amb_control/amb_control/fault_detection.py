@@ -108,11 +108,24 @@ class ResidualSettings:
     min_spin_hz: float = 5.0     # below it, no comparison over the revolution
 
 
+# An observer started from rest on a loop already running corrects only its unstable modes; the
+# stable ones keep their initial error for a few of the model's slowest time constants (about 1 s on
+# the rig), so a residual restarted mid-run (a late join, lost samples, a new model) is judged only
+# after this long.
+OBSERVER_SETTLE_S = 1.0
+
+
 class ResidualDetector:
     """Steps the low-gain observer and the S filter per sample; returns the detection signal."""
 
     def __init__(self, design: ResidualDesign, settings: ResidualSettings, Ts: float) -> None:
-        self.design, self.settings, self.Ts = design, settings, Ts
+        self.settings, self.Ts = settings, Ts
+        self._ring_len = int(math.ceil(1.0 / (settings.min_spin_hz * Ts))) + 2
+        self._use(design)
+        self.reset()
+
+    def _use(self, design: ResidualDesign) -> None:
+        self.design = design
         P, S = design.plant, design.S
         self._A, self._B, self._C = (np.asarray(m, float) for m in (P.A, P.B, P.C))
         self._L = np.asarray(design.L, float)
@@ -120,25 +133,49 @@ class ResidualDetector:
         self._MS = np.block([[np.asarray(S.A, float), np.asarray(S.B, float)],
                              [np.asarray(S.C, float), np.asarray(S.D, float)]])
         self._nS = S.nstates
-        p = self._C.shape[0]
-        self._ring_len = int(math.ceil(1.0 / (settings.min_spin_hz * Ts))) + 2
-        self.reset()
-        self._p = p
+        self._p = self._C.shape[0]
 
     def reset(self) -> None:
-        n, p = self._A.shape[0], self._C.shape[0]
-        self._x = np.zeros(n)
-        self._xs = np.zeros(self._nS + p)
-        self._ring = np.zeros((self._ring_len, p))
+        """Start from rest, as at the loop's sample 0 (judged after ``settings.arm_samples``)."""
+        self._x = np.zeros(self._A.shape[0])
+        self._restart_filter(self.settings.arm_samples)
         self.samples = 0
         self.value = 0.0
-        self.eps = np.zeros(p)
-        self.filtered = np.zeros(p)
+        self.eps = np.zeros(self._p)
+
+    def _restart_filter(self, arm_samples: int) -> None:
+        self._xs = np.zeros(self._nS + self._p)
+        self._ring = np.zeros((self._ring_len, self._p))
+        self._stored = 0                 # revolution ring entries from the present S
+        self._arm_left = arm_samples     # samples still to settle before judging
+        self.filtered = np.zeros(self._p)
+
+    def restart(self) -> None:
+        """Start from rest on a loop already running (a late join, samples lost): judged after
+        ``OBSERVER_SETTLE_S`` (or ``settings.arm_samples`` if longer)."""
+        self.reset()
+        self._arm_left = max(self.settings.arm_samples, int(round(OBSERVER_SETTLE_S / self.Ts)))
+
+    def change_design(self, design: ResidualDesign) -> bool:
+        """Judge from the next sample on against ``design``: the stabilizer swapped controllers, so
+        S (eq. 2.35) changed and perhaps the nominal model. S's state and the revolution ring
+        restart and the detector re-arms after ``settings.arm_samples``; the observer keeps its
+        state if the model is the same (returns True), else it restarts from rest and the detector
+        re-arms as after a late join (``restart``)."""
+        P, old = design.plant, (self._A, self._B, self._C, self._L)
+        same = all(np.array_equal(np.asarray(m, float), o)
+                   for m, o in zip((P.A, P.B, P.C, design.L), old))
+        self._use(design)
+        if same:
+            self._restart_filter(self.settings.arm_samples)
+        else:
+            self.restart()
+        return same
 
     @property
     def armed(self) -> bool:
         """Judged only once the observer and S have settled and a slowest revolution is stored."""
-        return self.samples > max(self.settings.arm_samples, self._ring_len)
+        return self._arm_left < 0 and self._stored > self._ring_len
 
     def step(self, y: np.ndarray, u: np.ndarray, spin_hz: float) -> float:
         """Take y_k (m), the current command u_k answering it (A) and the spin rate; return the
@@ -153,7 +190,7 @@ class ResidualDetector:
         rf = out[self._nS:]
         i = self.samples % self._ring_len
         self._ring[i] = rf
-        if spin_hz >= self.settings.min_spin_hz and self.samples >= self._ring_len:
+        if spin_hz >= self.settings.min_spin_hz and self._stored >= self._ring_len:
             lag = 1.0 / (spin_hz * self.Ts)       # samples per revolution
             j = int(lag)
             frac = lag - j
@@ -164,6 +201,8 @@ class ResidualDetector:
             signal = rf
         self.eps, self.filtered = eps, rf
         self.samples += 1
+        self._stored = min(self._stored + 1, self._ring_len + 1)
+        self._arm_left -= 1
         self.value = float(np.max(np.abs(signal)))
         return self.value
 

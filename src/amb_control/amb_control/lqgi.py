@@ -678,3 +678,42 @@ class LQGiController:
     def output(self) -> np.ndarray:
         """``u_k`` the next ``step()`` will return before limits (``-K`` times the state)."""
         return self._M[self._n :, : self._n] @ self._x
+
+
+class BumplessTransfer:
+    """The live LQGi and, during a swap, the incoming one in its shadow (the stabilizer's switch).
+
+    ``request(new, shadow_samples)``: from the next ``step()`` on, ``new`` runs beside the live
+    controller for ``shadow_samples`` samples, its observer driven by the currents actually applied
+    (``step_tracking``); on the last of them its integrators are set so that its first output
+    equals the live controller's next one (``match_output``), and it answers from the following
+    sample on. ``switched`` says that the sample just stepped was the live one's last. The same
+    object runs in the stabilizer node and in an offline loop (``simulate_closed_loop``), so a swap
+    on the graph can be reproduced sample for sample.
+    """
+
+    def __init__(self, live: LQGiController) -> None:
+        self.live = live
+        self.pending: LQGiController | None = None
+        self.shadow_left = 0
+        self.switched = False
+        self._zeros = np.zeros(live._p)
+
+    def request(self, controller: LQGiController, shadow_samples: int) -> None:
+        """Start shadowing ``controller`` (replacing a pending one) for ``shadow_samples`` >= 1 samples."""
+        if int(shadow_samples) < 1:
+            raise ValueError(f"shadow_samples: got {shadow_samples!r}; accepted: an integer >= 1")
+        self.pending, self.shadow_left = controller, int(shadow_samples)
+
+    def step(self, y, r=None, out: np.ndarray | None = None) -> np.ndarray:
+        """``u_k`` from the live controller (``LQGiController.step``); the pending one shadows it."""
+        u = self.live.step(y, r, out=out)
+        self.switched = False
+        pending = self.pending
+        if pending is not None:
+            pending.step_tracking(y, self._zeros if r is None else r, u)
+            self.shadow_left -= 1
+            if self.shadow_left <= 0:
+                pending.match_output(self.live.output())
+                self.live, self.pending, self.switched = pending, None, True
+        return u

@@ -55,7 +55,7 @@ from amb_msgs.msg import BearingSensors, ControllerSwitch, PositionReference, Re
 from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_design, require_controller_pairing,
                                     require_robust_model)
 from amb_control.lqgi import file_sha256
-from amb_control.nodes.switch_events import CHANGE_REASON, SWITCH_TOPIC, SwitchEvents, SwitchRequest
+from amb_control.nodes.switch_events import CHANGE_REASON, STABILIZER_NODE, SWITCH_TOPIC, SwitchEvents, SwitchRequest
 from amb_control.repetitive import MODES, AddonHandover, RepetitiveAddon
 from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.executor import run_node
@@ -66,7 +66,6 @@ from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.sample_inputs import SampleAlignedInput
 
-STABILIZER_NODE = "amb_stabilizer"
 SWITCH_PARAMETERS = ("mode", "design_file")
 
 ADDON_PARAMETERS = [

@@ -17,8 +17,19 @@ Health goes out on /diagnostics.
 The observer starts at rest, like the rotor at sample 0; the node therefore subscribes to the
 sensors only once its commands link is matched, so that a lockstep driver waiting for its sensor
 subscribers starts with the monitor fully connected. A monitor that joins a loop already running
-starts from a wrong state, which the low-gain observer corrects only in its unstable modes: give it
-an ``arm_s`` of a few of the model's slowest time constants (about 1 s on the rig).
+starts from a wrong state, which the low-gain observer corrects only in its unstable modes, so it
+judges the residual only after ``OBSERVER_SETTLE_S`` (1 s, a few of the model's slowest time
+constants on the rig).
+
+The residual follows the stabilizer's controller swaps (/amb/switch, the same events the add-on
+pairs with): S of eq. 2.35 belongs to the controller that answers the sample, so from the
+``applied`` event's sample on the monitor judges against the new file's model and S, and re-arms
+(after ``arm_s``, or after ``OBSERVER_SETTLE_S`` if the nominal model changed too). Between the
+``accepted`` and ``applied`` events (the stabilizer's shadowing) it holds its judgement, so that no
+sample is judged against the wrong S; a hold longer than ``SWITCH_HOLD_SAMPLES`` is given up with
+an error. The threshold stays as set: calibrate it for each controller (`experiment faults`). A file
+the monitor cannot load turns the residual check off, with a WARN on /amb/fault, until a
+controller it can load runs again; the watchdogs go on.
 """
 
 from __future__ import annotations
@@ -36,12 +47,13 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
-from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
+from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus
 from amb_control.errors import AmbControlError, ControllerFileError
-from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OK, WARN, FaultLatch, ResidualDesign,
-                                         ResidualDetector, ResidualSettings, Verdict, Watchdogs,
-                                         WatchdogSettings, residual_verdict)
-from amb_control.lqgi import load_controller_checked
+from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OBSERVER_SETTLE_S, OK, WARN, FaultLatch,
+                                         ResidualDesign, ResidualDetector, ResidualSettings, Verdict,
+                                         Watchdogs, WatchdogSettings, residual_verdict)
+from amb_control.lqgi import file_sha256, load_controller_checked
+from amb_control.nodes.switch_events import STABILIZER_NODE, SWITCH_TOPIC
 from amb_driver.nodes.diagnostics import ERROR, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.diagnostics import OK as DIAG_OK
 from amb_driver.nodes.diagnostics import WARN as DIAG_WARN
@@ -52,8 +64,9 @@ from amb_driver.parameter_spec import ParameterSpec
 from amb_ident.errors import ModelFileError
 
 MONITOR_PARAMETERS = [
-    ParameterSpec("controller_file", str, "", "the LQGi design file the stabilizer runs (its nominal "
-                  "model and controller give the observer and S)", runtime=False),
+    ParameterSpec("controller_file", str, "", "the LQGi design file the stabilizer starts with (its nominal "
+                  "model and controller give the observer and S); the monitor follows the stabilizer's "
+                  "swaps on /amb/switch from then on", runtime=False),
     ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time", lo=1e-6, hi=1.0, runtime=False),
     ParameterSpec("residual_threshold_m", float, 3e-6,
                   "threshold on the filtered residual, m (calibrate it: `experiment faults` prints one)",
@@ -77,7 +90,7 @@ MONITOR_PARAMETERS = [
 ]
 
 
-LATE_JOIN_ARM_S = 1.0      # arming after joining a running loop (module docstring)
+SWITCH_HOLD_SAMPLES = 10_000  # longest hold between a swap's accepted and applied events (below MAX_PENDING)
 GAP_SAMPLES = 1000         # a sample still missing with this many newer ones complete is lost
 MAX_PENDING = 20_000       # unjudged samples kept per topic
 CLEAR_HOLD_SAMPLES = 1000  # 0.1 s at 10 kHz below a level before it is cleared
@@ -98,15 +111,20 @@ class FaultMonitorNode(Node):
         if not Path(path).is_file():
             raise StartupParameterError(f"controller_file: {path!r} does not exist")
         try:
-            cf = load_controller_checked(path, expected_Ts=self.Ts)
-            design = ResidualDesign.from_controller_file(cf)
-        except (ControllerFileError, ModelFileError, AmbControlError, OSError, KeyError) as err:
-            raise StartupParameterError(f"controller_file: {err}") from err
+            design, limit, sha = self._residual_design(path)
+        except ValueError as err:
+            raise StartupParameterError(str(err)) from err
         self.residual_settings = ResidualSettings(
             threshold_m=params["residual_threshold_m"], warn_fraction=params["warn_fraction"],
             arm_samples=int(round(params["arm_s"] / self.Ts)), min_spin_hz=params["min_spin_hz"])
         self.detector = ResidualDetector(design, self.residual_settings, self.Ts)
-        self._controller_limit = float(np.min(cf.current_limit_a))
+        self._controller_limit = limit
+        self.residual_file, self.residual_sha256 = path, sha   # the controller the residual is judged for
+        self.residual_off = ""        # why the residual is not judged ('' while it is)
+        self._hold_after: int | None = None  # judge no sample past this one (a swap is being shadowed)
+        self._switch_at: tuple[int, str, str] | None = None  # (first sample, file, sha) of a swap to apply
+        self.residual_swaps = 0
+        self.late_swap_samples = 0    # samples judged against the old S because an applied event came late
         self.watchdogs = Watchdogs(self._watchdog_settings(params), self.Ts)
         self.latch = FaultLatch()
         self._levels: dict[str, int] = {}       # the last level published per check code
@@ -129,6 +147,7 @@ class FaultMonitorNode(Node):
         self._sensors_sub = None
         self._subscribe_timer = self.create_timer(0.02, self._subscribe_sensors, clock=self._steady)
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
         # Clients made now, so the remote services are discovered before a fault needs them.
         self._parameter_clients: dict[str, Any] = {}
         for node in (params["addon_node"], params["driver_node"]):
@@ -137,8 +156,70 @@ class FaultMonitorNode(Node):
                 self._parameter_clients[name] = AsyncParameterClient(self, name)
         self.create_timer(0.05, self._check_stale, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "fault monitor", self._health)
-        self.get_logger().info(f"fault monitor on {path}: low-gain observer of {cf.plant.nstates} states, "
+        self.get_logger().info(f"fault monitor on {path}: low-gain observer of {design.plant.nstates} states, "
                                f"S of {design.S.nstates}, threshold {self.residual_settings.threshold_m * 1e6:.3g} um")
+
+    def _residual_design(self, path: str) -> tuple[ResidualDesign, float, str]:
+        """The observer and S of a controller file, its current limit and SHA-256; ValueError naming
+        ``controller_file`` if the file cannot serve."""
+        if not Path(path).is_file():
+            raise ValueError(f"controller_file: {path!r} does not exist")
+        try:
+            cf = load_controller_checked(path, expected_Ts=self.Ts)
+            return ResidualDesign.from_controller_file(cf), float(np.min(cf.current_limit_a)), file_sha256(path)
+        except (ControllerFileError, ModelFileError, AmbControlError, OSError, KeyError) as err:
+            raise ValueError(f"controller_file: {err}") from err
+
+    # --- the stabilizer's swaps -----------------------------------------------------------------
+
+    def _on_switch(self, m: ControllerSwitch) -> None:
+        """Hold judgement while the stabilizer shadows a new controller; follow it once it answers."""
+        if m.node != STABILIZER_NODE:
+            return
+        if m.event == "accepted" and "controller_file" in m.parameters:
+            self._hold_after = max(int(m.sample), self.last_sample)
+        elif m.event in ("started", "applied"):
+            self._hold_after = None
+            if m.active_sha256 == self.residual_sha256 and not self.residual_off:
+                self._switch_at = None  # e.g. the started event of the file the monitor began with
+            else:
+                # started: the monitor was given another file than the stabilizer runs (or joined late)
+                self._switch_at = (int(m.sample) if m.event == "applied" else 0, m.active, m.active_sha256)
+        self._drain()
+
+    def _apply_switch(self, k: int) -> None:
+        """From sample ``k`` on, judge against the controller of the pending swap."""
+        first, path, sha = self._switch_at
+        self._switch_at = None
+        if first == 0:
+            self.get_logger().warning(f"the stabilizer runs {path}, not {self.residual_file}: following it")
+        elif k > first and self.judged:
+            self.late_swap_samples += k - first
+            self.get_logger().error(f"the stabilizer's swap to {path} at sample {first} was heard only at "
+                                    f"sample {k}; samples {first}-{k - 1} were judged against the old S")
+        try:
+            design, limit, loaded_sha = self._residual_design(path)
+            if sha and loaded_sha != sha:
+                raise ValueError(f"controller_file: {path} is not the file the stabilizer loaded "
+                                 f"(SHA-256 {loaded_sha[:12]}, the stabilizer's {sha[:12]})")
+        except ValueError as err:
+            self.residual_off = f"the stabilizer runs {path}, which the monitor cannot use: {err}"
+            self.residual_file, self.residual_sha256 = path, sha
+            self.get_logger().error(f"{self.residual_off}; the residual check is off until it can")
+            return
+        if self.judged == 0:
+            self.detector = ResidualDetector(design, self.residual_settings, self.Ts)
+            kept = False
+        else:
+            kept = self.detector.change_design(design)
+        self.residual_off = ""
+        self.residual_file, self.residual_sha256 = path, loaded_sha
+        self.residual_swaps += 1
+        self._controller_limit = limit
+        self.watchdogs.settings = self._watchdog_settings(self.params)
+        self.get_logger().info(
+            f"residual follows the stabilizer from sample {k}: {path} (observer of {design.plant.nstates} "
+            f"states{' kept' if kept else ' from rest'}, S of {design.S.nstates}); re-arming")
 
     def _subscribe_sensors(self) -> None:
         if self._currents_sub.get_publisher_count() < 1:
@@ -187,6 +268,15 @@ class FaultMonitorNode(Node):
         restarts from the next complete one (re-arming as after a late join)."""
         while True:
             k = self.last_sample + 1
+            if self._switch_at is not None and (k >= self._switch_at[0] or not self.judged):
+                self._apply_switch(k)
+            if self._hold_after is not None and k > self._hold_after:
+                held = [j for j in self._sensors if j in self._commands]
+                if not held or max(held) - self._hold_after <= SWITCH_HOLD_SAMPLES:
+                    return  # the swap's applied event says which S judges k
+                self.get_logger().error(f"no applied event within {SWITCH_HOLD_SAMPLES} samples of the stabilizer's "
+                                        f"accepted swap at sample {self._hold_after}; judging on with {self.residual_file}")
+                self._hold_after = None
             if k in self._sensors and k in self._commands:
                 self._step_sample(k, self._sensors.pop(k), self._commands.pop(k))
                 continue
@@ -200,7 +290,6 @@ class FaultMonitorNode(Node):
                 self.lost_samples += first - k
                 self.get_logger().error(f"samples {k}-{first - 1} never came complete; the residual "
                                         f"restarts at sample {first}", throttle_duration_sec=1.0)
-                self.detector.reset()
             self._restart_at(first)
             for j in [j for j in self._sensors if j < first]:
                 del self._sensors[j]
@@ -211,18 +300,19 @@ class FaultMonitorNode(Node):
     def _restart_at(self, k: int) -> None:
         if k == 0:
             return
-        arm = max(self.residual_settings.arm_samples, int(round(LATE_JOIN_ARM_S / self.Ts)))
-        self.residual_settings = replace(self.residual_settings, arm_samples=arm)
-        self.detector.settings = self.residual_settings
+        self.detector.restart()
+        arm = max(self.residual_settings.arm_samples * self.Ts, OBSERVER_SETTLE_S)
         self.get_logger().warning(f"judging from sample {k}, not from the loop's start: the observer starts "
-                                  f"from rest, so the residual is judged only after {arm * self.Ts:g} s")
+                                  f"from rest, so the residual is judged only after {arm:g} s")
 
     def _step_sample(self, k: int, entry: tuple, u: np.ndarray) -> None:
         y, spin, touchdown, _ = entry
         verdicts = self.watchdogs.step(k, y, u, touchdown)
         if np.all(np.isfinite(y)) and np.all(np.isfinite(u)) and np.isfinite(spin):
             value = self.detector.step(y, u, spin)
-            if self.detector.armed:
+            if self.residual_off:  # a WARN for as long as it lasts (cleared like any check)
+                verdicts.append(Verdict("residual_model", WARN, 0.0, 0.0, self.residual_off))
+            elif self.detector.armed:
                 self.peak_signal = max(self.peak_signal, value)
                 v = residual_verdict(k, value, self.residual_settings)
                 if v is not None:
@@ -330,7 +420,7 @@ class FaultMonitorNode(Node):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         was, at = self.latch.first_fault, self.latch.fault_sample
         self.latch.reset()
-        self.detector.reset()
+        self.detector.restart()  # the loop runs on: the observer restarts from rest on it
         self.watchdogs.reset()
         self._levels.clear()
         self._quiet.clear()
@@ -343,9 +433,16 @@ class FaultMonitorNode(Node):
     def _health(self) -> Health:
         level = {OK: DIAG_OK, WARN: DIAG_WARN, FAULT: ERROR}[self.latch.level]
         first = self.latch.first_fault
+        residual = "off" if self.residual_off else "held (swap shadowed)" if self._hold_after is not None else \
+            "armed" if self.detector.armed else "arming"
         message = (f"FAULT latched: {first.code} at sample {self.latch.fault_sample}" if first
-                   else f"{LEVEL_NAMES[self.latch.level]}, residual {'armed' if self.detector.armed else 'arming'}")
+                   else f"{LEVEL_NAMES[self.latch.level]}, residual {residual} for {self.residual_file}")
+        if self.residual_off and level == DIAG_OK:
+            level = DIAG_WARN
         return Health(level, message, {
+            "residual_controller": self.residual_file, "residual_controller_sha256": self.residual_sha256,
+            "residual_swaps": self.residual_swaps, "late_swap_samples": self.late_swap_samples,
+            "residual_off": self.residual_off,
             "samples_judged": self.judged, "last_sample": self.last_sample, "level": LEVEL_NAMES[self.latch.level],
             "latched_code": first.code if first else "", "residual_peak_m": self.peak_signal,
             "residual_threshold_m": self.residual_settings.threshold_m, "armed": self.detector.armed,

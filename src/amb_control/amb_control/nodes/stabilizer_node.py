@@ -55,7 +55,7 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
 from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
-from amb_control.lqgi import LQGiController, file_sha256, load_controller_robust
+from amb_control.lqgi import BumplessTransfer, LQGiController, file_sha256, load_controller_robust
 from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchRequest
 from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.executor import run_node
@@ -104,12 +104,10 @@ class StabilizerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("amb_stabilizer")
-        self.controller: LQGiController | None = None
-        self.pending: LQGiController | None = None
+        self.transfer: BumplessTransfer | None = None  # the live LQGi and a pending one shadowing it
         self.pending_file = ""
         self.pending_sha256 = ""
         self.pending_request: SwitchRequest | None = None
-        self.pending_left = 0
         self._switched: SwitchRequest | None = None  # applied at the sample just answered
         params = declare_specs(self, STABILIZER_PARAMETERS, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
@@ -126,10 +124,11 @@ class StabilizerNode(Node):
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
         try:
-            self.controller, self.controller_sha256 = self._load(params["controller_file"])
+            controller, self.controller_sha256 = self._load(params["controller_file"])
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
         self.controller_file = params["controller_file"]
+        self.transfer = BumplessTransfer(controller)
         self._addon_mode = ""          # the controller field of the latest add-on correction
         self._addon_heard = (0.0, 0)   # its wall time (monotonic s) and sample
 
@@ -166,7 +165,7 @@ class StabilizerNode(Node):
         self.create_timer(0.05, self._check_deferred, clock=self._steady)
         self.events = SwitchEvents(self, self.Ts)
         self.diagnostics = NodeDiagnostics(self, "stabilizer", self._health)
-        self.get_logger().info(f"LQGi from {self.controller_file} ({self.controller.n_states} states)")
+        self.get_logger().info(f"LQGi from {self.controller_file} ({controller.n_states} states)")
         self.events.publish("started", 0, SwitchRequest.startup({"controller_file": self.controller_file}),
                             self.controller_file, self.controller_sha256)
 
@@ -208,7 +207,7 @@ class StabilizerNode(Node):
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         """Validate the controller file first, then apply: a rejected change leaves the node as it was."""
         candidate = None
-        if "controller_file" in changes and self.controller is not None:
+        if "controller_file" in changes and self.transfer is not None:
             path = changes["controller_file"]
             controller, sha = self._load(path)  # raises ValueError: change rejected
             addon = self._addon_active()
@@ -229,10 +228,10 @@ class StabilizerNode(Node):
         if "input_timeout_s" in changes:
             self.input_timeout_s = changes["input_timeout_s"]
         if candidate is not None:
-            if self.pending is not None:
+            if self.transfer.pending is not None:
                 self.get_logger().info(f"replaces the pending switch to {self.pending_file}")
-            self.pending, self.pending_file, self.pending_sha256, self.pending_request = candidate
-            self.pending_left = self.shadow_samples
+            controller, self.pending_file, self.pending_sha256, self.pending_request = candidate
+            self.transfer.request(controller, self.shadow_samples)
             self.events.publish("accepted", self.last_answered, self.pending_request, self.controller_file,
                                 self.controller_sha256)
             self.get_logger().info(f"controller_file {self.pending_file}: shadowing for "
@@ -367,17 +366,8 @@ class StabilizerNode(Node):
             self.events.publish("applied", k + 1, request, self.controller_file, self.controller_sha256)
 
     def _step(self, y: np.ndarray, r: np.ndarray) -> None:
-        live = self.controller
-        live.step(y, r, out=self._u)
-        pending = self.pending
-        if pending is None:
-            return
-        pending.step_tracking(y, r, self._u)
-        self.pending_left -= 1
-        if self.pending_left <= 0:
-            # From the next sample on the new controller answers, starting from the live one's output.
-            pending.match_output(live.output())
-            self.controller, self.pending = pending, None
+        self.transfer.step(y, r, out=self._u)
+        if self.transfer.switched:  # from the next sample on the new controller answers
             self.controller_file, self.controller_sha256 = self.pending_file, self.pending_sha256
             self._switched, self.pending_request = self.pending_request, None
 
@@ -388,8 +378,9 @@ class StabilizerNode(Node):
         troubled = counts != self._reported
         self._reported = counts
         message = f"LQGi from {self.controller_file}, sample {self.last_answered}"
-        if self.pending is not None:
-            message += f"; shadowing {self.pending_file} ({self.pending_left} samples left)"
+        shadowing = self.transfer.pending is not None
+        if shadowing:
+            message += f"; shadowing {self.pending_file} ({self.transfer.shadow_left} samples left)"
         if troubled:
             message += " (inputs late or refused)"
         return Health(WARN if troubled else OK, message, {
@@ -399,8 +390,8 @@ class StabilizerNode(Node):
             "stale_samples": self.stale_samples, "refused_inputs": self.refused_inputs,
             "refused_parameter_changes": self.refused_parameter_changes,
             "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
-            "shadowing": self.pending is not None, "shadow_file": self.pending_file if self.pending else "",
-            "shadow_samples_left": self.pending_left if self.pending else 0,
+            "shadowing": shadowing, "shadow_file": self.pending_file if shadowing else "",
+            "shadow_samples_left": self.transfer.shadow_left if shadowing else 0,
             "addon_active": self._addon_active() or "off"})
 
 

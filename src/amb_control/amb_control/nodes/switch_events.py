@@ -22,6 +22,7 @@ from amb_driver.nodes.diagnostics import create_counted_publisher
 from amb_driver.nodes.qos import EVENT_QOS
 
 SWITCH_TOPIC = "/amb/switch"
+STABILIZER_NODE = "amb_stabilizer"  # the node whose controller the add-on and the fault monitor follow
 CHANGE_REASON = "change_reason"
 DEFAULT_REASON = "parameter request"
 STARTUP_REASON = "start-up"

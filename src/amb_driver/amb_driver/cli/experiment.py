@@ -107,6 +107,7 @@ class GraphRun:
     action_results: list | None = None      # (sample, node, values, successful, reason) of the runner's calls
     bag: Path | None = None                 # the run's bag, when recorded
     published: dict | None = None           # messages published per topic, from the nodes' own counters
+    final_reports: dict | None = None       # node -> the values of its last /diagnostics report, as it exited
 
     def arrays(self, Ts: float) -> RunArrays:
         """What the run saw as ``run_metrics`` arrays, events included: the same figures the
@@ -416,7 +417,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     np.array([currents.get(k, zeros4) for k in ks]),
                     np.array([tip.get(k, np.zeros(2)) for k in ks]), np.array([spin.get(k, 0.0) for k in ks]),
                     touchdown[0], rate, held(refs), held(corrs), [mode_at(k) for k in ks], faults,
-                    switches, lost, duplicated[0], action_results, bag=record, published=published)
+                    switches, lost, duplicated[0], action_results, bag=record, published=published,
+                    final_reports=finals)
 
 
 PROGRESS_S = 10.0    # wall time between progress lines of a long run
