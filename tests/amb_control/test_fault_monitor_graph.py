@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 from std_srvs.srv import Trigger
 
-from amb_msgs.msg import FaultStatus
+from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus
 from amb_control.addon_file import load_addon_design
 from amb_control.fault_calibration import Condition, StabilizerSwap, calibrate_threshold, monitored_run
 from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
-from amb_control.lqgi import LQGiController, load_controller_checked
+from amb_control.lqgi import LQGiController, file_sha256, load_controller_checked
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import AddonHandover, RepetitiveAddon
 from amb_driver.cli.experiment import orbit, run_on_graph, table3_conditions
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.node_processes import NodeProcess
-from amb_driver.nodes.qos import EVENT_QOS
+from amb_driver.nodes.qos import EVENT_QOS, SAMPLE_QOS
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from diagnostic_msgs.msg import DiagnosticArray
@@ -118,6 +118,73 @@ def test_graph_monitor_follows_a_stabilizer_swap_and_detects_at_the_offline_samp
     assert f"filtered residual {offline.signal[k] * 1e6:.3g} um above" in faults[0][4], (faults[0], offline.signal[k])
     assert not [f for f in run.faults if f[3] == "amb_fault_monitor" and f[1] == FaultStatus.FAULT and f[0] < at]
     assert not run.touchdown
+
+
+def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_file_it_cannot_use(
+        controller_file, addon_file, tmp_path):
+    """A scripted stream and scripted /amb/switch events (as the stabilizer sends them): between
+    accepted and applied the monitor judges nothing past the accepted sample; a swap to a file it
+    cannot load turns the residual off with a WARN (residual_model), and the next swap to a file it
+    can load turns it back on; the watchdogs judge throughout."""
+    probe = GraphProbe("monitor_swap_probe")
+    faults, diag = [], {}
+    node = probe.node
+    node.create_subscription(FaultStatus, "/amb/fault", faults.append, EVENT_QOS)
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: diag.update({s.hardware_id: {kv.key: kv.value for kv in s.values}
+                                                    for s in m.status}), 10)
+    sensors = node.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
+    currents = node.create_publisher(CoilCurrents, "/amb/currents", SAMPLE_QOS)
+    switch = node.create_publisher(ControllerSwitch, "/amb/switch", EVENT_QOS)
+    monitor = NodeProcess("amb_control", "fault_monitor_node", {
+        "controller_file": str(controller_file), "addon_node": "", "driver_node": "",
+        "sensor_timeout_s": 600.0, "command_timeout_s": 600.0}, log_dir=tmp_path)
+
+    def publish(first: int, last: int) -> None:  # a rotor at rest on the model: zero residual
+        for k in range(first, last):
+            currents.publish(CoilCurrents(sample=k))
+            sensors.publish(BearingSensors(sample=k))
+
+    def event(kind: str, sample: int, active: str, sha: str) -> None:
+        switch.publish(ControllerSwitch(sample=sample, node="amb_stabilizer", event=kind,
+                                        parameters=["controller_file"], new_values=[active], active=active,
+                                        active_sha256=sha))
+
+    def judged(at_least: int) -> bool:
+        return int(diag.get("amb_fault_monitor", {}).get("samples_judged", -1)) >= at_least
+
+    missing = str(tmp_path / "gone.npz")
+    other = str(addon_file["controller"])
+    try:
+        monitor.start()
+        assert probe.spin_until(lambda: sensors.get_subscription_count() >= 1 and switch.get_subscription_count() >= 1,
+                                60.0), monitor.log_text()[-2000:]
+        publish(0, 1000)
+        assert probe.spin_until(lambda: judged(1000), 30.0), diag
+        event("accepted", 999, missing, "")
+        publish(1000, 2000)
+        probe.spin_for(2.0)  # two reports: nothing past the accepted sample is judged while it shadows
+        assert diag["amb_fault_monitor"]["samples_judged"] == "1000", diag["amb_fault_monitor"]
+        event("applied", 1500, missing, "0" * 64)
+        assert probe.spin_until(lambda: judged(2000), 30.0), diag
+        report = diag["amb_fault_monitor"]
+        assert f"the stabilizer runs {missing}, which the monitor cannot use: controller_file: " \
+               f"{missing!r} does not exist" == report["residual_off"], report
+        warned = [f for f in faults if f.code == "residual_model"]
+        assert [(f.level, f.sample) for f in warned] == [(FaultStatus.WARN, 1500)], warned
+        event("applied", 2500, other, file_sha256(other))
+        publish(2000, 4000)
+        assert probe.spin_until(lambda: judged(4000), 30.0), diag
+        report = diag["amb_fault_monitor"]
+        assert (report["residual_off"], report["residual_controller"], report["residual_swaps"],
+                report["late_swap_samples"]) == ("", other, "1", "0"), report
+        # cleared like any check, after 1000 quiet samples
+        assert [(f.level, f.sample) for f in faults if f.code == "residual_model"] == \
+            [(FaultStatus.WARN, 1500), (FaultStatus.OK, 3499)], faults
+        assert not [f for f in faults if f.level == FaultStatus.FAULT], faults
+    finally:
+        monitor.stop()
+        probe.close()
 
 
 def test_fault_latches_until_reset_and_stale_sensors_are_a_fault(controller_file, tmp_path):
