@@ -27,7 +27,8 @@ pairs with): S of eq. 2.35 belongs to the controller that answers the sample, so
 (after ``arm_s``, or after ``OBSERVER_SETTLE_S`` if the nominal model changed too). Between the
 ``accepted`` and ``applied`` events (the stabilizer's shadowing) it holds its judgement, so that no
 sample is judged against the wrong S; a hold longer than ``SWITCH_HOLD_SAMPLES`` is given up with
-an error. The threshold stays as set: calibrate it for each controller (`experiment faults`). A file
+an error. The threshold stays as set: calibrate one per controller (`experiment faults`) and set
+``residual_threshold_m`` with the swap (nothing is judged for ``arm_s`` after it). A file
 the monitor cannot load turns the residual check off, with a WARN on /amb/fault, until a
 controller it can load runs again; the watchdogs go on.
 """
