@@ -10,6 +10,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 
+RESPONSE_DISCOVERY_S = 0.5  # a new service client's wait for its response path (parameter_client)
+
+
 class GraphProbe:
     """One node in its own rclpy context, with helpers to wait for conditions and set parameters."""
 
@@ -19,6 +22,7 @@ class GraphProbe:
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._parameter_clients: dict = {}
 
     def spin_until(self, done: Callable[[], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -33,15 +37,32 @@ class GraphProbe:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.02)
 
+    def parameter_client(self, node_name: str, timeout_s: float = 20.0):
+        """One parameter client per remote node, kept for the probe's life.
+
+        ``services_are_ready`` only says that the requests reach the node; its responses need the
+        other direction matched as well, and until then Fast DDS drops them ("failed to send
+        response (timeout)" in the node's log; the call then never returns). A new client is
+        therefore given half a second of discovery after it sees the services, and is reused, so
+        each later call goes over links already matched."""
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = self._parameter_clients.get(node_name)
+        if client is not None and not client.services_are_ready():
+            client = None  # the node went away (a restart): discover the new one as a new client
+        if client is None:
+            client = AsyncParameterClient(self.node, node_name)
+            assert self.spin_until(lambda: client.services_are_ready(), timeout_s), \
+                f"parameter services of {node_name} not ready"
+            self.spin_for(RESPONSE_DISCOVERY_S)
+            self._parameter_clients[node_name] = client
+        return client
+
     def set_parameters(self, node_name: str, values: dict, timeout_s: float = 20.0,
                        atomically: bool = False):
         """Set parameters of a remote node through its rcl parameter service, as `ros2 param set`
         does (or all as one change with ``atomically``); returns the list of SetParametersResult."""
-        from rclpy.parameter_client import AsyncParameterClient
-
-        client = AsyncParameterClient(self.node, node_name)
-        assert self.spin_until(lambda: client.services_are_ready(), timeout_s), \
-            f"parameter services of {node_name} not ready"
+        client = self.parameter_client(node_name, timeout_s)
         params = [Parameter(k, value=v) for k, v in values.items()]
         if atomically:
             future = client.set_parameters_atomically(params)
@@ -54,12 +75,8 @@ class GraphProbe:
     def get_parameters(self, node_name: str, names: list[str], timeout_s: float = 20.0) -> dict:
         """The current values of parameters of a remote node, by name (as `ros2 param get` reads them)."""
         from rclpy.parameter import parameter_value_to_python
-        from rclpy.parameter_client import AsyncParameterClient
 
-        client = AsyncParameterClient(self.node, node_name)
-        assert self.spin_until(lambda: client.services_are_ready(), timeout_s), \
-            f"parameter services of {node_name} not ready"
-        future = client.get_parameters(names)
+        future = self.parameter_client(node_name, timeout_s).get_parameters(names)
         assert self.spin_until(future.done, timeout_s), "get_parameters timed out"
         return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
 

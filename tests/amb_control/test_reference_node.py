@@ -7,8 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 
 from amb_msgs.msg import BearingSensors, PositionReference
 from amb_control.orbits import OrbitReference, OrbitSettings
@@ -58,11 +56,8 @@ def test_publishes_the_next_samples_orbit_and_survives_bad_input(tmp_path):
         # A malformed change is rejected with the reason and changes nothing.
         results = probe.set_parameters("/amb_reference", {"amplitude_m": -1.0})
         assert not results[0].successful and "amplitude_m" in results[0].reason, results[0].reason
-        client = AsyncParameterClient(probe.node, "/amb_reference")  # a set, applied as one or not at all
-        future = client.set_parameters_atomically([Parameter("shape", value="circle"),
-                                                   Parameter("oval_ratio", value=0.0)])
-        assert probe.spin_until(future.done, 20)
-        result = future.result().result
+        # a set, applied as one or not at all
+        (result,) = probe.set_parameters("/amb_reference", {"shape": "circle", "oval_ratio": 0.0}, atomically=True)
         assert not result.successful and "oval_ratio" in result.reason, result.reason
 
         # Non-finite encoder angle: nothing for k + 1, no crash; the next good sample is answered.
