@@ -17,11 +17,16 @@ def last_json(capsys) -> dict:
 
 def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file, capsys, tmp_path):
     argv = ["swap", "--controller", str(addon_file["controller"]), "--addon", str(addon_file["path"]),
-            "--settle", "0.3", "--dwell", "0.3", "--record", str(tmp_path / "swap"), "--json"]
+            "--settle", "0.3", "--dwell", "0.3", "--calibration", "0.3", "--record", str(tmp_path / "swap"), "--json"]
     assert main(argv) == 0
     r = last_json(capsys)
     assert r["lost_samples"] == 0
     assert r["swaps_applied"] == r["swaps_requested"] == 6
+    # The fault monitor beside the swaps: no alarm, both stabilizer swaps followed in time, and at the
+    # end it judges for the LQGi that runs (A again).
+    assert r["false_alarms"] == 0, r["timeline"]
+    assert r["monitor"] == {"residual_controller": str(addon_file["controller"]), "residual_swaps": "2",
+                            "late_swap_samples": "0"}, r["monitor"]
     # the swap scenario's event metrics from its bag alone equal the live run's exactly: the same
     # /amb/switch events and samples through the same run_metrics code (tolerance 0)
     from amb_ident.run_report import report_run
@@ -32,6 +37,7 @@ def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file,
     assert bag["switch_transients_um"] == r["swaps"] and bag["steady_peak_um"] == r["steady_peak_um"]
     assert (bag["worst_transient_um"], bag["switches_applied"], bag["switches_rejected"]) == \
         (r["worst_transient_um"], 6, 1)
+    assert (bag["alarms"], bag["warnings"]) == (r["false_alarms"], r["warnings"])
     # The bound: the worst peak error in the 100 ms after any swap at most twice the worst
     # steady peak of the configurations involved (the LQGi alone tracking the circle sets it).
     assert r["worst_transient_um"] <= 2.0 * r["steady_worst_um"], r["swaps"]

@@ -4,19 +4,23 @@
 # same model). Halfway through the peak add-on's second, swapping the stabilizer while an add-on
 # runs is unsafe (the add-on was designed for A) and must be refused. The metrics count from
 # 0.5 s on: the peak |r - y| in the 100 ms after each applied switch, and in the last 100 ms of
-# each configuration before the next.
+# each configuration before the next. The fault monitor runs beside the loop with the threshold
+# calibrated as in the faults scenario (for A with the repetitive add-on); it follows both
+# stabilizer swaps, and any FAULT it raises is a false alarm.
 scenario: swap
 version: 1
 description: Sec. 4.4, add-on and stabilizer swaps at 200 Hz spin tracking a 200 Hz circle
 controller: addon_pair
+monitor_calibration: {duration_s: 1.0, margin: 1.5, seed: 1, mode: repetitive}
 metrics: [switches_applied, switches_rejected, switch_transients_um, worst_transient_um, steady_peak_um,
-          steady_worst_um, lost_samples, touchdown]
+          steady_worst_um, lost_samples, touchdown, alarms, warnings]
 runs:
   - name: swap
     spin_hz: 200.0
     settle_s: 0.5
     duration_s: 6.5
     addon: {mode: "off"}
+    monitor: {}
     orbit: {shape: circle, frequency_hz: 200.0, amplitude_um: 7.5, motion: rotational}
     timeline:
       - {at_s: 1.0, node: amb_addon, set: {mode: repetitive, change_reason: scenario swap}}

@@ -29,7 +29,7 @@
     live, and none is against the commissioning model's), its LQGi, then repetitive, peak and
     phase_comp on one inversion filter.
 
-``experiment swap [--controller F --addon F] [--second-controller F] [--settle S] [--dwell S] [--record DIR] [--json]``
+``experiment swap [--controller F --addon F] [--second-controller F] [--settle S] [--dwell S] [--calibration S] [--margin M] [--record DIR] [--json]``
     The shipped ``swap`` scenario (sec. 4.4's premise): spinning at 200 Hz and tracking the 200 Hz
     circle, the add-on is swapped off -> repetitive -> peak -> phase_comp -> off and the stabilizer
     to a second LQGi (same model, stiffer position weight; designed if missing) and back, each
@@ -37,7 +37,9 @@
     while an add-on runs) that must be refused. ``--json``: ``lost_samples``, ``worst_transient_um``
     (the worst peak |r - y| in the 100 ms after an applied swap), ``steady_worst_um`` (the worst peak
     in the 100 ms before each swap, over the configurations involved), per-swap figures and
-    ``unsafe_swap_refused``.
+    ``unsafe_swap_refused``. The fault monitor runs beside it (threshold calibrated as for
+    ``faults``): ``false_alarms``, ``warnings`` and ``monitor`` (the controller its residual judged
+    for at the end, how many stabilizer swaps it followed, samples judged late against an old S).
 
 ``experiment faults [--controller F --addon F] [--mode repetitive] [--settle S] [--after S] [--clean-duration S] [--clean-conditions C,..] [--calibration S] [--margin M] [--record DIR] [--json]``
     The shipped ``faults`` scenario: calibrates the fault monitor's residual threshold on clean
@@ -913,7 +915,8 @@ def swap(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict:
     import dataclasses
 
     scenario = load_scenario(resolve_scenario("swap"))
-    scenario = dataclasses.replace(scenario, runs=tuple(retimed_swaps(r, args.settle, args.dwell) for r in scenario.runs))
+    scenario = dataclasses.replace(scenario, runs=tuple(retimed_swaps(r, args.settle, args.dwell) for r in scenario.runs),
+                                   monitor_calibration=monitor_calibration(scenario, args))
     done = run_scenario(scenario, Path(args.record) if args.record else None, {"seed": args.seed},
                         controller=controller, addon_file=addon_file,
                         second_controller_file=Path(args.second_controller) if args.second_controller else None)
@@ -921,6 +924,7 @@ def swap(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict:
     if graph.touchdown:
         raise NodeStartError("the rotor touched down during the swaps")
     m, timeline = done.result["runs"][name], done.result["timeline"][name]
+    monitor = (graph.final_reports or {}).get("amb_fault_monitor", {})
     refused = [o for o in timeline if o["expect"] == "refused"]
     requested = [o for o in timeline if o["expect"] == "accepted"]
     result = {
@@ -932,11 +936,24 @@ def swap(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict:
         "unsafe_swap_refused": bool(refused) and all(o["outcome"] == "refused" for o in refused),
         "unsafe_swap_reason": refused[0]["reason"] if refused else "no unsafe swap in the scenario",
         "timeline": timeline, "second_controller_file": done.result.get("second_controller_file", ""),
+        # the fault monitor beside the swaps: its alarms are false ones; what it judged for at the end
+        "false_alarms": m["alarms"], "warnings": m["warnings"],
+        "threshold_m": done.result["monitor_calibration"]["threshold_m"],
+        "monitor": {k: monitor.get(k, "") for k in ("residual_controller", "residual_swaps", "late_swap_samples")},
         "steps_per_s": graph.steps_per_s, **{k: done.result[k] for k in ("bag", "published") if k in done.result}}
     if result["swaps_applied"] != len(requested):
         print(f"[experiment] only {result['swaps_applied']} of {len(requested)} swaps were applied: {timeline}",
               file=sys.stderr)
     return result
+
+
+def monitor_calibration(scenario: Scenario, args: argparse.Namespace):
+    """The scenario's threshold calibration with the command line's ``--calibration``, ``--margin``,
+    seed (+ 1: not the runs' noise) and, for ``faults``, ``--mode``."""
+    import dataclasses
+
+    return dataclasses.replace(scenario.monitor_calibration, duration_s=args.calibration, margin=args.margin,
+                               seed=args.seed + 1, mode=getattr(args, "mode", scenario.monitor_calibration.mode))
 
 
 def fault_cases() -> dict[str, dict]:
@@ -959,9 +976,7 @@ def faults(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict
         times = {"duration_s": args.clean_duration} if group == "clean" else \
             {"settle_s": args.settle, "duration_s": args.after}
         runs.append(dataclasses.replace(r, seed=args.seed, addon={**r.addon, "mode": args.mode}, **times))
-    cal = dataclasses.replace(scenario.monitor_calibration, duration_s=args.calibration, margin=args.margin,
-                              seed=args.seed + 1, mode=args.mode)
-    scenario = dataclasses.replace(scenario, runs=tuple(runs), monitor_calibration=cal)
+    scenario = dataclasses.replace(scenario, runs=tuple(runs), monitor_calibration=monitor_calibration(scenario, args))
     done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
                         addon_file=addon_file)
     rig = load_rig()
@@ -1006,6 +1021,10 @@ def print_swap_faults(command: str, result: dict) -> None:
         print(f"lost samples {result['lost_samples']}; worst transient {result['worst_transient_um']:.2f} um, "
               f"steady worst {result['steady_worst_um']:.2f} um; unsafe swap refused: "
               f"{result['unsafe_swap_refused']} ({result['unsafe_swap_reason']})")
+        mon = result["monitor"]
+        print(f"fault monitor (threshold {result['threshold_m'] * 1e6:.3f} um): {result['false_alarms']} false alarms, "
+              f"{result['warnings']} warnings; followed {mon['residual_swaps']} stabilizer swaps, judging for "
+              f"{mon['residual_controller']} at the end ({mon['late_swap_samples']} samples judged late)")
     else:
         print(f"residual threshold {result['threshold_m'] * 1e6:.3f} um (margin {result['calibration']['margin']:g} "
               "over the clean calibration peaks)")
@@ -1133,6 +1152,9 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--seed", type=int, default=0)
         e.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
         e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+        e.add_argument("--calibration", type=float, default=1.0,
+                       help="simulated seconds per condition of the fault monitor's offline threshold calibration")
+        e.add_argument("--margin", type=float, default=1.5, help="threshold over the largest clean calibration peak")
     sw.add_argument("--second-controller", help="the other LQGi (default: designed from the same model)")
     sw.add_argument("--dwell", type=float, default=1.0, help="simulated seconds between swaps")
     fa.add_argument("--mode", default="repetitive", choices=("repetitive", "peak", "phase_comp"),
@@ -1141,9 +1163,6 @@ def build_parser() -> argparse.ArgumentParser:
     fa.add_argument("--clean-duration", type=float, default=10.0, help="simulated seconds per clean condition")
     fa.add_argument("--clean-conditions", default="levitate,track,spin,spin_track", type=lambda s: s.split(","),
                     help="the table-3 conditions run clean, comma-separated (default all four)")
-    fa.add_argument("--calibration", type=float, default=1.0,
-                    help="simulated seconds per condition of the offline threshold calibration")
-    fa.add_argument("--margin", type=float, default=1.5, help="threshold over the largest clean calibration peak")
     return parser
 
 
@@ -1195,8 +1214,8 @@ def main(argv: list[str] | None = None) -> int:
                 if not args.clean_conditions or any(c not in known for c in args.clean_conditions):
                     raise UsageError(f"--clean-conditions: got {','.join(args.clean_conditions)}; accepted: "
                                      f"a comma-separated selection of {', '.join(known)}")
-                if not 0.1 <= args.calibration <= 60.0 or not 1.0 < args.margin <= 10.0:
-                    raise UsageError("--calibration must be in [0.1, 60] s and --margin in (1, 10]")
+            if not 0.1 <= args.calibration <= 60.0 or not 1.0 < args.margin <= 10.0:
+                raise UsageError("--calibration must be in [0.1, 60] s and --margin in (1, 10]")
             if bool(args.controller) != bool(args.addon):
                 raise UsageError("--controller and --addon go together (the add-on is designed for one LQGi)")
             for flag in ("controller", "addon") + (("second_controller",) if args.command == "swap" else ()):
