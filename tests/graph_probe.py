@@ -9,8 +9,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-
-RESPONSE_DISCOVERY_S = 0.5  # a new service client's wait for its response path (parameter_client)
+from amb_driver.nodes.ros_parameters import RemoteParameters
 
 
 class GraphProbe:
@@ -38,25 +37,14 @@ class GraphProbe:
             self.executor.spin_once(timeout_sec=0.02)
 
     def parameter_client(self, node_name: str, timeout_s: float = 20.0):
-        """One parameter client per remote node, kept for the probe's life.
-
-        ``services_are_ready`` only says that the requests reach the node; its responses need the
-        other direction matched as well, and until then Fast DDS drops them ("failed to send
-        response (timeout)" in the node's log; the call then never returns). A new client is
-        therefore given half a second of discovery after it sees the services, and is reused, so
-        each later call goes over links already matched."""
-        from rclpy.parameter_client import AsyncParameterClient
-
-        client = self._parameter_clients.get(node_name)
-        if client is not None and not client.services_are_ready():
-            client = None  # the node went away (a restart): discover the new one as a new client
-        if client is None:
-            client = AsyncParameterClient(self.node, node_name)
-            assert self.spin_until(lambda: client.services_are_ready(), timeout_s), \
-                f"parameter services of {node_name} not ready"
-            self.spin_for(RESPONSE_DISCOVERY_S)
-            self._parameter_clients[node_name] = client
-        return client
+        """The AsyncParameterClient of a remote node, once its services can answer
+        (``RemoteParameters.ready``); kept for the probe's life, so later calls go over links
+        already matched."""
+        remote = self._parameter_clients.get(node_name)
+        if remote is None:
+            remote = self._parameter_clients[node_name] = RemoteParameters(self.node, node_name)
+        assert self.spin_until(remote.ready, timeout_s), f"parameter services of {node_name} not ready"
+        return remote.client
 
     def set_parameters(self, node_name: str, values: dict, timeout_s: float = 20.0,
                        atomically: bool = False):

@@ -176,7 +176,6 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     then waits for the excitation of every sample (``excitation_lockstep``)."""
     import rclpy
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
 
     from amb_msgs.msg import (BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus, PositionReference,
                               ReferenceCorrection)
@@ -186,6 +185,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
 
     from amb_driver.nodes.diagnostics import FINAL_KEY, publication_totals
     from amb_driver.nodes.executor import graph_executor
+    from amb_driver.nodes.ros_parameters import RemoteParameters
     from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
@@ -243,7 +243,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics,
                                  QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         pending = sorted(actions or [], key=lambda a: a[0])
-        clients = {name: AsyncParameterClient(node, name) for _, name, _ in pending}
+        clients = {name: RemoteParameters(node, name) for _, name, _ in pending}
         in_flight: list = []
         # The nodes' own executor: this process hears every sample's messages, and rclpy's
         # wait-set executor would make it the slowest process of the loop.
@@ -337,10 +337,11 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             progress = Progress(label or "run", n_samples, 1.0 / load_rig().sampling.rate_hz)
 
             def act() -> None:
-                # An action is due once its sensor sample has been seen (the loop may run ahead).
-                while pending and pending[0][0] in positions:
+                # An action is due once its sensor sample has been seen (the loop may run ahead)
+                # and its node's parameter services can answer (later ones wait behind it).
+                while pending and pending[0][0] in positions and clients[pending[0][1]].ready():
                     at, name, values = pending.pop(0)
-                    future = clients[name].set_parameters_atomically(
+                    future = clients[name].client.set_parameters_atomically(
                         [Parameter(k, value=v) for k, v in values.items()])
                     in_flight.append((at, name, values, future))
                 for item in list(in_flight):

@@ -15,6 +15,7 @@ so ``ros2 param set /amb_addon mode off`` sends a boolean)."""
 
 from __future__ import annotations
 
+import time
 import weakref
 from collections.abc import Callable
 from typing import Any
@@ -118,3 +119,32 @@ def _pin_type(node: Node, spec: ParameterSpec) -> None:
     """Keep the descriptor at the spec's type: with dynamic typing rclpy sets it to the type of
     whatever was last offered, accepted or not (``describe_parameter`` returns the stored descriptor)."""
     node.describe_parameter(spec.name).type = _ROS_TYPES[spec.kind].value
+
+
+#: How long another node's parameter services must have been seen before the first call to them.
+#: ``services_are_ready()`` says that requests reach the node; its responses need the other
+#: direction matched as well, and until then Fast DDS drops them ("failed to send response
+#: (timeout)" in that node's log), so a call made at once may never be answered.
+RESPONSE_DISCOVERY_S = 0.5
+
+
+class RemoteParameters:
+    """Another node's parameter services (``client``, an AsyncParameterClient), to be called once
+    ``ready()``: they have been seen for ``RESPONSE_DISCOVERY_S`` of wall time. ``ready()`` is
+    polled (from a spin loop); the wait counts from the first poll that saw the services."""
+
+    def __init__(self, node: Node, name: str) -> None:
+        from rclpy.parameter_client import AsyncParameterClient
+
+        self.name = name
+        self.client = AsyncParameterClient(node, name)
+        self._seen_at: float | None = None
+
+    def ready(self) -> bool:
+        if not self.client.services_are_ready():
+            self._seen_at = None  # gone (a restart): a new server must match our reply reader again
+            return False
+        now = time.monotonic()
+        if self._seen_at is None:
+            self._seen_at = now
+        return now - self._seen_at >= RESPONSE_DISCOVERY_S

@@ -47,12 +47,12 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
     """The experiment on the graph; returns the published series and the switch samples."""
     import rclpy
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
 
     from rclpy.serialization import deserialize_message
 
     from amb_msgs.msg import RectifierDuty, RectifierMeasurement
     from amb_driver.nodes.executor import graph_executor
+    from amb_driver.nodes.ros_parameters import RemoteParameters
     from amb_driver.nodes.qos import MONITOR_QOS
     from amb_driver.nodes.wire import sample_of
     from amb_driver.bags import BagRecorder
@@ -98,16 +98,16 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
             "fidelity": fidelity, "wait_for_subscribers": 2})
         controller = NodeProcess("rectifier_control", "rectifier_controller_node", {
             "mode": "open_loop", "use_sim_time": True, "design_file": str(design_file)})
-        params = AsyncParameterClient(node, "rectifier_controller")
+        params = RemoteParameters(node, "rectifier_controller")
         t0 = time.monotonic()
         with NodeGraph([controller, driver], log_dir=out / "logs") as graph:
             queue = list(MODES)
             next_at, pending, end = n_open, None, None
             while end is None or latest[0] < end or len(raw["/rectifier/duty"]) < end:
                 executor.spin_once(timeout_sec=0.02)
-                if pending is None and queue and latest[0] >= next_at - 1 and params.services_are_ready():
+                if pending is None and queue and latest[0] >= next_at - 1 and params.ready():
                     mode = queue.pop(0)
-                    pending = (mode, params.set_parameters([Parameter("mode", value=mode)]))
+                    pending = (mode, params.client.set_parameters([Parameter("mode", value=mode)]))
                 if pending is not None and pending[1].done():
                     result = pending[1].result().results[0]
                     if not result.successful:
