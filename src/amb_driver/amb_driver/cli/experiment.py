@@ -338,8 +338,10 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
 
             def act() -> None:
                 # An action is due once its sensor sample has been seen (the loop may run ahead)
-                # and its node's parameter services can answer (later ones wait behind it).
-                while pending and pending[0][0] in positions and clients[pending[0][1]].ready():
+                # and its node's parameter services can answer (later ones wait behind it). Every
+                # client is polled each time, so its discovery wait runs from the graph's start.
+                ready = {name: c.ready() for name, c in clients.items()}
+                while pending and pending[0][0] in positions and ready[pending[0][1]]:
                     at, name, values = pending.pop(0)
                     future = clients[name].client.set_parameters_atomically(
                         [Parameter(k, value=v) for k, v in values.items()])

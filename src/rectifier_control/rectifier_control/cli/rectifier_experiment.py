@@ -105,7 +105,8 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
             next_at, pending, end = n_open, None, None
             while end is None or latest[0] < end or len(raw["/rectifier/duty"]) < end:
                 executor.spin_once(timeout_sec=0.02)
-                if pending is None and queue and latest[0] >= next_at - 1 and params.ready():
+                ready = params.ready()  # polled every time: its discovery wait runs from the start
+                if pending is None and queue and latest[0] >= next_at - 1 and ready:
                     mode = queue.pop(0)
                     pending = (mode, params.client.set_parameters([Parameter("mode", value=mode)]))
                 if pending is not None and pending[1].done():
