@@ -14,6 +14,7 @@ from amb_control.addon_file import load_addon_design
 from amb_control.fault_calibration import Condition, StabilizerSwap, calibrate_threshold, monitored_run
 from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
 from amb_control.lqgi import LQGiController, file_sha256, load_controller_checked
+from amb_control.nodes.fault_monitor_node import SWITCH_HOLD_SAMPLES
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import AddonHandover, RepetitiveAddon
 from amb_driver.cli.experiment import orbit, run_on_graph, table3_conditions
@@ -125,7 +126,8 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
     """A scripted stream and scripted /amb/switch events (as the stabilizer sends them): between
     accepted and applied the monitor judges nothing past the accepted sample; a swap to a file it
     cannot load turns the residual off with a WARN (residual_model), and the next swap to a file it
-    can load turns it back on; the watchdogs judge throughout."""
+    can load turns it back on; a hold whose applied event never comes is given up; the watchdogs
+    judge throughout."""
     probe = GraphProbe("monitor_swap_probe")
     faults, diag = [], {}
     node = probe.node
@@ -182,6 +184,12 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
         assert [(f.level, f.sample) for f in faults if f.code == "residual_model"] == \
             [(FaultStatus.WARN, 1500), (FaultStatus.OK, 3499)], faults
         assert not [f for f in faults if f.level == FaultStatus.FAULT], faults
+        # An accepted swap whose applied event never comes: the hold is given up after
+        # SWITCH_HOLD_SAMPLES and every sample is judged (against the S it has).
+        event("accepted", 3999, str(controller_file), "")
+        publish(4000, 4002 + SWITCH_HOLD_SAMPLES)
+        assert probe.spin_until(lambda: judged(4002 + SWITCH_HOLD_SAMPLES), 60.0), diag.get("amb_fault_monitor")
+        assert diag["amb_fault_monitor"]["residual_controller"] == other
     finally:
         monitor.stop()
         probe.close()

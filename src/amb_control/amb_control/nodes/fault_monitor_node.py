@@ -123,6 +123,7 @@ class FaultMonitorNode(Node):
         self.residual_file, self.residual_sha256 = path, sha   # the controller the residual is judged for
         self.residual_off = ""        # why the residual is not judged ('' while it is)
         self._hold_after: int | None = None  # judge no sample past this one (a swap is being shadowed)
+        self._newest_sensor = self._newest_command = -1  # newest sample index heard on each topic
         self._switch_at: tuple[int, str, str] | None = None  # (first sample, file, sha) of a swap to apply
         self.residual_swaps = 0
         self.late_swap_samples = 0    # samples judged against the old S because an applied event came late
@@ -246,6 +247,7 @@ class FaultMonitorNode(Node):
 
     def _on_sensors(self, m: BearingSensors) -> None:
         self._last_sensor_at = time.monotonic()
+        self._newest_sensor = max(self._newest_sensor, m.sample)
         if m.sample > self.last_sample:
             y = np.array(m.positions, dtype=float)
             self._sensors[m.sample] = (y, float(m.spin_hz), bool(m.touchdown), self._last_sensor_at)
@@ -254,6 +256,7 @@ class FaultMonitorNode(Node):
             self._drain()
 
     def _on_currents(self, m: CoilCurrents) -> None:
+        self._newest_command = max(self._newest_command, m.sample)
         if m.sample > self.last_sample:
             self._commands[m.sample] = np.array(m.currents, dtype=float)
             if len(self._commands) > MAX_PENDING:
@@ -272,8 +275,8 @@ class FaultMonitorNode(Node):
             if self._switch_at is not None and (k >= self._switch_at[0] or not self.judged):
                 self._apply_switch(k)
             if self._hold_after is not None and k > self._hold_after:
-                held = [j for j in self._sensors if j in self._commands]
-                if not held or max(held) - self._hold_after <= SWITCH_HOLD_SAMPLES:
+                # (the newest sample of both topics bounds the newest complete one, at no cost per message)
+                if min(self._newest_sensor, self._newest_command) - self._hold_after <= SWITCH_HOLD_SAMPLES:
                     return  # the swap's applied event says which S judges k
                 self.get_logger().error(f"no applied event within {SWITCH_HOLD_SAMPLES} samples of the stabilizer's "
                                         f"accepted swap at sample {self._hold_after}; judging on with {self.residual_file}")
