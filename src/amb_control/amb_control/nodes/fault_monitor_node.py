@@ -109,10 +109,8 @@ class FaultMonitorNode(Node):
         path = params["controller_file"]
         if not path:
             raise StartupParameterError("controller_file: required; give the LQGi design file the stabilizer runs")
-        if not Path(path).is_file():
-            raise StartupParameterError(f"controller_file: {path!r} does not exist")
         try:
-            design, limit, sha = self._residual_design(path)
+            design, limit, sha = self._residual_design(path)  # says so if the file does not exist
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
         self.residual_settings = ResidualSettings(

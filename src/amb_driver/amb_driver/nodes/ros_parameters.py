@@ -136,7 +136,6 @@ class RemoteParameters:
     def __init__(self, node: Node, name: str) -> None:
         from rclpy.parameter_client import AsyncParameterClient
 
-        self.name = name
         self.client = AsyncParameterClient(node, name)
         self._seen_at: float | None = None
 
