@@ -33,3 +33,12 @@ class ControllerStateError(AmbControlError):
 
 class OrbitError(AmbControlError, ValueError):
     """Orbit reference settings are out of range, or the spin does not fit an encoder-synced orbit."""
+
+
+class ThresholdFileError(AmbControlError, ValueError):
+    """A residual thresholds file is unreadable or malformed: names the field and the accepted range."""
+
+    def __init__(self, field: str, reason: str = "") -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}" if reason else field)
