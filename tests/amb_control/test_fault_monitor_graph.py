@@ -16,6 +16,7 @@ from amb_control.fault_detection import ResidualDesign, ResidualDetector, Residu
 from amb_control.lqgi import LQGiController, file_sha256, load_controller_checked
 from amb_control.nodes.fault_monitor_node import SWITCH_HOLD_SAMPLES
 from amb_control.orbits import OrbitReference, OrbitSettings
+from amb_control.residual_thresholds import ControllerThreshold, ResidualThresholds, save_residual_thresholds
 from amb_control.repetitive import AddonHandover, RepetitiveAddon
 from amb_driver.cli.experiment import orbit, run_on_graph, table3_conditions
 from amb_driver.fault_injection import InjectedFault
@@ -78,7 +79,8 @@ def test_graph_monitor_follows_a_stabilizer_swap_and_detects_at_the_offline_samp
     """The stabilizer swaps from the 32-state LQGi to the commissioning one while the rotor spins;
     the monitor judges from the applied sample on against the new file's model and S (eq. 2.35),
     re-arms, and catches a fault injected after the swap at the sample, and with the residual, that
-    the offline loop replaying the same swap gives."""
+    the offline loop replaying the same swap gives. The new file's threshold comes from the
+    thresholds file; the parameter, 4 times higher, would catch the fault later or not at all."""
     rig = load_rig()
     old_cf, new_cf = load_controller_checked(addon_file["controller"]), load_controller_checked(controller_file)
     old, new = ResidualDesign.from_controller_file(old_cf), ResidualDesign.from_controller_file(new_cf)
@@ -90,7 +92,10 @@ def test_graph_monitor_follows_a_stabilizer_swap_and_detects_at_the_offline_samp
     # wherever the swap lands (the runner asks once it has seen sample 1000, the loop runs on).
     at = 14000
     n = at + 1000
-    run = run_on_graph(addon_file["controller"], n, spin_hz=200.0, monitor={"residual_threshold_m": threshold},
+    table = save_residual_thresholds(tmp_path / "thresholds.yaml", ResidualThresholds(
+        (ControllerThreshold(file_sha256(controller_file), threshold, str(controller_file)),)))
+    run = run_on_graph(addon_file["controller"], n, spin_hz=200.0, monitor={
+                           "residual_threshold_m": 4 * threshold, "residual_thresholds_file": str(table)},
                        stabilizer_parameters={"shadow_samples": shadow}, log_dir=tmp_path,
                        actions=[(request_at, "amb_stabilizer", {"controller_file": str(controller_file),
                                                                 "change_reason": "test: commissioning LQGi"})],
@@ -101,13 +106,15 @@ def test_graph_monitor_follows_a_stabilizer_swap_and_detects_at_the_offline_samp
     report = run.final_reports["amb_fault_monitor"]
     assert report["residual_controller"] == str(controller_file) and report["residual_swaps"] == "1"
     assert report["late_swap_samples"] == "0" and report["residual_off"] == ""
+    assert report["residual_threshold_source"] == "thresholds file", report
     # Offline: the same loop with the same swap (BumplessTransfer, requested before the sample after
     # the accepted event's) and a detector that follows it.
     sim = Simulator(rig, seed=0)
     sim.set_spin(200.0, math.inf)
     sim.inject_fault(InjectedFault("actuator_gain", at, "V13", gain=0.7))
     offline = monitored_run(sim, LQGiController(old_cf), n, ResidualDetector(old, ResidualSettings(), rig.Ts),
-                            threshold, swap=StabilizerSwap(accepted + 1, LQGiController(new_cf), shadow, new))
+                            4 * threshold, swap=StabilizerSwap(accepted + 1, LQGiController(new_cf), shadow, new,
+                                                               threshold_m=threshold))
     assert offline.switch_sample == applied and offline.detected_sample is not None
     assert (offline.detected_sample - at) * rig.Ts <= 0.020
     faults = [f for f in run.faults if f[3] == "amb_fault_monitor" and f[1] == FaultStatus.FAULT]
@@ -126,8 +133,8 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
     """A scripted stream and scripted /amb/switch events (as the stabilizer sends them): between
     accepted and applied the monitor judges nothing past the accepted sample; a swap to a file it
     cannot load turns the residual off with a WARN (residual_model), and the next swap to a file it
-    can load turns it back on; a hold whose applied event never comes is given up; the watchdogs
-    judge throughout."""
+    can load turns it back on, judged against the threshold the thresholds file holds for it; a hold
+    whose applied event never comes is given up; the watchdogs judge throughout."""
     probe = GraphProbe("monitor_swap_probe")
     faults, diag = [], {}
     node = probe.node
@@ -138,8 +145,14 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
     sensors = node.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
     currents = node.create_publisher(CoilCurrents, "/amb/currents", SAMPLE_QOS)
     switch = node.create_publisher(ControllerSwitch, "/amb/switch", EVENT_QOS)
+    missing = str(tmp_path / "gone.npz")
+    other = str(addon_file["controller"])
+    # The start file is not in the table (the parameter serves it); `other` is.
+    thresholds = save_residual_thresholds(tmp_path / "thresholds.yaml", ResidualThresholds(
+        (ControllerThreshold(file_sha256(other), 2.5e-6, other),)))
     monitor = NodeProcess("amb_control", "fault_monitor_node", {
         "controller_file": str(controller_file), "addon_node": "", "driver_node": "",
+        "residual_threshold_m": 4e-6, "residual_thresholds_file": str(thresholds),
         "sensor_timeout_s": 600.0, "command_timeout_s": 600.0}, log_dir=tmp_path)
 
     def publish(first: int, last: int) -> None:  # a rotor at rest on the model: zero residual
@@ -155,14 +168,15 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
     def judged(at_least: int) -> bool:
         return int(diag.get("amb_fault_monitor", {}).get("samples_judged", -1)) >= at_least
 
-    missing = str(tmp_path / "gone.npz")
-    other = str(addon_file["controller"])
     try:
         monitor.start()
         assert probe.spin_until(lambda: sensors.get_subscription_count() >= 1 and switch.get_subscription_count() >= 1,
                                 60.0), monitor.log_text()[-2000:]
         publish(0, 1000)
         assert probe.spin_until(lambda: judged(1000), 30.0), diag
+        report = diag["amb_fault_monitor"]
+        assert (report["residual_threshold_m"], report["residual_threshold_source"]) == ("4e-06", "parameter"), report
+        assert "has no threshold for" in monitor.log_text(), monitor.log_text()[-2000:]
         event("accepted", 999, missing, "")
         publish(1000, 2000)
         probe.spin_for(2.0)  # two reports: nothing past the accepted sample is judged while it shadows
@@ -180,6 +194,16 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
         report = diag["amb_fault_monitor"]
         assert (report["residual_off"], report["residual_controller"], report["residual_swaps"],
                 report["late_swap_samples"]) == ("", other, "1", "0"), report
+        assert (report["residual_threshold_m"], report["residual_threshold_source"]) == \
+            ("2.5e-06", "thresholds file"), report
+        # Another parameter changed at runtime leaves the table's threshold; the threshold set
+        # at runtime overrides it for this controller.
+        assert probe.set_parameters("amb_fault_monitor", {"warn_fraction": 0.6})[0].successful
+        assert probe.spin_until(lambda: diag["amb_fault_monitor"] is not report, 5.0)
+        assert diag["amb_fault_monitor"]["residual_threshold_m"] == "2.5e-06", diag["amb_fault_monitor"]
+        assert probe.set_parameters("amb_fault_monitor", {"residual_threshold_m": 5e-6})[0].successful
+        assert probe.spin_until(lambda: diag["amb_fault_monitor"]["residual_threshold_m"] == "5e-06", 5.0)
+        assert diag["amb_fault_monitor"]["residual_threshold_source"] == "parameter"
         # cleared like any check, after 1000 quiet samples
         assert [(f.level, f.sample) for f in faults if f.code == "residual_model"] == \
             [(FaultStatus.WARN, 1500), (FaultStatus.OK, 3499)], faults

@@ -25,8 +25,19 @@ def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file,
     # The fault monitor beside the swaps: no alarm, both stabilizer swaps followed in time, and at the
     # end it judges for the LQGi that runs (A again).
     assert r["false_alarms"] == 0, r["timeline"]
-    assert r["monitor"] == {"residual_controller": str(addon_file["controller"]), "residual_swaps": "2",
-                            "late_swap_samples": "0"}, r["monitor"]
+    # Each controller is judged against its own calibrated threshold (B's with the add-on off),
+    # from the thresholds file recorded with the bags.
+    a, b = str(addon_file["controller"]), r["second_controller_file"]
+    assert set(r["thresholds"]) == {a, b} and r["thresholds"][a] == r["threshold_m"], r["thresholds"]
+    from amb_control.lqgi import file_sha256
+    from amb_control.residual_thresholds import load_residual_thresholds
+
+    table = load_residual_thresholds(tmp_path / "swap" / "residual_thresholds.yaml")
+    assert {e.controller_file: e.threshold_m for e in table.entries} == r["thresholds"]
+    assert table.for_controller(file_sha256(b)).threshold_m == r["thresholds"][b]
+    assert r["monitor"] == {"residual_controller": a, "residual_swaps": "2", "late_swap_samples": "0",
+                            "residual_threshold_m": f"{r['threshold_m']:.6g}",
+                            "residual_threshold_source": "thresholds file"}, r["monitor"]
     # the swap scenario's event metrics from its bag alone equal the live run's exactly: the same
     # /amb/switch events and samples through the same run_metrics code (tolerance 0)
     from amb_ident.run_report import report_run

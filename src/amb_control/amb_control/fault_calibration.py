@@ -87,12 +87,15 @@ class MonitoredRun:
 class StabilizerSwap:
     """A controller swap in an offline monitored run, as the stabilizer makes it on the graph: the
     request lands before sample ``request_sample``, ``controller`` shadows the live one for
-    ``shadow_samples`` and then answers; the detector judges against ``design`` from that sample on."""
+    ``shadow_samples`` and then answers; the detector judges against ``design`` from that sample on,
+    and against ``threshold_m`` if given (the new controller's, as the monitor takes it from its
+    thresholds file)."""
 
     request_sample: int
     controller: LQGiController
     shadow_samples: int
     design: ResidualDesign
+    threshold_m: float | None = None
 
 
 def monitored_run(sim: Simulator, controller: LQGiController | BumplessTransfer, n_samples: int, detector,
@@ -125,4 +128,6 @@ def monitored_run(sim: Simulator, controller: LQGiController | BumplessTransfer,
         if swap is not None and controller.switched:  # judged from the next sample on against the new S
             detector.change_design(swap.design)
             switch_sample = k + 1
+            if swap.threshold_m is not None:
+                threshold_m = swap.threshold_m
     return MonitoredRun(positions, errors, currents, signal, detected, touchdown, switch_sample)

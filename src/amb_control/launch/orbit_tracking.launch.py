@@ -1,6 +1,7 @@
 """Track an orbit with a plug-in add-on (sec. 3.4): amb_driver, amb_stabilizer, amb_addon and
 amb_reference in lockstep, the graph that ``experiment table3`` runs, with the fault monitor of
-sec. 4.4 beside it (``residual_threshold_m``: the threshold ``experiment faults`` calibrates).
+sec. 4.4 beside it (``residual_threshold_m``: the threshold ``experiment faults`` calibrates, or
+``residual_thresholds_file``: the per-controller table ``experiment swap|faults --record DIR`` write).
 
     ros2 launch amb_control orbit_tracking.launch.py controller_file:=lqgi.npz addon_file:=addon.npz \\
         mode:=repetitive spin_hz:=200.0 orbit_hz:=200.0
@@ -31,6 +32,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("sync", default_value="encoder", description="encoder (spinning) or time (standstill)"),
         DeclareLaunchArgument("residual_threshold_m", default_value="3e-6",
                               description="fault monitor threshold, m (from `experiment faults`)"),
+        DeclareLaunchArgument("residual_thresholds_file", default_value="",
+                              description="fault monitor thresholds per controller file ('' for none)"),
     ]
     sim = {"use_sim_time": True}
     return LaunchDescription(args + [
@@ -48,5 +51,7 @@ def generate_launch_description() -> LaunchDescription:
                                "shape": arg("shape"), "motion": arg("motion"), "sync": arg("sync")}]),
         Node(package="amb_control", executable="fault_monitor_node", name="amb_fault_monitor", output="screen",
              parameters=[sim, {"controller_file": arg("controller_file"),
-                               "residual_threshold_m": ParameterValue(arg("residual_threshold_m"), value_type=float)}]),
+                               "residual_threshold_m": ParameterValue(arg("residual_threshold_m"), value_type=float),
+                               "residual_thresholds_file": ParameterValue(arg("residual_thresholds_file"),
+                                                                          value_type=str)}]),
     ])

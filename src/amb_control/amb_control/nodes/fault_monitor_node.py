@@ -27,10 +27,12 @@ pairs with): S of eq. 2.35 belongs to the controller that answers the sample, so
 (after ``arm_s``, or after ``OBSERVER_SETTLE_S`` if the nominal model changed too). Between the
 ``accepted`` and ``applied`` events (the stabilizer's shadowing) it holds its judgement, so that no
 sample is judged against the wrong S; a hold longer than ``SWITCH_HOLD_SAMPLES`` is given up with
-an error. The threshold stays as set: calibrate one per controller (`experiment faults`) and set
-``residual_threshold_m`` with the swap (nothing is judged for ``arm_s`` after it). A file
-the monitor cannot load turns the residual check off, with a WARN on /amb/fault, until a
-controller it can load runs again; the watchdogs go on.
+an error. The threshold belongs to the controller too (its clean peaks differ): with
+``residual_thresholds_file`` (``amb_control.residual_thresholds``, written by `experiment swap|faults
+--record`) each controller is judged against the threshold calibrated for its file's SHA-256, and
+``residual_threshold_m`` serves a controller the table does not list (with a WARN in the log) and
+overrides the current one's when set at runtime. A file the monitor cannot load turns the residual
+check off, with a WARN on /amb/fault, until a controller it can load runs again; the watchdogs go on.
 """
 
 from __future__ import annotations
@@ -49,11 +51,12 @@ from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus
-from amb_control.errors import AmbControlError, ControllerFileError
+from amb_control.errors import AmbControlError, ControllerFileError, ThresholdFileError
 from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OBSERVER_SETTLE_S, OK, WARN, FaultLatch,
                                          ResidualDesign, ResidualDetector, ResidualSettings, Verdict,
                                          Watchdogs, WatchdogSettings, residual_verdict)
 from amb_control.lqgi import file_sha256, load_controller_checked
+from amb_control.residual_thresholds import ResidualThresholds, load_residual_thresholds
 from amb_control.nodes.switch_events import STABILIZER_NODE, SWITCH_TOPIC
 from amb_driver.nodes.diagnostics import ERROR, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.diagnostics import OK as DIAG_OK
@@ -70,8 +73,11 @@ MONITOR_PARAMETERS = [
                   "swaps on /amb/switch from then on", runtime=False),
     ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time", lo=1e-6, hi=1.0, runtime=False),
     ParameterSpec("residual_threshold_m", float, 3e-6,
-                  "threshold on the filtered residual, m (calibrate it: `experiment faults` prints one)",
-                  lo=1e-9, hi=1e-3),
+                  "threshold on the filtered residual, m (calibrate it: `experiment faults` prints one); "
+                  "with residual_thresholds_file, for a controller the file does not list", lo=1e-9, hi=1e-3),
+    ParameterSpec("residual_thresholds_file", str, "", "YAML of calibrated thresholds per controller file "
+                  "(SHA-256), followed through the stabilizer's swaps; '' for residual_threshold_m alone",
+                  runtime=False),
     ParameterSpec("warn_fraction", float, 0.5, "WARN above this fraction of the threshold", lo=0.0, hi=1.0),
     ParameterSpec("arm_s", float, 0.2, "simulated time before the residual is judged (observer settling)",
                   lo=0.0, hi=60.0, runtime=False),
@@ -113,8 +119,15 @@ class FaultMonitorNode(Node):
             design, limit, sha = self._residual_design(path)  # says so if the file does not exist
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
+        self.thresholds: ResidualThresholds | None = None
+        if params["residual_thresholds_file"]:
+            try:
+                self.thresholds = load_residual_thresholds(params["residual_thresholds_file"])
+            except ThresholdFileError as err:
+                raise StartupParameterError(f"residual_thresholds_file: {err}") from err
+        threshold, self.threshold_source = self._threshold_for(path, sha)
         self.residual_settings = ResidualSettings(
-            threshold_m=params["residual_threshold_m"], warn_fraction=params["warn_fraction"],
+            threshold_m=threshold, warn_fraction=params["warn_fraction"],
             arm_samples=int(round(params["arm_s"] / self.Ts)), min_spin_hz=params["min_spin_hz"])
         self.detector = ResidualDetector(design, self.residual_settings, self.Ts)
         self._controller_limit = limit
@@ -157,7 +170,8 @@ class FaultMonitorNode(Node):
         self.create_timer(0.05, self._check_stale, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "fault monitor", self._health)
         self.get_logger().info(f"fault monitor on {path}: low-gain observer of {design.plant.nstates} states, "
-                               f"S of {design.S.nstates}, threshold {self.residual_settings.threshold_m * 1e6:.3g} um")
+                               f"S of {design.S.nstates}, threshold {self.residual_settings.threshold_m * 1e6:.3g} um "
+                               f"({self.threshold_source})")
 
     def _residual_design(self, path: str) -> tuple[ResidualDesign, float, str]:
         """The observer and S of a controller file, its current limit and SHA-256; ValueError naming
@@ -169,6 +183,17 @@ class FaultMonitorNode(Node):
             return ResidualDesign.from_controller_file(cf), float(np.min(cf.current_limit_a)), file_sha256(path)
         except (ControllerFileError, ModelFileError, AmbControlError, OSError, KeyError) as err:
             raise ValueError(f"controller_file: {err}") from err
+
+    def _threshold_for(self, path: str, sha: str) -> tuple[float, str]:
+        """The residual threshold of the controller file with SHA-256 ``sha``, and where it came from."""
+        entry = self.thresholds.for_controller(sha) if self.thresholds is not None else None
+        if entry is not None:
+            return entry.threshold_m, "thresholds file"
+        if self.thresholds is not None:
+            self.get_logger().warning(
+                f"{self.params['residual_thresholds_file']} has no threshold for {path} (SHA-256 {sha[:12]}); "
+                f"judging it against residual_threshold_m = {self.params['residual_threshold_m']:.3g} m")
+        return self.params["residual_threshold_m"], "parameter"
 
     # --- the stabilizer's swaps -----------------------------------------------------------------
 
@@ -207,10 +232,13 @@ class FaultMonitorNode(Node):
             self.residual_file, self.residual_sha256 = path, sha
             self.get_logger().error(f"{self.residual_off}; the residual check is off until it can")
             return
+        threshold, self.threshold_source = self._threshold_for(path, loaded_sha)
+        self.residual_settings = replace(self.residual_settings, threshold_m=threshold)
         if self.judged == 0:
             self.detector = ResidualDetector(design, self.residual_settings, self.Ts)
             kept = False
         else:
+            self.detector.settings = self.residual_settings
             kept = self.detector.change_design(design)
         self.residual_off = ""
         self.residual_file, self.residual_sha256 = path, loaded_sha
@@ -219,7 +247,8 @@ class FaultMonitorNode(Node):
         self.watchdogs.settings = self._watchdog_settings(self.params)
         self.get_logger().info(
             f"residual follows the stabilizer from sample {k}: {path} (observer of {design.plant.nstates} "
-            f"states{' kept' if kept else ' from rest'}, S of {design.S.nstates}); re-arming")
+            f"states{' kept' if kept else ' from rest'}, S of {design.S.nstates}), threshold "
+            f"{threshold * 1e6:.3g} um ({self.threshold_source}); re-arming")
 
     def _subscribe_sensors(self) -> None:
         if self._currents_sub.get_publisher_count() < 1:
@@ -236,8 +265,10 @@ class FaultMonitorNode(Node):
             return
         merged = {**self.params, **changes}
         self.params = merged
-        self.residual_settings = replace(self.residual_settings, threshold_m=merged["residual_threshold_m"],
-                                         warn_fraction=merged["warn_fraction"])
+        if "residual_threshold_m" in changes:  # set now: it overrides the table for this controller
+            self.threshold_source = "parameter"
+            self.residual_settings = replace(self.residual_settings, threshold_m=changes["residual_threshold_m"])
+        self.residual_settings = replace(self.residual_settings, warn_fraction=merged["warn_fraction"])
         self.detector.settings = self.residual_settings
         self.watchdogs.settings = self._watchdog_settings(merged)
 
@@ -447,7 +478,8 @@ class FaultMonitorNode(Node):
             "residual_off": self.residual_off,
             "samples_judged": self.judged, "last_sample": self.last_sample, "level": LEVEL_NAMES[self.latch.level],
             "latched_code": first.code if first else "", "residual_peak_m": self.peak_signal,
-            "residual_threshold_m": self.residual_settings.threshold_m, "armed": self.detector.armed,
+            "residual_threshold_m": self.residual_settings.threshold_m, "residual_threshold_source": self.threshold_source,
+            "armed": self.detector.armed,
             "refused_inputs": self.refused_inputs, "lost_samples": self.lost_samples,
             "actions": "; ".join(self.actions)})
 

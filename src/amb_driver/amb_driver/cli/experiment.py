@@ -37,9 +37,12 @@
     while an add-on runs) that must be refused. ``--json``: ``lost_samples``, ``worst_transient_um``
     (the worst peak |r - y| in the 100 ms after an applied swap), ``steady_worst_um`` (the worst peak
     in the 100 ms before each swap, over the configurations involved), per-swap figures and
-    ``unsafe_swap_refused``. The fault monitor runs beside it (threshold calibrated as for
-    ``faults``): ``false_alarms``, ``warnings`` and ``monitor`` (the controller its residual judged
-    for at the end, how many stabilizer swaps it followed, samples judged late against an old S).
+    ``unsafe_swap_refused``. The fault monitor runs beside it, with a threshold calibrated as for
+    ``faults`` for each LQGi (the second with the add-on off), written to
+    ``DIR/residual_thresholds.yaml`` with ``--record``: ``false_alarms``, ``warnings``, ``thresholds``
+    (per controller file) and ``monitor`` (the controller its residual judged for at the end, how
+    many stabilizer swaps it followed, samples judged late against an old S, its threshold then and
+    its source).
 
 ``experiment faults [--controller F --addon F] [--mode repetitive] [--settle S] [--after S] [--clean-duration S] [--clean-conditions C,..] [--calibration S] [--margin M] [--record DIR] [--json]``
     The shipped ``faults`` scenario: calibrates the fault monitor's residual threshold on clean
@@ -575,24 +578,49 @@ def timeline_outcomes(run: Run, actions: list, results: list, switches: list = (
     return out
 
 
-def calibrate_monitor(controller: Path, addon_file: Path | None, cal: MonitorCalibration, rig_file: str = ""):
-    """The fault monitor's residual threshold from clean offline runs of table 3's four conditions
-    with the add-on in ``cal.mode`` (``amb_control.fault_calibration``, sec. 4.4)."""
+def calibrate_monitor(controller: Path, addon_file: Path | None, cal: MonitorCalibration, rig_file: str = "",
+                      addon_off: bool = False):
+    """The fault monitor's residual threshold for ``controller`` from clean offline runs of table 3's
+    four conditions with the add-on in ``cal.mode`` (or off: a second stabilizer runs without it)
+    (``amb_control.fault_calibration``, sec. 4.4)."""
     from amb_control.addon_file import load_addon_design
     from amb_control.fault_calibration import Condition, calibrate_threshold
     from amb_control.fault_detection import ResidualDesign, ResidualSettings
     from amb_control.lqgi import load_controller_checked
 
-    if addon_file is None:
+    if addon_file is None and not addon_off:
         raise UsageError("monitor_calibration: needs the add-on file its calibration runs use (addon_file, or --addon)")
     rig = load_rig(rig_file or None)
     cf = load_controller_checked(controller, expected_Ts=rig.Ts)
-    print(f"[experiment] calibrating the residual threshold: {cal.duration_s:g} s per condition, seed {cal.seed}, "
-          f"add-on {cal.mode}", file=sys.stderr, flush=True)
+    print(f"[experiment] calibrating the residual threshold of {controller}: {cal.duration_s:g} s per condition, "
+          f"seed {cal.seed}, add-on {'off' if addon_off else cal.mode}", file=sys.stderr, flush=True)
     return calibrate_threshold(rig, str(controller), ResidualDesign.from_controller_file(cf), ResidualSettings(),
                                [Condition(label, spin, orb) for label, spin, orb in table3_conditions()],
                                duration_s=cal.duration_s, seed=cal.seed, margin=cal.margin,
-                               addon=load_addon_design(addon_file, expected_Ts=rig.Ts), mode=cal.mode)
+                               addon=None if addon_off else load_addon_design(addon_file, expected_Ts=rig.Ts),
+                               mode=None if addon_off else cal.mode)
+
+
+def calibrate_thresholds(scenario: Scenario, runs: list[Run], files: ScenarioFiles, out: Path):
+    """The monitor's threshold for the scenario's controller (with the add-on in the calibration's
+    mode) and for every other controller file its runs swap the stabilizer to (add-on off: the
+    stabilizer refuses a swap while an add-on runs), written to ``out`` as the monitor's
+    ``residual_thresholds_file``; returns the first controller's calibration and the table."""
+    from amb_control.lqgi import file_sha256
+    from amb_control.residual_thresholds import ControllerThreshold, ResidualThresholds, save_residual_thresholds
+
+    others = dict.fromkeys(files.fill(a.values)["controller_file"] for r in runs for a in r.timeline
+                           if a.node == "amb_stabilizer" and "controller_file" in a.values)
+    others.pop(str(files.controller), None)
+    table, calibrations = ResidualThresholds(), []
+    for path in (str(files.controller), *others):
+        cal = calibrate_monitor(Path(path), files.addon_file, scenario.monitor_calibration, scenario.rig,
+                                addon_off=bool(calibrations))
+        print(f"[experiment] residual threshold of {path}: {cal.threshold_m * 1e6:.3f} um", file=sys.stderr, flush=True)
+        table = table.with_entry(ControllerThreshold(file_sha256(path), cal.threshold_m, path, cal.margin, cal.peaks_m))
+        calibrations.append(cal)
+    save_residual_thresholds(out, table)
+    return calibrations[0], table
 
 
 def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict | None = None,
@@ -626,11 +654,14 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
         if scenario.source is not None:
             (record / "scenario.yaml").write_text(scenario.source.read_text())
     rate_hz = load_rig(scenario.rig or None).sampling.rate_hz
-    calibration = None
+    calibration = thresholds = scratch_thresholds = None
     if scenario.monitor_calibration is not None and any(
             r.monitor is not None and "residual_threshold_m" not in r.monitor for r in runs):
-        calibration = calibrate_monitor(controller, addon_file, scenario.monitor_calibration, scenario.rig)
-        print(f"[experiment] residual threshold {calibration.threshold_m * 1e6:.3f} um", file=sys.stderr, flush=True)
+        # (kept with the bags when recorded; else in a directory removed with this object)
+        if record is None:
+            scratch_thresholds = tempfile.TemporaryDirectory(prefix="amb_thresholds_")
+        thresholds_file = Path(scratch_thresholds.name if record is None else record) / "residual_thresholds.yaml"
+        calibration, thresholds = calibrate_thresholds(scenario, runs, files, thresholds_file)
     per_run: dict[str, dict] = {}
     timeline: dict[str, list[dict]] = {}
     graphs: dict[str, GraphRun] = {}
@@ -642,7 +673,8 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
         n = settle + int(round(run.duration_s * rate_hz))
         addon = ({"design_file": str(addon_file), **files.fill(run.addon)} if run.addon is not None else None)
         monitor = None if run.monitor is None else {
-            **({"residual_threshold_m": calibration.threshold_m} if calibration is not None else {}),
+            **({"residual_threshold_m": calibration.threshold_m, "residual_thresholds_file": str(thresholds_file)}
+               if calibration is not None else {}),
             **files.fill(run.monitor)}
         orb = None
         if run.orbit is not None:
@@ -697,6 +729,8 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
             bags[run.name] = str(bag)
             for topic, count in (graph.published or {}).items():
                 published[topic] = published.get(topic, 0) + count
+    if scratch_thresholds is not None:
+        scratch_thresholds.cleanup()
     print(f"[experiment] {scenario.name}: {len(runs)} run(s) in {time.monotonic() - started:.0f} s wall",
           file=sys.stderr, flush=True)
     result = {"scenario": scenario.name, "runs": per_run, **nest_by_run(per_run),
@@ -708,7 +742,10 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
     if calibration is not None:
         result["monitor_calibration"] = {"threshold_m": calibration.threshold_m, "peaks_m": calibration.peaks_m,
                                          "margin": calibration.margin, "duration_s": calibration.duration_s,
-                                         "seed": calibration.seed, "mode": scenario.monitor_calibration.mode}
+                                         "seed": calibration.seed, "mode": scenario.monitor_calibration.mode,
+                                         # per controller file: what the monitor follows the swaps with
+                                         "thresholds": {e.controller_file: e.threshold_m for e in thresholds.entries},
+                                         **({"thresholds_file": str(thresholds_file)} if record is not None else {})}
     if record is not None:
         result.update(bag=str(record), bags=bags, published=published)
         (record / "metrics.json").write_text(json.dumps(result, indent=2))
@@ -942,7 +979,9 @@ def swap(args: argparse.Namespace, controller: Path, addon_file: Path) -> dict:
         # the fault monitor beside the swaps: its alarms are false ones; what it judged for at the end
         "false_alarms": m["alarms"], "warnings": m["warnings"],
         "threshold_m": done.result["monitor_calibration"]["threshold_m"],
-        "monitor": {k: monitor.get(k, "") for k in ("residual_controller", "residual_swaps", "late_swap_samples")},
+        "thresholds": done.result["monitor_calibration"]["thresholds"],
+        "monitor": {k: monitor.get(k, "") for k in ("residual_controller", "residual_swaps", "late_swap_samples",
+                                                     "residual_threshold_m", "residual_threshold_source")},
         "steps_per_s": graph.steps_per_s, **{k: done.result[k] for k in ("bag", "published") if k in done.result}}
     if result["swaps_applied"] != len(requested):
         print(f"[experiment] only {result['swaps_applied']} of {len(requested)} swaps were applied: {timeline}",
