@@ -204,6 +204,20 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
         assert probe.set_parameters("amb_fault_monitor", {"residual_threshold_m": 5e-6})[0].successful
         assert probe.spin_until(lambda: diag["amb_fault_monitor"]["residual_threshold_m"] == "5e-06", 5.0)
         assert diag["amb_fault_monitor"]["residual_threshold_source"] == "parameter"
+        # A recalibrated table set at runtime applies to the running controller; a malformed one is
+        # refused whole, with the field and the range, and changes nothing.
+        bad = tmp_path / "bad_thresholds.yaml"
+        bad.write_text(thresholds.read_text().replace("2.5e-06", "0.01"))
+        (refused,) = probe.set_parameters("amb_fault_monitor", {"residual_thresholds_file": str(bad)})
+        assert not refused.successful and refused.reason == (
+            f"residual_thresholds_file: {bad}: thresholds[0].threshold_m: 0.01 is outside the accepted "
+            "range [1e-09, 0.001] m"), refused.reason
+        recalibrated = save_residual_thresholds(tmp_path / "recalibrated.yaml", ResidualThresholds(
+            (ControllerThreshold(file_sha256(other), 2e-6, other),)))
+        assert probe.set_parameters("amb_fault_monitor", {"residual_thresholds_file": str(recalibrated)})[0].successful
+        assert probe.spin_until(lambda: diag["amb_fault_monitor"]["residual_threshold_m"] == "2e-06", 5.0), \
+            diag["amb_fault_monitor"]
+        assert diag["amb_fault_monitor"]["residual_threshold_source"] == "thresholds file"
         # cleared like any check, after 1000 quiet samples
         assert [(f.level, f.sample) for f in faults if f.code == "residual_model"] == \
             [(FaultStatus.WARN, 1500), (FaultStatus.OK, 3499)], faults
@@ -217,6 +231,23 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
     finally:
         monitor.stop()
         probe.close()
+
+
+def test_a_malformed_thresholds_file_stops_the_monitor_at_start_up_naming_the_field(controller_file, tmp_path):
+    """A monitor must not run on a threshold it misread: it exits (code 2) with the file, the entry's
+    field and the accepted range."""
+    bad = tmp_path / "thresholds.yaml"
+    bad.write_text(f"format_version: 1\nthresholds:\n  - {{controller_sha256: {file_sha256(controller_file)}, "
+                   "threshold_m: -3.0e-6}\n")
+    monitor = NodeProcess("amb_control", "fault_monitor_node", {
+        "controller_file": str(controller_file), "residual_thresholds_file": str(bad)}, log_dir=tmp_path)
+    monitor.start()
+    try:
+        assert monitor.process.wait(timeout=60) == 2, monitor.log_text()
+        assert (f"residual_thresholds_file: {bad}: thresholds[0].threshold_m: -3e-06 is outside the accepted "
+                "range [1e-09, 0.001] m") in monitor.log_text(), monitor.log_text()
+    finally:
+        monitor.stop()
 
 
 def test_fault_latches_until_reset_and_stale_sensors_are_a_fault(controller_file, tmp_path):

@@ -31,7 +31,8 @@ an error. The threshold belongs to the controller too (its clean peaks differ): 
 ``residual_thresholds_file`` (``amb_control.residual_thresholds``, written by `experiment swap|faults
 --record`) each controller is judged against the threshold calibrated for its file's SHA-256, and
 ``residual_threshold_m`` serves a controller the table does not list (with a WARN in the log) and
-overrides the current one's when set at runtime. A file the monitor cannot load turns the residual
+overrides the current one's when set at runtime; a table set at runtime (recalibrated) applies to the
+running controller at once. A file the monitor cannot load turns the residual
 check off, with a WARN on /amb/fault, until a controller it can load runs again; the watchdogs go on.
 """
 
@@ -76,8 +77,8 @@ MONITOR_PARAMETERS = [
                   "threshold on the filtered residual, m (calibrate it: `experiment faults` prints one); "
                   "with residual_thresholds_file, for a controller the file does not list", lo=1e-9, hi=1e-3),
     ParameterSpec("residual_thresholds_file", str, "", "YAML of calibrated thresholds per controller file "
-                  "(SHA-256), followed through the stabilizer's swaps; '' for residual_threshold_m alone",
-                  runtime=False),
+                  "(SHA-256), followed through the stabilizer's swaps; '' for residual_threshold_m alone; a "
+                  "file set at runtime is read and checked first, and refused whole if malformed"),
     ParameterSpec("warn_fraction", float, 0.5, "WARN above this fraction of the threshold", lo=0.0, hi=1.0),
     ParameterSpec("arm_s", float, 0.2, "simulated time before the residual is judged (observer settling)",
                   lo=0.0, hi=60.0, runtime=False),
@@ -263,8 +264,18 @@ class FaultMonitorNode(Node):
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         if not hasattr(self, "watchdogs"):
             return
+        if "residual_thresholds_file" in changes:  # read first: a malformed table changes nothing
+            path = changes["residual_thresholds_file"]
+            try:
+                table = load_residual_thresholds(path) if path else None
+            except ThresholdFileError as err:
+                raise ValueError(f"residual_thresholds_file: {err}") from err
         merged = {**self.params, **changes}
         self.params = merged
+        if "residual_thresholds_file" in changes:
+            self.thresholds = table
+            threshold, self.threshold_source = self._threshold_for(self.residual_file, self.residual_sha256)
+            self.residual_settings = replace(self.residual_settings, threshold_m=threshold)
         if "residual_threshold_m" in changes:  # set now: it overrides the table for this controller
             self.threshold_source = "parameter"
             self.residual_settings = replace(self.residual_settings, threshold_m=changes["residual_threshold_m"])
