@@ -73,3 +73,31 @@ def test_every_fault_is_caught_the_addon_goes_off_and_clean_runs_raise_no_alarm(
         assert c["addon_off"], (kind, c)
         assert c["levitating"], (kind, c)   # peak |r - y| after the fault below clearance / 4
     assert r["false_alarms"] == 0 and set(r["clean"]) == {"spin_track"}, r["clean"]
+
+
+def test_thresholds_are_calibrated_per_swapped_controller_and_an_unloadable_one_is_left_out(addon_file, tmp_path):
+    """``experiment swap`` calibrates each LQGi its stabilizer actions name; a swap to a file no
+    controller loads from (the stabilizer refuses it) gets no entry, so the monitor keeps the
+    parameter for it, and the run is not stopped by the calibration."""
+    import dataclasses
+
+    from amb_control.lqgi import file_sha256
+    from amb_control.residual_thresholds import load_residual_thresholds
+    from amb_driver.cli.experiment import ScenarioFiles, calibrate_thresholds, resolve_scenario
+    from amb_driver.scenario import load_scenario
+
+    scenario = load_scenario(resolve_scenario("swap"))
+    scenario = dataclasses.replace(scenario, monitor_calibration=dataclasses.replace(
+        scenario.monitor_calibration, duration_s=0.1))  # the entries, not the figures, are under test
+    (run,) = scenario.runs
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_text("not an archive")
+    timeline = (*run.timeline, dataclasses.replace(run.timeline[-1], values={"controller_file": str(garbage)}))
+    files = ScenarioFiles(addon_file["controller"], addon_file["path"])
+    cal, table = calibrate_thresholds(scenario, [dataclasses.replace(run, timeline=timeline)], files,
+                                      tmp_path / "thresholds.yaml")
+    a, b = str(addon_file["controller"]), str(files.second)
+    assert [e.controller_file for e in table.entries] == [a, b]
+    assert table.for_controller(file_sha256(a)).threshold_m == cal.threshold_m
+    assert table.for_controller(file_sha256(garbage)) is None
+    assert load_residual_thresholds(tmp_path / "thresholds.yaml") == table

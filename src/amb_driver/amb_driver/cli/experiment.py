@@ -605,17 +605,26 @@ def calibrate_thresholds(scenario: Scenario, runs: list[Run], files: ScenarioFil
     """The monitor's threshold for the scenario's controller (with the add-on in the calibration's
     mode) and for every other controller file its runs swap the stabilizer to (add-on off: the
     stabilizer refuses a swap while an add-on runs), written to ``out`` as the monitor's
-    ``residual_thresholds_file``; returns the first controller's calibration and the table."""
+    ``residual_thresholds_file``; returns the first controller's calibration and the table. A file
+    no controller can be loaded from (a swap the stabilizer must refuse) is left out, saying why."""
+    from amb_control.errors import AmbControlError
     from amb_control.lqgi import file_sha256
     from amb_control.residual_thresholds import ControllerThreshold, ResidualThresholds, save_residual_thresholds
+    from amb_ident.errors import ModelFileError
 
     others = dict.fromkeys(files.fill(a.values)["controller_file"] for r in runs for a in r.timeline
                            if a.node == "amb_stabilizer" and "controller_file" in a.values)
     others.pop(str(files.controller), None)
     table, calibrations = ResidualThresholds(), []
     for path in (str(files.controller), *others):
-        cal = calibrate_monitor(Path(path), files.addon_file, scenario.monitor_calibration, scenario.rig,
-                                addon_off=bool(calibrations))
+        try:
+            cal = calibrate_monitor(Path(path), files.addon_file, scenario.monitor_calibration, scenario.rig,
+                                    addon_off=bool(calibrations))
+        except (AmbControlError, ModelFileError, OSError) as err:
+            if not calibrations:
+                raise
+            print(f"[experiment] no residual threshold for {path}: {err}", file=sys.stderr, flush=True)
+            continue
         print(f"[experiment] residual threshold of {path}: {cal.threshold_m * 1e6:.3f} um", file=sys.stderr, flush=True)
         table = table.with_entry(ControllerThreshold(file_sha256(path), cal.threshold_m, path, cal.margin, cal.peaks_m))
         calibrations.append(cal)
