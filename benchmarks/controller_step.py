@@ -13,7 +13,9 @@ runtime object. Beside them, the fault monitor's per-sample work (issue 7: it mu
 the 10 kHz loop): one ``ResidualDetector.step()`` (low-gain observer, S filter, revolution
 comparison) for the same controller. The last line printed is one JSON object with
 ``lqgi_step_us_median``, ``repetitive_step_us_median``, ``repetitive_design_s`` and
-``residual_step_us_median``.
+``residual_step_us_median``; with a designed add-on also ``hinf_s`` against ``hinf_discrete_ab13dd_s``:
+the H-infinity norm of eq. 3.2 for the designed F as the design computes it (AB13DD on the
+bilinear image) and, side by side, AB13DD on the discrete system (with both norms).
 
 Usage: ``python benchmarks/controller_step.py [--controller FILE] [--addon FILE] [--samples N]``
 """
@@ -68,12 +70,26 @@ def main(argv=None) -> int:
         design = load_addon_design(args.addon, check_stability=False)
         addon = rep.RepetitiveAddon(design.F, design.models["repetitive"])
         design_s = float("nan")
+        hinf = {}
     else:
         G = rep.lqgi_closed_loop(cf)
         inversion = rep.design_inversion(G)
         model = rep.classical_internal_model(100, inversion.preview, inversion.settings.q_order, cf.Ts)
         addon = rep.RepetitiveAddon(inversion.F, model)
         design_s = time.perf_counter() - t_design
+        # The norm the design rests on (eq. 3.2), as hinf_norm computes it (AB13DD on the bilinear
+        # image) and, the peer, AB13DD on the discrete system itself: timed side by side.
+        import control
+
+        system = rep.stability_system(G, inversion.F, inversion.preview,
+                                      rep.fir_state_space(rep.zero_phase_lowpass(inversion.settings.q_order), cf.Ts))
+        t0 = time.perf_counter()
+        norm = rep.hinf_norm(system)
+        t1 = time.perf_counter()
+        peer_norm = float(control.linfnorm(system, tol=1e-8)[0])
+        t2 = time.perf_counter()
+        hinf = {"hinf_states": int(system.nstates), "hinf_norm": norm, "hinf_norm_discrete_ab13dd": peer_norm,
+                "hinf_s": t1 - t0, "hinf_discrete_ab13dd_s": t2 - t1, "hinf_speedup": (t2 - t1) / (t1 - t0)}
 
     from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
 
@@ -119,6 +135,7 @@ def main(argv=None) -> int:
         "samples": int(args.samples),
         "saturated_samples": int(ctrl.saturated_samples),
         "max_abs_position_um": float(np.max(np.abs(C @ x)) * 1e6),
+        **hinf,
     }
     print(f"LQGi step: median {result['lqgi_step_us_median']:.2f} us, "
           f"p99 {result['lqgi_step_us_p99']:.2f} us ({ctrl.n_states} states)", file=sys.stderr)

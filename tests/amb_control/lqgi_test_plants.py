@@ -56,3 +56,15 @@ def toy_amb_plant(spin_hz: float = 0.0, amp_bw_hz: float = 3000.0) -> control.St
     plant_d = control.c2d(plant_c, TS, method="zoh")
     delay = control.ss(np.zeros((4, 4)), np.eye(4), np.eye(4), np.zeros((4, 4)), TS)
     return control.series(delay, plant_d)
+
+
+def not_robust_reason(path) -> str:
+    """What the robustness check says of ``path``, the rig's LQGi designed without input weighting,
+    with the robust peak the file records (eq. 2.36). Its third digit depends on the machine's
+    floating-point kernels (5.81 on one, 5.83 on another), so it is read, not written here; the band
+    says what fig. 2.29 shows: T exceeds W_r's bound several times over above the bending modes."""
+    from amb_control.lqgi import load_controller_checked
+
+    peak, hz = load_controller_checked(path).recorded_robust_peak()
+    assert 5.0 < peak < 7.0 and 1000.0 < hz < 1300.0, (peak, hz)
+    return f"the controller is not robust against W_r (eq. 2.36): robust peak {peak:.3g} at {hz:.4g} Hz, must be below 1"

@@ -21,6 +21,31 @@ from amb_driver.simulator import Simulator
 FS = 1e4
 
 
+def test_hinf_norm_through_the_cayley_image_is_ab13dds_norm_on_the_unit_circle():
+    """The norm every small-gain condition of ch. 3 rests on (eq. 3.2, 3.5, 3.11), computed on the
+    bilinear image, against AB13DD on the discrete system itself: random stable MIMO systems, the
+    housing mode's lightly damped pair (|z| = 0.9996) with a 1.1 kHz bending mode, a pole next to
+    z = -1 (left on the unit circle: the image would be ill-conditioned) and a static gain. The two
+    agree to AB13DD's tolerance; 1e-6 relative leaves room for the rounding of either."""
+    rng = np.random.default_rng(7)
+    Ts = 1.0 / FS
+    systems = []
+    for n, p, m in ((6, 2, 2), (20, 4, 4), (40, 3, 5)):
+        A = rng.standard_normal((n, n))
+        A *= 0.97 / np.max(np.abs(np.linalg.eigvals(A)))  # spectral radius 0.97
+        systems.append(control.ss(A, rng.standard_normal((n, m)), rng.standard_normal((p, n)),
+                                  rng.standard_normal((p, m)), Ts))
+    poles = [0.9996 * np.exp(1j * 2 * np.pi * 5.0 * Ts), 0.999 * np.exp(1j * 2 * np.pi * 1100.0 * Ts)]
+    den = np.real(np.poly([*poles, *np.conj(poles)]))
+    systems.append(control.ss(control.tf([0.01, -0.005, 0.002], den, Ts)))
+    systems.append(control.ss([[-0.9999995]], [[1.0]], [[1e-3]], [[0.1]], Ts))
+    systems.append(control.ss([], [], [], rng.standard_normal((3, 2)), Ts))
+    for sys in systems:
+        expected = control.linfnorm(sys, tol=1e-10)[0] if sys.nstates else np.linalg.norm(sys.D, 2)
+        assert rep.hinf_norm(sys) == pytest.approx(expected, rel=1e-6), sys
+    assert rep.hinf_norm(control.ss([[1.01]], [[1.0]], [[1.0]], [[0.0]], Ts)) == math.inf
+
+
 def test_peak_filter_is_one_at_the_peaks_and_small_between():
     """Eq. 3.10-3.12: |L| = 1 with zero phase at each peak (to 1e-9: the phase conditions are met to
     1e-6 rad or better), small (< 0.2) between the 100 Hz harmonics and far above."""

@@ -24,7 +24,7 @@ from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, OK
 from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
 from amb_ident.model_file import read_npz, write_npz
 from graph_probe import GraphProbe
-from lqgi_test_plants import toy_amb_plant
+from lqgi_test_plants import not_robust_reason, toy_amb_plant
 
 pytestmark = pytest.mark.ros
 
@@ -250,8 +250,7 @@ def test_stabilizer_refuses_unsafe_swaps_and_swaps_once_the_addon_is_off(addon_f
                                                    "peak do not match the checksum written with them (file edited "
                                                    "or damaged)"),
                 ({"controller_file": str(d / "unweighted.npz")},
-                 f"controller_file: {d / 'unweighted.npz'}: the controller is not robust against W_r (eq. 2.36): "
-                 "robust peak 5.81 at 1116 Hz, must be below 1"),
+                 f"controller_file: {d / 'unweighted.npz'}: {not_robust_reason(d / 'unweighted.npz')}"),
                 ({"controller_file": str(d / "unstable.npz")},
                  f"controller_file: {d / 'unstable.npz'}: the controller does not stabilize its nominal model"),
                 ({"controller_file": str(d / "toy.npz")}, f"controller_file: {d / 'toy.npz'}: holds no W_r"),
@@ -341,4 +340,4 @@ def test_unsafe_designs_are_refused_at_start_up_too(commissioning_addon_file, st
         addon.stop()
         stabilizer.stop()
     assert "the repetitive design is not robust against W_r (eq. 3.8)" in addon.log_text()
-    assert "the controller is not robust against W_r (eq. 2.36): robust peak 5.81" in stabilizer.log_text()
+    assert not_robust_reason(stabilizer_files / "unweighted.npz") in stabilizer.log_text()

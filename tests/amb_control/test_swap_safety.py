@@ -21,7 +21,7 @@ from amb_control.lqgi import (LQGiDesignParams, design_lqgi, file_sha256, load_c
                               load_controller_robust, lqgi_controller_matrices, save_design)
 from amb_driver.cli.arguments import UsageError
 from amb_ident.model_file import load_model, read_npz, save_model, write_npz
-from lqgi_test_plants import TS, toy_amb_plant
+from lqgi_test_plants import TS, not_robust_reason, toy_amb_plant
 
 
 def _edit_metadata(src, dst, edit):
@@ -75,8 +75,7 @@ def test_controller_files_that_must_not_go_live_are_refused_with_the_reason(cont
     arrays["current_limit_a"] = arrays["current_limit_a"] * 2  # structurally fine, eq. 2.33 untouched
     edited = write_npz(tmp_path / "edited.npz", arrays, meta)
     cases = [
-        (unsafe_controllers["unweighted"], "the controller is not robust against W_r (eq. 2.36): robust peak 5.81 "
-                                           "at 1116 Hz, must be below 1"),
+        (unsafe_controllers["unweighted"], not_robust_reason(unsafe_controllers["unweighted"])),
         (unsafe_controllers["unstable"], "does not stabilize its nominal model"),
         (forged, "do not match the checksum written with them (file edited or damaged)"),
         (edited, "do not match the checksum written with them (file edited or damaged)"),

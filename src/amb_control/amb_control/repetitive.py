@@ -98,13 +98,37 @@ def hinf_norm(sys: control.StateSpace) -> float:
     """H-infinity norm of a stable system (SLICOT AB13DD through ``control.linfnorm``); inf if unstable.
 
     ``control.norm`` returns inf for any pole within 1e-5 of the unit circle, which the lightly damped
-    housing mode of the closed loop (|z| = 0.9996) comes close to; AB13DD itself handles it.
+    housing mode of the closed loop (|z| = 0.9996) comes close to; AB13DD itself handles it. A
+    discrete-time system is handed to AB13DD as its bilinear (Cayley) image in continuous time, which
+    has the same norm and which AB13DD computes an order of magnitude faster (0.7 s against 9.8 s for
+    the 256 states of the add-on's model matching, to 1e-10 of each other).
     """
     import control
 
-    if sys.nstates and np.max(np.abs(np.linalg.eigvals(np.asarray(sys.A, float)))) >= 1.0:
+    if not sys.nstates:
+        return float(np.max(np.linalg.svd(np.asarray(sys.D, float), compute_uv=False), initial=0.0))
+    A = np.asarray(sys.A, float)
+    poles = np.linalg.eigvals(A)
+    if np.max(np.abs(poles)) >= 1.0:
         return math.inf
+    if sys.isdtime() and np.min(np.abs(poles + 1.0)) > 1e-6:
+        sys = _cayley_continuous(A, np.asarray(sys.B, float), np.asarray(sys.C, float), np.asarray(sys.D, float))
     return float(control.linfnorm(sys, tol=1e-8)[0])
+
+
+def _cayley_continuous(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> control.StateSpace:
+    """The continuous-time system whose response on the imaginary axis is the discrete one's on the
+    unit circle: z = (1 + s) / (1 - s), A_c = (A + I)^-1 (A - I), B_c = sqrt 2 (A + I)^-1 B,
+    C_c = sqrt 2 C (A + I)^-1, D_c = D - C (A + I)^-1 B (= the response at z = -1). Stable discrete
+    poles map to stable continuous ones, and the H-infinity norm is the same."""
+    import control
+
+    n = A.shape[0]
+    ApI = A + np.eye(n)
+    X = np.linalg.solve(ApI, np.hstack([A - np.eye(n), B]))
+    Ac, XB = X[:, :n], X[:, n:]
+    Cc = math.sqrt(2.0) * np.linalg.solve(ApI.T, C.T).T
+    return control.ss(Ac, math.sqrt(2.0) * XB, Cc, D - C @ XB)
 
 
 def _freq_response(sys: control.StateSpace, freqs_hz) -> np.ndarray:
@@ -268,15 +292,21 @@ def hinf_model_matching(P: control.StateSpace, n_ch: int, tolerance: float = 0.0
     return best
 
 
-def stability_norm(G: control.StateSpace, F: control.StateSpace, preview: int,
-                   weight: control.StateSpace) -> float:
-    """``|| W (z^-m I - G F) ||_inf`` with a SISO weight W on every axis: eq. 3.2 (W = q), eq. 3.11 (W = L)."""
+def stability_system(G: control.StateSpace, F: control.StateSpace, preview: int,
+                     weight: control.StateSpace) -> control.StateSpace:
+    """``W (z^-m I - G F)`` with a SISO weight W on every axis: the system of eq. 3.2 (W = q) and 3.11 (W = L)."""
     import control
 
     Ts = G.dt
     p = G.noutputs
     E = control.parallel(delay_state_space(preview, Ts, p), -control.series(F, G))
-    return hinf_norm(control.series(E, _diagonal(weight, p)))
+    return control.series(E, _diagonal(weight, p))
+
+
+def stability_norm(G: control.StateSpace, F: control.StateSpace, preview: int,
+                   weight: control.StateSpace) -> float:
+    """``|| W (z^-m I - G F) ||_inf``: the small-gain norm of eq. 3.2 (W = q), eq. 3.11 (W = L)."""
+    return hinf_norm(stability_system(G, F, preview, weight))
 
 
 def design_inversion(G: control.StateSpace, settings: InversionSettings | None = None,
