@@ -39,6 +39,8 @@ def test_package_yaml_is_the_defaults():
     ("circuit: {substeps: 2.5}", "circuit.substeps", "integer"),
     ("circuit: {substeps: 1}", "circuit.substeps", "[4, 200]"),
     ("circuit: {lod_ohm: 3}", "circuit.lod_ohm", "accepted fields: inductance_h"),
+    ("circuit: {current_noise_a: -0.001}", "circuit.current_noise_a", "[0, 1] A"),
+    ("circuit: {noise_seed: 1.5}", "circuit.noise_seed", "integer"),
     ("circuit: {dead_time_s: 1.0e-5, carrier_hz: 50000}", "circuit.dead_time_s", "quarter carrier period"),
     ("format_version: 7", "format_version", "expected 1"),
 ])

@@ -194,3 +194,17 @@ def test_source_frequency_is_measured_over_one_period():
     s.update((2 * np.pi * 49.99 * 1e-4 * 200) % (2 * np.pi))
     assert s.frequency_hz == pytest.approx(49.99, abs=1e-9)
     assert "-0.01 Hz off the 50 Hz" in s.mismatch()
+
+
+def test_a_noisy_current_sensor_reaches_the_current_through_the_repetitive_not_the_resonator():
+    """Sensor noise the loop acts on lands in the true current where T is about 1: at every harmonic
+    under the repetitive (eq. 8.12-8.15), only at the six peaks under the resonator (eq. 8.18-8.21).
+    On the averaged plant (no bridge distortion, so the noise dominates) with 5 mA RMS on the
+    measured i_L, over noise seeds 0-5 the repetitive's true-current THD is 3.1-5.0 dB above its
+    measured one and the resonator's within -1.5 to +1.1 dB of it (5 periods measured: the noise's
+    own spread). Asserted with that margin: at least 2 dB, at most 2 dB, and 2 dB apart."""
+    design = design_controller(CircuitSpec(current_noise_a=5e-3))
+    s = run_experiment(design=design, fidelity="averaged", settle_s=1.0, measure_periods=5,
+                       modes=("repetitive", "resonator")).summary()
+    rep, res = (s[m]["true_thd_db"] - s[m]["thd_db"] for m in ("repetitive", "resonator"))
+    assert rep >= 2.0 and abs(res) <= 2.0 and rep - res >= 2.0, s

@@ -1,5 +1,5 @@
 """The rectifier's driver and controller nodes in lockstep: the graph reproduces the offline closed
-loop sample for sample, and the controller's parameters are validated at runtime (an infeasible
+loop sample for sample (with the current sensor's seeded noise), and the controller's parameters are validated at runtime (an infeasible
 setpoint is refused with the boost limit, an unknown mode with the accepted ones) while a valid
 mode change takes effect without stopping the loop."""
 
@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
 from amb_driver.node_processes import NodeGraph, NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
-from rectifier_control.circuit import load_circuit
+from rectifier_control.circuit import load_circuit, read_config
 from rectifier_control.cli.rectifier_design import write_design
 from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config, make_plant
 from rectifier_control.design_file import load_rectifier_design
@@ -23,6 +24,11 @@ N = 4000  # 0.4 s: 20 source periods, the DC loop well under way
 
 
 def test_graph_matches_offline_and_parameters_are_validated(tmp_path):
+    # table 8.1's circuit with a noisy current sensor (5 mA RMS): the seeded noise repeats offline
+    data, _ = read_config(None)
+    data["circuit"].update(current_noise_a=5e-3, noise_seed=7)
+    config = tmp_path / "noisy_sensor.yaml"
+    config.write_text(yaml.safe_dump(data))
     probe = GraphProbe("test_rectifier_probe")
     duty: dict[int, float] = {}
     meas: dict[int, RectifierMeasurement] = {}
@@ -31,8 +37,9 @@ def test_graph_matches_offline_and_parameters_are_validated(tmp_path):
     probe.node.create_subscription(RectifierMeasurement, "/rectifier/measurement",
                                    lambda m: meas.setdefault(m.sample, m), MONITOR_QOS)
     driver = NodeProcess("rectifier_control", "rectifier_driver_node", {"max_samples": N + 2000,
-                                                                       "wait_for_subscribers": 2})
-    write_design(tmp_path / "design.npz")
+                                                                       "wait_for_subscribers": 2,
+                                                                       "circuit_file": str(config)})
+    write_design(tmp_path / "design.npz", str(config))
     controller = NodeProcess("rectifier_control", "rectifier_controller_node",
                              {"use_sim_time": True, "design_file": str(tmp_path / "design.npz")})
     try:
@@ -52,15 +59,19 @@ def test_graph_matches_offline_and_parameters_are_validated(tmp_path):
 
     # The same controller object offline, fed the same plant: the graph's duties to the last bit
     # for the samples before the mode change (the change lands at a sample the graph chooses).
-    circuit = load_circuit()
-    ctl = RectifierController(design_controller(circuit, load_controller_config()), mode="pi")  # not the file
+    circuit = load_circuit(config)
+    assert circuit.current_noise_a == 5e-3
+    ctl = RectifierController(design_controller(circuit, load_controller_config(config)), mode="pi")  # not the file
     plant = make_plant(circuit, "switched")
     plant.reset(dc_voltage=max(0.0, circuit.source_peak_v - circuit.bridge_drop_v))
-    offline = []
+    offline, measured = [], []
     for _ in range(N):
-        offline.append(ctl.step(plant.measure()))
+        m = plant.measure()
+        measured.append(m.input_current)
+        offline.append(ctl.step(m))
         plant.step(offline[-1])
     np.testing.assert_array_equal(np.array([duty[k] for k in range(N)]), np.array(offline))
+    np.testing.assert_array_equal(np.array([meas[k].input_current for k in range(N)]), np.array(measured))
     vdc = np.array([meas[k].dc_voltage for k in range(N, N + 1500)])
     assert abs(vdc.mean() - 15.0) < 0.3  # 2 %: the 3 Hz voltage loop is still settling from the precharge at 0.4 s
 

@@ -168,3 +168,40 @@ def test_gates_off_is_a_diode_rectifier(cls):
     assert np.all(currents[tail] * sources[tail] >= -1e-9)  # never against the source
     assert np.sqrt(np.mean(currents[tail] ** 2)) < 0.5  # about 0.2 A RMS
     assert np.mean(currents[tail] == 0.0) > 0.3  # blocked for much of each period
+
+
+@pytest.mark.parametrize("cls", [SwitchedRectifier, AveragedRectifier])
+def test_current_sensor_noise_is_white_seeded_and_only_in_the_measurement(cls):
+    """``measure()`` is the sensor: i_L plus white Gaussian noise of ``current_noise_a``, one draw per
+    sample, repeated by the same seed and by ``reset``; the circuit's state does not see it."""
+    ideal, noisy = cls(C), cls(CircuitSpec(current_noise_a=5e-3, noise_seed=3))
+    ideal.reset(dc_voltage=15.0)
+    noisy.reset(dc_voltage=15.0)
+    n = 20000
+    e = np.empty(n)
+    for k in range(n):
+        assert ideal.measure().input_current == ideal.state[0]  # the default sensor is ideal: exact
+        m = noisy.measure()
+        assert m.input_current == noisy.measure().input_current  # one draw per sample
+        e[k] = m.input_current - noisy.state[0]
+        ideal.step(0.76 * math.cos(m.source_angle))
+        noisy.step(0.76 * math.cos(m.source_angle))
+    assert noisy.state == ideal.state  # the noise is in the reading only (open loop: same duties)
+    # Tolerances: 6 standard errors of each estimate over 20,000 samples (std: 5e-3 / sqrt(2 n) = 0.5 %
+    # of it; mean: 5e-3 / sqrt(n); lag-1 correlation: 1 / sqrt(n)).
+    assert abs(e.std() / 5e-3 - 1.0) < 0.03
+    assert abs(e.mean()) < 6 * 5e-3 / math.sqrt(n)
+    assert abs(np.corrcoef(e[:-1], e[1:])[0, 1]) < 6 / math.sqrt(n)
+
+    def readings(p, n: int = 50) -> list[float]:
+        p.reset()
+        out = []
+        for _ in range(n):
+            out.append(p.measure().input_current)
+            p.step(0.0)
+        return out
+
+    seq = readings(noisy)
+    assert readings(noisy) == seq  # reset restarts the noise: a run repeats
+    assert readings(cls(CircuitSpec(current_noise_a=5e-3, noise_seed=3))) == seq
+    assert readings(cls(CircuitSpec(current_noise_a=5e-3, noise_seed=4))) != seq

@@ -18,6 +18,8 @@ circuit:
   forward_drop_v: 0.8          # per conducting IGBT/diode; two conduct at any time
   knee_current_a: 0.01         # the drop falls to zero over this current near the zero crossing (sec. 8.5.2.1)
   substeps: 20                 # switched simulator: integration sub-steps per carrier period
+  current_noise_a: 0.0         # simulators: current sensor noise, A RMS (0: an ideal sensor)
+  noise_seed: 0                # simulators: the noise's seed (a run repeats)
 
 controller:
   mode: pi                     # pi | repetitive | resonator

@@ -19,6 +19,11 @@ chosen here, each with its reason:
   this experiment); two devices conduct at any time in the full bridge, so the bridge sees
   2 x 0.8 V against the current. Near the current's zero crossing the drop falls to zero over a knee
   of 10 mA (a tanh), the diode-like non-linearity of sec. 8.5.2.1.
+- **An ideal current sensor by default** (``current_noise_a = 0``). The bench's shunt and its
+  amplifier add noise; ``current_noise_a`` sets the standard deviation of white Gaussian noise on
+  the measured i_L (seeded by ``noise_seed``, so a run repeats). The controllers see it, and the
+  repetitive passes it at every harmonic (T is about 1 there, eq. 8.12-8.15), the resonator only
+  at its six peaks: that is how a noisy bench can order table 8.2 differently (issue #9).
 """
 
 from __future__ import annotations
@@ -135,6 +140,8 @@ class CircuitSpec(_Validated):
     The source is ``v_s(t) = source_peak_v * cos(theta)``, ``theta = 2 pi source_frequency_hz t``.
     ``carrier_hz`` is both the PWM carrier and the sampling rate (synchronized, sec. 8.2.1).
     ``substeps`` is a simulator setting: integration sub-steps per carrier period of the switched model.
+    ``current_noise_a`` is the current sensor's noise (standard deviation, A; 0: ideal), drawn per
+    sample from ``noise_seed``.
     """
 
     inductance_h: float = num_field(0.0, 1.0, lo_open=True, unit="H", default=10e-3)
@@ -150,6 +157,8 @@ class CircuitSpec(_Validated):
     forward_drop_v: float = num_field(0.0, 5.0, unit="V", default=0.8)
     knee_current_a: float = num_field(1e-4, 1.0, unit="A", default=0.01)
     substeps: int = num_field(4, 200, default=20)
+    current_noise_a: float = num_field(0.0, 1.0, unit="A", default=0.0)
+    noise_seed: int = num_field(0, 2**31 - 1, default=0)
 
     def _check(self, prefix: str) -> None:
         if self.dead_time_s >= 0.25 / self.carrier_hz:

@@ -326,8 +326,9 @@ class OpenLoopDuty:
 
 @dataclass
 class RectifierRun:
-    """Samples of a run: time (s), source voltage (V), input current (A), DC voltage (V), duty,
-    DQ current (A, NaN when the controller does not expose it) and the mode per sample."""
+    """Samples of a run: time (s), source voltage (V), input current (A, as measured), DC voltage (V),
+    duty, DQ current (A, NaN when the controller does not expose it), the mode per sample and the
+    true input current (A, the circuit's; differs from ``current`` by the sensor's noise)."""
 
     t: np.ndarray
     source_voltage: np.ndarray
@@ -339,23 +340,28 @@ class RectifierRun:
     mode: list
     Ts: float
     samples_per_period: int
+    true_current: np.ndarray
 
-    def quality(self, setpoint: float, periods: int | None = None, n_harmonics: int = 40) -> PowerQuality:
-        """Tables 8.2-8.3 figures over the last ``periods`` whole source periods (all of them by default)."""
-        return power_quality(self.current, self.source_voltage, self.dc_voltage, setpoint,
-                             self.samples_per_period, periods, n_harmonics)
+    def quality(self, setpoint: float, periods: int | None = None, n_harmonics: int = 40, *,
+                true_current: bool = False) -> PowerQuality:
+        """Tables 8.2-8.3 figures over the last ``periods`` whole source periods (all of them by default),
+        of the measured current (what the graph publishes), or of the true one."""
+        return power_quality(self.true_current if true_current else self.current, self.source_voltage,
+                             self.dc_voltage, setpoint, self.samples_per_period, periods, n_harmonics)
 
     def tail(self, n: int) -> RectifierRun:
         s = slice(len(self.t) - n, None)
         return RectifierRun(self.t[s], self.source_voltage[s], self.current[s], self.dc_voltage[s],
                             self.duty[s], self.i_d[s], self.i_q[s], self.mode[s], self.Ts,
-                            self.samples_per_period)
+                            self.samples_per_period, self.true_current[s])
 
     @staticmethod
     def concatenate(runs: Sequence[RectifierRun]) -> RectifierRun:
-        return RectifierRun(*(np.concatenate([getattr(r, f) for r in runs]) for f in
-                              ("t", "source_voltage", "current", "dc_voltage", "duty", "i_d", "i_q")),
-                            [m for r in runs for m in r.mode], runs[0].Ts, runs[0].samples_per_period)
+        t, vs, i, vc, d, i_d, i_q, true_i = (
+            np.concatenate([getattr(r, f) for r in runs]) for f in
+            ("t", "source_voltage", "current", "dc_voltage", "duty", "i_d", "i_q", "true_current"))
+        return RectifierRun(t, vs, i, vc, d, i_d, i_q, [m for r in runs for m in r.mode], runs[0].Ts,
+                            runs[0].samples_per_period, true_i)
 
 
 def run_rectifier(plant, controller, n_samples: int, *, observer=None) -> RectifierRun:
@@ -368,7 +374,7 @@ def run_rectifier(plant, controller, n_samples: int, *, observer=None) -> Rectif
     n = int(n_samples)
     if n < 0:
         raise ValueError(f"n_samples must be >= 0, got {n_samples!r}")
-    t, vs, i, vc, d, i_d, i_q = (np.empty(n) for _ in range(7))
+    t, vs, i, vc, d, i_d, i_q, true_i = (np.empty(n) for _ in range(8))
     modes: list = [None] * n
     has_dq = hasattr(controller, "i_dq")
     obs_dq = observer is not None and hasattr(observer, "i_dq")
@@ -379,6 +385,7 @@ def run_rectifier(plant, controller, n_samples: int, *, observer=None) -> Rectif
             observer.observe(m)
         duty = controller.step(m)
         t[k], vs[k], i[k], vc[k], d[k] = m.time, m.source_voltage, m.input_current, m.dc_voltage, duty
+        true_i[k] = plant.state[0]
         if has_dq:
             i_d[k], i_q[k] = controller.i_dq
         elif obs_dq:
@@ -388,7 +395,7 @@ def run_rectifier(plant, controller, n_samples: int, *, observer=None) -> Rectif
         modes[k] = controller.mode if mode_of is not None else "open_loop"
         plant.step(duty)
     spp = int(round(1.0 / (plant.Ts * plant.source[1]))) if plant.source[1] > 0 else 1
-    return RectifierRun(t, vs, i, vc, d, i_d, i_q, modes, plant.Ts, spp)
+    return RectifierRun(t, vs, i, vc, d, i_d, i_q, modes, plant.Ts, spp, true_i)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -418,10 +425,14 @@ class ExperimentResult:
     sequence: str = "in_turn"
 
     def summary(self) -> dict:
-        """Per mode: THD dB (table 8.2), phase deg (table 8.3), DC error %, power factor (eq. 8.1)."""
+        """Per mode: THD dB (table 8.2), phase deg (table 8.3), DC error %, power factor (eq. 8.1), of
+        the measured current, and ``true_thd_db``, the THD of the circuit's current (the same with an
+        ideal sensor)."""
         return {m: {"thd_db": r.quality.thd_db, "phase_deg": r.quality.phase_deg,
                     "vdc_error_pct": r.quality.vdc_error_pct, "power_factor": r.quality.power_factor,
-                    "vdc_mean": r.quality.vdc_mean}
+                    "vdc_mean": r.quality.vdc_mean,
+                    "true_thd_db": r.run.tail(self.measure_periods * r.run.samples_per_period).quality(
+                        self.setpoint, true_current=True).thd_db}
                 for m, r in self.modes.items()}
 
     def series(self, mode: str) -> RectifierRun:

@@ -8,6 +8,10 @@ Both plants have the same interface, one carrier period per ``step(duty)``:
   inverter): the bridge is a diode rectifier that conducts only while |v_s| exceeds V_C,
 - ``reset()``, ``sample`` (k), ``time`` (s), ``Ts``, ``set_source(amplitude, frequency, ...)``.
 
+``measure()`` is the sensors' reading: the inductor current carries the current sensor's noise
+(``CircuitSpec.current_noise_a``, one draw per sample from ``noise_seed``, restarted by ``reset``),
+``state`` is the circuit's true [i_L, v_C].
+
 The source is ``v_s = offset + amplitude cos(theta)``; ``source_angle`` is theta mod 2 pi. The duty
 handed to ``step`` at sample k acts over [t_k, t_k+1] (the update happens at the carrier peak where
 the sample is taken; no extra computation delay is modelled).
@@ -38,6 +42,7 @@ from __future__ import annotations
 
 import cmath
 import math
+import random
 from dataclasses import dataclass
 
 from rectifier_control.circuit import CircuitSpec
@@ -100,6 +105,7 @@ class _RectifierPlant:
         self._a22 = -1.0 / (self._R * self._C)
         self._b = 1.0 / self._L
         self._c = 1.0 / self._C
+        self._noise_sd = c.current_noise_a
         self.set_source(c.source_peak_v, c.source_frequency_hz)
         self.reset()
 
@@ -145,6 +151,12 @@ class _RectifierPlant:
         self._v = float(dc_voltage)
         self._theta = float(phase) % TWO_PI
         self._end_plus = False
+        self._rng = random.Random(self.circuit.noise_seed)
+        self._draw_noise()
+
+    def _draw_noise(self) -> None:
+        """The current sensor's noise at the present sample."""
+        self._noise = self._rng.gauss(0.0, self._noise_sd) if self._noise_sd else 0.0
 
     def set_state(self, current: float, dc_voltage: float) -> None:
         """Overwrite [i_L, v_C] (e.g. to start at an operating point) without touching time."""
@@ -163,12 +175,13 @@ class _RectifierPlant:
 
     def measure(self) -> RectifierSample:
         th = self._theta
-        return RectifierSample(self.sample, self.time, self._off + self._amp * math.cos(th), self._i,
+        return RectifierSample(self.sample, self.time, self._off + self._amp * math.cos(th), self._i + self._noise,
                                self._v, th)
 
     def _advance_angle(self) -> None:
         self._theta = (self._theta + self._w * self.Ts) % TWO_PI
         self.sample += 1
+        self._draw_noise()
 
 
 class SwitchedRectifier(_RectifierPlant):

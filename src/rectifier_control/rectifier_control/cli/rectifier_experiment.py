@@ -1,6 +1,6 @@
 """``rectifier_experiment``: the experiment of fig. 8.11 and tables 8.2-8.3 on the ROS graph.
 
-``rectifier_experiment [--out DIR] [--fidelity switched|averaged] [--settle S] [--json]``
+``rectifier_experiment [--out DIR] [--config FILE] [--fidelity switched|averaged] [--settle S] [--json]``
 
 The rectifier driver and controller run as separate node processes in lockstep. The controller
 starts in ``open_loop`` (the equilibrium duty of eq. 8.8) for 1 s; then ``mode`` is switched through
@@ -10,7 +10,10 @@ recorded into a rosbag2 bag (``DIR/bag``), the figures are computed from what th
 and the same experiment is run offline with the same controller object for comparison.
 Tables like 8.2 and 8.3 go to stdout, plots of the duty, DQ currents, output voltage and harmonic
 content (figs. 8.9-8.12) into DIR; with ``--json`` the last line is one JSON object with ``thd_db``,
-``phase_deg`` and ``vdc_error_pct`` per mode (and the rest of the figures).
+``phase_deg`` and ``vdc_error_pct`` per mode (and the rest of the figures). ``--config`` is a
+rectifier YAML (circuit and controller, as ``rectifier_design`` takes), e.g. with a noisy current
+sensor (``circuit.current_noise_a``): the figures are then of the measured current, as the bag holds
+it, and the offline run adds ``true_thd_db``, the THD of the circuit's current.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 from amb_driver.cli.arguments import CliParser, UsageError
 from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
 from rectifier_control.circuit import CircuitSpec
+from rectifier_control.errors import CircuitConfigError, SetpointError
 from rectifier_control.cli.rectifier_design import write_design
 from rectifier_control.closed_loop import MODES, run_experiment
 from rectifier_control.dq import DQTransform
@@ -43,8 +47,9 @@ def log(msg: str) -> None:
 
 
 def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec, design_file: Path,
-                 timeout_s: float = 900.0) -> dict:
-    """The experiment on the graph; returns the published series and the switch samples."""
+                 timeout_s: float = 900.0, circuit_file: str = "") -> dict:
+    """The experiment on the graph (the driver on ``circuit_file``, '' for table 8.1's circuit,
+    which must be ``circuit``); returns the published series and the switch samples."""
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -95,7 +100,7 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
         executor = graph_executor(context)  # the nodes' own: this process hears every sample
         executor.add_node(node)
         driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
-            "fidelity": fidelity, "wait_for_subscribers": 2})
+            "fidelity": fidelity, "wait_for_subscribers": 2, "circuit_file": circuit_file})
         controller = NodeProcess("rectifier_control", "rectifier_controller_node", {
             "mode": "open_loop", "use_sim_time": True, "design_file": str(design_file)})
         params = RemoteParameters(node, "rectifier_controller")
@@ -215,6 +220,7 @@ def plot(out: Path, series: dict, circuit: CircuitSpec) -> list[Path]:
 def build_parser() -> argparse.ArgumentParser:
     p = CliParser(prog="rectifier_experiment", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/rectifier", help="output directory (default results/rectifier)")
+    p.add_argument("--config", help="rectifier YAML (circuit and controller); default: the package's")
     p.add_argument("--fidelity", choices=("switched", "averaged"), default="switched")
     p.add_argument("--settle", type=float, default=1.5, help="seconds each controller settles (default 1.5)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -227,12 +233,13 @@ def main(argv: list[str] | None = None) -> int:
         if not 0.2 <= args.settle <= 60.0 or not math.isfinite(args.settle):
             raise UsageError("--settle: accepted range [0.2, 60] s")
         out = Path(args.out)
-        design, _ = write_design(out / "controller_design.npz")
+        design, _ = write_design(out / "controller_design.npz", args.config)
         circuit = design.circuit
         log(f"controller designed (rectifier_design): {out / 'controller_design.npz'}")
         log(f"graph: open loop {OPEN_LOOP_S:g} s, then {', '.join(MODES)} ({args.settle:g} s settling, "
             f"{MEASURE_PERIODS} periods measured each), {args.fidelity} plant")
-        series = run_on_graph(out, args.fidelity, args.settle, circuit, out / "controller_design.npz")
+        series = run_on_graph(out, args.fidelity, args.settle, circuit, out / "controller_design.npz",
+                              circuit_file=str(Path(args.config).resolve()) if args.config else "")
         graph = figures(series, circuit)
         log("offline: the same experiment with the same controller object")
         offline = run_experiment(design=design, fidelity=args.fidelity, open_loop_s=OPEN_LOOP_S,
@@ -240,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
         plots = plot(out, series, circuit)
     except UsageError as err:
         print(err.report("rectifier_experiment"), file=sys.stderr)
+        return 2
+    except (CircuitConfigError, SetpointError) as err:
+        print(f"rectifier_experiment: --config: {err}", file=sys.stderr)
         return 2
     except NodeStartError as err:
         print(f"rectifier_experiment: {err}", file=sys.stderr)
@@ -261,6 +271,9 @@ def main(argv: list[str] | None = None) -> int:
         g = graph[m]
         print(f"  {m:<12}{g['thd_db']:9.1f}{table[m][0]:11d}{g['phase_deg']:11.2f}{table[m][1]:11.3f}"
               f"{g['vdc_error_pct']:12.3f}{offline[m]['thd_db']:13.1f}")
+    if circuit.current_noise_a > 0:
+        print(f"  current sensor noise {circuit.current_noise_a * 1e3:g} mA RMS; THD of the true current "
+              "(offline): " + ", ".join(f"{m} {offline[m]['true_thd_db']:.1f} dB" for m in MODES))
     print(f"  {series['steps_per_s']:.0f} steps/s on the graph; bag {series['bag']}; plots in {out}")
     if args.json:
         print(json.dumps(result))
