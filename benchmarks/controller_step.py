@@ -81,8 +81,7 @@ def main(argv=None) -> int:
         # image) and, the peer, AB13DD on the discrete system itself: timed side by side.
         import control
 
-        system = rep.stability_system(G, inversion.F, inversion.preview,
-                                      rep.fir_state_space(rep.zero_phase_lowpass(inversion.settings.q_order), cf.Ts))
+        system = rep.stability_system(G, inversion.F, model.preview, model.weight())
         t0 = time.perf_counter()
         norm = rep.hinf_norm(system)
         t1 = time.perf_counter()

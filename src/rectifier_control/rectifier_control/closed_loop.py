@@ -405,8 +405,9 @@ def run_rectifier(plant, controller, n_samples: int, *, observer=None) -> Rectif
 @dataclass
 class ModeResult:
     mode: str
-    quality: PowerQuality
+    quality: PowerQuality       # of the measured current over the measurement window
     run: RectifierRun  # this mode's closed-loop segment: from its switch-on to the end of its measurement
+    true_quality: PowerQuality  # the same window, of the circuit's current (equal with an ideal sensor)
 
 
 @dataclass
@@ -430,9 +431,7 @@ class ExperimentResult:
         ideal sensor)."""
         return {m: {"thd_db": r.quality.thd_db, "phase_deg": r.quality.phase_deg,
                     "vdc_error_pct": r.quality.vdc_error_pct, "power_factor": r.quality.power_factor,
-                    "vdc_mean": r.quality.vdc_mean,
-                    "true_thd_db": r.run.tail(self.measure_periods * r.run.samples_per_period).quality(
-                        self.setpoint, true_current=True).thd_db}
+                    "vdc_mean": r.quality.vdc_mean, "true_thd_db": r.true_quality.thd_db}
                 for m, r in self.modes.items()}
 
     def series(self, mode: str) -> RectifierRun:
@@ -525,8 +524,9 @@ def run_experiment(circuit: CircuitSpec | None = None, config: ControllerConfig 
         p, c = copy.deepcopy(snapshot) if snapshot is not None else (plant, ctl)
         c.set_mode(mode)
         run = run_rectifier(p, c, n_settle + n_meas)
-        q = run.tail(n_meas).quality(c.v_dc_setpoint)
-        out[mode] = ModeResult(mode, q, run)
+        window = run.tail(n_meas)
+        out[mode] = ModeResult(mode, window.quality(c.v_dc_setpoint), run,
+                               window.quality(c.v_dc_setpoint, true_current=True))
     return ExperimentResult(ol, out, ctl.v_dc_setpoint, settle_s, int(measure_periods), sequence)
 
 
