@@ -43,6 +43,11 @@ for _amb_bin in "$_amb_root"/install/*/lib/*; do
   [ -d "$_amb_bin" ] || continue
   case ":$PATH:" in *":$_amb_bin:"*) ;; *) export PATH="$_amb_bin:$PATH" ;; esac
 done
+# Fast DDS discovery tuned for a graph whose nodes start at different times (the file says why).
+_amb_dds="$_amb_root/install/amb_driver/share/amb_driver/config/fastdds_discovery.xml"
+if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] && [ -f "$_amb_dds" ]; then
+  export FASTRTPS_DEFAULT_PROFILES_FILE="$_amb_dds"
+fi
 export AMB_WORKSPACE="$_amb_root"
 [ -n "$_amb_nounset" ] && set -u
-unset _amb_root _amb_bin _amb_nounset
+unset _amb_root _amb_bin _amb_nounset _amb_dds

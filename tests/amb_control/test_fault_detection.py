@@ -48,7 +48,7 @@ def test_sensitivity_filter_is_eq_2_35(cf):
     f = np.array([1.0, 50.0, 200.0, 1000.0, 3000.0])
     ctrl = control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
     S_ref = sensitivity_response(cf.plant, controller_from_2dof(ctrl), f)
-    S = np.stack([design.S(np.exp(2j * np.pi * fi * cf.Ts)) for fi in f])
+    S = np.stack([design.S.ss()(np.exp(2j * np.pi * fi * cf.Ts)) for fi in f])
     # Same transfer matrix: 1e-5 of |S|'s largest entry, the rounding of an 80-state realization
     # evaluated near z = 1, where the integrators make I + P K large and S small.
     assert np.max(np.abs(S - S_ref)) < 1e-5 * np.max(np.abs(S_ref))

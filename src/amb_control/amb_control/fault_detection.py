@@ -28,18 +28,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import control
 import numpy as np
 import scipy.linalg
 
-from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof
+from amb_control.analysis import closed_loop_spectral_radius, feedback_matrices_from_2dof
 from amb_control.errors import DesignError
+from amb_ident.model_file import SystemMatrices
 
 OK, WARN, FAULT = 0, 1, 2
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", FAULT: "FAULT"}
 
 
-def low_gain_observer_gain(plant: control.StateSpace) -> np.ndarray:
+def low_gain_observer_gain(plant: SystemMatrices) -> np.ndarray:
     """Predictor gain L of ``x_{k+1} = A x_k + B u_k + L (y_k - C x_k)`` with only the model
     weighted: the Kalman predictor with no process noise, the smallest gain that stabilizes A.
 
@@ -72,30 +72,42 @@ def low_gain_observer_gain(plant: control.StateSpace) -> np.ndarray:
     return L
 
 
-def nominal_sensitivity(plant: control.StateSpace, controller_2dof: control.StateSpace) -> control.StateSpace:
-    """The output sensitivity ``S = (I + P K_lq)^-1`` (eq. 2.35) as a discrete state-space filter."""
-    K = controller_from_2dof(controller_2dof)
+def nominal_sensitivity(plant: SystemMatrices, controller_2dof: SystemMatrices) -> SystemMatrices:
+    """The output sensitivity ``S = (I + P K_lq)^-1`` (eq. 2.35) as a discrete state-space filter.
+
+    Plain matrices, so the fault monitor starts without python-control (its import is most of a
+    node's start-up). The loop ``e = w - P u``, ``u = K_lq e`` from w to e, state ``[x_P; x_K]``:
+    ``(I + D_P D_K) e = w - C_P x_P - D_P C_K x_K`` (python-control's ``feedback(I, P K)`` realizes
+    the same transfer matrix; ``test_sensitivity_filter_is_eq_2_35`` checks it against eq. 2.35)."""
+    K = feedback_matrices_from_2dof(controller_2dof)
     rho = closed_loop_spectral_radius(plant, K)
     if not rho < 1.0:
         raise DesignError(f"the controller does not stabilize the model (spectral radius {rho:.6f})")
-    p = plant.noutputs
-    eye = control.ss(np.zeros((0, 0)), np.zeros((0, p)), np.zeros((p, 0)), np.eye(p), plant.dt)
-    return control.feedback(eye, plant * K)
+    P = SystemMatrices.of(plant)
+    p, n_p, n_k = P.noutputs, P.nstates, K.nstates
+    E = np.linalg.inv(np.eye(p) + P.D @ K.D)
+    Ce = E @ np.hstack([-P.C, -P.D @ K.C])                       # e in terms of [x_P; x_K] ...
+    De = E                                                       # ... and of w
+    Cu = np.hstack([np.zeros((K.noutputs, n_p)), K.C]) + K.D @ Ce   # u = K_lq e
+    A = np.block([[P.A, np.zeros((n_p, n_k))], [np.zeros((n_k, n_p)), K.A]]) + np.vstack([P.B @ Cu, K.B @ Ce])
+    B = np.vstack([P.B @ K.D @ De, K.B @ De])
+    return SystemMatrices(A, B, Ce, De, P.dt)
 
 
 @dataclass(frozen=True)
 class ResidualDesign:
     """What the residual generator runs: the plant model, the observer gain and the S filter."""
 
-    plant: control.StateSpace
+    plant: SystemMatrices
     L: np.ndarray
-    S: control.StateSpace
+    S: SystemMatrices
 
     @classmethod
     def from_controller_file(cls, cf) -> "ResidualDesign":
         """From an LQGi design file's nominal model and controller (``ControllerFile``)."""
-        ctrl = control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
-        return cls(cf.plant, low_gain_observer_gain(cf.plant), nominal_sensitivity(cf.plant, ctrl))
+        ctrl = SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
+        plant = cf.plant_matrices
+        return cls(plant, low_gain_observer_gain(plant), nominal_sensitivity(plant, ctrl))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,94 @@
+"""Start-up of a node graph: the wall time of a 10-sample lockstep run, with and without the shipped
+Fast DDS discovery profile, side by side; and each node module's import time.
+
+``graph_start_s``: ``amb_driver.cli.experiment.run_on_graph`` from its call to its return (every
+node process started, discovered, 10 samples in lockstep, stopped in order) for driver, stabilizer,
+repetitive add-on and fault monitor. Each run is its own process, with
+``FASTRTPS_DEFAULT_PROFILES_FILE`` pointing at ``config/fastdds_discovery.xml`` (``profile``) or
+unset (``fastdds_defaults``); the two alternate, ``--repeats`` times each, and the medians and
+their ratio are printed. ``import_s``: ``python -c "import <node module>"`` per node, median of
+three, beside ``import control`` (python-control, which no node imports).
+
+Run inside ``source scripts/env.sh``: ``python benchmarks/graph_startup.py [--repeats 5]``; the
+last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+RUN = """
+import time
+from amb_driver.cli.experiment import default_addon_pair, run_on_graph
+controller, addon = default_addon_pair()
+t0 = time.monotonic()
+run_on_graph(controller, 10, addon={"mode": "repetitive", "design_file": str(addon)}, monitor={}, label="startup")
+print(time.monotonic() - t0)
+"""
+
+NODE_MODULES = {
+    "amb_driver_node": "amb_driver.nodes.driver_node",
+    "amb_stabilizer_node": "amb_control.nodes.stabilizer_node",
+    "amb_addon_node": "amb_control.nodes.addon_node",
+    "fault_monitor_node": "amb_control.nodes.fault_monitor_node",
+    "amb_bag_recorder_node": "amb_driver.nodes.bag_recorder_node",
+    "python-control (peer)": "control",
+}
+
+
+def profile_path() -> Path:
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory("amb_driver")) / "config" / "fastdds_discovery.xml"
+
+
+def graph_start_s(profile: Path | None) -> float:
+    env = {k: v for k, v in os.environ.items() if k != "FASTRTPS_DEFAULT_PROFILES_FILE"}
+    if profile is not None:
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
+    done = subprocess.run([sys.executable, "-c", RUN], env=env, capture_output=True, text=True, timeout=300)
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr[-2000:])
+    return float(done.stdout.strip().splitlines()[-1])
+
+
+def import_s(module: str) -> float:
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-c", f"import {module}"], check=True)
+    return time.monotonic() - t0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats: must be at least 1")
+
+    profile = profile_path()
+    runs: dict[str, list[float]] = {"profile": [], "fastdds_defaults": []}
+    for _ in range(args.repeats):
+        runs["profile"].append(graph_start_s(profile))
+        runs["fastdds_defaults"].append(graph_start_s(None))
+    medians = {k: statistics.median(v) for k, v in runs.items()}
+    for k, v in runs.items():
+        print(f"graph start, {k}: median {medians[k]:.2f} s (runs {', '.join(f'{x:.2f}' for x in v)})")
+    imports = {name: statistics.median(import_s(m) for _ in range(3)) for name, m in NODE_MODULES.items()}
+    for name, s in imports.items():
+        print(f"import {name}: {s:.2f} s")
+    print(json.dumps({"graph_start_s_profile": round(medians["profile"], 3),
+                      "graph_start_s_fastdds_defaults": round(medians["fastdds_defaults"], 3),
+                      "ratio": round(medians["profile"] / medians["fastdds_defaults"], 3),
+                      "import_s": {k: round(v, 3) for k, v in imports.items()}}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
