@@ -68,10 +68,13 @@ def commissioning_addon_file(controller_file):
 
 @pytest.fixture(scope="session")
 def recorded_table3(addon_file, tmp_path_factory):
-    """``experiment run table3 --record DIR --json`` once (short runs: 0.3 s settling, 0.2 s
-    measured, 40 periods of the 200 Hz lines; offline, every run's worst-axis RMS measured from
-    0.3 s is within 3 % of the one measured from 0.6 s): its JSON result and the record directory,
-    shared by the table-3 checks and the recording checks (eight graphs, too long to run twice)."""
+    """``experiment run table3 --record DIR --json`` once, on short runs: 0.2 s settling, 0.1 s
+    measured (20 periods of the 200 Hz lines). Offline, every run's worst-axis RMS over 0.2-0.3 s
+    is within 13 % of its RMS over 0.6-0.8 s, and each of test_table3_on_the_graph's bounds holds
+    there by a third or more (the tightest: the LQGi levitating, 0.40 um against 0.6; the
+    repetitive spinning and tracking, 0.66 um against 1.0). Returns
+    its JSON result and the record directory, shared by the table-3 checks and the recording checks
+    (eight graphs, too long to run twice)."""
     import json
     import subprocess
 
@@ -79,7 +82,7 @@ def recorded_table3(addon_file, tmp_path_factory):
     from amb_driver.rig import load_rig
 
     record = tmp_path_factory.mktemp("table3") / "run"
-    settle_s, duration_s = 0.3, 0.2
+    settle_s, duration_s = 0.2, 0.1
     rate_hz = load_rig().sampling.rate_hz
     cmd = [str(executable_path("amb_driver", "experiment")), "run", "table3", "--controller",
            str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", str(settle_s),

@@ -98,11 +98,11 @@ def test_addon_node_refuses_an_unknown_mode_at_start(addon_file, tmp_path):
 
 @pytest.mark.timeout(900)  # the first to ask for the recorded table 3 pays for its eight graphs
 def test_table3_on_the_graph(addon_file, recorded_table3):
-    """Tables 3.1-3.2 on the graph (``experiment run table3``, short runs: 0.3 s settling, 0.2 s
-    measured, recorded). With the add-on at most 1.0 um RMS on every axis in all four conditions;
-    the LQGi alone at least 3 um on the front axes when tracking or spinning (the issue's floor; the
-    dissertation: 0.4-0.8 and 4-9.5 um); levitating, the LQGi alone at most 0.6 um (table 3.2:
-    0.41-0.48 um)."""
+    """Tables 3.1-3.2 on the graph (``experiment run table3``, short runs: 0.2 s settling, 0.1 s
+    measured, recorded; conftest.recorded_table3 says why that is enough). With the add-on at most
+    1.0 um RMS on every axis in all four conditions; the LQGi alone at least 3 um on the front axes
+    when tracking or spinning (the issue's floor; the dissertation: 0.4-0.8 and 4-9.5 um);
+    levitating, the LQGi alone at most 0.6 um (table 3.2: 0.41-0.48 um)."""
     rms = recorded_table3["result"]["rms_um"]
     assert max(rms["lqgi"]["levitate"].values()) <= 0.6, rms["lqgi"]["levitate"]
     for cond in ("levitate", "track", "spin", "spin_track"):

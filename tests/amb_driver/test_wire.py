@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from amb_msgs.msg import BearingSensors, CoilCurrents
-from amb_driver.nodes.wire import (CurrentsEncoder, SensorsEncoder, header_bytes, unpack_currents,
-                                   unpack_sensors)
+from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference, ReferenceCorrection
+from amb_driver.nodes.wire import (CorrectionEncoder, CurrentsEncoder, SensorsEncoder, decode_or_report,
+                                   header_bytes, stamped_header, unpack_correction, unpack_currents,
+                                   unpack_reference, unpack_sensor_sample, unpack_sensors)
 
 
 @pytest.mark.parametrize("frame_id", ["amb_rotor", "", "a", "abcdefgh", "rig/7"])
@@ -35,6 +36,11 @@ def test_sensors_match_rclpy_serialization(frame_id):
             assert np.array_equal(getattr(back, field), getattr(m, field))
         sample, positions = unpack_sensors(ref)
         assert sample == m.sample and positions == tuple(m.positions)
+        full = unpack_sensor_sample(ref)
+        assert (full.sample, full.encoder_angle, full.spin_hz, full.touchdown) == \
+            (m.sample, m.encoder_angle, m.spin_hz, m.touchdown)
+        for field in ("positions", "tip", "housing_accel", "tip_force"):
+            assert getattr(full, field) == tuple(getattr(m, field))
 
 
 @pytest.mark.parametrize("frame_id", ["amb_rotor", "", "xyz", "abcdefgh"])
@@ -51,3 +57,51 @@ def test_currents_match_rclpy_serialization(frame_id):
     back = deserialize_message(packed, CoilCurrents)
     assert back.header == c.header and back.sample == 77 and np.array_equal(back.currents, c.currents)
     assert unpack_currents(serialize_message(c)) == (77, tuple(c.currents))
+
+
+@pytest.mark.parametrize("frame_id", ["amb_rotor", "", "xyz", "abcdefgh"])
+def test_reference_and_header_match_rclpy_serialization(frame_id):
+    m = PositionReference(sample=12)
+    m.header.frame_id = frame_id
+    m.header.stamp.sec, m.header.stamp.nanosec = 3, 999_999_999
+    m.positions = np.array([1e-6, -2e-6, 3.5e-7, 0.0])
+    ref = serialize_message(m)
+    assert stamped_header(3, 999_999_999, frame_id) == header_bytes(ref)
+    packed = CurrentsEncoder().pack(stamped_header(3, 999_999_999, frame_id), 12, m.positions)
+    assert len(packed) == len(ref) and deserialize_message(packed, PositionReference) == m
+    assert unpack_reference(ref) == (12, tuple(m.positions))
+
+
+@pytest.mark.parametrize("controller", ["repetitive", "", "off", "phase_comp", "peak"])
+@pytest.mark.parametrize("frame_id", ["", "amb_rotor", "abc"])
+def test_correction_matches_rclpy_serialization(controller, frame_id):
+    m = ReferenceCorrection(sample=2**40 + 3, controller=controller)
+    m.header.frame_id = frame_id
+    m.header.stamp.sec, m.header.stamp.nanosec = 7, 100
+    m.correction = np.array([-1e-7, 2e-7, 0.5, -0.25])
+    ref = serialize_message(m)
+    packed = CorrectionEncoder().pack(stamped_header(7, 100, frame_id), m.sample, m.correction, controller)
+    assert len(packed) == len(ref) and deserialize_message(packed, ReferenceCorrection) == m
+    assert unpack_correction(ref) == (m.sample, tuple(m.correction), controller)
+
+
+class _Logger:
+    def __init__(self):
+        self.errors = []
+
+    def error(self, text, **_):
+        self.errors.append(text)
+
+
+@pytest.mark.parametrize("decode, msg", [(unpack_sensor_sample, BearingSensors()),
+                                         (unpack_reference, PositionReference()),
+                                         (unpack_correction, ReferenceCorrection(controller="repetitive"))])
+def test_a_truncated_message_is_reported_not_raised(decode, msg):
+    """A node taking raw messages refuses a buffer that does not decode and names the type; it is
+    never fatal (decode_or_report returns None)."""
+    whole = serialize_message(msg)
+    assert decode(whole) is not None
+    log = _Logger()
+    for cut in (0, 4, 20, len(whole) - 1):
+        assert decode_or_report(decode, whole[:cut], type(msg).__name__, log) is None
+    assert len(log.errors) == 4 and all(type(msg).__name__ in e for e in log.errors)

@@ -61,7 +61,8 @@ from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, crea
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import unpack_sensors_or_report
+from amb_driver.nodes.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_reference,
+                                   unpack_sensors_or_report)
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.sample_inputs import SampleAlignedInput
@@ -141,7 +142,8 @@ class AddonNode(Node):
         self.pub = create_counted_publisher(self, ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
         self.events = SwitchEvents(self, self.Ts)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
-        self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS)
+        self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
+        self._wire = CorrectionEncoder()
         self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
         self.create_timer(0.05, self._check_queue, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "add-on", self._health)
@@ -244,17 +246,22 @@ class AddonNode(Node):
 
     # --- per sample -----------------------------------------------------------------------------
 
-    def _on_reference(self, m: PositionReference) -> None:
-        v = np.asarray(m.positions, dtype=float)
-        if v.shape != (len(AXES),) or not np.all(np.isfinite(v)):
+    def _on_reference(self, raw: bytes) -> None:
+        decoded = decode_or_report(unpack_reference, raw, "PositionReference", self.get_logger())
+        if decoded is None:
             self.refused_inputs += 1
-            self.get_logger().warning(f"refused reference for sample {m.sample}: values must be "
+            return
+        sample, positions = decoded
+        v = np.array(positions)
+        if not np.all(np.isfinite(v)):
+            self.refused_inputs += 1
+            self.get_logger().warning(f"refused reference for sample {sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return
         self._reference_seen = True
-        if m.sample > self.last_k:
+        if sample > self.last_k:
             self._reference_waiting = True  # in time for a sample not yet processed: back in step
-        self.reference.put(m.sample, v)
+        self.reference.put(sample, v)
         self._drain()
 
     def _on_sensors(self, raw: bytes) -> None:
@@ -308,10 +315,8 @@ class AddonNode(Node):
             c = self._c
         else:
             c = self.handover.step(y, self.reference.at(k), out=self._c)
-        msg = ReferenceCorrection(sample=k + 1, controller=self.mode)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round((k + 1) * self.Ts * 1e9)), 10**9)
-        msg.correction = c.tolist()
-        self.pub.publish(msg)
+        header = stamped_header(*divmod(int(round((k + 1) * self.Ts * 1e9)), 10**9))
+        self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
         self.last_k = k
         self.processed += 1
         if switched is not None:  # after the correction: the event is not on the loop's path

@@ -65,6 +65,7 @@ from amb_driver.nodes.diagnostics import WARN as DIAG_WARN
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.nodes.wire import decode_or_report, unpack_currents, unpack_sensor_sample
 from amb_driver.parameter_spec import ParameterSpec
 from amb_ident.errors import ModelFileError
 
@@ -157,7 +158,8 @@ class FaultMonitorNode(Node):
         # The sensors are subscribed to only once the commands' link is matched: a driver waiting
         # for its sensor subscribers then starts with both links up, and the observer sees the
         # loop from sample 0, as it was designed to (it starts at rest, like the rotor).
-        self._currents_sub = self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS)
+        self._currents_sub = self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS,
+                                                     raw=True)
         self._sensors_sub = None
         self._subscribe_timer = self.create_timer(0.02, self._subscribe_sensors, clock=self._steady)
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -255,7 +257,8 @@ class FaultMonitorNode(Node):
         if self._currents_sub.get_publisher_count() < 1:
             return
         self._subscribe_timer.cancel()
-        self._sensors_sub = self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS)
+        self._sensors_sub = self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS,
+                                                    raw=True)
 
     def _watchdog_settings(self, params: dict) -> WatchdogSettings:
         limit = params["current_limit_a"] or 0.98 * self._controller_limit
@@ -285,20 +288,29 @@ class FaultMonitorNode(Node):
 
     # --- samples --------------------------------------------------------------------------------
 
-    def _on_sensors(self, m: BearingSensors) -> None:
+    def _on_sensors(self, raw: bytes) -> None:
+        m = decode_or_report(unpack_sensor_sample, raw, "BearingSensors", self.get_logger())
+        if m is None:
+            self.refused_inputs += 1
+            return
         self._last_sensor_at = time.monotonic()
         self._newest_sensor = max(self._newest_sensor, m.sample)
         if m.sample > self.last_sample:
             y = np.array(m.positions, dtype=float)
-            self._sensors[m.sample] = (y, float(m.spin_hz), bool(m.touchdown), self._last_sensor_at)
+            self._sensors[m.sample] = (y, m.spin_hz, m.touchdown, self._last_sensor_at)
             if len(self._sensors) > MAX_PENDING:  # no commands for long: command_stale has said so
                 del self._sensors[next(iter(self._sensors))]
             self._drain()
 
-    def _on_currents(self, m: CoilCurrents) -> None:
-        self._newest_command = max(self._newest_command, m.sample)
-        if m.sample > self.last_sample:
-            self._commands[m.sample] = np.array(m.currents, dtype=float)
+    def _on_currents(self, raw: bytes) -> None:
+        decoded = decode_or_report(unpack_currents, raw, "CoilCurrents", self.get_logger())
+        if decoded is None:
+            self.refused_inputs += 1
+            return
+        sample, currents = decoded
+        self._newest_command = max(self._newest_command, sample)
+        if sample > self.last_sample:
+            self._commands[sample] = np.array(currents, dtype=float)
             if len(self._commands) > MAX_PENDING:
                 del self._commands[next(iter(self._commands))]
             self._drain()

@@ -24,6 +24,7 @@ from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, crea
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.nodes.wire import CurrentsEncoder, decode_or_report, stamped_header, unpack_sensor_sample
 from amb_driver.parameter_spec import ParameterSpec
 
 REFERENCE_PARAMETERS = [
@@ -59,13 +60,12 @@ class ReferenceNode(Node):
         self._ramp_from: float | None = None   # ramp origin; None while publishing zeros
         self.refused_samples = 0               # non-finite sensor fields: nothing published
         self.spin_mismatches = 0               # encoder sync with an unfit spin: zeros published
-        self._msg = PositionReference()
-        self._msg.header.frame_id = "amb_rotor"
+        self._wire = CurrentsEncoder()  # a PositionReference has the CoilCurrents layout
         self._zero = np.zeros(4)
         self._ts_ns = int(round(self.Ts * 1e9))
         self._reported = (0, 0)
         self.pub = create_counted_publisher(self, PositionReference, "/amb/reference", SAMPLE_QOS)
-        self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS)
+        self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
         self.diagnostics = NodeDiagnostics(self, "orbit reference", self._health)
 
     def _health(self) -> Health:
@@ -89,7 +89,11 @@ class ReferenceNode(Node):
         orbit.start_s = self.orbit.start_s
         self.orbit, self.params = orbit, params
 
-    def _on_sensors(self, m: BearingSensors) -> None:
+    def _on_sensors(self, raw: bytes) -> None:
+        m = decode_or_report(unpack_sensor_sample, raw, "BearingSensors", self.get_logger())
+        if m is None:
+            self.refused_samples += 1
+            return
         k, angle, spin = m.sample, m.encoder_angle, m.spin_hz
         if not (math.isfinite(angle) and math.isfinite(spin)):
             self.refused_samples += 1
@@ -111,11 +115,8 @@ class ReferenceNode(Node):
                                         throttle_duration_sec=1.0)
         else:
             self._ramp_from = None  # ramp in again when enabled
-        msg = self._msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod((k + 1) * self._ts_ns, 1_000_000_000)
-        msg.sample = k + 1
-        msg.positions = positions
-        self.pub.publish(msg)
+        header = stamped_header(*divmod((k + 1) * self._ts_ns, 1_000_000_000), "amb_rotor")
+        self.pub.publish(self._wire.pack(header, k + 1, positions))
 
 
 def main(argv: list[str] | None = None) -> int:

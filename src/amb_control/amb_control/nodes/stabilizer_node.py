@@ -60,7 +60,8 @@ from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchR
 from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
-from amb_driver.nodes.wire import CurrentsEncoder, header_bytes, unpack_sensors_or_report
+from amb_driver.nodes.wire import (CurrentsEncoder, decode_or_report, header_bytes, unpack_correction,
+                                   unpack_reference, unpack_sensors_or_report)
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
@@ -156,10 +157,9 @@ class StabilizerNode(Node):
         self.pub = create_counted_publisher(self, CoilCurrents, "/amb/currents", SAMPLE_QOS)
         # The lockstep path takes and publishes serialized messages (see amb_driver/nodes/wire.py).
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS, raw=True)
-        self.create_subscription(PositionReference, "/amb/reference",
-                                 lambda m: self._on_input(self.reference, m.sample, m.positions, "reference"),
-                                 MONITOR_QOS)
-        self.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction, MONITOR_QOS)
+        self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
+        self.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction, MONITOR_QOS,
+                                 raw=True)
         self.create_subscription(Excitation, "/amb/excitation", self._on_excitation, MONITOR_QOS)
         # Wall-time timer: in lockstep, simulated time stands still while the loop waits.
         self.create_timer(0.05, self._check_deferred, clock=self._steady)
@@ -248,9 +248,21 @@ class StabilizerNode(Node):
             return
         buffer.put(sample, v)
 
-    def _on_correction(self, m: ReferenceCorrection) -> None:
-        self._addon_mode, self._addon_heard = m.controller, (time.monotonic(), m.sample)
-        self._on_input(self.correction, m.sample, m.correction, "correction")
+    def _on_reference(self, raw: bytes) -> None:
+        decoded = decode_or_report(unpack_reference, raw, "PositionReference", self.get_logger())
+        if decoded is None:
+            self.refused_inputs += 1
+            return
+        self._on_input(self.reference, *decoded, "reference")
+
+    def _on_correction(self, raw: bytes) -> None:
+        decoded = decode_or_report(unpack_correction, raw, "ReferenceCorrection", self.get_logger())
+        if decoded is None:
+            self.refused_inputs += 1
+            return
+        sample, correction, controller = decoded
+        self._addon_mode, self._addon_heard = controller, (time.monotonic(), sample)
+        self._on_input(self.correction, sample, correction, "correction")
 
     def _on_input(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
         self._input_seen[what] = True

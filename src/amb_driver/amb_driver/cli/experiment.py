@@ -72,6 +72,7 @@ import json
 import math
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import tempfile
@@ -190,6 +191,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     from amb_driver.nodes.executor import graph_executor
     from amb_driver.nodes.ros_parameters import RemoteParameters
     from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
+    from amb_driver.nodes.wire import unpack_correction, unpack_currents, unpack_reference, unpack_sensor_sample
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
     refs, corrs, modes = {}, {}, {}
@@ -197,7 +199,21 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     duplicated = [0]
     touchdown = [False]
 
-    def on_sensors(m: BearingSensors) -> None:
+    # The per-sample topics are taken raw and unpacked (nodes/wire.py): this process hears every
+    # message of the loop, and rosidl objects would make it the slowest process on the machine.
+    undecodable: dict[str, int] = {}
+
+    def decoded(decode, raw: bytes, type_name: str):
+        try:
+            return decode(raw)
+        except struct.error:
+            undecodable[type_name] = undecodable.get(type_name, 0) + 1
+            return None
+
+    def on_sensors(raw: bytes) -> None:
+        m = decoded(unpack_sensor_sample, raw, "BearingSensors")
+        if m is None:
+            return
         duplicated[0] += m.sample in positions
         positions[m.sample] = np.array(m.positions)
         tip[m.sample] = np.array(m.tip)
@@ -205,17 +221,25 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         received_at[m.sample] = time.monotonic()
         touchdown[0] |= m.touchdown
 
-    def on_currents(m: CoilCurrents) -> None:
-        duplicated[0] += m.sample in currents
-        currents[m.sample] = np.array(m.currents)
+    def on_currents(raw: bytes) -> None:
+        m = decoded(unpack_currents, raw, "CoilCurrents")
+        if m is None:
+            return
+        duplicated[0] += m[0] in currents
+        currents[m[0]] = np.array(m[1])
 
-    def on_reference(m) -> None:
-        refs[m.sample] = np.array(m.positions)
+    def on_reference(raw: bytes) -> None:
+        m = decoded(unpack_reference, raw, "PositionReference")
+        if m is not None:
+            refs[m[0]] = np.array(m[1])
 
-    def on_correction(m) -> None:
-        duplicated[0] += m.sample in corrs
-        corrs[m.sample] = np.array(m.correction)
-        modes[m.sample] = m.controller
+    def on_correction(raw: bytes) -> None:
+        m = decoded(unpack_correction, raw, "ReferenceCorrection")
+        if m is None:
+            return
+        duplicated[0] += m[0] in corrs
+        corrs[m[0]] = np.array(m[1])
+        modes[m[0]] = m[2]
 
     def on_fault(m: FaultStatus) -> None:
         faults.append((int(m.sample), int(m.level), m.code, m.source, m.detail))
@@ -236,11 +260,11 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     rclpy.init(context=context)
     try:
         node = rclpy.create_node("amb_experiment", context=context)
-        node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS)
-        cur_sub = node.create_subscription(CoilCurrents, "/amb/currents", on_currents, MONITOR_QOS)
-        node.create_subscription(PositionReference, "/amb/reference", on_reference, MONITOR_QOS)
+        node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS, raw=True)
+        cur_sub = node.create_subscription(CoilCurrents, "/amb/currents", on_currents, MONITOR_QOS, raw=True)
+        node.create_subscription(PositionReference, "/amb/reference", on_reference, MONITOR_QOS, raw=True)
         corr_sub = node.create_subscription(ReferenceCorrection, "/amb/addon/correction", on_correction,
-                                            MONITOR_QOS)
+                                            MONITOR_QOS, raw=True)
         node.create_subscription(FaultStatus, "/amb/fault", on_fault, EVENT_QOS)
         node.create_subscription(ControllerSwitch, "/amb/switch", on_switch, EVENT_QOS)
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics,
@@ -394,6 +418,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     finally:
         rclpy.shutdown(context=context)
 
+    if undecodable:
+        print(f"[experiment] {label or 'run'}: messages that could not be decoded, ignored: "
+              + ", ".join(f"{n} {t}" for t, n in sorted(undecodable.items())), file=sys.stderr)
     ks = np.arange(n_samples)
     # The add-on answers sample k with c_{k+1}: corrections exist for samples 1 .. n-1 (and n).
     missing = [k for k in ks if k not in positions or k not in currents]

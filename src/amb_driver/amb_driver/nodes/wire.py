@@ -1,25 +1,32 @@
-"""CDR encoding of the two messages on the lockstep path, /amb/sensors and /amb/currents.
+"""CDR encoding of the per-sample messages: /amb/sensors, /amb/currents, /amb/reference and
+/amb/addon/correction.
 
 The driver and the stabilizer exchange one BearingSensors and one CoilCurrents message per sample.
-Converting them to and from rosidl Python objects costs more than the control law itself, so on
-that path they are packed and unpacked as the standard serialized form (XCDR1 little endian, the
-bytes rclpy's ``serialize_message`` produces; tests hold the two to byte equality) and published
-and taken raw. Every other node sees ordinary messages.
+Converting a message to or from a rosidl Python object costs about 0.1 ms here, more than the
+control law itself. So the lockstep path packs and unpacks them as the standard serialized form
+(XCDR1 little endian, the bytes rclpy's ``serialize_message`` produces; tests hold the two to
+equality) and publishes and takes them raw. The nodes and the experiment runner beside the loop
+(add-on, fault monitor, orbit reference, recorder) take them raw too, since each of them hears
+every sample. A buffer that does not decode raises ``struct.error``; a node refuses and reports it.
+Events, diagnostics and parameters stay ordinary messages.
 """
 
 from __future__ import annotations
 
 import struct
+from typing import Callable, NamedTuple, TypeVar
 
 import numpy as np
 from rclpy.serialization import serialize_message
 
 from amb_msgs.msg import BearingSensors
 
+T = TypeVar("T")
+
 _STAMP = struct.Struct("<iI")          # builtin_interfaces/Time: sec, nanosec
 _U32 = struct.Struct("<I")
 _SENSORS = struct.Struct("<Q4d2ddd2d2d?")  # sample .. touchdown, naturally aligned after the header
-_CURRENTS = struct.Struct("<Q4d")        # sample, currents
+_CURRENTS = struct.Struct("<Q4d")        # sample, currents (CoilCurrents), positions (PositionReference)
 _ENCAPSULATION = 4                       # CDR header bytes before the payload
 
 
@@ -38,6 +45,12 @@ def sample_of(buf: bytes | bytearray | memoryview) -> int:
     """The ``sample`` index of any serialized amb_msgs message (std_msgs/Header, then uint64 sample)."""
     (sample,) = _SAMPLE.unpack_from(buf, _body_offset(buf))
     return sample
+
+
+def stamped_header(sec: int, nanosec: int, frame_id: str = "") -> bytes:
+    """A serialized std_msgs/Header, for ``CurrentsEncoder`` or ``CorrectionEncoder``."""
+    name = frame_id.encode("utf-8")
+    return _STAMP.pack(sec, nanosec) + _U32.pack(len(name) + 1) + name + b"\x00"
 
 
 def header_bytes(buf: bytes | bytearray | memoryview) -> bytes:
@@ -71,15 +84,38 @@ def unpack_sensors(buf: bytes) -> tuple[int, tuple[float, float, float, float]]:
     return values[0], values[1:5]
 
 
-def unpack_sensors_or_report(buf: bytes, logger) -> tuple[int, tuple[float, float, float, float]] | None:
-    """``unpack_sensors``, or None after logging (throttled) that the message could not be decoded:
-    a malformed message from the wire is refused, never fatal."""
+class SensorSample(NamedTuple):
+    """Every field of a BearingSensors message after its header."""
+
+    sample: int
+    positions: tuple[float, float, float, float]
+    tip: tuple[float, float]
+    encoder_angle: float
+    spin_hz: float
+    housing_accel: tuple[float, float]
+    tip_force: tuple[float, float]
+    touchdown: bool
+
+
+def unpack_sensor_sample(buf: bytes) -> SensorSample:
+    """The whole sample of a serialized BearingSensors message."""
+    v = _SENSORS.unpack_from(buf, _body_offset(buf))
+    return SensorSample(v[0], v[1:5], v[5:7], v[7], v[8], v[9:11], v[11:13], v[13])
+
+
+def decode_or_report(decode: Callable[[bytes], T], buf: bytes, type_name: str, logger) -> T | None:
+    """``decode(buf)``, or None after logging (throttled) that the ``type_name`` message could not
+    be decoded: a malformed message from the wire is refused, never fatal."""
     try:
-        return unpack_sensors(buf)
+        return decode(buf)
     except struct.error:
-        logger.error(f"a BearingSensors message of {len(buf)} bytes could not be decoded",
-                     throttle_duration_sec=1.0)
+        logger.error(f"a {type_name} message of {len(buf)} bytes could not be decoded", throttle_duration_sec=1.0)
         return None
+
+
+def unpack_sensors_or_report(buf: bytes, logger) -> tuple[int, tuple[float, float, float, float]] | None:
+    """``unpack_sensors``, or None after logging that the message could not be decoded."""
+    return decode_or_report(unpack_sensors, buf, "BearingSensors", logger)
 
 
 class CurrentsEncoder:
@@ -96,9 +132,40 @@ class CurrentsEncoder:
 
 
 def unpack_currents(buf: bytes) -> tuple[int, tuple[float, float, float, float]]:
-    """(sample, currents) of a serialized CoilCurrents message."""
+    """(sample, currents) of a serialized CoilCurrents message, or (sample, positions) of a
+    PositionReference: the two have the same layout."""
     values = _CURRENTS.unpack_from(buf, _body_offset(buf))
     return values[0], values[1:5]
+
+
+unpack_reference = unpack_currents
+
+
+def unpack_correction(buf: bytes) -> tuple[int, tuple[float, float, float, float], str]:
+    """(sample, correction, controller) of a serialized ReferenceCorrection message."""
+    body = _body_offset(buf)
+    values = _CURRENTS.unpack_from(buf, body)
+    at = body + _CURRENTS.size
+    (length,) = _U32.unpack_from(buf, at)   # characters and the NUL; 4-aligned after the doubles
+    if length < 1 or at + 4 + length > len(buf):
+        raise struct.error(f"a string of {length} bytes does not fit the {len(buf)}-byte buffer")
+    return values[0], values[1:5], bytes(buf[at + 4:at + 3 + length]).decode("utf-8", "replace")
+
+
+class CorrectionEncoder:
+    """Packs an add-on's correction for sample k as serialized ReferenceCorrection."""
+
+    def pack(self, header: bytes, sample: int, correction, controller: str) -> bytes:
+        length = (len(header) + 7) & ~7
+        name = controller.encode("utf-8")
+        body = _ENCAPSULATION + length
+        payload = bytearray(body + _CURRENTS.size + 4 + len(name) + 1)
+        payload[:_ENCAPSULATION] = b"\x00\x01\x00\x00"
+        payload[_ENCAPSULATION:_ENCAPSULATION + len(header)] = header
+        _CURRENTS.pack_into(payload, body, sample, correction[0], correction[1], correction[2], correction[3])
+        _U32.pack_into(payload, body + _CURRENTS.size, len(name) + 1)
+        payload[body + _CURRENTS.size + 4:-1] = name
+        return bytes(payload)
 
 
 def stamp_ns(raw: bytes | bytearray | memoryview) -> int:
