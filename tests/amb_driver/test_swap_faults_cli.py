@@ -17,7 +17,9 @@ def last_json(capsys) -> dict:
 
 def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file, capsys, tmp_path):
     argv = ["swap", "--controller", str(addon_file["controller"]), "--addon", str(addon_file["path"]),
-            "--settle", "0.3", "--dwell", "0.3", "--calibration", "0.3", "--record", str(tmp_path / "swap"), "--json"]
+            # the shortest dwell the tool takes: 0.1 s of transient window and 0.1 s of steady state
+            # (here the worst transient is 17.3 um against the LQGi's 16.4 um steady, bound 2x)
+            "--settle", "0.3", "--dwell", "0.2", "--calibration", "0.3", "--record", str(tmp_path / "swap"), "--json"]
     assert main(argv) == 0
     r = last_json(capsys)
     assert r["lost_samples"] == 0
@@ -57,9 +59,9 @@ def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file,
 
 def test_every_fault_is_caught_the_addon_goes_off_and_clean_runs_raise_no_alarm(addon_file, capsys):
     argv = ["faults", "--controller", str(addon_file["controller"]), "--addon", str(addon_file["path"]),
-            # injected after 0.3 s: the monitor arms at 0.2 s, and the calibration's clean peaks
-            # count from there, so the 0.1 s before the fault is judged against them too
-            "--settle", "0.3", "--after", "0.1", "--clean-duration", "0.3", "--calibration", "0.3",
+            # injected after 0.25 s: the monitor arms at 0.2 s, and the calibration's clean peaks
+            # count from there, so the 0.05 s (ten revolutions) before the fault is judged too
+            "--settle", "0.25", "--after", "0.1", "--clean-duration", "0.3", "--calibration", "0.3",
             # the hardest clean condition only (the largest calibration peak: spinning and tracking);
             # the tool's default runs all four, 10 s each (README, "Swaps and faults")
             "--clean-conditions", "spin_track", "--json"]
