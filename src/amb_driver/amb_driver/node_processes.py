@@ -7,6 +7,7 @@ cleanly), then SIGTERM, then SIGKILL."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import tempfile
@@ -122,11 +123,15 @@ class NodeProcess:
 
 
 class NodeGraph:
-    """A set of node processes started together and stopped together (a context manager)."""
+    """A set of node processes started together and stopped together (a context manager).
+
+    Without ``log_dir`` the nodes' logs go to a temporary directory, removed when the block ends
+    without an exception (an exception leaves it for a look; NodeStartError quotes its tail)."""
 
     def __init__(self, nodes: list[NodeProcess], log_dir: Path | None = None, stop_last: int = 1) -> None:
         self.nodes = nodes
         self.stop_last = stop_last
+        self._own_log_dir = log_dir is None
         self.log_dir = log_dir or Path(tempfile.mkdtemp(prefix="amb-graph-"))
         for n in nodes:
             n.log_dir = n.log_dir or self.log_dir
@@ -140,8 +145,10 @@ class NodeGraph:
             raise
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
         self.stop()
+        if self._own_log_dir and exc_type is None:
+            shutil.rmtree(self.log_dir, ignore_errors=True)
 
     def stop(self) -> None:
         """All nodes but the first ``stop_last`` together (each exits in order, sending its final
