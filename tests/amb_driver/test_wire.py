@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference, ReferenceCorrection
+from amb_msgs.msg import (BearingSensors, CoilCurrents, PositionReference, RectifierDuty, RectifierMeasurement,
+                          ReferenceCorrection)
 from amb_driver.nodes.wire import (CorrectionEncoder, CurrentsEncoder, SensorsEncoder, decode_or_report,
-                                   header_bytes, stamped_header, unpack_correction, unpack_currents,
-                                   unpack_reference, unpack_sensor_sample, unpack_sensors)
+                                   header_bytes, pack_duty, stamped_header, unpack_correction, unpack_currents,
+                                   unpack_duty, unpack_rectifier_measurement, unpack_reference,
+                                   unpack_sensor_sample, unpack_sensors)
 
 
 @pytest.mark.parametrize("frame_id", ["amb_rotor", "", "a", "abcdefgh", "rig/7"])
@@ -85,6 +87,21 @@ def test_correction_matches_rclpy_serialization(controller, frame_id):
     assert unpack_correction(ref) == (m.sample, tuple(m.correction), controller)
 
 
+def test_rectifier_messages_match_rclpy_serialization():
+    m = RectifierMeasurement(sample=9, source_voltage=16.9, input_current=-0.25, dc_voltage=15.01, source_angle=6.2)
+    m.header.frame_id = "rectifier"
+    m.header.stamp.sec, m.header.stamp.nanosec = 1, 500
+    ref = serialize_message(m)
+    packed = CurrentsEncoder().pack(stamped_header(1, 500, "rectifier"), 9, (16.9, -0.25, 15.01, 6.2))
+    assert len(packed) == len(ref) and deserialize_message(packed, RectifierMeasurement) == m
+    assert unpack_rectifier_measurement(ref) == (9, (16.9, -0.25, 15.01, 6.2))
+    d = RectifierDuty(sample=9, duty=-0.375)
+    d.header = m.header
+    packed = pack_duty(header_bytes(ref), 9, -0.375)
+    assert len(packed) == len(serialize_message(d)) and deserialize_message(packed, RectifierDuty) == d
+    assert unpack_duty(serialize_message(d)) == (9, -0.375)
+
+
 class _Logger:
     def __init__(self):
         self.errors = []
@@ -95,6 +112,8 @@ class _Logger:
 
 @pytest.mark.parametrize("decode, msg", [(unpack_sensor_sample, BearingSensors()),
                                          (unpack_reference, PositionReference()),
+                                         (unpack_duty, RectifierDuty()),
+                                         (unpack_rectifier_measurement, RectifierMeasurement()),
                                          (unpack_correction, ReferenceCorrection(controller="repetitive"))])
 def test_a_truncated_message_is_reported_not_raised(decode, msg):
     """A node taking raw messages refuses a buffer that does not decode and names the type; it is

@@ -1,5 +1,5 @@
-"""CDR encoding of the per-sample messages: /amb/sensors, /amb/currents, /amb/reference and
-/amb/addon/correction.
+"""CDR encoding of the per-sample messages: /amb/sensors, /amb/currents, /amb/reference,
+/amb/addon/correction, /rectifier/measurement and /rectifier/duty.
 
 The driver and the stabilizer exchange one BearingSensors and one CoilCurrents message per sample.
 Converting a message to or from a rosidl Python object costs about 0.1 ms here, more than the
@@ -16,7 +16,6 @@ from __future__ import annotations
 import struct
 from typing import Callable, NamedTuple, TypeVar
 
-import numpy as np
 from rclpy.serialization import serialize_message
 
 from amb_msgs.msg import BearingSensors
@@ -26,7 +25,8 @@ T = TypeVar("T")
 _STAMP = struct.Struct("<iI")          # builtin_interfaces/Time: sec, nanosec
 _U32 = struct.Struct("<I")
 _SENSORS = struct.Struct("<Q4d2ddd2d2d?")  # sample .. touchdown, naturally aligned after the header
-_CURRENTS = struct.Struct("<Q4d")        # sample, currents (CoilCurrents), positions (PositionReference)
+_CURRENTS = struct.Struct("<Q4d")        # sample and 4 values: CoilCurrents, PositionReference, RectifierMeasurement
+_DUTY = struct.Struct("<Qd")             # sample, duty (RectifierDuty)
 _ENCAPSULATION = 4                       # CDR header bytes before the payload
 
 
@@ -118,17 +118,35 @@ def unpack_sensors_or_report(buf: bytes, logger) -> tuple[int, tuple[float, floa
     return decode_or_report(unpack_sensors, buf, "BearingSensors", logger)
 
 
-class CurrentsEncoder:
-    """Packs the command answering a sample, with that sample's header, as serialized CoilCurrents."""
+def _stamped(header: bytes, body: struct.Struct) -> tuple[bytearray, int]:
+    """A zeroed buffer with the encapsulation and ``header``, and the offset of the body after it."""
+    length = (len(header) + 7) & ~7  # the uint64 after the header is 8-aligned in the payload
+    payload = bytearray(_ENCAPSULATION + length + body.size)
+    payload[:_ENCAPSULATION] = b"\x00\x01\x00\x00"
+    payload[_ENCAPSULATION:_ENCAPSULATION + len(header)] = header
+    return payload, _ENCAPSULATION + length
 
-    def pack(self, header: bytes, sample: int, currents: np.ndarray) -> bytes:
-        length = (len(header) + 7) & ~7  # the uint64 after the header is 8-aligned in the payload
-        payload = bytearray(_ENCAPSULATION + length + _CURRENTS.size)
-        payload[:_ENCAPSULATION] = b"\x00\x01\x00\x00"
-        payload[_ENCAPSULATION:_ENCAPSULATION + len(header)] = header
-        _CURRENTS.pack_into(payload, _ENCAPSULATION + length, sample, currents[0], currents[1],
-                            currents[2], currents[3])
+
+class CurrentsEncoder:
+    """Packs the command answering a sample, with that sample's header, as serialized CoilCurrents;
+    the same bytes serve PositionReference and RectifierMeasurement (header, sample, 4 float64)."""
+
+    def pack(self, header: bytes, sample: int, currents) -> bytes:
+        payload, body = _stamped(header, _CURRENTS)
+        _CURRENTS.pack_into(payload, body, sample, currents[0], currents[1], currents[2], currents[3])
         return bytes(payload)
+
+
+def pack_duty(header: bytes, sample: int, duty: float) -> bytes:
+    """A serialized RectifierDuty: the duty answering ``sample``, with that sample's header."""
+    payload, body = _stamped(header, _DUTY)
+    _DUTY.pack_into(payload, body, sample, duty)
+    return bytes(payload)
+
+
+def unpack_duty(buf: bytes) -> tuple[int, float]:
+    """(sample, duty) of a serialized RectifierDuty message."""
+    return _DUTY.unpack_from(buf, _body_offset(buf))
 
 
 def unpack_currents(buf: bytes) -> tuple[int, tuple[float, float, float, float]]:
@@ -139,6 +157,7 @@ def unpack_currents(buf: bytes) -> tuple[int, tuple[float, float, float, float]]
 
 
 unpack_reference = unpack_currents
+unpack_rectifier_measurement = unpack_currents  # (sample, (v_s, i_L, v_C, source angle))
 
 
 def unpack_correction(buf: bytes) -> tuple[int, tuple[float, float, float, float], str]:
@@ -156,12 +175,9 @@ class CorrectionEncoder:
     """Packs an add-on's correction for sample k as serialized ReferenceCorrection."""
 
     def pack(self, header: bytes, sample: int, correction, controller: str) -> bytes:
-        length = (len(header) + 7) & ~7
         name = controller.encode("utf-8")
-        body = _ENCAPSULATION + length
-        payload = bytearray(body + _CURRENTS.size + 4 + len(name) + 1)
-        payload[:_ENCAPSULATION] = b"\x00\x01\x00\x00"
-        payload[_ENCAPSULATION:_ENCAPSULATION + len(header)] = header
+        payload, body = _stamped(header, _CURRENTS)
+        payload += bytes(4 + len(name) + 1)
         _CURRENTS.pack_into(payload, body, sample, correction[0], correction[1], correction[2], correction[3])
         _U32.pack_into(payload, body + _CURRENTS.size, len(name) + 1)
         payload[body + _CURRENTS.size + 4:-1] = name

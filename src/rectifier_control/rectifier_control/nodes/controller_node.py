@@ -28,7 +28,9 @@ from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, crea
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.nodes.wire import decode_or_report, header_bytes, pack_duty, unpack_rectifier_measurement
 from amb_driver.parameter_spec import ParameterSpec
+from rectifier_control.simulator import RectifierSample
 from rectifier_control.closed_loop import MODES, OpenLoopDuty, RectifierController
 from rectifier_control.design_file import load_rectifier_design
 from rectifier_control.errors import RectifierError
@@ -74,10 +76,11 @@ class RectifierControllerNode(Node):
         self.last_answered = -1
         self.refused_inputs = 0
         self._duty = 0.0
-        self._out = RectifierDuty()
+        self._out = b""  # the serialized duty answering last_answered
         self.pub = create_counted_publisher(self, RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
+        # Taken and published serialized, like the AMB loop (amb_driver/nodes/wire.py).
         self.create_subscription(RectifierMeasurement, "/rectifier/measurement", self._on_measurement,
-                                 LOCKSTEP_QOS)
+                                 LOCKSTEP_QOS, raw=True)
         self.answered = 0
         self._reported_refused = 0
         self.fallbacks = 0
@@ -102,8 +105,13 @@ class RectifierControllerNode(Node):
             self.get_logger().info(f"mode {self.mode} -> {mode} from the next sample")
             self.mode = mode
 
-    def _on_measurement(self, m: RectifierMeasurement) -> None:
-        k = m.sample
+    def _on_measurement(self, raw: bytes) -> None:
+        decoded = decode_or_report(unpack_rectifier_measurement, raw, "RectifierMeasurement", self.get_logger())
+        if decoded is None:
+            self.refused_inputs += 1
+            return
+        k, (v_s, i_l, v_c, angle) = decoded
+        m = RectifierSample(k, k * self.circuit.Ts, v_s, i_l, v_c, angle)
         if k <= self.last_answered:
             if k == self.last_answered:
                 self.pub.publish(self._out)  # a repeat of the sample just answered
@@ -120,11 +128,8 @@ class RectifierControllerNode(Node):
             self._duty = self.controller.step(m)
             if self.controller.mode != self.mode:
                 self._fell_back(k)
-        out = self._out
-        out.header = m.header
-        out.sample = k
-        out.duty = float(self._duty)
-        self.pub.publish(out)
+        self._out = pack_duty(header_bytes(raw), k, float(self._duty))
+        self.pub.publish(self._out)
         self.last_answered = k
         self.answered += 1
 

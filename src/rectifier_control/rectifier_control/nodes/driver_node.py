@@ -11,16 +11,15 @@ diodes, as it is at power-on. A finite duty beyond [-1, 1] saturates, as the PWM
 
 from __future__ import annotations
 
-import struct
 import sys
 
 import numpy as np
-from rclpy.serialization import deserialize_message, serialize_message
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.plant_driver import PlantDriverNode
 from amb_driver.nodes.ros_parameters import StartupParameterError
+from amb_driver.nodes.wire import CurrentsEncoder, stamped_header, unpack_duty
 from amb_driver.parameter_spec import ParameterSpec
 from rectifier_control.circuit import load_circuit
 from rectifier_control.simulator import make_plant
@@ -52,8 +51,7 @@ class RectifierDriverNode(PlantDriverNode):
         self.plant.reset(dc_voltage=max(0.0, self.circuit.source_peak_v - self.circuit.bridge_drop_v))
         self.Ts = self.plant.Ts
         self.safe_command = np.zeros(1)
-        self._msg = RectifierMeasurement()
-        self._msg.header.frame_id = "rectifier"
+        self._wire = CurrentsEncoder()  # a RectifierMeasurement has the CoilCurrents layout
         self.start_machinery()
         self.get_logger().info(
             f"{self.params['fidelity']} rectifier, {1.0 / self.Ts:.0f} Hz carrier, {self.mode} mode, "
@@ -61,19 +59,12 @@ class RectifierDriverNode(PlantDriverNode):
 
     def measure_and_encode(self, sec: int, nanosec: int) -> bytes:
         s = self.plant.measure()
-        m = self._msg
-        m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
-        m.sample = s.k
-        m.source_voltage, m.input_current = s.source_voltage, s.input_current
-        m.dc_voltage, m.source_angle = s.dc_voltage, s.source_angle
-        return serialize_message(m)
+        return self._wire.pack(stamped_header(sec, nanosec, "rectifier"), s.k,
+                               (s.source_voltage, s.input_current, s.dc_voltage, s.source_angle))
 
     def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
-        try:
-            m = deserialize_message(raw, RectifierDuty)
-        except Exception as err:  # rclpy raises several types for a malformed buffer
-            raise struct.error(str(err)) from err
-        return m.sample, (m.duty,)
+        sample, duty = unpack_duty(raw)  # struct.error for a malformed buffer: refused and counted
+        return sample, (duty,)
 
     def apply(self, values: np.ndarray) -> None:
         self.plant.step(float(values[0]))
