@@ -19,6 +19,7 @@ from amb_control.repetitive import RepetitiveAddon
 from amb_driver.cli.experiment import orbit as experiment_orbit
 from amb_driver.node_processes import NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.nodes.wire import unpack_sensor_sample
 from amb_driver.rig import AXES, load_rig
 from amb_driver.simulator import Simulator
 from graph_probe import GraphProbe
@@ -136,11 +137,12 @@ def test_a_dead_addon_costs_one_pause_not_the_rotor(addon_file, tmp_path):
     seen: list[int] = []
     touchdown = [False]
 
-    def on_sensors(m):
+    def on_sensors(raw):
+        m = unpack_sensor_sample(raw)
         seen.append(m.sample)
         touchdown[0] |= m.touchdown
 
-    probe.node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS)
+    probe.node.create_subscription(BearingSensors, "/amb/sensors", on_sensors, MONITOR_QOS, raw=True)
     n = 8000
     stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
         "controller_file": str(addon_file["controller"]), "use_sim_time": True,

@@ -15,6 +15,7 @@ from amb_control.lqgi import LQGiController, LQGiDesignParams
 from amb_driver.cli.experiment import run_on_graph
 from amb_driver.node_processes import NodeGraph, NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS
+from amb_driver.nodes.wire import unpack_currents, unpack_sensors
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from graph_probe import GraphProbe
@@ -62,10 +63,12 @@ def test_controller_file_swapped_at_runtime_without_a_bump(designs, tmp_path):
 
     probe = GraphProbe("test_swap_probe")
     sensors, currents = {}, {}
+    # raw and unpacked (amb_driver/nodes/wire.py): rosidl objects for 2 x 12,000 messages would
+    # make this probe the slowest process on the machine
     probe.node.create_subscription(BearingSensors, "/amb/sensors",
-                                   lambda m: sensors.setdefault(m.sample, np.array(m.positions)), MONITOR_QOS)
+                                   lambda raw: sensors.setdefault(*unpack_sensors(raw)), MONITOR_QOS, raw=True)
     probe.node.create_subscription(CoilCurrents, "/amb/currents",
-                                   lambda m: currents.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
+                                   lambda raw: currents.setdefault(*unpack_currents(raw)), MONITOR_QOS, raw=True)
     n = 12000
     driver = NodeProcess("amb_driver", "amb_driver_node", {"max_samples": n, "wait_for_subscribers": 2})
     stabilizer = NodeProcess("amb_control", "amb_stabilizer_node",

@@ -22,6 +22,7 @@ from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, lqgi_co
 from amb_driver.node_processes import NodeGraph, NodeProcess
 from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, OK
 from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
+from amb_driver.nodes.wire import sample_of, unpack_correction
 from amb_ident.model_file import read_npz, write_npz
 from graph_probe import GraphProbe
 from lqgi_test_plants import not_robust_reason, toy_amb_plant
@@ -46,18 +47,21 @@ class GraphWatch:
         self.events: list[ControllerSwitch] = []
         self.status: dict[str, object] = {}    # hardware_id -> latest DiagnosticStatus
         node = self.probe.node
-        node.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction, MONITOR_QOS)
-        node.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS)
+        node.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction, MONITOR_QOS,
+                                 raw=True)
+        node.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS, raw=True)
         node.create_subscription(ControllerSwitch, "/amb/switch", self.events.append, EVENT_QOS)
         node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, DIAGNOSTICS_QOS)
 
-    def _on_correction(self, m: ReferenceCorrection) -> None:
-        self.repeated += m.sample in self.corrections
-        self.corrections[m.sample] = m.controller
+    def _on_correction(self, raw: bytes) -> None:
+        sample, _, controller = unpack_correction(raw)
+        self.repeated += sample in self.corrections
+        self.corrections[sample] = controller
 
-    def _on_currents(self, m: CoilCurrents) -> None:
-        self.repeated += m.sample in self.currents
-        self.currents.add(m.sample)
+    def _on_currents(self, raw: bytes) -> None:
+        sample = sample_of(raw)
+        self.repeated += sample in self.currents
+        self.currents.add(sample)
 
     def _on_diagnostics(self, m: DiagnosticArray) -> None:
         for s in m.status:

@@ -10,6 +10,7 @@ import pytest
 from amb_msgs.msg import BearingSensors, FaultStatus
 from amb_driver.node_processes import NodeProcess
 from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
+from amb_driver.nodes.wire import sample_of
 from diagnostic_msgs.msg import DiagnosticArray
 from graph_probe import GraphProbe
 
@@ -19,7 +20,8 @@ def probe():
     p = GraphProbe("watchdog_probe")
     p.faults, p.diagnostics, p.samples = [], {}, []
     p.node.create_subscription(FaultStatus, "/amb/fault", p.faults.append, EVENT_QOS)
-    p.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: p.samples.append(m.sample), MONITOR_QOS)
+    p.node.create_subscription(BearingSensors, "/amb/sensors", lambda raw: p.samples.append(sample_of(raw)),
+                               MONITOR_QOS, raw=True)
 
     def on_diag(m):
         for s in m.status:

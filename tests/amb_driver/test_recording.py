@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from amb_driver.bags import bag_status, read_samples, read_topic
 from amb_driver.node_processes import NodeGraph, NodeProcess, executable_path
 from amb_driver.nodes.qos import MONITOR_QOS
+from amb_driver.nodes.wire import sample_of
 from amb_driver.scenario import builtin_scenario_dir, load_scenario
 from graph_probe import GraphProbe
 
@@ -148,7 +149,8 @@ def test_stop_signals_finalize_the_bag_and_a_killed_recorder_leaves_a_readable_o
                                                                     "use_sim_time": True})
     probe = GraphProbe("test_recording_signals_probe")
     seen: list[int] = []
-    probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: seen.append(m.sample), MONITOR_QOS)
+    probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda raw: seen.append(sample_of(raw)),
+                                   MONITOR_QOS, raw=True)
     # What each recorder has taken in, from its own reports: the signals go out once every one
     # holds 3001 sensor samples (on a loaded machine a recorder can trail the loop by more than
     # its drain limit; the check is that stopping loses nothing it took in).

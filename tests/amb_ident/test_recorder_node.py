@@ -15,6 +15,7 @@ import pytest
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation
 from amb_control.lqgi import LQGiController
 from amb_driver.nodes.qos import MONITOR_QOS
+from amb_driver.nodes.wire import sample_of
 from amb_driver.bags import bag_custom_data, bag_status, read_topic
 from amb_ident.cli.identify import SETTLE_S, record_on_graph
 from amb_ident.excitation import ExcitationSettings, excitation_signal
@@ -118,7 +119,8 @@ def test_start_and_stop_through_the_services_and_no_change_while_recording(contr
     probe = GraphProbe("test_recorder_services_probe")
     latest = [-1]
     probe.node.create_subscription(BearingSensors, "/amb/sensors",
-                                   lambda m: latest.__setitem__(0, max(latest[0], m.sample)), MONITOR_QOS)
+                                   lambda raw: latest.__setitem__(0, max(latest[0], sample_of(raw))), MONITOR_QOS,
+                                   raw=True)
     try:
         with NodeGraph([driver, stabilizer, recorder], log_dir=tmp_path / "logs") as graph:
             assert probe.spin_until(lambda: latest[0] >= 100, 120), graph.check_alive()  # the loop runs
