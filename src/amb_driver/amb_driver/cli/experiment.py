@@ -72,7 +72,6 @@ import json
 import math
 import os
 import shutil
-import struct
 import subprocess
 import sys
 import tempfile
@@ -191,7 +190,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     from amb_driver.nodes.executor import graph_executor
     from amb_driver.nodes.ros_parameters import RemoteParameters
     from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
-    from amb_driver.nodes.wire import unpack_correction, unpack_currents, unpack_reference, unpack_sensor_sample
+    from amb_driver.nodes.wire import (decode_or_report, unpack_correction, unpack_currents, unpack_reference,
+                                       unpack_sensor_sample)
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
     refs, corrs, modes = {}, {}, {}
@@ -201,14 +201,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
 
     # The per-sample topics are taken raw and unpacked (nodes/wire.py): this process hears every
     # message of the loop, and rosidl objects would make it the slowest process on the machine.
-    undecodable: dict[str, int] = {}
-
+    # A buffer that does not decode is logged (by the runner's node, created below) and skipped.
     def decoded(decode, raw: bytes, type_name: str):
-        try:
-            return decode(raw)
-        except struct.error:
-            undecodable[type_name] = undecodable.get(type_name, 0) + 1
-            return None
+        return decode_or_report(decode, raw, type_name, node.get_logger())
 
     def on_sensors(raw: bytes) -> None:
         m = decoded(unpack_sensor_sample, raw, "BearingSensors")
@@ -418,9 +413,6 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     finally:
         rclpy.shutdown(context=context)
 
-    if undecodable:
-        print(f"[experiment] {label or 'run'}: messages that could not be decoded, ignored: "
-              + ", ".join(f"{n} {t}" for t, n in sorted(undecodable.items())), file=sys.stderr)
     ks = np.arange(n_samples)
     # The add-on answers sample k with c_{k+1}: corrections exist for samples 1 .. n-1 (and n).
     missing = [k for k in ks if k not in positions or k not in currents]

@@ -2,12 +2,13 @@
 /amb/addon/correction, /rectifier/measurement and /rectifier/duty.
 
 The driver and the stabilizer exchange one BearingSensors and one CoilCurrents message per sample.
-Converting a message to or from a rosidl Python object costs about 0.1 ms here, more than the
-control law itself. So the lockstep path packs and unpacks them as the standard serialized form
-(XCDR1 little endian, the bytes rclpy's ``serialize_message`` produces; tests hold the two to
-equality) and publishes and takes them raw. The nodes and the experiment runner beside the loop
-(add-on, fault monitor, orbit reference, recorder) take them raw too, since each of them hears
-every sample. A buffer that does not decode raises ``struct.error``; a node refuses and reports it.
+Converting a message to or from a rosidl Python object costs more than the control law itself. So
+the lockstep path packs and unpacks them as the standard serialized form (XCDR1 little endian, the
+bytes rclpy's ``serialize_message`` produces; tests hold the two to equality) and publishes and
+takes them raw. So do the nodes beside the loop (add-on, orbit reference, fault monitor,
+recorders), the rectifier's driver and controller, and the experiment runners: each of them handles
+every sample. A buffer that does not decode raises ``struct.error``; a node refuses and reports it
+(``decode_or_report``).
 Events, diagnostics and parameters stay ordinary messages.
 """
 
@@ -48,7 +49,7 @@ def sample_of(buf: bytes | bytearray | memoryview) -> int:
 
 
 def stamped_header(sec: int, nanosec: int, frame_id: str = "") -> bytes:
-    """A serialized std_msgs/Header, for ``CurrentsEncoder`` or ``CorrectionEncoder``."""
+    """A serialized std_msgs/Header, for ``CurrentsEncoder``, ``CorrectionEncoder`` or ``pack_duty``."""
     name = frame_id.encode("utf-8")
     return _STAMP.pack(sec, nanosec) + _U32.pack(len(name) + 1) + name + b"\x00"
 
@@ -150,8 +151,8 @@ def unpack_duty(buf: bytes) -> tuple[int, float]:
 
 
 def unpack_currents(buf: bytes) -> tuple[int, tuple[float, float, float, float]]:
-    """(sample, currents) of a serialized CoilCurrents message, or (sample, positions) of a
-    PositionReference: the two have the same layout."""
+    """(sample, currents) of a serialized CoilCurrents message; PositionReference and
+    RectifierMeasurement have the same layout (``unpack_reference``, ``unpack_rectifier_measurement``)."""
     values = _CURRENTS.unpack_from(buf, _body_offset(buf))
     return values[0], values[1:5]
 
