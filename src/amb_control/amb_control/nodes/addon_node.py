@@ -62,7 +62,7 @@ from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.nodes.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_reference,
-                                   unpack_sensors_or_report)
+                                   unpack_sensors)
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.sample_inputs import SampleAlignedInput
@@ -265,7 +265,7 @@ class AddonNode(Node):
         self._drain()
 
     def _on_sensors(self, raw: bytes) -> None:
-        decoded = unpack_sensors_or_report(raw, self.get_logger())
+        decoded = decode_or_report(unpack_sensors, raw, "BearingSensors", self.get_logger())
         if decoded is None:
             self.refused_inputs += 1
             return

@@ -61,7 +61,7 @@ from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, crea
 from amb_driver.nodes.executor import run_node
 from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.wire import (CurrentsEncoder, decode_or_report, header_bytes, unpack_correction,
-                                   unpack_reference, unpack_sensors_or_report)
+                                   unpack_reference, unpack_sensors)
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
@@ -334,7 +334,7 @@ class StabilizerNode(Node):
         self._answer(*deferred[:3])
 
     def _on_sensors(self, raw: bytes) -> None:
-        decoded = unpack_sensors_or_report(raw, self.get_logger())
+        decoded = decode_or_report(unpack_sensors, raw, "BearingSensors", self.get_logger())
         if decoded is None:
             self.refused_inputs += 1
             return

@@ -114,11 +114,6 @@ def decode_or_report(decode: Callable[[bytes], T], buf: bytes, type_name: str, l
         return None
 
 
-def unpack_sensors_or_report(buf: bytes, logger) -> tuple[int, tuple[float, float, float, float]] | None:
-    """``unpack_sensors``, or None after logging that the message could not be decoded."""
-    return decode_or_report(unpack_sensors, buf, "BearingSensors", logger)
-
-
 def _stamped(header: bytes, body: struct.Struct) -> tuple[bytearray, int]:
     """A zeroed buffer with the encapsulation and ``header``, and the offset of the body after it."""
     length = (len(header) + 7) & ~7  # the uint64 after the header is 8-aligned in the payload
