@@ -3,6 +3,9 @@
 SHELL := /bin/bash
 .SHELLFLAGS := -eu -o pipefail -c
 PYTEST_ARGS ?=
+# pytest-xdist workers: one per core by default, one test file per worker (a file's module fixtures
+# are built once); PYTEST_WORKERS=0 runs the suite in this process, serially.
+PYTEST_WORKERS ?= auto
 
 .PHONY: setup test demo clean
 
@@ -10,7 +13,7 @@ setup:
 	@bash scripts/setup.sh
 
 test: setup
-	@source scripts/env.sh && python -m pytest tests $(PYTEST_ARGS)
+	@source scripts/env.sh && python -m pytest tests -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 demo: setup
 	@source scripts/env.sh && demo --out results

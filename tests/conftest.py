@@ -1,16 +1,51 @@
-"""Session-wide test setup: an isolated DDS domain per test session, and the commissioning LQGi
-that the graph tests levitate the rotor with."""
+"""Session-wide test setup: an isolated DDS domain per test session (per worker under
+pytest-xdist), and the commissioning LQGi and add-on designs that the graph tests use, built once
+per session even when several workers ask for them."""
 
+import contextlib
+import fcntl
 import os
+import pickle
 import tempfile
 
 import pytest
 
 # Each test session gets its own DDS domain on localhost, so that two suites (or a suite and a
-# demo) running on one machine never hear each other's topics. Node processes inherit it.
+# demo) running on one machine never hear each other's topics. Node processes inherit it. Under
+# pytest-xdist the workers inherit the controller's domain; each moves to its own by its index, or
+# two workers' graphs would exchange /amb/sensors. 0-101 is the range ROS 2 documents as safe on Linux.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+if os.environ.get("PYTEST_XDIST_WORKER", "").startswith("gw"):
+    _worker_index = int(os.environ["PYTEST_XDIST_WORKER"][2:])
+    os.environ["ROS_DOMAIN_ID"] = str((int(os.environ["ROS_DOMAIN_ID"]) + _worker_index) % 102)
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# One BLAS thread per process: the suite runs node processes (and, under pytest-xdist, workers)
+# side by side on few cores, where OpenBLAS's spinning threads only take CPU from each other (the
+# order study: the same wall time with one thread, 79 s of CPU against 116 s with two).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="amb-ros-log-"))
+
+
+def built_once(tmp_path_factory, name, build):
+    """``build(directory)``'s result, built once per test session.
+
+    Serially this is ``build(tmp_path_factory.mktemp(name))``. Under pytest-xdist the first worker
+    to ask builds into a directory all workers share (the parent of their base temporary
+    directories) while holding a lock on it; the others wait and load the pickled result, so a
+    43 s design is not repeated on every worker of a 2-core machine."""
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return build(tmp_path_factory.mktemp(name))
+    root = tmp_path_factory.getbasetemp().parent / f"shared-{name}"
+    with open(f"{root}.lock", "w") as lock, contextlib.ExitStack() as unlock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        unlock.callback(fcntl.flock, lock, fcntl.LOCK_UN)
+        done = root / "result.pickle"
+        if done.exists():
+            return pickle.loads(done.read_bytes())
+        root.mkdir(exist_ok=True)
+        result = build(root)
+        done.write_bytes(pickle.dumps(result))
+        return result
 
 
 @pytest.fixture(scope="session")
@@ -19,10 +54,12 @@ def controller_file(tmp_path_factory):
     from amb_control.cli.design import design_from_file, reduce_rig
     from amb_control.lqgi import LQGiDesignParams
 
-    d = tmp_path_factory.mktemp("commissioning")
-    reduce_rig(d / "model.npz")
-    design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
-    return d / "lqgi.npz"
+    def build(d):
+        reduce_rig(d / "model.npz")
+        design_from_file(d / "model.npz", d / "lqgi.npz", LQGiDesignParams())
+        return d / "lqgi.npz"
+
+    return built_once(tmp_path_factory, "commissioning", build)
 
 
 @pytest.fixture(scope="session")
@@ -36,23 +73,25 @@ def addon_file(tmp_path_factory):
     from amb_control.cli.design import design_addon, design_from_file, reduce_rig
     from amb_control.lqgi import LQGiDesignParams
 
-    d = tmp_path_factory.mktemp("addon")
-    reduce_rig(d / "model.npz", order=32, bound_speeds_hz=[0.0])
-    controller_file = d / "lqgi.npz"
-    design_from_file(d / "model.npz", controller_file, LQGiDesignParams())
-    figures = {}
-    previous = None
-    for kind in ("repetitive", "peak", "phase_comp"):
-        out = d / f"addon_{kind}.npz"
-        figures[kind] = design_addon(kind, str(d / "model.npz"), str(controller_file), str(out),
-                                     inversion_file=previous)
-        previous = str(out)
-    return {"path": d / "addon_phase_comp.npz", "figures": figures, "model": d / "model.npz",
-            "controller": controller_file}
+    def build(d):
+        reduce_rig(d / "model.npz", order=32, bound_speeds_hz=[0.0])
+        controller_file = d / "lqgi.npz"
+        design_from_file(d / "model.npz", controller_file, LQGiDesignParams())
+        figures = {}
+        previous = None
+        for kind in ("repetitive", "peak", "phase_comp"):
+            out = d / f"addon_{kind}.npz"
+            figures[kind] = design_addon(kind, str(d / "model.npz"), str(controller_file), str(out),
+                                         inversion_file=previous)
+            previous = str(out)
+        return {"path": d / "addon_phase_comp.npz", "figures": figures, "model": d / "model.npz",
+                "controller": controller_file}
+
+    return built_once(tmp_path_factory, "addon", build)
 
 
 @pytest.fixture(scope="session")
-def commissioning_addon_file(controller_file):
+def commissioning_addon_file(controller_file, tmp_path_factory):
     """A repetitive add-on designed honestly on the commissioning model and its LQGi: its small-gain
     condition holds (eq. 3.2), but against that model's W_r, which also carries the gyroscopic change
     up to 350 Hz, its T_rep of eq. 3.8 peaks at about 3 near the first bending mode, so it is not
@@ -60,10 +99,13 @@ def commissioning_addon_file(controller_file):
     never run)."""
     from amb_control.cli.design import design_addon
 
-    out = controller_file.with_name("addon_commissioning_repetitive.npz")
-    figures = design_addon("repetitive", str(controller_file.with_name("model.npz")), str(controller_file),
-                           str(out), speeds_hz=(0.0,))
-    return {"path": out, "figures": figures}
+    def build(d):
+        out = d / "addon_commissioning_repetitive.npz"
+        figures = design_addon("repetitive", str(controller_file.with_name("model.npz")), str(controller_file),
+                               str(out), speeds_hz=(0.0,))
+        return {"path": out, "figures": figures}
+
+    return built_once(tmp_path_factory, "commissioning_addon", build)
 
 
 @pytest.fixture(scope="session")
@@ -81,14 +123,18 @@ def recorded_table3(addon_file, tmp_path_factory):
     from amb_driver.node_processes import executable_path
     from amb_driver.rig import load_rig
 
-    record = tmp_path_factory.mktemp("table3") / "run"
-    settle_s, duration_s = 0.2, 0.1
-    rate_hz = load_rig().sampling.rate_hz
-    cmd = [str(executable_path("amb_driver", "experiment")), "run", "table3", "--controller",
-           str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", str(settle_s),
-           "--duration", str(duration_s), "--record", str(record), "--json"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    assert done.returncode == 0, done.stderr[-3000:]
-    print(done.stderr[-1500:])  # the runs' wall times, shown with -s or on a failure
-    return {"result": json.loads(done.stdout.strip().splitlines()[-1]), "record": record, "stderr": done.stderr,
-            "settle_samples": round(settle_s * rate_hz), "n_samples": round((settle_s + duration_s) * rate_hz)}
+    def build(d):
+        record = d / "run"
+        settle_s, duration_s = 0.2, 0.1
+        rate_hz = load_rig().sampling.rate_hz
+        cmd = [str(executable_path("amb_driver", "experiment")), "run", "table3", "--controller",
+               str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", str(settle_s),
+               "--duration", str(duration_s), "--record", str(record), "--json"]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stderr[-3000:]
+        print(done.stderr[-1500:])  # the runs' wall times, shown with -s or on a failure
+        return {"result": json.loads(done.stdout.strip().splitlines()[-1]), "record": record,
+                "stderr": done.stderr, "settle_samples": round(settle_s * rate_hz),
+                "n_samples": round((settle_s + duration_s) * rate_hz)}
+
+    return built_once(tmp_path_factory, "table3", build)
