@@ -6,6 +6,7 @@ import contextlib
 import fcntl
 import os
 import pickle
+import shutil
 import tempfile
 
 import pytest
@@ -23,7 +24,21 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 # side by side on few cores, where OpenBLAS's spinning threads only take CPU from each other (the
 # order study: the same wall time with one thread, 79 s of CPU against 116 s with two).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="amb-ros-log-"))
+# The session's ROS 2 log files (every node process's and every test node's): removed after a
+# passing session, kept and named after a failing one. Workers inherit the controller's.
+SESSION_LOG_DIR = None
+if "ROS_LOG_DIR" not in os.environ:
+    os.environ["ROS_LOG_DIR"] = SESSION_LOG_DIR = tempfile.mkdtemp(prefix="amb-ros-log-")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if SESSION_LOG_DIR and exitstatus == 0:
+        shutil.rmtree(SESSION_LOG_DIR, ignore_errors=True)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus):
+    if SESSION_LOG_DIR and exitstatus != 0:
+        terminalreporter.write_line(f"ROS 2 log files of this session (ROS_LOG_DIR): {SESSION_LOG_DIR}")
 
 
 def built_once(tmp_path_factory, name, build):

@@ -1,4 +1,6 @@
-"""rectifier_experiment on the graph, shortened (0.5 s of settling per controller): the figures come
+"""rectifier_experiment on the graph, shortened (0.2 s of open loop instead of fig. 8.11's 1 s, 0.5 s of
+settling per controller instead of 1.5 s; the graph is compared with the offline run of the same
+shortened experiment, which it matched to 0.01 dB, 0.001 degree and 0.001 % here): the figures come
 from what the graph published, agree with the offline run of the same controller object, the bag
 holds every published sample, and bad arguments exit 2 with the reason."""
 
@@ -17,7 +19,7 @@ pytestmark = pytest.mark.ros
 def test_graph_figures_agree_with_the_offline_run(tmp_path, capsys):
     # 0.5 s: the parameter call that switches a mode lands a few ms after the sample this process
     # saw (it may lag the loop); at 0.3 s the DC voltage was still moving enough for that to show
-    assert main(["--out", str(tmp_path / "rx"), "--settle", "0.5", "--json"]) == 0
+    assert main(["--out", str(tmp_path / "rx"), "--open-loop", "0.2", "--settle", "0.5", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for mode in ("pi", "repetitive", "resonator"):
         # The graph switches modes through parameter calls a few samples away from the offline
@@ -34,6 +36,9 @@ def test_graph_figures_agree_with_the_offline_run(tmp_path, capsys):
         assert count == result["published"][topic], topic  # every message the tool received, once
 
 
-def test_bad_settle_is_refused(capsys):
+def test_bad_settle_and_open_loop_are_refused(capsys):
     assert main(["--settle", "0.01"]) == 2
     assert "--settle: accepted range [0.2, 60] s" in capsys.readouterr().err
+    for bad in ("0", "nan", "11"):
+        assert main(["--open-loop", bad]) == 2
+        assert "--open-loop: accepted range [0.1, 10] s" in capsys.readouterr().err

@@ -1,11 +1,13 @@
 """``rectifier_experiment``: the experiment of fig. 8.11 and tables 8.2-8.3 on the ROS graph.
 
-``rectifier_experiment [--out DIR] [--config FILE] [--fidelity switched|averaged] [--settle S] [--json]``
+``rectifier_experiment [--out DIR] [--config FILE] [--fidelity switched|averaged] [--open-loop S]``
+``[--settle S] [--json]``
 
 The rectifier driver and controller run as separate node processes in lockstep. The controller
-starts in ``open_loop`` (the equilibrium duty of eq. 8.8) for 1 s; then ``mode`` is switched through
-its parameter service to ``pi``, ``repetitive`` and ``resonator`` in turn, each left to settle and
-measured over the last 10 source periods before the next switch. Every measurement and duty is
+starts in ``open_loop`` (the equilibrium duty of eq. 8.8) for 1 s as in fig. 8.11 (``--open-loop``);
+then ``mode`` is switched through its parameter service to ``pi``, ``repetitive`` and ``resonator``
+in turn, each left to settle (``--settle``, 1.5 s) and measured over the last 10 source periods
+before the next switch. Every measurement and duty is
 recorded into a rosbag2 bag (``DIR/bag``), the figures are computed from what the graph published,
 and the same experiment is run offline with the same controller object for comparison.
 Tables like 8.2 and 8.3 go to stdout, plots of the duty, DQ currents, output voltage and harmonic
@@ -36,7 +38,7 @@ from rectifier_control.closed_loop import MODES, run_experiment
 from rectifier_control.dq import DQTransform
 from rectifier_control.metrics import harmonics, power_quality
 
-OPEN_LOOP_S = 1.0
+OPEN_LOOP_S = 1.0  # fig. 8.11: the open-loop sinusoidal duty for the first second
 MEASURE_PERIODS = 10
 TOPICS = {"/rectifier/measurement": "amb_msgs/msg/RectifierMeasurement",
           "/rectifier/duty": "amb_msgs/msg/RectifierDuty"}
@@ -47,7 +49,7 @@ def log(msg: str) -> None:
 
 
 def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec, design_file: Path,
-                 timeout_s: float = 900.0, circuit_file: str = "") -> dict:
+                 timeout_s: float = 900.0, circuit_file: str = "", open_loop_s: float = OPEN_LOOP_S) -> dict:
     """The experiment on the graph (the driver on ``circuit_file``, '' for table 8.1's circuit,
     which must be ``circuit``); returns the published series and the switch samples."""
     import rclpy
@@ -64,7 +66,7 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
 
     Ts = circuit.Ts
     spp = circuit.samples_per_period
-    n_open = int(round(OPEN_LOOP_S / Ts))
+    n_open = int(round(open_loop_s / Ts))
     n_mode = int(round(settle_s / Ts)) + MEASURE_PERIODS * spp
     bag_path = out / "bag"
     if bag_path.exists():
@@ -222,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/rectifier", help="output directory (default results/rectifier)")
     p.add_argument("--config", help="rectifier YAML (circuit and controller); default: the package's")
     p.add_argument("--fidelity", choices=("switched", "averaged"), default="switched")
+    p.add_argument("--open-loop", type=float, default=OPEN_LOOP_S, dest="open_loop",
+                   help=f"seconds of open-loop duty before the first controller (default {OPEN_LOOP_S:g}, fig. 8.11)")
     p.add_argument("--settle", type=float, default=1.5, help="seconds each controller settles (default 1.5)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
@@ -232,17 +236,20 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         if not 0.2 <= args.settle <= 60.0 or not math.isfinite(args.settle):
             raise UsageError("--settle: accepted range [0.2, 60] s")
+        if not 0.1 <= args.open_loop <= 10.0 or not math.isfinite(args.open_loop):
+            raise UsageError("--open-loop: accepted range [0.1, 10] s")
         out = Path(args.out)
         design, _ = write_design(out / "controller_design.npz", args.config)
         circuit = design.circuit
         log(f"controller designed (rectifier_design): {out / 'controller_design.npz'}")
-        log(f"graph: open loop {OPEN_LOOP_S:g} s, then {', '.join(MODES)} ({args.settle:g} s settling, "
+        log(f"graph: open loop {args.open_loop:g} s, then {', '.join(MODES)} ({args.settle:g} s settling, "
             f"{MEASURE_PERIODS} periods measured each), {args.fidelity} plant")
         series = run_on_graph(out, args.fidelity, args.settle, circuit, out / "controller_design.npz",
-                              circuit_file=str(Path(args.config).resolve()) if args.config else "")
+                              circuit_file=str(Path(args.config).resolve()) if args.config else "",
+                              open_loop_s=args.open_loop)
         graph = figures(series, circuit)
         log("offline: the same experiment with the same controller object")
-        offline = run_experiment(design=design, fidelity=args.fidelity, open_loop_s=OPEN_LOOP_S,
+        offline = run_experiment(design=design, fidelity=args.fidelity, open_loop_s=args.open_loop,
                                  settle_s=args.settle, measure_periods=MEASURE_PERIODS).summary()
         plots = plot(out, series, circuit)
     except UsageError as err:
