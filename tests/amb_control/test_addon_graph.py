@@ -21,6 +21,7 @@ from amb_driver.node_processes import NodeProcess
 from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.wire import unpack_sensor_sample
 from amb_driver.rig import AXES, load_rig
+from amb_driver.sample_inputs import sample_stamp
 from amb_driver.simulator import Simulator
 from graph_probe import GraphProbe
 
@@ -36,7 +37,8 @@ def test_addon_node_answers_k_plus_one_and_refuses_bad_parameters(addon_file, tm
     sensors_pub = probe.node.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
     ref_pub = probe.node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
     probe.node.create_subscription(ReferenceCorrection, "/amb/addon/correction",
-                                   lambda m: got.setdefault(m.sample, (np.array(m.correction), m.controller)),
+                                   lambda m: got.setdefault(m.sample, (np.array(m.correction), m.controller,
+                                                                     (m.header.stamp.sec, m.header.stamp.nanosec))),
                                    MONITOR_QOS)
     node = NodeProcess("amb_control", "amb_addon_node", {"mode": "repetitive", "design_file": rep_only,
                                                          "reference_lockstep": True}, log_dir=tmp_path)
@@ -86,6 +88,7 @@ def test_addon_node_answers_k_plus_one_and_refuses_bad_parameters(addon_file, tm
     for k in range(1, len(ys) + 1):
         np.testing.assert_array_equal(got[k][0], expected[k])  # exact: the same float64 operations
         assert got[k][1] == "repetitive"
+        assert got[k][2] == sample_stamp(k, 1e-4)  # c_{k} carries sample k's time, as its sensors will
     assert "non-finite sensor values" in node.log_text()
 
 

@@ -17,6 +17,7 @@ from amb_control.lqgi import LQGiController
 from amb_driver.nodes.qos import MONITOR_QOS
 from amb_driver.nodes.wire import sample_of
 from amb_driver.bags import bag_custom_data, bag_status, read_topic
+from amb_driver.sample_inputs import sample_stamp
 from amb_ident.cli.identify import SETTLE_S, record_on_graph
 from amb_ident.excitation import ExcitationSettings, excitation_signal
 from amb_ident.experiment_bag import EXPERIMENT_KEY, read_experiment
@@ -57,6 +58,11 @@ def test_bag_holds_what_was_published_and_what_was_applied(controller_file, tmp_
         spinner.join(10)
         probe.close()
     assert probe_ok(seen, ks), "the probe missed samples of the experiment"
+    # Sample k carries the driver's time of sample k on every topic (sample_stamp), exactly.
+    for k in ks:
+        for key in ("sensors", "currents", "excitation"):
+            stamp = seen[key][k].header.stamp
+            assert (stamp.sec, stamp.nanosec) == sample_stamp(k, 1e-4), (key, k)
 
     status = bag_status(bag)
     assert status.finalized and status.message_counts["/amb/sensors"] == N

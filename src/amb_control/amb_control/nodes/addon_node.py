@@ -65,7 +65,7 @@ from amb_driver.nodes.wire import (CorrectionEncoder, decode_or_report, stamped_
                                    unpack_sensors)
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
-from amb_driver.sample_inputs import SampleAlignedInput
+from amb_driver.sample_inputs import SampleAlignedInput, sample_stamp
 
 SWITCH_PARAMETERS = ("mode", "design_file")
 
@@ -315,7 +315,7 @@ class AddonNode(Node):
             c = self._c
         else:
             c = self.handover.step(y, self.reference.at(k), out=self._c)
-        header = stamped_header(*divmod(int(round((k + 1) * self.Ts * 1e9)), 10**9))
+        header = stamped_header(*sample_stamp(k + 1, self.Ts))
         self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
         self.last_k = k
         self.processed += 1

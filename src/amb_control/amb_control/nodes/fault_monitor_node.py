@@ -67,6 +67,7 @@ from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.nodes.wire import decode_or_report, unpack_currents, unpack_sensor_sample
 from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.sample_inputs import sample_stamp
 from amb_ident.errors import ModelFileError
 
 MONITOR_PARAMETERS = [
@@ -429,7 +430,7 @@ class FaultMonitorNode(Node):
         self._levels[v.code] = v.level
         msg = FaultStatus(sample=max(k, 0), level=v.level, code=v.code, source=self.get_name(),
                           residual=float(v.value), threshold=float(v.threshold), detail=v.detail)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(max(k, 0) * self.Ts * 1e9)), 10**9)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sample_stamp(max(k, 0), self.Ts)
         self.pub.publish(msg)
         log = self.get_logger()
         text = f"{LEVEL_NAMES[v.level]} {v.code}: {v.detail}"

@@ -26,6 +26,7 @@ from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.nodes.wire import CurrentsEncoder, decode_or_report, stamped_header, unpack_sensor_sample
 from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.sample_inputs import sample_stamp
 
 REFERENCE_PARAMETERS = [
     ParameterSpec("enabled", bool, True, "publish the orbit; false publishes zeros"),
@@ -62,7 +63,6 @@ class ReferenceNode(Node):
         self.spin_mismatches = 0               # encoder sync with an unfit spin: zeros published
         self._wire = CurrentsEncoder()  # a PositionReference has the CoilCurrents layout
         self._zero = np.zeros(4)
-        self._ts_ns = int(round(self.Ts * 1e9))
         self._reported = (0, 0)
         self.pub = create_counted_publisher(self, PositionReference, "/amb/reference", SAMPLE_QOS)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
@@ -115,7 +115,7 @@ class ReferenceNode(Node):
                                         throttle_duration_sec=1.0)
         else:
             self._ramp_from = None  # ramp in again when enabled
-        header = stamped_header(*divmod((k + 1) * self._ts_ns, 1_000_000_000), "amb_rotor")
+        header = stamped_header(*sample_stamp(k + 1, self.Ts), "amb_rotor")
         self.pub.publish(self._wire.pack(header, k + 1, positions))
 
 

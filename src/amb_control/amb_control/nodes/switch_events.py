@@ -20,6 +20,7 @@ from rclpy.node import Node
 from amb_msgs.msg import ControllerSwitch
 from amb_driver.nodes.diagnostics import create_counted_publisher
 from amb_driver.nodes.qos import EVENT_QOS
+from amb_driver.sample_inputs import sample_stamp
 
 SWITCH_TOPIC = "/amb/switch"
 STABILIZER_NODE = "amb_stabilizer"  # the node whose controller the add-on and the fault monitor follow
@@ -73,7 +74,7 @@ class SwitchEvents:
                                parameters=list(request.parameters), old_values=list(request.old_values),
                                new_values=list(request.new_values), reason=reason, active=active,
                                active_sha256=active_sha256)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(sample * self._Ts * 1e9)), 10**9)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sample_stamp(sample, self._Ts)
         self._pub.publish(msg)
         self.counts[event] += 1
         what = ", ".join(f"{n} {o!r} -> {v!r}" if o else f"{n} {v!r}"

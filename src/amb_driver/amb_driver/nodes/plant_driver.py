@@ -327,8 +327,7 @@ class PlantDriverNode(Node):
         self._last_fault_publish[code] = now
         msg = FaultStatus(sample=self.k, level=level, code=code, source=self.get_name(),
                           residual=float(residual), threshold=float(threshold), detail=detail)
-        t = self.k * self.Ts
-        msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9)) % 1_000_000_000
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sample_stamp(self.k, self.Ts)
         self.pub_fault.publish(msg)
 
     def health_values(self) -> dict[str, Any]:

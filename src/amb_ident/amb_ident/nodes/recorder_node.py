@@ -41,6 +41,7 @@ from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.nodes.wire import sample_of
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.bags import BagRecorder
+from amb_driver.sample_inputs import sample_stamp
 from amb_ident.errors import AmbIdentError, BagError
 from amb_ident.experiment_bag import EXPERIMENT_KEY, TOPICS
 from amb_ident.excitation import ExcitationSettings, excitation_signal
@@ -296,9 +297,7 @@ class RecorderNode(Node):
                     self.get_logger().error(f"autostart: {err}")
                 self.pending_start = None
             value, name = self._value(j)
-            t = j * self.Ts
-            msg.header.stamp.sec = int(t)
-            msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9)) % 1_000_000_000
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sample_stamp(j, self.Ts)
             msg.sample = j
             msg.excitation = zero if value is None else value
             msg.signal = name
