@@ -13,12 +13,13 @@ import pytest
 
 # Each test session gets its own DDS domain on localhost, so that two suites (or a suite and a
 # demo) running on one machine never hear each other's topics. Node processes inherit it. Under
-# pytest-xdist the workers inherit the controller's domain; each moves to its own by its index, or
-# two workers' graphs would exchange /amb/sensors. 0-101 is the range ROS 2 documents as safe on Linux.
+# pytest-xdist the workers inherit the controller's domain and worker N moves N domains on, or two
+# workers' graphs would exchange /amb/sensors; past 101 (the last ROS 2 documents as safe on Linux)
+# it wraps to 1, never to 0, the default domain.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 if os.environ.get("PYTEST_XDIST_WORKER", "").startswith("gw"):
-    _worker_index = int(os.environ["PYTEST_XDIST_WORKER"][2:])
-    os.environ["ROS_DOMAIN_ID"] = str((int(os.environ["ROS_DOMAIN_ID"]) + _worker_index) % 102)
+    _domain = int(os.environ["ROS_DOMAIN_ID"]) + int(os.environ["PYTEST_XDIST_WORKER"][2:])
+    os.environ["ROS_DOMAIN_ID"] = str(_domain if _domain <= 101 else 1 + (_domain - 1) % 101)
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 # One BLAS thread per process: the suite runs node processes (and, under pytest-xdist, workers)
 # side by side on few cores, where OpenBLAS's spinning threads only take CPU from each other (the
@@ -147,7 +148,7 @@ def recorded_table3(addon_file, tmp_path_factory):
                "--duration", str(duration_s), "--record", str(record), "--json"]
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
         assert done.returncode == 0, done.stderr[-3000:]
-        print(done.stderr[-1500:])  # the runs' wall times, shown with -s or on a failure
+        print(done.stderr[-1500:])  # the runs' wall times: shown on a failure, or with -s -n 0 (one process)
         return {"result": json.loads(done.stdout.strip().splitlines()[-1]), "record": record,
                 "stderr": done.stderr, "settle_samples": round(settle_s * rate_hz),
                 "n_samples": round((settle_s + duration_s) * rate_hz)}
