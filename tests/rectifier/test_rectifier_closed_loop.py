@@ -65,11 +65,19 @@ def test_resonator_at_least_as_good_as_repetitive(experiment):
 
 def test_resonator_removes_the_harmonics_it_targets(experiment):
     """What the resonator does achieve: harmonics 3, 5, 7, 9 (DQ 200 and 400 Hz) below -80 dB and a THD
-    at least 10 dB better than PI."""
+    at least 10 dB better than PI. Within the peaks' reach (harmonics 2-9, eq. 8.2 summed to the 9th)
+    it is ahead of the repetitive, as in table 8.2: here -71.6 against -66.6 dB, so a 2 dB margin
+    leaves room for a change of integration or non-linearity that moves single harmonics by 1-2 dB."""
     q = experiment.modes["resonator"].quality
     h = np.array(q.harmonics_db)
     assert np.all(h[[2, 4, 6, 8]] < -80.0)
     assert q.thd_db <= experiment.modes["pi"].quality.thd_db - 10.0
+
+    def thd_to_9th_db(mode):
+        h = np.array(experiment.modes[mode].quality.harmonics_db[1:9])  # harmonics 2..9, dB re the 1st
+        return 10.0 * np.log10(np.sum(10.0 ** (h / 10.0)))
+
+    assert thd_to_9th_db("resonator") <= thd_to_9th_db("repetitive") - 2.0
 
 
 @pytest.mark.parametrize("mode", MODES)
