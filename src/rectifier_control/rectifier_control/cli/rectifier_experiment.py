@@ -7,9 +7,9 @@ The rectifier driver and controller run as separate node processes in lockstep. 
 starts in ``open_loop`` (the equilibrium duty of eq. 8.8) for 1 s as in fig. 8.11 (``--open-loop``);
 then ``mode`` is switched through its parameter service to ``pi``, ``repetitive`` and ``resonator``
 in turn, each left to settle (``--settle``, 1.5 s) and measured over the last 10 source periods
-before the next switch. Every measurement and duty is
-recorded into a rosbag2 bag (``DIR/bag``), the figures are computed from what the graph published,
-and the same experiment is run offline with the same controller object for comparison.
+before the next switch. Every measurement and duty is recorded into a rosbag2 bag (``DIR/bag``),
+the figures are computed from what the graph published, and the same experiment is run offline with
+the same controller object for comparison.
 Tables like 8.2 and 8.3 go to stdout, plots of the duty, DQ currents, output voltage and harmonic
 content (figs. 8.9-8.12) into DIR; with ``--json`` the last line is one JSON object with ``thd_db``,
 ``phase_deg`` and ``vdc_error_pct`` per mode (and the rest of the figures). ``--config`` is a
