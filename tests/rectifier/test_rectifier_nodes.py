@@ -111,21 +111,25 @@ def test_realtime_safe_state_turns_every_gate_off(tmp_path):
                                    lambda m: meas.setdefault(m.sample, m.input_current), MONITOR_QOS)
     # a duty writer that never publishes: the driver starts only once its command reader is matched
     probe.node.create_publisher(RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
+    # The driver runs on (max_samples 0) until this probe has heard samples n - 1000 .. n - 1: a real-
+    # time writer does not wait for a slow reader, and one that exits takes what it had not yet
+    # delivered with it (on a loaded machine the probe once had only 646 of the 1000).
     n = 3000
     driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
-        "mode": "realtime", "realtime_rate_factor": 0.2, "command_timeout_s": 0.05, "max_samples": n,
+        "mode": "realtime", "realtime_rate_factor": 0.2, "command_timeout_s": 0.05, "max_samples": 0,
         "fidelity": "averaged"}, log_dir=tmp_path)
+    window = range(n - 1000, n)
     try:
         driver.start()
-        assert probe.spin_until(lambda: driver.process.poll() is not None, 120), driver.log_text()
-        probe.spin_for(0.5)
+        assert probe.spin_until(lambda: all(k in meas for k in window) or not driver.running(), 120), \
+            (sorted(meas)[-1:], driver.log_text())
+        assert driver.running(), driver.log_text()
     finally:
         driver.stop()
         probe.close()
     log = driver.log_text()
     assert "all gates off" in log, log
-    tail = np.array([meas[k] for k in sorted(meas) if k >= n - 1000])
-    assert len(tail) >= 900
+    tail = np.array([meas[k] for k in window])
     assert np.sqrt(np.mean(tail ** 2)) < 0.5, np.sqrt(np.mean(tail ** 2))
 
 

@@ -148,6 +148,14 @@ def ensure_controller(path: Path, log=sys.stderr) -> Path:
     return path
 
 
+# With side channels in lockstep (add-on, orbit reference, fault monitor, excitation) the wall-time
+# watchdogs are widened, each below the one it protects: in simulated time a loaded machine may pause
+# a process for seconds (an excitation source starting its experiment was once more than 1 s late,
+# the stabilizer's default excitation_timeout_s), and a timeout would make the run differ from the
+# offline loop. Seconds, by the node that waits.
+SIDE_CHANNEL_TIMEOUTS_S = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5}
+
+
 def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, seed: int = 0,
                  reference: dict[int, np.ndarray] | None = None, timeout_s: float = 600.0,
                  log_dir: Path | None = None, addon: dict | None = None,
@@ -272,11 +280,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         executor = graph_executor(context)
         executor.add_node(node)
         extra: list[NodeProcess] = []
-        # With side channels in lockstep the wall-time watchdogs are widened (each below the one it
-        # protects): in simulated time a loaded machine may pause a process, and a timeout would
-        # make the run differ from the offline loop.
-        timeouts = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5} if (addon or orbit or monitor or excitation) \
-            else {}
+        side_channels = any(x is not None for x in (addon, orbit, monitor, excitation))
+        timeouts = SIDE_CHANNEL_TIMEOUTS_S if side_channels else {}
         if addon is not None:
             extra.append(NodeProcess("amb_control", "amb_addon_node", {
                 **addon, "use_sim_time": True, "reference_lockstep": orbit is not None,
@@ -307,7 +312,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             "controller_file": str(controller_file), "use_sim_time": True,
             "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None,
             "excitation_lockstep": excitation is not None,
-            **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {}), **(stabilizer_parameters or {})})
+            **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {}),
+            **({"excitation_timeout_s": timeouts["stabilizer"]} if excitation is not None else {}),
+            **(stabilizer_parameters or {})})
         ref_pub = node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
         for k, value in sorted((reference or {}).items()):
             msg = PositionReference(sample=int(k))
