@@ -4,7 +4,8 @@ SHELL := /bin/bash
 .SHELLFLAGS := -eu -o pipefail -c
 PYTEST_ARGS ?=
 # pytest-xdist workers: one per core by default, one test file per worker (a file's module fixtures
-# are built once); PYTEST_WORKERS=0 runs the suite in this process, serially.
+# are built once), files in the order tests/conftest.py sets (the longest first);
+# PYTEST_WORKERS=0 runs the suite in this process, serially.
 PYTEST_WORKERS ?= auto
 
 .PHONY: setup test demo clean
@@ -13,7 +14,7 @@ setup:
 	@bash scripts/setup.sh
 
 test: setup
-	@source scripts/env.sh && python -m pytest tests -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
+	@source scripts/env.sh && python -m pytest tests -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 demo: setup
 	@source scripts/env.sh && demo --out results

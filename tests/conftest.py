@@ -42,6 +42,31 @@ def pytest_terminal_summary(terminalreporter, exitstatus):
         terminalreporter.write_line(f"ROS 2 log files of this session (ROS_LOG_DIR): {SESSION_LOG_DIR}")
 
 
+# Under pytest-xdist whole files are handed out in collection order, two at a time per worker: the
+# longest (one to four minutes of a worker each, measured on a 2-core machine) go first, so that
+# short files even out the end. The swap/fault runs and the identification pipeline open the two
+# workers; the files that reuse the recorded table 3 follow its first user. The rest keep their
+# order (the Makefile turns off xdist's reordering by test count, which put these last).
+LONG_FILES = (
+    "tests/amb_driver/test_swap_faults_cli.py",
+    "tests/amb_ident/test_pipeline.py",
+    "tests/amb_driver/test_recording.py",
+    "tests/amb_control/test_fault_monitor_graph.py",
+    "tests/rectifier/test_rectifier_experiment_cli.py",
+    "tests/amb_ident/test_recorder_node.py",
+    "tests/amb_control/test_addon_graph.py",
+    "tests/amb_control/test_repetitive.py",
+    "tests/amb_control/test_stabilizer_graph.py",
+    "tests/amb_driver/test_scenario_excitation.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    if "PYTEST_XDIST_WORKER" in os.environ:
+        rank = {path: i for i, path in enumerate(LONG_FILES)}
+        items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))  # stable
+
+
 def built_once(tmp_path_factory, name, build):
     """``build(directory)``'s result, built once per test session.
 
