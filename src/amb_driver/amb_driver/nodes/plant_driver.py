@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
@@ -41,11 +40,6 @@ from amb_driver.nodes.qos import CLOCK_QOS, EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
 from amb_driver.nodes.ros_parameters import declare_specs
 from amb_driver.parameter_spec import ParameterSpec
 from amb_driver.sample_inputs import sample_stamp
-
-# At the end a driver waits up to this long for its reliable readers to acknowledge every sample:
-# a reader that lags (a recorder, a test's probe, a real-time run's monitor) would otherwise lose
-# what had not been delivered when the process went.
-ACK_WAIT_S = 2.0
 
 PLANT_DRIVER_PARAMETERS = [
     ParameterSpec("seed", int, 0, "seed of every random disturbance", lo=0, hi=2**31 - 1, runtime=False),
@@ -361,16 +355,13 @@ class PlantDriverNode(Node):
             **{f"refused_{kind}": n for kind, n in c.refusals_by_reason.items()}, **self.health_values()})
 
     def finish(self) -> None:
-        """Log the command counters once (end of samples, shutdown), and let the readers take in the
-        last samples (``ACK_WAIT_S``). The real-time loop's thread is a daemon: wait for it to log
-        its own end before the process goes."""
+        """Log the command counters once (end of samples, shutdown). The real-time loop's thread
+        is a daemon: wait for it to log its own end before the process goes."""
         thread = self._rt_thread
         if thread is not None and thread is not threading.current_thread():
             self.finished = True
             thread.join(timeout=2.0)
         self._finish()
-        if self.context.ok() and not self.pub_measurement.wait_for_all_acked(Duration(seconds=ACK_WAIT_S)):
-            self.get_logger().warning(f"not every reader acknowledged the last samples within {ACK_WAIT_S:g} s")
 
     def _finish(self) -> None:
         self.finished = True
