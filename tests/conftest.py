@@ -83,7 +83,8 @@ def built_once(tmp_path_factory, name, build):
         done = root / "result.pickle"
         if done.exists():
             return pickle.loads(done.read_bytes())
-        root.mkdir(exist_ok=True)
+        shutil.rmtree(root, ignore_errors=True)  # what a failed attempt left (a half-recorded run)
+        root.mkdir()
         result = build(root)
         done.write_bytes(pickle.dumps(result))
         return result
