@@ -10,6 +10,7 @@ from rectifier_control.closed_loop import (
     MODES, RectifierController, SourceSynchronism, design_controller, run_experiment, run_rectifier, source_offset_run,
 )
 from rectifier_control.errors import ModeError, SetpointError
+from rectifier_control.metrics import thd_db
 from rectifier_control.simulator import AveragedRectifier
 
 
@@ -73,9 +74,9 @@ def test_resonator_removes_the_harmonics_it_targets(experiment):
     assert np.all(h[[2, 4, 6, 8]] < -80.0)
     assert q.thd_db <= experiment.modes["pi"].quality.thd_db - 10.0
 
-    def thd_to_9th_db(mode):
-        h = np.array(experiment.modes[mode].quality.harmonics_db[1:9])  # harmonics 2..9, dB re the 1st
-        return 10.0 * np.log10(np.sum(10.0 ** (h / 10.0)))
+    def thd_to_9th_db(mode):  # over the same measured periods as the quality figures
+        run = experiment.modes[mode].run
+        return thd_db(run.current, run.samples_per_period, n_harmonics=9, periods=experiment.measure_periods)
 
     assert thd_to_9th_db("resonator") <= thd_to_9th_db("repetitive") - 2.0
 
