@@ -5,7 +5,7 @@ lockstep rate.
 ``graph_start_s``: ``amb_driver.cli.experiment.run_on_graph`` from its call to its return (every
 node process started, discovered, 10 samples in lockstep, stopped in order) for driver, stabilizer,
 repetitive add-on and fault monitor. Each run is its own process, with
-``FASTRTPS_DEFAULT_PROFILES_FILE`` pointing at ``config/fastdds_discovery.xml`` (``profile``) or
+``FASTRTPS_DEFAULT_PROFILES_FILE`` pointing at ``config/fastdds_graph.xml`` (``profile``) or
 unset (``fastdds_defaults``); the two alternate, ``--repeats`` times each, and the medians and
 their ratio are printed. ``import_s``: ``python -c "import <node module>"`` per node, median of
 three, beside ``import control`` (python-control, which no node imports). ``graph_steps_per_s``:
@@ -49,7 +49,7 @@ NODE_MODULES = {
 def profile_path() -> Path:
     from ament_index_python.packages import get_package_share_directory
 
-    return Path(get_package_share_directory("amb_driver")) / "config" / "fastdds_discovery.xml"
+    return Path(get_package_share_directory("amb_driver")) / "config" / "fastdds_graph.xml"
 
 
 def graph_run(profile: Path | None, n_samples: int = 10) -> tuple[float, float]:

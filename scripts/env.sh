@@ -43,8 +43,8 @@ for _amb_bin in "$_amb_root"/install/*/lib/*; do
   [ -d "$_amb_bin" ] || continue
   case ":$PATH:" in *":$_amb_bin:"*) ;; *) export PATH="$_amb_bin:$PATH" ;; esac
 done
-# Fast DDS discovery tuned for a graph whose nodes start at different times (the file says why).
-_amb_dds="$_amb_root/install/amb_driver/share/amb_driver/config/fastdds_discovery.xml"
+# Fast DDS discovery and heartbeat timings for the graph (the file says why).
+_amb_dds="$_amb_root/install/amb_driver/share/amb_driver/config/fastdds_graph.xml"
 if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] && [ -f "$_amb_dds" ]; then
   export FASTRTPS_DEFAULT_PROFILES_FILE="$_amb_dds"
 fi

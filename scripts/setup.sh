@@ -91,6 +91,9 @@ build_inputs() {
 want="$(build_inputs | sha256sum | cut -d' ' -f1)"
 if [[ "$(cat "$BUILD_STAMP" 2>/dev/null)" != "$want" ]]; then
   say "colcon build"
+  # --symlink-install leaves links to sources that have since been removed or renamed; setuptools
+  # would try to copy such a dangling link (a data file) and fail the build. Only broken links go.
+  find "$ROOT/build" "$ROOT/install" -xtype l -delete 2>/dev/null || true
   colcon --log-base "$ROOT/log" build --base-paths src --build-base "$ROOT/build" \
     --install-base "$ROOT/install" --symlink-install \
     --event-handlers console_direct- summary+ \

@@ -65,13 +65,13 @@ def test_python_sources_are_the_installed_modules():
         assert Path(module.__file__).resolve().is_relative_to(WORKSPACE / "src" / name)
 
 
-def test_env_points_fast_dds_at_the_shipped_discovery_profile():
+def test_env_points_fast_dds_at_the_shipped_graph_profile():
     """scripts/env.sh sets FASTRTPS_DEFAULT_PROFILES_FILE to the installed profile when it is unset,
     and leaves a user's own alone; the profile re-announces participants every 0.25 s."""
     import subprocess
     import xml.etree.ElementTree as ET
 
-    profile = Path(get_package_prefix("amb_driver")) / "share" / "amb_driver" / "config" / "fastdds_discovery.xml"
+    profile = Path(get_package_prefix("amb_driver")) / "share" / "amb_driver" / "config" / "fastdds_graph.xml"
     ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
     lease = ET.parse(profile).getroot().find("p:participant/p:rtps/p:builtin/p:discovery_config/p:leaseAnnouncement", ns)
     assert (lease.find("p:sec", ns).text, lease.find("p:nanosec", ns).text) == ("0", "250000000")

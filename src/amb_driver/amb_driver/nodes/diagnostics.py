@@ -35,6 +35,12 @@ OK, WARN, ERROR, STALE = (int.from_bytes(b, "little") for b in (
 DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+#: Longest a node that ends waits for its readers to acknowledge its last messages (``final``).
+#: A live reader answers the writer's next heartbeat, 0.1 s apart with config/fastdds_graph.xml;
+#: the budget bounds the wait for a reader that went away without unmatching. With Fast DDS's
+#: default 3 s heartbeat it is mostly spent in full.
+FINAL_ACK_S = 1.0
+
 
 @dataclass
 class Health:
@@ -150,16 +156,21 @@ class NodeDiagnostics:
         """No more periodic reports (a recorder closing its bag)."""
         self._timer.cancel()
 
-    def final(self, timeout_s: float = 0.2, extra: Mapping[str, Any] | None = None) -> None:
-        """Send the last report and wait until every matched reader has every message this node
-        published (``wait_for_all_acked``), so that nothing is lost when the process ends."""
+    def final(self, timeout_s: float = FINAL_ACK_S, extra: Mapping[str, Any] | None = None) -> bool:
+        """Send the last report, then wait until every matched reliable reader has every message this
+        node published (``wait_for_all_acked``), so that nothing is lost when the process ends: a
+        lagging recorder or probe would otherwise lose the samples still in flight. True when every
+        reader acknowledged within ``timeout_s`` (one budget for all publishers)."""
         if self._final_sent:
-            return
+            return True
         self._final_sent = True
         self.stop()
         self.publish(final=True, extra=extra)
-        # Readers acknowledge on the writer's heartbeat (Fast DDS: every few seconds); the data
-        # itself is out at once. One budget for all publishers: mostly a short wait, at worst this.
+        # Readers acknowledge in answer to the writer's heartbeat: every 0.1 s with the graph's Fast
+        # DDS profile (config/fastdds_graph.xml), every 3 s with Fast DDS's defaults.
         end = time.monotonic() + timeout_s
+        acked = True
         for pub in _counted_publishers(self._node):
-            pub.wait_for_all_acked(Duration(nanoseconds=max(0, int((end - time.monotonic()) * 1e9))))
+            left = Duration(nanoseconds=max(0, int((end - time.monotonic()) * 1e9)))
+            acked = pub.wait_for_all_acked(left) and acked
+        return acked

@@ -20,7 +20,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from amb_driver.nodes.diagnostics import NodeDiagnostics
+from amb_driver.nodes.diagnostics import FINAL_ACK_S, NodeDiagnostics
 from amb_driver.nodes.ros_parameters import StartupParameterError
 
 #: Longest a node keeps spinning after a stop signal to take in what is still arriving.
@@ -54,7 +54,8 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     The stop signals only set a flag (rclpy's own handlers would shut the context down first), so
     the exit is orderly: ``draining(node)``, if given, keeps the node spinning while it returns
     True (up to ``DRAIN_LIMIT_S``: a recorder taking in the last messages), then ``on_exit``, then
-    the node's final diagnostics report with its publication counts, sent while the context lives.
+    the node's final diagnostics report with its publication counts, sent while the context lives,
+    and a wait (up to ``FINAL_ACK_S``) until its readers acknowledge everything it published.
     """
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
@@ -83,8 +84,10 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
             signal.signal(sig, handler)  # a second signal now ends the process at once
         on_exit(node)
         diagnostics = getattr(node, "diagnostics", None)
-        if isinstance(diagnostics, NodeDiagnostics) and rclpy.ok():
-            diagnostics.final()
+        if isinstance(diagnostics, NodeDiagnostics) and rclpy.ok() and not diagnostics.final():
+            node.get_logger().warning(
+                f"not every reader acknowledged this node's last messages within {FINAL_ACK_S:g} s: a reader "
+                "that went away, or Fast DDS's default 3 s heartbeat (FASTRTPS_DEFAULT_PROFILES_FILE unset)")
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
