@@ -54,7 +54,8 @@ def test_repetitive_leaves_each_odd_harmonic_at_its_q_residual(experiment, desig
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "table 8.2's ordering is not reachable with eq. 8.11-8.17 on a plant that fits its other rows: the six peaks "
+    "with the dissertation's peaks, table 8.2's ordering is not reachable on a plant that fits its other rows "
+    "(it is with peaks at the odd harmonics, test below): the six peaks "
     "(50-400 Hz in the DQ frame) reach harmonics 2-9 only, so L's -56 dB caps the plant's content above the 9th; "
     "the repetitive leaves each odd harmonic at its Q residual (the test above: at most -30 dB up to the 9th, "
     "-23 dB above), about -61 dB from PI's -31 dB. In this simulator the dead-time/forward-drop non-linearity "
@@ -79,6 +80,30 @@ def test_resonator_removes_the_harmonics_it_targets(experiment):
         return thd_db(run.current, run.samples_per_period, n_harmonics=9, periods=experiment.measure_periods)
 
     assert thd_to_9th_db("resonator") <= thd_to_9th_db("repetitive") - 2.0
+
+
+def test_with_peaks_at_the_odd_harmonics_the_resonator_leads_the_repetitive():
+    """config/odd_harmonic_peaks.yaml: seven peaks at 200-1400 Hz, where eq. 8.5's frame puts the odd
+    harmonics 3-29. Eq. 8.22 holds (small gain 0.74 measured), those harmonics go below -150 dB
+    (measured -204 to -231 dB), and over 40 harmonics the resonator leads the repetitive as in
+    table 8.2: -61.7 against -58.8 dB measured, asserted with a 1 dB lead (what is left are the
+    27th and up and the even harmonics near -75 dB, which a change of integration moves by 1-2 dB
+    each, their sum less). Phase and DC as table 8.3 and sec. 8.4.4 ask, same bounds as below."""
+    from pathlib import Path
+
+    from ament_index_python.packages import get_package_share_directory
+    from rectifier_control.closed_loop import load_controller_config
+
+    path = Path(get_package_share_directory("rectifier_control")) / "config" / "odd_harmonic_peaks.yaml"
+    design = design_controller(CircuitSpec(), load_controller_config(path))
+    assert design.config.resonator.peaks_hz == (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)
+    assert design.resonator.small_gain < 0.9
+    result = run_experiment(design=design, fidelity="switched")
+    s = result.summary()
+    assert s["resonator"]["thd_db"] <= s["repetitive"]["thd_db"] - 1.0, s
+    h = np.array(result.modes["resonator"].quality.harmonics_db)
+    assert np.all(h[np.arange(3, 30, 2) - 1] < -150.0)
+    assert abs(s["resonator"]["phase_deg"]) < 1.0 and abs(s["resonator"]["vdc_error_pct"]) < 1.0
 
 
 @pytest.mark.parametrize("mode", MODES)

@@ -28,6 +28,8 @@ least squares).
 In the delayed-beta DQ frame (eq. 8.5) the stationary odd harmonics 3/5 and 7/9 appear at 200 and
 400 Hz, the even ones at odd multiples of 50 Hz; the peaks of sec. 8.5.2.3 therefore reach
 harmonics 2 to 9. Harmonics 11 and up (600 Hz and above in DQ) are left to the PI loops.
+``config/odd_harmonic_peaks.yaml`` places seven peaks at 200-1400 Hz instead, the odd harmonics 3
+to 29 (issue #9).
 """
 
 from __future__ import annotations
