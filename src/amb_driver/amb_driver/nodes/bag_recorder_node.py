@@ -224,8 +224,10 @@ class BagRecorderNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Slices of 0.1 s: the recorder paces nothing, and one return to Python per message made it
+    # compete with a lockstep loop on the same cores (run_node).
     return run_node("amb_bag_recorder", BagRecorderNode, argv, on_exit=BagRecorderNode.close,
-                    draining=BagRecorderNode.draining)
+                    draining=BagRecorderNode.draining, event_slice_s=0.1)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from amb_driver.nodes.diagnostics import FINAL_ACK_S, NodeDiagnostics
 from amb_driver.nodes.ros_parameters import StartupParameterError
@@ -47,7 +48,7 @@ def graph_executor(context: rclpy.Context | None = None) -> rclpy.executors.Exec
 def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = None,
              done: Callable[[N], bool] = lambda node: False,
              on_exit: Callable[[N], None] = lambda node: None,
-             draining: Callable[[N], bool] | None = None) -> int:
+             draining: Callable[[N], bool] | None = None, event_slice_s: float | None = None) -> int:
     """Run one node until SIGINT, SIGTERM, shutdown or ``done(node)``: exit code 0, or 2 with the
     reason on stderr when a start-up parameter is malformed.
 
@@ -56,6 +57,12 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     True (up to ``DRAIN_LIMIT_S``: a recorder taking in the last messages), then ``on_exit``, then
     the node's final diagnostics report with its publication counts, sent while the context lives,
     and a wait (up to ``FINAL_ACK_S``) until its readers acknowledge everything it published.
+
+    ``event_slice_s`` None spins one event at a time (``spin_once``), the quickest answer for the
+    nodes in a lockstep loop. A recorder, which paces nothing, gives a slice instead: every event
+    that comes within it runs before control returns to this loop. Returning to Python after each
+    message cost a bag recorder beside the loop about 15 % of the loop's rate on two cores, while
+    the slices make the loop itself about 15 % slower (``benchmarks/loop_rate.py``, A/B by hand).
     """
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
@@ -70,9 +77,14 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     executor = graph_executor()
     executor.add_node(node)
     try:
-        # spin_once in a loop, not spin(): the events executor's spin() does not return on a signal.
+        # spin_once or slices in a loop, not spin(): the events executor's spin() does not return on
+        # a signal, and the stop flag and done() are looked at in between.
+        idle = Future()  # never done: a slice runs every event that comes for event_slice_s
         while rclpy.ok() and not stop and not done(node):
-            executor.spin_once(timeout_sec=0.1)
+            if event_slice_s is None:
+                executor.spin_once(timeout_sec=0.1)
+            else:
+                executor.spin_until_future_complete(idle, timeout_sec=event_slice_s)
         if draining is not None:
             end = time.monotonic() + DRAIN_LIMIT_S
             while rclpy.ok() and draining(node) and time.monotonic() < end:
