@@ -62,7 +62,8 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     nodes in a lockstep loop. A recorder, which paces nothing, gives a slice instead: every event
     that comes within it runs before control returns to this loop. Returning to Python after each
     message cost a bag recorder beside the loop about 15 % of the loop's rate on two cores, while
-    the slices make the loop itself about 15 % slower (``benchmarks/loop_rate.py``, A/B by hand).
+    the slices make the loop itself about 15 % slower (``benchmarks/loop_rate.py``, run with either
+    choice for every node).
     """
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
