@@ -64,6 +64,9 @@ def test_final_report_waits_until_a_reader_in_another_process_has_every_sample()
             pub.publish(Int64(data=i))
         assert diagnostics.final() is True
         node.destroy_node()
+    except BaseException:
+        reader.kill()  # a failed writer leaves no reader process behind
+        raise
     finally:
         rclpy.shutdown(context=context)
     out, err = reader.communicate(timeout=90)
