@@ -64,11 +64,6 @@ for _ in range(rounds):
 """
 
 
-def profile_path() -> Path:
-    from ament_index_python.packages import get_package_share_directory
-
-    return Path(get_package_share_directory("amb_driver")) / "config" / "fastdds_graph.xml"
-
 
 def ack_waits(profile: Path | None, domain: int, messages: int, rounds: int) -> list[float]:
     """Seconds from each round's last publish to the reader's acknowledgement."""
@@ -105,7 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.domain <= 101:
         parser.error("--domain: must be in [0, 101]")
 
-    runs = {"profile": ack_waits(profile_path(), args.domain, args.messages, args.rounds),
+    from amb_driver.nodes.qos import fastdds_profile_path
+
+    runs = {"profile": ack_waits(fastdds_profile_path(), args.domain, args.messages, args.rounds),
             "fastdds_defaults": ack_waits(None, args.domain, args.messages, args.rounds)}
     medians = {k: statistics.median(v) for k, v in runs.items()}
     for k, v in runs.items():

@@ -46,11 +46,6 @@ NODE_MODULES = {
 }
 
 
-def profile_path() -> Path:
-    from ament_index_python.packages import get_package_share_directory
-
-    return Path(get_package_share_directory("amb_driver")) / "config" / "fastdds_graph.xml"
-
 
 def graph_run(profile: Path | None, n_samples: int = 10) -> tuple[float, float]:
     """(wall s of run_on_graph, steps/s the driver reports) in a process of its own."""
@@ -81,7 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.rate_samples < 1000:
         parser.error("--rate-samples: must be at least 1000")
 
-    profile = profile_path()
+    from amb_driver.nodes.qos import fastdds_profile_path
+
+    profile = fastdds_profile_path()
     runs: dict[str, list[float]] = {"profile": [], "fastdds_defaults": []}
     for _ in range(args.repeats):
         runs["profile"].append(graph_run(profile)[0])

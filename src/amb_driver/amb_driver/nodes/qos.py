@@ -8,6 +8,8 @@ for the writer's history when it matches, so nothing published in between is los
 writer's history is deep enough to cover the gap on a loaded machine.
 """
 
+from pathlib import Path
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 _DEEP = 10_000  # samples: 1 s at 10 kHz, several seconds of a lockstep graph in Python
@@ -41,3 +43,11 @@ EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 # still gets every tick. Nodes on simulated time read it best-effort and volatile (rclpy's time
 # source), which this profile serves too, without replaying its history to them.
 CLOCK_QOS = SAMPLE_QOS
+
+
+def fastdds_profile_path() -> Path:
+    """The installed Fast DDS profile of the graph (``config/fastdds_graph.xml``: discovery and
+    heartbeat timings), which ``scripts/env.sh`` exports as ``FASTRTPS_DEFAULT_PROFILES_FILE``."""
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory("amb_driver")) / "config" / "fastdds_graph.xml"
