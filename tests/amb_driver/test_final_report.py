@@ -21,7 +21,7 @@ import sys, time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Int64
-from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, FINAL_KEY
+from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, FINAL_KEY, PUBLISHED_PREFIX
 from amb_driver.nodes.qos import MONITOR_QOS
 rclpy.init()
 node = rclpy.create_node("final_report_reader")
@@ -38,7 +38,7 @@ while not final and time.monotonic() < end:
 linger = time.monotonic() + 3.0  # stay matched while the writer waits for the acknowledgement
 while time.monotonic() < linger:
     rclpy.spin_once(node, timeout_sec=0.05)
-print(len(got), sorted(set(got)) == list(range(len(got))), final[0]["published /final_report_probe"] if final else -1)
+print(len(got), sorted(set(got)) == list(range(len(got))), final[0][PUBLISHED_PREFIX + "/final_report_probe"] if final else -1)
 """
 
 

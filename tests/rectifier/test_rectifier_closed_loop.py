@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rectifier_control.circuit import CircuitSpec
+from rectifier_control.circuit import CircuitSpec, default_config_path
 from rectifier_control.closed_loop import (
-    MODES, RectifierController, SourceSynchronism, design_controller, run_experiment, run_rectifier, source_offset_run,
+    MODES, RectifierController, SourceSynchronism, design_controller, load_controller_config, run_experiment,
+    run_rectifier, source_offset_run,
 )
 from rectifier_control.errors import ModeError, SetpointError
 from rectifier_control.metrics import thd_db
@@ -89,12 +90,7 @@ def test_with_peaks_at_the_odd_harmonics_the_resonator_leads_the_repetitive():
     table 8.2: -61.7 against -58.8 dB measured, asserted with a 1 dB lead (what is left are the
     27th and up and the even harmonics near -75 dB, which a change of integration moves by 1-2 dB
     each, their sum less). Phase and DC as table 8.3 and sec. 8.4.4 ask, same bounds as below."""
-    from pathlib import Path
-
-    from ament_index_python.packages import get_package_share_directory
-    from rectifier_control.closed_loop import load_controller_config
-
-    path = Path(get_package_share_directory("rectifier_control")) / "config" / "odd_harmonic_peaks.yaml"
+    path = default_config_path().parent / "odd_harmonic_peaks.yaml"  # beside config/rectifier.yaml
     design = design_controller(CircuitSpec(), load_controller_config(path))
     assert design.config.resonator.peaks_hz == (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)
     assert design.resonator.small_gain < 0.9
