@@ -16,10 +16,11 @@ import time
 from pathlib import Path
 
 try:
-    from rectifier_control.closed_loop import RectifierController, design_controller
+    from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config
 except ImportError:  # run from a checkout without the workspace sourced
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src" / "rectifier_control"))
-    from rectifier_control.closed_loop import RectifierController, design_controller
+    from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config
+from rectifier_control.circuit import load_circuit  # noqa: E402
 from rectifier_control.simulator import AveragedRectifier, SwitchedRectifier  # noqa: E402
 
 BUDGET_US = 100.0  # one sample of the 10 kHz loop (sec. 8.5.1)
@@ -46,9 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--warmup", type=int, default=10000, help="samples to reach steady state first")
+    parser.add_argument("--config", help="rectifier YAML (circuit and controller); default: the package's")
     args = parser.parse_args(argv)
 
-    design = design_controller()
+    design = design_controller(load_circuit(args.config), load_controller_config(args.config))
     circuit = design.circuit
     out: dict[str, float] = {}
     rows = []

@@ -54,52 +54,52 @@ def test_repetitive_leaves_each_odd_harmonic_at_its_q_residual(experiment, desig
         assert rep[h - 1] - pi[h - 1] == pytest.approx(expected, abs=3.0), h
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "with the dissertation's peaks, table 8.2's ordering is not reachable on a plant that fits its other rows "
-    "(it is with peaks at the odd harmonics, test below): the six peaks "
-    "(50-400 Hz in the DQ frame) reach harmonics 2-9 only, so L's -56 dB caps the plant's content above the 9th; "
-    "the repetitive leaves each odd harmonic at its Q residual (the test above: at most -30 dB up to the 9th, "
-    "-23 dB above), about -61 dB from PI's -31 dB. In this simulator the dead-time/forward-drop non-linearity "
-    "leaves the 11th-21st at -46 to -65 dB under PI: resonator -42 dB, repetitive -59 dB."))
-def test_resonator_at_least_as_good_as_repetitive(experiment):
-    s = experiment.summary()
-    assert s["resonator"]["thd_db"] <= s["repetitive"]["thd_db"]
-
-
-def test_resonator_removes_the_harmonics_it_targets(experiment):
-    """What the resonator does achieve: harmonics 3, 5, 7, 9 (DQ 200 and 400 Hz) below -80 dB and a THD
-    at least 10 dB better than PI. Within the peaks' reach (harmonics 2-9, eq. 8.2 summed to the 9th)
-    it is ahead of the repetitive, as in table 8.2: here -71.6 against -66.6 dB, so a 2 dB margin
-    leaves room for a change of integration or non-linearity that moves single harmonics by 1-2 dB."""
-    q = experiment.modes["resonator"].quality
-    h = np.array(q.harmonics_db)
-    assert np.all(h[[2, 4, 6, 8]] < -80.0)
-    assert q.thd_db <= experiment.modes["pi"].quality.thd_db - 10.0
-
-    def thd_to_9th_db(mode):  # over the same measured periods as the quality figures
-        run = experiment.modes[mode].run
-        return thd_db(run.current, run.samples_per_period, n_harmonics=9, periods=experiment.measure_periods)
-
-    assert thd_to_9th_db("resonator") <= thd_to_9th_db("repetitive") - 2.0
-
-
-def test_with_peaks_at_the_odd_harmonics_the_resonator_leads_the_repetitive():
-    """config/odd_harmonic_peaks.yaml: seven peaks at 200-1400 Hz, where eq. 8.5's frame puts the odd
-    harmonics 3-29. Eq. 8.22 holds (small gain 0.74 measured), those harmonics go below -150 dB
-    (measured -204 to -231 dB), and over 40 harmonics the resonator leads the repetitive as in
-    table 8.2: -61.7 against -58.8 dB measured, asserted with a 1 dB lead (what is left are the
-    27th and up and the even harmonics near -75 dB, which a change of integration moves by 1-2 dB
-    each, their sum less). Phase and DC as table 8.3 and sec. 8.4.4 ask, same bounds as below."""
-    path = default_config_path().parent / "odd_harmonic_peaks.yaml"  # beside config/rectifier.yaml
-    design = design_controller(CircuitSpec(), load_controller_config(path))
+def test_resonator_at_least_as_good_as_repetitive(experiment, design):
+    """Table 8.2's ordering, with the default peaks at 200-1400 Hz where eq. 8.5's frame puts the odd
+    harmonics 3-29: eq. 8.22 holds (small gain 0.74 measured), those harmonics go below -150 dB
+    (measured -204 to -223 dB), and over 40 harmonics the resonator leads the repetitive: -61.7
+    against -58.8 dB measured, asserted with a 1 dB lead (what is left are the 31st and up and the
+    even harmonics near -80 dB, which a change of integration moves by 1-2 dB each, their sum less)."""
     assert design.config.resonator.peaks_hz == (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)
     assert design.resonator.small_gain < 0.9
-    result = run_experiment(design=design, fidelity="switched")
-    s = result.summary()
+    s = experiment.summary()
     assert s["resonator"]["thd_db"] <= s["repetitive"]["thd_db"] - 1.0, s
-    h = np.array(result.modes["resonator"].quality.harmonics_db)
+    h = np.array(experiment.modes["resonator"].quality.harmonics_db)
     assert np.all(h[np.arange(3, 30, 2) - 1] < -150.0)
-    assert abs(s["resonator"]["phase_deg"]) < 1.0 and abs(s["resonator"]["vdc_error_pct"]) < 1.0
+
+
+@pytest.fixture(scope="module")
+def dissertation_design():
+    """The resonator with sec. 8.5.2.3's six peaks (50, 150, 200, 250, 300, 400 Hz), the shipped
+    config/dissertation_peaks.yaml; everything else as the default design."""
+    design = design_controller(CircuitSpec(), load_controller_config(
+        default_config_path().parent / "dissertation_peaks.yaml"))  # beside config/rectifier.yaml
+    assert design.config.resonator.peaks_hz == (50.0, 150.0, 200.0, 250.0, 300.0, 400.0)
+    return design
+
+
+def test_the_dissertation_peaks_remove_the_harmonics_they_reach_only(experiment, dissertation_design):
+    """Why the default moved the peaks (issue #9). The six reach harmonics 2-9 in this frame: the 3rd,
+    5th, 7th and 9th go below -80 dB (measured -108 to -121 dB, switched on alone after the open loop),
+    and summed to the 9th (eq. 8.2) it leads the repetitive as in table 8.2: -71.2 against -66.6 dB
+    measured, a 2 dB margin
+    leaving room for a change of integration or non-linearity that moves single harmonics by 1-2 dB.
+    The 11th to the 21st are not reduced at all (measured 0.6-8.5 dB above the PI loop's: the
+    sensitivity's waterbed beside the peaks; 1 dB allowed), so over 40 harmonics it is at least 10 dB
+    behind the repetitive (measured -41.7 against -58.8 dB)."""
+    result = run_experiment(design=dissertation_design, fidelity="switched", modes=("resonator",))
+    q = result.modes["resonator"].quality
+    h = np.array(q.harmonics_db)
+    pi = np.array(experiment.modes["pi"].quality.harmonics_db)
+    assert np.all(h[[2, 4, 6, 8]] < -80.0)
+    assert np.all(h[10:21:2] > pi[10:21:2] - 1.0), h[10:21:2] - pi[10:21:2]
+    assert q.thd_db >= experiment.modes["repetitive"].quality.thd_db + 10.0
+
+    def thd_to_9th_db(run):  # over the same measured periods as the quality figures
+        return thd_db(run.current, run.samples_per_period, n_harmonics=9, periods=experiment.measure_periods)
+
+    assert (thd_to_9th_db(result.modes["resonator"].run)
+            <= thd_to_9th_db(experiment.modes["repetitive"].run) - 2.0)
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -199,12 +199,14 @@ def test_an_addon_is_refused_while_the_source_is_out_of_synchronism(design, mode
     assert ctl.mode == mode
 
 
-def test_losing_synchronism_fades_the_resonator_out_before_it_diverges(design):
-    """At +0.05 Hz the resonator left running drives the current past 3 A, six times its synchronized
-    0.53 A peak, within 3 s: the loop diverges (sec. 8.5.1's synchronized sampling is what it relies on).
+def test_losing_synchronism_fades_the_resonator_out_before_it_diverges(dissertation_design):
+    """At +0.05 Hz the resonator with sec. 8.5.2.3's peaks left running drives the current past 3 A, six
+    times its synchronized 0.53 A peak, within 3 s: the loop diverges (sec. 8.5.1's synchronized
+    sampling is what it relies on; its 50 Hz peak is what cannot take it, docs/architecture.md).
     With the check it is faded out from the first sample at the new frequency (one sample moves the
     period's average by 0.25 mHz, far past the 1 uHz tolerance), and the PI loops keep the peak below
     twice the synchronized one (the fade's transient included)."""
+    design = dissertation_design
     checked = source_offset_run(design, "resonator", 50.05, 3.0)
     assert checked.mode_after == "pi" and "off the 50 Hz the add-ons were designed for" in checked.fallback_reason
     assert checked.run.mode.index("pi") == 1  # sample 1: the first whose angle advanced at 50.05 Hz
@@ -214,6 +216,18 @@ def test_losing_synchronism_fades_the_resonator_out_before_it_diverges(design):
     unchecked = source_offset_run(design, "resonator", 50.05, 3.0, checked=False)
     assert unchecked.mode_after == "resonator" and unchecked.fallback_reason is None
     assert unchecked.peak_a > 3.0 and unchecked.divergence_s() < 3.0
+
+
+def test_the_default_resonator_holds_its_peak_off_synchronism(design):
+    """Without a peak at an odd multiple of 50 Hz, where the even harmonics and the loop's periodic
+    time variation are, the default resonator left running at +0.05 Hz keeps its synchronized 0.53 A
+    peak for 8 s (measured 0.5280 A against 0.5281 A; 2 % allowed), where the six peaks above pass
+    twice it after 2.6 s and the repetitive after 7.5 s (docs/architecture.md). The check still fades
+    it out: the design's period is what its peaks assume."""
+    unchecked = source_offset_run(design, "resonator", 50.05, 8.0, checked=False)
+    assert unchecked.mode_after == "resonator" and unchecked.divergence_s() is None
+    assert unchecked.peak_a < 1.02 * unchecked.synchronized_peak_a
+    assert unchecked.synchronized_peak_a == pytest.approx(0.53, abs=0.02)
 
 
 def test_source_frequency_is_measured_over_one_period():
@@ -226,15 +240,16 @@ def test_source_frequency_is_measured_over_one_period():
     assert "-0.01 Hz off the 50 Hz" in s.mismatch()
 
 
-def test_a_noisy_current_sensor_reaches_the_current_through_the_repetitive_not_the_resonator():
+def test_a_noisy_current_sensor_reaches_the_current_through_the_repetitive_more_than_the_resonator():
     """Sensor noise the loop acts on lands in the true current where T is about 1: at every harmonic
-    under the repetitive (eq. 8.12-8.15), only at the six peaks under the resonator (eq. 8.18-8.21).
-    On the averaged plant (no bridge distortion, so the noise dominates) with 5 mA RMS on the
-    measured i_L, over noise seeds 0-5 the repetitive's true-current THD is 3.1-5.0 dB above its
-    measured one and the resonator's within -1.5 to +1.1 dB of it (5 periods measured: the noise's
-    own spread). Asserted with that margin: at least 2 dB, at most 2 dB, and 2 dB apart."""
+    under the repetitive (eq. 8.12-8.15), only at the odd harmonics its peaks reach (3-29, eq.
+    8.18-8.21) under the resonator. On the averaged plant (no bridge distortion, so the noise
+    dominates) with 5 mA RMS on the measured i_L, over noise seeds 0-5 and 20 measured periods the
+    repetitive's true-current THD is 6.3-7.7 dB above its measured one and the resonator's 1.2-2.7 dB,
+    4.3-6.3 dB less. Asserted with a margin for the noise's own spread: at least 5 dB, at most 3.5 dB,
+    and 3 dB apart."""
     design = design_controller(CircuitSpec(current_noise_a=5e-3))
-    s = run_experiment(design=design, fidelity="averaged", settle_s=1.0, measure_periods=5,
+    s = run_experiment(design=design, fidelity="averaged", settle_s=1.0, measure_periods=20,
                        modes=("repetitive", "resonator")).summary()
     rep, res = (s[m]["true_thd_db"] - s[m]["thd_db"] for m in ("repetitive", "resonator"))
-    assert rep >= 2.0 and abs(res) <= 2.0 and rep - res >= 2.0, s
+    assert rep >= 5.0 and abs(res) <= 3.5 and rep - res >= 3.0, s

@@ -6,11 +6,15 @@ import json
 
 import pytest
 
+from rectifier_control.circuit import default_config_path
 from rectifier_control.cli.rectifier_sync import main
 
 
 def test_the_unchecked_resonator_diverges_and_the_checked_one_is_faded_out(capsys):
-    assert main(["--modes", "resonator", "--offsets-hz", "0.05", "--seconds", "3", "--json"]) == 0
+    # sec. 8.5.2.3's six peaks: the default's seven hold off synchronism (test_rectifier_closed_loop.py)
+    config = default_config_path().parent / "dissertation_peaks.yaml"
+    assert main(["--config", str(config), "--modes", "resonator", "--offsets-hz", "0.05", "--seconds", "3",
+                 "--json"]) == 0
     out = capsys.readouterr().out
     run, = json.loads(out.strip().splitlines()[-1])["runs"]
     assert run["frequency_hz"] == pytest.approx(50.05)

@@ -40,7 +40,10 @@ controller:
     learning_gain: 1.0
     period_samples: 0          # N of eq. 8.16; 0 = one source period (200 samples)
   resonator:                   # sec. 8.4.3
-    peaks_hz: [50.0, 150.0, 200.0, 250.0, 300.0, 400.0]   # sec. 8.5.2.3
+    # L's peaks in the DQ frame, where eq. 8.5 puts the odd harmonics: 3rd/5th at 200 Hz, 7th/9th at
+    # 400 Hz, ..., 27th/29th at 1400 Hz. Sec. 8.5.2.3's six (50-400 Hz) reach no odd harmonic above
+    # the 9th: config/dissertation_peaks.yaml, and README "Boost rectifier" for the comparison.
+    peaks_hz: [200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0]
     bandwidth_hz: 10.0         # -3 dB width of each peak (eq. 8.21: phase 90 deg at peak - BW/2)
     fir_taps: 16               # length of the FIR inverse F (eq. 8.24)
     fit_points: 200            # eq. 8.25: points over 0..Nyquist besides the peaks

@@ -23,7 +23,7 @@ chosen here, each with its reason:
   amplifier add noise; ``current_noise_a`` sets the standard deviation of white Gaussian noise on
   the measured i_L (seeded by ``noise_seed``, so a run repeats). The controllers see it, and the
   repetitive passes it at every harmonic (T is about 1 there, eq. 8.12-8.15), the resonator only
-  at its six peaks: that is how a noisy bench can order table 8.2 differently (issue #9).
+  at the harmonics its peaks reach (issue #9).
 """
 
 from __future__ import annotations

@@ -25,11 +25,12 @@ Eq. 8.22-8.25 themselves are not legible in the reference copy of the dissertati
 are the ones its text describes (small-gain condition, interpolation at the peaks, FIR structure,
 least squares).
 
-In the delayed-beta DQ frame (eq. 8.5) the stationary odd harmonics 3/5 and 7/9 appear at 200 and
-400 Hz, the even ones at odd multiples of 50 Hz; the peaks of sec. 8.5.2.3 therefore reach
-harmonics 2 to 9. Harmonics 11 and up (600 Hz and above in DQ) are left to the PI loops.
-``config/odd_harmonic_peaks.yaml`` places seven peaks at 200-1400 Hz instead, the odd harmonics 3
-to 29 (issue #9).
+**Where the peaks go.** In the delayed-beta DQ frame (eq. 8.5) the stationary odd harmonics h = 4m - 1
+and 4m + 1 both appear at 4m f1 (at f1 = 50 Hz: the 3rd and 5th at 200 Hz, the 7th and 9th at
+400 Hz), the even ones at odd multiples of f1. The default peaks, 200 to 1400 Hz, therefore reach the
+odd harmonics 3 to 29. Sec. 8.5.2.3's six (50, 150, 200, 250, 300, 400 Hz;
+``config/dissertation_peaks.yaml``) reach harmonics 2 to 9 only and leave the 11th and up to the PI
+loops, which on the simulated bridge puts the resonator behind the repetitive (issue #9).
 """
 
 from __future__ import annotations
@@ -44,14 +45,14 @@ from amb_control.allpass import PeakFilter, design_peak_filter
 from rectifier_control.circuit import _Validated, num_field, seq_field
 from rectifier_control.errors import CircuitConfigError, DesignError
 
-DEFAULT_PEAKS_HZ = (50.0, 150.0, 200.0, 250.0, 300.0, 400.0)
+DEFAULT_PEAKS_HZ = (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)  # odd harmonics 3-29 (eq. 8.5)
 
 
 @dataclass(frozen=True, kw_only=True)
 class ResonatorDesign(_Validated):
     """Design parameters of the resonator add-on.
 
-    peaks_hz: the L(z) peaks in the DQ frame (sec. 8.5.2.3: 50, 150, 200, 250, 300, 400 Hz);
+    peaks_hz: the L(z) peaks in the DQ frame (default: the odd harmonics 3-29, 200-1400 Hz);
     bandwidth_hz: the -3 dB width of every peak; fir_taps: length n+1 of F (eq. 8.24);
     fit_points / peak_weight / ridge: the least-squares fit of eq. 8.25 (see :func:`fir_inverse`);
     learning_gain: scales F (1 = the interpolated inverse).
