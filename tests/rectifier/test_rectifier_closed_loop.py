@@ -57,9 +57,10 @@ def test_repetitive_leaves_each_odd_harmonic_at_its_q_residual(experiment, desig
 def test_resonator_at_least_as_good_as_repetitive(experiment, design):
     """Table 8.2's ordering, with the default peaks at 200-1400 Hz where eq. 8.5's frame puts the odd
     harmonics 3-29: eq. 8.22 holds (small gain 0.74 measured), those harmonics go below -150 dB
-    (measured -204 to -223 dB), and over 40 harmonics the resonator leads the repetitive: -61.7
-    against -58.8 dB measured, asserted with a 1 dB lead (what is left are the 31st and up and the
-    even harmonics near -80 dB, which a change of integration moves by 1-2 dB each, their sum less)."""
+    (measured -204 to -231 dB), and over 40 harmonics the resonator leads the repetitive: -61.7
+    against -58.8 dB measured, asserted with a 1 dB lead (what is left are the 31st and up, -69 to
+    -94 dB, and the even harmonics, -74 to -82 dB, which a change of integration moves by 1-2 dB
+    each, their sum less)."""
     assert design.config.resonator.peaks_hz == (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)
     assert design.resonator.small_gain < 0.9
     s = experiment.summary()
@@ -82,8 +83,8 @@ def test_the_dissertation_peaks_remove_the_harmonics_they_reach_only(experiment,
     """Why the default moved the peaks (issue #9). The six reach harmonics 2-9 in this frame: the 3rd,
     5th, 7th and 9th go below -80 dB (measured -108 to -121 dB, switched on alone after the open loop),
     and summed to the 9th (eq. 8.2) it leads the repetitive as in table 8.2: -71.2 against -66.6 dB
-    measured, a 2 dB margin
-    leaving room for a change of integration or non-linearity that moves single harmonics by 1-2 dB.
+    measured, a 2 dB margin leaving room for a change of integration or non-linearity that moves
+    single harmonics by 1-2 dB.
     The 11th to the 21st are not reduced at all (measured 0.6-8.5 dB above the PI loop's: the
     sensitivity's waterbed beside the peaks; 1 dB allowed), so over 40 harmonics it is at least 10 dB
     behind the repetitive (measured -41.7 against -58.8 dB)."""
