@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -56,13 +58,13 @@ def test_repetitive_leaves_each_odd_harmonic_at_its_q_residual(experiment, desig
 
 def test_resonator_at_least_as_good_as_repetitive(experiment, design):
     """Table 8.2's ordering, with the default peaks at 200-1400 Hz where eq. 8.5's frame puts the odd
-    harmonics 3-29: eq. 8.22 holds (small gain 0.74 measured), those harmonics go below -150 dB
-    (measured -204 to -231 dB), and over 40 harmonics the resonator leads the repetitive: -61.7
-    against -58.8 dB measured, asserted with a 1 dB lead (what is left are the 31st and up, -69 to
-    -94 dB, and the even harmonics, -74 to -82 dB, which a change of integration moves by 1-2 dB
+    harmonics 3-29: eq. 8.22 holds (small gain 0.44 measured), those harmonics go below -150 dB
+    (measured -203 to -228 dB), and over 40 harmonics the resonator leads the repetitive: -61.3
+    against -58.8 dB measured, asserted with a 1 dB lead (what is left are the 31st and up, -68 to
+    -88 dB, and the even harmonics, -74 to -83 dB, which a change of integration moves by 1-2 dB
     each, their sum less)."""
     assert design.config.resonator.peaks_hz == (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)
-    assert design.resonator.small_gain < 0.9
+    assert design.resonator.small_gain < 0.6
     s = experiment.summary()
     assert s["resonator"]["thd_db"] <= s["repetitive"]["thd_db"] - 1.0, s
     h = np.array(experiment.modes["resonator"].quality.harmonics_db)
@@ -81,13 +83,13 @@ def dissertation_design():
 
 def test_the_dissertation_peaks_remove_the_harmonics_they_reach_only(experiment, dissertation_design):
     """Why the default moved the peaks (issue #9). The six reach harmonics 2-9 in this frame: the 3rd,
-    5th, 7th and 9th go below -80 dB (measured -108 to -121 dB, switched on alone after the open loop),
-    and summed to the 9th (eq. 8.2) it leads the repetitive as in table 8.2: -71.2 against -66.6 dB
+    5th, 7th and 9th go below -80 dB (measured -112 to -127 dB, switched on alone after the open loop),
+    and summed to the 9th (eq. 8.2) it leads the repetitive as in table 8.2: -71.4 against -66.6 dB
     measured, a 2 dB margin leaving room for a change of integration or non-linearity that moves
     single harmonics by 1-2 dB.
-    The 11th to the 21st are not reduced at all (measured 0.6-8.5 dB above the PI loop's: the
+    The 11th to the 21st are not reduced at all (measured 0.5-9.7 dB above the PI loop's: the
     sensitivity's waterbed beside the peaks; 1 dB allowed), so over 40 harmonics it is at least 10 dB
-    behind the repetitive (measured -41.7 against -58.8 dB)."""
+    behind the repetitive (measured -41.4 against -58.8 dB)."""
     result = run_experiment(design=dissertation_design, fidelity="switched", modes=("resonator",))
     q = result.modes["resonator"].quality
     h = np.array(q.harmonics_db)
@@ -201,9 +203,10 @@ def test_an_addon_is_refused_while_the_source_is_out_of_synchronism(design, mode
 
 
 def test_losing_synchronism_fades_the_resonator_out_before_it_diverges(dissertation_design):
-    """At +0.05 Hz the resonator with sec. 8.5.2.3's peaks left running drives the current past 3 A, six
-    times its synchronized 0.53 A peak, within 3 s: the loop diverges (sec. 8.5.1's synchronized
-    sampling is what it relies on; its 50 Hz peak is what cannot take it, docs/architecture.md).
+    """At +0.05 Hz the resonator with sec. 8.5.2.3's peaks left running drives the current past twice
+    its synchronized 0.53 A peak within 3 s (after 2.7 s, to 2.2 A at 3 s: more than three times it):
+    the loop diverges (sec. 8.5.1's synchronized sampling is what it relies on; its 50 Hz peak is what
+    cannot take it, docs/architecture.md).
     With the check it is faded out from the first sample at the new frequency (one sample moves the
     period's average by 0.25 mHz, far past the 1 uHz tolerance), and the PI loops keep the peak below
     twice the synchronized one (the fade's transient included)."""
@@ -216,19 +219,37 @@ def test_losing_synchronism_fades_the_resonator_out_before_it_diverges(dissertat
 
     unchecked = source_offset_run(design, "resonator", 50.05, 3.0, checked=False)
     assert unchecked.mode_after == "resonator" and unchecked.fallback_reason is None
-    assert unchecked.peak_a > 3.0 and unchecked.divergence_s() < 3.0
+    assert unchecked.peak_a > 3.0 * unchecked.synchronized_peak_a and unchecked.divergence_s() < 3.0
 
 
 def test_the_default_resonator_holds_its_peak_off_synchronism(design):
     """Without a peak at an odd multiple of 50 Hz, where the even harmonics and the loop's periodic
     time variation are, the default resonator left running at +0.05 Hz keeps its synchronized 0.53 A
     peak for 8 s (measured 0.5280 A against 0.5281 A; 2 % allowed), where the six peaks above pass
-    twice it after 2.6 s and the repetitive after 7.5 s (docs/architecture.md). The check still fades
+    twice it after 2.7 s and the repetitive after 7.5 s (docs/architecture.md). The check still fades
     it out: the design's period is what its peaks assume."""
     unchecked = source_offset_run(design, "resonator", 50.05, 8.0, checked=False)
     assert unchecked.mode_after == "resonator" and unchecked.divergence_s() is None
     assert unchecked.peak_a < 1.02 * unchecked.synchronized_peak_a
     assert unchecked.synchronized_peak_a == pytest.approx(0.53, abs=0.02)
+
+
+def test_the_resonator_stands_an_inductor_30_percent_below_its_design(design):
+    """A bench's choke may be well off its 10 mH (tolerance, the drop with current). Designed for
+    10 mH and run on the averaged plant with 7 mH, the resonator settles as it does on the nominal
+    plant: the current's peak stays the PI loop's 0.528 A (2 % allowed) and the harmonics it targets
+    go (THD below -150 dB; measured -286 dB, the averaged plant has no bridge distortion). Eq. 8.22
+    holds there at 0.63 (tests/rectifier/test_rectifier_control_design.py). With the FIR's peaks
+    weighted 1000 instead of 300 it is 1.09, and the loop does not settle: 0.68 A peak, -48 dB."""
+    plant = AveragedRectifier(dataclasses.replace(design.circuit, inductance_h=0.007))
+    plant.reset(dc_voltage=15.0)
+    ctl = RectifierController(design, "pi")
+    run_rectifier(plant, ctl, 5000)
+    pi_peak = np.max(np.abs(run_rectifier(plant, ctl, 2000).current))
+    ctl.set_mode("resonator")
+    current = np.asarray(run_rectifier(plant, ctl, 30000).current)
+    assert np.max(np.abs(current)) < 1.02 * pi_peak
+    assert thd_db(current[-2000:], design.circuit.samples_per_period, periods=10) < -150.0
 
 
 def test_source_frequency_is_measured_over_one_period():
@@ -246,9 +267,9 @@ def test_a_noisy_current_sensor_reaches_the_current_through_the_repetitive_more_
     under the repetitive (eq. 8.12-8.15), only at the odd harmonics its peaks reach (3-29, eq.
     8.18-8.21) under the resonator. On the averaged plant (no bridge distortion, so the noise
     dominates) with 5 mA RMS on the measured i_L, over noise seeds 0-5 and 20 measured periods the
-    repetitive's true-current THD is 6.3-7.7 dB above its measured one and the resonator's 1.2-2.7 dB,
-    4.3-6.3 dB less. Asserted with a margin for the noise's own spread: at least 5 dB, at most 3.5 dB,
-    and 3 dB apart."""
+    repetitive's true-current THD is 6.3-7.7 dB above its measured one and the resonator's -0.2 to
+    2.1 dB, 4.8-7.9 dB less. Asserted with a margin for the noise's own spread: at least 5 dB, at most
+    3.5 dB, and 3 dB apart."""
     design = design_controller(CircuitSpec(current_noise_a=5e-3))
     s = run_experiment(design=design, fidelity="averaged", settle_s=1.0, measure_periods=20,
                        modes=("repetitive", "resonator")).summary()

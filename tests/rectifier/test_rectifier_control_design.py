@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -13,7 +14,9 @@ from rectifier_control.closed_loop import design_controller
 from rectifier_control.errors import DesignError
 from rectifier_control.repetitive import RepetitiveDesign, design_repetitive, q_response, q_taps
 from amb_control.allpass import allpass_coefficients, peak_phase_conditions
-from rectifier_control.resonator import design_peak_filter, fir_response
+from rectifier_control.resonator import (
+    ResonatorDesign, design_peak_filter, design_resonator, fir_inverse, fir_response, small_gain_norm,
+)
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +85,24 @@ def test_peak_filter_has_unit_peaks_and_3db_points():
 def test_resonator_fir_inverse_meets_the_small_gain_condition(design):
     res = design.resonator
     assert res.small_gain < 1.0  # eq. 8.22 on the nominal model
-    assert res.interpolation_error < 0.25  # eq. 8.23 at the peaks (least squares, not exact)
-    # bounded F: interpolating the seven peaks alone needs taps of 1e3-1e9 (fir_inverse); with the band
-    # points the largest entry is 78, at 2.4 kHz where |L| is about 0.03 (eq. 8.22 holds above)
-    assert np.max(np.abs(fir_response(res.fir, np.linspace(0, 5000, 201), 1e4))) < 100.0
+    # eq. 8.23 at the peaks, least squares, not exact: 0.29 measured, the price of the band points that
+    # keep eq. 8.22 off the peaks (test below); at the peaks |I - F H z^-1| below 1 is what converges
+    assert res.interpolation_error < 0.35
+    # bounded F: interpolating the seven peaks alone needs taps of 1e5 (fir_inverse); with the band
+    # points the largest entry is 38.5, at 2.2 kHz where |L| is about 0.03 (eq. 8.22 holds above)
+    assert np.max(np.abs(fir_response(res.fir, np.linspace(0, 5000, 201), 1e4))) < 60.0
+    exact = fir_inverse(design.dq.current_loop, design.config.resonator.peaks_hz, 16, fit_points=0, ridge=0.0)
+    assert np.max(np.abs(exact)) > 1e4  # measured 1.3e5
+
+
+def test_resonator_small_gain_holds_for_an_inductor_from_6_to_15_mh(design):
+    """Eq. 8.22 against the current loop the nominal gains give on another choke
+    (``current_loop_on``): measured 0.72 at 6 mH (-40 %), 0.44 at 10 mH, 0.38-0.48 at 13-15 mH;
+    asserted below 0.8. With the peaks weighted 1000 in eq. 8.25 (0.74 nominal) it is lost below
+    about 7.5 mH (measured 1.09 at 7 mH), which is why the default weight is 300."""
+    for inductance in (0.006, 0.007, 0.008, 0.012, 0.015):
+        H = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance))
+        assert small_gain_norm(design.resonator, H) < 0.8, inductance
+    heavy = design_resonator(design.dq.current_loop, ResonatorDesign(peak_weight=1000.0))
+    H7 = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=0.007))
+    assert heavy.small_gain < 0.8 and small_gain_norm(heavy, H7) > 1.0

@@ -47,6 +47,8 @@ controller:
     bandwidth_hz: 10.0         # -3 dB width of each peak (eq. 8.21: phase 90 deg at peak - BW/2)
     fir_taps: 16               # length of the FIR inverse F (eq. 8.24)
     fit_points: 200            # eq. 8.25: points over 0..Nyquist besides the peaks
-    peak_weight: 1000.0
+    peak_weight: 300.0         # eq. 8.25: the peaks' weight against the band points'. 300 keeps eq. 8.22
+                               # below 0.8 for a 6-15 mH choke; 1000 gives 0.74 at 10 mH but loses it
+                               # below about 7.5 mH (docstring of resonator.fir_inverse)
     ridge: 0.001
     learning_gain: 1.0

@@ -35,6 +35,7 @@ loops, which on the simulated bridge puts the resonator behind the repetitive (i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -63,7 +64,7 @@ class ResonatorDesign(_Validated):
     bandwidth_hz: float = num_field(0.1, 200.0, unit="Hz", default=10.0)
     fir_taps: int = num_field(2, 400, default=16)
     fit_points: int = num_field(0, 5000, default=200)
-    peak_weight: float = num_field(1.0, 1e6, default=1e3)
+    peak_weight: float = num_field(1.0, 1e6, default=300.0)
     ridge: float = num_field(0.0, 1e3, default=1e-3)
     learning_gain: float = num_field(0.0, 2.0, lo_open=True, default=1.0)
 
@@ -82,7 +83,7 @@ class ResonatorDesign(_Validated):
 # ---------------------------------------------------------------------------------------------
 
 def fir_inverse(H: control.StateSpace, freqs_hz, n_taps: int, delay: int = 1, *, fit_points: int = 200,
-                peak_weight: float = 1e3, ridge: float = 1e-3) -> np.ndarray:
+                peak_weight: float = 300.0, ridge: float = 1e-3) -> np.ndarray:
     """Taps A_0..A_{n_taps-1} (array n_taps x 2 x 2) with F(e^{jw}) H(e^{jw}) e^{-j w delay} ~ I (eq. 8.23-8.25).
 
     Eq. 8.25: at each interpolation point sum_n A_n e^{-j n w} = e^{j w delay} H(e^{jw})^-1, real and
@@ -92,6 +93,9 @@ def fir_inverse(H: control.StateSpace, freqs_hz, n_taps: int, delay: int = 1, *,
     exactly needs taps of 1e3-1e9 whose response between and above the peaks, where L is small but
     not zero, breaks eq. 8.22; the band points and the ridge keep F near the inverse everywhere, at
     the price of a small interpolation error at the peaks (reported by :func:`design_resonator`).
+    The weight trades the two: with the seven default peaks, 1000 fits the peaks to 0.19 but leaves
+    F at 78 near 2.4 kHz, and eq. 8.22 holds at 0.74 on the nominal loop and not with a choke 25 %
+    low; 300 fits them to 0.29 and holds at 0.44, below 0.8 from 6 to 15 mH (:func:`small_gain_norm`).
     """
     fs = 1.0 / H.dt
     pts = [(float(f), peak_weight) for f in freqs_hz]
@@ -143,19 +147,27 @@ def design_resonator(H: control.StateSpace, design: ResonatorDesign | None = Non
     delay = 1
     taps = fir_inverse(H, design.peaks_hz, design.fir_taps, delay, fit_points=design.fit_points,
                        peak_weight=design.peak_weight, ridge=design.ridge)
-    f = np.linspace(0.5, 0.5 * fs * 0.999, 6000)
-    f = np.union1d(f, np.asarray(design.peaks_hz))
-    z = np.exp(2j * math.pi * f / fs)
-    Hf = np.moveaxis(np.asarray(H(z)), -1, 0)  # (nf, 2, 2)
-    Ff = design.learning_gain * fir_response(taps, f, fs)
-    Lf = lf.response(f)
-    M = (np.eye(2)[None] - Ff @ Hf * (z ** -delay)[:, None, None]) * Lf[:, None, None]
-    small_gain = float(np.max(np.linalg.svd(M, compute_uv=False)))
     Fp = fir_response(taps, design.peaks_hz, fs)
     zp = np.exp(2j * math.pi * np.asarray(design.peaks_hz) / fs)
     Hp = np.moveaxis(np.asarray(H(zp)), -1, 0)
     interp = float(np.max(np.abs(Fp @ Hp * (zp ** -delay)[:, None, None] - np.eye(2)[None])))
-    return ResonatorFilters(lf, taps, float(design.learning_gain), delay, small_gain, interp)
+    filters = ResonatorFilters(lf, taps, float(design.learning_gain), delay, math.nan, interp)
+    return dataclasses.replace(filters, small_gain=small_gain_norm(filters, H))
+
+
+def small_gain_norm(filters: ResonatorFilters, H: control.StateSpace) -> float:
+    """max over frequency of the largest singular value of (I - k F H z^-delay) L (eq. 8.22) for the
+    closed current loop H: the nominal one at design, or a bench's (``DQControllerDesign.current_loop_on``)
+    to see how far its parts may stray before the sufficient condition is lost."""
+    fs = 1.0 / H.dt
+    f = np.linspace(0.5, 0.5 * fs * 0.999, 6000)
+    f = np.union1d(f, np.asarray(filters.peak_filter.peaks_hz))
+    z = np.exp(2j * math.pi * f / fs)
+    Hf = np.moveaxis(np.asarray(H(z)), -1, 0)  # (nf, 2, 2)
+    Ff = filters.learning_gain * fir_response(filters.fir, f, fs)
+    Lf = filters.peak_filter.response(f)
+    M = (np.eye(2)[None] - Ff @ Hf * (z ** -filters.delay)[:, None, None]) * Lf[:, None, None]
+    return float(np.max(np.linalg.svd(M, compute_uv=False)))
 
 
 # ---------------------------------------------------------------------------------------------
