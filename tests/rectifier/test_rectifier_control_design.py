@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from rectifier_control.circuit import CircuitSpec
-from rectifier_control.closed_loop import design_controller
+from rectifier_control.closed_loop import choke_tolerance, design_controller
 from rectifier_control.errors import DesignError
 from rectifier_control.repetitive import RepetitiveDesign, design_repetitive, q_response, q_taps
+from rectifier_control.repetitive import small_gain_norm as repetitive_small_gain
 from amb_control.allpass import allpass_coefficients, peak_phase_conditions
 from rectifier_control.resonator import (
     ResonatorDesign, design_peak_filter, design_resonator, fir_inverse, fir_response, small_gain_norm,
@@ -99,10 +100,34 @@ def test_resonator_small_gain_holds_for_an_inductor_from_6_to_15_mh(design):
     """Eq. 8.22 against the current loop the nominal gains give on another choke
     (``current_loop_on``): measured 0.72 at 6 mH (-40 %), 0.44 at 10 mH, 0.38-0.48 at 13-15 mH;
     asserted below 0.8. With the peaks weighted 1000 in eq. 8.25 (0.74 nominal) it is lost below
-    about 7.5 mH (measured 1.09 at 7 mH), which is why the default weight is 300."""
+    7.62 mH (measured 1.09 at 7 mH), which is why the default weight is 300."""
     for inductance in (0.006, 0.007, 0.008, 0.012, 0.015):
         H = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance))
         assert small_gain_norm(design.resonator, H) < 0.8, inductance
     heavy = design_resonator(design.dq.current_loop, ResonatorDesign(peak_weight=1000.0))
     H7 = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=0.007))
     assert heavy.small_gain < 0.8 and small_gain_norm(heavy, H7) > 1.0
+
+
+def test_choke_tolerance_brackets_where_the_conditions_are_lost(design):
+    """choke_tolerance's bounds, checked against the norms themselves: the resonator's eq. 8.22 holds
+    down to 4.71 mH (measured) and is lost 0.2 % below it (the bisection's 0.1 %, with room), and
+    holds at the scan's 50 mH; the repetitive's eq. 8.11 holds over the whole 2-50 mH scan (measured
+    0.55 at 5 mH, its exact inverse of H only at 10 mH). With the peaks weighted 1000 the resonator's
+    bound rises to 7.62 mH."""
+    tol = choke_tolerance(design)
+    assert tol.nominal_h == 0.01 and tol.repetitive_h == (None, None)
+    low, high = tol.resonator_h
+    assert high is None and low == pytest.approx(4.71e-3, rel=0.01)
+
+    def resonator_norm(inductance):
+        H = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance))
+        return small_gain_norm(design.resonator, H)
+
+    assert resonator_norm(low) < 1.0 <= resonator_norm(0.998 * low) and resonator_norm(0.05) < 1.0
+    for inductance in (0.002, 0.05):
+        H = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance))
+        assert repetitive_small_gain(design.repetitive, H) < 1.0
+    heavy = dataclasses.replace(design, resonator=design_resonator(design.dq.current_loop,
+                                                                   ResonatorDesign(peak_weight=1000.0)))
+    assert choke_tolerance(heavy).resonator_h[0] == pytest.approx(7.62e-3, rel=0.01)

@@ -49,6 +49,6 @@ controller:
     fit_points: 200            # eq. 8.25: points over 0..Nyquist besides the peaks
     peak_weight: 300.0         # eq. 8.25: the peaks' weight against the band points'. 300 keeps eq. 8.22
                                # below 0.8 for a 6-15 mH choke; 1000 gives 0.74 at 10 mH but loses it
-                               # below about 7.5 mH (docstring of resonator.fir_inverse)
+                               # below 7.62 mH (docstring of resonator.fir_inverse)
     ridge: 0.001
     learning_gain: 1.0

@@ -34,12 +34,14 @@ merely converging slowly; periods of N/4 or 3N/4 samples are not (their internal
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import control
 import numpy as np
 
+from amb_ident.error_bound import frequency_response
 from rectifier_control.circuit import _Validated, num_field
 from rectifier_control.errors import DesignError
 
@@ -124,16 +126,24 @@ def design_repetitive(H: control.StateSpace, period_samples: int,
     if N1 < 1:
         raise DesignError(f"the period N = {N} is too short for d = {d} and Nq = {nq}: N1 = N - d - Nq = {N1} < 1 "
                           "(eq. 8.16)")
+    filters = RepetitiveFilters(inverse=Fc, relative_degree=d, q=q_taps(nq), N=N, N1=N1, N2=N2,
+                                learning_gain=float(design.learning_gain), small_gain=math.nan)
+    return dataclasses.replace(filters, small_gain=small_gain_norm(filters, H))
+
+
+def small_gain_norm(filters: RepetitiveFilters, H: control.StateSpace) -> float:
+    """max over frequency of the largest singular value of (I - k z^d F_c H) q (eq. 8.11) for the closed
+    current loop H: the nominal one at design (about 0, F_c inverts it), or a bench's
+    (``DQControllerDesign.current_loop_on``)."""
     fs = 1.0 / H.dt
     f = np.linspace(0.0, 0.5 * fs, 4001)
     z = np.exp(2j * math.pi * f / fs)
-    Hf = np.moveaxis(np.asarray(H(z)), -1, 0)
-    Ff = np.moveaxis(np.asarray(Fc(z)), -1, 0) * (z ** d)[:, None, None] * design.learning_gain
-    Qf = q_response(nq, f, fs)
+    d = filters.relative_degree
+    Hf = frequency_response(H, f)
+    Ff = frequency_response(filters.inverse, f) * (z ** d)[:, None, None] * filters.learning_gain
+    Qf = q_response((len(filters.q) - 1) // 2, f, fs)  # q_taps(Nq) has 2 Nq + 1 taps
     M = (np.eye(2)[None] - Ff @ Hf) * Qf[:, None, None]
-    small_gain = float(np.max(np.linalg.svd(M, compute_uv=False)))
-    return RepetitiveFilters(inverse=Fc, relative_degree=d, q=q_taps(nq), N=N, N1=N1, N2=N2,
-                             learning_gain=float(design.learning_gain), small_gain=small_gain)
+    return float(np.max(np.linalg.svd(M, compute_uv=False)))
 
 
 class RepetitiveAddOn:

@@ -43,6 +43,7 @@ import control
 import numpy as np
 
 from amb_control.allpass import PeakFilter, design_peak_filter
+from amb_ident.error_bound import frequency_response
 from rectifier_control.circuit import _Validated, num_field, seq_field
 from rectifier_control.errors import CircuitConfigError, DesignError
 
@@ -163,7 +164,7 @@ def small_gain_norm(filters: ResonatorFilters, H: control.StateSpace) -> float:
     f = np.linspace(0.5, 0.5 * fs * 0.999, 6000)
     f = np.union1d(f, np.asarray(filters.peak_filter.peaks_hz))
     z = np.exp(2j * math.pi * f / fs)
-    Hf = np.moveaxis(np.asarray(H(z)), -1, 0)  # (nf, 2, 2)
+    Hf = frequency_response(H, f)  # (nf, 2, 2)
     Ff = filters.learning_gain * fir_response(filters.fir, f, fs)
     Lf = filters.peak_filter.response(f)
     M = (np.eye(2)[None] - Ff @ Hf * (z ** -filters.delay)[:, None, None]) * Lf[:, None, None]

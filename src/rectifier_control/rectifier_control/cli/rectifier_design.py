@@ -1,7 +1,8 @@
 """``rectifier_design [--config YAML] --out FILE [--json]``: design the rectifier controller (the
 LQR + PI loops of sec. 8.4.1 and 8.4.4, the repetitive add-on of eq. 8.12-8.17 and the resonator of
 eq. 8.18-8.25) from the circuit and controller configuration and write the design file that
-``rectifier_controller_node`` loads (``design_file``).
+``rectifier_controller_node`` loads (``design_file``). It reports each add-on's small-gain figure
+and the chokes for which that condition still holds with this design (``closed_loop.choke_tolerance``).
 
 Exit codes: 0 written, 1 the design failed, 2 bad arguments or configuration.
 """
@@ -14,7 +15,9 @@ from pathlib import Path
 
 from amb_driver.cli.arguments import CliParser, UsageError
 from rectifier_control.circuit import load_circuit, read_config
-from rectifier_control.closed_loop import RectifierControllerDesign, design_controller, load_controller_config
+from rectifier_control.closed_loop import (
+    RectifierControllerDesign, choke_tolerance, design_controller, load_controller_config,
+)
 from rectifier_control.design_file import save_rectifier_design
 from rectifier_control.errors import CircuitConfigError, RectifierError
 
@@ -30,6 +33,23 @@ def write_design(out: str | Path, config_path: str | None = None) -> tuple[Recti
     return design, figures
 
 
+def tolerance_figures(design: RectifierControllerDesign) -> dict:
+    """The chokes for which each add-on's small-gain condition holds (``closed_loop.choke_tolerance``)."""
+    tolerance = choke_tolerance(design)
+    return {"repetitive_inductance_range_h": tolerance.repetitive_h,
+            "resonator_inductance_range_h": tolerance.resonator_h,
+            "inductance_scan_h": [f * tolerance.nominal_h for f in tolerance.limits]}
+
+
+def _inductance_range(span: tuple[float | None, float | None] | None, scan: list[float]) -> str:
+    """Where an add-on's small-gain condition holds, for the text report ('4.71 to beyond 50 mH')."""
+    if span is None:
+        return "none, not even the nominal choke"
+    lo = f"{span[0] * 1e3:.3g}" if span[0] is not None else f"below {scan[0] * 1e3:.3g}"
+    hi = f"{span[1] * 1e3:.3g}" if span[1] is not None else f"beyond {scan[1] * 1e3:.3g}"
+    return f"{lo} to {hi} mH"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = CliParser(prog="rectifier_design", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="rectifier YAML (circuit and controller); default: the package's")
@@ -37,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     try:
         args = parser.parse_args(argv)
-        _, figures = write_design(args.out, args.config)
+        design, figures = write_design(args.out, args.config)
+        figures.update(tolerance_figures(design))
     except (UsageError, CircuitConfigError) as err:
         print(err.report("rectifier_design") if isinstance(err, UsageError) else f"rectifier_design: {err}",
               file=sys.stderr)
@@ -51,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rectifier design written to {figures['design_file']}: small-gain figures "
               f"{figures['repetitive_small_gain']:.3f} (repetitive, eq. 8.11) and "
               f"{figures['resonator_small_gain']:.3f} (resonator, eq. 8.22)")
+        scan = figures["inductance_scan_h"]
+        print(f"  chokes for which the condition holds: repetitive "
+              f"{_inductance_range(figures['repetitive_inductance_range_h'], scan)}, resonator "
+              f"{_inductance_range(figures['resonator_inductance_range_h'], scan)}")
     return 0
 
 
