@@ -96,20 +96,29 @@ def test_resonator_fir_inverse_meets_the_small_gain_condition(design):
     assert np.max(np.abs(exact)) > 1e4  # measured 1.3e5
 
 
-def test_resonator_small_gain_holds_for_an_inductor_from_6_to_15_mh(design):
+def loop_on_choke(design, inductance_h: float):
+    """The closed current loop the design's gains give with another choke (``current_loop_on``)."""
+    return design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance_h))
+
+
+@pytest.fixture(scope="module")
+def heavy_resonator(design):
+    """The default resonator with eq. 8.25's peaks weighted 1000, the weight before 300."""
+    return design_resonator(design.dq.current_loop, ResonatorDesign(peak_weight=1000.0))
+
+
+def test_resonator_small_gain_holds_for_an_inductor_from_6_to_15_mh(design, heavy_resonator):
     """Eq. 8.22 against the current loop the nominal gains give on another choke
     (``current_loop_on``): measured 0.72 at 6 mH (-40 %), 0.44 at 10 mH, 0.38-0.48 at 13-15 mH;
     asserted below 0.8. With the peaks weighted 1000 in eq. 8.25 (0.74 nominal) it is lost below
     7.62 mH (measured 1.09 at 7 mH), which is why the default weight is 300."""
     for inductance in (0.006, 0.007, 0.008, 0.012, 0.015):
-        H = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance))
-        assert small_gain_norm(design.resonator, H) < 0.8, inductance
-    heavy = design_resonator(design.dq.current_loop, ResonatorDesign(peak_weight=1000.0))
-    H7 = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=0.007))
-    assert heavy.small_gain < 0.8 and small_gain_norm(heavy, H7) > 1.0
+        assert small_gain_norm(design.resonator, loop_on_choke(design, inductance)) < 0.8, inductance
+    assert heavy_resonator.small_gain < 0.8
+    assert small_gain_norm(heavy_resonator, loop_on_choke(design, 0.007)) > 1.0
 
 
-def test_choke_tolerance_brackets_where_the_conditions_are_lost(design):
+def test_choke_tolerance_brackets_where_the_conditions_are_lost(design, heavy_resonator):
     """choke_tolerance's bounds, checked against the norms themselves: the resonator's eq. 8.22 holds
     down to 4.71 mH (measured) and is lost 0.2 % below it (the bisection's 0.1 %, with room), and
     holds at the scan's 50 mH; the repetitive's eq. 8.11 holds over the whole 2-50 mH scan (measured
@@ -121,13 +130,10 @@ def test_choke_tolerance_brackets_where_the_conditions_are_lost(design):
     assert high is None and low == pytest.approx(4.71e-3, rel=0.01)
 
     def resonator_norm(inductance):
-        H = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance))
-        return small_gain_norm(design.resonator, H)
+        return small_gain_norm(design.resonator, loop_on_choke(design, inductance))
 
     assert resonator_norm(low) < 1.0 <= resonator_norm(0.998 * low) and resonator_norm(0.05) < 1.0
     for inductance in (0.002, 0.05):
-        H = design.dq.current_loop_on(dataclasses.replace(design.circuit, inductance_h=inductance))
-        assert repetitive_small_gain(design.repetitive, H) < 1.0
-    heavy = dataclasses.replace(design, resonator=design_resonator(design.dq.current_loop,
-                                                                   ResonatorDesign(peak_weight=1000.0)))
+        assert repetitive_small_gain(design.repetitive, loop_on_choke(design, inductance)) < 1.0
+    heavy = dataclasses.replace(design, resonator=heavy_resonator)
     assert choke_tolerance(heavy).resonator_h[0] == pytest.approx(7.62e-3, rel=0.01)

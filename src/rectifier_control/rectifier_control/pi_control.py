@@ -95,7 +95,9 @@ class DQControllerDesign:
         design's DC setpoint: what the add-ons really see when a bench's parts are off their
         nominal values (an inductor's tolerance, its drop with current)."""
         plant = linearize(circuit, self.equilibrium.v_c, dt=circuit.Ts)
-        return _current_loop(np.asarray(plant.A), np.asarray(plant.B), self.Kx, self.kp, self.ki, circuit.Ts)
+        A5, B5, C5 = _loop_matrices(np.asarray(plant.A), np.asarray(plant.B), self.Kx, np.diag(self.kp),
+                                    np.diag(self.ki))
+        return _current_loop(A5, B5, C5, circuit.Ts)
 
 
 def _pi_gains(g_wc: complex, g_dc: float, wc: float, ratio: float, Ts: float) -> tuple[float, float]:
@@ -132,9 +134,8 @@ def _loop_matrices(Ad, Bd, Kx, Kp, Ki):
     return A, B, C
 
 
-def _current_loop(Ad, Bd, Kx, kp, ki, Ts) -> control.StateSpace:
-    """H(z) from the current reference [I_d, I_q] to the DQ current, the voltage loop open."""
-    A5, B5, C5 = _loop_matrices(Ad, Bd, Kx, np.diag(kp), np.diag(ki))
+def _current_loop(A5, B5, C5, Ts) -> control.StateSpace:
+    """H(z) from the current reference [I_d, I_q] to the DQ current (``_loop_matrices``), voltage loop open."""
     return control.ss(A5, B5, C5[:2], np.zeros((2, 2)), Ts, inputs=["r_d", "r_q"], outputs=["I_d", "I_q"])
 
 
@@ -164,7 +165,7 @@ def design_dq_controller(circuit: CircuitSpec, params: DQLoopDesign | None = Non
     for ch in range(2):
         kp[ch], ki[ch] = _pi_gains(g_wc[ch, ch], g_dc[ch, ch], wc, params.pi_zero_ratio, Ts)
     A5, B5, C5 = _loop_matrices(Ad, Bd, Kx, np.diag(kp), np.diag(ki))
-    current = _current_loop(Ad, Bd, Kx, kp, ki, Ts)
+    current = _current_loop(A5, B5, C5, Ts)
     if np.max(np.abs(np.linalg.eigvals(A5))) >= 1.0:
         raise DesignError("the LQR + PI current loop is unstable; lower pi_crossover_hz or raise pi_zero_ratio")
 
