@@ -42,3 +42,14 @@ def test_bad_settle_and_open_loop_are_refused(capsys):
     for bad in ("0", "nan", "11"):
         assert main(["--open-loop", bad]) == 2
         assert "--open-loop: accepted range [0.1, 10] s" in capsys.readouterr().err
+
+
+def test_an_earlier_run_is_left_as_it_was(tmp_path, capsys):
+    """An --out that holds a bag already is refused before anything is written: the earlier run's
+    design file keeps its bytes."""
+    (tmp_path / "bag").mkdir()
+    design = tmp_path / "controller_design.npz"
+    design.write_bytes(b"earlier run")
+    assert main(["--out", str(tmp_path)]) == 2
+    assert f"--out: {tmp_path / 'bag'} exists already" in capsys.readouterr().err
+    assert design.read_bytes() == b"earlier run"

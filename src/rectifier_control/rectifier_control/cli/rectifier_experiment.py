@@ -69,8 +69,6 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
     n_open = int(round(open_loop_s / Ts))
     n_mode = int(round(settle_s / Ts)) + MEASURE_PERIODS * spp
     bag_path = out / "bag"
-    if bag_path.exists():
-        raise UsageError(f"--out: {bag_path} exists already; choose another directory")
     out.mkdir(parents=True, exist_ok=True)
     raw: dict[str, dict[int, bytes]] = {t: {} for t in TOPICS}
     latest = [-1]  # the newest measurement sample this process has seen
@@ -239,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
         if not 0.1 <= args.open_loop <= 10.0 or not math.isfinite(args.open_loop):
             raise UsageError("--open-loop: accepted range [0.1, 10] s")
         out = Path(args.out)
+        if (out / "bag").exists():  # before anything is written: an earlier run's files stay as they are
+            raise UsageError(f"--out: {out / 'bag'} exists already; choose another directory")
         design, _ = write_design(out / "controller_design.npz", args.config)
         circuit = design.circuit
         log(f"controller designed (rectifier_design): {out / 'controller_design.npz'}")
