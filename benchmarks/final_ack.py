@@ -26,7 +26,7 @@ READER = """
 import sys, time
 import rclpy
 from std_msgs.msg import Int64
-from amb_driver.nodes.qos import MONITOR_QOS
+from amb_driver.framework.qos import MONITOR_QOS
 rclpy.init()
 node = rclpy.create_node("final_ack_reader")
 got = []
@@ -42,7 +42,7 @@ import sys, time
 import rclpy
 from rclpy.duration import Duration
 from std_msgs.msg import Int64
-from amb_driver.nodes.qos import SAMPLE_QOS
+from amb_driver.framework.qos import SAMPLE_QOS
 rclpy.init()
 node = rclpy.create_node("final_ack_writer")
 pub = node.create_publisher(Int64, "/final_ack", SAMPLE_QOS)
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.domain <= 101:
         parser.error("--domain: must be in [0, 101]")
 
-    from amb_driver.nodes.qos import fastdds_profile_path
+    from amb_driver.framework.qos import fastdds_profile_path
 
     runs = {"profile": ack_waits(fastdds_profile_path(), args.domain, args.messages, args.rounds),
             "fastdds_defaults": ack_waits(None, args.domain, args.messages, args.rounds)}

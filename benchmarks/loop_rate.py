@@ -2,7 +2,7 @@
 
 ``raw_pingpong_per_s``: two bare rclpy processes, one publishing a BearingSensors message and
 waiting for the CoilCurrents answer, the other answering, over the same topics' QoS
-(amb_driver.nodes.qos.SAMPLE_QOS). ``graph_steps_per_s``: amb_driver (simulator) and amb_stabilizer
+(amb_driver.framework.qos.SAMPLE_QOS). ``graph_steps_per_s``: amb_driver (simulator) and amb_stabilizer
 (LQGi) in lockstep, the rate the driver reports between its first and last sample.
 ``graph_steps_per_s_recording``: the same graph with the bag recorder (``amb_bag_recorder``)
 writing every topic into a bag. All three run in this one invocation, in turn, ``--repeats``
@@ -29,9 +29,9 @@ from pathlib import Path
 def pong() -> None:
     import rclpy
     from amb_msgs.msg import BearingSensors, CoilCurrents
-    from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
+    from amb_driver.framework.qos import LOCKSTEP_QOS, SAMPLE_QOS
 
-    from amb_driver.nodes.executor import graph_executor
+    from amb_driver.framework.executor import graph_executor
 
     rclpy.init()
     node = rclpy.create_node("bench_pong")
@@ -58,9 +58,9 @@ def ping(n: int) -> None:
     import numpy as np
     import rclpy
     from amb_msgs.msg import BearingSensors, CoilCurrents
-    from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
+    from amb_driver.framework.qos import LOCKSTEP_QOS, SAMPLE_QOS
 
-    from amb_driver.nodes.executor import graph_executor
+    from amb_driver.framework.executor import graph_executor
 
     rclpy.init()
     node = rclpy.create_node("bench_ping")
@@ -111,7 +111,7 @@ def raw_pingpong(n: int) -> float:
 
 
 def graph(n: int, controller: Path, record: bool = False) -> float:
-    from amb_driver.node_processes import NodeGraph, NodeProcess
+    from amb_driver.framework.node_processes import NodeGraph, NodeProcess
 
     log_dir = Path(tempfile.mkdtemp(prefix="amb-bench-"))
     driver = NodeProcess("amb_driver", "amb_driver_node", {"max_samples": n, "wait_for_subscribers": 1 + record})
@@ -139,7 +139,7 @@ def main() -> None:
     if args.role == "ping":
         return ping(args.samples)
 
-    from amb_driver.cli.experiment import default_controller_file, ensure_controller
+    from amb_bringup.cli.experiment import default_controller_file, ensure_controller
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -162,14 +162,14 @@ def recorded_table3(addon_file, tmp_path_factory):
     import json
     import subprocess
 
-    from amb_driver.node_processes import executable_path
+    from amb_driver.framework.node_processes import executable_path
     from amb_driver.rig import load_rig
 
     def build(d):
         record = d / "run"
         settle_s, duration_s = 0.2, 0.1
         rate_hz = load_rig().sampling.rate_hz
-        cmd = [str(executable_path("amb_driver", "experiment")), "run", "table3", "--controller",
+        cmd = [str(executable_path("amb_bringup", "experiment")), "run", "table3", "--controller",
                str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", str(settle_s),
                "--duration", str(duration_s), "--record", str(record), "--json"]
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)

@@ -9,7 +9,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from amb_driver.nodes.ros_parameters import RemoteParameters
+from amb_driver.framework.ros_parameters import RemoteParameters
 
 
 class GraphProbe:

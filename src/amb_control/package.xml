@@ -9,8 +9,8 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>amb_msgs</exec_depend>
-  <exec_depend>amb_ident</exec_depend>
   <exec_depend>amb_driver</exec_depend>
+  <exec_depend>amb_ident</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>

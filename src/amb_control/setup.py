@@ -14,7 +14,6 @@ CONSOLE_SCRIPTS = [
     "fault_monitor_node = amb_control.nodes.fault_monitor_node:main",
     "design = amb_control.cli.design:main",
     "analyze = amb_control.cli.analyze:main",
-    "demo = amb_control.cli.demo:main",
 ]
 
 setup(

@@ -3,7 +3,7 @@
 <package format="3">
   <name>amb_driver</name>
   <version>0.1.0</version>
-  <description>The AMB spindle rig: flexible-rotor, bearing, sensor and disturbance models, the simulator, the driver node with its backends, experiment scenarios and launch files.</description>
+  <description>The AMB spindle rig: flexible-rotor, bearing, sensor and disturbance models, the simulator, the driver node with its backends, and (amb_driver.framework) the node framework every package builds on: executor, diagnostics, QoS, wire codec, parameters, sample-aligned inputs, processes and bags.</description>
   <maintainer email="maintainers@amb-toolkit.org">AMB toolkit maintainers</maintainer>
   <license>Apache-2.0</license>
 

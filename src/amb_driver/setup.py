@@ -10,7 +10,6 @@ PACKAGE = "amb_driver"
 CONSOLE_SCRIPTS = [
     "amb_driver_node = amb_driver.nodes.driver_node:main",
     "amb_bag_recorder_node = amb_driver.nodes.bag_recorder_node:main",
-    "experiment = amb_driver.cli.experiment:main",
     "rig_info = amb_driver.cli.rig_info:main",
 ]
 
@@ -23,7 +22,6 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/launch", glob("launch/*.py") + glob("launch/*.xml") + glob("launch/*.yaml")),
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
-        (f"share/{PACKAGE}/scenarios", glob("scenarios/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

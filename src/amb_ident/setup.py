@@ -9,8 +9,6 @@ PACKAGE = "amb_ident"
 # Console scripts land in lib/amb_ident (setup.cfg), where `ros2 run amb_ident NAME` looks.
 CONSOLE_SCRIPTS = [
     "ident_recorder_node = amb_ident.nodes.recorder_node:main",
-    "identify = amb_ident.cli.identify:main",
-    "report = amb_ident.cli.report:main",
 ]
 
 setup(

@@ -12,16 +12,16 @@ import pytest
 
 from amb_msgs.msg import BearingSensors, PositionReference, ReferenceCorrection
 from amb_control.addon_file import load_addon_design
-from amb_control.closed_loop import simulate_closed_loop
+from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.lqgi import LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import RepetitiveAddon
-from amb_driver.cli.experiment import orbit as experiment_orbit
-from amb_driver.node_processes import NodeProcess
-from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
-from amb_driver.nodes.wire import unpack_sensor_sample
+from amb_bringup.cli.experiment import orbit as experiment_orbit
+from amb_driver.framework.node_processes import NodeProcess
+from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.wire import unpack_sensor_sample
 from amb_driver.rig import AXES, load_rig
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.sample_inputs import sample_stamp
 from amb_driver.simulator import Simulator
 from graph_probe import GraphProbe
 
@@ -61,7 +61,7 @@ def test_addon_node_answers_k_plus_one_and_refuses_bad_parameters(addon_file, tm
             assert probe.spin_until(lambda: k + 1 in got, 20), f"no correction for {k + 1}\n{node.log_text()}"
 
         # malformed values: each refused with a reason naming the field; the add-on stays
-        # (a wrong type too: the spec judges types, see amb_driver/nodes/ros_parameters.py)
+        # (a wrong type too: the spec judges types, see amb_driver/framework/ros_parameters.py)
         cases = [({"mode": "bogus"}, "mode: got 'bogus'"), ({"mode": 5}, "mode: got 5 (int)"),
                  ({"mode": "peak"}, "holds no peak design"),
                  ({"design_file": str(tmp_path / "missing.npz")}, "does not exist"),

@@ -3,7 +3,7 @@ itself, with its counters, while its loop has not even started (the timer runs o
 
 import pytest
 
-from amb_driver.node_processes import NodeGraph, NodeProcess
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess
 from diagnostic_msgs.msg import DiagnosticArray
 from graph_probe import GraphProbe
 from rectifier_control.cli.rectifier_design import write_design

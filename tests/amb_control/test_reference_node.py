@@ -10,8 +10,8 @@ import pytest
 
 from amb_msgs.msg import BearingSensors, PositionReference
 from amb_control.orbits import OrbitReference, OrbitSettings
-from amb_driver.node_processes import NodeProcess
-from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.node_processes import NodeProcess
+from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
 
 pytestmark = pytest.mark.ros

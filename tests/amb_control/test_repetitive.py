@@ -11,7 +11,7 @@ import pytest
 from amb_control import repetitive as rep
 from amb_control.addon_file import AddonFileError, load_addon_design, save_addon_design
 from amb_control.allpass import design_peak_filter, design_phase_compensator
-from amb_control.closed_loop import simulate_closed_loop
+from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.errors import DesignError, DesignParamsError
 from amb_control.lqgi import LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings

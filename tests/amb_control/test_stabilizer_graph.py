@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from amb_msgs.msg import BearingSensors, CoilCurrents
-from amb_control.closed_loop import simulate_closed_loop
+from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.cli.design import design_from_file, reduce_rig
 from amb_control.lqgi import LQGiController, LQGiDesignParams
-from amb_driver.cli.experiment import run_on_graph
-from amb_driver.node_processes import NodeGraph, NodeProcess
-from amb_driver.nodes.qos import MONITOR_QOS
-from amb_driver.nodes.wire import unpack_currents, unpack_sensors
+from amb_bringup.cli.experiment import run_on_graph
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess
+from amb_driver.framework.qos import MONITOR_QOS
+from amb_driver.framework.wire import unpack_currents, unpack_sensors
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from graph_probe import GraphProbe
@@ -63,7 +63,7 @@ def test_controller_file_swapped_at_runtime_without_a_bump(designs, tmp_path):
 
     probe = GraphProbe("test_swap_probe")
     sensors, currents = {}, {}
-    # raw and unpacked (amb_driver/nodes/wire.py): rosidl objects for 2 x 12,000 messages would
+    # raw and unpacked (amb_driver/framework/wire.py): rosidl objects for 2 x 12,000 messages would
     # make this probe the slowest process on the machine
     probe.node.create_subscription(BearingSensors, "/amb/sensors",
                                    lambda raw: sensors.setdefault(*unpack_sensors(raw)), MONITOR_QOS, raw=True)
@@ -102,7 +102,7 @@ def test_experiment_levitate_json_interface(designs, capsys):
     samples and steps_per_s (the interface the issue's checks rely on)."""
     import json
 
-    from amb_driver.cli.experiment import main
+    from amb_bringup.cli.experiment import main
 
     code = main(["levitate", "--duration", "0.1", "--settle", "0.05", "--json",
                  "--controller", str(designs / "lqgi.npz")])

@@ -19,10 +19,10 @@ from amb_control.cli.design import design_from_file
 from amb_control.controller_file import load_controller, save_controller
 from amb_control.errors import ControllerFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, lqgi_controller_matrices, save_design
-from amb_driver.node_processes import NodeGraph, NodeProcess
-from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, OK
-from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
-from amb_driver.nodes.wire import sample_of, unpack_correction
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess
+from amb_driver.framework.diagnostics import DIAGNOSTICS_QOS, OK
+from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
+from amb_driver.framework.wire import sample_of, unpack_correction
 from amb_ident.model_file import read_npz, write_npz
 from graph_probe import GraphProbe
 from lqgi_test_plants import not_robust_reason, toy_amb_plant

@@ -19,7 +19,7 @@ from amb_control.controller_file import load_controller, robust_figures, save_co
 from amb_control.errors import ControllerFileError
 from amb_control.lqgi import (LQGiDesignParams, design_lqgi, file_sha256, load_controller_checked,
                               load_controller_robust, lqgi_controller_matrices, save_design)
-from amb_driver.cli.arguments import UsageError
+from amb_driver.framework.arguments import UsageError
 from amb_ident.model_file import load_model, read_npz, save_model, write_npz
 from lqgi_test_plants import TS, not_robust_reason, toy_amb_plant
 
@@ -178,8 +178,8 @@ def test_parameter_refusals_name_the_parameter_and_change_nothing():
     import rclpy
     from rclpy.parameter import Parameter
 
-    from amb_driver.nodes.ros_parameters import declare_specs
-    from amb_driver.parameter_spec import ParameterSpec
+    from amb_driver.framework.ros_parameters import declare_specs
+    from amb_driver.framework.parameter_spec import ParameterSpec
 
     context = rclpy.Context()
     rclpy.init(context=context)

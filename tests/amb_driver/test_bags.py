@@ -1,4 +1,4 @@
-"""Bags (amb_driver.bags): record raw CDR into MCAP rosbag2 bags, read back, salvage unclosed bags."""
+"""Bags (amb_driver.framework.bags): record raw CDR into MCAP rosbag2 bags, read back, salvage unclosed bags."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from rclpy.serialization import serialize_message
 from ruamel.yaml import YAML
 
-from amb_driver.bags import (
+from amb_driver.framework.bags import (
     BagError,
     BagRecorder,
     bag_custom_data,

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from amb_driver.commands import CommandCounters, check_command
+from amb_driver.framework.commands import CommandCounters, check_command
 
 
 def test_good_command_is_accepted():

@@ -12,8 +12,8 @@ import pytest
 from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
 from rosgraph_msgs.msg import Clock
 
-from amb_driver.node_processes import NodeProcess
-from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.node_processes import NodeProcess
+from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
 
 pytestmark = pytest.mark.ros

@@ -8,9 +8,9 @@ import time
 import pytest
 
 from amb_msgs.msg import BearingSensors, FaultStatus
-from amb_driver.node_processes import NodeProcess
-from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
-from amb_driver.nodes.wire import sample_of
+from amb_driver.framework.node_processes import NodeProcess
+from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
+from amb_driver.framework.wire import sample_of
 from diagnostic_msgs.msg import DiagnosticArray
 from graph_probe import GraphProbe
 

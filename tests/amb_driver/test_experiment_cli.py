@@ -2,7 +2,7 @@
 
 import pytest
 
-from amb_driver.cli.experiment import main
+from amb_bringup.cli.experiment import main
 
 
 @pytest.mark.parametrize("argv,words", [
@@ -51,8 +51,8 @@ def test_a_lost_service_answer_is_read_off_the_switch_events():
     lost it, the node's own /amb/switch event of the same request ("accepted"/"rejected", same
     parameters and values, at or after the sample before the action's); a node without switch events stays
     "no answer" and is reported as not expected."""
-    from amb_driver.cli.experiment import timeline_outcomes
-    from amb_driver.scenario import parse_scenario
+    from amb_bringup.cli.experiment import timeline_outcomes
+    from amb_bringup.scenario import parse_scenario
 
     run = parse_scenario("""scenario: t
 runs:

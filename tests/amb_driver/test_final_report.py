@@ -11,8 +11,8 @@ import pytest
 import rclpy
 from std_msgs.msg import Int64
 
-from amb_driver.nodes.diagnostics import OK, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.nodes.qos import SAMPLE_QOS
+from amb_driver.framework.diagnostics import OK, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.qos import SAMPLE_QOS
 
 pytestmark = pytest.mark.ros
 
@@ -21,8 +21,8 @@ import sys, time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Int64
-from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, FINAL_KEY, PUBLISHED_PREFIX
-from amb_driver.nodes.qos import MONITOR_QOS
+from amb_driver.framework.diagnostics import DIAGNOSTICS_QOS, FINAL_KEY, PUBLISHED_PREFIX
+from amb_driver.framework.qos import MONITOR_QOS
 rclpy.init()
 node = rclpy.create_node("final_report_reader")
 got, final = [], []

@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 
-from amb_driver.node_processes import NodeGraph, NodeProcess
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess
 
 pytestmark = pytest.mark.ros
 

@@ -2,7 +2,7 @@
 
 import math
 
-from amb_driver.parameter_spec import ParameterSpec, check_parameters
+from amb_driver.framework.parameter_spec import ParameterSpec, check_parameters
 
 SPIN = ParameterSpec("spin_setpoint_hz", float, 0.0, "spin", lo=0.0, hi=1000.0)
 MODE = ParameterSpec("mode", str, "lockstep", "mode", choices=("lockstep", "realtime"), runtime=False)

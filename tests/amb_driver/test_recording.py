@@ -16,11 +16,11 @@ import yaml
 
 from amb_msgs.msg import BearingSensors
 from diagnostic_msgs.msg import DiagnosticArray
-from amb_driver.bags import bag_status, read_samples, read_topic
-from amb_driver.node_processes import NodeGraph, NodeProcess, executable_path
-from amb_driver.nodes.qos import MONITOR_QOS
-from amb_driver.nodes.wire import sample_of
-from amb_driver.scenario import builtin_scenario_dir, load_scenario
+from amb_driver.framework.bags import bag_status, read_samples, read_topic
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess, executable_path
+from amb_driver.framework.qos import MONITOR_QOS
+from amb_driver.framework.wire import sample_of
+from amb_bringup.scenario import builtin_scenario_dir, load_scenario
 from graph_probe import GraphProbe
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -99,7 +99,7 @@ def test_report_computes_the_live_metrics_from_the_bags_alone(recorded_table3, t
     through the same functions), and writes report.md with its figures."""
     result, record = recorded_table3["result"], recorded_table3["record"]
     out = tmp_path / "report"
-    done = subprocess.run([str(executable_path("amb_ident", "report")), str(record), "--out", str(out), "--json"],
+    done = subprocess.run([str(executable_path("amb_bringup", "report")), str(record), "--out", str(out), "--json"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     from_bags = json.loads(done.stdout.strip().splitlines()[-1])
@@ -196,7 +196,7 @@ def test_stop_signals_finalize_the_bag_and_a_killed_recorder_leaves_a_readable_o
     assert any("metadata.yaml is missing" in p for p in killed.problems), killed.problems
     s = read_samples(bags[signal.SIGKILL], "/amb/sensors", fields=())
     assert len(s["sample"]) >= 1000 and int(s["sample"][0]) == 0 and s["missing"] == [], s["missing"]
-    done = subprocess.run([str(executable_path("amb_ident", "report")), str(bags[signal.SIGKILL]), "--out",
+    done = subprocess.run([str(executable_path("amb_bringup", "report")), str(bags[signal.SIGKILL]), "--out",
                            str(tmp_path / "killed_report"), "--json"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     text = (tmp_path / "killed_report" / "report.md").read_text()

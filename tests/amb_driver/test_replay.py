@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from amb_driver.bags import BagRecorder, amb_typestore
+from amb_driver.framework.bags import BagRecorder, amb_typestore
 from amb_driver.errors import ReplayError
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.replay import ReplayBackend, ReplaySettings, load_recording
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.sample_inputs import sample_stamp
 
 TS = 1e-4  # s, the built-in rig's sample time
 SENSORS = "amb_msgs/msg/BearingSensors"
@@ -234,8 +234,8 @@ class RawTap:
     """A probe's raw subscriptions: per topic, every message's sample -> list of serialized copies."""
 
     def __init__(self, probe, topics: dict[str, type]) -> None:
-        from amb_driver.nodes.qos import MONITOR_QOS
-        from amb_driver.nodes.wire import sample_of
+        from amb_driver.framework.qos import MONITOR_QOS
+        from amb_driver.framework.wire import sample_of
 
         self.got: dict[str, dict[int, list[tuple[int, bytes]]]] = {t: {} for t in topics}
         for topic, msg_type in topics.items():
@@ -249,7 +249,7 @@ class RawTap:
 
 def _graph_env():
     import os
-    from amb_driver.node_processes import NodeGraph, NodeProcess
+    from amb_driver.framework.node_processes import NodeGraph, NodeProcess
     from graph_probe import GraphProbe
     assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
     return NodeGraph, NodeProcess, GraphProbe
@@ -259,7 +259,7 @@ def _record_run(controller_file, bag: Path, log_dir: Path) -> RawTap:
     """A lockstep run of driver and stabilizer spinning at 200 Hz with a reference step at STEP_AT
     on /amb/reference, recorded from the test process into ``bag``."""
     from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference
-    from amb_driver.nodes.qos import SAMPLE_QOS
+    from amb_driver.framework.qos import SAMPLE_QOS
 
     NodeGraph, NodeProcess, GraphProbe = _graph_env()
     probe = GraphProbe("test_replay_recorder")
@@ -315,7 +315,7 @@ def test_replayed_sensors_into_a_fresh_stabilizer_reproduce_the_recorded_current
     carry the recorded values exactly (every field, stamps included), and the step goes out once,
     at its sample."""
     from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference
-    from amb_driver.nodes.wire import unpack_currents
+    from amb_driver.framework.wire import unpack_currents
 
     bag = tmp_path / "recorded"
     recorded = _record_run(controller_file, bag, tmp_path / "record_logs")
@@ -414,7 +414,7 @@ def test_realtime_replay_at_a_rate_factor_from_an_offset(tmp_path):
     itself at the end. Its reported rate must not exceed the factor's 1000 steps/s by more than 5 %
     (the loop's schedule is absolute; only the first period can be short)."""
     from amb_msgs.msg import BearingSensors, CoilCurrents
-    from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
+    from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
 
     _, NodeProcess, GraphProbe = _graph_env()
     write_bag(tmp_path / "run", range(300))

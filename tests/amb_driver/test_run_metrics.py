@@ -1,4 +1,4 @@
-"""Run metrics (amb_driver.run_metrics): exact figures on synthetic arrays, the hold of references
+"""Run metrics (amb_bringup.run_metrics): exact figures on synthetic arrays, the hold of references
 and corrections, the switch and fault metrics of sec. 4.4 on synthetic events, nesting by run path,
 refusals, and the same floats from a run's bag."""
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
-from amb_driver.bags import BagRecorder
-from amb_driver.run_metrics import (
+from amb_driver.framework.bags import BagRecorder
+from amb_bringup.run_metrics import (
     DEFAULT_TS,
     METRICS,
     MONITOR_NODE,

@@ -3,7 +3,7 @@ the same header time."""
 
 import numpy as np
 
-from amb_driver.sample_inputs import SampleAlignedInput, sample_stamp
+from amb_driver.framework.sample_inputs import SampleAlignedInput, sample_stamp
 
 
 def test_out_of_order_arrival_is_matched_by_index():

@@ -1,4 +1,4 @@
-"""Scenario files (amb_driver.scenario): the shipped ones load, malformed ones are refused with the
+"""Scenario files (amb_bringup.scenario): the shipped ones load, malformed ones are refused with the
 file, the line and the field named, and nothing runs."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from amb_driver.node_processes import executable_path
+from amb_driver.framework.node_processes import executable_path
 from amb_driver.rig import load_rig
-from amb_driver.scenario import ScenarioError, builtin_scenario_dir, load_scenario, parse_scenario
+from amb_bringup.scenario import ScenarioError, builtin_scenario_dir, load_scenario, parse_scenario
 
 GOOD = """\
 scenario: probe
@@ -130,12 +130,12 @@ def test_experiment_run_refuses_a_malformed_scenario_before_starting_anything(tm
     bad = tmp_path / "bad.yaml"
     bad.write_text(GOOD.replace("spin_hz: 200.0", "spin_hz: -5"))
     record = tmp_path / "rec"
-    done = subprocess.run([str(executable_path("amb_driver", "experiment")), "run", str(bad), "--record",
+    done = subprocess.run([str(executable_path("amb_bringup", "experiment")), "run", str(bad), "--record",
                            str(record), "--json"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done.stderr
     assert f"{bad}:10: runs[1].spin_hz: got -5.0" in done.stderr or f"{bad}:10: runs[1].spin_hz: got -5" in done.stderr
     assert not record.exists()
-    missing = subprocess.run([str(executable_path("amb_driver", "experiment")), "run", "no_such_scenario"],
+    missing = subprocess.run([str(executable_path("amb_bringup", "experiment")), "run", "no_such_scenario"],
                              capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "shipped: " in missing.stderr and "table3" in missing.stderr
 

@@ -11,8 +11,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from amb_driver.bags import read_topic
-from amb_driver.node_processes import executable_path
+from amb_driver.framework.bags import read_topic
+from amb_driver.framework.node_processes import executable_path
 from amb_ident.experiment_bag import read_experiment
 
 pytestmark = pytest.mark.ros
@@ -34,7 +34,7 @@ def test_an_excitation_in_a_scenario_is_applied_recorded_and_identifiable(contro
     path = tmp_path / "excited.yaml"
     path.write_text(SCENARIO.format(controller=controller_file))
     record = tmp_path / "run"
-    done = subprocess.run([str(executable_path("amb_driver", "experiment")), "run", str(path), "--record",
+    done = subprocess.run([str(executable_path("amb_bringup", "experiment")), "run", str(path), "--record",
                            str(record), "--json"], capture_output=True, text=True, timeout=500)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
@@ -58,7 +58,7 @@ def test_an_excitation_in_a_scenario_is_applied_recorded_and_identifiable(contro
     # (zero where none was published) gives the recorded currents exactly (the graph reproduces
     # the offline loop to the bit); without the excitation the currents differ from its start on.
     from amb_control.lqgi import LQGiController
-    from amb_driver.run_metrics import arrays_from_bag
+    from amb_bringup.run_metrics import arrays_from_bag
 
     arrays, _, problems = arrays_from_bag(bag)
     assert not problems, problems
@@ -72,6 +72,6 @@ def test_an_excitation_in_a_scenario_is_applied_recorded_and_identifiable(contro
         else:
             assert same[:1500].all() and not same[1501:].any()
     # The run report skips the excitation record: one run, no problem from it.
-    from amb_ident.run_report import report_run
+    from amb_bringup.run_report import report_run
     report = report_run(record)
     assert list(report.metrics) == ["excited"] and not report.problems, report.problems

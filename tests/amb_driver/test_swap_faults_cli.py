@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from amb_driver.cli.experiment import main
+from amb_bringup.cli.experiment import main
 
 pytestmark = pytest.mark.ros
 
@@ -42,7 +42,7 @@ def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file,
                             "residual_threshold_source": "thresholds file"}, r["monitor"]
     # the swap scenario's event metrics from its bag alone equal the live run's exactly: the same
     # /amb/switch events and samples through the same run_metrics code (tolerance 0)
-    from amb_ident.run_report import report_run
+    from amb_bringup.run_report import report_run
 
     report = report_run(tmp_path / "swap")
     assert not [p for run in report.runs for p in run.problems], [run.problems for run in report.runs]
@@ -85,8 +85,8 @@ def test_thresholds_are_calibrated_per_swapped_controller_and_an_unloadable_one_
 
     from amb_control.lqgi import file_sha256
     from amb_control.residual_thresholds import load_residual_thresholds
-    from amb_driver.cli.experiment import ScenarioFiles, calibrate_thresholds, resolve_scenario
-    from amb_driver.scenario import load_scenario
+    from amb_bringup.cli.experiment import ScenarioFiles, calibrate_thresholds, resolve_scenario
+    from amb_bringup.scenario import load_scenario
 
     scenario = load_scenario(resolve_scenario("swap"))
     scenario = dataclasses.replace(scenario, monitor_calibration=dataclasses.replace(

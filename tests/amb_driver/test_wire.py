@@ -8,7 +8,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from amb_msgs.msg import (BearingSensors, CoilCurrents, PositionReference, RectifierDuty, RectifierMeasurement,
                           ReferenceCorrection)
-from amb_driver.nodes.wire import (CorrectionEncoder, CurrentsEncoder, SensorsEncoder, decode_or_report,
+from amb_driver.framework.wire import (CorrectionEncoder, CurrentsEncoder, SensorsEncoder, decode_or_report,
                                    header_bytes, pack_duty, stamped_header, unpack_correction, unpack_currents,
                                    unpack_duty, unpack_rectifier_measurement, unpack_reference,
                                    unpack_sensor_sample, unpack_sensors)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from amb_ident.cli.identify import main
+from amb_bringup.cli.identify import main
 
 
 @pytest.mark.parametrize("argv, expected", [
@@ -25,7 +25,7 @@ def test_a_missing_bag_and_a_bag_without_an_experiment_are_refused(tmp_path, cap
     assert main(["bag", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out")]) == 2
     assert "does not exist" in capsys.readouterr().err
 
-    from amb_driver.bags import BagRecorder
+    from amb_driver.framework.bags import BagRecorder
     with BagRecorder(tmp_path / "plain", {"/amb/currents": "amb_msgs/msg/CoilCurrents"}):
         pass
     assert main(["bag", str(tmp_path / "plain"), "--out", str(tmp_path / "out")]) == 2
@@ -40,8 +40,8 @@ def test_the_identification_plan_is_a_scenario_and_its_errors_name_the_line(tmp_
 
     import yaml
 
-    from amb_driver.node_processes import executable_path
-    from amb_ident.cli.identify import identification_scenario, scenario_plan
+    from amb_driver.framework.node_processes import executable_path
+    from amb_bringup.cli.identify import identification_scenario, scenario_plan
     from amb_ident.excitation import default_plan
 
     assert main(["plan"]) == 0
@@ -61,7 +61,7 @@ def test_the_identification_plan_is_a_scenario_and_its_errors_name_the_line(tmp_
     assert main(["run", "--scenario", str(bad), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert f"{bad}:4: identification.plan: " in err and "amplitude_m" in err, err
-    done = subprocess.run([str(executable_path("amb_driver", "experiment")), "run", str(bad), "--record", str(out)],
+    done = subprocess.run([str(executable_path("amb_bringup", "experiment")), "run", str(bad), "--record", str(out)],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and f"{bad}:4: identification.plan: " in done.stderr, done.stderr
     assert not (out / "bags").exists()

@@ -14,11 +14,11 @@ import pytest
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation
 from amb_control.lqgi import LQGiController
-from amb_driver.nodes.qos import MONITOR_QOS
-from amb_driver.nodes.wire import sample_of
-from amb_driver.bags import bag_custom_data, bag_status, read_topic
-from amb_driver.sample_inputs import sample_stamp
-from amb_ident.cli.identify import SETTLE_S, record_on_graph
+from amb_driver.framework.qos import MONITOR_QOS
+from amb_driver.framework.wire import sample_of
+from amb_driver.framework.bags import bag_custom_data, bag_status, read_topic
+from amb_driver.framework.sample_inputs import sample_stamp
+from amb_bringup.cli.identify import SETTLE_S, record_on_graph
 from amb_ident.excitation import ExcitationSettings, excitation_signal
 from amb_ident.experiment_bag import EXPERIMENT_KEY, read_experiment
 from graph_probe import GraphProbe
@@ -98,7 +98,7 @@ def test_bag_holds_what_was_published_and_what_was_applied(controller_file, tmp_
             np.testing.assert_array_equal(u, data.u[k - first])
 
     # The pipeline's record of the bag: the same arrays, described by the bag alone.
-    from amb_ident.cli.identify import record_from_bag
+    from amb_bringup.cli.identify import record_from_bag
 
     rec = record_from_bag(bag)
     assert rec.kind == "prbs" and rec.channels == (0, 1, 2, 3) and rec.first_sample == first
@@ -112,7 +112,7 @@ def test_start_and_stop_through_the_services_and_no_change_while_recording(contr
     # while recording (the change is refused with the reason), ~/stop finalizes the bag.
     from std_srvs.srv import Trigger
 
-    from amb_driver.node_processes import NodeGraph, NodeProcess
+    from amb_driver.framework.node_processes import NodeGraph, NodeProcess
 
     bag = tmp_path / "manual"
     # Stabilizer, recorder and the probe: the driver starts only once all three have matched.

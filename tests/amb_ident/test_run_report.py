@@ -1,4 +1,4 @@
-"""Run reports (amb_ident.run_report, the ``report`` CLI): a run directory of two recorded runs and
+"""Run reports (amb_bringup.run_report, the ``report`` CLI): a run directory of two recorded runs and
 one bag whose writer was killed, reported from the bags alone with the runner's metrics; a fault run
 with a controller swap whose switch and fault events come back from its bag."""
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
-from amb_driver.bags import BagRecorder
-from amb_driver.run_metrics import (
+from amb_driver.framework.bags import BagRecorder
+from amb_bringup.run_metrics import (
     MONITOR_NODE,
     FaultEvent,
     RunArrays,
@@ -22,9 +22,9 @@ from amb_driver.run_metrics import (
     compute_metrics,
     held,
 )
-from amb_ident.cli.report import main
+from amb_bringup.cli.report import main
 from amb_ident.errors import RunReportError
-from amb_ident.run_report import metrics_json, report_run
+from amb_bringup.run_report import metrics_json, report_run
 from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus, PositionReference
 
 TOPICS = {

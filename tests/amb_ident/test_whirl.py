@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from amb_control.closed_loop import simulate_closed_loop
+from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.lqgi import LQGiController
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator

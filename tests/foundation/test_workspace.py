@@ -1,4 +1,4 @@
-"""The workspace is a normal ROS 2 workspace: five packages in the ament index, executables where
+"""The workspace is a normal ROS 2 workspace: six packages in the ament index, executables where
 `ros2 run` looks for them, and manifests a stock Jazzy toolchain accepts."""
 
 import importlib
@@ -11,11 +11,11 @@ from ament_index_python.packages import get_package_prefix, get_packages_with_pr
 from catkin_pkg.package import parse_package
 
 WORKSPACE = Path(os.environ["AMB_WORKSPACE"])
-PACKAGES = ["amb_msgs", "amb_driver", "amb_control", "amb_ident", "rectifier_control"]
+PACKAGES = ["amb_msgs", "amb_driver", "amb_ident", "amb_control", "rectifier_control", "amb_bringup"]
 PYTHON_PACKAGES = PACKAGES[1:]
 
 
-def test_ament_index_lists_all_five_packages():
+def test_ament_index_lists_all_six_packages():
     index = get_packages_with_prefixes()
     for name in PACKAGES:
         assert name in index, f"{name} missing from the ament index"

@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from amb_driver.bags import bag_status
+from amb_driver.framework.bags import bag_status
 from rectifier_control.cli.rectifier_experiment import main
 
 pytestmark = pytest.mark.ros

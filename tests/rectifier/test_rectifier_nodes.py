@@ -10,8 +10,8 @@ import pytest
 import yaml
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
-from amb_driver.node_processes import NodeGraph, NodeProcess
-from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess
+from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
 from rectifier_control.circuit import load_circuit, read_config
 from rectifier_control.cli.rectifier_design import write_design

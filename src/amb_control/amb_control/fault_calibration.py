@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from amb_control.addon_file import AddonDesign
-from amb_control.closed_loop import simulate_closed_loop
+from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.fault_detection import (ResidualDesign, ResidualSettings, calibrated_threshold,
                                          detection_signal)
 from amb_control.lqgi import BumplessTransfer, LQGiController

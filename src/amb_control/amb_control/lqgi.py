@@ -29,7 +29,7 @@ import scipy.linalg as sla
 
 from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof, feedback_matrices_from_2dof
 from amb_control.errors import ControllerFileError, ControllerStateError, DesignError, DesignParamsError
-from amb_driver.config_file import fields_mapping, load_yaml_section
+from amb_driver.framework.config_file import fields_mapping, load_yaml_section
 from amb_control.controller_file import ControllerFile, load_controller, save_controller
 from amb_ident.model_file import DesignModel, SystemMatrices
 from amb_control.weighting import InputWeightingParams, input_weighting

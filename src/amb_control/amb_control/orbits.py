@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from amb_control.errors import OrbitError
-from amb_driver.config_file import fields_mapping
+from amb_driver.framework.config_file import fields_mapping
 
 SHAPES = ("circle", "oval")
 MOTIONS = ("rotational", "translational")

@@ -44,7 +44,7 @@ import numpy as np
 from amb_control.analysis import controller_from_2dof
 from amb_control.controller_file import ControllerFile
 from amb_control.errors import DesignError, DesignParamsError
-from amb_driver.config_file import fields_mapping
+from amb_driver.framework.config_file import fields_mapping
 from amb_control.lqgi import reference_closed_loop
 
 if TYPE_CHECKING:  # the design functions import it: the add-on node running a loaded design needs none

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from amb_control.errors import ThresholdFileError
-from amb_driver.config_file import load_yaml_section
+from amb_driver.framework.config_file import load_yaml_section
 from amb_driver.rig import check_number
 
 THRESHOLDS_FORMAT_VERSION = 1

@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 from amb_driver.errors import SettingError
-from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 
 FAULT_KINDS = ("sensor_gain", "sensor_dropout", "actuator_gain", "amplifier_saturation", "plant_change")

@@ -25,7 +25,7 @@ moves with the sample (a zero stamp, never set by its publisher, stays zero). A 
 when the replayed range starts (a reference step published for an earlier sample) is carried in:
 the latest earlier message of a topic that has none for the first replayed sample goes out with
 it, renumbered to its sample, on every pass. The messages are decoded and re-encoded with the amb
-typestore (``amb_driver.bags.amb_typestore``), so they are valid CDR of the recorded type.
+typestore (``amb_driver.framework.bags.amb_typestore``), so they are valid CDR of the recorded type.
 
 This module does not import rclpy; the driver node publishes what it returns.
 """
@@ -40,10 +40,10 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from amb_driver.bags import amb_typestore, bag_status, read_samples, read_topic, sample_ranges_text
+from amb_driver.framework.bags import amb_typestore, bag_status, read_samples, read_topic, sample_ranges_text
 from amb_driver.errors import BagError, ReplayError
 from amb_driver.fault_injection import InjectedFault
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.sample_inputs import sample_stamp
 from amb_driver.simulator import SensorSample
 
 #: The topic whose messages are the replayed samples, and its type.

@@ -39,7 +39,7 @@ import numpy as np
 import scipy.signal
 
 from amb_ident.errors import ExcitationError
-from amb_driver.config_file import load_yaml_section
+from amb_driver.framework.config_file import load_yaml_section
 from amb_ident.frd import Multisine, multisine, schroeder_phases
 
 N_CHANNELS = 4

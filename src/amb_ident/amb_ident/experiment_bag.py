@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from amb_driver.bags import bag_custom_data, read_samples, read_topic
-from amb_driver.run_metrics import held
+from amb_driver.framework.bags import bag_custom_data, read_samples, read_topic
+from amb_driver.framework.sample_inputs import held
 from amb_ident.errors import BagError
 
 EXPERIMENT_KEY = "amb_ident.experiment"
@@ -65,7 +65,7 @@ def read_experiment(path: Path | str) -> ExperimentData:
         raise BagError(f"bag {path} does not exist")
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"bag {path} was not finalized (no metadata.yaml): the experiment may be cut "
-                       "short; its samples are readable (amb_driver.bags.read_samples) and its "
+                       "short; its samples are readable (amb_driver.framework.bags.read_samples) and its "
                        "description is in custom_data.json, but identification needs a whole experiment")
     raw = bag_custom_data(path).get(EXPERIMENT_KEY)
     if raw is None:

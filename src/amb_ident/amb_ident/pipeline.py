@@ -98,7 +98,7 @@ from amb_ident.error_bound import (
     multiplicative_error,
 )
 from amb_ident.errors import AmbIdentError, IdentificationError
-from amb_driver.config_file import fields_mapping, load_yaml_section
+from amb_driver.framework.config_file import fields_mapping, load_yaml_section
 from amb_ident.excitation import (
     ARX_SIGNALS,
     SIGNALS,
@@ -1290,7 +1290,7 @@ def simulate_identification_experiments(rig, controller, seed: int = 0, plan: Ex
     """Run a plan's experiments on the simulated rig in closed loop and return its records.
 
     ``rig`` is an ``amb_driver.rig.Rig``; ``controller`` the stabilizer object the node runs (e.g.
-    ``LQGiController``), stepped by ``amb_control.closed_loop.simulate_closed_loop`` on one
+    ``LQGiController``), stepped by ``amb_driver.closed_loop.simulate_closed_loop`` on one
     ``Simulator(rig, seed)``: it levitates for ``plan.settle_s``, then takes the plan's records in
     order with ``plan.gap_s`` between them. The excitation of each record is the plan's generator
     read from the record's first sample (what the recorder node publishes); a hammer record's hits
@@ -1298,7 +1298,7 @@ def simulate_identification_experiments(rig, controller, seed: int = 0, plan: Ex
     stabilizer's ``K(z)`` (``LQGiDesign.feedback_controller()``), stored in the hammer records for
     the closed-loop tip fit. Raises ``IdentificationError`` if the rotor touches down.
     """
-    from amb_control.closed_loop import simulate_closed_loop
+    from amb_driver.closed_loop import simulate_closed_loop
     from amb_driver.simulator import Simulator
 
     plan = default_plan() if plan is None else plan

@@ -46,7 +46,7 @@ from amb_control.errors import AmbControlError, ControllerFileError, DesignParam
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, save_design
 from amb_ident.model_file import SystemMatrices, load_model, save_model
-from amb_driver.cli.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, UsageError
 from amb_driver.errors import AmbDriverError
 from amb_ident.errors import AmbIdentError, ReductionError
 

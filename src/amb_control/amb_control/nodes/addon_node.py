@@ -57,15 +57,15 @@ from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_desi
 from amb_control.lqgi import file_sha256
 from amb_control.nodes.switch_events import CHANGE_REASON, STABILIZER_NODE, SWITCH_TOPIC, SwitchEvents, SwitchRequest
 from amb_control.repetitive import MODES, AddonHandover, RepetitiveAddon
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_reference,
+from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_reference,
                                    unpack_sensors)
-from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
-from amb_driver.sample_inputs import SampleAlignedInput, sample_stamp
+from amb_driver.framework.sample_inputs import SampleAlignedInput, sample_stamp
 
 SWITCH_PARAMETERS = ("mode", "design_file")
 
@@ -140,7 +140,7 @@ class AddonNode(Node):
         self._zero = np.zeros(n)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.pub = create_counted_publisher(self, ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
-        self._wire = CorrectionEncoder()  # published serialized (amb_driver/nodes/wire.py)
+        self._wire = CorrectionEncoder()  # published serialized (amb_driver/framework/wire.py)
         self.events = SwitchEvents(self, self.Ts)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)

@@ -59,15 +59,15 @@ from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OBSERVER_SETTLE_S, 
 from amb_control.lqgi import file_sha256, load_controller_checked
 from amb_control.residual_thresholds import ResidualThresholds, load_residual_thresholds
 from amb_control.nodes.switch_events import STABILIZER_NODE, SWITCH_TOPIC
-from amb_driver.nodes.diagnostics import ERROR, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.nodes.diagnostics import OK as DIAG_OK
-from amb_driver.nodes.diagnostics import WARN as DIAG_WARN
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import decode_or_report, unpack_currents, unpack_sensor_sample
-from amb_driver.parameter_spec import ParameterSpec
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.diagnostics import ERROR, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.diagnostics import OK as DIAG_OK
+from amb_driver.framework.diagnostics import WARN as DIAG_WARN
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.wire import decode_or_report, unpack_currents, unpack_sensor_sample
+from amb_driver.framework.parameter_spec import ParameterSpec
+from amb_driver.framework.sample_inputs import sample_stamp
 from amb_ident.errors import ModelFileError
 
 MONITOR_PARAMETERS = [

@@ -20,13 +20,13 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, PositionReference
 from amb_control.errors import OrbitError
 from amb_control.orbits import MOTIONS, SHAPES, SYNCS, OrbitReference, OrbitSettings
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher, publication_counts
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import CurrentsEncoder, decode_or_report, stamped_header, unpack_sensor_sample
-from amb_driver.parameter_spec import ParameterSpec
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher, publication_counts
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.wire import CurrentsEncoder, decode_or_report, stamped_header, unpack_sensor_sample
+from amb_driver.framework.parameter_spec import ParameterSpec
+from amb_driver.framework.sample_inputs import sample_stamp
 
 REFERENCE_PARAMETERS = [
     ParameterSpec("enabled", bool, True, "publish the orbit; false publishes zeros"),

@@ -57,15 +57,15 @@ from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import BumplessTransfer, LQGiController, file_sha256, load_controller_robust
 from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchRequest
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
-from amb_driver.nodes.wire import (CurrentsEncoder, decode_or_report, header_bytes, unpack_correction,
+from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.wire import (CurrentsEncoder, decode_or_report, header_bytes, unpack_correction,
                                    unpack_reference, unpack_sensors)
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
-from amb_driver.sample_inputs import SampleAlignedInput
+from amb_driver.framework.sample_inputs import SampleAlignedInput
 
 SHADOW_SAMPLES = 500  # 50 ms at 10 kHz: many observer time constants of a ~50 Hz design
 # The add-on counts as active while its latest correction, from a mode other than off, is this recent.
@@ -155,7 +155,7 @@ class StabilizerNode(Node):
         self._last_answer = b""
         self._y = np.zeros(n)
         self.pub = create_counted_publisher(self, CoilCurrents, "/amb/currents", SAMPLE_QOS)
-        # The lockstep path takes and publishes serialized messages (see amb_driver/nodes/wire.py).
+        # The lockstep path takes and publishes serialized messages (see amb_driver/framework/wire.py).
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
         self.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction, MONITOR_QOS,

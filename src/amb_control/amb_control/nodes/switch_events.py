@@ -18,9 +18,9 @@ from typing import Any
 from rclpy.node import Node
 
 from amb_msgs.msg import ControllerSwitch
-from amb_driver.nodes.diagnostics import create_counted_publisher
-from amb_driver.nodes.qos import EVENT_QOS
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.diagnostics import create_counted_publisher
+from amb_driver.framework.qos import EVENT_QOS
+from amb_driver.framework.sample_inputs import sample_stamp
 
 SWITCH_TOPIC = "/amb/switch"
 STABILIZER_NODE = "amb_stabilizer"  # the node whose controller the add-on and the fault monitor follow

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from amb_driver.errors import AmbDriverError
-from amb_driver.cli.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, UsageError
 from amb_driver.rig import AXES, RIG_FORMAT_VERSION, TIP_AXES, load_rig
 from amb_driver.rotor import rigid_body_properties
 from amb_driver.simulator import MODE_STATIONS, Simulator

@@ -4,7 +4,7 @@ Any run can be recorded: the node subscribes, raw (the CDR bytes are never deser
 topics its ``topics`` patterns name (``/amb/*``, ``/clock``, ``/diagnostics``, ``/rosout`` by
 default; a trailing ``*`` matches a prefix), the graph's known topics at once and any other match
 as it appears, and writes every message into the bag with its message definition embedded
-(``amb_driver.bags.BagRecorder``), so a reader without this workspace can decode it.
+(``amb_driver.framework.bags.BagRecorder``), so a reader without this workspace can decode it.
 
 Lossless at the lockstep rate: the per-sample topics are subscribed reliable and transient-local
 with the publishers' deep history, so a message published before this node matched its publisher
@@ -31,16 +31,15 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
-from amb_driver.bags import SAMPLE_QOS as BAG_SAMPLE_QOS
-from amb_driver.bags import BagRecorder
+from amb_driver.framework.bags import SAMPLE_QOS as BAG_SAMPLE_QOS
+from amb_driver.framework.bags import RUN_KEY, BagRecorder
 from amb_driver.errors import BagError
-from amb_driver.nodes.diagnostics import DIAGNOSTICS_QOS, OK, OWN_IN_BAG_KEY, Health, NodeDiagnostics
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import CLOCK_QOS, EVENT_QOS, SAMPLE_QOS
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import message_class, stamp_ns
-from amb_driver.parameter_spec import ParameterSpec
-from amb_driver.run_metrics import RUN_KEY
+from amb_driver.framework.diagnostics import DIAGNOSTICS_QOS, OK, OWN_IN_BAG_KEY, Health, NodeDiagnostics
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.qos import CLOCK_QOS, EVENT_QOS, SAMPLE_QOS
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.wire import message_class, stamp_ns
+from amb_driver.framework.parameter_spec import ParameterSpec
 
 DEFAULT_TOPICS = ("/amb/*", "/clock", "/diagnostics", "/rosout")
 

@@ -34,13 +34,13 @@ from amb_msgs.msg import BearingSensors, CoilCurrents
 from amb_driver.backends import DriverBackend, SimulatorBackend
 from amb_driver.errors import AmbDriverError, ReplayError
 from amb_driver.fault_injection import FAULT_PARAMETERS, InjectedFault
-from amb_driver.nodes.diagnostics import create_counted_publisher
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.plant_driver import PlantDriverNode
-from amb_driver.nodes.qos import SAMPLE_QOS
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import SensorsEncoder, message_class, unpack_currents
-from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.framework.diagnostics import create_counted_publisher
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.plant_driver import PlantDriverNode
+from amb_driver.framework.qos import SAMPLE_QOS
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.wire import SensorsEncoder, message_class, unpack_currents
+from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.replay import ReplayBackend, ReplaySettings, load_recording
 from amb_driver.rig import AXES, Rig, load_rig
 

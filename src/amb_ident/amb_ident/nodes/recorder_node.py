@@ -34,14 +34,14 @@ from rclpy.serialization import serialize_message
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference
-from amb_driver.nodes.diagnostics import OK, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import MONITOR_QOS, SAMPLE_QOS
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import sample_of
-from amb_driver.parameter_spec import ParameterSpec
-from amb_driver.bags import BagRecorder
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.diagnostics import OK, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.wire import sample_of
+from amb_driver.framework.parameter_spec import ParameterSpec
+from amb_driver.framework.bags import BagRecorder
+from amb_driver.framework.sample_inputs import sample_stamp
 from amb_ident.errors import AmbIdentError, BagError
 from amb_ident.experiment_bag import EXPERIMENT_KEY, TOPICS
 from amb_ident.excitation import ExcitationSettings, excitation_signal

@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from amb_driver.cli.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, UsageError
 from rectifier_control.circuit import load_circuit, read_config
 from rectifier_control.closed_loop import (
     RectifierControllerDesign, choke_tolerance, design_controller, load_controller_config,

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_driver.cli.arguments import CliParser, UsageError
-from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
+from amb_driver.framework.arguments import CliParser, UsageError
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError
 from rectifier_control.circuit import CircuitSpec
 from rectifier_control.errors import CircuitConfigError, SetpointError
 from rectifier_control.cli.rectifier_design import write_design
@@ -58,11 +58,11 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
     from rclpy.serialization import deserialize_message
 
     from amb_msgs.msg import RectifierDuty, RectifierMeasurement
-    from amb_driver.nodes.executor import graph_executor
-    from amb_driver.nodes.ros_parameters import RemoteParameters
-    from amb_driver.nodes.qos import MONITOR_QOS
-    from amb_driver.nodes.wire import sample_of
-    from amb_driver.bags import BagRecorder
+    from amb_driver.framework.executor import graph_executor
+    from amb_driver.framework.ros_parameters import RemoteParameters
+    from amb_driver.framework.qos import MONITOR_QOS
+    from amb_driver.framework.wire import sample_of
+    from amb_driver.framework.bags import BagRecorder
 
     Ts = circuit.Ts
     spp = circuit.samples_per_period

@@ -21,7 +21,7 @@ import json
 import math
 import sys
 
-from amb_driver.cli.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, UsageError
 from rectifier_control.circuit import load_circuit
 from rectifier_control.closed_loop import MODES, design_controller, load_controller_config, source_offset_run
 from rectifier_control.errors import CircuitConfigError, RectifierError

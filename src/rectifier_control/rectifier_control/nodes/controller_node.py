@@ -24,12 +24,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
-from amb_driver.nodes.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.qos import LOCKSTEP_QOS, SAMPLE_QOS
-from amb_driver.nodes.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.nodes.wire import decode_or_report, header_bytes, pack_duty, unpack_rectifier_measurement
-from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.qos import LOCKSTEP_QOS, SAMPLE_QOS
+from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.wire import decode_or_report, header_bytes, pack_duty, unpack_rectifier_measurement
+from amb_driver.framework.parameter_spec import ParameterSpec
 from rectifier_control.simulator import RectifierSample
 from rectifier_control.closed_loop import MODES, OpenLoopDuty, RectifierController
 from rectifier_control.design_file import load_rectifier_design
@@ -78,7 +78,7 @@ class RectifierControllerNode(Node):
         self._duty = 0.0
         self._out = b""  # the serialized duty answering last_answered
         self.pub = create_counted_publisher(self, RectifierDuty, "/rectifier/duty", SAMPLE_QOS)
-        # Taken and published serialized, like the AMB loop (amb_driver/nodes/wire.py).
+        # Taken and published serialized, like the AMB loop (amb_driver/framework/wire.py).
         self.create_subscription(RectifierMeasurement, "/rectifier/measurement", self._on_measurement,
                                  LOCKSTEP_QOS, raw=True)
         self.answered = 0

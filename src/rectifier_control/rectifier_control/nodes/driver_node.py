@@ -16,11 +16,11 @@ import sys
 import numpy as np
 
 from amb_msgs.msg import RectifierDuty, RectifierMeasurement
-from amb_driver.nodes.executor import run_node
-from amb_driver.nodes.plant_driver import PlantDriverNode
-from amb_driver.nodes.ros_parameters import StartupParameterError
-from amb_driver.nodes.wire import CurrentsEncoder, stamped_header, unpack_duty
-from amb_driver.parameter_spec import ParameterSpec
+from amb_driver.framework.executor import run_node
+from amb_driver.framework.plant_driver import PlantDriverNode
+from amb_driver.framework.ros_parameters import StartupParameterError
+from amb_driver.framework.wire import CurrentsEncoder, stamped_header, unpack_duty
+from amb_driver.framework.parameter_spec import ParameterSpec
 from rectifier_control.circuit import load_circuit
 from rectifier_control.simulator import make_plant
 from rectifier_control.errors import RectifierError

@@ -4,7 +4,7 @@ and from the run's controller switches and fault verdicts (sec. 4.4).
 One pure module (numpy only) so that the live experiment runner, which computes them from what it
 received on the graph, and the ``report`` tool, which computes them from the run's bag alone, get
 the same floats from the same samples. ``arrays_from_bag`` turns a recorded run back into those
-arrays; it reads bags through ``amb_driver.bags`` and never imports rclpy.
+arrays; it reads bags through ``amb_driver.framework.bags`` and never imports rclpy.
 
 The event metrics express the controller-swap and fault-detection experiments of sec. 4.4 (fig.
 4.14: on a detected fault the add-on is disconnected and the LQGi alone keeps the rotor levitated):
@@ -24,13 +24,14 @@ from typing import Any
 
 import numpy as np
 
+from amb_driver.framework.bags import RUN_KEY
+from amb_driver.framework.sample_inputs import held
 from amb_driver.rig import AXES
 
 #: The sample time assumed for a bag without its run description: the rig's 10 kHz.
 DEFAULT_TS = 1e-4
 
 #: The ``custom_data`` key of a run bag's ``metadata.yaml`` holding the run description (JSON).
-RUN_KEY = "amb.run"
 
 #: Recorded topics the arrays come from.
 SENSORS_TOPIC = "/amb/sensors"
@@ -156,29 +157,6 @@ class RunArrays:
     def errors(self) -> np.ndarray:
         """The tracking error r - y per sample and axis, m."""
         return self.references - self.positions
-
-
-def held(samples_of_messages: Sequence[int] | np.ndarray, values: Sequence | np.ndarray, n: int,
-         ) -> np.ndarray:
-    """Per-sample values 0..n-1 from messages that apply from their sample on until the next one.
-
-    ``values`` is (m, k), one row per message of ``samples_of_messages`` (m,). Zero before the first
-    message; of several messages for one sample the later in the given order wins (as a dict filled
-    in arrival order). Messages for samples at or beyond ``n`` are ignored. Returns (n, k).
-    """
-    ks = np.asarray(samples_of_messages, dtype=np.int64).reshape(-1)
-    vals = np.asarray(values, dtype=float)
-    if vals.shape[:1] != ks.shape:
-        raise ValueError(f"held: {len(ks)} sample indices for {vals.shape[0] if vals.ndim else 0} "
-                         "value rows")
-    out = np.zeros((int(n),) + vals.shape[1:])
-    if len(ks) == 0 or n <= 0:
-        return out
-    order = np.argsort(ks, kind="stable")
-    last = np.searchsorted(ks[order], np.arange(int(n)), side="right") - 1
-    have = last >= 0
-    out[have] = vals[order[last[have]]]
-    return out
 
 
 def _rms(column: np.ndarray) -> float:
@@ -368,14 +346,14 @@ def nest_by_run(per_run: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def _ranges(ranges: Sequence[tuple[int, int]], limit: int = 8) -> str:
-    from amb_driver.bags import sample_ranges_text
+    from amb_driver.framework.bags import sample_ranges_text
 
     return f"{sample_ranges_text(ranges, limit)} ({sum(b - a + 1 for a, b in ranges)} samples)"
 
 
 def run_description(path: Path | str) -> tuple[dict[str, Any], list[str]]:
     """The ``amb.run`` description of a bag (``{}`` if unavailable) and why it is unavailable."""
-    from amb_driver.bags import bag_custom_data
+    from amb_driver.framework.bags import bag_custom_data
     from amb_driver.errors import BagError
 
     path = Path(path)
@@ -408,7 +386,7 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
     sample time is the description's, else ``DEFAULT_TS`` (said in the problems). A topic may be
     absent; a bag that cannot be opened at all raises ``amb_driver.errors.BagError``.
     """
-    from amb_driver.bags import bag_status, read_samples, read_topic
+    from amb_driver.framework.bags import bag_status, read_samples, read_topic
 
     path = Path(path)
     status = bag_status(path)

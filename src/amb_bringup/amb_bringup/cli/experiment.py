@@ -54,7 +54,7 @@
     ``levitating`` (no touchdown and peak |r - y| after the fault below a quarter of the backup
     clearance); ``false_alarms`` over the clean runs.
 
-``experiment run SCENARIO [--record DIR] [--json]`` runs any scenario file (``amb_driver.scenario``)
+``experiment run SCENARIO [--record DIR] [--json]`` runs any scenario file (``amb_bringup.scenario``)
 or a shipped one by name; the named experiments above are shortcuts for the shipped files with their
 command lines' times. An identification scenario (``identification``, ``whirl``) is handed to
 amb_ident's ``identify run|whirl --scenario`` with ``--record`` as its output directory.
@@ -81,13 +81,13 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_driver.cli.arguments import CliParser, UsageError
-from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
+from amb_driver.framework.arguments import CliParser, UsageError
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
-from amb_driver.run_metrics import (SWITCH_WINDOW_S, FaultEvent, RunArrays, SwitchEvent,
+from amb_bringup.run_metrics import (SWITCH_WINDOW_S, FaultEvent, RunArrays, SwitchEvent,
                                      amplitude_spectrum, compute_metrics, nest_by_run)
-from amb_driver.run_metrics import held as held_values
-from amb_driver.scenario import (PLACEHOLDERS, MonitorCalibration, Run, Scenario, ScenarioError, load_scenario,
+from amb_driver.framework.sample_inputs import held as held_values
+from amb_bringup.scenario import (PLACEHOLDERS, MonitorCalibration, Run, Scenario, ScenarioError, load_scenario,
                                  resolve_scenario)
 
 
@@ -194,11 +194,11 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     from std_srvs.srv import Trigger
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from amb_driver.nodes.diagnostics import FINAL_KEY, publication_totals
-    from amb_driver.nodes.executor import graph_executor
-    from amb_driver.nodes.ros_parameters import RemoteParameters
-    from amb_driver.nodes.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
-    from amb_driver.nodes.wire import (decode_or_report, unpack_correction, unpack_currents, unpack_reference,
+    from amb_driver.framework.diagnostics import FINAL_KEY, publication_totals
+    from amb_driver.framework.executor import graph_executor
+    from amb_driver.framework.ros_parameters import RemoteParameters
+    from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
+    from amb_driver.framework.wire import (decode_or_report, unpack_correction, unpack_currents, unpack_reference,
                                        unpack_sensor_sample)
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
@@ -796,7 +796,7 @@ def identification_experiment(scenario: Scenario, args: argparse.Namespace) -> i
         raise UsageError(f"--{given[0]}: not for an identification scenario (its records come from its plan)")
     command = "run" if scenario.identification.kind == "plan" else "whirl"
     out = args.record or str(Path("results") / scenario.name)
-    cmd = [str(executable_path("amb_ident", "identify")), command, "--scenario", str(scenario.source), "--out", out]
+    cmd = [str(executable_path("amb_bringup", "identify")), command, "--scenario", str(scenario.source), "--out", out]
     if args.controller:
         cmd += ["--controller", args.controller]
     if args.seed is not None:

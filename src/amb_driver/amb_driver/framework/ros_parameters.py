@@ -24,7 +24,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from amb_driver.parameter_spec import ParameterSpec, check_parameters
+from amb_driver.framework.parameter_spec import ParameterSpec, check_parameters
 
 _ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
               float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING, list: Parameter.Type.STRING_ARRAY}

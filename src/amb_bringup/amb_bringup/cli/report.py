@@ -18,10 +18,10 @@ from __future__ import annotations
 import json
 import sys
 
-from amb_driver.cli.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, UsageError
 from amb_driver.errors import BagError
 from amb_ident.errors import RunReportError
-from amb_ident.run_report import metrics_json, report_run, summary_text
+from amb_bringup.run_report import metrics_json, report_run, summary_text
 
 
 def build_parser() -> CliParser:

@@ -34,12 +34,12 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import FaultStatus
-from amb_driver.commands import CommandCounters, check_command
-from amb_driver.nodes.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.nodes.qos import CLOCK_QOS, EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
-from amb_driver.nodes.ros_parameters import declare_specs
-from amb_driver.parameter_spec import ParameterSpec
-from amb_driver.sample_inputs import sample_stamp
+from amb_driver.framework.commands import CommandCounters, check_command
+from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.qos import CLOCK_QOS, EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
+from amb_driver.framework.ros_parameters import declare_specs
+from amb_driver.framework.parameter_spec import ParameterSpec
+from amb_driver.framework.sample_inputs import sample_stamp
 
 PLANT_DRIVER_PARAMETERS = [
     ParameterSpec("seed", int, 0, "seed of every random disturbance", lo=0, hi=2**31 - 1, runtime=False),

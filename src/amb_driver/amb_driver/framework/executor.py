@@ -21,8 +21,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from amb_driver.nodes.diagnostics import FINAL_ACK_S, NodeDiagnostics
-from amb_driver.nodes.ros_parameters import StartupParameterError
+from amb_driver.framework.diagnostics import FINAL_ACK_S, NodeDiagnostics
+from amb_driver.framework.ros_parameters import StartupParameterError
 
 #: Longest a node keeps spinning after a stop signal to take in what is still arriving.
 DRAIN_LIMIT_S = 3.0

@@ -425,7 +425,7 @@ def _run(c: _Checker, value: Any, path: tuple, defaults: dict, max_spin: float, 
 def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str] | None = None) -> Scenario:
     """Validate a scenario document; ``metrics`` are the metric names accepted (name -> meaning)."""
     if metrics is None:
-        from amb_driver.run_metrics import METRICS as metrics
+        from amb_bringup.run_metrics import METRICS as metrics
     try:
         composed = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
@@ -517,7 +517,7 @@ def builtin_scenario_dir() -> Path:
     """Where the scenario files shipped with amb_driver are installed (share/amb_driver/scenarios)."""
     from ament_index_python.packages import get_package_share_directory
 
-    return Path(get_package_share_directory("amb_driver")) / "scenarios"
+    return Path(get_package_share_directory("amb_bringup")) / "scenarios"
 
 
 def resolve_scenario(name_or_path: str) -> Path:

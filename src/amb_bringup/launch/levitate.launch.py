@@ -16,7 +16,7 @@ from launch_ros.actions import Node
 
 
 def generate_launch_description() -> LaunchDescription:
-    default_params = os.path.join(get_package_share_directory("amb_driver"), "config", "levitate.yaml")
+    default_params = os.path.join(get_package_share_directory("amb_bringup"), "config", "levitate.yaml")
     params_file = LaunchConfiguration("params_file")
     controller_file = LaunchConfiguration("controller_file")
     return LaunchDescription([

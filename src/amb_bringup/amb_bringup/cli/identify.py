@@ -6,7 +6,7 @@
     experiment, each recorded into its own bag under ``DIR/bags``. Then runs the offline pipeline
     on the bags and writes the model file, the plots and ``identification.json`` into DIR. The
     plan, seed, controller and pipeline settings come from an identification scenario file
-    (``amb_driver.scenario``; default the shipped ``identification``); the flags override it.
+    (``amb_bringup.scenario``; default the shipped ``identification``); the flags override it.
 
 ``identify whirl [--scenario FILE] [--speeds 0,200,400] [--mode-hz 1100] [--out DIR] [--json]``
     Multisines around a bending mode at several spin speeds on the graph; the forward and backward
@@ -35,11 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from amb_driver.cli.arguments import CliParser, UsageError
-from amb_driver.cli.experiment import SIDE_CHANNEL_TIMEOUTS_S, default_controller_file, ensure_controller
-from amb_driver.node_processes import NodeGraph, NodeProcess, NodeStartError
-from amb_driver.bags import bag_status
-from amb_driver.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
+from amb_driver.framework.arguments import CliParser, UsageError
+from amb_bringup.cli.experiment import SIDE_CHANNEL_TIMEOUTS_S, default_controller_file, ensure_controller
+from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError
+from amb_driver.framework.bags import bag_status
+from amb_bringup.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
 from amb_ident.errors import AmbIdentError, BagError
 
 SETTLE_S = 0.2   # simulated time the stabilized rotor settles before an experiment starts
@@ -61,7 +61,7 @@ def record_on_graph(controller_file: Path, recorder_params: dict[str, Any], n_sa
     """
     Ts = float(recorder_params.get("sample_time_s", 1e-4))
     start = int(round(SETTLE_S / Ts))
-    # the lockstep watchdogs widened as for every side channel (amb_driver.cli.experiment)
+    # the lockstep watchdogs widened as for every side channel (amb_bringup.cli.experiment)
     driver = NodeProcess("amb_driver", "amb_driver_node", {
         "seed": seed, "rig_file": rig_file, "max_samples": start + n_samples + TAIL_SAMPLES,
         "wait_for_subscribers": 2 + other_listeners, "spin_setpoint_hz": float(spin_hz),

@@ -1,7 +1,7 @@
 """The report of a recorded experiment: metrics, figures and ``report.md`` from the run's bags alone.
 
 ``experiment run SCENARIO.yaml --record DIR`` records each run into its own bag; this module reads
-them back (``amb_driver.run_metrics.arrays_from_bag``) and computes each run's metrics with the same
+them back (``amb_bringup.run_metrics.arrays_from_bag``) and computes each run's metrics with the same
 function the live runner used, so the report repeats its figures exactly. Figures: the error
 amplitude spectra (figs. 3.13-3.15), a spectrogram of the front V error with the spin frequency
 (figs. 5.9, 6.8, 7.10), the orbits (front and rear) and the control effort (fig. 3.21). The bags'
@@ -25,7 +25,7 @@ import yaml
 
 from amb_driver.errors import BagError
 from amb_driver.rig import AXES
-from amb_driver.run_metrics import METRICS, RUN_KEY, RunArrays, amplitude_spectrum, arrays_from_bag, compute_metrics, nest_by_run
+from amb_bringup.run_metrics import METRICS, RUN_KEY, RunArrays, amplitude_spectrum, arrays_from_bag, compute_metrics, nest_by_run
 from amb_ident.errors import RunReportError
 
 #: Runs at least this long get a spectrogram, s.
@@ -88,7 +88,7 @@ def _is_bag(path: Path) -> bool:
 
 def _is_excitation_record(bag: Path) -> bool:
     """Whether ``bag`` is an identification recorder's experiment bag without a run description."""
-    from amb_driver.bags import bag_custom_data
+    from amb_driver.framework.bags import bag_custom_data
     from amb_ident.experiment_bag import EXPERIMENT_KEY
 
     try:
@@ -381,7 +381,7 @@ def _markdown(report: RunReport, out_dir: Path) -> str:
     runs = report.runs
     lines = [f"# Run report: {report.scenario}", "",
              f"From `{report.source}`: {len(runs)} bag{'s' if len(runs) != 1 else ''}, "
-             "metrics computed from the bags alone (`amb_driver.run_metrics`, as the live runner).", "",
+             "metrics computed from the bags alone (`amb_bringup.run_metrics`, as the live runner).", "",
              "## Runs", ""]
     lines += _table(["run", "bag", "samples", "received", "touchdown", "spin (sensors) [Hz]",
                      "settle", "labels"],

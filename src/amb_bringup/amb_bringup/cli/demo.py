@@ -125,9 +125,9 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
     from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
     from amb_control.cli.design import reduce_rig, rig_truth
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
-    from amb_driver.cli.experiment import run_on_graph
-    from amb_driver.node_processes import executable_path
-    from amb_ident.cli.identify import identification_scenario, identify_on_graph, scenario_plan
+    from amb_bringup.cli.experiment import run_on_graph
+    from amb_driver.framework.node_processes import executable_path
+    from amb_bringup.cli.identify import identification_scenario, identify_on_graph, scenario_plan
     from amb_ident.model_file import load_model
 
     out.mkdir(parents=True, exist_ok=True)
@@ -171,7 +171,7 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
     addon_file = Path(previous)  # holds all three internal models
 
     log("table 3 on the ROS graph (experiment table3: LQGi alone and with the repetitive add-on)")
-    experiment = str(executable_path("amb_driver", "experiment"))
+    experiment = str(executable_path("amb_bringup", "experiment"))
     done = subprocess.run([experiment, "table3", "--controller", str(controller_file), "--addon", str(addon_file),
                            "--duration", str(duration_s), "--seed", str(seed), "--out", str(addon_dir),
                            "--record", str(run_dir / "table3"), "--json"],
@@ -208,7 +208,7 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
     spin_up = json.loads(done.stdout.strip().splitlines()[-1])
 
     log(f"report of the recorded runs from their bags alone (report {run_dir})")
-    from amb_ident.run_report import report_run
+    from amb_bringup.run_report import report_run
     report = report_run(run_dir)
 
     log("boost rectifier on the ROS graph (rectifier_experiment, fig. 8.11)")

@@ -47,11 +47,13 @@ from amb_driver.errors import BagError
 BAG_VERSION = 9
 #: The custom data of a bag, written when it opens (``metadata.yaml`` only comes on close).
 CUSTOM_DATA_FILE = "custom_data.json"
+#: The custom-data key of a recorded run's description (scenario, run, sample time, metrics, ...).
+RUN_KEY = "amb.run"
 
 #: rmw's infinite duration as rosbag2 writes it into version 9 metadata.
 _INFINITE = QosTime(sec=9_223_372_036, nsec=854_775_807)
 
-#: The QoS the rig's per-sample publishers offer (amb_driver.nodes.qos.SAMPLE_QOS, which is an rclpy
+#: The QoS the rig's per-sample publishers offer (amb_driver.framework.qos.SAMPLE_QOS, which is an rclpy
 #: profile; this module has no rclpy): reliable, transient-local, keep-last 10000. Stored per connection so replay can offer the same profile.
 SAMPLE_QOS = Qos(
     history=QosHistory.KEEP_LAST,

@@ -4,6 +4,7 @@ must be matched to the sensor sample they belong to by index, never by arrival o
 from __future__ import annotations
 
 import bisect
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -54,3 +55,26 @@ class SampleAlignedInput:
             del self._values[: i - 1]
             i = 1
         return self._values[i - 1]
+
+
+def held(samples_of_messages: Sequence[int] | np.ndarray, values: Sequence | np.ndarray, n: int,
+         ) -> np.ndarray:
+    """Per-sample values 0..n-1 from messages that apply from their sample on until the next one.
+
+    ``values`` is (m, k), one row per message of ``samples_of_messages`` (m,). Zero before the first
+    message; of several messages for one sample the later in the given order wins (as a dict filled
+    in arrival order). Messages for samples at or beyond ``n`` are ignored. Returns (n, k).
+    """
+    ks = np.asarray(samples_of_messages, dtype=np.int64).reshape(-1)
+    vals = np.asarray(values, dtype=float)
+    if vals.shape[:1] != ks.shape:
+        raise ValueError(f"held: {len(ks)} sample indices for {vals.shape[0] if vals.ndim else 0} "
+                         "value rows")
+    out = np.zeros((int(n),) + vals.shape[1:])
+    if len(ks) == 0 or n <= 0:
+        return out
+    order = np.argsort(ks, kind="stable")
+    last = np.searchsorted(ks[order], np.arange(int(n)), side="right") - 1
+    have = last >= 0
+    out[have] = vals[order[last[have]]]
+    return out

@@ -1,1 +1,0 @@
-"""Command-line tools; the library never parses argv or prints."""
