@@ -84,6 +84,7 @@ import numpy as np
 from amb_driver.framework.arguments import CliParser, UsageError
 from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
+from amb_driver.framework.timeline import ParameterAction, Timeline
 from amb_bringup.run_metrics import (SWITCH_WINDOW_S, FaultEvent, RunArrays, SwitchEvent,
                                      amplitude_spectrum, compute_metrics, nest_by_run)
 from amb_driver.framework.sample_inputs import held as held_values
@@ -173,8 +174,9 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     ``amb_reference``) the orbit reference source; the stabilizer then waits for their inputs in
     lockstep, so the graph reproduces the offline loop. ``monitor`` (parameters of
     ``amb_fault_monitor``) adds the fault monitor. ``actions`` are ``(sample, node, {name: value})``
-    parameter changes the runner makes through the node's parameter service (atomically) once it
-    has received that sensor sample, as an operator with ``ros2 param set`` would.
+    parameter changes the runner makes through the node's parameter service (atomically), as an
+    operator with ``ros2 param set`` would, but exactly at that sample: the driver holds it until
+    they are answered (``amb_driver.framework.timeline``), so the same seed gives the same run.
 
     ``record`` adds the bag recorder (``amb_bag_recorder``) writing every topic of the run into
     that bag directory (``record_topics``, default the recorder's: /amb/*, /clock, /diagnostics,
@@ -203,7 +205,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
 
     positions, currents, tip, spin, received_at = {}, {}, {}, {}, {}
     refs, corrs, modes = {}, {}, {}
-    faults, switches, action_results = [], [], []
+    faults, switches = [], []
     duplicated = [0]
     touchdown = [False]
 
@@ -272,9 +274,11 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         node.create_subscription(ControllerSwitch, "/amb/switch", on_switch, EVENT_QOS)
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics,
                                  QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        pending = sorted(actions or [], key=lambda a: a[0])
-        clients = {name: RemoteParameters(node, name) for _, name, _ in pending}
-        in_flight: list = []
+        # Actions land exactly at their sample: the driver holds each action's sample until the
+        # calls are answered (amb_driver.framework.timeline). Past the run's end none is due.
+        timeline = Timeline([ParameterAction(int(k), name, values) for k, name, values in actions or []
+                             if k < n_samples], driver="amb_driver")
+        clients = {name: RemoteParameters(node, name) for name in timeline.nodes}
         # The nodes' own executor: this process hears every sample's messages, and rclpy's
         # wait-set executor would make it the slowest process of the loop.
         executor = graph_executor(context)
@@ -306,7 +310,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         driver = NodeProcess("amb_driver", "amb_driver_node", {
             "seed": seed, "max_samples": n_samples, "wait_for_start": True,
             "wait_for_subscribers": 2 + len(extra) + (recorder is not None),
-            "spin_setpoint_hz": float(spin_hz),
+            "spin_setpoint_hz": float(spin_hz), "hold_at_sample": timeline.hold,
             **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
         stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
             "controller_file": str(controller_file), "use_sim_time": True,
@@ -365,22 +369,29 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                 raise NodeStartError(f"the driver refused to start: {answer.message}")
             progress = Progress(label or "run", n_samples, 1.0 / load_rig().sampling.rate_hz)
 
+            def set_atomically(name: str, values: dict):
+                return clients[name].client.set_parameters_atomically(
+                    [Parameter(k, value=v) for k, v in values.items()])
+
+            def answer(future) -> tuple[bool, str] | None:
+                if not future.done():
+                    return None
+                res = future.result()
+                return (bool(res and res.result.successful), res.result.reason if res else "no answer")
+
+            def ready(k: int) -> bool:
+                # Every client is polled each time, so its discovery wait runs from the graph's start.
+                services = [c.ready() for c in clients.values()]
+                if not all(services):
+                    return False
+                # Every node has finished sample k - 1: the stabilizer answered it, the add-on sent
+                # c_k and the orbit source r_k (they answer sample k - 1 with them).
+                return k == 0 or ((k - 1) in currents and (addon is None or k in corrs)
+                                  and (orbit is None or k in refs))
+
             def act() -> None:
-                # An action is due once its sensor sample has been seen (the loop may run ahead)
-                # and its node's parameter services can answer (later ones wait behind it). Every
-                # client is polled each time, so its discovery wait runs from the graph's start.
-                ready = {name: c.ready() for name, c in clients.items()}
-                while pending and pending[0][0] in positions and ready[pending[0][1]]:
-                    at, name, values = pending.pop(0)
-                    future = clients[name].client.set_parameters_atomically(
-                        [Parameter(k, value=v) for k, v in values.items()])
-                    in_flight.append((at, name, values, future))
-                for item in list(in_flight):
-                    if item[3].done():
-                        in_flight.remove(item)
-                        res = item[3].result()
-                        action_results.append((item[0], item[1], item[2], bool(res and res.result.successful),
-                                               res.result.reason if res else "no answer"))
+                timeline.step(ready, lambda a: set_atomically(a.node, dict(a.values)), answer,
+                              lambda k: set_atomically("amb_driver", {"hold_at_sample": k}))
 
             while len(currents) < n_samples or len(positions) < n_samples:
                 executor.spin_once(timeout_sec=0.05)
@@ -408,7 +419,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                 elif time.monotonic() - last_progress > 5.0:
                     break
             end = time.monotonic() + 2.0
-            while in_flight and time.monotonic() < end:
+            while not timeline.done and time.monotonic() < end:
                 executor.spin_once(timeout_sec=0.05)
                 act()
         # Every node sends a final report with its publication counts as it exits.
@@ -451,7 +462,8 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     np.array([currents.get(k, zeros4) for k in ks]),
                     np.array([tip.get(k, np.zeros(2)) for k in ks]), np.array([spin.get(k, 0.0) for k in ks]),
                     touchdown[0], rate, held(refs), held(corrs), [mode_at(k) for k in ks], faults,
-                    switches, lost, duplicated[0], action_results, bag=record, published=published,
+                    switches, lost, duplicated[0],
+                    [(r.sample, r.node, dict(r.values), r.successful, r.reason) for r in timeline.results], bag=record, published=published,
                     final_reports=finals)
 
 

@@ -5,6 +5,12 @@ plant's measurement, waits for the command answering k, applies it and steps to 
 does not come within ``command_timeout_s`` (wall time) is a fault: the driver reports it on its
 fault topic, goes to its safe state (the plant's safe command) and stops stepping.
 
+Timeline holds (lockstep only): with ``hold_at_sample`` = k the driver steps to sample k and
+holds it, unpublished, until the parameter is set to another value. An experiment runner uses it so
+that its parameter calls for sample k (a hammer hit, a mode switch, a spin command) are in place
+before any node sees sample k, and the same seed gives the same run (``framework/timeline.py``).
+While it holds, nothing waits for a command, so no command timeout runs.
+
 Real time: a fixed-rate loop applies the latest command with a zero-order hold; commands that
 answer an older sample are late, samples with no answer at all are missing, and both are counted.
 
@@ -63,6 +69,9 @@ PLANT_DRIVER_PARAMETERS = [
     ParameterSpec("clock_divider", int, 10,
                   "publish /clock every N samples (1 kHz at 10 kHz sampling; header stamps are exact)",
                   lo=1, hi=10_000, runtime=False),
+    ParameterSpec("hold_at_sample", int, -1,
+                  "lockstep: step to this sample and hold it, unpublished, until this parameter changes "
+                  "(an experiment runner's timeline); -1 holds nothing", lo=-1, hi=2**62),
     ParameterSpec("realtime_rate_factor", float, 1.0,
                   "real-time mode: simulated seconds per wall second (above 1: faster than real time, "
                   "for a replay)", lo=1e-4, hi=100.0, runtime=False),
@@ -83,6 +92,8 @@ class PlantDriverNode(Node):
         self.startup_timeout_s = self.params["startup_timeout_s"]
         self.max_samples = self.params["max_samples"]
         self.clock_divider = self.params["clock_divider"]
+        self.hold_at_sample = self.params["hold_at_sample"]
+        self.held = False                # holding sample k, unpublished (hold_at_sample)
         self.command_width = command_width
         self.counters = CommandCounters()
         self.k = 0                       # the sample whose answer the driver waits for
@@ -154,6 +165,19 @@ class PlantDriverNode(Node):
             if "startup_timeout_s" in changes:
                 self.startup_timeout_s = changes["startup_timeout_s"]
             self.apply_parameters(changes)
+            if "hold_at_sample" in changes:
+                self.hold_at_sample = changes["hold_at_sample"]
+                if self.held and self.hold_at_sample != self.k:
+                    self.held = False
+                    self._published_at = time.monotonic()
+                    self._publish_sample()
+
+    def _publish_or_hold(self) -> None:
+        """Publish sample k, or hold it while ``hold_at_sample`` asks for it (lockstep)."""
+        if self.k == self.hold_at_sample and self.mode == "lockstep":
+            self.held = True
+            return
+        self._publish_sample()
 
     # --- sample publication -------------------------------------------------------------------
 
@@ -196,7 +220,7 @@ class PlantDriverNode(Node):
         self._start_timer.cancel()
         self.get_logger().info("controller present; publishing sample 0")
         if self.mode == "lockstep":
-            self._publish_sample()
+            self._publish_or_hold()
         else:
             self._rt_thread = threading.Thread(target=self._realtime_loop, daemon=True)
             self._rt_thread.start()
@@ -225,7 +249,7 @@ class PlantDriverNode(Node):
         if self.max_samples and self.k >= self.max_samples:
             self._finish()
             return
-        self._publish_sample()
+        self._publish_or_hold()
 
     def _on_command_realtime(self, sample: int, values: tuple[float, ...]) -> None:
         with self._lock:
@@ -296,8 +320,8 @@ class PlantDriverNode(Node):
                 if not self.safe_state:
                     self._enter_safe_state(time.monotonic() - self._published_at, code="controller_lost")
             return
-        if self.mode != "lockstep":
-            return  # the real-time loop judges its own command timeout
+        if self.mode != "lockstep" or self.held:
+            return  # the real-time loop judges its own command timeout; a held sample awaits none
         waited = time.monotonic() - self._published_at
         # Samples 0 and 1 include discovery: the controller's answer to 0, and to 1 the inputs other
         # nodes compute from sample 0 (an add-on's correction, a sensor-driven reference), whose
@@ -350,7 +374,7 @@ class PlantDriverNode(Node):
             message = f"{self.mode}, sample {self.k}" + (" (commands refused, late or missing)" if troubled else "")
         return Health(level, message, {
             "mode": self.mode, "sample": self.k, "started": self.started, "finished": self.finished,
-            "safe_state": self.safe_state, "commands_accepted": c.accepted, "commands_refused": c.refused,
+            "safe_state": self.safe_state, "held": self.held, "commands_accepted": c.accepted, "commands_refused": c.refused,
             "commands_late": c.late, "commands_missing": c.missing,
             **{f"refused_{kind}": n for kind, n in c.refusals_by_reason.items()}, **self.health_values()})
 
