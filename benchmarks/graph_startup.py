@@ -2,7 +2,7 @@
 Fast DDS discovery profile, side by side; each node module's import time; and the same graph's
 lockstep rate.
 
-``graph_start_s``: ``amb_bringup.cli.experiment.run_on_graph`` from its call to its return (every
+``graph_start_s``: ``amb_bringup.graph_run.run_on_graph`` from its call to its return (every
 node process started, discovered, 10 samples in lockstep, stopped in order) for driver, stabilizer,
 repetitive add-on and fault monitor. Each run is its own process, with
 ``FASTRTPS_DEFAULT_PROFILES_FILE`` pointing at ``config/fastdds_graph.xml`` (``profile``) or
@@ -28,7 +28,8 @@ from pathlib import Path
 
 RUN = """
 import sys, time
-from amb_bringup.cli.experiment import default_addon_pair, run_on_graph
+from amb_bringup.cli.experiment import default_addon_pair
+from amb_bringup.graph_run import run_on_graph
 controller, addon = default_addon_pair()
 t0 = time.monotonic()
 run = run_on_graph(controller, int(sys.argv[1]), addon={"mode": "repetitive", "design_file": str(addon)},

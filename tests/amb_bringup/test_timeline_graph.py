@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from amb_bringup.cli.experiment import run_on_graph
+from amb_bringup.graph_run import run_on_graph
 
 pytestmark = pytest.mark.ros
 

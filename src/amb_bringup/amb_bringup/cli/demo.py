@@ -125,7 +125,7 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
     from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
     from amb_control.cli.design import reduce_rig, rig_truth
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
-    from amb_bringup.cli.experiment import run_on_graph
+    from amb_bringup.graph_run import run_on_graph
     from amb_driver.framework.node_processes import executable_path
     from amb_bringup.cli.identify import identification_scenario, identify_on_graph, scenario_plan
     from amb_ident.model_file import load_model
