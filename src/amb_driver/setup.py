@@ -13,6 +13,14 @@ CONSOLE_SCRIPTS = [
     "rig_info = amb_driver.cli.rig_info:main",
 ]
 
+# The driver's backends by name, the `backend` parameter's choices (amb_driver.backends.BackendRegistry
+# reads them): this list is the registry's manifest, as a pluginlib XML file is ros2_control's. A
+# backend in another package registers itself in that package's setup.py under the same group.
+DRIVER_BACKENDS = [
+    "simulator = amb_driver.simulator_backend:SIMULATOR",
+    "replay = amb_driver.replay:REPLAY",
+]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -28,5 +36,5 @@ setup(
     maintainer="AMB toolkit maintainers",
     maintainer_email="maintainers@amb-toolkit.org",
     license="Apache-2.0",
-    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+    entry_points={"console_scripts": CONSOLE_SCRIPTS, "amb_driver.backends": DRIVER_BACKENDS},
 )

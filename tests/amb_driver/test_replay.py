@@ -14,7 +14,6 @@ import pytest
 
 from amb_driver.framework.bags import BagRecorder, amb_typestore
 from amb_driver.errors import ReplayError
-from amb_driver.fault_injection import InjectedFault
 from amb_driver.replay import ReplayBackend, ReplaySettings, load_recording
 from amb_driver.framework.sample_inputs import sample_stamp
 
@@ -85,12 +84,12 @@ def test_replayed_samples_are_renumbered_from_zero_and_the_driver_is_told_where_
     replay = ReplayBackend(load_recording(ReplaySettings(tmp_path / "run")), TS)
     assert replay.Ts == TS and replay.samples_available == 100 and not replay.loop
     for k in range(100):
-        _assert_is_recorded(replay.measure(), k, k)
+        _assert_is_recorded(replay.read(), k, k)
         assert replay.spin_hz == 200.0 + 1e-3 * k
-        replay.apply(np.full(4, 0.01 * k))
+        replay.write(np.full(4, 0.01 * k))
     assert np.array_equal(replay.commands[:, 0], 0.01 * np.arange(100))  # kept for comparison
     with pytest.raises(ReplayError, match=r"loop: sample 100 is past the end of the recording"):
-        replay.measure()
+        replay.read()
 
 
 def test_start_offset_replays_from_its_sample_as_sample_zero(tmp_path):
@@ -102,13 +101,13 @@ def test_start_offset_replays_from_its_sample_as_sample_zero(tmp_path):
     replay = ReplayBackend(rec)
     assert replay.samples_available == 75 and replay.Ts == TS
     for k in range(75):
-        _assert_is_recorded(replay.measure(), k, 25 + k)
-        replay.apply(np.zeros(4))
+        _assert_is_recorded(replay.read(), k, 25 + k)
+        replay.write(np.zeros(4))
 
     write_bag(tmp_path / "late", range(1000, 1050))
     rec = load_recording(ReplaySettings(tmp_path / "late", start_s=0.001), TS)
     assert rec.first_sample == 1010 and rec.n == 40
-    _assert_is_recorded(ReplayBackend(rec, TS).measure(), 0, 1010)
+    _assert_is_recorded(ReplayBackend(rec, TS).read(), 0, 1010)
 
 
 def test_loop_wraps_to_the_start_and_numbering_goes_on(tmp_path):
@@ -116,9 +115,9 @@ def test_loop_wraps_to_the_start_and_numbering_goes_on(tmp_path):
     replay = ReplayBackend(load_recording(ReplaySettings(tmp_path / "run", start_s=0.009, loop=True), TS))
     assert replay.samples_available is None and replay.recording.n == 10
     for k in range(35):
-        _assert_is_recorded(replay.measure(), k, 90 + k % 10)
+        _assert_is_recorded(replay.read(), k, 90 + k % 10)
         assert replay.recorded_sample(k) == 90 + k % 10
-        replay.apply(np.zeros(4))
+        replay.write(np.zeros(4))
     assert not np.isnan(replay.commands).any()  # the first pass's commands, all kept
 
 
@@ -212,14 +211,19 @@ def test_bad_settings_are_refused_naming_the_field(tmp_path):
 
 
 def test_a_replay_refuses_to_change_the_recorded_run(tmp_path):
+    """The spin is refused with the reason; disturbances and fault injection are capabilities a
+    replay lacks (None), which the driver refuses with the same reason; its side topics are its
+    own; its safe state applies no command and plays on."""
     write_bag(tmp_path / "run", range(10))
     replay = ReplayBackend(load_recording(ReplaySettings(tmp_path / "run"), TS))
-    for call in (lambda: replay.set_spin(100.0), lambda: replay.set_disturbance("hum", enabled=False),
-                 lambda: replay.inject_fault(InjectedFault("sensor_gain", 5, "V13", gain=0.5))):
-        with pytest.raises(ValueError, match="a replay cannot change the recorded run"):
-            call()
-    replay.clear_faults()  # nothing was injected: nothing to clear, no error
-    _assert_is_recorded(replay.measure(), 0, 0)
+    with pytest.raises(ValueError, match="^spin: a replay cannot change the recorded run"):
+        replay.set_spin(100.0, 10.0)
+    assert replay.disturbances is None and replay.faults is None and replay.side_topics is replay
+    assert replay.refusal_reason.startswith("a replay cannot change the recorded run (backend replay of ")
+    _assert_is_recorded(replay.read(), 0, 0)
+    replay.write_safe()
+    _assert_is_recorded(replay.read(), 1, 1)
+    assert np.isnan(replay.commands[0]).all()  # no command answered sample 0
 
 
 # --- on the graph ---------------------------------------------------------------------------------

@@ -41,3 +41,14 @@ class ReplayError(AmbDriverError, ValueError):
         self.field = field
         self.reason = reason
         super().__init__(f"{field}: {reason}")
+
+
+class BackendError(AmbDriverError, ValueError):
+    """A driver backend cannot be found, loaded or opened as asked, or refuses a change it cannot
+    take: names the parameter (``backend``, one of the backend's own, or the driver parameter whose
+    change is refused) and what would be accepted, or why the change cannot be made."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")

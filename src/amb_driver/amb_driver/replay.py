@@ -1,7 +1,8 @@
 """Replaying a recorded run: a bag's sensor stream as a driver backend.
 
-The ``replay`` backend stands where the simulator (or the rig) stands: ``measure()`` gives the
-recorded sensor sample, ``apply()`` takes the command that answers it and moves on. The driver node
+The ``replay`` backend (``amb_driver.backends``) stands where the simulator (or the rig) stands:
+``read()`` gives the recorded sensor sample, ``write()`` takes the command that answers it and moves
+on. The driver node
 around it is unchanged, so the graph sees a run: /clock, /amb/sensors numbered from 0 and stamped
 with the sample time, in lockstep (as fast as the controller answers) or in real time (at the
 recorded timing, or at a rate factor). A fault monitor, an add-on or an identification can thus be
@@ -9,7 +10,9 @@ run again against recorded data, and a fresh stabilizer with the recorded design
 state fed the recorded sensors computes the recorded currents again.
 
 What a replay cannot do is change the recorded run: spin, disturbances and faults are the
-recording's, and asking for others is refused (``ReplayError``, a ValueError).
+recording's. It has neither disturbances nor fault injection (those capabilities are None), so the
+driver refuses changes of them with ``refusal_reason``, and ``set_spin`` refuses with it too
+(``BackendError``, a ValueError). Its safe state applies no command: the recording plays on.
 
 The replayed range starts ``start_s`` into the recording and runs to its end; with ``loop`` it
 wraps to the start again. Sample ``start + i`` of the recording is replayed as k = i (then, looping,
@@ -27,6 +30,9 @@ the latest earlier message of a topic that has none for the first replayed sampl
 it, renumbered to its sample, on every pass. The messages are decoded and re-encoded with the amb
 typestore (``amb_driver.framework.bags.amb_typestore``), so they are valid CDR of the recorded type.
 
+The driver's parameters of this backend (``REPLAY_PARAMETERS``, ``replay.*``) are opened by
+``open_replay``: the registry's entry ``REPLAY``.
+
 This module does not import rclpy; the driver node publishes what it returns.
 """
 
@@ -36,13 +42,15 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NoReturn
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
+from amb_driver.backends import BackendContext, BackendType
 from amb_driver.framework.bags import amb_typestore, bag_status, read_samples, read_topic, sample_ranges_text
-from amb_driver.errors import BagError, ReplayError
-from amb_driver.fault_injection import InjectedFault
+from amb_driver.errors import BackendError, BagError, ReplayError
+from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.framework.sample_inputs import sample_stamp
 from amb_driver.simulator import SensorSample
 
@@ -262,11 +270,18 @@ def _side_topic(path: Path, topic: str, type_name: str | None, start: int, last:
 class ReplayBackend:
     """A recording as a driver backend (``amb_driver.backends.DriverBackend``).
 
-    ``measure()`` returns replayed sample k (recorded sample ``first_sample + i``, see the module
-    docstring); ``apply(currents)`` keeps the command (``commands``, the first pass) and advances.
-    Without ``loop``, ``samples_available`` is the recording's length and measuring past it raises
-    ``ReplayError``; with it, None (the replay wraps).
+    ``read()`` returns replayed sample k (recorded sample ``first_sample + i``, see the module
+    docstring); ``write(currents)`` keeps the command (``commands``, the first pass) and advances,
+    ``write_safe()`` advances without one. Without ``loop``, ``samples_available`` is the
+    recording's length and reading past it raises ``ReplayError``; with it, None (the replay wraps).
+    Its side topics are its own (``side_topics`` is the backend); it has no disturbances and no
+    fault injection.
     """
+
+    safe_state_text = "no command applied (the recording plays on)"
+    side_parameter = "replay.topics"
+    disturbances = None
+    faults = None
 
     def __init__(self, recording: Recording, sample_time_s: float | None = None) -> None:
         self.recording = recording
@@ -274,6 +289,16 @@ class ReplayBackend:
         self.k = 0
         self.commands = np.full((recording.n, 4), np.nan)  # A, the command answering each i, first pass
         self._store = amb_typestore()
+        bag = recording.settings.bag
+        self.side_topics = self
+        self.side_types = {topic: side.type_name for topic, side in recording.side.items()}
+        self.refusal_reason = (f"a replay cannot change the recorded run (backend replay of {bag}); "
+                               "spin, disturbances and faults are the recording's")
+        self.description = f"replay of {bag}"
+        self.notes = (f"replaying recorded samples {recording.first_sample}-{recording.last_sample} as "
+                      f"0-{recording.n - 1}" + (", looping" if self.loop else "")
+                      + (f"; with {', '.join(recording.side)}" if recording.side else ""),)
+        self.warnings = tuple(f"replay.bag: {problem}" for problem in recording.problems)
 
     @property
     def loop(self) -> bool:
@@ -303,17 +328,26 @@ class ReplayBackend:
         k = self.k if self.loop else min(self.k, r.n - 1)
         return float(r.spin_hz[self.index(k)])
 
-    def measure(self) -> SensorSample:
+    def read(self) -> SensorSample:
         r = self.recording
         i = self.index(self.k)
         return SensorSample(self.k, r.positions[i], r.tip[i], float(r.encoder_angle[i]),
                             float(r.spin_hz[i]), r.housing_accel[i], bool(r.touchdown[i]),
                             (float(r.tip_force[i, 0]), float(r.tip_force[i, 1])))
 
-    def apply(self, currents: np.ndarray) -> None:
+    def write(self, currents: np.ndarray) -> None:
         if self.k < self.recording.n:
             self.commands[self.k] = np.asarray(currents, dtype=float).reshape(4)
         self.k += 1
+
+    def write_safe(self) -> None:
+        """The safe state: no command answers the sample (``commands`` keeps NaN); advance."""
+        self.k += 1
+
+    def health(self) -> dict[str, Any]:
+        """The recorded index of the present sample (the last one once the recording ended)."""
+        k = self.k if self.loop else min(self.k, self.recording.n - 1)
+        return {"replay_recorded_sample": self.recorded_sample(k)}
 
     def side_messages(self, k: int) -> list[tuple[str, bytes]]:
         """``(topic, serialized message)`` of the side topics for replayed sample k, renumbered to
@@ -347,20 +381,46 @@ class ReplayBackend:
 
     # --- what a replay cannot change -------------------------------------------------------------
 
-    def refuse(self, what: str) -> NoReturn:
-        """Raise the ReplayError for a change of ``what``: the recorded run cannot change."""
-        raise ReplayError(what, f"a replay cannot change the recorded run (backend replay of "
-                                f"{self.recording.settings.bag}); spin, disturbances and faults are "
-                                "the recording's")
+    def set_spin(self, setpoint_hz: float, ramp_hz_per_s: float) -> None:
+        """Refused: the spin is the recording's."""
+        raise BackendError("spin", self.refusal_reason)
 
-    def set_spin(self, setpoint_hz: float, ramp_hz_per_s: float | None = None) -> None:
-        self.refuse("spin")
 
-    def set_disturbance(self, name: str, **settings) -> None:
-        self.refuse(f"disturbance {name}")
+#: The replay backend's parameters, as the driver declares them (``backend replay``).
+REPLAY_PARAMETERS = (
+    ParameterSpec("replay.bag", str, "", "backend replay: the bag whose /amb/sensors are replayed (required)",
+                  runtime=False),
+    ParameterSpec("replay.start_s", float, 0.0, "backend replay: start this far into the recording, s",
+                  lo=0.0, hi=1e9, runtime=False),
+    ParameterSpec("replay.loop", bool, False, "backend replay: wrap to the start at the end of the recording "
+                  "(else the driver stops there)", runtime=False),
+    ParameterSpec("replay.topics", list, [], "backend replay: recorded per-sample topics republished "
+                  "besides /amb/sensors, each sample's just before its sensors", runtime=False),
+)
 
-    def inject_fault(self, fault: InjectedFault) -> None:
-        self.refuse(f"fault {fault.kind}")
 
-    def clear_faults(self) -> None:
-        """Nothing was injected into a recording, so nothing to clear."""
+def open_replay(context: BackendContext, values: Mapping[str, Any]) -> ReplayBackend:
+    """The replay of ``values['replay.bag']`` at the rig's sample time; ``BackendError`` naming the
+    parameter that is wrong: no bag, one that is missing, unreadable, has gaps in the replayed
+    range or a start past its end (``replay.*``), or more ``max_samples`` than a recording without
+    ``replay.loop`` holds."""
+    if not values["replay.bag"]:
+        raise BackendError("replay.bag", "required with backend replay; accepted: the path of a recorded "
+                                         "bag (a directory or an .mcap file)")
+    try:
+        settings = ReplaySettings(Path(values["replay.bag"]), values["replay.start_s"], values["replay.loop"],
+                                  tuple(values["replay.topics"]))
+        recording = load_recording(settings, context.rig.Ts)
+    except ReplayError as err:
+        raise BackendError(f"replay.{err.field}", err.reason) from err
+    n = recording.n
+    if not settings.loop and context.max_samples > n:
+        raise BackendError("max_samples", f"got {context.max_samples}; accepted with backend replay and "
+                                          f"without replay.loop: an integer in [0, {n}] (the samples "
+                                          "recorded from replay.start_s)")
+    return ReplayBackend(recording, context.rig.Ts)
+
+
+#: The registry's entry (``amb_driver.backends``, ``setup.py``).
+REPLAY = BackendType("replay", "replay of a recorded bag's /amb/sensors (replay.*)", REPLAY_PARAMETERS,
+                     open_replay)

@@ -2,8 +2,16 @@
 /amb/currents, in lockstep with the controller (the default) or in real time.
 
 The lockstep and real-time machinery (time ownership, start-up, watchdog and safe state, command
-checks and counters) is ``PlantDriverNode``'s, shared with the rectifier driver. In the safe state the
-control currents are zero: the coils carry their bias only.
+checks and counters) is ``PlantDriverNode``'s, shared with the rectifier driver.
+
+The plant is a driver backend (``amb_driver.backends``) chosen by name with ``backend``, whose
+choices are the registry's (entry points ``amb_driver.backends``: the simulator, bag replay, and
+whatever else is installed), and opened from its own parameters (``<backend>.*``, declared from the
+registry's specs for the chosen backend only). The node asks the backend what it can do, never
+which backend it is: spin, disturbance and fault changes go to it when it has them, and are refused
+otherwise with the backend's reason; its side topics are published before each sample's sensors;
+its safe state (the simulator's: control currents zero, the coils at their bias) is what the plant
+gets when the driver goes safe.
 
 Fault injection (``amb_driver.fault_injection``, for the fault monitor of sec. 4.4): setting
 ``fault.kind`` to a fault class injects one fault with the ``fault.*`` values given in the same call
@@ -14,10 +22,10 @@ refused with the reason and nothing changes.
 Replay (``backend replay``, ``amb_driver.replay``): the sensors come from the /amb/sensors of the
 bag ``replay.bag`` from ``replay.start_s`` on, numbered from 0, with the recorded messages of
 ``replay.topics`` republished per sample just before the sensors of that sample; ``replay.loop``
-wraps at the end, else the driver stops there (``max_samples`` 0: the whole recording). Lockstep
-replays as fast as the controller answers, ``mode realtime`` at the recorded timing
-(``realtime_rate_factor`` 1) or at a rate factor. Spin, disturbances and faults are the
-recording's: changing them is refused with the reason.
+wraps at the end, else the driver stops there (``max_samples`` 0: a backend's whole supply,
+``samples_available``). Lockstep replays as fast as the controller answers, ``mode realtime`` at
+the recorded timing (``realtime_rate_factor`` 1) or at a rate factor. Spin, disturbances and faults
+are the recording's: changing them is refused with the reason.
 """
 
 from __future__ import annotations
@@ -25,14 +33,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-from pathlib import Path
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 
 from amb_msgs.msg import BearingSensors, CoilCurrents
-from amb_driver.backends import DriverBackend, SimulatorBackend
-from amb_driver.errors import AmbDriverError, ReplayError
+from amb_driver.backends import BackendContext, BackendRegistry, DriverBackend, FaultInput, refusal
+from amb_driver.errors import AmbDriverError, BackendError
 from amb_driver.fault_injection import FAULT_PARAMETERS, InjectedFault
 from amb_driver.framework.diagnostics import create_counted_publisher
 from amb_driver.framework.executor import run_node
@@ -41,26 +49,18 @@ from amb_driver.framework.qos import SAMPLE_QOS
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.framework.wire import SensorsEncoder, message_class, unpack_currents
 from amb_driver.framework.parameter_spec import ParameterSpec
-from amb_driver.replay import ReplayBackend, ReplaySettings, load_recording
 from amb_driver.rig import AXES, Rig, load_rig
 
-DRIVER_PARAMETERS = [
-    ParameterSpec("rig_file", str, "", "rig YAML file; empty for the built-in spindle", runtime=False),
-    ParameterSpec("backend", str, "simulator", "where sensors come from and currents go: the built-in "
-                  "simulator, or replay of a recorded bag (replay.*)", choices=("simulator", "replay"),
-                  runtime=False),
-    ParameterSpec("replay.bag", str, "", "backend replay: the bag whose /amb/sensors are replayed (required)",
-                  runtime=False),
-    ParameterSpec("replay.start_s", float, 0.0, "backend replay: start this far into the recording, s",
-                  lo=0.0, hi=1e9, runtime=False),
-    ParameterSpec("replay.loop", bool, False, "backend replay: wrap to the start at the end of the recording "
-                  "(else the driver stops there)", runtime=False),
-    ParameterSpec("replay.topics", list, [], "backend replay: recorded per-sample topics republished "
-                  "besides /amb/sensors, each sample's just before its sensors", runtime=False),
-]
 
-
-
+def driver_parameters(registry: BackendRegistry) -> list[ParameterSpec]:
+    """The driver's own parameters besides the plant driver's: the rig file, and the backend
+    with the registry's names as its choices."""
+    return [
+        ParameterSpec("rig_file", str, "", "rig YAML file; empty for the built-in spindle", runtime=False),
+        ParameterSpec("backend", str, "simulator", "where sensors come from and currents go: a backend "
+                      "registered under the entry points amb_driver.backends; its own parameters are "
+                      "named <backend>.*", choices=registry.names, runtime=False),
+    ]
 
 def spin_parameter_specs(rig: Rig) -> list[ParameterSpec]:
     """The spin drive's setpoint, bounded by the rig's rated speed, and its ramp rate."""
@@ -98,12 +98,11 @@ def disturbance_parameter_specs(rig: Rig) -> list[ParameterSpec]:
 
 
 class DriverNode(PlantDriverNode):
-    """Publishes the rig's sensors and applies the controller's current commands."""
+    """Publishes its backend's sensors and applies the controller's current commands to it."""
 
-    safe_state_text = "control currents zero, bias only"
-
-    def __init__(self) -> None:
-        super().__init__("amb_driver", DRIVER_PARAMETERS, measurement_topic="/amb/sensors",
+    def __init__(self, registry: BackendRegistry | None = None) -> None:
+        registry = registry or BackendRegistry.installed()
+        super().__init__("amb_driver", driver_parameters(registry), measurement_topic="/amb/sensors",
                          measurement_type=BearingSensors, command_topic="/amb/currents",
                          command_type=CoilCurrents, fault_topic="/amb/fault", command_width=len(AXES))
         params = self.params
@@ -116,84 +115,71 @@ class DriverNode(PlantDriverNode):
         disturbances = declare_specs(self, disturbance_specs, self._apply_disturbance_parameters)
         self.fault_settings = declare_specs(self, FAULT_PARAMETERS, self._apply_fault_parameters)
         self.injected: list[InjectedFault] = []
-        self.replay: ReplayBackend | None = None
-        self._side_publishers: dict[str, Any] = {}
-        if params["backend"] == "replay":
-            self.backend: DriverBackend = self._open_replay(params)
-        else:
-            self.backend = SimulatorBackend(self.rig, seed=params["seed"])
-            try:
-                # The rig starts at the setpoint speed; later setpoint changes ramp.
-                self.backend.set_spin(params["spin_setpoint_hz"], math.inf)
-            except ValueError as err:
-                raise StartupParameterError(f"spin_setpoint_hz: {err}") from err
-        # Start-up values of disturbances that differ from the rig file's go to the simulator.
-        changed = {s.name: disturbances[s.name] for s in disturbance_specs if disturbances[s.name] != s.default}
-        if changed:
-            try:
-                self._set_disturbances(changed)
-            except ValueError as err:
-                raise StartupParameterError(str(err)) from err
-        self.Ts = self.backend.Ts
+        self.backend_name = params["backend"]
+        self.backend = self._open_backend(registry)
+        backend = self.backend
+        self.Ts = backend.Ts
+        self.safe_state_text = backend.safe_state_text
         self.safe_command = np.zeros(len(AXES))
-        self._sensors_wire = SensorsEncoder("amb_rotor")
-        if self.fault_settings["fault.kind"] != "none":
-            try:
+        if backend.samples_available is not None:
+            self.max_samples = self.max_samples or backend.samples_available
+        self._side_publishers = self._side_topic_publishers()
+        try:
+            if params["spin_setpoint_hz"] != 0.0:
+                # The rig starts at the setpoint speed; later setpoint changes ramp. A setpoint of 0
+                # asks for nothing: the backend starts where it is (a rig at rest, a recording's spin).
+                self._set_spin(("spin_setpoint_hz",), params["spin_setpoint_hz"], math.inf)
+            # Start-up values of disturbances that differ from the rig file's go to the backend.
+            changed = {s.name: disturbances[s.name] for s in disturbance_specs
+                       if disturbances[s.name] != s.default}
+            if changed:
+                self._set_disturbances(changed)
+            if self.fault_settings["fault.kind"] != "none":
                 self._inject(self.fault_settings)
-            except ValueError as err:
-                raise StartupParameterError(str(err)) from err
+        except ValueError as err:
+            raise StartupParameterError(str(err)) from err
+        self._sensors_wire = SensorsEncoder("amb_rotor")
+        for note in backend.notes:
+            self.get_logger().info(note)
+        for warning in backend.warnings:
+            self.get_logger().warning(warning)
         self.start_machinery()
-        source = f"rig '{self.rig.name}'" if self.replay is None else f"replay of {params['replay.bag']}"
         self.get_logger().info(
-            f"{source}, {1.0 / self.Ts:.0f} Hz, {self.mode} mode, "
+            f"{backend.description}, {1.0 / self.Ts:.0f} Hz, {self.mode} mode, "
             f"waiting for {params['wait_for_subscribers']} sensor subscriber(s)")
 
-    def _open_replay(self, params: dict[str, Any]) -> ReplayBackend:
-        """The replay backend from the replay.* parameters; StartupParameterError naming the one
-        that is wrong (a bag that is missing, unreadable, has gaps, or a start past its end)."""
-        if not params["replay.bag"]:
-            raise StartupParameterError("replay.bag: required with backend replay; accepted: the path "
-                                        "of a recorded bag (a directory or an .mcap file)")
-        if params["spin_setpoint_hz"] != 0.0:
-            raise StartupParameterError("spin_setpoint_hz: a replay cannot change the recorded run; "
-                                        "the spin is the recording's (leave it at 0)")
-        if self.fault_settings["fault.kind"] != "none":
-            raise StartupParameterError("fault.kind: a replay cannot change the recorded run; accepted "
-                                        "with backend replay: 'none'")
+    def _open_backend(self, registry: BackendRegistry) -> DriverBackend:
+        """The chosen backend from the registry, opened from its own parameters (declared here from
+        its specs); StartupParameterError naming the parameter that is wrong."""
         try:
-            settings = ReplaySettings(Path(params["replay.bag"]), params["replay.start_s"],
-                                      params["replay.loop"], tuple(params["replay.topics"]))
-            recording = load_recording(settings, self.rig.Ts)
-        except ReplayError as err:
-            raise StartupParameterError(f"replay.{err}") from err
-        replay = ReplayBackend(recording, self.rig.Ts)
-        n = recording.n
-        if not settings.loop:
-            if self.max_samples > n:
-                raise StartupParameterError(
-                    f"max_samples: got {self.max_samples}; accepted with backend replay and without "
-                    f"replay.loop: an integer in [0, {n}] (the samples recorded from replay.start_s)")
-            self.max_samples = self.max_samples or n
-        for problem in recording.problems:
-            self.get_logger().warning(f"replay.bag: {problem}")
-        for topic, side in recording.side.items():
+            backend_type = registry.get(self.backend_name)
+            # A backend's parameters are start-up values (BackendType holds them to runtime=False),
+            # so a later change is refused by its spec before any apply function would see it.
+            values = declare_specs(self, list(backend_type.parameters), lambda changes: None)
+            context = BackendContext(self.rig, seed=self.params["seed"], max_samples=self.max_samples)
+            return backend_type.open(context, values)
+        except BackendError as err:
+            raise StartupParameterError(str(err)) from err
+
+    def _side_topic_publishers(self) -> dict[str, Any]:
+        """A publisher per side topic of the backend (none without the capability)."""
+        side = self.backend.side_topics
+        publishers: dict[str, Any] = {}
+        if side is None:
+            return publishers
+        for topic, type_name in side.side_types.items():
             try:
-                msg_type = message_class(side.type_name)
+                msg_type = message_class(type_name)
             except (ImportError, AttributeError) as err:
-                raise StartupParameterError(f"replay.topics: {topic} is recorded as {side.type_name}, "
+                raise StartupParameterError(f"{side.side_parameter}: {topic} has the type {type_name}, "
                                             f"which this installation cannot publish ({err})") from err
-            self._side_publishers[topic] = create_counted_publisher(self, msg_type, topic, SAMPLE_QOS)
-        self.replay = replay
-        self.get_logger().info(
-            f"replaying recorded samples {recording.first_sample}-{recording.last_sample} as 0-{n - 1}"
-            + (", looping" if settings.loop else "")
-            + (f"; with {', '.join(recording.side)}" if recording.side else ""))
-        return replay
+            publishers[topic] = create_counted_publisher(self, msg_type, topic, SAMPLE_QOS)
+        return publishers
 
     # --- the plant ----------------------------------------------------------------------------
 
     def measure_and_encode(self, sec: int, nanosec: int) -> bytes:
-        s = self.backend.measure()
+        s = self.backend.read()
         return self._sensors_wire.pack(
             sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle), float(s.spin_hz),
             s.housing_accel, s.tip_force, bool(s.touchdown))
@@ -202,26 +188,32 @@ class DriverNode(PlantDriverNode):
         return unpack_currents(raw)
 
     def apply(self, values: np.ndarray) -> None:
-        self.backend.apply(values)
+        self.backend.write(values)
+
+    def apply_safe(self) -> None:
+        self.backend.write_safe()
 
     def publish_side_messages(self, k: int) -> None:
-        if self.replay is not None:
-            for topic, raw in self.replay.side_messages(k):
+        side = self.backend.side_topics
+        if side is not None:
+            for topic, raw in side.side_messages(k):
                 self._side_publishers[topic].publish(raw)
 
     # --- parameters ---------------------------------------------------------------------------
 
-    def _refuse_under_replay(self, changes: dict[str, Any]) -> None:
-        replay = getattr(self, "replay", None)
-        if replay is not None:
-            replay.refuse(", ".join(sorted(changes)))  # ReplayError, a ValueError: refused
+    def _set_spin(self, names: Iterable[str], setpoint_hz: float, ramp_hz_per_s: float) -> None:
+        """The spin drive's setpoint and ramp to the backend; a refusal names ``names``."""
+        try:
+            self.backend.set_spin(setpoint_hz, ramp_hz_per_s)
+        except BackendError as err:
+            raise BackendError(", ".join(sorted(names)), err.reason) from None
 
     def apply_parameters(self, changes: dict[str, Any]) -> None:
-        if "spin_setpoint_hz" in changes or "spin_ramp_hz_per_s" in changes:
-            self._refuse_under_replay({k: v for k, v in changes.items() if k.startswith("spin_")})
+        spin = sorted(k for k in changes if k in ("spin_setpoint_hz", "spin_ramp_hz_per_s"))
+        if spin:
             setpoint = changes.get("spin_setpoint_hz", self.get_parameter("spin_setpoint_hz").value)
             ramp = changes.get("spin_ramp_hz_per_s", self.get_parameter("spin_ramp_hz_per_s").value)
-            self.backend.set_spin(setpoint, ramp)
+            self._set_spin(spin, setpoint, ramp)
 
     def _apply_disturbance_parameters(self, changes: dict[str, Any]) -> None:
         if not hasattr(self, "_sensors_wire"):
@@ -229,25 +221,33 @@ class DriverNode(PlantDriverNode):
         self._set_disturbances(changes)
 
     def _set_disturbances(self, changes: dict[str, Any]) -> None:
-        self._refuse_under_replay(changes)
+        target = self.backend.disturbances
+        if target is None:
+            raise refusal(self.backend, self.backend_name, changes, "disturbances")
         grouped: dict[str, dict[str, Any]] = {}
         for name, value in changes.items():
             _, dist, field = name.split(".", 2)
             grouped.setdefault(dist, {})[field] = value
         with self._lock:
             for dist, settings in grouped.items():
-                self.backend.set_disturbance(dist, **settings)
+                target.set_disturbance(dist, **settings)
 
+    def _fault_input(self, names: Iterable[str]) -> FaultInput:
+        """The backend's fault injection, or the refusal of a change of ``names`` without it."""
+        faults = self.backend.faults
+        if faults is None:
+            raise refusal(self.backend, self.backend_name, names, "fault injection")
+        return faults
 
     def _apply_fault_parameters(self, changes: dict[str, Any]) -> None:
-        if not hasattr(self, "injected"):
+        if not hasattr(self, "_sensors_wire"):
             return  # start-up values, read by the constructor
-        self._refuse_under_replay(changes)
+        faults = self._fault_input(changes)
         merged = {**self.fault_settings, **changes}
         with self._lock:
             if "fault.kind" in changes:
                 if changes["fault.kind"] == "none":
-                    self.backend.clear_faults()
+                    faults.clear_faults()
                     self.injected.clear()
                     self.get_logger().info("fault injection: every fault cleared")
                 else:
@@ -262,17 +262,14 @@ class DriverNode(PlantDriverNode):
         fault = InjectedFault(settings["fault.kind"], int(at), settings["fault.axis"], gain=settings["fault.gain"],
                               limit_a=settings["fault.limit_a"],
                               tip_stiffness_n_per_m=settings["fault.tip_stiffness_n_per_m"], duration_s=duration)
-        self.backend.inject_fault(fault)  # SettingError (a ValueError) names the field
+        self._fault_input(("fault.kind",)).inject_fault(fault)  # SettingError (a ValueError) names the field
         self.injected.append(fault)
         self.get_logger().warning(f"fault injection: {fault.describe()}")
 
     def health_values(self) -> dict[str, Any]:
-        values = {"spin_hz": float(self.backend.spin_hz),
-                  "injected_faults": "; ".join(f.describe() for f in self.injected)}
-        if self.replay is not None:
-            k = self.replay.k if self.replay.loop else min(self.replay.k, self.replay.recording.n - 1)
-            values["replay_recorded_sample"] = self.replay.recorded_sample(k)
-        return values
+        return {"spin_hz": float(self.backend.spin_hz),
+                "injected_faults": "; ".join(f.describe() for f in self.injected),
+                **self.backend.health()}
 
 
 def main(argv: list[str] | None = None) -> int:
