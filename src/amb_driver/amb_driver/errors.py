@@ -35,7 +35,7 @@ class BagError(AmbDriverError):
 
 class ReplayError(AmbDriverError, ValueError):
     """A bag cannot be replayed as asked: names the replay setting (bag, start_s, loop, topics) and
-    what would be accepted, or, for a change a replay refuses, what cannot change."""
+    what would be accepted."""
 
     def __init__(self, field: str, reason: str) -> None:
         self.field = field

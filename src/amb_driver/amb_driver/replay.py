@@ -2,12 +2,11 @@
 
 The ``replay`` backend (``amb_driver.backends``) stands where the simulator (or the rig) stands:
 ``read()`` gives the recorded sensor sample, ``write()`` takes the command that answers it and moves
-on. The driver node
-around it is unchanged, so the graph sees a run: /clock, /amb/sensors numbered from 0 and stamped
-with the sample time, in lockstep (as fast as the controller answers) or in real time (at the
-recorded timing, or at a rate factor). A fault monitor, an add-on or an identification can thus be
-run again against recorded data, and a fresh stabilizer with the recorded design and initial
-state fed the recorded sensors computes the recorded currents again.
+on. The driver node around it is unchanged, so the graph sees a run: /clock, /amb/sensors numbered
+from 0 and stamped with the sample time, in lockstep (as fast as the controller answers) or in real
+time (at the recorded timing, or at a rate factor). A fault monitor, an add-on or an
+identification can thus be run again against recorded data, and a fresh stabilizer with the
+recorded design and initial state fed the recorded sensors computes the recorded currents again.
 
 What a replay cannot do is change the recorded run: spin, disturbances and faults are the
 recording's. It has neither disturbances nor fault injection (those capabilities are None), so the
@@ -40,9 +39,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
