@@ -28,7 +28,7 @@ from pathlib import Path
 
 RUN = """
 import sys, time
-from amb_bringup.cli.experiment import default_addon_pair
+from amb_bringup.experiment_designs import default_addon_pair
 from amb_bringup.graph_run import run_on_graph
 controller, addon = default_addon_pair()
 t0 = time.monotonic()

@@ -139,7 +139,7 @@ def main() -> None:
     if args.role == "ping":
         return ping(args.samples)
 
-    from amb_bringup.cli.experiment import default_controller_file, ensure_controller
+    from amb_bringup.experiment_designs import default_controller_file, ensure_controller
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

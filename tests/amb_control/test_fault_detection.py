@@ -17,7 +17,8 @@ from amb_control.fault_detection import (FAULT, OBSERVER_SETTLE_S, OK, WARN, Fau
 from amb_control.lqgi import LQGiController, load_controller_checked
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import AddonHandover, RepetitiveAddon
-from amb_bringup.cli.experiment import fault_cases, orbit, table3_conditions
+from amb_bringup.cli.experiment import fault_cases
+from amb_bringup.scenario_run import orbit, table3_conditions
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator

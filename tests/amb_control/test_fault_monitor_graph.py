@@ -18,7 +18,7 @@ from amb_control.nodes.fault_monitor_node import SWITCH_HOLD_SAMPLES
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.residual_thresholds import ControllerThreshold, ResidualThresholds, save_residual_thresholds
 from amb_control.repetitive import AddonHandover, RepetitiveAddon
-from amb_bringup.cli.experiment import orbit, table3_conditions
+from amb_bringup.scenario_run import orbit, table3_conditions
 from amb_bringup.graph_run import run_on_graph
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.framework.node_processes import NodeProcess

@@ -51,7 +51,7 @@ def test_a_lost_service_answer_is_read_off_the_switch_events():
     lost it, the node's own /amb/switch event of the same request ("accepted"/"rejected", same
     parameters and values, at or after the sample before the action's); a node without switch events stays
     "no answer" and is reported as not expected."""
-    from amb_bringup.cli.experiment import timeline_outcomes
+    from amb_bringup.scenario_run import timeline_outcomes
     from amb_bringup.scenario import parse_scenario
 
     run = parse_scenario("""scenario: t

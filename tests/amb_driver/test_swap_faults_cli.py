@@ -85,7 +85,8 @@ def test_thresholds_are_calibrated_per_swapped_controller_and_an_unloadable_one_
 
     from amb_control.lqgi import file_sha256
     from amb_control.residual_thresholds import load_residual_thresholds
-    from amb_bringup.cli.experiment import ScenarioFiles, calibrate_thresholds, resolve_scenario
+    from amb_bringup.scenario_run import ScenarioFiles, calibrate_thresholds
+    from amb_bringup.cli.experiment import resolve_scenario
     from amb_bringup.scenario import load_scenario
 
     scenario = load_scenario(resolve_scenario("swap"))

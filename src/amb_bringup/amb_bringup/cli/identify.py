@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from amb_driver.framework.arguments import CliParser, UsageError
-from amb_bringup.cli.experiment import default_controller_file, ensure_controller
+from amb_bringup.experiment_designs import default_controller_file, ensure_controller
 from amb_bringup.graph_run import SIDE_CHANNEL_TIMEOUTS_S
 from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError
 from amb_driver.framework.bags import bag_status

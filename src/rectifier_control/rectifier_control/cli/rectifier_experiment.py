@@ -52,88 +52,64 @@ def run_on_graph(out: Path, fidelity: str, settle_s: float, circuit: CircuitSpec
                  timeout_s: float = 900.0, circuit_file: str = "", open_loop_s: float = OPEN_LOOP_S) -> dict:
     """The experiment on the graph (the driver on ``circuit_file``, '' for table 8.1's circuit,
     which must be ``circuit``); returns the published series and the switch samples."""
-    import rclpy
-    from rclpy.parameter import Parameter
-
     from rclpy.serialization import deserialize_message
 
     from amb_msgs.msg import RectifierDuty, RectifierMeasurement
-    from amb_driver.framework.executor import graph_executor
-    from amb_driver.framework.ros_parameters import RemoteParameters
-    from amb_driver.framework.qos import MONITOR_QOS
-    from amb_driver.framework.wire import sample_of
     from amb_driver.framework.bags import BagRecorder
+    from amb_driver.framework.experiment_runner import ExperimentRunner
+    from amb_driver.framework.timeline import ParameterAction
+    from amb_driver.framework.wire import sample_of
 
     Ts = circuit.Ts
     spp = circuit.samples_per_period
     n_open = int(round(open_loop_s / Ts))
     n_mode = int(round(settle_s / Ts)) + MEASURE_PERIODS * spp
+    # Each mode from its own sample on, exactly (amb_driver.framework.timeline): open loop for
+    # n_open samples, then n_mode samples per mode, as the offline run switches them.
+    starts = {mode: n_open + i * n_mode for i, mode in enumerate(MODES)}
+    n_total = n_open + len(MODES) * n_mode
     bag_path = out / "bag"
     out.mkdir(parents=True, exist_ok=True)
     raw: dict[str, dict[int, bytes]] = {t: {} for t in TOPICS}
-    latest = [-1]  # the newest measurement sample this process has seen
-    context = rclpy.Context()
-    rclpy.init(context=context)
     bag = BagRecorder(bag_path, TOPICS)
-    # Each mode starts when the parameter call returns; the sample this process had seen by then
-    # is a lower bound of the switch (this process may lag the loop), and the mode runs n_mode
-    # samples from that bound, so its measurement window (the last 10 periods) is always inside it.
-    starts: dict[str, int] = {}
+    ts_ns = int(round(Ts * 1e9))
     try:
-        node = rclpy.create_node("rectifier_experiment", context=context)
-        ts_ns = int(round(Ts * 1e9))
+        with ExperimentRunner("rectifier_experiment", driver="rectifier_driver", timeout_s=timeout_s) as runner:
+            def keep(topic):
+                def on_message(buf: bytes) -> None:
+                    k = sample_of(buf)
+                    if k not in raw[topic]:
+                        raw[topic][k] = buf
+                        bag.write(topic, k * ts_ns, buf)
+                return on_message
 
-        def keep(topic, is_measurement):
-            def on_message(buf: bytes) -> None:
-                k = sample_of(buf)
-                if k not in raw[topic]:
-                    raw[topic][k] = buf
-                    bag.write(topic, k * ts_ns, buf)
-                    if is_measurement and k > latest[0]:
-                        latest[0] = k
-            return on_message
-
-        node.create_subscription(RectifierMeasurement, "/rectifier/measurement",
-                                 keep("/rectifier/measurement", True), MONITOR_QOS, raw=True)
-        node.create_subscription(RectifierDuty, "/rectifier/duty", keep("/rectifier/duty", False),
-                                 MONITOR_QOS, raw=True)
-        executor = graph_executor(context)  # the nodes' own: this process hears every sample
-        executor.add_node(node)
-        driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
-            "fidelity": fidelity, "wait_for_subscribers": 2, "circuit_file": circuit_file})
-        controller = NodeProcess("rectifier_control", "rectifier_controller_node", {
-            "mode": "open_loop", "use_sim_time": True, "design_file": str(design_file)})
-        params = RemoteParameters(node, "rectifier_controller")
-        t0 = time.monotonic()
-        with NodeGraph([controller, driver], log_dir=out / "logs") as graph:
-            queue = list(MODES)
-            next_at, pending, end = n_open, None, None
-            while end is None or latest[0] < end or len(raw["/rectifier/duty"]) < end:
-                executor.spin_once(timeout_sec=0.02)
-                ready = params.ready()  # polled every time: its discovery wait runs from the start
-                if pending is None and queue and latest[0] >= next_at - 1 and ready:
-                    mode = queue.pop(0)
-                    pending = (mode, params.client.set_parameters([Parameter("mode", value=mode)]))
-                if pending is not None and pending[1].done():
-                    result = pending[1].result().results[0]
-                    if not result.successful:
-                        raise NodeStartError(f"mode {pending[0]} refused: {result.reason}")
-                    starts[pending[0]] = latest[0] + 1
-                    next_at = starts[pending[0]] + n_mode
-                    log(f"mode {pending[0]} from sample {starts[pending[0]]} at the latest")
-                    if not queue:
-                        end = next_at
-                    pending = None
-                if driver.process.poll() is not None or not controller.running():
-                    graph.check_alive()
-                if time.monotonic() - t0 > timeout_s:
-                    raise NodeStartError(f"timed out after {timeout_s:.0f} s")
-            wall = time.monotonic() - t0
-        node.destroy_node()
+            runner.subscribe(RectifierMeasurement, "/rectifier/measurement", keep("/rectifier/measurement"))
+            runner.subscribe(RectifierDuty, "/rectifier/duty", keep("/rectifier/duty"))
+            first_hold = runner.plan([ParameterAction(k, "rectifier_controller", {"mode": mode})
+                                      for mode, k in starts.items()])
+            driver = NodeProcess("rectifier_control", "rectifier_driver_node", {
+                "fidelity": fidelity, "wait_for_subscribers": 2, "circuit_file": circuit_file,
+                "max_samples": n_total, "hold_at_sample": first_hold})
+            controller = NodeProcess("rectifier_control", "rectifier_controller_node", {
+                "mode": "open_loop", "use_sim_time": True, "design_file": str(design_file)})
+            t0 = time.monotonic()
+            with NodeGraph([controller, driver], log_dir=out / "logs") as graph:
+                runner.graph = graph
+                duty = raw["/rectifier/duty"]
+                while len(duty) < n_total or len(raw["/rectifier/measurement"]) < n_total:
+                    runner.spin()
+                    runner.act(lambda k: (k - 1) in duty)  # the controller has answered sample k - 1
+                    if driver.process.poll() not in (None, 0) or not controller.running():
+                        graph.check_alive()
+                    runner.check_time(f"{len(duty)} of {n_total} samples")
+                runner.finish_timeline(lambda k: (k - 1) in duty)
+                wall = time.monotonic() - t0
+            for r in runner.timeline.results:
+                if not r.successful:
+                    raise NodeStartError(f"mode {r.values['mode']} refused: {r.reason}")
+                log(f"mode {r.values['mode']} from sample {r.sample}")
     finally:
         bag.close()
-        rclpy.shutdown(context=context)
-    n_total = end
 
     meas = [deserialize_message(raw["/rectifier/measurement"][k], RectifierMeasurement) for k in range(n_total)]
     duty = np.array([deserialize_message(raw["/rectifier/duty"][k], RectifierDuty).duty for k in range(n_total)])
