@@ -225,6 +225,23 @@ def test_impulse_is_a_half_sine_hit_that_fires_once(rig):
     assert pulse.max() <= 100.0 and pulse.size == 10
 
 
+def test_a_hit_asked_for_ahead_lands_exactly_at_its_start_sample(rig):
+    """A hammer armed at sample 10 for sample 50 (and every 3 ms after it) is quiet until 50, hits at
+    50 and 80 exactly, and its start sample is spent: the next arming hits at once. A start that has
+    passed is refused with the sample the rig is at, and nothing changes (exact: sample indices)."""
+    d = only(rig, ())
+    d.set("impulse", 10, enabled=True, peak_force_n=300.0, duration_s=0.00035, period_s=0.003, start_sample=50)
+    hit = [k for k in range(10, 100) if d.impulse_force(k) != (0.0, 0.0)]
+    assert hit[:4] == [50, 51, 52, 53] and hit[4] == 80, hit
+    assert d.spec.impulse.start_sample == -1
+    d.set("impulse", 100, enabled=False)
+    with pytest.raises(SettingError, match=r"start_sample.*sample 99 has passed \(the rig is at sample 120\)"):
+        d.set("impulse", 120, enabled=True, start_sample=99)
+    assert not d.spec.impulse.enabled
+    d.set("impulse", 120, enabled=True, period_s=0.0)
+    assert d.impulse_force(120) != (0.0, 0.0)
+
+
 def test_impulse_reaches_the_tip_in_the_simulator(rig):
     sim = Simulator(rig)
     for name in SOURCES:

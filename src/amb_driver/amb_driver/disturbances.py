@@ -157,14 +157,20 @@ class DisturbanceSet:
                                          f"accepted range [0, {nyquist:g}) Hz (below the Nyquist frequency)")
         except RigConfigError as exc:
             raise SettingError(exc.field, exc.reason) from None
+        if name == "impulse" and 0 <= new.start_sample < k:
+            raise SettingError("disturbances.impulse.start_sample",
+                               f"sample {new.start_sample} has passed (the rig is at sample {k}); "
+                               f"accepted: -1 (the next sample) or a sample >= {k}")
         self._spec = dataclasses.replace(self._spec, **{name: new})
         if name == "sine" and new.enabled and not old.enabled:
             self._sine_phase = 0.0
         if name == "chirp" and new.enabled and not old.enabled:
             self._chirp_start_k = k
         if name == "impulse" and new.enabled and (enabled is True or not old.enabled):
-            self._impulse_start_k = k
+            self._impulse_start_k = k if new.start_sample < 0 else new.start_sample
             self._impulse_fired = False
+            new = dataclasses.replace(new, start_sample=-1)  # one hit's: a later enabling fires at once
+            self._spec = dataclasses.replace(self._spec, impulse=new)
         self._rebuild()
         if name == "broadband" and new.cutoff_hz != old.cutoff_hz:
             self._configure_broadband(new)
@@ -307,8 +313,8 @@ class DisturbanceSet:
 
     def impulse_force(self, k: int) -> tuple[float, float]:
         """Tip force of the hammer at sample k (held over the sample), zero when no hit is under way."""
-        if not self.impulse_on or self._impulse_start_k < 0:
-            return 0.0, 0.0
+        if not self.impulse_on or self._impulse_start_k < 0 or k < self._impulse_start_k:
+            return 0.0, 0.0  # no hit armed, or one asked for ahead that has not begun
         imp: ImpulseSpec = self._spec.impulse
         j = k - self._impulse_start_k
         if imp.period_s > 0.0:

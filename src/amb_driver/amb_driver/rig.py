@@ -318,13 +318,16 @@ class ChirpSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class ImpulseSpec:
-    """A hammer hit on the tip force input: a half-sine pulse, fired when enabled (sec. 2.4.3)."""
+    """A hammer hit on the tip force input: a half-sine pulse, fired when enabled (sec. 2.4.3), at
+    ``start_sample`` when one is given with the enabling change (-1: the next sample), so that a hit
+    asked for ahead lands exactly there however late the request arrives before it."""
 
     enabled: bool
     peak_force_n: float = _num(0.0, 5000.0, unit="N")
     duration_s: float = _num(0.0, 0.1, lo_open=True, unit="s")
     direction_deg: float = _num(-360.0, 360.0, unit="deg")
     period_s: float = _num(0.0, 3600.0, unit="s")
+    start_sample: int = _num(-1, 2**62, default=-1)
 
 
 @dataclass(frozen=True, kw_only=True)

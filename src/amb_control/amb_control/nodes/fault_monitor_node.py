@@ -47,8 +47,6 @@ from typing import Any
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus
@@ -64,7 +62,7 @@ from amb_driver.framework.diagnostics import OK as DIAG_OK
 from amb_driver.framework.diagnostics import WARN as DIAG_WARN
 from amb_driver.framework.executor import run_node
 from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
-from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.ros_parameters import RemoteParameters, StartupParameterError, declare_specs
 from amb_driver.framework.wire import decode_or_report, unpack_currents, unpack_sensor_sample
 from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.framework.sample_inputs import sample_stamp
@@ -165,12 +163,14 @@ class FaultMonitorNode(Node):
         self._subscribe_timer = self.create_timer(0.02, self._subscribe_sensors, clock=self._steady)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
-        # Clients made now, so the remote services are discovered before a fault needs them.
-        self._parameter_clients: dict[str, Any] = {}
+        # Clients made now and polled, so the remote services are discovered (and their answers'
+        # direction matched) before a fault needs them.
+        self._parameter_clients: dict[str, RemoteParameters] = {}
         for node in (params["addon_node"], params["driver_node"]):
             if node:
                 name = node if node.startswith("/") else f"/{node}"
-                self._parameter_clients[name] = AsyncParameterClient(self, name)
+                self._parameter_clients[name] = RemoteParameters(self, name)
+        self.create_timer(0.1, lambda: [c.ready() for c in self._parameter_clients.values()], clock=self._steady)
         self.create_timer(0.05, self._check_stale, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "fault monitor", self._health)
         self.get_logger().info(f"fault monitor on {path}: low-gain observer of {design.plant.nstates} states, "
@@ -454,18 +454,17 @@ class FaultMonitorNode(Node):
         name = node if node.startswith("/") else f"/{node}"
         client = self._parameter_clients.get(name)
         if client is None:
-            client = self._parameter_clients[name] = AsyncParameterClient(self, name)
+            client = self._parameter_clients[name] = RemoteParameters(self, name)
         what = ", ".join(f"{k} = {v!r}" for k, v in values.items())
-        if not client.services_are_ready():
+        if not client.client.services_are_ready():
             self.actions.append(f"{name}: not reachable ({what})")
             self.get_logger().error(f"{name} has no parameter service on the graph; could not set {what}")
             return
-        future = client.set_parameters_atomically([Parameter(k, value=v) for k, v in values.items()])
+        future = client.set(values)
 
         def done(f) -> None:
-            result = f.result()
-            ok = result is not None and result.result.successful
-            text = f"{name}: {what} " + ("set" if ok else f"refused ({result.result.reason if result else 'no answer'})")
+            ok, reason = client.outcome(f)
+            text = f"{name}: {what} " + ("set" if ok else f"refused ({reason})")
             self.actions.append(text)
             if ok:
                 self.get_logger().info(text)

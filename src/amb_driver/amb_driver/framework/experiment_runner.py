@@ -12,7 +12,6 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
@@ -82,15 +81,11 @@ class ExperimentRunner:
         return self.timeline.hold
 
     def _set_atomically(self, name: str, values: dict[str, Any]):
-        return self._clients[name].client.set_parameters_atomically(
-            [Parameter(k, value=v) for k, v in values.items()])
+        return self._clients[name].set(values)
 
     @staticmethod
     def _answer(future) -> tuple[bool, str] | None:
-        if not future.done():
-            return None
-        res = future.result()
-        return (bool(res and res.result.successful), res.result.reason if res else "no answer")
+        return RemoteParameters.outcome(future) if future.done() else None
 
     def act(self, finished_before: Callable[[int], bool]) -> None:
         """Advance the timeline: the calls for sample k go out once ``finished_before(k)`` says that

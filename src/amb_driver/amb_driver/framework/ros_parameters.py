@@ -131,7 +131,8 @@ RESPONSE_DISCOVERY_S = 0.5
 class RemoteParameters:
     """Another node's parameter services (``client``, an AsyncParameterClient), to be called once
     ``ready()``: they have been seen for ``RESPONSE_DISCOVERY_S`` of wall time. ``ready()`` is
-    polled (from a spin loop); the wait counts from the first poll that saw the services."""
+    polled (from a spin loop); the wait counts from the first poll that saw the services. The one
+    client every node and runner uses to change another node's parameters."""
 
     def __init__(self, node: Node, name: str) -> None:
         from rclpy.parameter_client import AsyncParameterClient
@@ -147,3 +148,13 @@ class RemoteParameters:
         if self._seen_at is None:
             self._seen_at = now
         return now - self._seen_at >= RESPONSE_DISCOVERY_S
+
+    def set(self, values: dict[str, Any]):
+        """Set ``values`` in one atomic call (all or none); returns the call's future."""
+        return self.client.set_parameters_atomically([Parameter(k, value=v) for k, v in values.items()])
+
+    @staticmethod
+    def outcome(future) -> tuple[bool, str]:
+        """(successful, reason) of a finished ``set``; a call that got no answer is unsuccessful."""
+        res = future.result()
+        return (bool(res and res.result.successful), res.result.reason if res else "no answer")

@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import typing
 from collections.abc import Iterable
 from typing import Any
 
@@ -79,10 +80,13 @@ def disturbance_parameter_specs(rig: Rig) -> list[ParameterSpec]:
     specs = []
     for dist in dataclasses.fields(rig.disturbances):
         spec = getattr(rig.disturbances, dist.name)
+        hints = typing.get_type_hints(type(spec))
         for f in dataclasses.fields(spec):
             value = getattr(spec, f.name)
             if isinstance(value, bool):
                 kind: type = bool
+            elif hints[f.name] is int:
+                kind = int  # a sample index, not a level
             elif isinstance(value, (int, float)):
                 kind, value = float, float(value)
             elif isinstance(value, str) and f.metadata.get("choices"):

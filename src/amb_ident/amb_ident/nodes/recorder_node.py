@@ -26,9 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from std_srvs.srv import Trigger
@@ -37,7 +34,7 @@ from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionRefer
 from amb_driver.framework.diagnostics import OK, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
 from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
-from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
+from amb_driver.framework.ros_parameters import RemoteParameters, StartupParameterError, declare_specs
 from amb_driver.framework.wire import sample_of
 from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.framework.bags import BagRecorder
@@ -158,8 +155,7 @@ class RecorderNode(Node):
                                  raw=True)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
-        self.driver_client = self.create_client(
-            SetParameters, f"/{self.params['driver_node']}/set_parameters")
+        self.driver = RemoteParameters(self, self.params["driver_node"])
         # Excitation for the first samples of a graph that has not started yet.
         self._publish_until(self.lead - 1)
         self.diagnostics = NodeDiagnostics(self, "identification recorder", self._health)
@@ -321,7 +317,8 @@ class RecorderNode(Node):
             exp.sensors_seen = k
             if (k - exp.first) % FLUSH_EVERY == FLUSH_EVERY - 1:
                 exp.bag.flush()
-            if exp.hammer_sample is not None and not exp.hammer_requested and k >= exp.hammer_sample:
+            # Asked for ahead, the hit lands exactly at its sample (disturbances.impulse.start_sample).
+            if exp.hammer_sample is not None and not exp.hammer_requested and self.driver.ready():
                 self._request_hammer(exp)
         self._publish_until(k + self.lead)
         self._maybe_finish()
@@ -355,13 +352,11 @@ class RecorderNode(Node):
             self._end(f"done after {exp.last - exp.first + 1} samples")
 
     def _request_hammer(self, exp: Experiment) -> None:
-        """Ask the driver for half-sine hits on the tip (its disturbances.impulse parameters): one, or one
-        every ``hammer_period_s`` until the experiment ends."""
+        """Ask the driver for half-sine hits on the tip (its disturbances.impulse parameters) from
+        the experiment's hammer sample: one, or one every ``hammer_period_s`` until it ends."""
         exp.hammer_requested = True
-        if not self.driver_client.service_is_ready():
-            self.get_logger().error(f"hammer: {self.driver_client.srv_name} is not available")
-            return
         values = {
+            "disturbances.impulse.start_sample": int(exp.hammer_sample),
             "disturbances.impulse.peak_force_n": float(self.params["hammer_peak_force_n"]),
             "disturbances.impulse.duration_s": float(self.params["hammer_duration_s"]),
             "disturbances.impulse.direction_deg": float(self.params["hammer_direction_deg"]),
@@ -372,25 +367,17 @@ class RecorderNode(Node):
 
     def _stop_hammer(self) -> None:
         """Disarm repeated hits at the end of a hammer experiment."""
-        if self.params["hammer_period_s"] > 0 and self.driver_client.service_is_ready():
+        if self.params["hammer_period_s"] > 0 and self.driver.ready():
             self._set_driver({"disturbances.impulse.enabled": False}, "hits stopped")
 
     def _set_driver(self, values: dict[str, Any], what: str) -> None:
-        request = SetParameters.Request()
-        for name, value in values.items():
-            if isinstance(value, bool):
-                pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
-            else:
-                pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-            request.parameters.append(ParameterMsg(name=name, value=pv))
-        future = self.driver_client.call_async(request)
+        future = self.driver.set(values)
         future.add_done_callback(lambda f: self._driver_answered(f, what))
 
     def _driver_answered(self, future, what: str) -> None:
-        results = future.result().results if future.result() is not None else []
-        failed = [r.reason for r in results if not r.successful]
-        if failed or not results:
-            self.get_logger().error(f"hammer: the driver refused: {failed or 'no answer'}")
+        outcome = self.driver.outcome(future)
+        if not outcome[0]:
+            self.get_logger().error(f"hammer: the driver refused: {outcome[1]}")
         else:
             self.get_logger().info(f"hammer: {what}")
 
