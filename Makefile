@@ -8,10 +8,13 @@ PYTEST_ARGS ?=
 # PYTEST_WORKERS=0 runs the suite in this process, serially.
 PYTEST_WORKERS ?= auto
 
-.PHONY: setup test demo clean
+.PHONY: setup lint test demo clean
 
 setup:
 	@bash scripts/setup.sh
+
+lint: setup
+	@source scripts/env.sh && ruff check src tests benchmarks
 
 test: setup
 	@source scripts/env.sh && python -m pytest tests -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)

@@ -65,6 +65,7 @@ from amb_driver.framework.wire import (CurrentsEncoder, decode_or_report, header
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
+from amb_driver.framework.lockstep_gate import GatedInput, LockstepGate, Released
 from amb_driver.framework.sample_inputs import SampleAlignedInput
 
 SHADOW_SAMPLES = 500  # 50 ms at 10 kHz: many observer time constants of a ~50 Hz design
@@ -113,14 +114,6 @@ class StabilizerNode(Node):
         params = declare_specs(self, STABILIZER_PARAMETERS, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
         self.shadow_samples = params["shadow_samples"]
-        self.excitation_lockstep = params["excitation_lockstep"]
-        self.excitation_timeout_s = params["excitation_timeout_s"]
-        self.lockstep_inputs = {"correction": params["correction_lockstep"],
-                                "reference": params["reference_lockstep"]}
-        self.input_timeout_s = params["input_timeout_s"]
-        self._first_k: int | None = None
-        self._input_seen = {"correction": False, "reference": False}
-        self._input_waiting = {"correction": True, "reference": True}  # False after a timeout
         self.late_inputs = 0
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
@@ -137,6 +130,13 @@ class StabilizerNode(Node):
         self.reference = SampleAlignedInput(n)
         self.correction = SampleAlignedInput(n)
         self.excitation = SampleAlignedInput(n)
+        # The correction and the reference are computed from sample k - 1 (none for the first
+        # sample); the excitation is published ahead of the loop, for every sample.
+        self.gate = LockstepGate([
+            GatedInput("correction", self.correction, params["correction_lockstep"], params["input_timeout_s"]),
+            GatedInput("reference", self.reference, params["reference_lockstep"], params["input_timeout_s"]),
+            GatedInput("excitation", self.excitation, params["excitation_lockstep"],
+                       params["excitation_timeout_s"], from_second_sample=False)], keep_latest=True)
         self.last_answered = -1
         self.answered = 0
         self.stale_samples = 0
@@ -144,10 +144,7 @@ class StabilizerNode(Node):
         self.late_excitations = 0
         self.refused_parameter_changes = 0
         self._reported = (0, 0)  # late inputs (lockstep inputs and excitation), refused inputs
-        self._waiting_for_excitation = self.excitation_lockstep
-        self._excitation_seen = False   # no timeout before the source's first message
         self._told_waiting = False
-        self._deferred: tuple | None = None  # sensor buffer, k, positions, wall time (ns)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._u = np.zeros(n)
         self._r = np.zeros(n)
@@ -192,11 +189,11 @@ class StabilizerNode(Node):
         return mode if recent else ""
 
     def _values(self) -> dict[str, Any]:
+        g = self.gate
         return {"controller_file": self.controller_file, "shadow_samples": self.shadow_samples,
-                "excitation_lockstep": self.excitation_lockstep,
-                "excitation_timeout_s": self.excitation_timeout_s,
-                "correction_lockstep": self.lockstep_inputs["correction"],
-                "reference_lockstep": self.lockstep_inputs["reference"], "input_timeout_s": self.input_timeout_s}
+                "excitation_lockstep": g["excitation"].lockstep, "excitation_timeout_s": g["excitation"].timeout_s,
+                "correction_lockstep": g["correction"].lockstep, "reference_lockstep": g["reference"].lockstep,
+                "input_timeout_s": g["correction"].timeout_s}
 
     def _on_rejected(self, changes: dict[str, Any], reason: str) -> None:
         self.refused_parameter_changes += 1
@@ -218,15 +215,14 @@ class StabilizerNode(Node):
             candidate = (controller, path, sha, SwitchRequest.of(changes, self._values()))
         if "shadow_samples" in changes:
             self.shadow_samples = changes["shadow_samples"]
+        g = self.gate
         if "excitation_timeout_s" in changes:
-            self.excitation_timeout_s = changes["excitation_timeout_s"]
-        if "excitation_lockstep" in changes:
-            self.excitation_lockstep = self._waiting_for_excitation = changes["excitation_lockstep"]
-        for name in ("correction", "reference"):
+            g["excitation"].timeout_s = changes["excitation_timeout_s"]
+        for name in ("correction", "reference", "excitation"):
             if f"{name}_lockstep" in changes:
-                self.lockstep_inputs[name] = changes[f"{name}_lockstep"]
+                g[name].lockstep = g[name].waiting = changes[f"{name}_lockstep"]
         if "input_timeout_s" in changes:
-            self.input_timeout_s = changes["input_timeout_s"]
+            g["correction"].timeout_s = g["reference"].timeout_s = changes["input_timeout_s"]
         if candidate is not None:
             if self.transfer.pending is not None:
                 self.get_logger().info(f"replaces the pending switch to {self.pending_file}")
@@ -239,21 +235,21 @@ class StabilizerNode(Node):
 
     # --- per-sample inputs --------------------------------------------------------------------
 
-    def _put(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
+    def _checked(self, sample: int, values, what: str) -> np.ndarray | None:
         v = np.asarray(values, dtype=float)
         if v.shape != (len(AXES),) or not np.all(np.isfinite(v)):
             self.refused_inputs += 1
             self.get_logger().warning(f"refused {what} for sample {sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
-            return
-        buffer.put(sample, v)
+            return None
+        return v
 
     def _on_reference(self, raw: bytes) -> None:
         decoded = decode_or_report(unpack_reference, raw, "PositionReference", self.get_logger())
         if decoded is None:
             self.refused_inputs += 1
             return
-        self._on_input(self.reference, *decoded, "reference")
+        self._on_input(*decoded, "reference")
 
     def _on_correction(self, raw: bytes) -> None:
         decoded = decode_or_report(unpack_correction, raw, "ReferenceCorrection", self.get_logger())
@@ -262,76 +258,49 @@ class StabilizerNode(Node):
             return
         sample, correction, controller = decoded
         self._addon_mode, self._addon_heard = controller, (time.monotonic(), sample)
-        self._on_input(self.correction, sample, correction, "correction")
-
-    def _on_input(self, buffer: SampleAlignedInput, sample: int, values, what: str) -> None:
-        self._input_seen[what] = True
-        if sample > self.last_answered:
-            self._input_waiting[what] = True  # in time for a sample not yet answered: back in step
-        self._put(buffer, sample, values, what)
-        deferred = self._deferred
-        if deferred is not None and not self._missing(deferred[1]):
-            self._deferred = None
-            self._answer(*deferred[:3])
-
-    def _missing(self, k: int) -> list[str]:
-        """The lockstep inputs sample k still waits for (module docstring)."""
-        missing = []
-        if self._waiting_for_excitation and k > self.last_answered and not self.excitation.has(k):
-            missing.append("excitation")
-        if self._first_k is not None and k > self._first_k:
-            for name, buffer in (("correction", self.correction), ("reference", self.reference)):
-                if self.lockstep_inputs[name] and self._input_waiting[name] and not buffer.has(k):
-                    missing.append(name)
-        return missing
+        self._on_input(sample, correction, "correction")
 
     def _on_excitation(self, m: Excitation) -> None:
-        self._excitation_seen = True
-        self._put(self.excitation, m.sample, m.excitation, "excitation")
-        if self.excitation_lockstep and not self._waiting_for_excitation and m.sample > self.last_answered:
-            self._waiting_for_excitation = True  # the source is back
-        deferred = self._deferred
-        if deferred is not None and not self._missing(deferred[1]):
-            self._deferred = None
-            self._answer(*deferred[:3])
+        self._on_input(m.sample, m.excitation, "excitation")
+
+    def _on_input(self, sample: int, values, what: str) -> None:
+        v = self._checked(sample, values, what)
+        if v is not None:
+            self._answer_released(self.gate.put(what, sample, v))
 
     def _check_deferred(self) -> None:
-        deferred = self._deferred
-        if deferred is None:
+        now = self._steady.now().nanoseconds * 1e-9
+        k = self.gate.waiting
+        if k is None:
             return
-        waited = (self._steady.now().nanoseconds - deferred[3]) * 1e-9
-        missing = self._missing(deferred[1])
-        if "excitation" not in missing:
-            # No timeout before an input's first message: its link may still be matching, and the
-            # driver's start-up timeout judges a source that never comes.
-            if waited < self.input_timeout_s or not all(self._input_seen[m] for m in missing):
-                return
-            self._deferred = None
-            self.late_inputs += 1
-            for name in missing:
-                self._input_waiting[name] = False
+        released = self.gate.expire(now)
+        if not released and "excitation" in self.gate.missing(k) and not self.gate["excitation"].seen \
+                and not self._told_waiting:
+            self._told_waiting = True
+            self.get_logger().warning(f"sample {k}: waiting for the excitation source's first message "
+                                      "(excitation_lockstep)")
+        self._answer_released(released)
+
+    def _answer_released(self, released: list[Released]) -> None:
+        for r in released:
+            if r.late:
+                self._report_late(r.sample, r.late)
+            self._answer(*r.payload)
+
+    def _report_late(self, k: int, late: tuple[str, ...]) -> None:
+        g = self.gate
+        if "excitation" in late:
+            self.late_excitations += 1
             self.get_logger().error(
-                f"sample {deferred[1]}: no {' or '.join(missing)} within input_timeout_s = "
-                f"{self.input_timeout_s:g} s; going on with the held value, not waiting until it "
-                "publishes ahead of the loop again", throttle_duration_sec=1.0)
-            self._answer(*deferred[:3])
-            return
-        if waited < self.excitation_timeout_s:
-            return
-        if not self._excitation_seen:
-            if not self._told_waiting:
-                self._told_waiting = True
-                self.get_logger().warning(f"sample {deferred[1]}: waiting for the excitation source's "
-                                          "first message (excitation_lockstep)")
-            return
-        self._deferred = None
-        self._waiting_for_excitation = False
-        self.late_excitations += 1
-        self.get_logger().error(
-            f"sample {deferred[1]}: no excitation within excitation_timeout_s = "
-            f"{self.excitation_timeout_s:g} s; going on with the held excitation and not waiting "
-            "until the excitation source publishes again")
-        self._answer(*deferred[:3])
+                f"sample {k}: no excitation within excitation_timeout_s = {g['excitation'].timeout_s:g} s; "
+                "going on with the held excitation and not waiting until the excitation source publishes again")
+        others = [n for n in late if n != "excitation"]
+        if others:
+            self.late_inputs += 1
+            self.get_logger().error(
+                f"sample {k}: no {' or '.join(others)} within input_timeout_s = {g['correction'].timeout_s:g} s; "
+                "going on with the held value, not waiting until it publishes ahead of the loop again",
+                throttle_duration_sec=1.0)
 
     def _on_sensors(self, raw: bytes) -> None:
         decoded = decode_or_report(unpack_sensors, raw, "BearingSensors", self.get_logger())
@@ -339,15 +308,11 @@ class StabilizerNode(Node):
             self.refused_inputs += 1
             return
         k, positions = decoded
-        if self._first_k is None:
-            self._first_k = k
-        if k > self.last_answered and self._missing(k):
-            # Lockstep inputs: the answer waits for them (it comes from their callbacks).
-            if self._deferred is not None:
-                self.stale_samples += 1  # only outside lockstep can a newer sample overtake
-            self._deferred = (raw, k, positions, self._steady.now().nanoseconds)
+        if k <= self.last_answered:
+            self._answer(raw, k, positions)  # a repeat of the sample just answered, or stale
             return
-        self._answer(raw, k, positions)
+        # Lockstep inputs: the answer waits for them (it then comes from their callbacks).
+        self._answer_released(self.gate.offer(k, (raw, k, positions), self._steady.now().nanoseconds * 1e-9))
 
     def _answer(self, raw: bytes, k: int, positions) -> None:
         if k <= self.last_answered:
@@ -399,7 +364,7 @@ class StabilizerNode(Node):
             "controller_file": self.controller_file, "controller_sha256": self.controller_sha256,
             "samples_answered": self.answered, "last_sample": self.last_answered,
             "late_inputs": self.late_inputs, "late_excitations": self.late_excitations,
-            "stale_samples": self.stale_samples, "refused_inputs": self.refused_inputs,
+            "stale_samples": self.stale_samples + self.gate.overtaken, "refused_inputs": self.refused_inputs,
             "refused_parameter_changes": self.refused_parameter_changes,
             "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
             "shadowing": shadowing, "shadow_file": self.pending_file if shadowing else "",
