@@ -13,6 +13,7 @@ from amb_ident.error_bound import (
     multiplicative_error,
 )
 from amb_ident.errors import ErrorBoundError
+from amb_ident.model_file import SystemMatrices
 
 TS = 1e-4
 
@@ -30,6 +31,14 @@ def test_frequency_response_matches_python_control():
     for k, fk in enumerate(f):
         ref = np.asarray(P(np.exp(2j * np.pi * fk * TS)))
         np.testing.assert_allclose(H[k], ref, rtol=1e-10, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_frequency_response_of_plain_matrices_is_the_same():
+    """A system loaded as ``SystemMatrices`` (no python-control, as the nodes load design files)
+    has the StateSpace's response to the bit: the same arrays go through the same solves."""
+    P = _plant()
+    f = np.array([1.0, 100.0, 1234.5, 4999.0])
+    np.testing.assert_array_equal(frequency_response(SystemMatrices.of(P), f), frequency_response(P, f))
 
 
 def test_known_input_multiplicative_error():

@@ -195,16 +195,8 @@ def test_manifests_declare_no_package_above_their_own():
                 assert LAYERS[dep.name] < LAYERS[package], f"{package} declares {dep.name}"
 
 
-#: Node processes that still load python-control, each with the issue that removes it.
-STILL_LOADING_CONTROL = {
-    "rectifier_control.nodes.controller_node": "its design file loads the loops as control.StateSpace",
-}
-
-
 @pytest.mark.parametrize("module", node_modules(package_sources()))
-def test_no_node_process_loads_python_control(module, request):
-    if module in STILL_LOADING_CONTROL:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=STILL_LOADING_CONTROL[module]))
+def test_no_node_process_loads_python_control(module):
     sources = package_sources()
     chain = loads_python_control(sources, module)
     assert chain is None, " -> ".join(chain)

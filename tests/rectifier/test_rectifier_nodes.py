@@ -5,6 +5,9 @@ mode change takes effect without stopping the loop."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import yaml
@@ -89,6 +92,25 @@ def test_design_file_round_trip_is_exact(tmp_path):
             assert da == db, mode
             plant_a.step(da)
             plant_b.step(db)
+
+
+def test_a_design_file_loads_and_runs_without_python_control(tmp_path):
+    """What the controller node does at start-up (load the file, build the controller, step it)
+    imports no python-control (about a second of a node's start): the loops load as plain
+    matrices and the runtime objects need only their arrays."""
+    path = tmp_path / "design.npz"
+    write_design(path)
+    code = ("import sys\n"
+            "from rectifier_control.design_file import load_rectifier_design\n"
+            "from rectifier_control.closed_loop import RectifierController, make_plant\n"
+            f"design = load_rectifier_design({str(path)!r})\n"
+            "plant = make_plant(design.circuit, 'averaged')\n"
+            "for mode in ('pi', 'repetitive', 'resonator'):\n"
+            "    ctl = RectifierController(design, mode=mode)\n"
+            "    for _ in range(10):\n"
+            "        plant.step(ctl.step(plant.measure()))\n"
+            "assert 'control' not in sys.modules, 'python-control imported'\n")
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_controller_node_refuses_a_missing_or_corrupt_design_file(tmp_path):

@@ -18,12 +18,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from scipy import optimize
 
 from amb_control.errors import DesignError
+
+if TYPE_CHECKING:  # the filters run from their sections; python-control only builds analysis models
+    import control
 
 
 def section_phase(w, r, phi):
@@ -89,6 +92,8 @@ class AllPass:
 
     def state_space(self) -> control.StateSpace:
         """A(z) as a SISO state space, the sections in series (well conditioned, unlike the polynomial)."""
+        import control
+
         out = control.ss([], [], [], [[1.0]], 1.0 / self.fs)
         for a1, a2 in self.sections():
             out = control.series(out, control.ss(control.tf([a2, a1, 1.0], [1.0, a1, a2], 1.0 / self.fs)))
@@ -202,11 +207,16 @@ class PeakFilter:
         return 0.5 * (1.0 - self.allpass.at(z))
 
     def state_space(self) -> control.StateSpace:
+        """L(z) as a SISO state space, from the all-pass's sections (for analysis)."""
+        import control
+
         a = self.allpass.state_space()
         return control.ss(a.A, -0.5 * np.asarray(a.B), a.C, 0.5 * (1.0 - np.asarray(a.D)), a.dt)
 
     def transfer_function(self) -> control.TransferFunction:
         """L(z) as a python-control TransferFunction (for analysis only; ill-conditioned polynomial)."""
+        import control
+
         num, den = np.array([1.0]), np.array([1.0])
         for a1, a2 in self.sections():
             num = np.convolve(num, [a2, a1, 1.0])

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from amb_ident.errors import ErrorBoundError
+from amb_ident.model_file import SystemMatrices
 
 _CHUNK = 256  # frequencies per batched linear solve (bounds the memory of the batch)
 FIT_BINS = 300  # log-frequency bins the W_r fit runs on
@@ -27,13 +28,15 @@ def frequency_response(sys, freqs_hz: np.ndarray) -> np.ndarray:
     """Complex frequency response of a discrete-time LTI system, shape ``(nf, outputs, inputs)``.
 
     Evaluates ``C (zI - A)^{-1} B + D`` at ``z = exp(j 2 pi f Ts)`` by batched linear solves,
-    which stays accurate for lightly damped and defective (delay-chain) state matrices.
+    which stays accurate for lightly damped and defective (delay-chain) state matrices. ``sys`` is a
+    ``control.StateSpace`` or ``TransferFunction``, or a ``model_file.SystemMatrices`` (a system
+    loaded from a design file as plain matrices).
     """
     freqs = np.asarray(freqs_hz, dtype=float).ravel()
     if isinstance(sys, control.TransferFunction):
         sys = control.ss(sys)
-    if not isinstance(sys, control.StateSpace):
-        raise ErrorBoundError(f"expected a control.StateSpace, got {type(sys).__name__}")
+    if not isinstance(sys, (control.StateSpace, SystemMatrices)):
+        raise ErrorBoundError(f"expected a control.StateSpace or SystemMatrices, got {type(sys).__name__}")
     dt = sys.dt
     if dt is None or dt is True or dt == 0:
         raise ErrorBoundError(f"sys.dt = {dt!r}: a discrete-time system with a sample time is needed")

@@ -2,7 +2,9 @@
 add-ons (sec. 8.4.2-8.4.3) as designed, so the controller node loads them instead of designing at
 start-up (DESIGN.md, "Files"). npz arrays plus JSON metadata with a format version, like the AMB
 model, controller and add-on files; the circuit and controller configuration they were designed
-from travel in the metadata and are validated again on load.
+from travel in the metadata and are validated again on load. The loops load as plain
+``SystemMatrices`` (the runtime controllers need only their arrays), so loading a design never
+imports python-control.
 """
 
 from __future__ import annotations
@@ -10,11 +12,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import control
 import numpy as np
 
 from amb_control.allpass import AllPass, PeakFilter
-from amb_ident.model_file import (check_format, expect_sample_time, matrix_field, read_npz,
+from amb_ident.model_file import (SystemMatrices, check_format, expect_sample_time, matrix_field, read_npz,
                                   sample_time_field, system_arrays, write_npz)
 from rectifier_control.circuit import CircuitSpec, record_from_mapping
 from rectifier_control.closed_loop import RectifierControllerDesign, controller_config_from_mapping
@@ -63,7 +64,8 @@ def save_rectifier_design(path: str | os.PathLike, design: RectifierControllerDe
     return write_npz(path, {k: np.asarray(v, float) for k, v in arrays.items()}, metadata)
 
 
-def _system(arrays, prefix, Ts, path) -> control.StateSpace:
+def _system(arrays, prefix, Ts, path) -> SystemMatrices:
+    """The system stored under ``prefix`` (A, B, C, D), shapes checked against each other."""
     err = RectifierDesignFileError
     A = arrays.get(prefix + "A")
     if A is None or A.ndim != 2:
@@ -73,10 +75,10 @@ def _system(arrays, prefix, Ts, path) -> control.StateSpace:
     if B is None or C is None or B.ndim != 2 or C.ndim != 2:
         raise err(f"{path}: arrays '{prefix}B' and '{prefix}C' must be 2-D")
     m, p = B.shape[1], C.shape[0]
-    return control.ss(matrix_field(arrays, prefix + "A", (n, n), path, err),
-                      matrix_field(arrays, prefix + "B", (n, m), path, err),
-                      matrix_field(arrays, prefix + "C", (p, n), path, err),
-                      matrix_field(arrays, prefix + "D", (p, m), path, err), Ts)
+    return SystemMatrices(matrix_field(arrays, prefix + "A", (n, n), path, err),
+                          matrix_field(arrays, prefix + "B", (n, m), path, err),
+                          matrix_field(arrays, prefix + "C", (p, n), path, err),
+                          matrix_field(arrays, prefix + "D", (p, m), path, err), float(Ts))
 
 
 def load_rectifier_design(path: str | os.PathLike, expected_Ts: float | None = None) -> RectifierControllerDesign:

@@ -17,13 +17,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from scipy import optimize
 
 from rectifier_control.circuit import CircuitSpec
 from rectifier_control.errors import SetpointError
+
+if TYPE_CHECKING:  # imported where a model is built (linearize): the runtime transform needs none
+    import control
 
 TWO_PI = 2.0 * math.pi
 
@@ -273,6 +276,8 @@ def linearize(circuit: CircuitSpec, v_dc: float | None = None, *, dt: float | No
     States [dI_d, dI_q, dV_c], inputs [dD_d, dD_q], outputs = states. Continuous by default; with
     ``dt`` (e.g. ``circuit.Ts`` = 1e-4 s) discretized with a zero-order hold on the duty.
     """
+    import control
+
     eq = check_setpoint(circuit, circuit.v_dc_setpoint_v if v_dc is None else v_dc)
     A, B = linearization_matrices(circuit, eq)
     sys = control.ss(A, B, np.eye(3), np.zeros((3, 2)), states=list(STATES), inputs=list(INPUTS),

@@ -28,13 +28,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from rectifier_control.circuit import CircuitSpec, _Validated, num_field
 from rectifier_control.dq import DQTransform, Equilibrium, check_setpoint, linearize, quarter_period_samples
 from rectifier_control.errors import CircuitConfigError, DesignError
+
+if TYPE_CHECKING:  # the design functions import it; DQPIController and a loaded design need none
+    import control
+
+    from amb_ident.model_file import SystemMatrices
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,7 +71,9 @@ class DQControllerDesign:
     ma_len (moving-average length, 1 = none). ``plant`` is the discretized eq. 8.10,
     ``current_loop`` the closed current loop H(z) from the current reference [I_d, I_q] to the DQ
     current (voltage loop open; the H of eq. 8.11), ``closed_loop`` the whole loop (voltage loop and
-    its filter closed) from the add-on correction to [I_d, I_q, V_c].
+    its filter closed) from the add-on correction to [I_d, I_q, V_c]. The three are
+    ``control.StateSpace`` as designed and plain ``SystemMatrices`` as loaded from a design file
+    (``design_file``), so the controller node never imports python-control.
     """
 
     circuit: CircuitSpec
@@ -78,9 +85,9 @@ class DQControllerDesign:
     kp_v: float
     ki_v: float
     ma_len: int
-    plant: control.StateSpace
-    current_loop: control.StateSpace
-    closed_loop: control.StateSpace
+    plant: control.StateSpace | SystemMatrices
+    current_loop: control.StateSpace | SystemMatrices
+    closed_loop: control.StateSpace | SystemMatrices
 
     @property
     def Ts(self) -> float:
@@ -114,6 +121,8 @@ def _pi_gains(g_wc: complex, g_dc: float, wc: float, ratio: float, Ts: float) ->
 
 def _moving_average(n: int, Ts: float) -> control.StateSpace:
     """The length-n moving average as a state-space FIR (states: the last n-1 inputs)."""
+    import control
+
     if n <= 1:
         return control.ss([], [], [], [[1.0]], Ts)
     m = n - 1
@@ -136,12 +145,16 @@ def _loop_matrices(Ad, Bd, Kx, Kp, Ki):
 
 def _current_loop(A5, B5, C5, Ts) -> control.StateSpace:
     """H(z) from the current reference [I_d, I_q] to the DQ current (``_loop_matrices``), voltage loop open."""
+    import control
+
     return control.ss(A5, B5, C5[:2], np.zeros((2, 2)), Ts, inputs=["r_d", "r_q"], outputs=["I_d", "I_q"])
 
 
 def design_dq_controller(circuit: CircuitSpec, params: DQLoopDesign | None = None,
                          v_dc: float | None = None) -> DQControllerDesign:
     """Design the LQR + diagonal PI current loops and the outer voltage PI at the setpoint ``v_dc``."""
+    import control
+
     params = params or DQLoopDesign()
     v_dc = circuit.v_dc_setpoint_v if v_dc is None else v_dc
     eq = check_setpoint(circuit, v_dc)
@@ -192,6 +205,8 @@ def _whole_loop(A5, B5, C5, ma: control.StateSpace, kp_v: float, ki_v: float, Ts
 
     r_d = kp_v e_v + ki_v z_v, e_v = -V_f (deviation), z_v(k+1) = z_v + e_v, V_f = MA(V_c).
     """
+    import control
+
     Aw, Bw, Cw, Dw = (np.asarray(M, dtype=float) for M in (ma.A, ma.B, ma.C, ma.D))
     nw = Aw.shape[0]
     n5 = A5.shape[0]

@@ -37,13 +37,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
-from amb_ident.error_bound import frequency_response
 from rectifier_control.circuit import _Validated, num_field
 from rectifier_control.errors import DesignError
+
+if TYPE_CHECKING:  # the design and the norm import it; RepetitiveAddOn and a loaded design need none
+    import control
+
+    from amb_ident.model_file import SystemMatrices
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,6 +73,8 @@ def relative_degree(A: np.ndarray, B: np.ndarray, C: np.ndarray, max_d: int = 20
 
 def lookahead_inverse(H: control.StateSpace) -> tuple[control.StateSpace, int]:
     """F_c(z) = z^-d H^-1(z) from eq. 8.14 and the relative degree d."""
+    import control
+
     A, B, C = (np.asarray(M, dtype=float) for M in (H.A, H.B, H.C))
     if np.any(np.asarray(H.D) != 0.0):
         raise DesignError("H must be strictly proper (the closed loop has a one-sample delay at least)")
@@ -100,9 +106,11 @@ def q_response(order: int, f_hz, fs: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class RepetitiveFilters:
-    """A designed repetitive add-on: F_c, q taps, the delays, and the nominal small-gain figure."""
+    """A designed repetitive add-on: F_c, q taps, the delays, and the nominal small-gain figure.
 
-    inverse: control.StateSpace
+    ``inverse`` is a ``control.StateSpace`` as designed, ``SystemMatrices`` as loaded from a file."""
+
+    inverse: control.StateSpace | SystemMatrices
     relative_degree: int
     q: np.ndarray
     N: int
@@ -135,6 +143,8 @@ def small_gain_norm(filters: RepetitiveFilters, H: control.StateSpace) -> float:
     """max over frequency of the largest singular value of (I - k z^d F_c H) q (eq. 8.11) for the closed
     current loop H: the nominal one at design (about 0, F_c inverts it), or a bench's
     (``DQControllerDesign.current_loop_on``)."""
+    from amb_ident.error_bound import frequency_response
+
     fs = 1.0 / H.dt
     f = np.linspace(0.0, 0.5 * fs, 4001)
     z = np.exp(2j * math.pi * f / fs)

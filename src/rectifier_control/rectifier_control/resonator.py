@@ -38,14 +38,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from amb_control.allpass import PeakFilter, design_peak_filter
-from amb_ident.error_bound import frequency_response
 from rectifier_control.circuit import _Validated, num_field, seq_field
 from rectifier_control.errors import CircuitConfigError, DesignError
+
+if TYPE_CHECKING:  # the designs take a control.StateSpace; ResonatorAddOn runs from arrays
+    import control
 
 DEFAULT_PEAKS_HZ = (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)  # odd harmonics 3-29 (eq. 8.5)
 
@@ -160,6 +162,8 @@ def small_gain_norm(filters: ResonatorFilters, H: control.StateSpace) -> float:
     """max over frequency of the largest singular value of (I - k F H z^-delay) L (eq. 8.22) for the
     closed current loop H: the nominal one at design, or a bench's (``DQControllerDesign.current_loop_on``)
     to see how far its parts may stray before the sufficient condition is lost."""
+    from amb_ident.error_bound import frequency_response
+
     fs = 1.0 / H.dt
     f = np.linspace(0.5, 0.5 * fs * 0.999, 6000)
     f = np.union1d(f, np.asarray(filters.peak_filter.peaks_hz))
