@@ -158,3 +158,28 @@ def test_round_trip_through_a_written_file(tmp_path, base):
     rig = load_rig(write(tmp_path, base))
     assert rig.bearings == load_rig().bearings
     assert rig.disturbances == load_rig().disturbances
+
+
+def test_errors_from_a_file_name_its_line(tmp_path):
+    """A bad value, a cross-field conflict and an unknown key in a file are reported at the line of
+    their key: the default spindle's text with one line edited each time."""
+    lines = default_rig_path().read_text().splitlines()
+
+    def edited(key: str, new: str) -> tuple[Path, int]:
+        out = list(lines)
+        i = next(n for n, line in enumerate(out) if line.strip().startswith(key + ":"))
+        out[i] = out[i].split(":")[0] + ": " + new
+        path = tmp_path / "rig.yaml"
+        path.write_text("\n".join(out) + "\n")
+        return path, i + 1
+
+    path, line = edited("rate_hz", "-5")
+    with pytest.raises(RigConfigError, match=rf"^{path}:{line}: sampling\.rate_hz: -5 is outside") as err:
+        load_rig(path)
+    assert err.value.where == f"{path}:{line}" and err.value.field == "sampling.rate_hz"
+    path, line = edited("spin", "{max_speed_hz: 5000.0, default_ramp_hz_per_s: 20.0}")  # at Nyquist
+    with pytest.raises(RigConfigError, match=rf"^{path}:{line}: spin\.max_speed_hz: accepted range"):
+        load_rig(path)
+    path, line = edited("mode_cutoff_hz", "5000.0\n  mode_cutof_hz: 1.0")
+    with pytest.raises(RigConfigError, match=rf"^{path}:{line + 1}: rotor\.mode_cutof_hz: unknown key"):
+        load_rig(path)

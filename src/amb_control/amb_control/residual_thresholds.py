@@ -29,7 +29,7 @@ from typing import Any
 
 from amb_control.errors import ThresholdFileError
 from amb_driver.framework.config_file import load_yaml_section
-from amb_driver.rig import check_number
+from amb_driver.framework.records import check_number
 
 THRESHOLDS_FORMAT_VERSION = 1
 #: The accepted range of a threshold, the same as the monitor's ``residual_threshold_m`` parameter.

@@ -2,27 +2,20 @@
 
 from __future__ import annotations
 
+from amb_driver.framework.records import RecordError
+
 
 class AmbDriverError(Exception):
     """Base class of every error raised on purpose by amb_driver."""
 
 
-class RigConfigError(AmbDriverError, ValueError):
-    """A rig file (or a value merged into one) is malformed: names the YAML field path and the accepted range."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{field}: {reason}")
+class RigConfigError(AmbDriverError, RecordError):
+    """A rig file (or a value merged into one) is malformed: names the YAML field path (with the file
+    and line when it came from a file) and the accepted range."""
 
 
-class SettingError(AmbDriverError, ValueError):
+class SettingError(AmbDriverError, RecordError):
     """A runtime setting of the simulator (spin, disturbance, tip force) was refused: names the field and range."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{field}: {reason}")
 
 
 class CommandError(AmbDriverError, ValueError):

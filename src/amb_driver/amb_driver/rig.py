@@ -11,8 +11,6 @@ import dataclasses
 import math
 import os
 import re
-import typing
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,33 +18,13 @@ from typing import Any
 import yaml
 
 from amb_driver.errors import RigConfigError
+from amb_driver.framework import records
+from amb_driver.framework.records import choice as _choice, keyed as _keyed, number as _num
 
 RIG_FORMAT_VERSION = 1
 AXES = ("V13", "W13", "V24", "W24")
 TIP_AXES = ("V", "W")
 RUNOUT_HARMONICS = 6
-
-
-def _num(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-         hi_open: bool = False, unit: str = "", default: Any = dataclasses.MISSING) -> Any:
-    """A numeric dataclass field with its accepted range, used by the loader and by runtime setters."""
-    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit}
-    return field(default=default, metadata=meta)
-
-
-def _choice(*choices: str, default: Any = dataclasses.MISSING) -> Any:
-    return field(default=default, metadata={"choices": choices})
-
-
-def _seq(length: int, lo: float | None = None, hi: float | None = None, *, unit: str = "",
-         default: Any = dataclasses.MISSING) -> Any:
-    meta = {"length": length, "lo": lo, "hi": hi, "lo_open": False, "hi_open": False, "unit": unit}
-    return field(default=default, metadata=meta)
-
-
-def _keyed(default: Any = dataclasses.MISSING) -> Any:
-    """A tuple of named records written in YAML as a mapping from name to record."""
-    return field(default=default, metadata={"keyed": True})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -245,8 +223,8 @@ class UnbalanceSpec:
 class RunoutProfile:
     """Sensor-target out-of-roundness at one sensor pair: amplitude and phase of harmonics 1x..6x."""
 
-    amplitude_m: tuple[float, ...] = _seq(RUNOUT_HARMONICS, 0.0, 1e-4, unit="m")
-    phase_deg: tuple[float, ...] = _seq(RUNOUT_HARMONICS, -360.0, 360.0, unit="deg")
+    amplitude_m: tuple[float, ...] = records.numbers(0.0, 1e-4, length=RUNOUT_HARMONICS, unit="m")
+    phase_deg: tuple[float, ...] = records.numbers(-360.0, 360.0, length=RUNOUT_HARMONICS, unit="deg")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -269,7 +247,7 @@ class HumSpec:
     scale: float = _num(0.0, 100.0)
     amplitude_60hz_m: float = _num(0.0, 1e-4, unit="m")
     amplitude_180hz_m: float = _num(0.0, 1e-4, unit="m")
-    phase_deg: tuple[float, ...] = _seq(4, -360.0, 360.0, unit="deg")
+    phase_deg: tuple[float, ...] = records.numbers(-360.0, 360.0, length=4, unit="deg")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -300,7 +278,7 @@ class SineSpec:
     target: str = _choice("current", "output")
     amplitude: float = _num(0.0, 10.0, unit="A or m")
     frequency_hz: float = _num(0.0, 5000.0, unit="Hz")
-    axes: tuple[float, ...] = _seq(4, -1.0, 1.0, unit="")
+    axes: tuple[float, ...] = records.numbers(-1.0, 1.0, length=4, unit="")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -313,7 +291,7 @@ class ChirpSpec:
     start_hz: float = _num(0.0, 5000.0, unit="Hz")
     stop_hz: float = _num(0.0, 5000.0, unit="Hz")
     duration_s: float = _num(0.0, 3600.0, lo_open=True, unit="s")
-    axes: tuple[float, ...] = _seq(4, -1.0, 1.0, unit="")
+    axes: tuple[float, ...] = records.numbers(-1.0, 1.0, length=4, unit="")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -356,7 +334,7 @@ class Rig:
     encoder: EncoderSpec
     spin: SpinDriveSpec
     disturbances: DisturbancesSpec
-    source: str = ""  # the file it was read from; not a YAML key
+    source: str = field(default="", metadata={"internal": True})  # the file it was read from; not a YAML key
 
     @property
     def Ts(self) -> float:
@@ -382,127 +360,9 @@ class Rig:
 # Validation helpers
 # ---------------------------------------------------------------------------------------------
 
-def range_text(meta: Mapping[str, Any]) -> str:
-    """The accepted range of a field as an interval, e.g. ``(0, 1] H``."""
-    lo, hi = meta.get("lo"), meta.get("hi")
-    left = "(" if meta.get("lo_open") else "["
-    right = ")" if meta.get("hi_open") else "]"
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
-    unit = meta.get("unit") or ""
-    return f"{left}{lo_s}, {hi_s}{right}" + (f" {unit}" if unit else "")
-
-
-def check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool = False,
-                 error: type[Exception] = RigConfigError) -> float | int:
-    """Return value as float (or int) if it is a finite number inside the field's range, else raise
-    ``error(path, reason)`` (another package's configuration error may be given)."""
-    rng = range_text(meta)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        kind = "an integer" if integer else "a number"
-        raise error(path, f"expected {kind} in {rng}, got {value!r}")
-    if integer and not float(value).is_integer():
-        raise error(path, f"expected an integer in {rng}, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise error(path, f"must be finite, in {rng}; got {value!r}")
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and (v < lo or (meta.get("lo_open") and v == lo)):
-        raise error(path, f"{value!r} is outside the accepted range {rng}")
-    if hi is not None and (v > hi or (meta.get("hi_open") and v == hi)):
-        raise error(path, f"{value!r} is outside the accepted range {rng}")
-    return int(v) if integer else v
-
-
-def _field_value(cls: type, f: dataclasses.Field, hint: Any, value: Any, path: str) -> Any:
-    meta = f.metadata
-    origin = typing.get_origin(hint)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise RigConfigError(path, f"expected true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise RigConfigError(path, f"expected a string, got {value!r}")
-        choices = meta.get("choices")
-        if choices and value not in choices:
-            raise RigConfigError(path, f"{value!r} is not one of {', '.join(choices)}")
-        return value
-    if hint is float:
-        return check_number(value, path, meta)
-    if hint is int:
-        return check_number(value, path, meta, integer=True)
-    if dataclasses.is_dataclass(hint):
-        return build_record(hint, value, path)
-    if origin is tuple:
-        (item,) = [a for a in typing.get_args(hint) if a is not Ellipsis]
-        if meta.get("keyed"):
-            if not isinstance(value, Mapping):
-                raise RigConfigError(path, f"expected a mapping from name to {item.__name__}, got {value!r}")
-            out = []
-            for name, sub in value.items():
-                if not isinstance(name, str) or not name:
-                    raise RigConfigError(path, f"names must be non-empty strings, got {name!r}")
-                if not isinstance(sub, Mapping):
-                    raise RigConfigError(f"{path}.{name}", f"expected a mapping, got {sub!r}")
-                out.append(build_record(item, {"name": name, **sub}, f"{path}.{name}", injected=("name",)))
-            return tuple(out)
-        if not isinstance(value, (list, tuple)):
-            raise RigConfigError(path, f"expected a list, got {value!r}")
-        length = meta.get("length")
-        if length is not None and len(value) != length:
-            raise RigConfigError(path, f"expected a list of exactly {length} numbers in {range_text(meta)}, "
-                                       f"got {len(value)}")
-        if item is float:
-            return tuple(check_number(v, f"{path}[{i}]", meta) for i, v in enumerate(value))
-        if dataclasses.is_dataclass(item):
-            if length is None and len(value) == 0 and f.default is dataclasses.MISSING:
-                raise RigConfigError(path, "expected at least one entry")
-            return tuple(build_record(item, v, f"{path}[{i}]") for i, v in enumerate(value))
-    raise TypeError(f"{cls.__name__}.{f.name}: unsupported field type {hint!r}")  # programming error
-
-
-def build_record(cls: type, data: Any, path: str, injected: tuple[str, ...] = ()) -> Any:
-    """Build dataclass ``cls`` from a YAML mapping, rejecting unknown keys and out-of-range values."""
-    where = path or "<rig>"
-    if not isinstance(data, Mapping):
-        raise RigConfigError(where, f"expected a mapping, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    fields = [f for f in dataclasses.fields(cls) if f.name != "source"]
-    names = {f.name for f in fields}
-    unknown = [k for k in data if k not in names]
-    if unknown:
-        key = unknown[0]
-        accepted = ", ".join(sorted(n for n in names if n not in injected))
-        raise RigConfigError(_join(path, str(key)), f"unknown key; accepted keys here: {accepted}")
-    kwargs: dict[str, Any] = {}
-    for f in fields:
-        sub = _join(path, f.name)
-        if f.name not in data:
-            if f.default is not dataclasses.MISSING:
-                continue
-            raise RigConfigError(sub, "missing required field")
-        kwargs[f.name] = _field_value(cls, f, hints[f.name], data[f.name], sub)
-    return cls(**kwargs)
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
 def replace_checked(record: Any, path: str, **changes: Any) -> Any:
     """A copy of a record with some fields changed, each checked against the field's range like the loader."""
-    hints = typing.get_type_hints(type(record))
-    by_name = {f.name: f for f in dataclasses.fields(record)}
-    values: dict[str, Any] = {}
-    for name, value in changes.items():
-        if name not in by_name or name in ("name", "source"):
-            accepted = ", ".join(n for n in by_name if n not in ("name", "source"))
-            raise RigConfigError(_join(path, name), f"unknown field; accepted fields: {accepted}")
-        if isinstance(value, (list, tuple)) and typing.get_origin(hints[name]) is tuple:
-            value = list(value)
-        values[name] = _field_value(type(record), by_name[name], hints[name], value, _join(path, name))
-    return dataclasses.replace(record, **values)
+    return records.replace_checked(record, path, RigConfigError, **changes)
 
 
 def _validate_rig(rig: Rig) -> None:
@@ -561,12 +421,20 @@ def _validate_rig(rig: Rig) -> None:
         raise RigConfigError("spin.max_speed_hz", f"accepted range (0, {nyquist:g}) Hz")
 
 
-def rig_from_mapping(data: Any, source: str = "") -> Rig:
-    """Build and validate a Rig from an already-parsed YAML document."""
-    rig = build_record(Rig, data, "")
-    if rig.format_version != RIG_FORMAT_VERSION:
-        raise RigConfigError("format_version", f"accepted range [{RIG_FORMAT_VERSION}, {RIG_FORMAT_VERSION}]")
-    _validate_rig(rig)
+def rig_from_mapping(data: Any, source: str = "", lines: dict[str, int] | None = None) -> Rig:
+    """Build and validate a Rig from an already-parsed YAML document; with ``lines`` (from
+    ``records.load_yaml``) every error starts with ``source:line``."""
+    try:
+        if not isinstance(data, dict):
+            raise RigConfigError("<rig>", f"expected a mapping, got {data!r}")
+        rig = records.from_mapping(Rig, data, error=RigConfigError)
+        if rig.format_version != RIG_FORMAT_VERSION:
+            raise RigConfigError("format_version", f"accepted range [{RIG_FORMAT_VERSION}, {RIG_FORMAT_VERSION}]")
+        _validate_rig(rig)
+    except RigConfigError as exc:
+        if lines is None or exc.where:
+            raise
+        raise exc.located(records.where_in(source, lines, exc.field)) from None
     return dataclasses.replace(rig, source=source)
 
 
@@ -603,14 +471,8 @@ def default_rig_path() -> Path:
 
 
 def load_rig(path: str | os.PathLike[str] | None = None) -> Rig:
-    """Read and validate a rig YAML file (the default spindle when path is None)."""
+    """Read and validate a rig YAML file (the default spindle when path is None); errors name
+    ``file:line: field``."""
     file = Path(path) if path is not None else default_rig_path()
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RigConfigError("<file>", f"cannot read {file}: {exc.strerror or exc}") from exc
-    try:
-        data = yaml.load(text, Loader=RigYamlLoader)
-    except yaml.YAMLError as exc:
-        raise RigConfigError("<file>", f"{file} is not valid YAML: {exc}") from exc
-    return rig_from_mapping(data, source=str(file))
+    data, lines = records.load_yaml(file, RigConfigError, loader=RigYamlLoader)
+    return rig_from_mapping(data, source=str(file), lines=lines)

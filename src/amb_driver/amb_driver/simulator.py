@@ -23,9 +23,10 @@ import scipy.linalg
 
 from amb_driver.bearing import MIN_GAP_FRACTION, amplifier_pole_rad_s, linearized_gains
 from amb_driver.disturbances import DisturbanceSet
-from amb_driver.errors import CommandError, RigConfigError, SettingError
+from amb_driver.errors import CommandError, SettingError
 from amb_driver.fault_injection import FaultSet, InjectedFault
-from amb_driver.rig import AXES, TIP_AXES, Rig, check_number
+from amb_driver.framework.records import check_number
+from amb_driver.rig import AXES, TIP_AXES, Rig
 from amb_driver.rotor import ModalRotor, assemble_rotor, modal_truncation
 from amb_driver.sensors import Digitizer, accelerometer_pole_rad_s, encoder_angle, sensor_pole_rad_s
 
@@ -497,18 +498,16 @@ class Simulator:
         ``math.inf`` sets the speed at once, from the current sample on (a convenience for tests and
         steady-state experiments; the drive itself ramps).
         """
-        try:
-            sp = check_number(setpoint_hz, "spin.setpoint_hz",
-                              {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"})
-            if ramp_hz_per_s is None:
-                ramp = self.rig.spin.default_ramp_hz_per_s
-            elif isinstance(ramp_hz_per_s, (int, float)) and ramp_hz_per_s == math.inf:
-                ramp = math.inf
-            else:
-                ramp = check_number(ramp_hz_per_s, "spin.ramp_hz_per_s",
-                                    {"lo": 0.0, "lo_open": True, "hi": 1e6, "unit": "Hz/s (or inf for a step)"})
-        except RigConfigError as exc:
-            raise SettingError(exc.field, exc.reason) from None
+        sp = check_number(setpoint_hz, "spin.setpoint_hz", {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"},
+                          error=SettingError)
+        if ramp_hz_per_s is None:
+            ramp = self.rig.spin.default_ramp_hz_per_s
+        elif isinstance(ramp_hz_per_s, (int, float)) and ramp_hz_per_s == math.inf:
+            ramp = math.inf
+        else:
+            ramp = check_number(ramp_hz_per_s, "spin.ramp_hz_per_s",
+                                {"lo": 0.0, "lo_open": True, "hi": 1e6, "unit": "Hz/s (or inf for a step)"},
+                                error=SettingError)
         self._spin_set = sp
         self._ramp = ramp
         if ramp == math.inf:  # a step: the rotor is at the new speed from this sample on
@@ -769,7 +768,5 @@ class Simulator:
         return sorted((m for m in self.modes(spin_hz) if m.kind == "flexible"), key=lambda m: m.freq_hz)
 
     def _check_speed(self, spin_hz: float) -> float:
-        try:
-            return check_number(spin_hz, "spin_hz", {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"})
-        except RigConfigError as exc:
-            raise SettingError(exc.field, exc.reason) from None
+        return check_number(spin_hz, "spin_hz", {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"},
+                            error=SettingError)
