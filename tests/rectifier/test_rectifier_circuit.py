@@ -38,7 +38,7 @@ def test_package_yaml_is_the_defaults():
     ("circuit: {dead_time_s: .nan}", "circuit.dead_time_s", "finite"),
     ("circuit: {substeps: 2.5}", "circuit.substeps", "integer"),
     ("circuit: {substeps: 1}", "circuit.substeps", "[4, 200]"),
-    ("circuit: {lod_ohm: 3}", "circuit.lod_ohm", "accepted fields: inductance_h"),
+    ("circuit: {lod_ohm: 3}", "circuit.lod_ohm", "accepted keys here: capacitance_f"),
     ("circuit: {current_noise_a: -0.001}", "circuit.current_noise_a", "[0, 1] A"),
     ("circuit: {noise_seed: 1.5}", "circuit.noise_seed", "integer"),
     ("circuit: {dead_time_s: 1.0e-5, carrier_hz: 50000}", "circuit.dead_time_s", "quarter carrier period"),
@@ -49,6 +49,24 @@ def test_bad_circuit_field_is_named_with_its_range(tmp_path, body, field, fragme
         load_circuit(_write(tmp_path, body))
     assert info.value.field == field
     assert fragment in str(info.value)
+
+
+def test_errors_from_a_file_name_its_line(tmp_path):
+    """Field and cross-field errors name the line of their key, nested sections included."""
+    path = _write(tmp_path, """\
+        circuit:
+          load_ohm: 75.0
+          dead_time_s: 1.0e-5
+          carrier_hz: 50000
+        controller:
+          resonator:
+            bandwidth_hz: 10.0
+            peaks_hz: [200, 100]
+        """)
+    with pytest.raises(CircuitConfigError, match=rf"^{path}:3: circuit\.dead_time_s: .*quarter carrier period"):
+        load_circuit(path)
+    with pytest.raises(CircuitConfigError, match=rf"^{path}:8: controller\.resonator\.peaks_hz: .*increasing"):
+        load_controller_config(path)
 
 
 def test_infeasible_setpoint_in_the_file_quotes_the_boost_limit(tmp_path):
@@ -69,7 +87,7 @@ def test_missing_or_malformed_file(tmp_path):
     ("controller: {resonator: {peaks_hz: [200, 100]}}", "controller.resonator.peaks_hz", "increasing"),
     ("controller: {dq_loops: {voltage_crossover_hz: 40, pi_crossover_hz: 300}}",
      "controller.dq_loops.voltage_crossover_hz", "10x below"),
-    ("controller: {gains: 1}", "controller.gains", "accepted fields"),
+    ("controller: {gains: 1}", "controller.gains", "accepted keys here: dq_loops"),
 ])
 def test_bad_controller_field_is_named(tmp_path, body, field, fragment):
     with pytest.raises(CircuitConfigError) as info:

@@ -31,102 +31,16 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from amb_driver import rig
+from amb_driver.framework import records
+from amb_driver.framework.records import number
 from rectifier_control.errors import CircuitConfigError
 
 CIRCUIT_FORMAT_VERSION = 1
-
-
-# ---------------------------------------------------------------------------------------------
-# Field helpers shared by every configuration record of the package
-# ---------------------------------------------------------------------------------------------
-
-def num_field(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-              hi_open: bool = False, unit: str = "", default: Any = dataclasses.MISSING) -> Any:
-    """A numeric dataclass field carrying its accepted range (checked on construction and on load)."""
-    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit}
-    return field(default=default, metadata=meta)
-
-
-def seq_field(lo: float | None = None, hi: float | None = None, *, min_len: int = 1,
-              max_len: int = 64, unit: str = "", default: Any = dataclasses.MISSING) -> Any:
-    """A tuple-of-numbers field; every entry must lie in the range."""
-    meta = {"lo": lo, "hi": hi, "lo_open": False, "hi_open": False, "unit": unit,
-            "min_len": min_len, "max_len": max_len}
-    return field(default=default, metadata=meta)
-
-
-def check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool = False) -> float | int:
-    """``value`` as float (int) if it is a finite number in the field's range, else CircuitConfigError."""
-    return rig.check_number(value, path, meta, integer, error=CircuitConfigError)
-
-
-def validate_fields(record: Any, prefix: str = "") -> None:
-    """Check every ranged field of a dataclass instance; frozen records call this in ``__post_init__``.
-
-    Numbers are normalized in place (an int given for a float field becomes a float; a list for a
-    tuple field becomes a tuple) so that equal configurations compare equal.
-    """
-    hints = typing.get_type_hints(type(record))
-    for f in dataclasses.fields(record):
-        if "lo" not in f.metadata:
-            continue
-        path = f"{prefix}{f.name}"
-        value = getattr(record, f.name)
-        hint = hints.get(f.name)
-        if "min_len" in f.metadata:
-            if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
-                raise CircuitConfigError(path, f"expected a list of numbers in {rig.range_text(f.metadata)}, "
-                                               f"got {value!r}")
-            n_lo, n_hi = f.metadata["min_len"], f.metadata["max_len"]
-            if not n_lo <= len(value) <= n_hi:
-                raise CircuitConfigError(path, f"expected {n_lo} to {n_hi} entries, got {len(value)}")
-            out = tuple(float(check_number(v, f"{path}[{i}]", f.metadata)) for i, v in enumerate(value))
-        else:
-            out = check_number(value, path, f.metadata, integer=hint is int)
-        object.__setattr__(record, f.name, out)
-
-
-def record_from_mapping(cls: type, data: Any, path: str) -> Any:
-    """Build the frozen record ``cls`` from a YAML mapping: unknown keys refused, ranges checked."""
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise CircuitConfigError(path, f"expected a mapping of fields, got {type(data).__name__}")
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        raise CircuitConfigError(f"{path}.{unknown[0]}", f"unknown field; accepted fields: {', '.join(names)}")
-    try:
-        return cls(**dict(data), _prefix=f"{path}.")  # type: ignore[call-arg]
-    except TypeError as exc:  # a missing required field
-        raise CircuitConfigError(path, str(exc)) from None
-
-
-@dataclass(frozen=True, kw_only=True)
-class _Validated:
-    """Base: a frozen dataclass that checks its ranged fields when constructed.
-
-    Construction from YAML passes ``_prefix`` (the YAML path) so errors name ``circuit.load_ohm``;
-    direct construction names the bare field.
-    """
-
-    _prefix: dataclasses.InitVar[str] = ""
-
-    def __post_init__(self, _prefix: str = "") -> None:
-        validate_fields(self, _prefix)
-        self._check(_prefix)
-
-    def _check(self, prefix: str) -> None:  # cross-field checks of subclasses
-        pass
 
 
 # ---------------------------------------------------------------------------------------------
@@ -134,7 +48,14 @@ class _Validated:
 # ---------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, kw_only=True)
-class CircuitSpec(_Validated):
+class RectifierRecord(records.CheckedRecord):
+    """Base of the package's configuration records: checked when built, errors as CircuitConfigError."""
+
+    record_error = CircuitConfigError
+
+
+@dataclass(frozen=True, kw_only=True)
+class CircuitSpec(RectifierRecord):
     """The boost rectifier of fig. 8.1 with the values of table 8.1 (see the module docstring for choices).
 
     The source is ``v_s(t) = source_peak_v * cos(theta)``, ``theta = 2 pi source_frequency_hz t``.
@@ -144,28 +65,28 @@ class CircuitSpec(_Validated):
     sample from ``noise_seed``.
     """
 
-    inductance_h: float = num_field(0.0, 1.0, lo_open=True, unit="H", default=10e-3)
-    r_inductor_ohm: float = num_field(0.0, 100.0, unit="ohm", default=0.2)
-    r_shunt_ohm: float = num_field(0.0, 100.0, unit="ohm", default=1.0)
-    capacitance_f: float = num_field(0.0, 10.0, lo_open=True, unit="F", default=6e-3)
-    load_ohm: float = num_field(0.0, 1e5, lo_open=True, unit="ohm", default=75.0)
-    source_peak_v: float = num_field(0.0, 1000.0, lo_open=True, unit="V", default=12.0)
-    source_frequency_hz: float = num_field(1.0, 1000.0, unit="Hz", default=50.0)
-    v_dc_setpoint_v: float = num_field(0.0, 2000.0, lo_open=True, unit="V", default=15.0)
-    carrier_hz: float = num_field(1000.0, 100_000.0, unit="Hz", default=10_000.0)
-    dead_time_s: float = num_field(0.0, 20e-6, unit="s", default=2e-6)
-    forward_drop_v: float = num_field(0.0, 5.0, unit="V", default=0.8)
-    knee_current_a: float = num_field(1e-4, 1.0, unit="A", default=0.01)
-    substeps: int = num_field(4, 200, default=20)
-    current_noise_a: float = num_field(0.0, 1.0, unit="A", default=0.0)
-    noise_seed: int = num_field(0, 2**31 - 1, default=0)
+    inductance_h: float = number(0.0, 1.0, lo_open=True, unit="H", default=10e-3)
+    r_inductor_ohm: float = number(0.0, 100.0, unit="ohm", default=0.2)
+    r_shunt_ohm: float = number(0.0, 100.0, unit="ohm", default=1.0)
+    capacitance_f: float = number(0.0, 10.0, lo_open=True, unit="F", default=6e-3)
+    load_ohm: float = number(0.0, 1e5, lo_open=True, unit="ohm", default=75.0)
+    source_peak_v: float = number(0.0, 1000.0, lo_open=True, unit="V", default=12.0)
+    source_frequency_hz: float = number(1.0, 1000.0, unit="Hz", default=50.0)
+    v_dc_setpoint_v: float = number(0.0, 2000.0, lo_open=True, unit="V", default=15.0)
+    carrier_hz: float = number(1000.0, 100_000.0, unit="Hz", default=10_000.0)
+    dead_time_s: float = number(0.0, 20e-6, unit="s", default=2e-6)
+    forward_drop_v: float = number(0.0, 5.0, unit="V", default=0.8)
+    knee_current_a: float = number(1e-4, 1.0, unit="A", default=0.01)
+    substeps: int = number(4, 200, default=20)
+    current_noise_a: float = number(0.0, 1.0, unit="A", default=0.0)
+    noise_seed: int = number(0, 2**31 - 1, default=0)
 
-    def _check(self, prefix: str) -> None:
+    def _check(self) -> None:
         if self.dead_time_s >= 0.25 / self.carrier_hz:
-            raise CircuitConfigError(f"{prefix}dead_time_s", f"{self.dead_time_s:g} s must be shorter than a "
+            raise CircuitConfigError("dead_time_s", f"{self.dead_time_s:g} s must be shorter than a "
                                      f"quarter carrier period ({0.25 / self.carrier_hz:g} s)")
         if self.source_frequency_hz > self.carrier_hz / 20.0:
-            raise CircuitConfigError(f"{prefix}source_frequency_hz", f"{self.source_frequency_hz:g} Hz must be "
+            raise CircuitConfigError("source_frequency_hz", f"{self.source_frequency_hz:g} Hz must be "
                                      f"at most carrier_hz / 20 = {self.carrier_hz / 20.0:g} Hz")
 
     @property
@@ -216,37 +137,43 @@ def default_config_path() -> Path | None:
 
 def read_config(path: str | os.PathLike | None) -> tuple[dict, str]:
     """The YAML document at ``path`` (None: the package default) as a mapping, and where it came from."""
+    data, source, _ = read_config_lines(path)
+    return data, source
+
+
+def read_config_lines(path: str | os.PathLike | None) -> tuple[dict, str, dict[str, int]]:
+    """``read_config`` with the line of every field (``records.load_yaml``), for errors that name
+    ``file:line``."""
     if path is None:
         path = default_config_path()
         if path is None:
-            return {}, "<defaults>"
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise CircuitConfigError(str(p), f"cannot read the file: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise CircuitConfigError(str(p), f"not valid YAML: {exc}") from None
+            return {}, "<defaults>", {}
+    data, lines = records.load_yaml(path, CircuitConfigError)
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        raise CircuitConfigError(str(p), "expected a mapping at the top level")
+        raise CircuitConfigError("<document>", "expected a mapping at the top level", f"{path}:1")
     version = data.get("format_version", CIRCUIT_FORMAT_VERSION)
     if version != CIRCUIT_FORMAT_VERSION:
-        raise CircuitConfigError("format_version", f"expected {CIRCUIT_FORMAT_VERSION}, got {version!r}")
-    return dict(data), str(p)
+        raise CircuitConfigError("format_version", f"expected {CIRCUIT_FORMAT_VERSION}, got {version!r}",
+                                 records.where_in(str(path), lines, "format_version"))
+    return dict(data), str(path), lines
+
+
+def config_section(cls: type, path: str | os.PathLike | None, section: str):
+    """The record ``cls`` from the ``section:`` of a rectifier YAML file (None: the package default),
+    every error at its ``file:line``."""
+    data, source, lines = read_config_lines(path)
+    return records.from_mapping(cls, data.get(section), section, lines=lines, source=source)
 
 
 def load_circuit(path: str | os.PathLike | None = None, *, check_setpoint: bool = True) -> CircuitSpec:
     """Read the ``circuit:`` section of a rectifier YAML file (None: ``config/rectifier.yaml``).
 
-    Every field is range-checked (errors name ``circuit.<field>`` and the accepted range); with
-    ``check_setpoint`` the DC setpoint must also satisfy the boost condition (eq. 8.8-8.9).
+    Every field is range-checked (errors name ``file:line: circuit.<field>`` and the accepted range);
+    with ``check_setpoint`` the DC setpoint must also satisfy the boost condition (eq. 8.8-8.9).
     """
-    data, _ = read_config(path)
-    circuit = record_from_mapping(CircuitSpec, data.get("circuit"), "circuit")
+    circuit = config_section(CircuitSpec, path, "circuit")
     if check_setpoint:
         from rectifier_control.dq import check_setpoint as _check  # late: dq imports this module
 

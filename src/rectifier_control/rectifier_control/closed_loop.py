@@ -32,9 +32,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rectifier_control.circuit import CircuitSpec, num_field, read_config, record_from_mapping, validate_fields
+from amb_driver.framework import records
+from amb_driver.framework.records import choice, number
+from rectifier_control.circuit import CircuitSpec, RectifierRecord, config_section
 from rectifier_control.dq import check_setpoint
-from rectifier_control.errors import CircuitConfigError, ModeError, SetpointError
+from rectifier_control.errors import ModeError, SetpointError
 from rectifier_control.metrics import PowerQuality, power_quality
 from rectifier_control.pi_control import DQControllerDesign, DQLoopDesign, DQPIController, design_dq_controller
 from rectifier_control.repetitive import RepetitiveAddOn, RepetitiveDesign, RepetitiveFilters, design_repetitive
@@ -58,48 +60,25 @@ def check_mode(mode: object) -> str:
 # ---------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, kw_only=True)
-class ControllerConfig:
+class ControllerConfig(RectifierRecord):
     """Everything the controller design reads: the ``controller:`` section of rectifier.yaml."""
 
     dq_loops: DQLoopDesign = field(default_factory=DQLoopDesign)
     repetitive: RepetitiveDesign = field(default_factory=RepetitiveDesign)
     resonator: ResonatorDesign = field(default_factory=ResonatorDesign)
-    mode: str = "pi"
-    handover_periods: float = num_field(0.0, 100.0, unit="periods", default=1.0)
-    sync_tolerance_hz: float = num_field(0.0, 1.0, unit="Hz", default=1e-6)
-
-    def __post_init__(self) -> None:
-        validate_fields(self, "controller.")
-        if self.mode not in MODES:
-            raise CircuitConfigError("controller.mode", f"{self.mode!r} is not a mode; accepted: {', '.join(MODES)}")
+    mode: str = choice(*MODES, default="pi")
+    handover_periods: float = number(0.0, 100.0, unit="periods", default=1.0)
+    sync_tolerance_hz: float = number(0.0, 1.0, unit="Hz", default=1e-6)
 
 
 def load_controller_config(path: str | os.PathLike | None = None) -> ControllerConfig:
     """Read the ``controller:`` section of a rectifier YAML file (None: the package's rectifier.yaml)."""
-    data, _ = read_config(path)
-    return controller_config_from_mapping(data.get("controller"))
+    return config_section(ControllerConfig, path, "controller")
 
 
 def controller_config_from_mapping(sec: Mapping | None) -> ControllerConfig:
     """The ``controller:`` section (a parsed YAML mapping) as a validated ControllerConfig."""
-    sec = sec or {}
-    if not isinstance(sec, Mapping):
-        raise CircuitConfigError("controller", "expected a mapping")
-    known = ("dq_loops", "repetitive", "resonator", "mode", "handover_periods", "sync_tolerance_hz")
-    unknown = sorted(set(sec) - set(known))
-    if unknown:
-        raise CircuitConfigError(f"controller.{unknown[0]}", f"unknown field; accepted fields: {', '.join(known)}")
-    kwargs = {
-        "dq_loops": record_from_mapping(DQLoopDesign, sec.get("dq_loops"), "controller.dq_loops"),
-        "repetitive": record_from_mapping(RepetitiveDesign, sec.get("repetitive"), "controller.repetitive"),
-        "resonator": record_from_mapping(ResonatorDesign, sec.get("resonator"), "controller.resonator"),
-    }
-    if "mode" in sec:
-        kwargs["mode"] = sec["mode"]
-    for name in ("handover_periods", "sync_tolerance_hz"):
-        if name in sec:
-            kwargs[name] = sec[name]
-    return ControllerConfig(**kwargs)
+    return records.from_mapping(ControllerConfig, sec, "controller")
 
 
 # ---------------------------------------------------------------------------------------------

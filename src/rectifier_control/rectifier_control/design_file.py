@@ -17,7 +17,8 @@ import numpy as np
 from amb_control.allpass import AllPass, PeakFilter
 from amb_ident.model_file import (SystemMatrices, check_format, expect_sample_time, matrix_field, read_npz,
                                   sample_time_field, system_arrays, write_npz)
-from rectifier_control.circuit import CircuitSpec, record_from_mapping
+from amb_driver.framework import records
+from rectifier_control.circuit import CircuitSpec
 from rectifier_control.closed_loop import RectifierControllerDesign, controller_config_from_mapping
 from rectifier_control.dq import Equilibrium
 from rectifier_control.errors import RectifierError
@@ -91,7 +92,7 @@ def load_rectifier_design(path: str | os.PathLike, expected_Ts: float | None = N
     expect_sample_time(Ts, expected_Ts, path, err)
     try:
         config = meta["config"]
-        circuit = record_from_mapping(CircuitSpec, config.get("circuit"), "circuit")
+        circuit = records.from_mapping(CircuitSpec, config.get("circuit"), "circuit")
         ctrl_config = controller_config_from_mapping(config.get("controller"))
         dq_meta, rep_meta, res_meta = meta["dq"], meta["repetitive"], meta["resonator"]
         plant, current, closed = (_system(arrays, p, Ts, path) for p in ("plant_", "current_loop_", "closed_loop_"))

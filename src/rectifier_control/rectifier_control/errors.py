@@ -6,18 +6,16 @@ node can reject a file or a parameter with a reason a user can act on.
 
 from __future__ import annotations
 
+from amb_driver.framework.records import RecordError
+
 
 class RectifierError(Exception):
     """Base class of every error raised on purpose by rectifier_control."""
 
 
-class CircuitConfigError(RectifierError, ValueError):
-    """A circuit or controller-design file (or field) is malformed: names the field and the accepted range."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{field}: {reason}")
+class CircuitConfigError(RectifierError, RecordError):
+    """A circuit or controller-design file (or field) is malformed: names the field, the accepted range
+    and, from a file, its line."""
 
 
 class SetpointError(RectifierError, ValueError):

@@ -32,7 +32,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rectifier_control.circuit import CircuitSpec, _Validated, num_field
+from amb_driver.framework.records import number
+from rectifier_control.circuit import CircuitSpec, RectifierRecord
 from rectifier_control.dq import DQTransform, Equilibrium, check_setpoint, linearize, quarter_period_samples
 from rectifier_control.errors import CircuitConfigError, DesignError
 
@@ -43,22 +44,22 @@ if TYPE_CHECKING:  # the design functions import it; DQPIController and a loaded
 
 
 @dataclass(frozen=True, kw_only=True)
-class DQLoopDesign(_Validated):
+class DQLoopDesign(RectifierRecord):
     """Design parameters of the LQR + PI current loops and the outer voltage loop (see module docstring)."""
 
-    current_scale_a: float = num_field(1e-4, 100.0, unit="A", default=0.05)
-    voltage_scale_v: float = num_field(1e-3, 1e4, unit="V", default=1.0)
-    duty_scale: float = num_field(1e-4, 10.0, default=0.1)
-    pi_crossover_hz: float = num_field(1.0, 2500.0, unit="Hz", default=300.0)
-    pi_zero_ratio: float = num_field(1.0, 100.0, default=5.0)
-    voltage_crossover_hz: float = num_field(0.05, 50.0, unit="Hz", default=3.0)
-    voltage_zero_ratio: float = num_field(1.0, 100.0, default=3.0)
-    ripple_filter: int = num_field(0, 1, default=1)
-    current_limit_a: float = num_field(0.0, 1000.0, lo_open=True, unit="A", default=3.0)
+    current_scale_a: float = number(1e-4, 100.0, unit="A", default=0.05)
+    voltage_scale_v: float = number(1e-3, 1e4, unit="V", default=1.0)
+    duty_scale: float = number(1e-4, 10.0, default=0.1)
+    pi_crossover_hz: float = number(1.0, 2500.0, unit="Hz", default=300.0)
+    pi_zero_ratio: float = number(1.0, 100.0, default=5.0)
+    voltage_crossover_hz: float = number(0.05, 50.0, unit="Hz", default=3.0)
+    voltage_zero_ratio: float = number(1.0, 100.0, default=3.0)
+    ripple_filter: int = number(0, 1, default=1)
+    current_limit_a: float = number(0.0, 1000.0, lo_open=True, unit="A", default=3.0)
 
-    def _check(self, prefix: str) -> None:
+    def _check(self) -> None:
         if self.voltage_crossover_hz * 10.0 > self.pi_crossover_hz:
-            raise CircuitConfigError(f"{prefix}voltage_crossover_hz",
+            raise CircuitConfigError("voltage_crossover_hz",
                                      f"{self.voltage_crossover_hz:g} Hz must be at least 10x below the current "
                                      f"loops' crossover {self.pi_crossover_hz:g} Hz (sec. 8.4.4)")
 

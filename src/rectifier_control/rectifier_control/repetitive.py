@@ -41,7 +41,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rectifier_control.circuit import _Validated, num_field
+from amb_driver.framework.records import number
+from rectifier_control.circuit import RectifierRecord
 from rectifier_control.errors import DesignError
 
 if TYPE_CHECKING:  # the design and the norm import it; RepetitiveAddOn and a loaded design need none
@@ -51,13 +52,13 @@ if TYPE_CHECKING:  # the design and the norm import it; RepetitiveAddOn and a lo
 
 
 @dataclass(frozen=True, kw_only=True)
-class RepetitiveDesign(_Validated):
+class RepetitiveDesign(RectifierRecord):
     """q_order: N_q of eq. 8.15 (2, sec. 8.5.2.1); learning_gain scales F; period_samples: N of eq. 8.16
     (0: one source period, 200 samples at 50 Hz and 10 kHz)."""
 
-    q_order: int = num_field(0, 50, default=2)
-    learning_gain: float = num_field(0.0, 2.0, lo_open=True, default=1.0)
-    period_samples: int = num_field(0, 100_000, default=0)
+    q_order: int = number(0, 50, default=2)
+    learning_gain: float = number(0.0, 2.0, lo_open=True, default=1.0)
+    period_samples: int = number(0, 100_000, default=0)
 
 
 def relative_degree(A: np.ndarray, B: np.ndarray, C: np.ndarray, max_d: int = 20) -> int:

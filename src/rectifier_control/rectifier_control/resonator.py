@@ -43,7 +43,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from amb_control.allpass import PeakFilter, design_peak_filter
-from rectifier_control.circuit import _Validated, num_field, seq_field
+from amb_driver.framework.records import number, numbers
+from rectifier_control.circuit import RectifierRecord
 from rectifier_control.errors import CircuitConfigError, DesignError
 
 if TYPE_CHECKING:  # the designs take a control.StateSpace; ResonatorAddOn runs from arrays
@@ -53,7 +54,7 @@ DEFAULT_PEAKS_HZ = (200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0)  # odd h
 
 
 @dataclass(frozen=True, kw_only=True)
-class ResonatorDesign(_Validated):
+class ResonatorDesign(RectifierRecord):
     """Design parameters of the resonator add-on.
 
     peaks_hz: the L(z) peaks in the DQ frame (default: the odd harmonics 3-29, 200-1400 Hz);
@@ -62,22 +63,22 @@ class ResonatorDesign(_Validated):
     learning_gain: scales F (1 = the interpolated inverse).
     """
 
-    peaks_hz: tuple[float, ...] = seq_field(1.0, 5000.0, min_len=1, max_len=24, unit="Hz",
+    peaks_hz: tuple[float, ...] = numbers(1.0, 5000.0, min_len=1, max_len=24, unit="Hz",
                                             default=DEFAULT_PEAKS_HZ)
-    bandwidth_hz: float = num_field(0.1, 200.0, unit="Hz", default=10.0)
-    fir_taps: int = num_field(2, 400, default=16)
-    fit_points: int = num_field(0, 5000, default=200)
-    peak_weight: float = num_field(1.0, 1e6, default=300.0)
-    ridge: float = num_field(0.0, 1e3, default=1e-3)
-    learning_gain: float = num_field(0.0, 2.0, lo_open=True, default=1.0)
+    bandwidth_hz: float = number(0.1, 200.0, unit="Hz", default=10.0)
+    fir_taps: int = number(2, 400, default=16)
+    fit_points: int = number(0, 5000, default=200)
+    peak_weight: float = number(1.0, 1e6, default=300.0)
+    ridge: float = number(0.0, 1e3, default=1e-3)
+    learning_gain: float = number(0.0, 2.0, lo_open=True, default=1.0)
 
-    def _check(self, prefix: str) -> None:
+    def _check(self) -> None:
         p = list(self.peaks_hz)
         if any(b <= a for a, b in zip(p, p[1:])):
-            raise CircuitConfigError(f"{prefix}peaks_hz", f"peaks must be strictly increasing, got {p}")
+            raise CircuitConfigError("peaks_hz", f"peaks must be strictly increasing, got {p}")
         gaps = [b - a for a, b in zip([0.0] + p, p)]
         if min(gaps) <= self.bandwidth_hz:
-            raise CircuitConfigError(f"{prefix}bandwidth_hz", f"{self.bandwidth_hz:g} Hz must be smaller than the "
+            raise CircuitConfigError("bandwidth_hz", f"{self.bandwidth_hz:g} Hz must be smaller than the "
                                      f"closest spacing of the peaks (and the first peak), {min(gaps):g} Hz")
 
 

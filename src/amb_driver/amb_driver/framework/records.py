@@ -276,6 +276,20 @@ def check_fields(record: Any, prefix: str = "", error: type[RecordError] | None 
             object.__setattr__(record, f.name, out)
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CheckedRecord:
+    """Base of a record that checks itself whenever it is built, from a mapping or directly: its
+    fields (:func:`check_fields`), then the cross-field conditions of its ``_check``, which raise the
+    record's error naming bare fields (``from_mapping`` puts the path in front)."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field conditions of a subclass."""
+
+
 def to_mapping(record: Any) -> dict[str, Any]:
     """The record as plain data (nested records as mappings, tuples as lists) that
     :func:`from_mapping` reads back into an equal record."""
