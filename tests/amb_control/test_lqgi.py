@@ -192,10 +192,10 @@ def test_params_from_yaml(tmp_path):
     assert p.position_weight == 2.0 and p.weighting.peak_hz == 1950.0
     assert p.input_weight == LQGiDesignParams().input_weight
     f.write_text("position_wieght: 2\n")
-    with pytest.raises(DesignParamsError, match="unknown design parameter"):
+    with pytest.raises(DesignParamsError, match=r"p.yaml:1: position_wieght: unknown key; accepted keys here: current_limit_a"):
         LQGiDesignParams.from_yaml(f)
     f.write_text("weighting: {peak_gain: 0.1}\n")
-    with pytest.raises(DesignParamsError, match="weighting.peak_gain"):
+    with pytest.raises(DesignParamsError, match=r"p.yaml:1: weighting.peak_gain: 0.1 is outside the accepted range \[1, 10000\]"):
         LQGiDesignParams.from_yaml(f)
     f.write_text("weighting: {peak_hz: 7000}\n")  # above Nyquist: only known at design time
     with pytest.raises(DesignParamsError, match="weighting.peak_hz"):

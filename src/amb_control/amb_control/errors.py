@@ -6,6 +6,8 @@ reject a file or a parameter with a reason a user can act on.
 
 from __future__ import annotations
 
+from amb_driver.framework.records import RecordError
+
 
 class AmbControlError(Exception):
     """Base class of every error raised by amb_control."""
@@ -21,6 +23,11 @@ class DesignError(AmbControlError):
 
 class DesignParamsError(DesignError):
     """A design parameter (YAML or dataclass field) is missing, of the wrong type or out of range."""
+
+
+class DesignParamsFieldError(DesignParamsError, RecordError):
+    """A field of a design-parameter record (``records``) refused: ``field`` names it, the message
+    the accepted range and, from a file, ``file:line``."""
 
 
 class AnalysisError(AmbControlError, ValueError):

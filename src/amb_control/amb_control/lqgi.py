@@ -18,7 +18,6 @@ micrometre (see ``LQGiDesignParams``) so that their values are of order one.
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -28,8 +27,8 @@ import numpy as np
 import scipy.linalg as sla
 
 from amb_control.analysis import closed_loop_spectral_radius, controller_from_2dof, feedback_matrices_from_2dof
-from amb_control.errors import ControllerFileError, ControllerStateError, DesignError, DesignParamsError
-from amb_driver.framework.config_file import fields_mapping, load_yaml_section
+from amb_control.errors import ControllerFileError, ControllerStateError, DesignError, DesignParamsFieldError
+from amb_driver.framework import records
 from amb_control.controller_file import ControllerFile, load_controller, save_controller
 from amb_ident.model_file import DesignModel, SystemMatrices
 from amb_control.weighting import InputWeightingParams, input_weighting
@@ -44,16 +43,6 @@ UM = 1e-6  # one micrometre in metres
 # design parameters
 
 #: Accepted ranges ``(lo, hi]`` of the scalar design parameters, with the text an error quotes.
-_PARAM_RANGES = {
-    "position_weight": (0.0, 1e12, "(0, 1e12] per um^2"),
-    "integral_weight": (0.0, 1e12, "(0, 1e12] per (um sample)^2"),
-    "input_weight": (0.0, 1e12, "(0, 1e12] per A^2"),
-    "process_noise_a": (0.0, 1e6, "(0, 1e6] A"),
-    "sensor_noise_um": (0.0, 1e6, "(0, 1e6] um"),
-    "current_limit_a": (0.0, 1e3, "(0, 1e3] A"),
-}
-
-
 @dataclass(frozen=True)
 class LQGiDesignParams:
     """Tuning of the frequency-weighted LQGi.
@@ -82,58 +71,43 @@ class LQGiDesignParams:
     delay; see ``tests/amb_control/test_design_cli.py`` for the figures that are checked.
     """
 
-    position_weight: float = 0.025
-    integral_weight: float = 3e-7
-    input_weight: float = 1.0
+    record_error = DesignParamsFieldError
+
+    position_weight: float = records.number(0.0, 1e12, lo_open=True, unit="per um^2", default=0.025)
+    integral_weight: float = records.number(0.0, 1e12, lo_open=True, unit="per (um sample)^2", default=3e-7)
+    input_weight: float = records.number(0.0, 1e12, lo_open=True, unit="per A^2", default=1.0)
     weighting: InputWeightingParams = field(default_factory=InputWeightingParams)
-    process_noise_a: float = 1.0
-    sensor_noise_um: float = 0.05
-    current_limit_a: float = 8.0
+    process_noise_a: float = records.number(0.0, 1e6, lo_open=True, unit="A", default=1.0)
+    sensor_noise_um: float = records.number(0.0, 1e6, lo_open=True, unit="um", default=0.05)
+    current_limit_a: float = records.number(0.0, 1e3, lo_open=True, unit="A", default=8.0)
 
     def validate(self, Ts: float | None = None) -> None:
-        """Raise ``DesignParamsError`` naming the first field outside its accepted range.
+        """Raise ``DesignParamsFieldError`` naming the first field outside its accepted range.
 
         Without ``Ts`` the weighting frequencies are only checked to be positive; their upper
         limit, the Nyquist frequency, is checked when the sample time is known (at design).
         """
-        for name, (lo, hi, text) in _PARAM_RANGES.items():
-            value = getattr(self, name)
-            ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
-                  and math.isfinite(value) and lo < value <= hi)
-            if not ok:
-                raise DesignParamsError(f"{name} = {value!r}: must be a number in {text}")
         if not isinstance(self.weighting, InputWeightingParams):
-            raise DesignParamsError("weighting: must be an InputWeightingParams (a YAML mapping)")
+            raise DesignParamsFieldError("weighting", "must be an InputWeightingParams (a YAML mapping)")
+        records.check_fields(self, normalize=False)
         self.weighting.validate(Ts)
 
     @classmethod
     def from_mapping(cls, data: dict | None) -> "LQGiDesignParams":
-        """Build from a mapping (e.g. parsed YAML); missing keys take the defaults."""
-        data = fields_mapping(data, cls, "design parameter", DesignParamsError)
-        values: dict[str, Any] = {}
-        for key, value in data.items():
-            if key == "weighting":
-                values[key] = InputWeightingParams.from_mapping(value)
-            elif isinstance(value, int) and not isinstance(value, bool):
-                values[key] = float(value)
-            else:
-                values[key] = value
-        return cls(**values)
+        """Build from a mapping (e.g. parsed YAML; ``records.from_mapping``); missing keys take the
+        defaults, unknown keys and values outside their ranges are refused naming the field."""
+        return records.from_mapping(cls, data)
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "LQGiDesignParams":
-        """Load from a YAML file (a mapping of the fields above; ``lqgi:`` may wrap it)."""
-        def build(data) -> "LQGiDesignParams":
-            params = cls.from_mapping(data)
-            params.validate()
-            return params
-
-        return load_yaml_section(path, "lqgi", build, DesignParamsError)
+        """Load from a YAML file (a mapping of the fields above; ``lqgi:`` may wrap it); errors name
+        ``file:line``."""
+        params = records.load_record(cls, path, section="lqgi")
+        params.validate()
+        return params
 
     def to_mapping(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        out["weighting"] = self.weighting.to_mapping()
-        return out
+        return records.to_mapping(self)
 
     def without_weighting(self) -> "LQGiDesignParams":
         """The same design with ``W = I``: the unweighted LQGi of fig. 2.29."""

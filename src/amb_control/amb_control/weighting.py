@@ -14,13 +14,14 @@ design, set by ``R_w``, is the same with and without weighting (fig. 2.28).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
 
-from amb_control.errors import DesignParamsError
+from amb_control.errors import DesignParamsError, DesignParamsFieldError
+from amb_driver.framework import records
 
 if TYPE_CHECKING:  # imported by the two design functions below: loading a controller file needs neither
     import control
@@ -37,62 +38,46 @@ class InputWeightingParams:
         peak_hz: centre of the narrow peak filter, Hz (the second bending mode).
         peak_gain: gain of the peak filter at ``peak_hz`` (>= 1, linear; 1 disables the peak).
         peak_width_hz: half-power width of the peak filter's pole pair, Hz.
+
+    Checked when used (``validate``, at design), so a record may be built and changed freely; the
+    frequencies' upper limit, the Nyquist frequency, is known only then.
     """
 
+    record_error = DesignParamsFieldError
+
     enabled: bool = True
-    highpass_gain: float = 30.0
-    highpass_corner_hz: float = 300.0
-    peak_hz: float = 2000.0
-    peak_gain: float = 20.0
-    peak_width_hz: float = 300.0
+    highpass_gain: float = records.number(1.0, 1e4, default=30.0)
+    highpass_corner_hz: float = records.number(0.0, None, lo_open=True, unit="Hz", default=300.0)
+    peak_hz: float = records.number(0.0, None, lo_open=True, unit="Hz", default=2000.0)
+    peak_gain: float = records.number(1.0, 1e4, default=20.0)
+    peak_width_hz: float = records.number(0.0, None, lo_open=True, unit="Hz", default=300.0)
 
     def validate(self, Ts: float | None = None) -> None:
-        """Raise ``DesignParamsError`` naming the first field outside its accepted range.
+        """Raise ``DesignParamsFieldError`` naming the first field outside its accepted range.
 
         The frequencies must lie below the Nyquist frequency ``0.5 / Ts``; without ``Ts`` only
         their sign and finiteness are checked.
         """
-        nyq = 0.5 / Ts if Ts is not None else math.inf
-        if not isinstance(self.enabled, bool):
-            raise DesignParamsError(f"weighting.enabled = {self.enabled!r}: must be true or false")
-        checks = (
-            ("highpass_gain", self.highpass_gain, 1.0, 1e4, "[1, 1e4]"),
-            ("highpass_corner_hz", self.highpass_corner_hz, 0.0, nyq, f"(0, {nyq:g}) Hz"),
-            ("peak_hz", self.peak_hz, 0.0, nyq, f"(0, {nyq:g}) Hz"),
-            ("peak_gain", self.peak_gain, 1.0, 1e4, "[1, 1e4]"),
-            ("peak_width_hz", self.peak_width_hz, 0.0, nyq, f"(0, {nyq:g}) Hz"),
-        )
-        for name, value, lo, hi, text in checks:
-            is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
-            closed = text.startswith("[")  # gains: [lo, hi]; frequencies: (lo, hi)
-            inside = is_number and math.isfinite(value) and (
-                lo <= value <= hi if closed else lo < value < hi
-            )
-            if not inside:
-                raise DesignParamsError(f"weighting.{name} = {value!r}: must be a number in {text}")
+        records.check_fields(self, "weighting", normalize=False)
+        if Ts is not None:
+            nyq = 0.5 / Ts
+            for name in ("highpass_corner_hz", "peak_hz", "peak_width_hz"):
+                value = getattr(self, name)
+                if value >= nyq:
+                    raise DesignParamsFieldError(f"weighting.{name}", f"{value!r} is outside the accepted range "
+                                                 f"(0, {nyq:g}) Hz (below the Nyquist frequency)")
         if self.peak_width_hz >= self.peak_hz:
-            raise DesignParamsError(
-                f"weighting.peak_width_hz = {self.peak_width_hz}: must be below "
-                f"weighting.peak_hz = {self.peak_hz} (a narrow peak)"
-            )
+            raise DesignParamsFieldError("weighting.peak_width_hz", f"{self.peak_width_hz:g} Hz must be below "
+                                         f"weighting.peak_hz = {self.peak_hz:g} Hz (a narrow peak)")
 
     @classmethod
     def from_mapping(cls, data: dict) -> "InputWeightingParams":
-        """Build from a YAML mapping; unknown keys are an error naming the accepted ones."""
-        if not isinstance(data, dict):
-            raise DesignParamsError(f"weighting: expected a mapping, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise DesignParamsError(
-                f"weighting: unknown key(s) {unknown}; accepted keys are {sorted(known)}"
-            )
-        values = {k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
-                  for k, v in data.items()}
-        return cls(**values)
+        """Build from a YAML mapping (``records.from_mapping``): unknown keys and values outside
+        their ranges are refused, naming the field."""
+        return records.from_mapping(cls, data, "weighting")
 
     def to_mapping(self) -> dict:
-        return asdict(self)
+        return records.to_mapping(self)
 
 
 def _prewarped(f_hz: float, Ts: float) -> float:

@@ -260,9 +260,11 @@ def _build(cls: type[T], data: Any, path: str, error: type[RecordError], injecte
         raise
 
 
-def check_fields(record: Any, prefix: str = "", error: type[RecordError] | None = None) -> None:
+def check_fields(record: Any, prefix: str = "", error: type[RecordError] | None = None, *,
+                 normalize: bool = True) -> None:
     """Check every field of a record built directly, as :func:`from_mapping` would (a frozen record
-    calls this in ``__post_init__``), normalizing in place: an int for a float field becomes a float
+    calls this in ``__post_init__``; a record checked only when it is used, in its ``validate``).
+    With ``normalize`` the values are normalized in place: an int for a float field becomes a float
     and a list for a tuple field a tuple, so equal configurations compare equal."""
     err = _error_of(type(record), error)
     hints = typing.get_type_hints(type(record))
@@ -272,7 +274,7 @@ def check_fields(record: Any, prefix: str = "", error: type[RecordError] | None 
         if dataclasses.is_dataclass(hint) and isinstance(value, hint):
             continue  # a nested record checked itself when it was built
         out = _value(hint, f.metadata, value, _join(prefix, f.name), err)
-        if out is not value:
+        if normalize and out is not value:
             object.__setattr__(record, f.name, out)
 
 
