@@ -278,17 +278,17 @@ def test_spurious_unstable_poles_are_reflected_with_their_magnitude_response():
 
 def test_settings_validate_with_the_field_and_its_range(tmp_path):
     IdentificationSettings().validate(TS)
-    for change, match in ((dict(hoarx_order=0), r"hoarx_order = 0: must be an integer in \[1, 1000\]"),
+    for change, match in ((dict(hoarx_order=0), r"hoarx_order: 0 is outside the accepted range \[1, 1000\]"),
                           (dict(reduced_order=2.5), "reduced_order"),
-                          (dict(reduction="optimal"), "reduction = 'optimal'"),
+                          (dict(reduction="optimal"), "reduction: 'optimal' is not one of weighted, plain"),
                           (dict(frequency_band_hz=(10.0, 6000.0)), "frequency_band_hz.*Nyquist"),
                           (dict(error_band_hz=(5.0, 1000.0)), "error_band_hz.*within"),
-                          (dict(weight_lowpass_hz=-1.0), r"weight_lowpass_hz = -1.0: must be a number in"),
-                          (dict(prefilter="yes"), "prefilter = 'yes': must be true or false"),
+                          (dict(weight_lowpass_hz=-1.0), r"weight_lowpass_hz: -1.0 is outside the accepted range \(0, inf\) Hz"),
+                          (dict(prefilter="yes"), "prefilter: expected true or false, got 'yes'"),
                           (dict(wr_n_real=0, wr_n_resonant=0), "at least one section")):
         with pytest.raises(IdentificationError, match=match):
             dataclasses.replace(IdentificationSettings(), **change).validate(TS)
-    with pytest.raises(IdentificationError, match=r"unknown identification setting\(s\) \['order'\]"):
+    with pytest.raises(IdentificationError, match=r"^order: unknown key; accepted keys here: error_band_hz"):
         IdentificationSettings.from_mapping({"order": 60})
     path = tmp_path / "ident.yaml"
     path.write_text("identification:\n  hoarx_order: 60\n  tip_band_hz: [100, 2000]\n")
@@ -296,7 +296,7 @@ def test_settings_validate_with_the_field_and_its_range(tmp_path):
     assert s.hoarx_order == 60 and s.tip_band_hz == (100.0, 2000.0)
     assert IdentificationSettings.from_mapping(s.to_mapping()) == s
     path.write_text("hoarx_order: 5000\n")
-    with pytest.raises(IdentificationError, match="ident.yaml: hoarx_order = 5000"):
+    with pytest.raises(IdentificationError, match=r"ident.yaml:1: hoarx_order: 5000 is outside the accepted range \[1, 1000\]"):
         IdentificationSettings.from_yaml(path)
 
 

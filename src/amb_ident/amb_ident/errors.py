@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from amb_driver.errors import BagError  # noqa: F401  (one bag error for every package that reads bags)
+from amb_driver.framework.records import RecordError
 
 
 class AmbIdentError(Exception):
@@ -39,6 +40,11 @@ class ExcitationError(AmbIdentError, ValueError):
 
 class IdentificationError(AmbIdentError, ValueError):
     """Identification settings or records are unusable; the message names the field and why."""
+
+
+class IdentificationFieldError(IdentificationError, RecordError):
+    """A field of the identification settings refused: ``field`` names it, the message the accepted
+    range and, from a file, ``file:line``."""
 
 
 class RunReportError(AmbIdentError):

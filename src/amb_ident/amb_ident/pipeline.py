@@ -97,8 +97,8 @@ from amb_ident.error_bound import (
     frequency_response,
     multiplicative_error,
 )
-from amb_ident.errors import AmbIdentError, IdentificationError
-from amb_driver.framework.config_file import fields_mapping, load_yaml_section
+from amb_ident.errors import AmbIdentError, IdentificationError, IdentificationFieldError
+from amb_driver.framework import records
 from amb_ident.excitation import (
     ARX_SIGNALS,
     SIGNALS,
@@ -126,25 +126,6 @@ def _no_progress(stage: str, fraction: float) -> None:
 # settings
 
 
-_INT_RANGES = {
-    "hoarx_order": (1, 1000),
-    "reduced_order": (1, 1000),
-    "prefilter_decimation": (2, 100),
-    "prefilter_order": (1, 1000),
-    "prefilter_reduced_order": (1, 400),
-    "weight_lowpass_order": (1, 12),
-    "wr_n_real": (0, 10),
-    "wr_n_resonant": (0, 10),
-}
-_FLOAT_RANGES = {  # (lo, hi], text
-    "prefilter_decay_factor": (0.0, 1000.0, "(0, 1000]"),
-    "prefilter_max_hz": (0.0, 1e6, "(0, 1e6] Hz"),
-    "prefilter_fast_samples": (0.0, 1e4, "(0, 1e4] samples"),
-    "weight_lowpass_hz": (0.0, 1e6, "(0, Nyquist) Hz"),
-    "unstable_limit_hz": (0.0, 1e6, "(0, 1e6] Hz"),
-    "unstable_min_rate": (0.0, 1e6, "(0, 1e6] 1/s"),
-    "wr_underbound_penalty": (0.0, 1e6, "(0, 1e6]"),
-}
 _BANDS = ("frequency_band_hz", "error_band_hz", "tip_band_hz", "weight_rise_hz")
 
 
@@ -181,98 +162,70 @@ class IdentificationSettings:
             usable tip sensor band of sec. 2.4.3.1).
     """
 
-    hoarx_order: int = 120
-    reduced_order: int = DEFAULT_REDUCED_ORDER
+    record_error = IdentificationFieldError
+
+    hoarx_order: int = records.number(1, 1000, default=120)
+    reduced_order: int = records.number(1, 1000, default=DEFAULT_REDUCED_ORDER)
     input_delay: bool = True
     prefilter: bool = True
-    prefilter_decimation: int = 10
-    prefilter_order: int = 120
-    prefilter_reduced_order: int = 16
-    prefilter_decay_factor: float = 3.0
-    prefilter_max_hz: float = 200.0
-    prefilter_fast_samples: float = 48.0
-    reduction: str = "weighted"
-    weight_lowpass_hz: float = 3000.0
-    weight_lowpass_order: int = 4
-    weight_rise_hz: tuple[float, float] = (100.0, 1500.0)
-    unstable_limit_hz: float = 500.0
-    unstable_min_rate: float = 5.0
-    frequency_band_hz: tuple[float, float] = (10.0, 2500.0)
-    error_band_hz: tuple[float, float] = (10.0, 1000.0)
-    wr_n_real: int = 3
-    wr_n_resonant: int = 4
-    wr_underbound_penalty: float = 30.0
-    tip_band_hz: tuple[float, float] = (50.0, 2200.0)
+    prefilter_decimation: int = records.number(2, 100, default=10)
+    prefilter_order: int = records.number(1, 1000, default=120)
+    prefilter_reduced_order: int = records.number(1, 400, default=16)
+    prefilter_decay_factor: float = records.number(0.0, 1000.0, lo_open=True, default=3.0)
+    prefilter_max_hz: float = records.number(0.0, 1e6, lo_open=True, unit="Hz", default=200.0)
+    prefilter_fast_samples: float = records.number(0.0, 1e4, lo_open=True, unit="samples", default=48.0)
+    reduction: str = records.choice("weighted", "plain", default="weighted")
+    weight_lowpass_hz: float = records.number(0.0, None, lo_open=True, unit="Hz", default=3000.0)
+    weight_lowpass_order: int = records.number(1, 12, default=4)
+    weight_rise_hz: tuple[float, float] = records.numbers(0.0, None, lo_open=True, unit="Hz", default=(100.0, 1500.0))
+    unstable_limit_hz: float = records.number(0.0, 1e6, lo_open=True, unit="Hz", default=500.0)
+    unstable_min_rate: float = records.number(0.0, 1e6, lo_open=True, unit="1/s", default=5.0)
+    frequency_band_hz: tuple[float, float] = records.numbers(0.0, None, lo_open=True, unit="Hz",
+                                                             default=(10.0, 2500.0))
+    error_band_hz: tuple[float, float] = records.numbers(0.0, None, lo_open=True, unit="Hz", default=(10.0, 1000.0))
+    wr_n_real: int = records.number(0, 10, default=3)
+    wr_n_resonant: int = records.number(0, 10, default=4)
+    wr_underbound_penalty: float = records.number(0.0, 1e6, lo_open=True, default=30.0)
+    tip_band_hz: tuple[float, float] = records.numbers(0.0, None, lo_open=True, unit="Hz", default=(50.0, 2200.0))
 
     def validate(self, Ts: float | None = None) -> None:
-        """Raise ``IdentificationError`` naming the first field outside its accepted range.
+        """Raise ``IdentificationFieldError`` naming the first field outside its accepted range.
 
         Frequencies must lie below the Nyquist frequency ``0.5 / Ts`` when ``Ts`` is given.
         """
+        records.check_fields(self, normalize=False)
         nyq = 0.5 / Ts if Ts is not None else math.inf
-        for name, (lo, hi) in _INT_RANGES.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
-                raise IdentificationError(f"{name} = {v!r}: must be an integer in [{lo}, {hi}]")
-        for name, (lo, hi, text) in _FLOAT_RANGES.items():
-            v = getattr(self, name)
-            ok = (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                  and lo < v <= hi)
-            if not ok:
-                raise IdentificationError(f"{name} = {v!r}: must be a number in {text}")
-        for name in ("input_delay", "prefilter"):
-            if not isinstance(getattr(self, name), bool):
-                raise IdentificationError(f"{name} = {getattr(self, name)!r}: must be true or false")
-        if self.reduction not in ("weighted", "plain"):
-            raise IdentificationError(f"reduction = {self.reduction!r}: must be 'weighted' or 'plain'")
+        err = IdentificationFieldError
         for name in _BANDS:
-            band = getattr(self, name)
-            try:
-                lo, hi = (float(b) for b in band)
-            except (TypeError, ValueError):
-                raise IdentificationError(f"{name} = {band!r}: must be two frequencies [low, high] in Hz") from None
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi < nyq):
-                raise IdentificationError(f"{name} = {list(band)}: must satisfy 0 < low < high < "
-                                          f"{nyq:g} Hz (Nyquist)")
+            lo, hi = getattr(self, name)
+            if not lo < hi < nyq:
+                raise err(name, f"{[lo, hi]} Hz: must satisfy 0 < low < high < {nyq:g} Hz (Nyquist)")
         if self.weight_lowpass_hz >= nyq:
-            raise IdentificationError(f"weight_lowpass_hz = {self.weight_lowpass_hz}: must be below "
-                                      f"the Nyquist frequency {nyq:g} Hz")
+            raise err("weight_lowpass_hz", f"{self.weight_lowpass_hz:g} Hz must be below the Nyquist frequency "
+                                           f"{nyq:g} Hz")
         if self.wr_n_real + self.wr_n_resonant == 0:
-            raise IdentificationError("wr_n_real + wr_n_resonant: W_r needs at least one section")
+            raise err("wr_n_real + wr_n_resonant", "W_r needs at least one section")
         lo, hi = self.frequency_band_hz
         if not (lo <= self.error_band_hz[0] and self.error_band_hz[1] <= hi):
-            raise IdentificationError(f"error_band_hz = {list(self.error_band_hz)}: must lie within "
-                                      f"frequency_band_hz = {list(self.frequency_band_hz)}")
+            raise err("error_band_hz", f"{list(self.error_band_hz)} must lie within frequency_band_hz = "
+                                       f"{list(self.frequency_band_hz)}")
 
     @classmethod
     def from_mapping(cls, data: dict | None) -> "IdentificationSettings":
-        """Build from a mapping (e.g. parsed YAML); missing keys take the defaults."""
-        data = fields_mapping(data, cls, "identification setting", IdentificationError)
-        values: dict[str, Any] = {}
-        for key, value in data.items():
-            if key in _BANDS:
-                try:
-                    values[key] = tuple(float(v) for v in value)
-                except (TypeError, ValueError):
-                    raise IdentificationError(f"{key} = {value!r}: must be two frequencies [low, high] in Hz") from None
-            elif key in _FLOAT_RANGES and isinstance(value, int) and not isinstance(value, bool):
-                values[key] = float(value)
-            else:
-                values[key] = value
-        settings = cls(**values)
+        """Build from a mapping (e.g. parsed YAML; ``records.from_mapping``) and validate; missing keys
+        take the defaults."""
+        settings = records.from_mapping(cls, data)
         settings.validate()
         return settings
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "IdentificationSettings":
-        """Load from a YAML file (a mapping of the fields above; ``identification:`` may wrap it)."""
-        return load_yaml_section(path, "identification", cls.from_mapping, IdentificationError)
+        """Load from a YAML file (a mapping of the fields above; ``identification:`` may wrap it);
+        errors name ``file:line``."""
+        return records.load_record(cls, path, section="identification", build=lambda data, **_: cls.from_mapping(data))
 
     def to_mapping(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        for name in _BANDS:
-            out[name] = list(out[name])
-        return out
+        return records.to_mapping(self)
 
 
 # --------------------------------------------------------------------------------------------

@@ -96,8 +96,8 @@ def keyed(default: Any = _MISSING) -> Any:
 def range_text(meta: Mapping[str, Any]) -> str:
     """The accepted range of a field as an interval, e.g. ``(0, 1] H``."""
     lo, hi = meta.get("lo"), meta.get("hi")
-    left = "(" if meta.get("lo_open") else "["
-    right = ")" if meta.get("hi_open") else "]"
+    left = "(" if meta.get("lo_open") or lo is None else "["
+    right = ")" if meta.get("hi_open") or hi is None else "]"
     lo_s = "-inf" if lo is None else f"{lo:g}"
     hi_s = "inf" if hi is None else f"{hi:g}"
     unit = meta.get("unit") or ""
