@@ -211,12 +211,13 @@ def test_plan_and_settings_errors_name_the_field_and_range(tmp_path):
         return ExperimentPlan(experiments=(ExperimentSpec(**base),))
 
     cases = (
-        (dict(signal="chirp"), "experiment 'x': signal: 'chirp' is not one of"),
+        (dict(signal="chirp"), r"^experiments\[0\]\.signal: 'chirp' is not one of prbs, .* \(experiment 'x'\)$"),
         (dict(amplitude_m=1e-3), r"amplitude_m: 0.001 m; accepted range \(0, 5e-05\] m for a flat spectrum"),
         (dict(signal="multisine"), "one_at_a_time: a multisine record excites one channel"),
-        (dict(channels=(0, 5), one_at_a_time=True), r"channels: \(0, 5\); accepted distinct integers in \[0, 3\]"),
+        (dict(channels=(0, 5), one_at_a_time=True), r"channels\[1\]: 5 is outside the accepted range \[0, 3\]"),
+        (dict(signal="hammer", channels=(0, 2), one_at_a_time=True), r"channels: \(0, 2\); accepted distinct integers in \[0, 1\]"),
         (dict(channels=(0, 1)), "together means all four"),
-        (dict(duration_s=-1.0), r"duration_s: -1.0 s; accepted range \(0, 3600\] s"),
+        (dict(duration_s=-1.0), r"duration_s: -1.0 is outside the accepted range \(0, 3600\] s"),
         (dict(band_hz=(10.0, 6000.0)), "band_hz.*Nyquist"),
         (dict(shape=((100.0, 1.0), (50.0, 2.0))), "must increase strictly"),
         (dict(signal="prbs", shape=((1.0, 1.0),)), "only a multisine or a noise signal has a spectral shape"),
@@ -224,7 +225,7 @@ def test_plan_and_settings_errors_name_the_field_and_range(tmp_path):
         (dict(signal="multisine", one_at_a_time=True, channels=(0,), period_s=0.5, ramp_s=0.6),
          "fade-in must fit in its discarded periods"),
         (dict(signal="hammer", one_at_a_time=True, channels=(0,), hammer_peak_force_n=1e5),
-         r"hammer_peak_force_n: 100000.0 N; accepted range \(0, 5000\] N"),
+         r"hammer_peak_force_n: 100000.0 is outside the accepted range \(0, 5000\] N"),
         (dict(name="a b"), "name: 'a b'"),
     )
     for kw, match in cases:
@@ -232,15 +233,15 @@ def test_plan_and_settings_errors_name_the_field_and_range(tmp_path):
             spec(**kw).validate()
     with pytest.raises(ExcitationError, match="used twice"):
         ExperimentPlan(experiments=(ExperimentSpec(name="a", signal="prbs"),) * 2).validate()
-    with pytest.raises(ExcitationError, match=r"unknown key\(s\) \['gain'\]"):
+    with pytest.raises(ExcitationError, match=r"^experiments\[0\]\.gain: unknown key; accepted keys here: amplitude_m"):
         ExperimentPlan.from_mapping({"experiments": [{"name": "a", "signal": "prbs", "gain": 2}]})
-    with pytest.raises(ExcitationError, match=r"unknown key\(s\) \['speed'\]"):
+    with pytest.raises(ExcitationError, match=r"^speed: unknown key; accepted keys here: Ts, experiments, gap_s, settle_s$"):
         ExperimentPlan.from_mapping({"speed": 1})
     with pytest.raises(ExcitationError, match="settle_s"):
         dataclasses.replace(default_plan(), settle_s=-1.0).validate()
     bad = tmp_path / "bad.yaml"
     bad.write_text("experiments: [{name: a, signal: noise, amplitude_m: 2.0}]\n")
-    with pytest.raises(ExcitationError, match="bad.yaml: .*amplitude_m: 2.0 m"):
+    with pytest.raises(ExcitationError, match=r"bad.yaml:1: experiments\[0\]\.amplitude_m: 2.0 is outside the accepted range \(0, 0.1\] m"):
         ExperimentPlan.from_yaml(bad)
     # Excitation errors are ValueErrors too (the recorder node reports them as parameter errors).
     assert issubclass(ExcitationError, ValueError)
@@ -248,3 +249,17 @@ def test_plan_and_settings_errors_name_the_field_and_range(tmp_path):
         ExcitationSettings(signal="multisine", channel=0, avoid_hz=(-60.0,))
     with pytest.raises(ExcitationError, match=r"axis: 2; accepted 0 \(V\) or 1 \(W\)"):
         HammerImpulses(100.0, 3e-4, axis=2, period=100, Ts=TS)
+
+
+def test_plan_file_errors_name_the_line_of_the_field(tmp_path):
+    """A range the field carries and one that depends on the experiment (a fade-in longer than the
+    record allows) are both reported at their own line of the file, with the experiment's name."""
+    path = tmp_path / "plan.yaml"
+    path.write_text("plan:\n  experiments:\n    - name: a\n      signal: prbs\n    - name: b\n"
+                    "      signal: noise\n      duration_s: 1.0\n      ramp_s: 0.8\n")
+    with pytest.raises(ExcitationError, match=rf"^{path}:8: experiments\[1\]\.ramp_s: 0.8 s; accepted range "
+                                              r"\[0, duration_s / 2 = 0.5\] s \(experiment 'b'\)$"):
+        ExperimentPlan.from_yaml(path)
+    path.write_text("plan:\n  gap_s: 0.1\n  settle_s: -2\n")
+    with pytest.raises(ExcitationError, match=rf"^{path}:3: settle_s: -2 is outside the accepted range \[0, 3600\] s"):
+        ExperimentPlan.from_yaml(path)

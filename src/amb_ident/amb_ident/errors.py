@@ -38,6 +38,11 @@ class ExcitationError(AmbIdentError, ValueError):
     """Excitation settings out of range; the message names the field and the accepted range."""
 
 
+class ExcitationFieldError(ExcitationError, RecordError):
+    """A field of an excitation, an experiment or a plan refused: ``field`` names it (in a plan
+    ``experiments[i].<field>``), the message the accepted range and, from a file, ``file:line``."""
+
+
 class IdentificationError(AmbIdentError, ValueError):
     """Identification settings or records are unusable; the message names the field and why."""
 

@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 import scipy.signal
 
-from amb_ident.errors import ExcitationError
-from amb_driver.framework.config_file import load_yaml_section
+from amb_driver.framework import records
+from amb_ident.errors import ExcitationError, ExcitationFieldError
 from amb_ident.frd import Multisine, multisine, schroeder_phases
 
 N_CHANNELS = 4
@@ -79,80 +79,59 @@ class ExcitationSettings:
         starts and stops; 0 switches it on and off at once.
     """
 
-    signal: str = "prbs"
-    amplitude_m: float = 2e-6
-    band_hz: tuple[float, float] = (10.0, 2500.0)
-    channel: int = -1
-    duration_s: float = 1.0
-    seed: int = 0
-    lines: int = 60
-    period_samples: int = 10_000
-    Ts: float = 1e-4
+    record_error = ExcitationFieldError
+
+    signal: str = records.choice(*SIGNALS, default="prbs")
+    amplitude_m: float = records.number(0.0, SHAPED_AMPLITUDE_MAX_M, lo_open=True, unit="m", default=2e-6)
+    band_hz: tuple[float, float] = records.numbers(0.0, None, lo_open=True, unit="Hz", default=(10.0, 2500.0))
+    channel: int = records.number(-1, N_CHANNELS - 1, default=-1)
+    duration_s: float = records.number(0.0, 3600.0, lo_open=True, unit="s", default=1.0)
+    seed: int = records.number(0, 2**31 - 1, default=0)
+    lines: int = records.number(1, 1_000_000, default=60)
+    period_samples: int = records.number(16, 1_000_000, default=10_000)
+    Ts: float = records.number(0.0, 1.0, lo_open=True, unit="s", default=1e-4)
     shape: tuple[tuple[float, float], ...] = ()
-    ramp_s: float = 0.0
-    avoid_hz: tuple[float, ...] = ()
+    ramp_s: float = records.number(0.0, 3600.0, unit="s", default=0.0)
+    avoid_hz: tuple[float, ...] = records.numbers(0.0, None, lo_open=True, unit="Hz", default=())
 
     def __post_init__(self) -> None:
-        nyquist = 0.5 / self.Ts if self.Ts > 0 else math.inf
-        if self.signal not in SIGNALS:
-            raise ExcitationError(f"signal: {self.signal!r} is not one of {', '.join(SIGNALS)}")
-        if not (_is_number(self.Ts) and math.isfinite(self.Ts) and 0 < self.Ts <= 1.0):
-            raise ExcitationError(f"Ts: {self.Ts!r} s; accepted range (0, 1] s")
+        """The fields' own ranges (``records.check_fields``), then the ones that depend on the
+        sample time, the signal and the shape."""
+        records.check_fields(self)
+        nyquist = 0.5 / self.Ts
         shape = _check_shape(self.shape)
         object.__setattr__(self, "shape", shape)
         if shape and self.signal not in ("multisine", "noise"):
-            raise ExcitationError(f"shape: only a multisine or a noise signal has a spectral shape, "
+            raise ExcitationFieldError("shape", f"only a multisine or a noise signal has a spectral shape, "
                                   f"not {self.signal}")
         top = SHAPED_AMPLITUDE_MAX_M if shape else FLAT_AMPLITUDE_MAX_M
-        if not (_is_number(self.amplitude_m) and math.isfinite(self.amplitude_m)
-                and 0 < self.amplitude_m <= top):
-            raise ExcitationError(f"amplitude_m: {self.amplitude_m!r} m; accepted range (0, {top:g}] m"
+        if self.amplitude_m > top:
+            raise ExcitationFieldError("amplitude_m", f"{self.amplitude_m!r} m; accepted range (0, {top:g}] m"
                                   + ("" if shape else " for a flat spectrum (a shaped one allows "
                                      f"{SHAPED_AMPLITUDE_MAX_M:g} m)"))
-        try:
-            lo, hi = (float(b) for b in self.band_hz)
-        except (TypeError, ValueError):
-            raise ExcitationError(f"band_hz: {self.band_hz!r}; expected two frequencies (low, high) "
-                                  "in Hz") from None
+        lo, hi = self.band_hz
         if not (0 < lo < hi <= nyquist):
-            raise ExcitationError(f"band_hz: ({lo:g}, {hi:g}) Hz; need 0 < low < high <= "
+            raise ExcitationFieldError("band_hz", f"({lo:g}, {hi:g}) Hz; need 0 < low < high <= "
                                   f"{nyquist:g} Hz (Nyquist)")
-        if isinstance(self.channel, bool) or self.channel not in (-1, 0, 1, 2, 3):
-            raise ExcitationError(f"channel: {self.channel!r}; accepted -1 (all) or 0-3 (V13, W13, V24, W24)")
-        if not (_is_number(self.duration_s) and math.isfinite(self.duration_s)
-                and self.Ts <= self.duration_s <= 3600.0):
-            raise ExcitationError(f"duration_s: {self.duration_s!r} s; accepted range [{self.Ts:g}, 3600] s")
-        if not (_is_number(self.ramp_s) and math.isfinite(self.ramp_s)
-                and 0.0 <= self.ramp_s <= 0.5 * self.duration_s):
-            raise ExcitationError(f"ramp_s: {self.ramp_s!r} s; accepted range [0, duration_s / 2 = "
+        if self.duration_s < self.Ts:
+            raise ExcitationFieldError("duration_s", f"{self.duration_s!r} s; accepted range [{self.Ts:g}, 3600] s")
+        if self.ramp_s > 0.5 * self.duration_s:
+            raise ExcitationFieldError("ramp_s", f"{self.ramp_s!r} s; accepted range [0, duration_s / 2 = "
                                   f"{0.5 * self.duration_s:g}] s")
-        try:
-            avoid = tuple(float(f) for f in self.avoid_hz)
-        except (TypeError, ValueError):
-            raise ExcitationError(f"avoid_hz: {self.avoid_hz!r}; expected a list of frequencies in Hz") from None
-        if any(not (math.isfinite(f) and f > 0) for f in avoid):
-            raise ExcitationError(f"avoid_hz: {list(avoid)}; every frequency must be > 0 Hz")
-        object.__setattr__(self, "avoid_hz", avoid)
         if self.signal == "noise" and shape and self.n_samples > MAX_SHAPED_PERIOD:
-            raise ExcitationError(f"duration_s: {self.duration_s!r} s; a shaped noise is one period of "
+            raise ExcitationFieldError("duration_s", f"{self.duration_s!r} s; a shaped noise is one period of "
                                   f"at most {MAX_SHAPED_PERIOD} samples")
         if self.signal == "multisine":
-            if isinstance(self.period_samples, bool) or not isinstance(self.period_samples, int) \
-                    or not 16 <= self.period_samples <= 1_000_000:
-                raise ExcitationError(f"period_samples: {self.period_samples!r}; accepted range "
-                                      "[16, 1000000]")
-            if isinstance(self.lines, bool) or not isinstance(self.lines, int):
-                raise ExcitationError(f"lines: {self.lines!r}; must be an integer")
             if self.channel == -1:
-                raise ExcitationError("channel: a multisine excites one reference channel at a time (0-3); "
+                raise ExcitationFieldError("channel", "a multisine excites one reference channel at a time (0-3); "
                                       "the frequency response needs one experiment per channel "
                                       "(eq. 2.10-2.11)")
             df = 1.0 / (self.period_samples * self.Ts)
             if lo < df:
-                raise ExcitationError(f"band_hz: low {lo:g} Hz is below the multisine's resolution "
+                raise ExcitationFieldError("band_hz", f"low {lo:g} Hz is below the multisine's resolution "
                                       f"1/(period_samples Ts) = {df:g} Hz; lengthen period_samples")
             if not 1 <= self.lines <= (hi - lo) / df + 1:
-                raise ExcitationError(f"lines: {self.lines}; the band holds at most "
+                raise ExcitationFieldError("lines", f"{self.lines}; the band holds at most "
                                       f"{int((hi - lo) / df) + 1} lines of {df:g} Hz")
 
     @property
@@ -167,7 +146,7 @@ class ExcitationSettings:
 def m_sequence(degree: int = PRBS_DEGREE) -> np.ndarray:
     """One period (2^degree - 1) of a maximal-length binary sequence as ±1 (Fibonacci LFSR)."""
     if degree != PRBS_DEGREE:
-        raise ExcitationError(f"degree: only {PRBS_DEGREE} is tabulated")
+        raise ExcitationFieldError("degree", f"only {PRBS_DEGREE} is tabulated")
     n = (1 << degree) - 1
     state = 1
     out = np.empty(n)
@@ -356,14 +335,14 @@ def _check_shape(shape: Any) -> tuple[tuple[float, float], ...]:
     try:
         pts = tuple((float(f), float(a)) for f, a in shape)
     except (TypeError, ValueError):
-        raise ExcitationError(f"shape: {shape!r}; expected a list of [frequency Hz, relative "
+        raise ExcitationFieldError("shape", f"{shape!r}; expected a list of [frequency Hz, relative "
                               "amplitude] pairs") from None
     for f, a in pts:
         if not (math.isfinite(f) and f > 0 and math.isfinite(a) and a > 0):
-            raise ExcitationError(f"shape: breakpoint {[f, a]}; each needs a frequency > 0 Hz and a "
+            raise ExcitationFieldError("shape", f"breakpoint {[f, a]}; each needs a frequency > 0 Hz and a "
                                   "relative amplitude > 0")
     if any(b[0] <= a[0] for a, b in zip(pts, pts[1:])):
-        raise ExcitationError("shape: the breakpoint frequencies must increase strictly")
+        raise ExcitationFieldError("shape", "the breakpoint frequencies must increase strictly")
     return pts
 
 
@@ -397,7 +376,7 @@ class ShapedNoise:
     def __init__(self, settings: ExcitationSettings) -> None:
         n = settings.n_samples
         if n < 16:
-            raise ExcitationError(f"duration_s: {settings.duration_s!r} s; a shaped noise needs at least "
+            raise ExcitationFieldError("duration_s", f"{settings.duration_s!r} s; a shaped noise needs at least "
                                   "16 samples")
         f = np.fft.rfftfreq(n, settings.Ts)
         lo, hi = settings.band_hz
@@ -405,7 +384,7 @@ class ShapedNoise:
         if n % 2 == 0:
             inband[-1] = False  # the Nyquist bin of an even period carries no phase
         if not np.any(inband):
-            raise ExcitationError(f"band_hz: ({lo:g}, {hi:g}) Hz holds no DFT bin of a {n}-sample "
+            raise ExcitationFieldError("band_hz", f"({lo:g}, {hi:g}) Hz holds no DFT bin of a {n}-sample "
                                   f"period (spacing {1.0 / (n * settings.Ts):g} Hz)")
         self.bins = np.flatnonzero(inband)
         self.freqs_hz = f[self.bins]
@@ -467,22 +446,22 @@ class HammerImpulses:
     def __init__(self, peak_n: float, duration_s: float, axis: int, period: int, Ts: float, *,
                  first: int = 0, hits: int | None = None) -> None:
         if not (_is_number(peak_n) and math.isfinite(peak_n) and 0 < peak_n <= 5000.0):
-            raise ExcitationError(f"hammer_peak_force_n: {peak_n!r} N; accepted range (0, 5000] N")
+            raise ExcitationFieldError("hammer_peak_force_n", f"{peak_n!r} N; accepted range (0, 5000] N")
         if not (_is_number(Ts) and math.isfinite(Ts) and 0 < Ts <= 1.0):
-            raise ExcitationError(f"Ts: {Ts!r} s; accepted range (0, 1] s")
+            raise ExcitationFieldError("Ts", f"{Ts!r} s; accepted range (0, 1] s")
         if not (_is_number(duration_s) and math.isfinite(duration_s) and Ts * 1e-3 < duration_s <= 0.1):
-            raise ExcitationError(f"hammer_duration_s: {duration_s!r} s; accepted range (0, 0.1] s")
+            raise ExcitationFieldError("hammer_duration_s", f"{duration_s!r} s; accepted range (0, 0.1] s")
         if isinstance(axis, bool) or axis not in (0, 1):
-            raise ExcitationError(f"axis: {axis!r}; accepted 0 (V) or 1 (W)")
+            raise ExcitationFieldError("axis", f"{axis!r}; accepted 0 (V) or 1 (W)")
         self.pulse = half_sine_pulse(float(peak_n), float(duration_s), float(Ts))
         if isinstance(period, bool) or not isinstance(period, (int, np.integer)) \
                 or not self.pulse.size < period <= 100_000_000:
-            raise ExcitationError(f"period: {period!r} samples; must exceed the pulse's {self.pulse.size} "
+            raise ExcitationFieldError("period", f"{period!r} samples; must exceed the pulse's {self.pulse.size} "
                                   "samples")
         if isinstance(first, bool) or not isinstance(first, (int, np.integer)) or first < 0:
-            raise ExcitationError(f"first: {first!r}; must be an integer >= 0")
+            raise ExcitationFieldError("first", f"{first!r}; must be an integer >= 0")
         if hits is not None and (isinstance(hits, bool) or not isinstance(hits, (int, np.integer)) or hits < 1):
-            raise ExcitationError(f"hits: {hits!r}; must be a positive integer or None")
+            raise ExcitationFieldError("hits", f"{hits!r}; must be a positive integer or None")
         self.peak_n, self.duration_s, self.axis = float(peak_n), float(duration_s), int(axis)
         self.period, self.first, self.hits, self.Ts = int(period), int(first), hits, float(Ts)
 
@@ -518,18 +497,7 @@ class HammerImpulses:
 # the experiment plan
 
 
-def _plan_number(name: str, value: Any, lo: float, hi: float, unit: str = "", lo_open: bool = True) -> float:
-    ok = _is_number(value) and math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        raise ExcitationError(f"{name}: {value!r}{' ' + unit if unit else ''}; accepted range "
-                              f"{'(' if lo_open else '['}{lo:g}, {hi:g}]{' ' + unit if unit else ''}")
-    return float(value)
-
-
-def _plan_int(name: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
-        raise ExcitationError(f"{name}: {value!r}; accepted an integer in [{lo}, {hi}]")
-    return int(value)
+_SEED = {"lo": 0, "hi": 2**31 - 1}
 
 
 @dataclass(frozen=True)
@@ -560,23 +528,25 @@ class ExperimentSpec:
             last whole period.
     """
 
-    name: str
-    signal: str
-    amplitude_m: float = 2e-6
-    band_hz: tuple[float, float] = (10.0, 2500.0)
+    record_error = ExcitationFieldError
+
+    name: str = records.text(pattern=r"\w+", describe="a word of letters, digits and underscores")
+    signal: str = records.choice(*SIGNALS)
+    amplitude_m: float = records.number(0.0, SHAPED_AMPLITUDE_MAX_M, lo_open=True, unit="m", default=2e-6)
+    band_hz: tuple[float, float] = records.numbers(0.0, None, lo_open=True, unit="Hz", default=(10.0, 2500.0))
     shape: tuple[tuple[float, float], ...] = ()
-    channels: tuple[int, ...] = (0, 1, 2, 3)
+    channels: tuple[int, ...] = records.numbers(0, N_CHANNELS - 1, min_len=1, default=(0, 1, 2, 3))
     one_at_a_time: bool = False
-    duration_s: float = 1.0
-    lines: int = 60
-    period_s: float = 1.0
-    periods: int = 3
-    discard_periods: int = 1
-    hammer_peak_force_n: float = 200.0
-    hammer_duration_s: float = 3e-4
-    ramp_s: float = 0.0
-    avoid_hz: tuple[float, ...] = ()
-    seed: int = 0
+    duration_s: float = records.number(0.0, 3600.0, lo_open=True, unit="s", default=1.0)
+    lines: int = records.number(1, 1_000_000, default=60)
+    period_s: float = records.number(0.0, 600.0, lo_open=True, unit="s", default=1.0)
+    periods: int = records.number(1, 100_000, default=3)
+    discard_periods: int = records.number(0, 100_000, default=1)
+    hammer_peak_force_n: float = records.number(0.0, 5000.0, lo_open=True, unit="N", default=200.0)
+    hammer_duration_s: float = records.number(0.0, 0.1, lo_open=True, unit="s", default=3e-4)
+    ramp_s: float = records.number(0.0, 3600.0, unit="s", default=0.0)
+    avoid_hz: tuple[float, ...] = records.numbers(0.0, None, lo_open=True, unit="Hz", default=())
+    seed: int = records.number(0, 2**31 - 1, default=0)
 
     def period_samples(self, Ts: float) -> int:
         return int(round(self.period_s / Ts))
@@ -592,45 +562,22 @@ class ExperimentSpec:
         return len(self.channels) if self.one_at_a_time else 1
 
     def validate(self, Ts: float) -> None:
-        """Raise ``ExcitationError`` naming the experiment, the field and its accepted range."""
-        try:
-            self._validate(Ts)
-        except ExcitationError as exc:
-            raise ExcitationError(f"experiment {self.name!r}: {exc}") from None
-
-    def _validate(self, Ts: float) -> None:
-        if not isinstance(self.name, str) or not self.name or not self.name.replace("_", "").isalnum():
-            raise ExcitationError(f"name: {self.name!r}; must be a word of letters, digits and "
-                                  "underscores")
-        if self.signal not in SIGNALS:
-            raise ExcitationError(f"signal: {self.signal!r} is not one of {', '.join(SIGNALS)}")
+        """Raise ``ExcitationFieldError`` naming the field and its accepted range: the fields' own
+        ranges (``records.check_fields``), then what depends on the signal and the sample time."""
+        records.check_fields(self, normalize=False)
         n_axes = len(TIP_AXES) if self.signal == "hammer" else N_CHANNELS
-        try:
-            chans = tuple(self.channels)
-        except TypeError:
-            chans = ()
-        if (not chans or len(set(chans)) != len(chans)
-                or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 0 <= c < n_axes
-                       for c in chans)):
-            raise ExcitationError(f"channels: {self.channels!r}; accepted distinct integers in "
-                                  f"[0, {n_axes - 1}]")
-        if not isinstance(self.one_at_a_time, bool):
-            raise ExcitationError(f"one_at_a_time: {self.one_at_a_time!r}; must be true or false")
+        chans = tuple(self.channels)
+        if len(set(chans)) != len(chans) or any(not 0 <= c < n_axes for c in chans):
+            raise ExcitationFieldError("channels", f"{self.channels!r}; accepted distinct integers in "
+                                       f"[0, {n_axes - 1}]")
         if not self.one_at_a_time and self.signal in ("multisine", "hammer"):
-            raise ExcitationError(f"one_at_a_time: a {self.signal} record excites one channel; set it true")
+            raise ExcitationFieldError("one_at_a_time", f"a {self.signal} record excites one channel; set it true")
         if not self.one_at_a_time and sorted(chans) != list(range(N_CHANNELS)):
-            raise ExcitationError(f"channels: {self.channels!r}; together means all four reference "
+            raise ExcitationFieldError("channels", f"{self.channels!r}; together means all four reference "
                                   "channels (use one_at_a_time for a subset)")
-        _plan_int("seed", self.seed, 0, 2**31 - 1)
-        if self.signal in ARX_SIGNALS:
-            _plan_number("duration_s", self.duration_s, 0.0, 3600.0, "s")
-        else:
-            _plan_number("period_s", self.period_s, 0.0, 600.0, "s")
-            _plan_int("periods", self.periods, 1, 100_000)
-            _plan_int("discard_periods", self.discard_periods, 0, 100_000)
         if self.signal == "multisine" and self.ramp_s > 0 and (
                 self.discard_periods < 1 or self.ramp_s > self.period_s * self.discard_periods):
-            raise ExcitationError(f"ramp_s: {self.ramp_s!r} s; a multisine's fade-in must fit in its "
+            raise ExcitationFieldError("ramp_s", f"{self.ramp_s!r} s; a multisine's fade-in must fit in its "
                                   f"discarded periods ({self.discard_periods} x {self.period_s:g} s)")
         if self.signal == "hammer":
             HammerImpulses(self.hammer_peak_force_n, self.hammer_duration_s, 0,
@@ -651,36 +598,13 @@ class ExperimentSpec:
             avoid_hz=tuple(self.avoid_hz) if self.signal == "multisine" else ())]
 
     def to_mapping(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        out["channels"] = list(self.channels)
-        out["band_hz"] = list(self.band_hz)
-        out["shape"] = [list(p) for p in self.shape]
-        out["avoid_hz"] = list(self.avoid_hz)
-        return out
+        return records.to_mapping(self)
 
     @classmethod
     def from_mapping(cls, data: Any) -> "ExperimentSpec":
-        if not isinstance(data, dict):
-            raise ExcitationError(f"experiment: expected a mapping, got {type(data).__name__}")
-        name = data.get("name", "?")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ExcitationError(f"experiment {name!r}: unknown key(s) {unknown}; accepted keys are "
-                                  f"{sorted(known)}")
-        missing = [k for k in ("name", "signal") if k not in data]
-        if missing:
-            raise ExcitationError(f"experiment {name!r}: missing key(s) {missing}")
-        values = dict(data)
-        try:
-            for key in ("channels", "band_hz", "avoid_hz"):
-                if key in values:
-                    values[key] = tuple(values[key])
-            if "shape" in values:
-                values["shape"] = tuple(tuple(p) for p in values["shape"])
-        except TypeError as exc:
-            raise ExcitationError(f"experiment {name!r}: {exc}") from None
-        return cls(**values)
+        """Build from a mapping (``records.from_mapping``): ``name`` and ``signal`` required, unknown
+        keys and values outside their ranges refused naming the field."""
+        return records.from_mapping(cls, data)
 
 
 @dataclass(frozen=True)
@@ -732,25 +656,28 @@ class ExperimentPlan:
         Ts: the sample time the plan is for, s.
     """
 
+    record_error = ExcitationFieldError
+
     experiments: tuple[ExperimentSpec, ...] = field(default_factory=_default_experiments)
-    settle_s: float = 0.2
-    gap_s: float = 0.05
-    Ts: float = 1e-4
+    settle_s: float = records.number(0.0, 3600.0, unit="s", default=0.2)
+    gap_s: float = records.number(0.0, 3600.0, unit="s", default=0.05)
+    Ts: float = records.number(0.0, 1.0, lo_open=True, unit="s", default=1e-4)
 
     def validate(self) -> None:
-        """Raise ``ExcitationError`` naming the first field outside its accepted range."""
-        _plan_number("Ts", self.Ts, 0.0, 1.0, "s")
-        _plan_number("settle_s", self.settle_s, 0.0, 3600.0, "s", lo_open=False)
-        _plan_number("gap_s", self.gap_s, 0.0, 3600.0, "s", lo_open=False)
-        if not isinstance(self.experiments, tuple) or not self.experiments:
-            raise ExcitationError("experiments: the plan needs at least one experiment")
+        """Raise ``ExcitationFieldError`` naming the first field outside its accepted range; an
+        experiment's fields as ``experiments[i].<field>``, with the experiment's name."""
+        records.check_fields(self, normalize=False)
+        if not self.experiments:
+            raise ExcitationFieldError("experiments", "the plan needs at least one experiment")
         names: set[str] = set()
-        for spec in self.experiments:
-            if not isinstance(spec, ExperimentSpec):
-                raise ExcitationError(f"experiments: expected ExperimentSpec entries, got {type(spec).__name__}")
-            spec.validate(self.Ts)
+        for i, spec in enumerate(self.experiments):
+            try:
+                spec.validate(self.Ts)
+            except ExcitationFieldError as exc:
+                raise ExcitationFieldError(f"experiments[{i}].{exc.field}",
+                                           f"{exc.reason} (experiment {spec.name!r})") from None
             if spec.name in names:
-                raise ExcitationError(f"experiments: the name {spec.name!r} is used twice")
+                raise ExcitationFieldError(f"experiments[{i}].name", f"the name {spec.name!r} is used twice")
             names.add(spec.name)
 
     def expanded(self, seed: int = 0) -> list[PlannedExperiment]:
@@ -760,7 +687,7 @@ class ExperimentPlan:
         fixes every excitation of the run.
         """
         self.validate()
-        seed = _plan_int("seed", seed, 0, 2**31 - 1)
+        seed = records.check_number(seed, "seed", _SEED, integer=True, error=ExcitationFieldError)
         out: list[PlannedExperiment] = []
         for spec in self.experiments:
             labels = TIP_AXES if spec.signal == "hammer" else AXES
@@ -789,38 +716,27 @@ class ExperimentPlan:
 
     def with_durations(self, factor: float) -> "ExperimentPlan":
         """This plan with every broadband record's duration scaled by ``factor`` (studies)."""
-        f = _plan_number("factor", factor, 0.0, 1000.0)
+        f = records.check_number(factor, "factor", {"lo": 0.0, "hi": 1000.0, "lo_open": True},
+                                 error=ExcitationFieldError)
         return replace(self, experiments=tuple(
             replace(e, duration_s=e.duration_s * f) if e.signal in ARX_SIGNALS else e
             for e in self.experiments))
 
     def to_mapping(self) -> dict[str, Any]:
-        return {"Ts": self.Ts, "settle_s": self.settle_s, "gap_s": self.gap_s,
-                "experiments": [e.to_mapping() for e in self.experiments]}
+        return records.to_mapping(self)
 
     @classmethod
     def from_mapping(cls, data: Any) -> "ExperimentPlan":
         """Build and validate from a mapping (parsed YAML); missing keys take the defaults."""
-        data = {} if data is None else data
-        if not isinstance(data, dict):
-            raise ExcitationError(f"experiment plan: expected a mapping, got {type(data).__name__}")
-        accepted = ("Ts", "experiments", "gap_s", "settle_s")
-        unknown = sorted(set(data) - set(accepted))
-        if unknown:
-            raise ExcitationError(f"experiment plan: unknown key(s) {unknown}; accepted keys are {list(accepted)}")
-        values: dict[str, Any] = {k: data[k] for k in ("Ts", "settle_s", "gap_s") if k in data}
-        if "experiments" in data:
-            if not isinstance(data["experiments"], list):
-                raise ExcitationError("experiments: expected a list of experiment mappings")
-            values["experiments"] = tuple(ExperimentSpec.from_mapping(e) for e in data["experiments"])
-        plan = cls(**values)
+        plan = records.from_mapping(cls, data)
         plan.validate()
         return plan
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> "ExperimentPlan":
-        """Load from a YAML file holding ``to_mapping``'s layout (``plan:`` may wrap it)."""
-        return load_yaml_section(path, "plan", cls.from_mapping, ExcitationError)
+        """Load from a YAML file holding ``to_mapping``'s layout (``plan:`` may wrap it); errors name
+        ``file:line``."""
+        return records.load_record(cls, path, section="plan", build=lambda data, **_: cls.from_mapping(data))
 
 
 # The default plan: 15.6 s of 10 kHz samples (151 162 in the records, 156 162 with settling and
