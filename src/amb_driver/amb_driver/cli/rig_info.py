@@ -23,9 +23,10 @@ import numpy as np
 
 from amb_driver.errors import AmbDriverError
 from amb_driver.framework.arguments import CliParser, UsageError
+from amb_driver.plant import MODE_STATIONS
 from amb_driver.rig import AXES, RIG_FORMAT_VERSION, TIP_AXES, load_rig
 from amb_driver.rotor import rigid_body_properties
-from amb_driver.simulator import MODE_STATIONS, Simulator
+from amb_driver.simulator import Simulator
 
 MODEL_FORMAT_VERSION = 1
 
