@@ -66,7 +66,8 @@ def max_error(truth, model, freqs) -> float:
 def commissioning_stabilizer(workdir: Path, rig_file: str | None):
     """The LQGi the rig is commissioned with (designed from the rig's reduced linearization)."""
     from amb_control.cli.design import reduce_rig
-    from amb_control.lqgi import LQGiController, LQGiDesignParams, design_lqgi
+    from amb_control.lqgi import LQGiDesignParams, design_lqgi
+    from amb_control.stabilizer import LQGiController
     from amb_ident.model_file import load_model
 
     path = reduce_rig(workdir / "commissioning_model.npz", rig_file=rig_file)["model_file"]
@@ -116,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     from amb_control.lqgi import LQGiDesignParams, design_lqgi
     from amb_ident import pipeline
     from amb_ident.excitation import default_plan
+    from amb_ident.identification_result import distinct_frequencies
+    from amb_ident.offline_experiments import simulate_identification_experiments
+    from amb_ident.order_study import order_and_length_study
     from amb_ident.model_file import load_model
 
     timings: dict[str, float] = {}
@@ -136,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     log(f"plan: {len(plan.expanded())} records, {plan.total_duration_s():.2f} s of 10 kHz samples "
         f"({plan.total_samples()} samples incl. settling)")
     t = time.perf_counter()
-    records = pipeline.simulate_identification_experiments(rig, controller, seed=args.seed, plan=plan,
+    records = simulate_identification_experiments(rig, controller, seed=args.seed, plan=plan,
                                                            feedback=feedback)
     timings["experiments_s"] = time.perf_counter() - t
     for r in records:
@@ -154,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     high_error = max_error(truth, result.high_order, freqs)
     un = np.sort(result.unstable_poles.real)
     pole_err = [float(v) for v in 100 * (un / true_unstable - 1)] if un.size == true_unstable.size else []
-    modes = pipeline._distinct(result.bending_modes_hz())
+    modes = distinct_frequencies(result.bending_modes_hz())
     mode1_err = 100 * (modes[0] / true_mode1 - 1) if modes else float("nan")
     log(f"identify: {timings['identify_s']:.1f} s; prefilter modes "
         f"{[] if result.prefilter is None else np.round(result.prefilter.frequencies_hz, 2).tolist()} Hz")
@@ -231,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     study = None
     if args.study:
         t = time.perf_counter()
-        st = pipeline.order_and_length_study(records, settings, reference=truth, freqs_hz=freqs)
+        st = order_and_length_study(records, settings, reference=truth, freqs_hz=freqs)
         timings["study_s"] = time.perf_counter() - t
         study = st.to_mapping()
         log(f"study (against the truth): {json.dumps(study)}")

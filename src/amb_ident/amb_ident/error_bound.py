@@ -322,3 +322,21 @@ def fit_error_bound_details(
                         float(np.sum(share * excess_db)))
     W_r = control.append(*([w_r] * n_channels)) if n_channels > 1 else w_r
     return W_r, fit
+
+
+def bound_data(freqs: np.ndarray, err: np.ndarray, Ts: float, n_extra: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """The points ``W_r`` is fitted over: the error on the FRD lines, held flat up to Nyquist.
+
+    The frequency-response data end at the multisine band (2.5 kHz); a fitted ``w_r`` is free
+    beyond its grid and its rising sections would carry on to Nyquist, which makes any robustness figure meaningless there. Above the band the bound is held at the
+    largest error of the band's top octave: the data say nothing more about those frequencies.
+    """
+    f = np.asarray(freqs, float)
+    e = np.maximum(np.asarray(err, float), 1e-6)
+    nyq = 0.5 / Ts
+    top = f[-1]
+    if top >= 0.9 * nyq:
+        return f, e
+    level = float(np.max(e[f >= top / 2]))
+    extra = np.geomspace(top * 1.02, 0.98 * nyq, n_extra)
+    return np.r_[f, extra], np.r_[e, np.full(n_extra, level)]

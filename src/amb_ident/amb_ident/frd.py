@@ -9,17 +9,23 @@ as it reaches the outputs only through ``u``.
 
 The multisine frequencies lie on the DFT grid of one period (``f_k = b_k / (P Ts)``, integer bins
 ``b_k``), and the spectra are taken over whole periods only, so the excited bins carry no leakage;
-noise uncorrelated with the reference averages out over the periods.
+noise uncorrelated with the reference averages out over the periods. ``multisine_frd`` takes
+an identification run's multisine records (``ExcitationRecord``) and finds their lines from the
+excitation itself (``excited_bins``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from amb_ident.errors import FrdError
+from amb_ident.errors import FrdError, IdentificationError
+
+if TYPE_CHECKING:  # the excitation's generators import this module; a record type is only named here
+    from amb_ident.excitation_record import ExcitationRecord
 
 #: How far (in bins) a frequency may lie from the DFT grid and still count as on it.
 GRID_TOL_BINS = 1e-6
@@ -277,3 +283,52 @@ def open_loop_frd(H_yr: np.ndarray, H_ur: np.ndarray) -> np.ndarray:
         )
     # X Hu = Hy  <=>  Hu^T X^T = Hy^T
     return np.swapaxes(np.linalg.solve(np.swapaxes(Hu, 1, 2), np.swapaxes(Hy, 1, 2)), 1, 2)
+
+
+def excited_bins(x: np.ndarray, period: int) -> np.ndarray:
+    """DFT bins of one period carrying power (a multisine's lines), from the excitation itself."""
+    X = np.abs(np.fft.rfft(x[-period:], axis=0))
+    power = X**2
+    top = power.max()
+    if top == 0:
+        raise IdentificationError("a multisine record's excitation is zero")
+    bins = np.flatnonzero(power > top * 1e-14)
+    return bins[(bins >= 1) & (2 * bins < period)]
+
+
+def multisine_frd(records: Sequence[ExcitationRecord], band_hz) -> tuple[ClosedLoopFrd, np.ndarray]:
+    """Closed-loop (eq. 2.10-2.11) and open-loop (eq. 2.12) responses from one multisine record per
+    reference channel, on their common lines within ``band_hz``."""
+    by_channel: dict[int, ExcitationRecord] = {}
+    for rec in records:
+        by_channel.setdefault(rec.channels[0], rec)
+    if sorted(by_channel) != [0, 1, 2, 3]:
+        raise IdentificationError(f"multisine records excite channels {sorted(by_channel)}; eq. 2.12 needs "
+                                  "one per reference channel 0-3")
+    recs = [by_channel[c] for c in range(4)]
+    periods = {rec.period for rec in recs}
+    if None in periods or len(periods) != 1:
+        raise IdentificationError(f"multisine records have periods {sorted(map(str, periods))}; they must "
+                                  "share one period")
+    P = recs[0].period
+    Ts = recs[0].Ts
+    freq_sets = []
+    for rec in recs:
+        if rec.freqs_hz is not None:
+            freq_sets.append(np.asarray(rec.freqs_hz, float))
+        else:
+            x = rec.reference[:, rec.channels[0]]
+            freq_sets.append(excited_bins(x[:, None], P) / (P * Ts))
+    common = freq_sets[0]
+    for fs in freq_sets[1:]:
+        common = common[np.isclose(common[:, None], fs[None, :], rtol=1e-9, atol=1e-9).any(axis=1)]
+    lo, hi = band_hz
+    common = common[(common >= lo * (1 - 1e-9)) & (common <= hi * (1 + 1e-9))]
+    if common.size < 4:
+        raise IdentificationError("the multisine records share fewer than 4 lines within "
+                                  f"{list(band_hz)} Hz")
+    r = [rec.reference[:, rec.channels[0]] for rec in recs]
+    cl = closed_loop_frd(r, [np.asarray(rec.u, float) for rec in recs],
+                         [np.asarray(rec.y, float) for rec in recs], Ts, common, period=P,
+                         discard_periods=min(rec.discard_periods for rec in recs))
+    return cl, cl.open_loop()

@@ -248,3 +248,18 @@ def observer_form_realization(arx: HoarxModel) -> control.StateSpace:
     Cobs = np.zeros((p, n))
     Cobs[:, :p] = np.eye(p)
     return control.ss(Aobs, Bobs, Cobs, B0.copy(), arx.Ts)
+
+
+def arx_frequency_response(arx: HoarxModel, freqs_hz) -> np.ndarray:
+    """``A(z)^{-1} B(z)`` of eq. 2.7 at ``z = exp(j 2 pi f Ts)``, shape (nf, p, m).
+
+    The same response as the observer-form realization (eq. 2.8), from the polynomial sums in
+    O(N p^2) per frequency instead of a solve with the N p states.
+    """
+    f = np.asarray(freqs_hz, dtype=float).ravel()
+    zinv = np.exp(-2j * np.pi * f * arx.Ts)
+    k = np.arange(1, arx.order + 1)
+    powers = zinv[:, None] ** k[None, :]  # (nf, N)
+    Az = np.eye(arx.n_outputs)[None] + np.einsum("fk,kij->fij", powers, arx.A)
+    Bz = arx.B[0][None] + np.einsum("fk,kij->fij", powers, arx.B[1:])
+    return np.linalg.solve(Az, Bz)

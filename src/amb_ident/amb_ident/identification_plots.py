@@ -96,7 +96,7 @@ def plot_identification(result, out: Path, records=None, log: Callable[[str], No
         paths.append(_save(fig, out / "tip_fit.png"))
 
     if records is not None:
-        from amb_ident.pipeline import order_and_length_study
+        from amb_ident.order_study import order_and_length_study
 
         log("order and data-length study (figs. 2.5, 2.6, 2.8)")
         study = order_and_length_study(records, result.settings, reference=result.H_yu,

@@ -11,17 +11,28 @@ and returns a system without a sample time, i.e. it treats a discrete-time model
 (stability by the sign of the real part, continuous Gramians). That is wrong for the 10 kHz
 models here, so the discrete-time algorithm is written out below with SciPy; the tests check its
 Hankel singular values against SLICOT's ``ab09md`` called with ``dico='D'``.
+
+The identification pipeline reduces with an output weight (``weighted_balanced_truncation``,
+Enns): plain truncation ranks states by Hankel singular values dominated by the response near
+Nyquist and at low frequency, while the multiplicative error of eq. 2.13 asks for relative accuracy
+up to 1 kHz. Spurious unstable poles of a high-order model are reflected into the unit circle
+first (``reflect_spurious_unstable``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import control
 import numpy as np
 import scipy.linalg as sla
+import scipy.signal
 
-from amb_ident.errors import ReductionError
+from amb_ident.errors import IdentificationError, ReductionError
+
+if TYPE_CHECKING:
+    from amb_ident.identification_settings import IdentificationSettings
 
 #: A pole with modulus at or above this is treated as unstable and kept out of the reduction.
 #: Slightly below 1 so that marginal poles (integrators, numerically at 1 +- 1e-12) are kept.
@@ -158,3 +169,114 @@ def truncation_error_bound(sys: control.StateSpace, order: int) -> float:
     if order < np.sum(np.isinf(hsv)):
         raise ReductionError(f"order = {order}: below the number of unstable poles")
     return float(2.0 * np.sum(hsv[order:]))
+
+
+def reduction_weight(settings: IdentificationSettings, Ts: float) -> control.StateSpace:
+    """The scalar output weight ``w(z)`` of the frequency-weighted truncation (SISO, stable).
+
+    A Butterworth low-pass of ``weight_lowpass_order`` at ``weight_lowpass_hz`` times the lead
+    ``(1 + s/w_z) / (1 + s/w_p)`` with ``weight_rise_hz = [f_z, f_p]`` (bilinear transform).
+    """
+    b, a = scipy.signal.butter(settings.weight_lowpass_order, settings.weight_lowpass_hz, fs=1.0 / Ts)
+    lowpass = control.ss(control.tf(b, a, Ts))
+    wz, wp = (2 * np.pi * f for f in settings.weight_rise_hz)
+    lead = control.c2d(control.ss(control.tf([1 / wz, 1], [1 / wp, 1])), Ts, method="tustin")
+    return control.ss(lowpass * lead)
+
+
+def _psd_factor(W: np.ndarray) -> np.ndarray:
+    """A square F with F F^T = W for a symmetric positive semidefinite Gramian W."""
+    vals, vecs = np.linalg.eigh((W + W.T) / 2.0)
+    return vecs * np.sqrt(np.clip(vals, 0.0, None))
+
+
+def weighted_balanced_truncation(sys: control.StateSpace, order: int, weight: control.StateSpace
+                                 ) -> tuple[control.StateSpace, np.ndarray]:
+    """Frequency-weighted balanced truncation (Enns, output weight ``weight * I``), unstable part kept.
+
+    The system is split into stable and unstable parts (``amb_ident.reduction``); the stable part
+    is balanced with its controllability Gramian and the observability Gramian of ``W G_s`` (the
+    block of the cascade's Gramian belonging to G's states) and truncated; the unstable part is put
+    back untouched. With the weight on one side only, the controllability Gramian still solves the
+    Lyapunov equation of the truncated system, so the reduced stable part stays stable. Returns the
+    reduced system (unstable states first) and the weighted Hankel singular values of the stable
+    part.
+    """
+    split = split_stable_unstable(sys)
+    st, un = split.stable, split.unstable
+    nu = un.nstates
+    if order < nu:
+        raise IdentificationError(f"reduced_order = {order}: the model has {nu} unstable poles, which "
+                                  f"are kept, so the order must be at least {nu}")
+    if order > sys.nstates:
+        raise IdentificationError(f"reduced_order = {order}: must be at most the model's order {sys.nstates}")
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (st.A, st.B, st.C, st.D))
+    p = C.shape[0]
+    W = control.append(*([weight] * p)) if p > 1 else weight
+    Aw, Bw, Cw, Dw = (np.asarray(m, dtype=float) for m in (W.A, W.B, W.C, W.D))
+    n, nw = A.shape[0], Aw.shape[0]
+    Ac = np.block([[A, np.zeros((n, nw))], [Bw @ C, Aw]])
+    Cc = np.hstack([Dw @ C, Cw])
+    Q = sla.solve_discrete_lyapunov(Ac.T, Cc.T @ Cc)[:n, :n]
+    P = sla.solve_discrete_lyapunov(A, B @ B.T)
+    Lc, Lo = _psd_factor(P), _psd_factor(Q)
+    U, s, Vt = np.linalg.svd(Lo.T @ Lc)
+    k = min(order - nu, n)
+    if k > 0 and s[k - 1] <= s[0] * 1e-14:
+        raise IdentificationError(f"reduced_order = {order}: the stable part has only "
+                                  f"{int(np.sum(s > s[0] * 1e-14))} numerically nonzero weighted Hankel "
+                                  "singular values; choose a smaller order")
+    sh = 1.0 / np.sqrt(s[:k])
+    T = Lc @ Vt[:k].T * sh
+    Ti = (sh[:, None] * U[:, :k].T) @ Lo.T
+    Ar = sla.block_diag(np.asarray(un.A, float), Ti @ A @ T) if order > 0 else np.zeros((0, 0))
+    Br = np.vstack([np.asarray(un.B, float), Ti @ B])
+    Cr = np.hstack([np.asarray(un.C, float), C @ T])
+    return control.ss(Ar, Br, Cr, D, sys.dt), s
+
+
+def reflect_spurious_unstable(sys: control.StateSpace, limit_hz: float, min_rate: float
+                              ) -> tuple[control.StateSpace, np.ndarray]:
+    """Reflect the spurious unstable poles into the unit circle; returns the system and them.
+
+    An unstable pole is spurious when its natural frequency exceeds ``limit_hz`` (the ARX
+    polynomial is poorly determined where the data carry little information) or its growth rate
+    ``ln|z| / Ts`` is below ``min_rate`` 1/s (a nearly cancelled pole-zero pair that drifted across
+    the unit circle); an AMB's own unstable poles are its negative-stiffness rates, hundreds of 1/s
+    at a few tens of hertz. The unstable part of the stable/unstable split is split once more
+    (ordered real Schur form, Sylvester decoupling) into the kept and the spurious poles; each
+    spurious mode ``R/(z - p)`` becomes ``R/(|p| (z - 1/conj(p)))``, which has the same magnitude on
+    the unit circle (the reflection of ``polystab``), and joins the stable part.
+    """
+    split = split_stable_unstable(sys)
+    un = split.unstable
+    if un.nstates == 0:
+        return sys, np.zeros(0, dtype=complex)
+    Ts = float(sys.dt)
+    Au = np.asarray(un.A, float)
+
+    def physical(re, im):
+        s = np.log(complex(re, im)) / Ts
+        return abs(s) <= 2 * np.pi * limit_hz and s.real >= min_rate
+
+    z = np.linalg.eigvals(Au)
+    bad = np.array([not physical(v.real, v.imag) for v in z])
+    if not np.any(bad):
+        return sys, np.zeros(0, dtype=complex)
+    T, Z, nk = sla.schur(Au, output="real", sort=physical)
+    Bz, Cz = Z.T @ np.asarray(un.B, float), np.asarray(un.C, float) @ Z
+    if 0 < nk < Au.shape[0]:
+        X = sla.solve_sylvester(T[:nk, :nk], -T[nk:, nk:], -T[:nk, nk:])
+        Bk, Cs = Bz[:nk] - X @ Bz[nk:], Cz[:, nk:] + Cz[:, :nk] @ X
+    else:
+        Bk, Cs = Bz[:nk], Cz[:, nk:]
+    As, Bs = T[nk:, nk:], Bz[nk:]
+    lam, V = np.linalg.eig(As)
+    Vi = np.linalg.inv(V)
+    A_ref = np.real(V @ np.diag(lam / np.abs(lam) ** 2) @ Vi)  # eigenvalues 1/conj(p)
+    B_ref = np.real(V @ np.diag(1.0 / np.abs(lam)) @ Vi) @ Bs
+    st = split.stable
+    A = sla.block_diag(T[:nk, :nk], A_ref, np.asarray(st.A, float))
+    B = np.vstack([Bk, B_ref, np.asarray(st.B, float)])
+    C = np.hstack([Cz[:, :nk], Cs, np.asarray(st.C, float)])
+    return control.ss(A, B, C, np.asarray(st.D, float), Ts), z[bad]

@@ -95,7 +95,7 @@ def _controller_response(controller, freqs_hz: np.ndarray, Ts: float, m: int, p:
     return K
 
 
-def _real_lstsq(M: np.ndarray, G: np.ndarray) -> np.ndarray:
+def real_lstsq(M: np.ndarray, G: np.ndarray) -> np.ndarray:
     """Real ``X`` minimizing ``||M X - G||_F`` for complex ``M``, ``G`` (eq. 2.23).
 
     Eq. 2.23 writes the normal equations ``Re(M* M) X = Re(M* G)``; stacking the real and the
@@ -149,7 +149,7 @@ def fit_tip_input_matrix(A, B, C, freqs_hz, H_yw, Ts: float, controller=None) ->
             S = np.linalg.inv(np.eye(p) + P22 @ K[s])  # eq. 2.21
             CR = S @ CR
         M[s] = CR
-    return _real_lstsq(M.reshape(-1, n), G.reshape(-1, G.shape[2]))
+    return real_lstsq(M.reshape(-1, n), G.reshape(-1, G.shape[2]))
 
 
 def fit_tip_output_matrix(A, B, C, Bw, freqs_hz, H_zw, Ts: float, controller=None) -> np.ndarray:
@@ -190,7 +190,7 @@ def fit_tip_output_matrix(A, B, C, Bw, freqs_hz, H_zw, Ts: float, controller=Non
     # z^T = X^T C_w^T at every frequency (eq. 2.24)
     Xt = np.swapaxes(X, 1, 2).reshape(-1, n)
     Gt = np.swapaxes(G, 1, 2).reshape(-1, G.shape[1])
-    return _real_lstsq(Xt, Gt).T
+    return real_lstsq(Xt, Gt).T
 
 
 def tip_responses(A, B, C, Bw, Cw, freqs_hz, Ts: float, controller=None) -> tuple[np.ndarray, np.ndarray]:

@@ -54,7 +54,7 @@ def whirl_pairs(records_by_speed: Mapping[float, Sequence], mode_hz: float = DEF
     Returns the pairs (sorted by speed), the lines (Hz) and the open-loop responses by speed
     (eq. 2.12), for figs. 2.13-2.15.
     """
-    from amb_ident.pipeline import multisine_frd
+    from amb_ident.frd import multisine_frd
 
     band = (mode_hz - half_band_hz, mode_hz + half_band_hz)
     responses, freqs = {}, None

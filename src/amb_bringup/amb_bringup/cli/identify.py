@@ -132,7 +132,7 @@ def record_from_bag(path: Path | str):
     """An ``ExcitationRecord`` of the pipeline from an experiment bag (``amb_ident.experiment_bag``)."""
     from amb_ident.excitation import ExcitationSettings, excitation_signal
     from amb_ident.experiment_bag import read_experiment
-    from amb_ident.pipeline import ExcitationRecord
+    from amb_ident.excitation_record import ExcitationRecord
 
     data = read_experiment(path)
     d = data.description
@@ -177,7 +177,8 @@ def run_pipeline(records, out: Path, *, order: int | None, reduce: int | None, p
                  study: bool = False) -> dict[str, Any]:
     from dataclasses import replace
 
-    from amb_ident.pipeline import IdentificationSettings, identify
+    from amb_ident.identification_settings import IdentificationSettings
+    from amb_ident.pipeline import identify
 
     settings = IdentificationSettings()
     if order is not None:
