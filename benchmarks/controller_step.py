@@ -33,7 +33,8 @@ import numpy as np
 def _default_controller():
     from amb_control.analysis import current_to_sensor_block
     from amb_control.cli.design import rig_truth
-    from amb_control.lqgi import LQGiController, design_lqgi
+    from amb_control.lqgi import design_lqgi
+    from amb_control.stabilizer import LQGiController
     from amb_ident.reduction import balanced_truncation
 
     full = current_to_sensor_block(rig_truth()(0.0))
@@ -51,7 +52,7 @@ def main(argv=None) -> int:
 
     from amb_control.analysis import current_to_sensor_block
     from amb_control.cli.design import rig_truth
-    from amb_control.lqgi import LQGiController
+    from amb_control.stabilizer import LQGiController
 
     from amb_control.controller_file import load_controller
 

@@ -63,7 +63,7 @@ def not_robust_reason(path) -> str:
     with the robust peak the file records (eq. 2.36). Its third digit depends on the machine's
     floating-point kernels (5.81 on one, 5.83 on another), so it is read, not written here; the band
     says what fig. 2.29 shows: T exceeds W_r's bound several times over above the bending modes."""
-    from amb_control.lqgi import load_controller_checked
+    from amb_control.stabilizer import load_controller_checked
 
     peak, hz = load_controller_checked(path).recorded_robust_peak()
     assert 5.0 < peak < 7.0 and 1000.0 < hz < 1300.0, (peak, hz)

@@ -13,7 +13,7 @@ import pytest
 from amb_msgs.msg import BearingSensors, PositionReference, ReferenceCorrection
 from amb_control.addon_file import load_addon_design
 from amb_driver.closed_loop import simulate_closed_loop
-from amb_control.lqgi import LQGiController
+from amb_control.stabilizer import LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import RepetitiveAddon
 from amb_bringup.cli.experiment import orbit as experiment_orbit

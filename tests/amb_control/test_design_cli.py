@@ -31,7 +31,7 @@ from amb_control.analysis import (
 )
 from amb_control.cli import analyze as analyze_cli
 from amb_control.cli import design as design_cli
-from amb_control.lqgi import load_controller_checked
+from amb_control.stabilizer import load_controller_checked
 from amb_ident.model_file import load_model
 from amb_ident.error_bound import frequency_response, multiplicative_error
 

@@ -14,7 +14,7 @@ from amb_control.fault_calibration import Condition, calibrate_threshold, monito
 from amb_control.fault_detection import (FAULT, OBSERVER_SETTLE_S, OK, WARN, FaultLatch, ResidualDesign,
                                          ResidualDetector, ResidualSettings, Verdict, Watchdogs, WatchdogSettings,
                                          low_gain_observer_gain)
-from amb_control.lqgi import LQGiController, load_controller_checked
+from amb_control.stabilizer import LQGiController, load_controller_checked
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import AddonHandover, RepetitiveAddon
 from amb_bringup.cli.experiment import fault_cases, orbit, table3_conditions

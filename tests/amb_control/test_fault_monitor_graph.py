@@ -13,7 +13,7 @@ from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultSt
 from amb_control.addon_file import load_addon_design
 from amb_control.fault_calibration import Condition, StabilizerSwap, calibrate_threshold, monitored_run
 from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
-from amb_control.lqgi import LQGiController, file_sha256, load_controller_checked
+from amb_control.stabilizer import LQGiController, file_sha256, load_controller_checked
 from amb_control.nodes.fault_monitor_node import SWITCH_HOLD_SAMPLES
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.residual_thresholds import ControllerThreshold, ResidualThresholds, save_residual_thresholds

@@ -10,17 +10,9 @@ import numpy as np
 import pytest
 
 from amb_control.errors import ControllerStateError, DesignError, DesignParamsError
-from amb_control.lqgi import (
-    BumplessTransfer,
-    LQGiController,
-    LQGiDesignParams,
-    augmented_system,
-    design_lqgi,
-    kalman_predictor_gain,
-    lqgi_controller_matrices,
-    lqr_gain,
-    save_design,
-)
+from amb_control.lqgi import (LQGiDesignParams, augmented_system, design_lqgi, kalman_predictor_gain, lqr_gain,
+                              save_design)
+from amb_control.stabilizer import BumplessTransfer, LQGiController, lqgi_controller_matrices
 from amb_control.weighting import InputWeightingParams
 from amb_ident.error_bound import frequency_response
 from lqgi_test_plants import TS, toy_amb_plant

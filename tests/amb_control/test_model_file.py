@@ -10,7 +10,8 @@ import pytest
 
 from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
-from amb_control.lqgi import LQGiDesignParams, design_lqgi, load_controller_checked, save_design
+from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
+from amb_control.stabilizer import load_controller_checked
 from amb_control.controller_file import load_controller
 from amb_ident.model_file import load_model, save_model
 from lqgi_test_plants import TS, toy_amb_plant
@@ -140,7 +141,7 @@ def test_controller_that_does_not_stabilize_its_nominal_model_is_rejected(tmp_pa
     # unstable in closed loop; the checked loader must say so.
     path = save_design(tmp_path / "c.npz", toy_design)
     cf = load_controller(path)
-    from amb_control.lqgi import lqgi_controller_matrices
+    from amb_control.stabilizer import lqgi_controller_matrices
 
     K = -cf.K
     Ac, Bc, Cc = lqgi_controller_matrices(cf.plant, cf.weighting, K, cf.L)

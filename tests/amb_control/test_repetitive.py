@@ -13,7 +13,7 @@ from amb_control.addon_file import AddonFileError, load_addon_design, save_addon
 from amb_control.allpass import design_peak_filter, design_phase_compensator
 from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.errors import DesignError, DesignParamsError
-from amb_control.lqgi import LQGiController
+from amb_control.stabilizer import LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator

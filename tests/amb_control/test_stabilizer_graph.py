@@ -11,7 +11,8 @@ import pytest
 from amb_msgs.msg import BearingSensors, CoilCurrents
 from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.cli.design import design_from_file, reduce_rig
-from amb_control.lqgi import LQGiController, LQGiDesignParams
+from amb_control.lqgi import LQGiDesignParams
+from amb_control.stabilizer import LQGiController
 from amb_bringup.cli.experiment import run_on_graph
 from amb_driver.framework.node_processes import NodeGraph, NodeProcess
 from amb_driver.framework.qos import MONITOR_QOS

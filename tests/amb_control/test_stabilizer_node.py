@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, PositionReference
-from amb_control.lqgi import LQGiController
+from amb_control.stabilizer import LQGiController
 from amb_driver.framework.node_processes import NodeProcess
 from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe

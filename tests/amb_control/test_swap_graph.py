@@ -18,7 +18,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from amb_control.cli.design import design_from_file
 from amb_control.controller_file import load_controller, save_controller
 from amb_control.errors import ControllerFileError
-from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, lqgi_controller_matrices, save_design
+from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
+from amb_control.stabilizer import file_sha256, lqgi_controller_matrices
 from amb_driver.framework.node_processes import NodeGraph, NodeProcess
 from amb_driver.framework.diagnostics import DIAGNOSTICS_QOS, OK
 from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS

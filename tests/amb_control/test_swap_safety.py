@@ -17,8 +17,9 @@ from amb_control.analysis import analyze_loop, controller_from_2dof
 from amb_control.cli.design import design_addon, design_from_file
 from amb_control.controller_file import load_controller, robust_figures, save_controller
 from amb_control.errors import ControllerFileError
-from amb_control.lqgi import (LQGiDesignParams, design_lqgi, file_sha256, load_controller_checked,
-                              load_controller_robust, lqgi_controller_matrices, save_design)
+from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
+from amb_control.stabilizer import (file_sha256, load_controller_checked, load_controller_robust,
+                                    lqgi_controller_matrices)
 from amb_driver.framework.arguments import UsageError
 from amb_ident.model_file import load_model, read_npz, save_model, write_npz
 from lqgi_test_plants import TS, not_robust_reason, toy_amb_plant

@@ -57,7 +57,7 @@ def test_an_excitation_in_a_scenario_is_applied_recorded_and_identifiable(contro
     # The stabilizer applied it: its LQGi stepped offline on the run bag's sensors and excitation
     # (zero where none was published) gives the recorded currents exactly (the graph reproduces
     # the offline loop to the bit); without the excitation the currents differ from its start on.
-    from amb_control.lqgi import LQGiController
+    from amb_control.stabilizer import LQGiController
     from amb_bringup.run_metrics import arrays_from_bag
 
     arrays, _, problems = arrays_from_bag(bag)

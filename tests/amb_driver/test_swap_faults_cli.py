@@ -31,7 +31,7 @@ def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file,
     # from the thresholds file recorded with the bags.
     a, b = str(addon_file["controller"]), r["second_controller_file"]
     assert set(r["thresholds"]) == {a, b} and r["thresholds"][a] == r["threshold_m"], r["thresholds"]
-    from amb_control.lqgi import file_sha256
+    from amb_control.stabilizer import file_sha256
     from amb_control.residual_thresholds import load_residual_thresholds
 
     table = load_residual_thresholds(tmp_path / "swap" / "residual_thresholds.yaml")
@@ -83,7 +83,7 @@ def test_thresholds_are_calibrated_per_swapped_controller_and_an_unloadable_one_
     parameter for it, and the run is not stopped by the calibration."""
     import dataclasses
 
-    from amb_control.lqgi import file_sha256
+    from amb_control.stabilizer import file_sha256
     from amb_control.residual_thresholds import load_residual_thresholds
     from amb_bringup.cli.experiment import ScenarioFiles, calibrate_thresholds, resolve_scenario
     from amb_bringup.scenario import load_scenario

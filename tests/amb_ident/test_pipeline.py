@@ -22,24 +22,21 @@ from amb_control.analysis import (
     stability_over_speeds,
 )
 from amb_control.cli.design import reduce_rig
-from amb_control.lqgi import LQGiController, LQGiDesignParams, design_lqgi
+from amb_control.lqgi import LQGiDesignParams, design_lqgi
+from amb_control.stabilizer import LQGiController
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from amb_ident.error_bound import frequency_response, multiplicative_error
 from amb_ident.errors import AmbIdentError
 from amb_ident.excitation import ExperimentPlan, ExperimentSpec, default_plan, reference_block
 from amb_ident.model_file import load_model
-from amb_ident.pipeline import (
-    DEFAULT_REDUCED_ORDER,
-    IdentificationError,
-    IdentificationSettings,
-    arx_frequency_response,
-    identify,
-    order_and_length_study,
-    reflect_spurious_unstable,
-    simulate_identification_experiments,
-    weighted_balanced_truncation,
-)
+from amb_ident.errors import IdentificationError
+from amb_ident.hoarx import arx_frequency_response
+from amb_ident.identification_settings import DEFAULT_REDUCED_ORDER, IdentificationSettings
+from amb_ident.offline_experiments import simulate_identification_experiments
+from amb_ident.order_study import order_and_length_study
+from amb_ident.pipeline import identify
+from amb_ident.reduction import reflect_spurious_unstable, weighted_balanced_truncation
 
 TS = 1e-4
 BAND = (10.0, 1000.0)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation
-from amb_control.lqgi import LQGiController
+from amb_control.stabilizer import LQGiController
 from amb_driver.framework.qos import MONITOR_QOS
 from amb_driver.framework.wire import sample_of
 from amb_driver.framework.bags import bag_custom_data, bag_status, read_topic

@@ -9,11 +9,11 @@ import math
 import numpy as np
 
 from amb_driver.closed_loop import simulate_closed_loop
-from amb_control.lqgi import LQGiController
+from amb_control.stabilizer import LQGiController
 from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from amb_ident.excitation import reference_block
-from amb_ident.pipeline import ExcitationRecord
+from amb_ident.excitation_record import ExcitationRecord
 from amb_ident.whirl import whirl_pairs, whirl_plan
 
 

@@ -11,7 +11,7 @@ The writer computes the robust peak of the loop against the file's W_r (``max si
 2.36) from the arrays it writes and records it in ``design_figures`` (``robust_peak``,
 ``robust_peak_hz``; None without W_r), sealed with the arrays by ``seal_sha256``. A node about to
 switch a controller in relies on that figure instead of recomputing it
-(``amb_control.lqgi.load_controller_robust``); a file whose arrays or sealed figures changed after
+(``amb_control.stabilizer.load_controller_robust``); a file whose arrays or sealed figures changed after
 writing, or that carries no seal, is flagged in ``ControllerFile.seal_error``.
 """
 
@@ -215,8 +215,8 @@ def load_controller(path: str | os.PathLike, expected_Ts: float | None = None) -
     """Read and structurally validate a controller file (format, dimensions, sample time, values).
 
     Closed-loop stability against the stored nominal model is checked by
-    ``amb_control.lqgi.load_controller_checked``, which builds on this, and robustness against W_r
-    with the seal by ``amb_control.lqgi.load_controller_robust``; ``seal_error`` says whether the
+    ``amb_control.stabilizer.load_controller_checked``, which builds on this, and robustness against W_r
+    with the seal by ``amb_control.stabilizer.load_controller_robust``; ``seal_error`` says whether the
     seal holds.
     """
     arrays, metadata = read_npz(path, ControllerFileError)

@@ -20,7 +20,7 @@ from amb_control.addon_file import AddonDesign
 from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.fault_detection import (ResidualDesign, ResidualSettings, calibrated_threshold,
                                          detection_signal)
-from amb_control.lqgi import BumplessTransfer, LQGiController
+from amb_control.stabilizer import BumplessTransfer, LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.repetitive import RepetitiveAddon
 from amb_driver.rig import Rig

@@ -612,7 +612,7 @@ def calibrate_monitor(controller: Path, addon_file: Path | None, cal: MonitorCal
     from amb_control.addon_file import load_addon_design
     from amb_control.fault_calibration import Condition, calibrate_threshold
     from amb_control.fault_detection import ResidualDesign, ResidualSettings
-    from amb_control.lqgi import load_controller_checked
+    from amb_control.stabilizer import load_controller_checked
 
     if addon_file is None and not addon_off:
         raise UsageError("monitor_calibration: needs the add-on file its calibration runs use (addon_file, or --addon)")
@@ -634,7 +634,7 @@ def calibrate_thresholds(scenario: Scenario, runs: list[Run], files: ScenarioFil
     ``residual_thresholds_file``; returns the first controller's calibration and the table. A file
     no controller can be loaded from (a swap the stabilizer must refuse) is left out, saying why."""
     from amb_control.errors import AmbControlError
-    from amb_control.lqgi import file_sha256
+    from amb_control.stabilizer import file_sha256
     from amb_control.residual_thresholds import ControllerThreshold, ResidualThresholds, save_residual_thresholds
     from amb_ident.errors import ModelFileError
 
@@ -881,7 +881,7 @@ def default_addon_pair(log=sys.stderr) -> tuple[Path, Path]:
 
 def design_model_of(controller: Path, what: str) -> str:
     """The model file ``controller`` was designed from (its provenance), to design ``what`` from."""
-    from amb_control.lqgi import load_controller_checked
+    from amb_control.stabilizer import load_controller_checked
 
     model = load_controller_checked(controller).metadata.get("provenance", {}).get("model_file")
     if not model or not Path(model).is_file():

@@ -31,7 +31,7 @@ from amb_control.analysis import (
 from amb_control.cli.design import jsonable, rig_truth
 from amb_driver.framework.arguments import CliParser, UsageError
 from amb_control.errors import AmbControlError
-from amb_control.lqgi import load_controller_checked
+from amb_control.stabilizer import load_controller_checked
 from amb_driver.errors import AmbDriverError
 
 

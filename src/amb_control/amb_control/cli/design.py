@@ -44,7 +44,8 @@ from amb_control.analysis import (
 )
 from amb_control.errors import AmbControlError, ControllerFileError, DesignParamsError
 from amb_ident.errors import ModelFileError
-from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, save_design
+from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
+from amb_control.stabilizer import file_sha256
 from amb_ident.model_file import SystemMatrices, load_model, save_model
 from amb_driver.framework.arguments import CliParser, UsageError
 from amb_driver.errors import AmbDriverError
@@ -221,7 +222,7 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
     from amb_control.addon_file import AddonDesign, load_addon_design, save_addon_design
     from amb_control.analysis import closed_loop_spectral_radius
     from amb_control.errors import DesignError
-    from amb_control.lqgi import load_controller_checked
+    from amb_control.stabilizer import load_controller_checked
 
     started = time.monotonic()
     cf = load_controller_checked(controller_file)

@@ -54,7 +54,7 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, ControllerSwitch, PositionReference, ReferenceCorrection
 from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_design, require_controller_pairing,
                                     require_robust_model)
-from amb_control.lqgi import file_sha256
+from amb_control.stabilizer import file_sha256
 from amb_control.nodes.switch_events import CHANGE_REASON, STABILIZER_NODE, SWITCH_TOPIC, SwitchEvents, SwitchRequest
 from amb_control.repetitive import MODES, AddonHandover, RepetitiveAddon
 from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher

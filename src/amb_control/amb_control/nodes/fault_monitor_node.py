@@ -56,7 +56,7 @@ from amb_control.errors import AmbControlError, ControllerFileError, ThresholdFi
 from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OBSERVER_SETTLE_S, OK, WARN, FaultLatch,
                                          ResidualDesign, ResidualDetector, ResidualSettings, Verdict,
                                          Watchdogs, WatchdogSettings, residual_verdict)
-from amb_control.lqgi import file_sha256, load_controller_checked
+from amb_control.stabilizer import file_sha256, load_controller_checked
 from amb_control.residual_thresholds import ResidualThresholds, load_residual_thresholds
 from amb_control.nodes.switch_events import STABILIZER_NODE, SWITCH_TOPIC
 from amb_driver.framework.diagnostics import ERROR, Health, NodeDiagnostics, create_counted_publisher

@@ -5,7 +5,7 @@ and identification excitation, each matched to k by its sample index), calls the
 ``step()`` and publishes the /amb/currents message answering k (DESIGN.md, "One sample, k").
 
 ``controller_file`` may change while the rotor spins. Before a controller goes live, at start-up
-and at run time alike, it must pass ``amb_control.lqgi.load_controller_robust``: format,
+and at run time alike, it must pass ``amb_control.stabilizer.load_controller_robust``: format,
 dimensions, sample time, eq. 2.33 consistency, closed-loop stability against its nominal model, and
 robust stability against the file's W_r (the robust peak of eq. 2.36 recorded by the writer, under
 the file's seal, below 1; a file without W_r or without an intact seal is refused). At run time a
@@ -55,7 +55,7 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
 from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
-from amb_control.lqgi import BumplessTransfer, LQGiController, file_sha256, load_controller_robust
+from amb_control.stabilizer import BumplessTransfer, LQGiController, file_sha256, load_controller_robust
 from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchRequest
 from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
