@@ -1,6 +1,6 @@
 """Closed-loop identification of the simulated spindle: HOARX + balanced truncation against N4SID.
 
-Runs the default identification plan (``amb_ident.excitation.default_plan``) offline on the
+Runs the default identification plan (``amb_ident.experiment_plan.default_plan``) offline on the
 default rig in closed loop with the commissioning stabilizer (the LQGi designed from
 ``design reduce-rig``), then the offline pipeline (``amb_ident.pipeline.identify``), and a peer
 subspace method from an existing library, N4SID of the PyPI package ``nfoursid`` (PO-MOESP
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     from amb_control.lqgi import LQGiDesignParams, design_lqgi
     from amb_ident import pipeline
-    from amb_ident.excitation import default_plan
+    from amb_ident.experiment_plan import default_plan
     from amb_ident.identification_result import distinct_frequencies
     from amb_ident.offline_experiments import simulate_identification_experiments
     from amb_ident.order_study import order_and_length_study

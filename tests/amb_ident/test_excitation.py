@@ -7,22 +7,20 @@ import dataclasses
 import numpy as np
 import pytest
 
+from amb_driver.disturbances import half_sine_pulse_samples
 from amb_ident.excitation import (
     ExcitationError,
     ExcitationSettings,
-    ExperimentPlan,
-    ExperimentSpec,
-    HammerImpulses,
     Ramped,
     ShapedNoise,
-    default_plan,
     excitation_signal,
-    half_sine_pulse,
     m_sequence,
     multisine_frequencies,
     reference_block,
     spectral_shape,
 )
+from amb_ident.experiment_plan import ExperimentPlan, ExperimentSpec, default_plan
+from amb_ident.hammer import HammerImpulses
 
 TS = 1e-4
 
@@ -167,7 +165,7 @@ def test_hammer_hits_are_periodic_half_sines_with_their_impulse():
     assert h.pulse.size == 3 and h.impulse_ns == pytest.approx(2 * 600.0 * 3e-4 / np.pi, rel=1e-12)
     w = h.block(8000)
     assert np.all(w[:, 0] == 0) and h.hit_samples(8000) == [0, 2083, 4166]
-    np.testing.assert_array_equal(w[2083:2086, 1], half_sine_pulse(600.0, 3e-4, TS))
+    np.testing.assert_array_equal(w[2083:2086, 1], half_sine_pulse_samples(600.0, 3e-4, TS))
     assert np.count_nonzero(w[:, 1]) == 9 and np.all(w[6249:, 1] == 0)
     assert np.array_equal(np.array([h.force(k) for k in range(8000)]), w)
 

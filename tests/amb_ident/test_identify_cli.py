@@ -42,7 +42,7 @@ def test_the_identification_plan_is_a_scenario_and_its_errors_name_the_line(tmp_
 
     from amb_driver.framework.node_processes import executable_path
     from amb_bringup.cli.identify import identification_scenario, scenario_plan
-    from amb_ident.excitation import default_plan
+    from amb_ident.experiment_plan import default_plan
 
     assert main(["plan"]) == 0
     printed = yaml.safe_load(capsys.readouterr().out)

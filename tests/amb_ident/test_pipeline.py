@@ -28,7 +28,8 @@ from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from amb_ident.error_bound import frequency_response, multiplicative_error
 from amb_ident.errors import AmbIdentError
-from amb_ident.excitation import ExperimentPlan, ExperimentSpec, default_plan, reference_block
+from amb_ident.excitation import reference_block
+from amb_ident.experiment_plan import ExperimentPlan, ExperimentSpec, default_plan
 from amb_ident.model_file import load_model
 from amb_ident.errors import IdentificationError
 from amb_ident.hoarx import arx_frequency_response

@@ -16,7 +16,7 @@ import numpy as np
 
 from amb_ident.error_bound import ErrorBoundFit
 from amb_ident.frd import ClosedLoopFrd
-from amb_ident.hammer import TipResult
+from amb_ident.tip import TipResult
 from amb_ident.hoarx import HoarxModel
 from amb_ident.identification_settings import IdentificationSettings
 from amb_ident.prefilter import Prefilter

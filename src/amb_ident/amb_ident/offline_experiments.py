@@ -9,7 +9,8 @@ import control
 import numpy as np
 
 from amb_ident.errors import IdentificationError
-from amb_ident.excitation import ExperimentPlan, default_plan, reference_block
+from amb_ident.excitation import reference_block
+from amb_ident.experiment_plan import ExperimentPlan, default_plan
 from amb_ident.excitation_record import ExcitationRecord
 from amb_ident.pipeline import Progress, no_progress
 

@@ -12,7 +12,7 @@ and runs:
 3. The closed-loop frequency response from the multisine records (eq. 2.10-2.11) and the open-loop
    one by point-wise inversion (eq. 2.12, ``frd.multisine_frd``); the multiplicative error of the
    reduced model against it (eq. 2.13) and the bound W_r fitted over it (eq. 2.14).
-4. The tip dynamics from the hammer records (``hammer.fit_tip``): B_w and C_w by the least squares
+4. The tip dynamics from the hammer records (``tip.fit_tip``): B_w and C_w by the least squares
    of eq. 2.22-2.24 with the identified A, B, C, in closed loop with the stabilizer that ran the test.
 
 ``IdentificationResult`` (``identification_result``) carries everything the plots need and writes
@@ -38,7 +38,7 @@ from amb_ident.errors import AmbIdentError, IdentificationError
 from amb_ident.excitation import ARX_SIGNALS
 from amb_ident.excitation_record import ExcitationRecord
 from amb_ident.frd import multisine_frd
-from amb_ident.hammer import fit_tip
+from amb_ident.tip import fit_tip
 from amb_ident.hoarx import HoarxModel, arx_frequency_response, fit_hoarx
 from amb_ident.identification_result import IdentificationResult
 from amb_ident.identification_settings import IdentificationSettings

@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 
 from amb_ident.errors import IdentificationError
-from amb_ident.excitation import ExperimentPlan, default_plan, excitation_signal
+from amb_ident.excitation import excitation_signal
+from amb_ident.experiment_plan import ExperimentPlan, default_plan
 from amb_ident.tip import WhirlPair, whirl_frequencies
 
 DEFAULT_MODE_HZ = 1100.0   # the first bending mode the identification finds on the built-in rig

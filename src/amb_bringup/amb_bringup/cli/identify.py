@@ -238,7 +238,7 @@ def scenario_plan(scenario: Scenario):
     """The scenario's ``ExperimentPlan``: the default plan, or its ``plan:`` validated, an error
     naming the file and line of the plan."""
     from amb_ident.errors import ExcitationError
-    from amb_ident.excitation import ExperimentPlan, default_plan
+    from amb_ident.experiment_plan import ExperimentPlan, default_plan
 
     ident = scenario.identification
     if ident.plan is None:
@@ -263,7 +263,7 @@ def identify_on_graph(out: Path, controller: Path, *, seed: int = 0, rig_file: s
                       plan=None) -> dict[str, Any]:
     """Every experiment of ``plan`` (default: ``default_plan()``) on its own lockstep graph, then
     the pipeline on the bags."""
-    from amb_ident.excitation import default_plan
+    from amb_ident.experiment_plan import default_plan
 
     bags = out / "bags"
     if bags.exists() and any(bags.iterdir()):
