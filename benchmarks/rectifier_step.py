@@ -16,10 +16,12 @@ import time
 from pathlib import Path
 
 try:
-    from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config
+    from rectifier_control.controller import RectifierController
+    from rectifier_control.controller_design import design_controller, load_controller_config
 except ImportError:  # run from a checkout without the workspace sourced
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src" / "rectifier_control"))
-    from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config
+    from rectifier_control.controller import RectifierController
+    from rectifier_control.controller_design import design_controller, load_controller_config
 from rectifier_control.circuit import load_circuit  # noqa: E402
 from rectifier_control.simulator import AveragedRectifier, SwitchedRectifier  # noqa: E402
 

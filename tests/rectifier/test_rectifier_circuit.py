@@ -9,7 +9,7 @@ import textwrap
 import pytest
 
 from rectifier_control.circuit import CircuitSpec, load_circuit
-from rectifier_control.closed_loop import ControllerConfig, load_controller_config
+from rectifier_control.controller_design import ControllerConfig, load_controller_config
 from rectifier_control.errors import CircuitConfigError, SetpointError
 
 
@@ -100,6 +100,7 @@ def test_pure_core_imports_without_ros():
     code = ("import sys\n"
             "import rectifier_control.circuit, rectifier_control.dq, rectifier_control.simulator, "
             "rectifier_control.pi_control, rectifier_control.repetitive, rectifier_control.resonator, "
-            "rectifier_control.metrics, rectifier_control.closed_loop, rectifier_control.model_validation\n"
+            "rectifier_control.metrics, rectifier_control.closed_loop, rectifier_control.model_validation, "
+            "rectifier_control.controller, rectifier_control.controller_design, rectifier_control.choke_tolerance\n"
             "assert 'rclpy' not in sys.modules, 'rclpy imported'\n")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from rectifier_control.circuit import CircuitSpec, default_config_path
-from rectifier_control.closed_loop import (
-    MODES, RectifierController, SourceSynchronism, design_controller, load_controller_config, run_experiment,
-    run_rectifier, source_offset_run,
-)
+from rectifier_control.closed_loop import run_experiment, run_rectifier, source_offset_run
+from rectifier_control.controller import RectifierController, SourceSynchronism
+from rectifier_control.controller_design import MODES, design_controller, load_controller_config
 from rectifier_control.errors import ModeError, SetpointError
 from rectifier_control.metrics import thd_db
 from rectifier_control.simulator import AveragedRectifier

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from rectifier_control.circuit import CircuitSpec
-from rectifier_control.closed_loop import choke_tolerance, design_controller
+from rectifier_control.choke_tolerance import choke_tolerance
+from rectifier_control.controller_design import design_controller
 from rectifier_control.errors import DesignError
 from rectifier_control.repetitive import RepetitiveDesign, design_repetitive, q_response, q_taps
 from rectifier_control.repetitive import small_gain_norm as repetitive_small_gain

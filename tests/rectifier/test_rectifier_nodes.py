@@ -18,7 +18,9 @@ from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
 from graph_probe import GraphProbe
 from rectifier_control.circuit import load_circuit, read_config
 from rectifier_control.cli.rectifier_design import write_design
-from rectifier_control.closed_loop import RectifierController, design_controller, load_controller_config, make_plant
+from rectifier_control.controller import RectifierController
+from rectifier_control.controller_design import design_controller, load_controller_config
+from rectifier_control.simulator import make_plant
 from rectifier_control.design_file import load_rectifier_design
 
 pytestmark = pytest.mark.ros
@@ -102,7 +104,8 @@ def test_a_design_file_loads_and_runs_without_python_control(tmp_path):
     write_design(path)
     code = ("import sys\n"
             "from rectifier_control.design_file import load_rectifier_design\n"
-            "from rectifier_control.closed_loop import RectifierController, make_plant\n"
+            "from rectifier_control.controller import RectifierController\n"
+            "from rectifier_control.simulator import make_plant\n"
             f"design = load_rectifier_design({str(path)!r})\n"
             "plant = make_plant(design.circuit, 'averaged')\n"
             "for mode in ('pi', 'repetitive', 'resonator'):\n"

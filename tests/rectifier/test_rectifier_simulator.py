@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from rectifier_control.circuit import CircuitSpec
-from rectifier_control.closed_loop import RectifierController, design_controller, run_rectifier
+from rectifier_control.closed_loop import run_rectifier
+from rectifier_control.controller import RectifierController
+from rectifier_control.controller_design import design_controller
 from rectifier_control.simulator import AveragedRectifier, SwitchedRectifier
 
 C = CircuitSpec()

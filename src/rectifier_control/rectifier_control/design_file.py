@@ -19,7 +19,7 @@ from amb_ident.model_file import (SystemMatrices, check_format, expect_sample_ti
                                   sample_time_field, system_arrays, write_npz)
 from amb_driver.framework import records
 from rectifier_control.circuit import CircuitSpec
-from rectifier_control.closed_loop import RectifierControllerDesign, controller_config_from_mapping
+from rectifier_control.controller_design import RectifierControllerDesign, controller_config_from_mapping
 from rectifier_control.dq import Equilibrium
 from rectifier_control.errors import RectifierError
 from rectifier_control.pi_control import DQControllerDesign

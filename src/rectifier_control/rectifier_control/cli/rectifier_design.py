@@ -15,8 +15,9 @@ from pathlib import Path
 
 from amb_driver.framework.arguments import CliParser, UsageError
 from rectifier_control.circuit import load_circuit, read_config
-from rectifier_control.closed_loop import (
-    RectifierControllerDesign, choke_tolerance, design_controller, load_controller_config,
+from rectifier_control.choke_tolerance import choke_tolerance
+from rectifier_control.controller_design import (
+    RectifierControllerDesign, design_controller, load_controller_config,
 )
 from rectifier_control.design_file import save_rectifier_design
 from rectifier_control.errors import CircuitConfigError, RectifierError

@@ -34,7 +34,8 @@ from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStar
 from rectifier_control.circuit import CircuitSpec
 from rectifier_control.errors import CircuitConfigError, SetpointError
 from rectifier_control.cli.rectifier_design import write_design
-from rectifier_control.closed_loop import MODES, run_experiment
+from rectifier_control.closed_loop import run_experiment
+from rectifier_control.controller_design import MODES
 from rectifier_control.dq import DQTransform
 from rectifier_control.metrics import harmonics, power_quality
 

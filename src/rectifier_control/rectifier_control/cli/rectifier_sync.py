@@ -23,7 +23,8 @@ import sys
 
 from amb_driver.framework.arguments import CliParser, UsageError
 from rectifier_control.circuit import load_circuit
-from rectifier_control.closed_loop import MODES, design_controller, load_controller_config, source_offset_run
+from rectifier_control.closed_loop import source_offset_run
+from rectifier_control.controller_design import MODES, design_controller, load_controller_config
 from rectifier_control.errors import CircuitConfigError, RectifierError
 
 ADDONS = tuple(m for m in MODES if m != "pi")

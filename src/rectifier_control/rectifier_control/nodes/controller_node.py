@@ -31,7 +31,8 @@ from amb_driver.framework.ros_parameters import StartupParameterError, declare_s
 from amb_driver.framework.wire import decode_or_report, header_bytes, pack_duty, unpack_rectifier_measurement
 from amb_driver.framework.parameter_spec import ParameterSpec
 from rectifier_control.simulator import RectifierSample
-from rectifier_control.closed_loop import MODES, OpenLoopDuty, RectifierController
+from rectifier_control.controller import OpenLoopDuty, RectifierController
+from rectifier_control.controller_design import MODES
 from rectifier_control.design_file import load_rectifier_design
 from rectifier_control.errors import RectifierError
 
