@@ -2,7 +2,7 @@
 LQR + PI loops of sec. 8.4.1 and 8.4.4, the repetitive add-on of eq. 8.12-8.17 and the resonator of
 eq. 8.18-8.25) from the circuit and controller configuration and write the design file that
 ``rectifier_controller_node`` loads (``design_file``). It reports each add-on's small-gain figure
-and the chokes for which that condition still holds with this design (``closed_loop.choke_tolerance``).
+and the chokes for which that condition still holds with this design (``choke_tolerance.choke_tolerance``).
 
 Exit codes: 0 written, 1 the design failed, 2 bad arguments or configuration.
 """
@@ -35,7 +35,7 @@ def write_design(out: str | Path, config_path: str | None = None) -> tuple[Recti
 
 
 def tolerance_figures(design: RectifierControllerDesign) -> dict:
-    """The chokes for which each add-on's small-gain condition holds (``closed_loop.choke_tolerance``)."""
+    """The chokes for which each add-on's small-gain condition holds (``choke_tolerance.choke_tolerance``)."""
     tolerance = choke_tolerance(design)
     return {"repetitive_inductance_range_h": tolerance.repetitive_h,
             "resonator_inductance_range_h": tolerance.resonator_h,
