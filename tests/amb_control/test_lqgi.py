@@ -189,6 +189,9 @@ def test_params_from_yaml(tmp_path):
     f.write_text("weighting: {peak_gain: 0.1}\n")
     with pytest.raises(DesignParamsError, match=r"p.yaml:1: weighting.peak_gain: 0.1 is outside the accepted range \[1, 10000\]"):
         LQGiDesignParams.from_yaml(f)
+    f.write_text("lqgi:\n  weighting:\n    peak_hz: 2000\n    peak_width_hz: 2500\n")  # a cross-field condition
+    with pytest.raises(DesignParamsError, match=r"p.yaml:4: weighting.peak_width_hz: 2500 Hz must be below"):
+        LQGiDesignParams.from_yaml(f)
     f.write_text("weighting: {peak_hz: 7000}\n")  # above Nyquist: only known at design time
     with pytest.raises(DesignParamsError, match="weighting.peak_hz"):
         LQGiDesignParams.from_yaml(f).validate(TS)

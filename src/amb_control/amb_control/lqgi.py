@@ -103,9 +103,12 @@ class LQGiDesignParams:
     def from_yaml(cls, path: str | os.PathLike) -> "LQGiDesignParams":
         """Load from a YAML file (a mapping of the fields above; ``lqgi:`` may wrap it); errors name
         ``file:line``."""
-        params = records.load_record(cls, path, section="lqgi")
-        params.validate()
-        return params
+        def build(data, **located) -> "LQGiDesignParams":
+            params = records.from_mapping(cls, data, **located)
+            params.validate()  # the narrow-peak condition, at the file's line too
+            return params
+
+        return records.load_record(cls, path, section="lqgi", build=build)
 
     def to_mapping(self) -> dict[str, Any]:
         return records.to_mapping(self)
