@@ -19,7 +19,6 @@ import yaml
 
 from amb_driver.errors import RigConfigError
 from amb_driver.framework import records
-from amb_driver.framework.records import choice as _choice, keyed as _keyed, number as _num
 
 RIG_FORMAT_VERSION = 1
 AXES = ("V13", "W13", "V24", "W24")
@@ -35,7 +34,7 @@ RUNOUT_HARMONICS = 6
 class SamplingSpec:
     """The real-time target's loop rate (10 kHz in the dissertation, sec. 2.1)."""
 
-    rate_hz: float = _num(100.0, 100_000.0, unit="Hz")
+    rate_hz: float = records.number(100.0, 100_000.0, unit="Hz")
 
     @property
     def Ts(self) -> float:
@@ -46,9 +45,9 @@ class SamplingSpec:
 class Material:
     """Isotropic shaft material."""
 
-    youngs_modulus_pa: float = _num(1e9, 1e12, unit="Pa")
-    density_kg_m3: float = _num(500.0, 25_000.0, unit="kg/m^3")
-    poisson_ratio: float = _num(0.0, 0.5, hi_open=True)
+    youngs_modulus_pa: float = records.number(1e9, 1e12, unit="Pa")
+    density_kg_m3: float = records.number(500.0, 25_000.0, unit="kg/m^3")
+    poisson_ratio: float = records.number(0.0, 0.5, hi_open=True)
 
     @property
     def shear_modulus_pa(self) -> float:
@@ -59,9 +58,9 @@ class Material:
 class ShaftSegment:
     """A uniform (possibly hollow) cylindrical piece of shaft; segments follow each other from the tip."""
 
-    length_m: float = _num(0.0, 2.0, lo_open=True, unit="m")
-    outer_diameter_m: float = _num(0.0, 0.5, lo_open=True, unit="m")
-    inner_diameter_m: float = _num(0.0, 0.5, unit="m", default=0.0)
+    length_m: float = records.number(0.0, 2.0, lo_open=True, unit="m")
+    outer_diameter_m: float = records.number(0.0, 0.5, lo_open=True, unit="m")
+    inner_diameter_m: float = records.number(0.0, 0.5, unit="m", default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,10 +68,10 @@ class Disk:
     """A rigid disk (motor rotor, tool holder, lamination stack) lumped at one axial position."""
 
     name: str
-    position_m: float = _num(0.0, 2.0, unit="m")
-    mass_kg: float = _num(0.0, 100.0, unit="kg")
-    polar_inertia_kg_m2: float = _num(0.0, 1.0, unit="kg m^2")
-    diametral_inertia_kg_m2: float = _num(0.0, 1.0, unit="kg m^2")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    mass_kg: float = records.number(0.0, 100.0, unit="kg")
+    polar_inertia_kg_m2: float = records.number(0.0, 1.0, unit="kg m^2")
+    diametral_inertia_kg_m2: float = records.number(0.0, 1.0, unit="kg m^2")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,11 +80,11 @@ class RotorSpec:
 
     material: Material
     segments: tuple[ShaftSegment, ...]
-    disks: tuple[Disk, ...] = _keyed()
-    beam_theory: str = _choice("timoshenko", "rayleigh", "euler_bernoulli", default="timoshenko")
-    max_element_length_m: float = _num(0.001, 0.5, unit="m", default=0.02)
-    modal_damping_ratio: float = _num(0.0, 0.2, unit="", default=0.005)
-    mode_cutoff_hz: float = _num(100.0, 100_000.0, unit="Hz", default=5000.0)
+    disks: tuple[Disk, ...] = records.keyed()
+    beam_theory: str = records.choice("timoshenko", "rayleigh", "euler_bernoulli", default="timoshenko")
+    max_element_length_m: float = records.number(0.001, 0.5, unit="m", default=0.02)
+    modal_damping_ratio: float = records.number(0.0, 0.2, unit="", default=0.005)
+    mode_cutoff_hz: float = records.number(100.0, 100_000.0, unit="Hz", default=5000.0)
 
     @property
     def length_m(self) -> float:
@@ -100,11 +99,11 @@ class BearingSpec:
     pulls k I^2 / g^2; the load capacity is k I_max^2 / g^2.
     """
 
-    position_m: float = _num(0.0, 2.0, unit="m")
-    nominal_gap_m: float = _num(1e-5, 5e-3, unit="m")
-    force_constant_n_m2_per_a2: float = _num(0.0, 1e-2, lo_open=True, unit="N m^2/A^2")
-    bias_current_a: float = _num(0.0, 50.0, lo_open=True, unit="A")
-    max_coil_current_a: float = _num(0.0, 100.0, lo_open=True, unit="A")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    nominal_gap_m: float = records.number(1e-5, 5e-3, unit="m")
+    force_constant_n_m2_per_a2: float = records.number(0.0, 1e-2, lo_open=True, unit="N m^2/A^2")
+    bias_current_a: float = records.number(0.0, 50.0, lo_open=True, unit="A")
+    max_coil_current_a: float = records.number(0.0, 100.0, lo_open=True, unit="A")
 
     @property
     def load_capacity_n(self) -> float:
@@ -121,18 +120,18 @@ class BearingsSpec:
 class AmplifierSpec:
     """PWM current amplifiers, modelled as a first-order current loop per coil."""
 
-    bandwidth_hz: float = _num(10.0, 100_000.0, unit="Hz")
+    bandwidth_hz: float = records.number(10.0, 100_000.0, unit="Hz")
 
 
 @dataclass(frozen=True, kw_only=True)
 class SensorSpec:
     """An eddy-current displacement sensor pair (V and W) with its bandwidth, noise and ADC."""
 
-    position_m: float = _num(0.0, 2.0, unit="m")
-    bandwidth_hz: float = _num(10.0, 1_000_000.0, unit="Hz")
-    noise_rms_m: float = _num(0.0, 1e-5, unit="m")
-    adc_bits: int = _num(4, 32)
-    range_m: float = _num(0.0, 0.1, lo_open=True, unit="m")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    bandwidth_hz: float = records.number(10.0, 1_000_000.0, unit="Hz")
+    noise_rms_m: float = records.number(0.0, 1e-5, unit="m")
+    adc_bits: int = records.number(4, 32)
+    range_m: float = records.number(0.0, 0.1, lo_open=True, unit="m")
 
     @property
     def lsb_m(self) -> float:
@@ -151,8 +150,8 @@ class SensorsSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class BackupBearingSpec:
-    position_m: float = _num(0.0, 2.0, unit="m")
-    clearance_m: float = _num(1e-6, 5e-3, unit="m")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    clearance_m: float = records.number(1e-6, 5e-3, unit="m")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -161,27 +160,27 @@ class BackupBearingsSpec:
 
     front: BackupBearingSpec
     rear: BackupBearingSpec
-    contact_stiffness_n_m: float = _num(1e5, 1e10, unit="N/m")
-    contact_damping_n_s_m: float = _num(0.0, 1e7, unit="N s/m")
+    contact_stiffness_n_m: float = records.number(1e5, 1e10, unit="N/m")
+    contact_damping_n_s_m: float = records.number(0.0, 1e7, unit="N s/m")
 
 
 @dataclass(frozen=True, kw_only=True)
 class HousingSpec:
     """The stator housing as a rigid mass on isolating springs (V and W), carrying the sensors."""
 
-    mass_kg: float = _num(0.1, 10_000.0, unit="kg")
-    natural_frequency_hz: float = _num(0.1, 5000.0, unit="Hz")
-    damping_ratio: float = _num(0.0, 2.0, unit="")
+    mass_kg: float = records.number(0.1, 10_000.0, unit="kg")
+    natural_frequency_hz: float = records.number(0.1, 5000.0, unit="Hz")
+    damping_ratio: float = records.number(0.0, 2.0, unit="")
 
 
 @dataclass(frozen=True, kw_only=True)
 class AccelerometerSpec:
     """Housing accelerometer (ch. 5) with a first-order bandwidth, white noise and an ADC over +/- range."""
 
-    bandwidth_hz: float = _num(1.0, 1_000_000.0, unit="Hz")
-    noise_rms_m_s2: float = _num(0.0, 100.0, unit="m/s^2")
-    adc_bits: int = _num(4, 32)
-    range_m_s2: float = _num(0.0, 1e5, lo_open=True, unit="m/s^2")
+    bandwidth_hz: float = records.number(1.0, 1_000_000.0, unit="Hz")
+    noise_rms_m_s2: float = records.number(0.0, 100.0, unit="m/s^2")
+    adc_bits: int = records.number(4, 32)
+    range_m_s2: float = records.number(0.0, 1e5, lo_open=True, unit="m/s^2")
 
     @property
     def lsb_m_s2(self) -> float:
@@ -190,15 +189,15 @@ class AccelerometerSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class EncoderSpec:
-    counts_per_rev: int = _num(4, 1 << 24)
+    counts_per_rev: int = records.number(4, 1 << 24)
 
 
 @dataclass(frozen=True, kw_only=True)
 class SpinDriveSpec:
     """Induction-motor spin drive: follows a setpoint at a ramp rate (spin-up to 500 Hz and back, ch. 5-7)."""
 
-    max_speed_hz: float = _num(0.0, 5000.0, lo_open=True, unit="Hz")
-    default_ramp_hz_per_s: float = _num(0.0, 1e6, lo_open=True, unit="Hz/s")
+    max_speed_hz: float = records.number(0.0, 5000.0, lo_open=True, unit="Hz")
+    default_ramp_hz_per_s: float = records.number(0.0, 1e6, lo_open=True, unit="Hz/s")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -206,8 +205,8 @@ class UnbalanceMass:
     """Mass unbalance U = m e at a disk, at an angle from the encoder zero in the spin direction."""
 
     disk: str
-    kg_m: float = _num(0.0, 1e-2, unit="kg m")
-    phase_deg: float = _num(-360.0, 360.0, unit="deg")
+    kg_m: float = records.number(0.0, 1e-2, unit="kg m")
+    phase_deg: float = records.number(-360.0, 360.0, unit="deg")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -215,7 +214,7 @@ class UnbalanceSpec:
     """Synchronous unbalance forces U Omega^2 at the named disks, scaled as a whole."""
 
     enabled: bool
-    scale: float = _num(0.0, 100.0)
+    scale: float = records.number(0.0, 100.0)
     masses: tuple[UnbalanceMass, ...] = ()
 
 
@@ -230,7 +229,7 @@ class RunoutProfile:
 @dataclass(frozen=True, kw_only=True)
 class RunoutSpec:
     enabled: bool
-    scale: float = _num(0.0, 100.0)
+    scale: float = records.number(0.0, 100.0)
     front: RunoutProfile
     rear: RunoutProfile
 
@@ -244,9 +243,9 @@ class HumSpec:
     """
 
     enabled: bool
-    scale: float = _num(0.0, 100.0)
-    amplitude_60hz_m: float = _num(0.0, 1e-4, unit="m")
-    amplitude_180hz_m: float = _num(0.0, 1e-4, unit="m")
+    scale: float = records.number(0.0, 100.0)
+    amplitude_60hz_m: float = records.number(0.0, 1e-4, unit="m")
+    amplitude_180hz_m: float = records.number(0.0, 1e-4, unit="m")
     phase_deg: tuple[float, ...] = records.numbers(-360.0, 360.0, length=4, unit="deg")
 
 
@@ -255,8 +254,8 @@ class BroadbandSpec:
     """White noise through a 4th-order Butterworth low-pass added at the sensor outputs (sec. 7.3.4)."""
 
     enabled: bool
-    rms_m: float = _num(0.0, 1e-4, unit="m")
-    cutoff_hz: float = _num(1.0, 4900.0, unit="Hz")
+    rms_m: float = records.number(0.0, 1e-4, unit="m")
+    cutoff_hz: float = records.number(1.0, 4900.0, unit="Hz")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -264,7 +263,7 @@ class CurrentNoiseSpec:
     """White noise on each amplifier's coil current (a physical force disturbance on the rotor)."""
 
     enabled: bool
-    rms_a: float = _num(0.0, 1.0, unit="A")
+    rms_a: float = records.number(0.0, 1.0, unit="A")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -275,9 +274,9 @@ class SineSpec:
     """
 
     enabled: bool
-    target: str = _choice("current", "output")
-    amplitude: float = _num(0.0, 10.0, unit="A or m")
-    frequency_hz: float = _num(0.0, 5000.0, unit="Hz")
+    target: str = records.choice("current", "output")
+    amplitude: float = records.number(0.0, 10.0, unit="A or m")
+    frequency_hz: float = records.number(0.0, 5000.0, unit="Hz")
     axes: tuple[float, ...] = records.numbers(-1.0, 1.0, length=4, unit="")
 
 
@@ -286,11 +285,11 @@ class ChirpSpec:
     """A linear chirp from start_hz to stop_hz over duration_s, repeated, injected like the sine."""
 
     enabled: bool
-    target: str = _choice("current", "output")
-    amplitude: float = _num(0.0, 10.0, unit="A or m")
-    start_hz: float = _num(0.0, 5000.0, unit="Hz")
-    stop_hz: float = _num(0.0, 5000.0, unit="Hz")
-    duration_s: float = _num(0.0, 3600.0, lo_open=True, unit="s")
+    target: str = records.choice("current", "output")
+    amplitude: float = records.number(0.0, 10.0, unit="A or m")
+    start_hz: float = records.number(0.0, 5000.0, unit="Hz")
+    stop_hz: float = records.number(0.0, 5000.0, unit="Hz")
+    duration_s: float = records.number(0.0, 3600.0, lo_open=True, unit="s")
     axes: tuple[float, ...] = records.numbers(-1.0, 1.0, length=4, unit="")
 
 
@@ -299,10 +298,10 @@ class ImpulseSpec:
     """A hammer hit on the tip force input: a half-sine pulse, fired when enabled (sec. 2.4.3)."""
 
     enabled: bool
-    peak_force_n: float = _num(0.0, 5000.0, unit="N")
-    duration_s: float = _num(0.0, 0.1, lo_open=True, unit="s")
-    direction_deg: float = _num(-360.0, 360.0, unit="deg")
-    period_s: float = _num(0.0, 3600.0, unit="s")
+    peak_force_n: float = records.number(0.0, 5000.0, unit="N")
+    duration_s: float = records.number(0.0, 0.1, lo_open=True, unit="s")
+    direction_deg: float = records.number(-360.0, 360.0, unit="deg")
+    period_s: float = records.number(0.0, 3600.0, unit="s")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -322,7 +321,7 @@ class Rig:
     """The whole spindle rig as read from one YAML file."""
 
     name: str
-    format_version: int = _num(1, 1)
+    format_version: int = records.number(1, 1)
     sampling: SamplingSpec
     rotor: RotorSpec
     bearings: BearingsSpec
