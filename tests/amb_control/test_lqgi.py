@@ -10,17 +10,9 @@ import numpy as np
 import pytest
 
 from amb_control.errors import ControllerStateError, DesignError, DesignParamsError
-from amb_control.lqgi import (
-    BumplessTransfer,
-    LQGiController,
-    LQGiDesignParams,
-    augmented_system,
-    design_lqgi,
-    kalman_predictor_gain,
-    lqgi_controller_matrices,
-    lqr_gain,
-    save_design,
-)
+from amb_control.lqgi import (LQGiDesignParams, augmented_system, design_lqgi, kalman_predictor_gain, lqr_gain,
+                              save_design)
+from amb_control.stabilizer import BumplessTransfer, LQGiController, lqgi_controller_matrices
 from amb_control.weighting import InputWeightingParams
 from amb_ident.error_bound import frequency_response
 from lqgi_test_plants import TS, toy_amb_plant
@@ -192,10 +184,13 @@ def test_params_from_yaml(tmp_path):
     assert p.position_weight == 2.0 and p.weighting.peak_hz == 1950.0
     assert p.input_weight == LQGiDesignParams().input_weight
     f.write_text("position_wieght: 2\n")
-    with pytest.raises(DesignParamsError, match="unknown design parameter"):
+    with pytest.raises(DesignParamsError, match=r"p.yaml:1: position_wieght: unknown key; accepted keys here: current_limit_a"):
         LQGiDesignParams.from_yaml(f)
     f.write_text("weighting: {peak_gain: 0.1}\n")
-    with pytest.raises(DesignParamsError, match="weighting.peak_gain"):
+    with pytest.raises(DesignParamsError, match=r"p.yaml:1: weighting.peak_gain: 0.1 is outside the accepted range \[1, 10000\]"):
+        LQGiDesignParams.from_yaml(f)
+    f.write_text("lqgi:\n  weighting:\n    peak_hz: 2000\n    peak_width_hz: 2500\n")  # a cross-field condition
+    with pytest.raises(DesignParamsError, match=r"p.yaml:4: weighting.peak_width_hz: 2500 Hz must be below"):
         LQGiDesignParams.from_yaml(f)
     f.write_text("weighting: {peak_hz: 7000}\n")  # above Nyquist: only known at design time
     with pytest.raises(DesignParamsError, match="weighting.peak_hz"):

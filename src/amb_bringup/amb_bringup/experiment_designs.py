@@ -65,7 +65,7 @@ def default_addon_pair(log=sys.stderr) -> tuple[Path, Path]:
 
 def design_model_of(controller: Path, what: str) -> str:
     """The model file ``controller`` was designed from (its provenance), to design ``what`` from."""
-    from amb_control.lqgi import load_controller_checked
+    from amb_control.stabilizer import load_controller_checked
 
     model = load_controller_checked(controller).metadata.get("provenance", {}).get("model_file")
     if not model or not Path(model).is_file():

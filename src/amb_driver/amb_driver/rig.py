@@ -11,8 +11,6 @@ import dataclasses
 import math
 import os
 import re
-import typing
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,33 +18,12 @@ from typing import Any
 import yaml
 
 from amb_driver.errors import RigConfigError
+from amb_driver.framework import records
 
 RIG_FORMAT_VERSION = 1
 AXES = ("V13", "W13", "V24", "W24")
 TIP_AXES = ("V", "W")
 RUNOUT_HARMONICS = 6
-
-
-def _num(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-         hi_open: bool = False, unit: str = "", default: Any = dataclasses.MISSING) -> Any:
-    """A numeric dataclass field with its accepted range, used by the loader and by runtime setters."""
-    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit}
-    return field(default=default, metadata=meta)
-
-
-def _choice(*choices: str, default: Any = dataclasses.MISSING) -> Any:
-    return field(default=default, metadata={"choices": choices})
-
-
-def _seq(length: int, lo: float | None = None, hi: float | None = None, *, unit: str = "",
-         default: Any = dataclasses.MISSING) -> Any:
-    meta = {"length": length, "lo": lo, "hi": hi, "lo_open": False, "hi_open": False, "unit": unit}
-    return field(default=default, metadata=meta)
-
-
-def _keyed(default: Any = dataclasses.MISSING) -> Any:
-    """A tuple of named records written in YAML as a mapping from name to record."""
-    return field(default=default, metadata={"keyed": True})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -57,7 +34,7 @@ def _keyed(default: Any = dataclasses.MISSING) -> Any:
 class SamplingSpec:
     """The real-time target's loop rate (10 kHz in the dissertation, sec. 2.1)."""
 
-    rate_hz: float = _num(100.0, 100_000.0, unit="Hz")
+    rate_hz: float = records.number(100.0, 100_000.0, unit="Hz")
 
     @property
     def Ts(self) -> float:
@@ -68,9 +45,9 @@ class SamplingSpec:
 class Material:
     """Isotropic shaft material."""
 
-    youngs_modulus_pa: float = _num(1e9, 1e12, unit="Pa")
-    density_kg_m3: float = _num(500.0, 25_000.0, unit="kg/m^3")
-    poisson_ratio: float = _num(0.0, 0.5, hi_open=True)
+    youngs_modulus_pa: float = records.number(1e9, 1e12, unit="Pa")
+    density_kg_m3: float = records.number(500.0, 25_000.0, unit="kg/m^3")
+    poisson_ratio: float = records.number(0.0, 0.5, hi_open=True)
 
     @property
     def shear_modulus_pa(self) -> float:
@@ -81,9 +58,9 @@ class Material:
 class ShaftSegment:
     """A uniform (possibly hollow) cylindrical piece of shaft; segments follow each other from the tip."""
 
-    length_m: float = _num(0.0, 2.0, lo_open=True, unit="m")
-    outer_diameter_m: float = _num(0.0, 0.5, lo_open=True, unit="m")
-    inner_diameter_m: float = _num(0.0, 0.5, unit="m", default=0.0)
+    length_m: float = records.number(0.0, 2.0, lo_open=True, unit="m")
+    outer_diameter_m: float = records.number(0.0, 0.5, lo_open=True, unit="m")
+    inner_diameter_m: float = records.number(0.0, 0.5, unit="m", default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -91,10 +68,10 @@ class Disk:
     """A rigid disk (motor rotor, tool holder, lamination stack) lumped at one axial position."""
 
     name: str
-    position_m: float = _num(0.0, 2.0, unit="m")
-    mass_kg: float = _num(0.0, 100.0, unit="kg")
-    polar_inertia_kg_m2: float = _num(0.0, 1.0, unit="kg m^2")
-    diametral_inertia_kg_m2: float = _num(0.0, 1.0, unit="kg m^2")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    mass_kg: float = records.number(0.0, 100.0, unit="kg")
+    polar_inertia_kg_m2: float = records.number(0.0, 1.0, unit="kg m^2")
+    diametral_inertia_kg_m2: float = records.number(0.0, 1.0, unit="kg m^2")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,11 +80,11 @@ class RotorSpec:
 
     material: Material
     segments: tuple[ShaftSegment, ...]
-    disks: tuple[Disk, ...] = _keyed()
-    beam_theory: str = _choice("timoshenko", "rayleigh", "euler_bernoulli", default="timoshenko")
-    max_element_length_m: float = _num(0.001, 0.5, unit="m", default=0.02)
-    modal_damping_ratio: float = _num(0.0, 0.2, unit="", default=0.005)
-    mode_cutoff_hz: float = _num(100.0, 100_000.0, unit="Hz", default=5000.0)
+    disks: tuple[Disk, ...] = records.keyed()
+    beam_theory: str = records.choice("timoshenko", "rayleigh", "euler_bernoulli", default="timoshenko")
+    max_element_length_m: float = records.number(0.001, 0.5, unit="m", default=0.02)
+    modal_damping_ratio: float = records.number(0.0, 0.2, unit="", default=0.005)
+    mode_cutoff_hz: float = records.number(100.0, 100_000.0, unit="Hz", default=5000.0)
 
     @property
     def length_m(self) -> float:
@@ -122,11 +99,11 @@ class BearingSpec:
     pulls k I^2 / g^2; the load capacity is k I_max^2 / g^2.
     """
 
-    position_m: float = _num(0.0, 2.0, unit="m")
-    nominal_gap_m: float = _num(1e-5, 5e-3, unit="m")
-    force_constant_n_m2_per_a2: float = _num(0.0, 1e-2, lo_open=True, unit="N m^2/A^2")
-    bias_current_a: float = _num(0.0, 50.0, lo_open=True, unit="A")
-    max_coil_current_a: float = _num(0.0, 100.0, lo_open=True, unit="A")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    nominal_gap_m: float = records.number(1e-5, 5e-3, unit="m")
+    force_constant_n_m2_per_a2: float = records.number(0.0, 1e-2, lo_open=True, unit="N m^2/A^2")
+    bias_current_a: float = records.number(0.0, 50.0, lo_open=True, unit="A")
+    max_coil_current_a: float = records.number(0.0, 100.0, lo_open=True, unit="A")
 
     @property
     def load_capacity_n(self) -> float:
@@ -143,18 +120,18 @@ class BearingsSpec:
 class AmplifierSpec:
     """PWM current amplifiers, modelled as a first-order current loop per coil."""
 
-    bandwidth_hz: float = _num(10.0, 100_000.0, unit="Hz")
+    bandwidth_hz: float = records.number(10.0, 100_000.0, unit="Hz")
 
 
 @dataclass(frozen=True, kw_only=True)
 class SensorSpec:
     """An eddy-current displacement sensor pair (V and W) with its bandwidth, noise and ADC."""
 
-    position_m: float = _num(0.0, 2.0, unit="m")
-    bandwidth_hz: float = _num(10.0, 1_000_000.0, unit="Hz")
-    noise_rms_m: float = _num(0.0, 1e-5, unit="m")
-    adc_bits: int = _num(4, 32)
-    range_m: float = _num(0.0, 0.1, lo_open=True, unit="m")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    bandwidth_hz: float = records.number(10.0, 1_000_000.0, unit="Hz")
+    noise_rms_m: float = records.number(0.0, 1e-5, unit="m")
+    adc_bits: int = records.number(4, 32)
+    range_m: float = records.number(0.0, 0.1, lo_open=True, unit="m")
 
     @property
     def lsb_m(self) -> float:
@@ -173,8 +150,8 @@ class SensorsSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class BackupBearingSpec:
-    position_m: float = _num(0.0, 2.0, unit="m")
-    clearance_m: float = _num(1e-6, 5e-3, unit="m")
+    position_m: float = records.number(0.0, 2.0, unit="m")
+    clearance_m: float = records.number(1e-6, 5e-3, unit="m")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -183,27 +160,27 @@ class BackupBearingsSpec:
 
     front: BackupBearingSpec
     rear: BackupBearingSpec
-    contact_stiffness_n_m: float = _num(1e5, 1e10, unit="N/m")
-    contact_damping_n_s_m: float = _num(0.0, 1e7, unit="N s/m")
+    contact_stiffness_n_m: float = records.number(1e5, 1e10, unit="N/m")
+    contact_damping_n_s_m: float = records.number(0.0, 1e7, unit="N s/m")
 
 
 @dataclass(frozen=True, kw_only=True)
 class HousingSpec:
     """The stator housing as a rigid mass on isolating springs (V and W), carrying the sensors."""
 
-    mass_kg: float = _num(0.1, 10_000.0, unit="kg")
-    natural_frequency_hz: float = _num(0.1, 5000.0, unit="Hz")
-    damping_ratio: float = _num(0.0, 2.0, unit="")
+    mass_kg: float = records.number(0.1, 10_000.0, unit="kg")
+    natural_frequency_hz: float = records.number(0.1, 5000.0, unit="Hz")
+    damping_ratio: float = records.number(0.0, 2.0, unit="")
 
 
 @dataclass(frozen=True, kw_only=True)
 class AccelerometerSpec:
     """Housing accelerometer (ch. 5) with a first-order bandwidth, white noise and an ADC over +/- range."""
 
-    bandwidth_hz: float = _num(1.0, 1_000_000.0, unit="Hz")
-    noise_rms_m_s2: float = _num(0.0, 100.0, unit="m/s^2")
-    adc_bits: int = _num(4, 32)
-    range_m_s2: float = _num(0.0, 1e5, lo_open=True, unit="m/s^2")
+    bandwidth_hz: float = records.number(1.0, 1_000_000.0, unit="Hz")
+    noise_rms_m_s2: float = records.number(0.0, 100.0, unit="m/s^2")
+    adc_bits: int = records.number(4, 32)
+    range_m_s2: float = records.number(0.0, 1e5, lo_open=True, unit="m/s^2")
 
     @property
     def lsb_m_s2(self) -> float:
@@ -212,15 +189,15 @@ class AccelerometerSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class EncoderSpec:
-    counts_per_rev: int = _num(4, 1 << 24)
+    counts_per_rev: int = records.number(4, 1 << 24)
 
 
 @dataclass(frozen=True, kw_only=True)
 class SpinDriveSpec:
     """Induction-motor spin drive: follows a setpoint at a ramp rate (spin-up to 500 Hz and back, ch. 5-7)."""
 
-    max_speed_hz: float = _num(0.0, 5000.0, lo_open=True, unit="Hz")
-    default_ramp_hz_per_s: float = _num(0.0, 1e6, lo_open=True, unit="Hz/s")
+    max_speed_hz: float = records.number(0.0, 5000.0, lo_open=True, unit="Hz")
+    default_ramp_hz_per_s: float = records.number(0.0, 1e6, lo_open=True, unit="Hz/s")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -228,8 +205,8 @@ class UnbalanceMass:
     """Mass unbalance U = m e at a disk, at an angle from the encoder zero in the spin direction."""
 
     disk: str
-    kg_m: float = _num(0.0, 1e-2, unit="kg m")
-    phase_deg: float = _num(-360.0, 360.0, unit="deg")
+    kg_m: float = records.number(0.0, 1e-2, unit="kg m")
+    phase_deg: float = records.number(-360.0, 360.0, unit="deg")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -237,7 +214,7 @@ class UnbalanceSpec:
     """Synchronous unbalance forces U Omega^2 at the named disks, scaled as a whole."""
 
     enabled: bool
-    scale: float = _num(0.0, 100.0)
+    scale: float = records.number(0.0, 100.0)
     masses: tuple[UnbalanceMass, ...] = ()
 
 
@@ -245,14 +222,14 @@ class UnbalanceSpec:
 class RunoutProfile:
     """Sensor-target out-of-roundness at one sensor pair: amplitude and phase of harmonics 1x..6x."""
 
-    amplitude_m: tuple[float, ...] = _seq(RUNOUT_HARMONICS, 0.0, 1e-4, unit="m")
-    phase_deg: tuple[float, ...] = _seq(RUNOUT_HARMONICS, -360.0, 360.0, unit="deg")
+    amplitude_m: tuple[float, ...] = records.numbers(0.0, 1e-4, length=RUNOUT_HARMONICS, unit="m")
+    phase_deg: tuple[float, ...] = records.numbers(-360.0, 360.0, length=RUNOUT_HARMONICS, unit="deg")
 
 
 @dataclass(frozen=True, kw_only=True)
 class RunoutSpec:
     enabled: bool
-    scale: float = _num(0.0, 100.0)
+    scale: float = records.number(0.0, 100.0)
     front: RunoutProfile
     rear: RunoutProfile
 
@@ -266,10 +243,10 @@ class HumSpec:
     """
 
     enabled: bool
-    scale: float = _num(0.0, 100.0)
-    amplitude_60hz_m: float = _num(0.0, 1e-4, unit="m")
-    amplitude_180hz_m: float = _num(0.0, 1e-4, unit="m")
-    phase_deg: tuple[float, ...] = _seq(4, -360.0, 360.0, unit="deg")
+    scale: float = records.number(0.0, 100.0)
+    amplitude_60hz_m: float = records.number(0.0, 1e-4, unit="m")
+    amplitude_180hz_m: float = records.number(0.0, 1e-4, unit="m")
+    phase_deg: tuple[float, ...] = records.numbers(-360.0, 360.0, length=4, unit="deg")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -277,8 +254,8 @@ class BroadbandSpec:
     """White noise through a 4th-order Butterworth low-pass added at the sensor outputs (sec. 7.3.4)."""
 
     enabled: bool
-    rms_m: float = _num(0.0, 1e-4, unit="m")
-    cutoff_hz: float = _num(1.0, 4900.0, unit="Hz")
+    rms_m: float = records.number(0.0, 1e-4, unit="m")
+    cutoff_hz: float = records.number(1.0, 4900.0, unit="Hz")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -286,7 +263,7 @@ class CurrentNoiseSpec:
     """White noise on each amplifier's coil current (a physical force disturbance on the rotor)."""
 
     enabled: bool
-    rms_a: float = _num(0.0, 1.0, unit="A")
+    rms_a: float = records.number(0.0, 1.0, unit="A")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -297,10 +274,10 @@ class SineSpec:
     """
 
     enabled: bool
-    target: str = _choice("current", "output")
-    amplitude: float = _num(0.0, 10.0, unit="A or m")
-    frequency_hz: float = _num(0.0, 5000.0, unit="Hz")
-    axes: tuple[float, ...] = _seq(4, -1.0, 1.0, unit="")
+    target: str = records.choice("current", "output")
+    amplitude: float = records.number(0.0, 10.0, unit="A or m")
+    frequency_hz: float = records.number(0.0, 5000.0, unit="Hz")
+    axes: tuple[float, ...] = records.numbers(-1.0, 1.0, length=4, unit="")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -308,12 +285,12 @@ class ChirpSpec:
     """A linear chirp from start_hz to stop_hz over duration_s, repeated, injected like the sine."""
 
     enabled: bool
-    target: str = _choice("current", "output")
-    amplitude: float = _num(0.0, 10.0, unit="A or m")
-    start_hz: float = _num(0.0, 5000.0, unit="Hz")
-    stop_hz: float = _num(0.0, 5000.0, unit="Hz")
-    duration_s: float = _num(0.0, 3600.0, lo_open=True, unit="s")
-    axes: tuple[float, ...] = _seq(4, -1.0, 1.0, unit="")
+    target: str = records.choice("current", "output")
+    amplitude: float = records.number(0.0, 10.0, unit="A or m")
+    start_hz: float = records.number(0.0, 5000.0, unit="Hz")
+    stop_hz: float = records.number(0.0, 5000.0, unit="Hz")
+    duration_s: float = records.number(0.0, 3600.0, lo_open=True, unit="s")
+    axes: tuple[float, ...] = records.numbers(-1.0, 1.0, length=4, unit="")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -323,11 +300,11 @@ class ImpulseSpec:
     asked for ahead lands exactly there however late the request arrives before it."""
 
     enabled: bool
-    peak_force_n: float = _num(0.0, 5000.0, unit="N")
-    duration_s: float = _num(0.0, 0.1, lo_open=True, unit="s")
-    direction_deg: float = _num(-360.0, 360.0, unit="deg")
-    period_s: float = _num(0.0, 3600.0, unit="s")
-    start_sample: int = _num(-1, 2**62, default=-1)
+    peak_force_n: float = records.number(0.0, 5000.0, unit="N")
+    duration_s: float = records.number(0.0, 0.1, lo_open=True, unit="s")
+    direction_deg: float = records.number(-360.0, 360.0, unit="deg")
+    period_s: float = records.number(0.0, 3600.0, unit="s")
+    start_sample: int = records.number(-1, 2**62, default=-1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -347,7 +324,7 @@ class Rig:
     """The whole spindle rig as read from one YAML file."""
 
     name: str
-    format_version: int = _num(1, 1)
+    format_version: int = records.number(1, 1)
     sampling: SamplingSpec
     rotor: RotorSpec
     bearings: BearingsSpec
@@ -359,7 +336,7 @@ class Rig:
     encoder: EncoderSpec
     spin: SpinDriveSpec
     disturbances: DisturbancesSpec
-    source: str = ""  # the file it was read from; not a YAML key
+    source: str = field(default="", metadata={"internal": True})  # the file it was read from; not a YAML key
 
     @property
     def Ts(self) -> float:
@@ -385,127 +362,9 @@ class Rig:
 # Validation helpers
 # ---------------------------------------------------------------------------------------------
 
-def range_text(meta: Mapping[str, Any]) -> str:
-    """The accepted range of a field as an interval, e.g. ``(0, 1] H``."""
-    lo, hi = meta.get("lo"), meta.get("hi")
-    left = "(" if meta.get("lo_open") else "["
-    right = ")" if meta.get("hi_open") else "]"
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
-    unit = meta.get("unit") or ""
-    return f"{left}{lo_s}, {hi_s}{right}" + (f" {unit}" if unit else "")
-
-
-def check_number(value: Any, path: str, meta: Mapping[str, Any], integer: bool = False,
-                 error: type[Exception] = RigConfigError) -> float | int:
-    """Return value as float (or int) if it is a finite number inside the field's range, else raise
-    ``error(path, reason)`` (another package's configuration error may be given)."""
-    rng = range_text(meta)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        kind = "an integer" if integer else "a number"
-        raise error(path, f"expected {kind} in {rng}, got {value!r}")
-    if integer and not float(value).is_integer():
-        raise error(path, f"expected an integer in {rng}, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise error(path, f"must be finite, in {rng}; got {value!r}")
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and (v < lo or (meta.get("lo_open") and v == lo)):
-        raise error(path, f"{value!r} is outside the accepted range {rng}")
-    if hi is not None and (v > hi or (meta.get("hi_open") and v == hi)):
-        raise error(path, f"{value!r} is outside the accepted range {rng}")
-    return int(v) if integer else v
-
-
-def _field_value(cls: type, f: dataclasses.Field, hint: Any, value: Any, path: str) -> Any:
-    meta = f.metadata
-    origin = typing.get_origin(hint)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise RigConfigError(path, f"expected true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise RigConfigError(path, f"expected a string, got {value!r}")
-        choices = meta.get("choices")
-        if choices and value not in choices:
-            raise RigConfigError(path, f"{value!r} is not one of {', '.join(choices)}")
-        return value
-    if hint is float:
-        return check_number(value, path, meta)
-    if hint is int:
-        return check_number(value, path, meta, integer=True)
-    if dataclasses.is_dataclass(hint):
-        return build_record(hint, value, path)
-    if origin is tuple:
-        (item,) = [a for a in typing.get_args(hint) if a is not Ellipsis]
-        if meta.get("keyed"):
-            if not isinstance(value, Mapping):
-                raise RigConfigError(path, f"expected a mapping from name to {item.__name__}, got {value!r}")
-            out = []
-            for name, sub in value.items():
-                if not isinstance(name, str) or not name:
-                    raise RigConfigError(path, f"names must be non-empty strings, got {name!r}")
-                if not isinstance(sub, Mapping):
-                    raise RigConfigError(f"{path}.{name}", f"expected a mapping, got {sub!r}")
-                out.append(build_record(item, {"name": name, **sub}, f"{path}.{name}", injected=("name",)))
-            return tuple(out)
-        if not isinstance(value, (list, tuple)):
-            raise RigConfigError(path, f"expected a list, got {value!r}")
-        length = meta.get("length")
-        if length is not None and len(value) != length:
-            raise RigConfigError(path, f"expected a list of exactly {length} numbers in {range_text(meta)}, "
-                                       f"got {len(value)}")
-        if item is float:
-            return tuple(check_number(v, f"{path}[{i}]", meta) for i, v in enumerate(value))
-        if dataclasses.is_dataclass(item):
-            if length is None and len(value) == 0 and f.default is dataclasses.MISSING:
-                raise RigConfigError(path, "expected at least one entry")
-            return tuple(build_record(item, v, f"{path}[{i}]") for i, v in enumerate(value))
-    raise TypeError(f"{cls.__name__}.{f.name}: unsupported field type {hint!r}")  # programming error
-
-
-def build_record(cls: type, data: Any, path: str, injected: tuple[str, ...] = ()) -> Any:
-    """Build dataclass ``cls`` from a YAML mapping, rejecting unknown keys and out-of-range values."""
-    where = path or "<rig>"
-    if not isinstance(data, Mapping):
-        raise RigConfigError(where, f"expected a mapping, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    fields = [f for f in dataclasses.fields(cls) if f.name != "source"]
-    names = {f.name for f in fields}
-    unknown = [k for k in data if k not in names]
-    if unknown:
-        key = unknown[0]
-        accepted = ", ".join(sorted(n for n in names if n not in injected))
-        raise RigConfigError(_join(path, str(key)), f"unknown key; accepted keys here: {accepted}")
-    kwargs: dict[str, Any] = {}
-    for f in fields:
-        sub = _join(path, f.name)
-        if f.name not in data:
-            if f.default is not dataclasses.MISSING:
-                continue
-            raise RigConfigError(sub, "missing required field")
-        kwargs[f.name] = _field_value(cls, f, hints[f.name], data[f.name], sub)
-    return cls(**kwargs)
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
 def replace_checked(record: Any, path: str, **changes: Any) -> Any:
     """A copy of a record with some fields changed, each checked against the field's range like the loader."""
-    hints = typing.get_type_hints(type(record))
-    by_name = {f.name: f for f in dataclasses.fields(record)}
-    values: dict[str, Any] = {}
-    for name, value in changes.items():
-        if name not in by_name or name in ("name", "source"):
-            accepted = ", ".join(n for n in by_name if n not in ("name", "source"))
-            raise RigConfigError(_join(path, name), f"unknown field; accepted fields: {accepted}")
-        if isinstance(value, (list, tuple)) and typing.get_origin(hints[name]) is tuple:
-            value = list(value)
-        values[name] = _field_value(type(record), by_name[name], hints[name], value, _join(path, name))
-    return dataclasses.replace(record, **values)
+    return records.replace_checked(record, path, RigConfigError, **changes)
 
 
 def _validate_rig(rig: Rig) -> None:
@@ -564,12 +423,20 @@ def _validate_rig(rig: Rig) -> None:
         raise RigConfigError("spin.max_speed_hz", f"accepted range (0, {nyquist:g}) Hz")
 
 
-def rig_from_mapping(data: Any, source: str = "") -> Rig:
-    """Build and validate a Rig from an already-parsed YAML document."""
-    rig = build_record(Rig, data, "")
-    if rig.format_version != RIG_FORMAT_VERSION:
-        raise RigConfigError("format_version", f"accepted range [{RIG_FORMAT_VERSION}, {RIG_FORMAT_VERSION}]")
-    _validate_rig(rig)
+def rig_from_mapping(data: Any, source: str = "", lines: dict[str, int] | None = None) -> Rig:
+    """Build and validate a Rig from an already-parsed YAML document; with ``lines`` (from
+    ``records.load_yaml``) every error starts with ``source:line``."""
+    try:
+        if not isinstance(data, dict):
+            raise RigConfigError("<rig>", f"expected a mapping, got {data!r}")
+        rig = records.from_mapping(Rig, data, error=RigConfigError)
+        if rig.format_version != RIG_FORMAT_VERSION:
+            raise RigConfigError("format_version", f"accepted range [{RIG_FORMAT_VERSION}, {RIG_FORMAT_VERSION}]")
+        _validate_rig(rig)
+    except RigConfigError as exc:
+        if lines is None or exc.where:
+            raise
+        raise exc.located(records.where_in(source, lines, exc.field)) from None
     return dataclasses.replace(rig, source=source)
 
 
@@ -606,14 +473,8 @@ def default_rig_path() -> Path:
 
 
 def load_rig(path: str | os.PathLike[str] | None = None) -> Rig:
-    """Read and validate a rig YAML file (the default spindle when path is None)."""
+    """Read and validate a rig YAML file (the default spindle when path is None); errors name
+    ``file:line: field``."""
     file = Path(path) if path is not None else default_rig_path()
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RigConfigError("<file>", f"cannot read {file}: {exc.strerror or exc}") from exc
-    try:
-        data = yaml.load(text, Loader=RigYamlLoader)
-    except yaml.YAMLError as exc:
-        raise RigConfigError("<file>", f"{file} is not valid YAML: {exc}") from exc
-    return rig_from_mapping(data, source=str(file))
+    data, lines = records.load_yaml(file, RigConfigError, loader=RigYamlLoader)
+    return rig_from_mapping(data, source=str(file), lines=lines)

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from amb_ident.errors import ErrorBoundError
+from amb_ident.model_file import SystemMatrices
 
 _CHUNK = 256  # frequencies per batched linear solve (bounds the memory of the batch)
 FIT_BINS = 300  # log-frequency bins the W_r fit runs on
@@ -27,13 +28,15 @@ def frequency_response(sys, freqs_hz: np.ndarray) -> np.ndarray:
     """Complex frequency response of a discrete-time LTI system, shape ``(nf, outputs, inputs)``.
 
     Evaluates ``C (zI - A)^{-1} B + D`` at ``z = exp(j 2 pi f Ts)`` by batched linear solves,
-    which stays accurate for lightly damped and defective (delay-chain) state matrices.
+    which stays accurate for lightly damped and defective (delay-chain) state matrices. ``sys`` is a
+    ``control.StateSpace`` or ``TransferFunction``, or a ``model_file.SystemMatrices`` (a system
+    loaded from a design file as plain matrices).
     """
     freqs = np.asarray(freqs_hz, dtype=float).ravel()
     if isinstance(sys, control.TransferFunction):
         sys = control.ss(sys)
-    if not isinstance(sys, control.StateSpace):
-        raise ErrorBoundError(f"expected a control.StateSpace, got {type(sys).__name__}")
+    if not isinstance(sys, (control.StateSpace, SystemMatrices)):
+        raise ErrorBoundError(f"expected a control.StateSpace or SystemMatrices, got {type(sys).__name__}")
     dt = sys.dt
     if dt is None or dt is True or dt == 0:
         raise ErrorBoundError(f"sys.dt = {dt!r}: a discrete-time system with a sample time is needed")
@@ -319,3 +322,21 @@ def fit_error_bound_details(
                         float(np.sum(share * excess_db)))
     W_r = control.append(*([w_r] * n_channels)) if n_channels > 1 else w_r
     return W_r, fit
+
+
+def bound_data(freqs: np.ndarray, err: np.ndarray, Ts: float, n_extra: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """The points ``W_r`` is fitted over: the error on the FRD lines, held flat up to Nyquist.
+
+    The frequency-response data end at the multisine band (2.5 kHz); a fitted ``w_r`` is free
+    beyond its grid and its rising sections would carry on to Nyquist, which makes any robustness figure meaningless there. Above the band the bound is held at the
+    largest error of the band's top octave: the data say nothing more about those frequencies.
+    """
+    f = np.asarray(freqs, float)
+    e = np.maximum(np.asarray(err, float), 1e-6)
+    nyq = 0.5 / Ts
+    top = f[-1]
+    if top >= 0.9 * nyq:
+        return f, e
+    level = float(np.max(e[f >= top / 2]))
+    extra = np.geomspace(top * 1.02, 0.98 * nyq, n_extra)
+    return np.r_[f, extra], np.r_[e, np.full(n_extra, level)]

@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 
 from amb_ident.errors import IdentificationError
-from amb_ident.excitation import ExperimentPlan, default_plan, excitation_signal
+from amb_ident.excitation import excitation_signal
+from amb_ident.experiment_plan import ExperimentPlan, default_plan
 from amb_ident.tip import WhirlPair, whirl_frequencies
 
 DEFAULT_MODE_HZ = 1100.0   # the first bending mode the identification finds on the built-in rig
@@ -54,7 +55,7 @@ def whirl_pairs(records_by_speed: Mapping[float, Sequence], mode_hz: float = DEF
     Returns the pairs (sorted by speed), the lines (Hz) and the open-loop responses by speed
     (eq. 2.12), for figs. 2.13-2.15.
     """
-    from amb_ident.pipeline import multisine_frd
+    from amb_ident.frd import multisine_frd
 
     band = (mode_hz - half_band_hz, mode_hz + half_band_hz)
     responses, freqs = {}, None

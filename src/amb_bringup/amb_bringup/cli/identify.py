@@ -133,7 +133,7 @@ def record_from_bag(path: Path | str):
     """An ``ExcitationRecord`` of the pipeline from an experiment bag (``amb_ident.experiment_bag``)."""
     from amb_ident.excitation import ExcitationSettings, excitation_signal
     from amb_ident.experiment_bag import read_experiment
-    from amb_ident.pipeline import ExcitationRecord
+    from amb_ident.excitation_record import ExcitationRecord
 
     data = read_experiment(path)
     d = data.description
@@ -178,7 +178,8 @@ def run_pipeline(records, out: Path, *, order: int | None, reduce: int | None, p
                  study: bool = False) -> dict[str, Any]:
     from dataclasses import replace
 
-    from amb_ident.pipeline import IdentificationSettings, identify
+    from amb_ident.identification_settings import IdentificationSettings
+    from amb_ident.pipeline import identify
 
     settings = IdentificationSettings()
     if order is not None:
@@ -238,7 +239,7 @@ def scenario_plan(scenario: Scenario):
     """The scenario's ``ExperimentPlan``: the default plan, or its ``plan:`` validated, an error
     naming the file and line of the plan."""
     from amb_ident.errors import ExcitationError
-    from amb_ident.excitation import ExperimentPlan, default_plan
+    from amb_ident.experiment_plan import ExperimentPlan, default_plan
 
     ident = scenario.identification
     if ident.plan is None:
@@ -263,7 +264,7 @@ def identify_on_graph(out: Path, controller: Path, *, seed: int = 0, rig_file: s
                       plan=None) -> dict[str, Any]:
     """Every experiment of ``plan`` (default: ``default_plan()``) on its own lockstep graph, then
     the pipeline on the bags."""
-    from amb_ident.excitation import default_plan
+    from amb_ident.experiment_plan import default_plan
 
     bags = out / "bags"
     if bags.exists() and any(bags.iterdir()):
