@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>amb_msgs</exec_depend>
   <exec_depend>amb_driver</exec_depend>
   <exec_depend>amb_ident</exec_depend>

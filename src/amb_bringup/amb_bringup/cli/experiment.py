@@ -82,8 +82,9 @@ from pathlib import Path
 import numpy as np
 
 from amb_driver.framework.arguments import CliParser, UsageError
-from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
+from amb_driver.framework.node_processes import NodeGraph, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
+from amb_bringup.graph import SIDE_CHANNEL_TIMEOUTS_S, amb_graph  # noqa: F401 - SIDE_CHANNEL_TIMEOUTS_S: re-exported
 from amb_bringup.run_metrics import (SWITCH_WINDOW_S, FaultEvent, RunArrays, SwitchEvent,
                                      amplitude_spectrum, compute_metrics, nest_by_run)
 from amb_driver.framework.sample_inputs import held as held_values
@@ -146,14 +147,6 @@ def ensure_controller(path: Path, log=sys.stderr) -> Path:
                 [design, "lqgi", "--model", str(model), "--out", str(path)]):
         _run_tool(cmd)
     return path
-
-
-# With side channels in lockstep (add-on, orbit reference, fault monitor, excitation) the wall-time
-# watchdogs are widened, each below the one it protects: in simulated time a loaded machine may pause
-# a process for seconds (an excitation source starting its experiment was once more than 1 s late,
-# the stabilizer's default excitation_timeout_s), and a timeout would make the run differ from the
-# offline loop. Seconds, by the node that waits.
-SIDE_CHANNEL_TIMEOUTS_S = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5}
 
 
 def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, seed: int = 0,
@@ -279,42 +272,15 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         # wait-set executor would make it the slowest process of the loop.
         executor = graph_executor(context)
         executor.add_node(node)
-        extra: list[NodeProcess] = []
-        side_channels = any(x is not None for x in (addon, orbit, monitor, excitation))
-        timeouts = SIDE_CHANNEL_TIMEOUTS_S if side_channels else {}
-        if addon is not None:
-            extra.append(NodeProcess("amb_control", "amb_addon_node", {
-                **addon, "use_sim_time": True, "reference_lockstep": orbit is not None,
-                "input_timeout_s": timeouts["addon"]}))
-        if orbit is not None:
-            extra.append(NodeProcess("amb_control", "amb_reference_node", {**orbit, "use_sim_time": True}))
-        if monitor is not None:
-            # Its wall-time stale checks judge dead nodes: above the loop's own waits, so a loop
-            # that pauses for a slow process is not taken for one.
-            stale = {"sensor_timeout_s": timeouts["driver"], "command_timeout_s": timeouts["driver"]} \
-                if timeouts else {}
-            extra.append(NodeProcess("amb_control", "fault_monitor_node", {
-                "controller_file": str(controller_file), "use_sim_time": True, **stale, **monitor}))
-        if excitation is not None:
-            extra.append(NodeProcess("amb_ident", "ident_recorder_node", {
-                **excitation, "autostart": True, "exit_when_done": False, "use_sim_time": True}))
-        recorder = None
-        if record is not None:
-            recorder = NodeProcess("amb_driver", "amb_bag_recorder_node", {
-                "bag_path": str(record), "description": json.dumps(description or {}), "use_sim_time": False,
-                **({"topics": list(record_topics)} if record_topics else {})})
-        driver = NodeProcess("amb_driver", "amb_driver_node", {
-            "seed": seed, "max_samples": n_samples, "wait_for_start": True,
-            "wait_for_subscribers": 2 + len(extra) + (recorder is not None),
-            "spin_setpoint_hz": float(spin_hz),
-            **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
-        stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
-            "controller_file": str(controller_file), "use_sim_time": True,
-            "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None,
-            "excitation_lockstep": excitation is not None,
-            **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {}),
-            **({"excitation_timeout_s": timeouts["stabilizer"]} if excitation is not None else {}),
-            **(stabilizer_parameters or {})})
+        # The nodes, their parameters and lockstep links: amb_bringup.graph, as in the launch files.
+        # This runner reads /amb/sensors too, so the driver waits for it as well (listeners=1).
+        processes = amb_graph(controller_file, n_samples=n_samples, spin_hz=spin_hz, seed=seed, addon=addon,
+                              orbit=orbit, monitor=monitor, excitation=excitation, record=record,
+                              description=description, record_topics=record_topics, listeners=1,
+                              wait_for_start=True, driver_parameters=driver_parameters,
+                              stabilizer_parameters=stabilizer_parameters).processes()
+        recorder, driver, stabilizer = processes.recorder, processes.driver, processes.stabilizer
+        extra = processes.side
         ref_pub = node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
         for k, value in sorted((reference or {}).items()):
             msg = PositionReference(sample=int(k))

@@ -36,8 +36,9 @@ from typing import Any
 import numpy as np
 
 from amb_driver.framework.arguments import CliParser, UsageError
-from amb_bringup.cli.experiment import SIDE_CHANNEL_TIMEOUTS_S, default_controller_file, ensure_controller
-from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError
+from amb_bringup.cli.experiment import default_controller_file, ensure_controller
+from amb_bringup.graph import amb_graph
+from amb_driver.framework.node_processes import NodeGraph, NodeStartError
 from amb_driver.framework.bags import bag_status
 from amb_bringup.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario
 from amb_ident.errors import AmbIdentError, BagError
@@ -61,17 +62,13 @@ def record_on_graph(controller_file: Path, recorder_params: dict[str, Any], n_sa
     """
     Ts = float(recorder_params.get("sample_time_s", 1e-4))
     start = int(round(SETTLE_S / Ts))
-    # the lockstep watchdogs widened as for every side channel (amb_bringup.cli.experiment)
-    driver = NodeProcess("amb_driver", "amb_driver_node", {
-        "seed": seed, "rig_file": rig_file, "max_samples": start + n_samples + TAIL_SAMPLES,
-        "wait_for_subscribers": 2 + other_listeners, "spin_setpoint_hz": float(spin_hz),
-        "command_timeout_s": SIDE_CHANNEL_TIMEOUTS_S["driver"]})
-    stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
-        "controller_file": str(controller_file), "use_sim_time": True, "excitation_lockstep": True,
-        "excitation_timeout_s": SIDE_CHANNEL_TIMEOUTS_S["stabilizer"]})
-    recorder = NodeProcess("amb_ident", "ident_recorder_node", {
-        **recorder_params, "duration_s": n_samples * Ts, "bag_path": str(bag_path),
-        "autostart": True, "start_sample": start, "exit_when_done": True, "use_sim_time": True})
+    # driver, stabilizer and the identification recorder, linked as amb_bringup.graph links them
+    # (excitation lockstep, the widened watchdogs); the recorder ends the run when its bag is done
+    processes = amb_graph(controller_file, n_samples=start + n_samples + TAIL_SAMPLES, spin_hz=spin_hz, seed=seed,
+                          excitation={**recorder_params, "duration_s": n_samples * Ts, "bag_path": str(bag_path),
+                                      "start_sample": start, "exit_when_done": True},
+                          listeners=other_listeners, driver_parameters={"rig_file": rig_file}).processes()
+    driver, stabilizer, (recorder,) = processes.driver, processes.stabilizer, processes.side
     t0 = time.monotonic()
     with NodeGraph([driver, stabilizer, recorder], log_dir=log_dir) as graph:
         code = None
