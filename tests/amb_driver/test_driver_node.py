@@ -148,8 +148,8 @@ def test_parameters_are_validated_with_reasons(probe, tmp_path):
         results = probe.set_parameters("/amb_driver", {"spin_setpoint_hz": -5.0}, timeout_s=DISCOVERY_S)
         assert not results[0].successful and "spin_setpoint_hz" in results[0].reason
         assert "[0, 833]" in results[0].reason  # the rig file's rated speed
-        results = probe.set_parameters("/amb_driver", {"mode": "realtime"})
-        assert not results[0].successful and "start-up" in results[0].reason
+        results = probe.set_parameters("/amb_driver", {"mode": "realtime"})  # fixed at start-up: read-only
+        assert not results[0].successful and results[0].reason == "Trying to set a read-only parameter: mode."
         results = probe.set_parameters("/amb_driver", {"disturbances.hum.enabled": False})
         assert results[0].successful, results[0].reason
         results = probe.set_parameters("/amb_driver", {"spin_setpoint_hz": 200.0})

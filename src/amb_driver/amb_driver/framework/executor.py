@@ -57,6 +57,8 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     True (up to ``DRAIN_LIMIT_S``: a recorder taking in the last messages), then ``on_exit``, then
     the node's final diagnostics report with its publication counts, sent while the context lives,
     and a wait (up to ``FINAL_ACK_S``) until its readers acknowledge everything it published.
+    Another SIGINT during that exit is taken as the same request (exit code 0, the report sent);
+    SIGTERM during it ends the process at once.
 
     ``event_slice_s`` None spins one event at a time (``spin_once``), the quickest answer for the
     nodes in a lockstep loop. A recorder, which paces nothing, gives a slice instead: every event
@@ -65,15 +67,16 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     the slices make the loop itself about 15 % slower (``benchmarks/loop_rate.py``, run with either
     choice for every node).
     """
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = []
+    stop: list[int] = []
     previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = make_node()
     except StartupParameterError as err:
         print(f"{name}: {err}", file=sys.stderr)
         rclpy.try_shutdown()
+        _restore(previous)
         return 2
     executor = graph_executor()
     executor.add_node(node)
@@ -93,14 +96,28 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)  # a second signal now ends the process at once
-        on_exit(node)
-        diagnostics = getattr(node, "diagnostics", None)
-        if isinstance(diagnostics, NodeDiagnostics) and rclpy.ok() and not diagnostics.final():
-            node.get_logger().warning(
-                f"not every reader acknowledged this node's last messages within {FINAL_ACK_S:g} s: a reader "
-                "that went away, or Fast DDS's default 3 s heartbeat (FASTRTPS_DEFAULT_PROFILES_FILE unset)")
-        node.destroy_node()
-        rclpy.try_shutdown()
+        # The exit is bounded (DRAIN_LIMIT_S, on_exit, FINAL_ACK_S). A further SIGINT only adds to
+        # the flags: Ctrl-C in a terminal reaches every process of the group and `ros2 launch`
+        # forwards its own as well, so a node under launch gets two, and the second must not cut
+        # the final report short. SIGTERM, which launch sends to a node still running after its
+        # grace period, ends the process at once.
+        signal.signal(signal.SIGTERM, previous[signal.SIGTERM])
+        try:
+            on_exit(node)
+            diagnostics = getattr(node, "diagnostics", None)
+            if isinstance(diagnostics, NodeDiagnostics) and rclpy.ok() and not diagnostics.final():
+                node.get_logger().warning(
+                    f"not every reader acknowledged this node's last messages within {FINAL_ACK_S:g} s: a "
+                    "reader that went away, or Fast DDS's default 3 s heartbeat (FASTRTPS_DEFAULT_PROFILES_FILE "
+                    "unset)")
+            node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            _restore(previous)
     return 0
+
+
+def _restore(handlers: dict[int, object]) -> None:
+    """Put back the signal handlers ``run_node`` replaced."""
+    for sig, handler in handlers.items():
+        signal.signal(sig, handler)

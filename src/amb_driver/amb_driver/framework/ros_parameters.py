@@ -11,16 +11,29 @@ what it accepts (rclpy's own refusal names neither). The descriptor keeps the sp
 refused change. Two values the command line cannot help sending are read as what they mean: an
 integer for a float parameter (``ros2 param set /amb_driver spin_setpoint_hz 200``), and ``false``
 for a string parameter whose choices include ``off`` (YAML 1.1 reads an unquoted ``off`` as false,
-so ``ros2 param set /amb_addon mode off`` sends a boolean)."""
+so ``ros2 param set /amb_addon mode off`` sends a boolean).
+
+The descriptors say what tools can read (``ros2 param describe``): the spec's description and
+accepted values, its range as ``floating_point_range`` or ``integer_range``, and ``read_only`` for a
+parameter fixed at start-up. rclpy checks a descriptor's range and read-only flag itself, before any
+on-set callback and with its own words. A range refusal would then name neither what the spec
+accepts nor reach ``rejected``, so the pre-set callback, which runs first, hands every value its spec
+refuses on as a parameter without value (``RefusedValue``, which rclpy's range check does not judge)
+and the on-set callback refuses it with the spec's reason. A read-only parameter is refused by rclpy
+before anything else ("Trying to set a read-only parameter: NAME."); the pre-set callback reports
+that refusal to the node (log, ``rejected``) and puts the read-only parameter first in the request,
+so that rclpy refuses before it touches any other parameter's descriptor."""
 
 from __future__ import annotations
 
+import math
 import time
 import weakref
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -29,13 +42,51 @@ from amb_driver.framework.parameter_spec import ParameterSpec, check_parameters
 _ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
               float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING, list: Parameter.Type.STRING_ARRAY}
 
-# Per node, its specs over every declare_specs group: one pre-set callback per node reads them
-# (rclpy concatenates what several pre-set callbacks return).
-_SPECS: "weakref.WeakKeyDictionary[Node, dict[str, ParameterSpec]]" = weakref.WeakKeyDictionary()
+# Per node, its parameters over every declare_specs group, by name: one pre-set callback per node
+# reads them (rclpy concatenates what several pre-set callbacks return).
+_GROUPS: "weakref.WeakKeyDictionary[Node, dict[str, _SpecGroup]]" = weakref.WeakKeyDictionary()
+
+_INT64 = (-2**63, 2**63 - 1)
 
 
 class StartupParameterError(ValueError):
     """A parameter given at start-up (command line or parameters file) is malformed."""
+
+
+class RefusedValue(Parameter):
+    """A value its spec refuses, on its way from the pre-set to the on-set callback: a parameter
+    without value (rclpy judges no range on it), the value as ``offered``. The on-set callback
+    always refuses it, so rclpy never stores it (which would undeclare the parameter)."""
+
+    def __init__(self, name: str, offered: Any) -> None:
+        super().__init__(name)
+        self.offered = offered
+
+
+@dataclass(frozen=True)
+class _SpecGroup:
+    """One ``declare_specs`` call: its specs and how it reports a refusal."""
+
+    specs: dict[str, ParameterSpec]
+    refused: Callable[[dict[str, Any], str], None]
+
+
+def descriptor_of(spec: ParameterSpec) -> ParameterDescriptor:
+    """What ``ros2 param describe`` shows for ``spec``: description, accepted values, range (an
+    open side at the type's limit) and, for a parameter fixed at start-up, read-only."""
+    descriptor = ParameterDescriptor(description=spec.description, additional_constraints=spec.accepted(),
+                                     read_only=not spec.runtime, dynamic_typing=True)
+    if spec.lo is None and spec.hi is None:
+        return descriptor
+    if spec.kind is float:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=-math.inf if spec.lo is None else float(spec.lo),
+            to_value=math.inf if spec.hi is None else float(spec.hi), step=0.0)]
+    elif spec.kind is int:
+        descriptor.integer_range = [IntegerRange(
+            from_value=_INT64[0] if spec.lo is None else max(_INT64[0], math.ceil(spec.lo)),
+            to_value=_INT64[1] if spec.hi is None else min(_INT64[1], math.floor(spec.hi)), step=0)]
+    return descriptor
 
 
 def _meant(spec: ParameterSpec | None, value: Any) -> Any:
@@ -49,17 +100,33 @@ def _meant(spec: ParameterSpec | None, value: Any) -> Any:
     return value
 
 
-def _as_meant(specs: dict[str, ParameterSpec], param: Parameter) -> Parameter:
-    value = _meant(specs.get(param.name), param.value)
-    return param if value is param.value else Parameter(param.name, value=value)
+def _before_rclpy(groups: dict[str, _SpecGroup], params: list[Parameter]) -> list[Parameter]:
+    """The pre-set callback (module docstring): values as meant, values their specs refuse as
+    ``RefusedValue``, a read-only parameter first and its refusal reported."""
+    out: list[Parameter] = []
+    for param in params:
+        group = groups.get(param.name)
+        if group is None:
+            out.append(param)
+            continue
+        spec = group.specs[param.name]
+        value = _meant(spec, param.value)
+        if not spec.runtime:
+            group.refused({param.name: value}, check_parameters(group.specs, {param.name: value}, started=True))
+            return [param] + [p for p in params if p is not param]
+        if spec.check(value) is not None:
+            out.append(RefusedValue(param.name, value))
+        else:
+            out.append(param if value is param.value else Parameter(param.name, value=value))
+    return out
 
 
-def _node_specs(node: Node) -> dict[str, ParameterSpec]:
-    specs = _SPECS.get(node)
-    if specs is None:
-        specs = _SPECS[node] = {}
-        node.add_pre_set_parameters_callback(lambda params: [_as_meant(specs, p) for p in params])
-    return specs
+def _node_groups(node: Node) -> dict[str, _SpecGroup]:
+    groups = _GROUPS.get(node)
+    if groups is None:
+        groups = _GROUPS[node] = {}
+        node.add_pre_set_parameters_callback(lambda params: _before_rclpy(groups, params))
+    return groups
 
 
 def declare_specs(node: Node, specs: list[ParameterSpec],
@@ -67,15 +134,16 @@ def declare_specs(node: Node, specs: list[ParameterSpec],
                   rejected: Callable[[dict[str, Any], str], None] | None = None) -> dict[str, Any]:
     """Declare ``specs`` on ``node``, check their start-up values, and route later changes through
     validation and ``apply``; ``rejected(changes, reason)`` is called for every refused change.
-    Returns the start-up values by name."""
+    Returns the start-up values by name.
+
+    Each is declared first without range or read-only flag, so that a malformed start-up value is
+    judged by its spec (``StartupParameterError`` with the spec's reason) and an integer given for a
+    float can be stored as the float it means; then it gets its full descriptor (``descriptor_of``)."""
     by_name = {s.name: s for s in specs}
-    _node_specs(node).update(by_name)
     values: dict[str, Any] = {}
     for spec in specs:
-        descriptor = ParameterDescriptor(
-            description=spec.description, additional_constraints=spec.accepted(),
-            read_only=False, dynamic_typing=True)
-        value = node.declare_parameter(spec.name, spec.default, descriptor).value
+        value = node.declare_parameter(spec.name, spec.default,
+                                       ParameterDescriptor(description=spec.description, dynamic_typing=True)).value
         values[spec.name] = _meant(spec, value)  # `-p name:=1` for a float means 1.0
         if values[spec.name] is not value:
             node.set_parameters([Parameter(spec.name, value=values[spec.name])])
@@ -83,7 +151,16 @@ def declare_specs(node: Node, specs: list[ParameterSpec],
     if reason:
         raise StartupParameterError(reason)
     for spec in specs:
+        node.set_descriptor(spec.name, descriptor_of(spec))
         _pin_type(node, spec)
+
+    def report(changes: dict[str, Any], reason: str) -> None:
+        node.get_logger().warning(f"parameter change rejected: {reason}")
+        if rejected is not None:
+            try:
+                rejected(changes, reason)
+            except Exception as err:  # noqa: BLE001 - reporting a refusal must not fail it
+                node.get_logger().error(f"reporting the rejected change failed: {err!r}")
 
     def on_set(params: list[Parameter]) -> SetParametersResult:
         # A node may declare several groups; each callback judges only its own parameters
@@ -91,7 +168,8 @@ def declare_specs(node: Node, specs: list[ParameterSpec],
         params = [p for p in params if p.name in by_name]
         if not params:
             return SetParametersResult(successful=True)
-        changes = {p.name: p.value for p in params}
+        changes = {p.name: p.offered if isinstance(p, RefusedValue) else p.value for p in params}
+        # a RefusedValue's offered value fails this check: it was refused by the same spec
         reason = check_parameters(by_name, changes, started=True)
         if reason is None:
             try:
@@ -101,17 +179,15 @@ def declare_specs(node: Node, specs: list[ParameterSpec],
         for p in params:
             _pin_type(node, by_name[p.name])
         if reason is not None:
-            node.get_logger().warning(f"parameter change rejected: {reason}")
-            if rejected is not None:
-                try:
-                    rejected(changes, reason)
-                except Exception as err:  # noqa: BLE001 - reporting a refusal must not fail it
-                    node.get_logger().error(f"reporting the rejected change failed: {err!r}")
+            report(changes, reason)
             return SetParametersResult(successful=False, reason=reason)
         node.get_logger().info("parameters set: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
+    # Only now the pre-set callback may hand these parameters on as RefusedValue: on_set refuses it.
+    group = _SpecGroup(by_name, report)
+    _node_groups(node).update({name: group for name in by_name})
     return values
 
 
