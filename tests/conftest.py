@@ -58,6 +58,7 @@ LONG_FILES = (
     "tests/amb_control/test_repetitive.py",
     "tests/amb_control/test_stabilizer_graph.py",
     "tests/amb_driver/test_scenario_excitation.py",
+    "tests/amb_bringup/test_ros2_cli.py",
 )
 
 

@@ -150,22 +150,35 @@ def _stop_the_daemon():
     ros2("daemon", "stop")
 
 
-def _run_beside(*commands: list[str], seconds: float) -> list[str]:
-    """Start ``commands`` together beside the loop; after ``seconds`` interrupt those still running
-    (``ros2 topic hz`` runs until then); their outputs."""
-    running = [subprocess.Popen([_ROS2, *c], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                stdin=subprocess.DEVNULL) for c in commands]
-    time.sleep(seconds)
-    outputs = []
-    for p in running:
+def _run_beside(commands: dict[str, list[str]], until: dict[str, str], out: Path, seconds: float) -> dict[str, str]:
+    """Start ``commands`` together beside the loop and let them run for ``seconds`` and until each
+    has exited or printed its ``until`` text (bounded by ``COMMAND_S``), then interrupt those still
+    running (``ros2 topic hz`` runs until then); their outputs by name."""
+    logs = {name: out / f"{name}.out" for name in commands}
+    running = {}
+    for name, c in commands.items():
+        with open(logs[name], "w") as log:
+            running[name] = subprocess.Popen([_ROS2, *c], stdout=log, stderr=subprocess.STDOUT,
+                                             stdin=subprocess.DEVNULL)
+    started = time.monotonic()
+
+    def done(name: str) -> bool:
+        return running[name].poll() is not None or until.get(name, "\0") in logs[name].read_text(errors="replace")
+
+    while time.monotonic() - started < seconds or not all(done(n) for n in running):
+        if time.monotonic() - started > COMMAND_S:
+            break
+        time.sleep(0.2)
+    for p in running.values():
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
+    for p in running.values():
         try:
-            outputs.append(p.communicate(timeout=COMMAND_S)[0])
+            p.wait(timeout=COMMAND_S)
         except subprocess.TimeoutExpired:
             p.kill()
-            outputs.append(p.communicate()[0])
-    return outputs
+            p.wait()
+    return {name: log.read_text(errors="replace") for name, log in logs.items()}
 
 
 def _ends_cleanly(launched: Launched, watch: Watch, nodes: list[str]) -> None:
@@ -210,8 +223,10 @@ def test_levitate_launch_under_the_command_line(addon_file, tmp_path):
         assert "success=False" in called and "already running" in called, called
 
         before = watch.samples_beyond(0)
-        hz, echo = _run_beside(["topic", "hz", "/amb/sensors"],
-                               ["topic", "echo", "/amb/sensors", "--once", "--no-daemon"], seconds=6.0)
+        beside = _run_beside({"hz": ["topic", "hz", "/amb/sensors"],
+                              "echo": ["topic", "echo", "/amb/sensors", "--once", "--no-daemon"]},
+                             {"hz": "average rate"}, tmp_path, seconds=4.0)
+        hz, echo = beside["hz"], beside["echo"]
         rate = [float(r) for r in re.findall(r"average rate: ([\d.]+)", hz)]
         assert rate and rate[-1] > 50.0, hz  # it measured the loop (hundreds to thousands of Hz)
         assert "sample:" in echo and "positions:" in echo, echo
@@ -245,7 +260,7 @@ def test_orbit_tracking_launch_under_the_command_line(addon_file, tmp_path):
         assert "String value is: peak" in ros2("param", "get", "/amb_addon", "mode", "--no-daemon").stdout
 
         before = watch.samples_beyond(0)
-        (hz,) = _run_beside(["topic", "hz", "/amb/sensors"], seconds=6.0)
+        hz = _run_beside({"hz": ["topic", "hz", "/amb/sensors"]}, {"hz": "average rate"}, tmp_path, seconds=4.0)["hz"]
         assert re.search(r"average rate: [\d.]+", hz), hz
         watch.samples_beyond(before + 500)
         watch.probe.spin_for(1.5)

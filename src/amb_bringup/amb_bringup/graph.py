@@ -186,8 +186,8 @@ class LaunchArgumentError(ValueError):
 
 # The launch files' arguments, as specs: their descriptions are what `ros2 launch -s` shows, their
 # kinds how the text is read; the ``REQUIRED`` ones have no default (launch refuses to start without
-# them). Ranges are the nodes' business: each refuses a value out of its own
-# range at start-up with the reason, and launch reports the node's exit.
+# them). Ranges are the nodes' business: each refuses a value out of its own range at start-up with
+# the reason (exit code 2), and launch reports that node's exit.
 CONTROLLER_FILE = ParameterSpec("controller_file", str, "", "LQGi design file written by `design lqgi`")
 PARAMS_FILE = ParameterSpec("params_file", str, "", "ROS parameters file applied after the graph's parameters "
                             "(node name: ros__parameters: ...); '' for none")
