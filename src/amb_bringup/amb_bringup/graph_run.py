@@ -7,7 +7,6 @@ module says which nodes run with which parameters and what is heard from them.""
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -15,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError
+from amb_driver.framework.node_processes import NodeGraph, NodeStartError
 from amb_driver.framework.sample_inputs import held as held_values
 from amb_driver.framework.timeline import ParameterAction
 from amb_driver.rig import load_rig
+from amb_bringup.graph import amb_graph
 from amb_bringup.run_metrics import FaultEvent, RunArrays, SwitchEvent
 
 
@@ -60,20 +60,9 @@ class GraphRun:
         return (0.0 if self.references is None else self.references) - self.positions
 
 
-# With side channels in lockstep (add-on, orbit reference, fault monitor, excitation) the wall-time
-# watchdogs are widened, each below the one it protects: in simulated time a loaded machine may pause
-# a process for seconds (an excitation source starting its experiment was once more than 1 s late,
-# the stabilizer's default excitation_timeout_s), and a timeout would make the run differ from the
-# offline loop. Seconds, by the node that waits.
-SIDE_CHANNEL_TIMEOUTS_S = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5}
 
 
 PROGRESS_S = 10.0    # wall time between progress lines of a long run
-RECORDER_NODE = "amb_bag_recorder"
-# Node names of the executables run_on_graph starts (hardware_id of their diagnostics).
-NODE_NAMES = {"amb_driver_node": "amb_driver", "amb_stabilizer_node": "amb_stabilizer", "amb_addon_node": "amb_addon",
-              "amb_reference_node": "amb_reference", "fault_monitor_node": "amb_fault_monitor",
-              "amb_bag_recorder_node": RECORDER_NODE, "ident_recorder_node": "amb_ident_recorder"}
 
 
 class Progress:
@@ -221,11 +210,15 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         # Actions land exactly at their sample (amb_driver.framework.timeline). Past the end none is due.
         first_hold = runner.plan([ParameterAction(int(k), name, values) for k, name, values in actions or []
                                   if k < n_samples])
-        processes = graph_processes(controller_file, n_samples, spin_hz=spin_hz, seed=seed, addon=addon,
-                                    orbit=orbit, monitor=monitor, excitation=excitation, record=record,
-                                    description=description, record_topics=record_topics,
-                                    driver_parameters={"hold_at_sample": first_hold, **(driver_parameters or {})},
-                                    stabilizer_parameters=stabilizer_parameters)
+        # The nodes, their parameters and lockstep links: amb_bringup.graph, as in the launch files.
+        # This runner reads /amb/sensors too, so the driver waits for it as well (listeners=1).
+        definition = amb_graph(controller_file, n_samples=n_samples, spin_hz=spin_hz, seed=seed, addon=addon,
+                              orbit=orbit, monitor=monitor, excitation=excitation, record=record,
+                              description=description, record_topics=record_topics, listeners=1,
+                              wait_for_start=True,
+                              driver_parameters={"hold_at_sample": first_hold, **(driver_parameters or {})},
+                              stabilizer_parameters=stabilizer_parameters)
+        processes = definition.processes()
 
         def finished_before(k: int) -> bool:
             # Every node has finished sample k - 1: the stabilizer answered it, the add-on sent c_k
@@ -238,13 +231,11 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             msg = PositionReference(sample=int(k))
             msg.positions = np.asarray(value, dtype=float)
             ref_pub.publish(msg)
-        driver, stabilizer, extra = processes["driver"], processes["stabilizer"], processes["extra"]
+        driver, stabilizer, extra = processes.driver, processes.stabilizer, processes.side
         # Every process starts at once; the driver holds sample 0 until this runner calls its
         # ~/start, once the stabilizer has the references and the runner's links are matched. The
         # recorder stops last, after the driver, after everything else (NodeGraph.stop).
-        recorder = processes["recorder"]
-        with NodeGraph(([recorder] if recorder else []) + [driver, stabilizer] + extra, log_dir=log_dir,
-                       stop_last=2 if recorder else 1) as graph:
+        with NodeGraph(processes.all, log_dir=log_dir, stop_last=definition.stop_last) as graph:
             runner.graph = graph
             if reference:
                 runner.wait_for(lambda: ref_pub.get_subscription_count() >= 1,
@@ -282,7 +273,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     break
             runner.finish_timeline(finished_before)
         # Every node sends a final report with its publication counts as it exits.
-        names = [NODE_NAMES[n.executable] for n in graph.nodes]
+        names = [n.name for n in definition.nodes]
         missing_reports = runner.collect_final_reports(names)
         finals = runner.final_reports
         results = [(r.sample, r.node, dict(r.values), r.successful, r.reason) for r in runner.timeline.results]
@@ -301,7 +292,7 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
     if record is not None:
         if missing_reports:
             raise NodeStartError(f"no final report (publication counts) from {', '.join(missing_reports)}")
-        published = publication_totals(finals, RECORDER_NODE)
+        published = publication_totals(finals, definition.recorder.name)
         if reference:
             published["/amb/reference"] = published.get("/amb/reference", 0) + len(reference)
     return GraphRun(ks, np.array([heard.positions.get(k, zeros4) for k in ks]),
@@ -311,50 +302,3 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     heard.held(heard.refs, n_samples), heard.held(heard.corrs, n_samples),
                     heard.mode_per_sample(n_samples), heard.faults, heard.switches, lost, heard.duplicated,
                     results, bag=record, published=published, final_reports=finals)
-
-
-def graph_processes(controller_file: Path, n_samples: int, *, spin_hz: float, seed: int, addon: dict | None,
-                    orbit: dict | None, monitor: dict | None, excitation: dict | None, record: Path | None,
-                    description: dict | None, record_topics: tuple[str, ...] | None,
-                    driver_parameters: dict | None, stabilizer_parameters: dict | None) -> dict:
-    """The node processes of one run: ``driver``, ``stabilizer``, ``recorder`` (or None) and the
-    ``extra`` side nodes, with their lockstep links and widened watchdogs."""
-    extra: list[NodeProcess] = []
-    side_channels = any(x is not None for x in (addon, orbit, monitor, excitation))
-    timeouts = SIDE_CHANNEL_TIMEOUTS_S if side_channels else {}
-    if addon is not None:
-        extra.append(NodeProcess("amb_control", "amb_addon_node", {
-            **addon, "use_sim_time": True, "reference_lockstep": orbit is not None,
-            "input_timeout_s": timeouts["addon"]}))
-    if orbit is not None:
-        extra.append(NodeProcess("amb_control", "amb_reference_node", {**orbit, "use_sim_time": True}))
-    if monitor is not None:
-        # Its wall-time stale checks judge dead nodes: above the loop's own waits, so a loop
-        # that pauses for a slow process is not taken for one.
-        stale = {"sensor_timeout_s": timeouts["driver"], "command_timeout_s": timeouts["driver"]} \
-            if timeouts else {}
-        extra.append(NodeProcess("amb_control", "fault_monitor_node", {
-            "controller_file": str(controller_file), "use_sim_time": True, **stale, **monitor}))
-    if excitation is not None:
-        extra.append(NodeProcess("amb_ident", "ident_recorder_node", {
-            **excitation, "autostart": True, "exit_when_done": False, "use_sim_time": True}))
-    recorder = None
-    if record is not None:
-        recorder = NodeProcess("amb_driver", "amb_bag_recorder_node", {
-            "bag_path": str(record), "description": json.dumps(description or {}), "use_sim_time": False,
-            **({"topics": list(record_topics)} if record_topics else {})})
-    driver = NodeProcess("amb_driver", "amb_driver_node", {
-        "seed": seed, "max_samples": n_samples, "wait_for_start": True,
-        "wait_for_subscribers": 2 + len(extra) + (recorder is not None),
-        "spin_setpoint_hz": float(spin_hz),
-        **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
-    stabilizer = NodeProcess("amb_control", "amb_stabilizer_node", {
-        "controller_file": str(controller_file), "use_sim_time": True,
-        "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None,
-        "excitation_lockstep": excitation is not None,
-        **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {}),
-        **({"excitation_timeout_s": timeouts["stabilizer"]} if excitation is not None else {}),
-        **(stabilizer_parameters or {})})
-    return {"driver": driver, "stabilizer": stabilizer, "recorder": recorder, "extra": extra}
-
-

@@ -19,7 +19,7 @@ micrometre (see ``LQGiDesignParams``) so that their values are of order one.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
