@@ -32,7 +32,7 @@ import numpy as np
 
 def _default_controller():
     from amb_control.analysis import current_to_sensor_block
-    from amb_control.cli.design import rig_truth
+    from amb_control.analysis import rig_truth
     from amb_control.lqgi import LQGiController, design_lqgi
     from amb_ident.reduction import balanced_truncation
 
@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from amb_control.analysis import current_to_sensor_block
-    from amb_control.cli.design import rig_truth
+    from amb_control.analysis import rig_truth
     from amb_control.lqgi import LQGiController
 
     from amb_control.controller_file import load_controller
@@ -62,28 +62,31 @@ def main(argv=None) -> int:
     else:
         ctrl, plant, cf = _default_controller()
 
-    from amb_control import repetitive as rep
+    from amb_control.addon_analysis import lqgi_closed_loop
+    from amb_control.addon_runtime import RepetitiveAddon
+    from amb_control.addons.repetitive import classical_internal_model
+    from amb_control.inversion import design_inversion, hinf_norm, stability_system
 
     t_design = time.perf_counter()
     if args.addon:
         from amb_control.addon_file import load_addon_design
         design = load_addon_design(args.addon, check_stability=False)
-        addon = rep.RepetitiveAddon(design.F, design.models["repetitive"])
+        addon = RepetitiveAddon(design.F, design.models["repetitive"])
         design_s = float("nan")
         hinf = {}
     else:
-        G = rep.lqgi_closed_loop(cf)
-        inversion = rep.design_inversion(G)
-        model = rep.classical_internal_model(100, inversion.preview, inversion.settings.q_order, cf.Ts)
-        addon = rep.RepetitiveAddon(inversion.F, model)
+        G = lqgi_closed_loop(cf)
+        inversion = design_inversion(G)
+        model = classical_internal_model(100, inversion.preview, inversion.settings.q_order, cf.Ts)
+        addon = RepetitiveAddon(inversion.F, model)
         design_s = time.perf_counter() - t_design
         # The norm the design rests on (eq. 3.2), as hinf_norm computes it (AB13DD on the bilinear
         # image) and, the peer, AB13DD on the discrete system itself: timed side by side.
         import control
 
-        system = rep.stability_system(G, inversion.F, model.preview, model.weight())
+        system = stability_system(G, inversion.F, model.preview, model.weight())
         t0 = time.perf_counter()
-        norm = rep.hinf_norm(system)
+        norm = hinf_norm(system)
         t1 = time.perf_counter()
         peer_norm = float(control.linfnorm(system, tol=1e-8)[0])
         t2 = time.perf_counter()

@@ -112,7 +112,8 @@ def addon_file(tmp_path_factory):
     model's order) with W_r bounding its error at standstill, as an identification at 0 Hz does.
     (The commissioning model's W_r also covers the gyroscopic change up to 350 Hz; it exceeds 1 at
     the harmonics, where T_rep of eq. 3.8 tends to W_r, so no add-on can be robust against it.)"""
-    from amb_control.cli.design import design_addon, design_from_file, reduce_rig
+    from amb_control.addons.plug_in_repetitive import design_addon
+    from amb_control.cli.design import design_from_file, reduce_rig
     from amb_control.lqgi import LQGiDesignParams
 
     def build(d):
@@ -139,7 +140,7 @@ def commissioning_addon_file(controller_file, tmp_path_factory):
     up to 350 Hz, its T_rep of eq. 3.8 peaks at about 3 near the first bending mode, so it is not
     robust and must never go live. Rig stability is checked at standstill only (the design is
     never run)."""
-    from amb_control.cli.design import design_addon
+    from amb_control.addons.plug_in_repetitive import design_addon
 
     def build(d):
         out = d / "addon_commissioning_repetitive.npz"

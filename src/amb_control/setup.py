@@ -16,6 +16,14 @@ CONSOLE_SCRIPTS = [
     "analyze = amb_control.cli.analyze:main",
 ]
 
+# The add-on plug-ins (amb_control/addons/registry.py), found by kind name as pluginlib finds a
+# manifest's classes: one line per kind, pointing at the module's ``PLUGIN``.
+ADDON_PLUGINS = [
+    "repetitive = amb_control.addons.repetitive:PLUGIN",
+    "peak = amb_control.addons.peak:PLUGIN",
+    "phase_comp = amb_control.addons.phase_comp:PLUGIN",
+]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -31,5 +39,5 @@ setup(
     maintainer="AMB toolkit maintainers",
     maintainer_email="maintainers@amb-toolkit.org",
     license="Apache-2.0",
-    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+    entry_points={"console_scripts": CONSOLE_SCRIPTS, "amb_control.addons": ADDON_PLUGINS},
 )

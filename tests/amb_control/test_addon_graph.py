@@ -15,7 +15,7 @@ from amb_control.addon_file import load_addon_design
 from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.lqgi import LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
-from amb_control.repetitive import RepetitiveAddon
+from amb_control.addon_runtime import RepetitiveAddon
 from amb_bringup.cli.experiment import orbit as experiment_orbit
 from amb_driver.framework.node_processes import NodeProcess
 from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS

@@ -27,6 +27,7 @@ from amb_control.analysis import (
     current_to_sensor_block,
     default_frequency_grid,
     largest_singular_value,
+    rig_truth,
     robust_response,
 )
 from amb_control.cli import analyze as analyze_cli
@@ -50,7 +51,7 @@ def _run(main, argv):
 
 @pytest.fixture(scope="module")
 def rig():
-    return design_cli.rig_truth()
+    return rig_truth()
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from amb_control.fault_detection import (FAULT, OBSERVER_SETTLE_S, OK, WARN, Fau
                                          low_gain_observer_gain)
 from amb_control.lqgi import LQGiController, load_controller_checked
 from amb_control.orbits import OrbitReference, OrbitSettings
-from amb_control.repetitive import AddonHandover, RepetitiveAddon
+from amb_control.addon_runtime import AddonHandover, RepetitiveAddon
 from amb_bringup.cli.experiment import fault_cases, orbit, table3_conditions
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.rig import load_rig

@@ -17,7 +17,7 @@ from amb_control.lqgi import LQGiController, file_sha256, load_controller_checke
 from amb_control.nodes.fault_monitor_node import SWITCH_HOLD_SAMPLES
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.residual_thresholds import ControllerThreshold, ResidualThresholds, save_residual_thresholds
-from amb_control.repetitive import AddonHandover, RepetitiveAddon
+from amb_control.addon_runtime import AddonHandover, RepetitiveAddon
 from amb_bringup.cli.experiment import orbit, run_on_graph, table3_conditions
 from amb_driver.fault_injection import InjectedFault
 from amb_driver.framework.node_processes import NodeProcess

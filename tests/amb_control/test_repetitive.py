@@ -8,7 +8,10 @@ import control
 import numpy as np
 import pytest
 
-from amb_control import repetitive as rep
+from amb_control.addon_runtime import RepetitiveAddon
+from amb_control.addons.peak import peak_internal_model
+from amb_control.addons.repetitive import classical_internal_model
+from amb_control.inversion import InversionSettings, hinf_norm
 from amb_control.addon_file import AddonFileError, load_addon_design, save_addon_design
 from amb_control.allpass import design_peak_filter, design_phase_compensator
 from amb_driver.closed_loop import simulate_closed_loop
@@ -42,8 +45,8 @@ def test_hinf_norm_through_the_cayley_image_is_ab13dds_norm_on_the_unit_circle()
     systems.append(control.ss([], [], [], rng.standard_normal((3, 2)), Ts))
     for sys in systems:
         expected = control.linfnorm(sys, tol=1e-10)[0] if sys.nstates else np.linalg.norm(sys.D, 2)
-        assert rep.hinf_norm(sys) == pytest.approx(expected, rel=1e-6), sys
-    assert rep.hinf_norm(control.ss([[1.01]], [[1.0]], [[1.0]], [[0.0]], Ts)) == math.inf
+        assert hinf_norm(sys) == pytest.approx(expected, rel=1e-6), sys
+    assert hinf_norm(control.ss([[1.01]], [[1.0]], [[1.0]], [[0.0]], Ts)) == math.inf
 
 
 def test_peak_filter_is_one_at_the_peaks_and_small_between():
@@ -68,13 +71,13 @@ def test_phase_compensator_supplies_the_phase_of_the_preview():
 
 def test_bad_internal_models_are_refused():
     with pytest.raises(DesignError, match="harmonics of the base frequency 100 Hz"):
-        rep.peak_internal_model(100, 10, [60.0, 200.0], 10.0, 1 / FS)
+        peak_internal_model(100, 10, [60.0, 200.0], 10.0, 1 / FS)
     with pytest.raises(DesignError, match="must exceed the preview"):
-        rep.classical_internal_model(12, 10, 5, 1 / FS)
+        classical_internal_model(12, 10, 5, 1 / FS)
     with pytest.raises(DesignParamsError, match="alpha"):
-        rep.InversionSettings(alpha=-1.0)
+        InversionSettings(alpha=-1.0)
     with pytest.raises(DesignParamsError, match="unknown inversion setting"):
-        rep.InversionSettings.from_mapping({"gain": 1})
+        InversionSettings.from_mapping({"gain": 1})
 
 
 def test_every_design_meets_its_condition_and_is_stable_on_the_rig(addon_file):
@@ -122,7 +125,7 @@ def test_runtime_addon_is_its_transfer_function(addon_file):
     rng = np.random.default_rng(1)
     e = rng.standard_normal((600, 4)) * 1e-6
     for kind, model in design.models.items():
-        addon = rep.RepetitiveAddon(design.F, model)
+        addon = RepetitiveAddon(design.F, model)
         c = np.array([addon.step(np.zeros(4), e[k]) for k in range(len(e))])  # c[k] is for k+1
         FD = control.series(model.state_space(), design.F)
         ref = control.forced_response(FD, U=e.T).outputs.T
@@ -134,7 +137,7 @@ def test_runtime_addon_is_its_transfer_function(addon_file):
 def _offline(cf_path, design, mode, spin, orbit, settle=10_000, n=5_000):
     sim = Simulator(load_rig(), seed=0)
     sim.set_spin(spin, math.inf)
-    addon = rep.RepetitiveAddon(design.F, design.models[mode]) if mode else None
+    addon = RepetitiveAddon(design.F, design.models[mode]) if mode else None
     src = OrbitReference(OrbitSettings(**orbit)) if orbit else None
     run = simulate_closed_loop(sim, LQGiController.from_file(cf_path), settle + n, addon=addon,
                                reference_source=src)

@@ -14,7 +14,8 @@ import pytest
 from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_design, require_controller_pairing,
                                     require_robust_model, save_addon_design)
 from amb_control.analysis import analyze_loop, controller_from_2dof
-from amb_control.cli.design import design_addon, design_from_file
+from amb_control.addons.plug_in_repetitive import design_addon
+from amb_control.cli.design import design_from_file
 from amb_control.controller_file import load_controller, robust_figures, save_controller
 from amb_control.errors import ControllerFileError
 from amb_control.lqgi import (LQGiDesignParams, design_lqgi, file_sha256, load_controller_checked,

@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from amb_control.addons.registry import OFF, addon_kinds
 from amb_driver.errors import AmbDriverError
 from amb_driver.fault_injection import FAULT_PARAMETERS
 from amb_driver.rig import load_rig
@@ -36,7 +37,6 @@ SCENARIO_VERSION = 1
 NODES = {"driver": "amb_driver", "stabilizer": "amb_stabilizer", "addon": "amb_addon",
          "orbit": "amb_reference", "monitor": "amb_fault_monitor"}
 CONTROLLERS = ("commissioning", "addon_pair")
-ADDON_MODES = ("off", "repetitive", "peak", "phase_comp")
 ORBIT_FIELDS = {"shape": str, "frequency_hz": float, "amplitude_um": float, "motion": str,
                 "oval_ratio": float, "phase_deg": float, "ramp_s": float}
 DEFAULT_TOPICS = ("/amb/*", "/clock", "/diagnostics", "/rosout")
@@ -46,7 +46,6 @@ PLACEHOLDERS = ("controller", "addon_file", "second_controller")
 EXPECT = ("accepted", "refused")
 #: A run's ``fault`` block: the driver's fault.* parameters without the prefix (the sample is settle_s).
 FAULT_FIELDS = {spec.name.removeprefix("fault."): spec for spec in FAULT_PARAMETERS if spec.name != "fault.at_sample"}
-CALIBRATION_MODES = ("repetitive", "peak", "phase_comp")
 _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
 
@@ -325,7 +324,7 @@ def _calibration(c: _Checker, value: Any, path: tuple) -> MonitorCalibration:
         duration_s=c.number(value.get("duration_s", d.duration_s), path + ("duration_s",), 0.0, 600.0, lo_open=True),
         margin=c.number(value.get("margin", d.margin), path + ("margin",), 1.0, 100.0, lo_open=True),
         seed=c.number(value.get("seed", d.seed), path + ("seed",), 0, 2**31 - 1, integer=True),
-        mode=c.text(value.get("mode", d.mode), path + ("mode",), CALIBRATION_MODES))
+        mode=c.text(value.get("mode", d.mode), path + ("mode",), addon_kinds()))  # any registered add-on kind
 
 
 def _orbit(c: _Checker, value: Any, path: tuple, Ts: float) -> dict[str, Any]:
@@ -365,7 +364,7 @@ def _run(c: _Checker, value: Any, path: tuple, defaults: dict, max_spin: float, 
     addon = None
     if merged.get("addon") is not None:
         addon = c.parameters(merged["addon"], where("addon"))
-        c.text(addon.get("mode"), where("addon") + ("mode",), ADDON_MODES)
+        c.text(addon.get("mode"), where("addon") + ("mode",), (OFF,) + addon_kinds())
     orbit = _orbit(c, merged["orbit"], where("orbit"), Ts) if merged.get("orbit") is not None else None
     monitor = c.parameters(merged["monitor"], where("monitor")) if merged.get("monitor") is not None else None
     driver = c.parameters(merged.get("driver"), where("driver"))

@@ -2,8 +2,8 @@
 more internal models (npz arrays plus JSON metadata, like the model and controller files).
 
 The small-gain condition (eq. 3.2, 3.11) of every internal model is computed from the arrays when the
-file is written; the designer (``design repetitive|peak|phase_comp``) records each model's robust peak
-against W_r (eq. 3.8, ``robust_peak`` and ``robust_peak_hz``). One SHA-256 (``seal_sha256``) seals the
+file is written; the designer (``design <kind>``: ``addons.plug_in_repetitive.design_addon``)
+records each model's robust peak against W_r (eq. 3.8, ``robust_peak`` and ``robust_peak_hz``). One SHA-256 (``seal_sha256``) seals the
 arrays together with those figures and each model's preview and delay (format 2; format 1 sealed the
 arrays only and is refused). Loading checks the format, that F and every internal model are stable,
 the seal (a file whose arrays or recorded figures were edited or damaged after writing is refused)
@@ -26,7 +26,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from amb_control.errors import ControllerFileError
-from amb_control.repetitive import MODES, InternalModel, stability_norm
+from amb_control.addons.registry import addon_kinds
+from amb_control.internal_model import InternalModel
+from amb_control.inversion import stability_norm
 from amb_ident.model_file import (SystemMatrices, arrays_sha256, check_format, expect_sample_time, finite_or_none,
                                   matrix_field, read_npz, sample_time_field, seal_holds, system_arrays,
                                   write_npz)
@@ -134,10 +136,11 @@ def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
     if meta["format_version"] < ADDON_FORMAT_VERSION:
         raise err(f"{path}: format_version {meta['format_version']} seals the arrays but not the recorded "
                   "figures a node relies on (small-gain norm, robust peak); write it again with "
-                  "`design repetitive|peak|phase_comp`")
+                  "`design <kind>`")
     models_meta = meta.get("models")
+    kinds = addon_kinds()  # the registered add-on kinds (amb_control.addons.registry)
     if not isinstance(models_meta, dict) or not models_meta:
-        raise err(f"{path}: metadata 'models' must map internal-model kinds ({', '.join(MODES)}) to their data")
+        raise err(f"{path}: metadata 'models' must map internal-model kinds ({', '.join(kinds)}) to their data")
     if not seal_holds(meta.get("seal_sha256"), arrays, sealed_figures(models_meta)):
         raise err(f"{path}: the arrays and recorded figures do not match the checksum written with them "
                   "(file edited or damaged)")
@@ -149,8 +152,9 @@ def load_addon_design(path: str | os.PathLike, expected_Ts: float | None = None,
     G = system(_system(arrays, "G_", Ts, path, (4, 4)))
     models = {}
     for kind, info in models_meta.items():
-        if kind not in MODES:
-            raise err(f"{path}: unknown internal model {kind!r}; accepted: {', '.join(MODES)}")
+        if kind not in kinds:
+            raise err(f"{path}: unknown internal model {kind!r}; accepted (the registered add-on kinds): "
+                      f"{', '.join(kinds)}")
         if not isinstance(info, dict):
             raise err(f"{path}: models.{kind} must be a mapping")
         preview, delay = info.get("preview"), info.get("delay")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_control.repetitive import AddonAnalysis
+from amb_control.addon_analysis import AddonAnalysis
 
 
 def plot_addon_analysis(analysis: AddonAnalysis, path: str | Path) -> Path:

@@ -296,3 +296,27 @@ def parse_speeds(text: str) -> list[float]:
 def all_stable(results: Sequence[SpeedStability]) -> bool:
     """True when the loop is stable at every speed."""
     return all(r.stable for r in results)
+
+
+@dataclass(frozen=True)
+class RigAccess:
+    """What the tools need from the simulated rig."""
+
+    linearize: Callable[[float], control.StateSpace]  # full-order truth at a spin speed (Hz), 6x6
+    current_limit_a: float  # control-current command range: max coil current minus bias, A
+    source: str
+
+
+def open_rig(rig_file: str | None = None) -> RigAccess:
+    """Load the rig (the built-in spindle by default) and its linearization."""
+    from amb_driver.rig import load_rig
+    from amb_driver.simulator import Simulator
+
+    rig = load_rig(rig_file) if rig_file else load_rig()
+    limit = min(b.max_coil_current_a - b.bias_current_a for b in (rig.bearings.front, rig.bearings.rear))
+    return RigAccess(Simulator(rig).linearize, float(limit), rig.source or (rig_file or "default"))
+
+
+def rig_truth(rig_file: str | None = None) -> Callable[[float], control.StateSpace]:
+    """The rig's full-order linearization as a function of spin speed (Hz), 6x6 with tips."""
+    return open_rig(rig_file).linearize

@@ -42,3 +42,8 @@ class ThresholdFileError(AmbControlError, ValueError):
         self.field = field
         self.reason = reason
         super().__init__(f"{field}: {reason}" if reason else field)
+
+
+class AddonPluginError(AmbControlError, ValueError):
+    """An add-on kind is unknown, or its registered plug-in cannot be loaded or is not an add-on
+    plug-in: names the kind, the entry point and the kinds that are registered."""

@@ -17,12 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from amb_control.addon_file import AddonDesign
+from amb_control.addons.registry import addon_plugin
 from amb_driver.closed_loop import simulate_closed_loop
 from amb_control.fault_detection import (ResidualDesign, ResidualSettings, calibrated_threshold,
                                          detection_signal)
 from amb_control.lqgi import BumplessTransfer, LQGiController
 from amb_control.orbits import OrbitReference, OrbitSettings
-from amb_control.repetitive import RepetitiveAddon
 from amb_driver.rig import Rig
 from amb_driver.simulator import Simulator
 
@@ -48,11 +48,13 @@ class Calibration:
 def clean_peak(rig: Rig, controller_file: str, design: ResidualDesign, settings: ResidualSettings,
                condition: Condition, n_samples: int, seed: int, addon: AddonDesign | None = None,
                mode: str | None = None) -> float:
-    """Peak of the armed detection signal over one clean offline run (m)."""
+    """Peak of the armed detection signal over one clean offline run (m), with the add-on of kind
+    ``mode`` (its plug-in's runtime object, the one the add-on node runs) when ``addon`` is given."""
     sim = Simulator(rig, seed=seed)
     sim.set_spin(condition.spin_hz, math.inf)
     controller = LQGiController.from_file(controller_file, expected_Ts=sim.Ts)
-    runtime = RepetitiveAddon(addon.F, addon.models[mode]) if addon is not None and mode else None
+    plugin = addon_plugin(mode) if addon is not None and mode else None
+    runtime = plugin.runtime(addon, plugin.default_values()) if plugin is not None else None
     source = OrbitReference(OrbitSettings.from_mapping(condition.orbit), sim.Ts) if condition.orbit else None
     run = simulate_closed_loop(sim, controller, n_samples, addon=runtime, reference_source=source)
     signal = detection_signal(design, settings, sim.Ts, run.positions, run.currents, run.spin_hz)

@@ -123,7 +123,8 @@ def plot_step(out: Path, t: np.ndarray, graph: np.ndarray, model: np.ndarray) ->
 
 def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict:
     from amb_control.analysis import analyze_loop, parse_speeds, stability_over_speeds
-    from amb_control.cli.design import reduce_rig, rig_truth
+    from amb_control.analysis import rig_truth
+    from amb_control.cli.design import reduce_rig
     from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
     from amb_bringup.cli.experiment import run_on_graph
     from amb_driver.framework.node_processes import executable_path
@@ -160,7 +161,7 @@ def run(out: Path, duration_s: float, seed: int, run_name: str = "demo") -> dict
     plots = plot_loops(out, a_w, a_u)
 
     log("add-ons of ch. 3 from the identified model: repetitive, then peak and phase_comp on its F")
-    from amb_control.cli.design import design_addon
+    from amb_control.addons.plug_in_repetitive import design_addon
     addon_dir = out / "addon"
     addons, previous = {}, None
     for kind in ("repetitive", "peak", "phase_comp"):

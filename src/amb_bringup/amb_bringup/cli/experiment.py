@@ -81,6 +81,7 @@ from pathlib import Path
 
 import numpy as np
 
+from amb_control.addons.registry import addon_kinds
 from amb_driver.framework.arguments import CliParser, UsageError
 from amb_driver.framework.node_processes import NodeGraph, NodeProcess, NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
@@ -1234,7 +1235,7 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--margin", type=float, default=1.5, help="threshold over the largest clean calibration peak")
     sw.add_argument("--second-controller", help="the other LQGi (default: designed from the same model)")
     sw.add_argument("--dwell", type=float, default=1.0, help="simulated seconds between swaps")
-    fa.add_argument("--mode", default="repetitive", choices=("repetitive", "peak", "phase_comp"),
+    fa.add_argument("--mode", default="repetitive", choices=addon_kinds(),  # amb_control.addons.registry
                     help="the add-on running when the fault comes")
     fa.add_argument("--after", type=float, default=0.3, help="simulated seconds run after the fault")
     fa.add_argument("--clean-duration", type=float, default=10.0, help="simulated seconds per clean condition")

@@ -26,9 +26,10 @@ from amb_control.analysis import (
     controller_from_2dof,
     current_to_sensor_block,
     parse_speeds,
+    rig_truth,
     stability_over_speeds,
 )
-from amb_control.cli.design import jsonable, rig_truth
+from amb_control.cli.design import jsonable
 from amb_driver.framework.arguments import CliParser, UsageError
 from amb_control.errors import AmbControlError
 from amb_control.lqgi import load_controller_checked

@@ -12,8 +12,11 @@ Sub-commands:
 ``design lqgi --model MODEL.npz --out CONTROLLER.npz [--params YAML] [--no-weighting]``
     Design the frequency-weighted LQGi from the model file and write the controller file.
 
-``design repetitive|peak|phase_comp --model MODEL.npz --controller CONTROLLER.npz --out ADDON.npz``
-    Design the plug-in add-on of ch. 3 for the LQGi loop: the inversion filter F by gamma
+``design KIND ... --out ADDON.npz``
+    Design an add-on of a registered kind (``amb_control.addons.registry``: the plug-ins of the
+    ``amb_control.addons`` entry points); each kind brings its arguments and its design. Those of
+    this package, ``design repetitive|peak|phase_comp --model MODEL.npz --controller CONTROLLER.npz``,
+    design the plug-in add-on of ch. 3 for the LQGi loop: the inversion filter F by gamma
     iteration (eq. 3.5, progress on stderr; ``--inversion FILE`` reuses the F of an earlier add-on
     file, and its internal models, per eq. 3.13) and the internal model of the chosen kind; check
     eq. 3.2/3.11 on the nominal model, robustness against the model file's W_r (eq. 3.8) and
@@ -40,9 +43,11 @@ from amb_control.analysis import (
     analyze_loop,
     current_to_sensor_block,
     default_frequency_grid,
+    open_rig,
     parse_speeds,
 )
-from amb_control.errors import AmbControlError, ControllerFileError, DesignParamsError
+from amb_control.addons.registry import addon_plugin, addon_plugins
+from amb_control.errors import AddonPluginError, AmbControlError, ControllerFileError, DesignParamsError
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, save_design
 from amb_ident.model_file import SystemMatrices, load_model, save_model
@@ -58,30 +63,6 @@ DEFAULT_ORDER = 20
 # 700 Hz are checked directly instead, by the stability sweep against the true linearization
 # (``analyze``). ``--bound-speeds`` changes the range.
 DEFAULT_BOUND_SPEEDS = "0:350:50"
-
-
-@dataclass(frozen=True)
-class RigAccess:
-    """What the tools need from the simulated rig."""
-
-    linearize: Callable[[float], control.StateSpace]  # full-order truth at a spin speed (Hz), 6x6
-    current_limit_a: float  # control-current command range: max coil current minus bias, A
-    source: str
-
-
-def open_rig(rig_file: str | None = None) -> RigAccess:
-    """Load the rig (the built-in spindle by default) and its linearization."""
-    from amb_driver.rig import load_rig
-    from amb_driver.simulator import Simulator
-
-    rig = load_rig(rig_file) if rig_file else load_rig()
-    limit = min(b.max_coil_current_a - b.bias_current_a for b in (rig.bearings.front, rig.bearings.rear))
-    return RigAccess(Simulator(rig).linearize, float(limit), rig.source or (rig_file or "default"))
-
-
-def rig_truth(rig_file: str | None = None) -> Callable[[float], control.StateSpace]:
-    """The rig's full-order linearization as a function of spin speed (Hz), 6x6 with tips."""
-    return open_rig(rig_file).linearize
 
 
 def jsonable(x):
@@ -193,116 +174,6 @@ def design_from_file(model_file: str | Path, out: str | Path, params: LQGiDesign
     }
 
 
-ADDON_DEFAULTS = {"period_samples": 100, "peaks_hz": "100,200,300,400", "peak_bandwidth_hz": 20.0,
-                  "targets_hz": "60,180,200,300,400", "target_bandwidth_hz": 10.0}
-
-
-def _float_list(text: str, name: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError as exc:
-        raise UsageError(f"{name} {text!r}: expected comma-separated frequencies in Hz") from exc
-    if not values or any(not math.isfinite(v) or v <= 0 for v in values):
-        raise UsageError(f"{name} {text!r}: expected positive frequencies in Hz")
-    return values
-
-
-def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
-                 settings=None, inversion_file: str | None = None, period_samples: int = 100,
-                 peaks_hz: Sequence[float] = (100.0, 200.0, 300.0, 400.0), peak_bandwidth_hz: float = 20.0,
-                 targets_hz: Sequence[float] = (60.0, 180.0, 200.0, 300.0, 400.0),
-                 target_bandwidth_hz: float = 10.0, speeds_hz: Sequence[float] = (0.0, 200.0, 400.0),
-                 rig_file: str | None = None, plots: str | None = None,
-                 log: Callable[[str], None] = lambda s: None) -> dict:
-    """Design one add-on (see the module docstring), write its file, return its figures."""
-    import time
-
-    from amb_control import repetitive as rep
-    from amb_control.addon_file import AddonDesign, load_addon_design, save_addon_design
-    from amb_control.analysis import closed_loop_spectral_radius
-    from amb_control.errors import DesignError
-    from amb_control.lqgi import load_controller_checked
-
-    started = time.monotonic()
-    cf = load_controller_checked(controller_file)
-    model = load_model(model_file, expected_Ts=cf.Ts)
-    if model.plant.nstates != cf.plant.nstates or not np.allclose(model.plant.A, cf.plant.A):
-        raise UsageError(f"--model {model_file}: not the model the controller {controller_file} was "
-                         "designed from (its plant differs)")
-    if model.error_bound is None:
-        # The robust peak the file records is what the add-on node checks before the design goes
-        # live; without W_r it would be T unscaled, not the condition of eq. 3.8.
-        raise UsageError(f"--model {model_file}: holds no W_r (eq. 2.14), so the robustness of eq. 3.8 "
-                         "cannot be checked; give the identified model file with W_r")
-    cf = replace(cf, error_bound_matrices=SystemMatrices.of(model.error_bound))
-    G = rep.lqgi_closed_loop(cf)
-    models: dict = {}
-    norms: dict[str, float] = {}  # small-gain norms known for exactly the arrays the file gets
-    if inversion_file:
-        previous = load_addon_design(inversion_file, expected_Ts=cf.Ts)
-        if previous.G.nstates != G.nstates or not np.allclose(previous.G.A, G.A):
-            raise UsageError(f"--inversion {inversion_file}: designed for another LQGi loop")
-        meta = previous.metadata.get("inversion", {})
-        inversion = rep.InversionFilter(previous.F, previous.preview,
-                                        rep.InversionSettings.from_mapping(meta.get("settings")),
-                                        float(meta.get("gamma", math.nan)), float(meta.get("stability_norm", math.nan)),
-                                        tuple(tuple(h) for h in meta.get("history", ())))
-        models.update(previous.models)
-        models_meta = dict(previous.metadata.get("models", {}))
-        if all(np.array_equal(getattr(previous.G, x), getattr(G, x)) for x in "ABCD"):
-            # the same loop to the last bit: the norms sealed with those arrays are theirs
-            norms.update({k: info["stability_norm"] for k, info in models_meta.items()})
-        log(f"inversion filter from {inversion_file}: preview m = {inversion.preview}, {inversion.F.nstates} states")
-    else:
-        log("inversion filter F (eq. 3.5) by gamma iteration:")
-        inversion = rep.design_inversion(G, settings, progress=log)
-        models_meta = {}
-    m = inversion.preview
-    if kind == "repetitive":
-        model_im = rep.classical_internal_model(period_samples, m, inversion.settings.q_order, cf.Ts)
-    elif kind == "peak":
-        model_im = rep.peak_internal_model(period_samples, m, peaks_hz, peak_bandwidth_hz, cf.Ts)
-    else:
-        model_im = rep.phase_comp_internal_model(m, targets_hz, target_bandwidth_hz, cf.Ts)
-    log(f"{kind} internal model: analysis against the nominal model and W_r (eq. 3.6-3.8)")
-    analysis = rep.analyze_addon(cf, inversion, model_im)
-    if not analysis.stability_norm < 1.0:
-        raise DesignError(f"{kind}: the small-gain condition fails with the identified model "
-                          f"(norm {analysis.stability_norm:.4f}, must be below 1)")
-    K_rep = rep.addon_feedback_controller(cf, inversion.F, model_im)
-    truth_at = rig_truth(rig_file)
-    rig_checks = []
-    for speed in speeds_hz:
-        rho = closed_loop_spectral_radius(current_to_sensor_block(truth_at(float(speed)), 4), K_rep)
-        rig_checks.append({"speed_hz": float(speed), "spectral_radius": rho, "stable": rho < 1.0})
-        log(f"  on the rig at {speed:g} Hz: spectral radius {rho:.6f}")
-    peak_hz = float(analysis.freqs_hz[int(np.argmax(analysis.robustness))])  # where eq. 3.8 is closest to 1
-    figures = {**analysis.summary(), "robust_peak_hz": peak_hz, "rig": rig_checks,
-               "rig_stable": all(c["stable"] for c in rig_checks)}
-    models[kind] = model_im
-    models_meta[kind] = figures
-    metadata = {
-        "inversion": {"settings": inversion.settings.to_mapping(), "preview": m, "gamma": inversion.gamma,
-                      "stability_norm": inversion.stability_norm, "history": [list(h) for h in inversion.history],
-                      "states": inversion.F.nstates},
-        "models": models_meta,
-        "provenance": {"tool": f"design {kind}", "controller_file": str(controller_file),
-                       "controller_sha256": file_sha256(controller_file), "model_file": str(model_file),
-                       "model_sha256": file_sha256(model_file)},
-    }
-    norms[kind] = analysis.stability_norm  # eq. 3.2/3.11 of these very arrays (analyze_addon)
-    path = save_addon_design(out, AddonDesign(inversion.F, G, models, metadata), norms)
-    plot = None
-    if plots:
-        from amb_control.addon_plots import plot_addon_analysis
-        plot = str(plot_addon_analysis(analysis, Path(plots) / f"{kind}_analysis.png"))
-    elapsed = time.monotonic() - started
-    log(f"{kind} design written to {path} in {elapsed:.1f} s")
-    return {**figures, "addon_file": str(path), "preview": m, "gamma": inversion.gamma,
-            "inversion_states": inversion.F.nstates, "models": sorted(models), "design_s": elapsed,
-            "plot": plot}
-
-
 def _yaml_keys(path: str) -> set[str]:
     """Top-level keys of a design-parameter file (``lqgi:`` unwrapped), already validated."""
     import yaml
@@ -326,28 +197,10 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="disable the input weighting filter (the unweighted design of fig. 2.29)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
 
-    for kind, text in (("repetitive", "classical plug-in repetitive control (sec. 3.1)"),
-                       ("peak", "repetitive control with the peak-filter internal model (sec. 3.2)"),
-                       ("phase_comp", "peak filter with phase compensation (sec. 3.3)")):
-        a = sub.add_parser(kind, help=text)
-        a.add_argument("--model", required=True, help="the identified model file (.npz) with W_r")
-        a.add_argument("--controller", required=True, help="the LQGi controller file designed from it")
+    for plugin in addon_plugins():  # the registered add-on kinds (amb_control.addons.registry)
+        a = sub.add_parser(plugin.kind, help=plugin.summary)
+        plugin.add_design_arguments(a)
         a.add_argument("--out", required=True, help="add-on design file to write (.npz)")
-        a.add_argument("--inversion", help="reuse the inversion filter (and internal models) of this add-on file")
-        a.add_argument("--alpha", type=float, help="input weight of eq. 3.5 (default 1e-4)")
-        a.add_argument("--preview", type=int, help="first preview m tried (default 10)")
-        a.add_argument("--max-preview", type=int, help="largest preview m tried (default 30)")
-        a.add_argument("--q-order", type=int, help="N_q of eq. 3.3 (default 5)")
-        a.add_argument("--period-samples", type=int, default=ADDON_DEFAULTS["period_samples"],
-                       help="N: samples per period of the base frequency (default 100: 100 Hz)")
-        a.add_argument("--peaks-hz", default=ADDON_DEFAULTS["peaks_hz"], help="peak-filter harmonics, Hz")
-        a.add_argument("--peak-bandwidth-hz", type=float, default=ADDON_DEFAULTS["peak_bandwidth_hz"])
-        a.add_argument("--targets-hz", default=ADDON_DEFAULTS["targets_hz"],
-                       help="phase-compensation targets, Hz (need not be harmonics)")
-        a.add_argument("--target-bandwidth-hz", type=float, default=ADDON_DEFAULTS["target_bandwidth_hz"])
-        a.add_argument("--speeds", default="0,200,400", help="rig speeds (Hz) to check the closed loop at")
-        a.add_argument("--rig", help="rig YAML file (default: the built-in spindle)")
-        a.add_argument("--plots", help="directory for the sensitivity/robustness figure")
         a.add_argument("--json", action="store_true", help="print one JSON object with the figures")
 
     r = sub.add_parser("reduce-rig", help="design model from the rig by balanced truncation")
@@ -367,6 +220,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(exc.report("design"), file=sys.stderr)
         return 2
+    except AddonPluginError as exc:  # a registered add-on plug-in that does not load
+        print(f"design: {exc}", file=sys.stderr)
+        return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
 
@@ -381,30 +237,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"{result['bandwidth_hz']:.1f} Hz, sensitivity peak "
                     f"{result['sensitivity_peak']:.2f} (zone {result['iso_14839_zone']}), "
                     f"robust peak {result['robust_peak']:.3f}")
-        elif args.command in ("repetitive", "peak", "phase_comp"):
-            from amb_control.repetitive import InversionSettings
-            overrides = {k: v for k, v in (("alpha", args.alpha), ("preview", args.preview),
-                                           ("max_preview", args.max_preview), ("q_order", args.q_order))
-                         if v is not None}
-            settings = InversionSettings.from_mapping(overrides)
-            try:
-                speeds = parse_speeds(args.speeds)
-            except ValueError as exc:
-                raise UsageError(f"--speeds: {exc}") from exc
-            if args.period_samples < 2:
-                raise UsageError(f"--period-samples {args.period_samples}: must be an integer >= 2")
+        elif args.command != "reduce-rig":  # an add-on kind: its plug-in designs it
             log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731 - progress always shows
-            result = design_addon(
-                args.command, args.model, args.controller, args.out, settings=settings,
-                inversion_file=args.inversion, period_samples=args.period_samples,
-                peaks_hz=_float_list(args.peaks_hz, "--peaks-hz"), peak_bandwidth_hz=args.peak_bandwidth_hz,
-                targets_hz=_float_list(args.targets_hz, "--targets-hz"),
-                target_bandwidth_hz=args.target_bandwidth_hz, speeds_hz=speeds, rig_file=args.rig,
-                plots=args.plots, log=log)
-            text = (f"{args.command} add-on written to {result['addon_file']}: stability norm "
-                    f"{result['stability_norm']:.3f} (< 1), robust peak {result['robust_peak']:.3f} "
-                    f"(LQGi alone {result['lqgi_robust_peak']:.3f}), preview m = {result['preview']}, "
-                    f"rig {'stable' if result['rig_stable'] else 'UNSTABLE'} at {args.speeds} Hz")
+            outcome = addon_plugin(args.command).design(args, log)
+            result, text = outcome.figures, outcome.text
         else:
             if args.order < 1:
                 raise UsageError(f"--order {args.order}: must be a positive integer")
@@ -419,7 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             text = (f"model written to {result['model_file']}: {result['order']} states "
                     f"({result['unstable_poles']} unstable) from {result['full_order']}")
     except (UsageError, ModelFileError, ControllerFileError, DesignParamsError, ReductionError,
-            AmbDriverError) as exc:
+            AmbDriverError, AddonPluginError) as exc:
         print(f"design: {exc}", file=sys.stderr)
         return 2
     except (AmbControlError, AmbIdentError) as exc:

@@ -1,36 +1,48 @@
-"""The `amb_addon` node: the plug-in add-on controllers of ch. 3 beside the stabilizer.
+"""The `amb_addon` node: the plug-in add-on controllers (ch. 3) beside the stabilizer.
 
-For each /amb/sensors sample k it takes y_k and the reference r_k, steps the active add-on
-(``amb_control.repetitive.RepetitiveAddon``) and publishes the correction c_{k+1} on
-/amb/addon/correction, tagged with sample k+1 (DESIGN.md, "One sample, k"). In ``off`` it publishes
-zeros, so a stabilizer in ``correction_lockstep`` always gets its answer.
+For each /amb/sensors sample k it takes y_k and the reference r_k, steps the active add-on (the
+runtime object of its kind's plug-in, ``amb_control.addons``) and publishes the correction c_{k+1}
+on /amb/addon/correction, tagged with sample k+1 and the mode (DESIGN.md, "One sample, k"). In
+``off``, and while an add-on is held (below), it publishes zeros, so a stabilizer in
+``correction_lockstep`` always gets its answer.
 
-``mode`` (off, repetitive, peak, phase_comp) and ``design_file`` are validated together before a
-design goes live, at start-up and at run time alike; a change that fails is rejected with the reason
-(back to the parameter client) and the running add-on, the parameter values and any pending switch
-stay as they were:
+``mode`` (off or a registered kind: ``amb_control.addons.registry``, the ``amb_control.addons``
+entry points) and ``design_file`` are validated together before a design goes live, at start-up and
+at run time alike; a change that fails is rejected with the reason (back to the parameter client)
+and the running add-on, the parameter values and any pending switch stay as they were:
 
-- the file must load (format, stable F and internal models, the seal over its arrays and recorded
-  figures, the small-gain condition of eq. 3.2/3.11 as recorded) and hold the mode's internal model;
-- that model must be robust against W_r: its recorded robust peak (eq. 3.8) finite and below 1;
-- it must have been designed for the LQGi the stabilizer runs: once this node has heard the
-  stabilizer's latest ``started`` or ``applied`` event on /amb/switch, the file's provenance
-  ``controller_sha256`` must be that event's ``active_sha256`` (without one the pairing cannot be
-  checked and is logged as such), and no add-on goes live while the stabilizer is shadowing a new
-  controller it has accepted.
+- the kind's plug-in must load the file and accept it (``AddonPlugin.load`` and ``require_live``;
+  for the plug-in repetitive family: format, stable F and internal models, the seal over its arrays
+  and recorded figures, the small-gain condition of eq. 3.2/3.11 as recorded, the mode's internal
+  model present, its recorded robust peak against W_r (eq. 3.8) finite and below 1);
+- it must have been designed for the LQGi the stabilizer runs, whatever its kind: the file's
+  provenance ``controller_sha256`` must be the ``active_sha256`` of the stabilizer's latest
+  ``started`` or ``applied`` event on /amb/switch; and no add-on goes live while the stabilizer is
+  shadowing a new controller it has accepted.
+
+No check is skipped because the nodes start together. Until the stabilizer's event has been heard
+the pairing is unproven, and the add-on's correction is held at zero (``stabilizer_pairing``
+``waiting`` in diagnostics); it goes live, from rest at a sample boundary, once an event proves the
+pairing. An event naming another controller refuses it: the add-on stays at zero (a running one
+fades out) and a ``rejected`` event on /amb/switch and the diagnostics say why (``rejected``). No
+event within ``pairing_timeout_s`` of wall time leaves it at zero too, reported the same way
+(``timed out``). Either way it stays at zero until ``mode`` or ``design_file`` is set again.
+
+A kind's own parameters (``AddonPlugin.parameters``) are declared as ``<kind>.<name>``; setting one
+is a switch like ``mode``: validated by building the add-on, then applied at a sample boundary.
 
 ``mode = off`` needs no design and no check, so the add-on can always be switched off (the fault
 monitor does so with ``change_reason = "fault_monitor: <code>"``). An accepted change takes effect at
 the next sample boundary, with no correction lost or repeated, and without a bump
-(``repetitive.AddonHandover``): the outgoing add-on's correction fades out over ``fade_s`` while the
-incoming one starts from rest.
+(``addon_runtime.AddonHandover``): the outgoing add-on's correction fades out over ``fade_s`` while
+the incoming one starts from rest.
 
 Every switch is published on /amb/switch (amb_msgs/ControllerSwitch, ``nodes/switch_events.py``):
 ``started`` at start-up, ``accepted``, ``applied`` with the first sample whose correction comes from
 the new mode, ``rejected`` with the reason; ``change_reason`` set in the same atomic call says why.
 Health goes to /diagnostics about once a second: samples processed, late references, stale and
-refused inputs, switches, the active mode and file (WARN when references were late or inputs
-refused since the last report).
+refused inputs, switches, the active mode and file, the pairing (WARN when references were late or
+inputs refused since the last report, ERROR while an add-on is held by a refused pairing).
 
 With ``reference_lockstep`` sample k is processed only once r_k has arrived (from the second sample
 on, as the stabilizer does), so the add-on's error is the one the offline loop sees; after
@@ -43,7 +55,7 @@ from __future__ import annotations
 
 import sys
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,12 +64,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from amb_msgs.msg import BearingSensors, ControllerSwitch, PositionReference, ReferenceCorrection
-from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_design, require_controller_pairing,
-                                    require_robust_model)
+from amb_control.addon_file import AddonFileError, require_controller_pairing
+from amb_control.addon_runtime import AddonHandover
+from amb_control.addons.plugin import AddonPlugin, AddonRuntime
+from amb_control.addons.registry import OFF, addon_kinds, addon_plugin, addon_plugins
+from amb_control.errors import AddonPluginError, AmbControlError
 from amb_control.lqgi import file_sha256
 from amb_control.nodes.switch_events import CHANGE_REASON, STABILIZER_NODE, SWITCH_TOPIC, SwitchEvents, SwitchRequest
-from amb_control.repetitive import MODES, AddonHandover, RepetitiveAddon
-from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
 from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
@@ -67,35 +81,51 @@ from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.framework.sample_inputs import SampleAlignedInput, sample_stamp
 
+#: The parameters whose change is a switch of what runs (with every kind's own, ``<kind>.<name>``).
 SWITCH_PARAMETERS = ("mode", "design_file")
 
-ADDON_PARAMETERS = [
-    ParameterSpec("mode", str, "off", "the active add-on", choices=("off",) + MODES),
-    ParameterSpec("design_file", str, "", "add-on design file (npz) written by `design repetitive|peak|phase_comp`"),
-    ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time; a design file must match",
-                  lo=1e-6, hi=1.0, runtime=False),
-    ParameterSpec("reference_lockstep", bool, False,
-                  "process sample k only once the reference for k has arrived (from the second sample on)"),
-    ParameterSpec("input_timeout_s", float, 0.5,
-                  "wall time to wait for a lockstep reference before going on with the held one (and "
-                  "without waiting until the reference source is back in step)", lo=1e-3, hi=60.0),
-    ParameterSpec("fade_s", float, 0.02, "an outgoing add-on's correction fades out over this time "
-                  "(raised cosine), s; a cut would leave the LQGi's integrators a bump", lo=1e-4, hi=1.0),
-    ParameterSpec(CHANGE_REASON, str, "",
-                  "why the mode/design_file change set in the same (atomic) call is made, e.g. "
-                  "'fault_monitor: residual'; reported in its /amb/switch event and used by that change only"),
-]
+#: Pairing states (module docstring): no add-on; held at zero waiting for the stabilizer's
+#: announcement; live; held because the design is for another controller; held because none came.
+PAIRING_STATES = ("off", "waiting", "paired", "rejected", "timed out")
+
+
+def addon_parameters() -> list[ParameterSpec]:
+    """The node's parameters: ``mode`` with the registered kinds (``amb_control.addons.registry``)
+    and every kind's own parameters as ``<kind>.<name>``."""
+    return [
+        ParameterSpec("mode", str, OFF, "the active add-on", choices=(OFF,) + addon_kinds()),
+        ParameterSpec("design_file", str, "", "add-on design file (npz) written by `design <mode>`"),
+        ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time; a design file must match",
+                      lo=1e-6, hi=1.0, runtime=False),
+        ParameterSpec("reference_lockstep", bool, False,
+                      "process sample k only once the reference for k has arrived (from the second sample on)"),
+        ParameterSpec("input_timeout_s", float, 0.5,
+                      "wall time to wait for a lockstep reference before going on with the held one (and "
+                      "without waiting until the reference source is back in step)", lo=1e-3, hi=60.0),
+        ParameterSpec("pairing_timeout_s", float, 30.0,
+                      "wall time an add-on waits, its correction held at zero, for amb_stabilizer's "
+                      "started/applied event on /amb/switch to prove the pairing; past it the add-on stays "
+                      "at zero until it is asked for again", lo=0.1, hi=600.0),
+        ParameterSpec("fade_s", float, 0.02, "an outgoing add-on's correction fades out over this time "
+                      "(raised cosine), s; a cut would leave the LQGi's integrators a bump", lo=1e-4, hi=1.0),
+        ParameterSpec(CHANGE_REASON, str, "",
+                      "why the mode/design_file change set in the same (atomic) call is made, e.g. "
+                      "'fault_monitor: residual'; reported in its /amb/switch event and used by that change only"),
+    ] + [replace(spec, name=plugin.parameter_name(spec)) for plugin in addon_plugins() for spec in plugin.parameters]
 
 
 @dataclass(frozen=True)
 class AddonConfig:
-    """What runs: the mode, its design file, the loaded design and the runtime add-on (None in off)."""
+    """What runs once paired: the mode, its design file, its plug-in, the loaded design, the runtime
+    add-on with the kind's parameter values (None and empty in off)."""
 
     mode: str
     design_file: str
-    design: AddonDesign | None
-    addon: RepetitiveAddon | None
+    plugin: AddonPlugin | None
+    design: Any
+    addon: AddonRuntime | None
     sha256: str  # of the design file, "" in off
+    values: dict[str, Any] = field(default_factory=dict)
 
     @property
     def active(self) -> str:
@@ -107,21 +137,35 @@ class AddonNode(Node):
 
     def __init__(self) -> None:
         super().__init__("amb_addon")
-        params = declare_specs(self, ADDON_PARAMETERS, self._apply_parameters, self._on_rejected)
+        try:
+            specs = addon_parameters()
+        except AddonPluginError as err:  # a registered plug-in that does not load: say which
+            raise StartupParameterError(str(err)) from err
+        self._plugin_parameters = tuple(s.name for s in specs if "." in s.name and s.name.split(".")[0]
+                                        in addon_kinds())
+        self._switch_parameters = SWITCH_PARAMETERS + self._plugin_parameters
+        params = declare_specs(self, specs, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
         self.reference_lockstep = params["reference_lockstep"]
         self.input_timeout_s = params["input_timeout_s"]
+        self.pairing_timeout_s = params["pairing_timeout_s"]
+        self._plugin_values = {name: params[name] for name in self._plugin_parameters}
         # The stabilizer's active controller (path, sha256) from its latest started/applied event,
         # and the controller it is shadowing ("" for none).
         self._stabilizer: tuple[str, str] | None = None
         self._stabilizer_pending = ""
-        self._pairing_warned = ""
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         try:
-            self.config = self._configure(params["mode"], params["design_file"])
+            self.config = self._configure(params["mode"], params["design_file"], self._plugin_values)
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
         self._pending: tuple[AddonConfig, SwitchRequest] | None = None  # at the next sample boundary
-        self.handover = AddonHandover(self.config.addon, max(1, int(round(params["fade_s"] / self.Ts))))
+        # Nothing is live before its pairing is proven (module docstring): the handover starts empty.
+        self.handover = AddonHandover(None, max(1, int(round(params["fade_s"] / self.Ts))))
+        self.pairing, self.pairing_reason = "off", ""
+        self._pairing_since = 0          # steady ns when the wait for the stabilizer began
+        self._go_live = False            # paired: the config's add-on starts at the next sample
+        self.live_from = -1              # the first sample whose correction came from the live add-on
         n = len(AXES)
         self.reference = SampleAlignedInput(n)
         self._reference_seen = False
@@ -138,18 +182,18 @@ class AddonNode(Node):
         self.switches: list[tuple[int, str]] = []
         self._c = np.zeros(n)
         self._zero = np.zeros(n)
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.pub = create_counted_publisher(self, ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
         self._wire = CorrectionEncoder()  # published serialized (amb_driver/framework/wire.py)
         self.events = SwitchEvents(self, self.Ts)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
         self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
-        self.create_timer(0.05, self._check_queue, clock=self._steady)
+        self.create_timer(0.05, self._check_timeouts, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "add-on", self._health)
         self.events.publish("started", 0, SwitchRequest.startup(
             {"mode": self.config.mode, "design_file": self.config.design_file}), self.config.active,
             self.config.sha256)
+        self._hold_for_pairing()
 
     @property
     def mode(self) -> str:
@@ -161,47 +205,87 @@ class AddonNode(Node):
 
     # --- designs ------------------------------------------------------------------------------
 
-    def _configure(self, mode: str, path: str) -> AddonConfig:
-        """Load and check what ``mode`` with ``path`` would run (module docstring); ValueError if unsafe."""
-        if mode == "off":
-            return AddonConfig(mode, path, None, None, "")
+    def _configure(self, mode: str, path: str, plugin_values: dict[str, Any]) -> AddonConfig:
+        """Load and check what ``mode`` with ``path`` would run (module docstring); ValueError if unsafe.
+
+        The kind's plug-in loads the file and makes its own checks; the pairing with the
+        stabilizer's controller is checked here for every kind, once the stabilizer has been heard."""
+        if mode == OFF:
+            return AddonConfig(mode, path, None, None, None, "")
         if not path:
             raise ValueError(f"mode {mode!r} needs a design_file holding a {mode} design")
         if not Path(path).is_file():
             raise ValueError(f"design_file: {path!r} does not exist")
         try:
-            design = load_addon_design(path, expected_Ts=self.Ts, matrices_only=True)
-        except AddonFileError as err:
+            plugin = addon_plugin(mode)
+            design = plugin.load(path, expected_Ts=self.Ts)
+        except AmbControlError as err:
             raise ValueError(f"design_file: {err}") from err
         except Exception as err:  # noqa: BLE001 - whatever a damaged file raises, the node stays up
             raise ValueError(f"design_file: {path} could not be loaded ({type(err).__name__}: {err})") from err
-        if mode not in design.models:
-            raise ValueError(f"mode {mode!r}: design_file {path} holds no {mode} design; it holds "
-                             f"{', '.join(sorted(design.models))}")
+        values = {spec.name: plugin_values[plugin.parameter_name(spec)] for spec in plugin.parameters}
         try:
-            require_robust_model(design, mode, path)
+            plugin.require_live(design, path)
             if self._stabilizer is not None:
                 require_controller_pairing(design, path, self._stabilizer[1], self._stabilizer[0])
             sha = file_sha256(path)
-        except (AddonFileError, OSError) as err:
+            addon = plugin.runtime(design, values)
+        except (AmbControlError, OSError) as err:
             raise ValueError(f"design_file: {err}") from err
         if self._stabilizer_pending:
             raise ValueError(f"mode {mode!r}: the stabilizer is shadowing controller {self._stabilizer_pending} "
                              "before it takes over; switch the add-on on once it has (its 'applied' event)")
+        return AddonConfig(mode, path, plugin, design, addon, sha, values)
+
+    def _pairing_of(self, config: AddonConfig) -> tuple[str, str]:
+        """The pairing state of ``config`` with the stabilizer's controller as last heard, and why."""
+        if config.addon is None:
+            return "off", ""
         if self._stabilizer is None:
-            self.get_logger().warning(f"{path}: pairing with the stabilizer's controller not checked: no "
-                                      f"/amb/switch event from {STABILIZER_NODE} heard yet")
-        return AddonConfig(mode, path, design, RepetitiveAddon(design.F, design.models[mode]), sha)
+            return "waiting", ""
+        try:
+            require_controller_pairing(config.design, config.design_file, self._stabilizer[1], self._stabilizer[0])
+        except AddonFileError as err:
+            return "rejected", f"not paired with the stabilizer's controller: {err}"
+        return "paired", ""
+
+    def _hold_for_pairing(self) -> None:
+        """Judge the pairing of the configured add-on: live at the next sample if proven, else held at
+        zero (waiting for the stabilizer's announcement, or refused)."""
+        state, reason = self._pairing_of(self.config)
+        was = self.pairing
+        self.pairing, self.pairing_reason = state, reason
+        self._go_live = state == "paired"
+        if state == "waiting" and was != "waiting":
+            self._pairing_since = self._steady.now().nanoseconds
+            self.get_logger().info(f"{self.config.active}: correction held at zero until {STABILIZER_NODE}'s "
+                                   f"controller is heard on {SWITCH_TOPIC} (pairing_timeout_s = "
+                                   f"{self.pairing_timeout_s:g} s)")
+        elif state == "rejected":
+            self._refuse_pairing(reason)
+
+    def _refuse_pairing(self, reason: str) -> None:
+        """Hold the add-on at zero for good (until asked again) and report why on /amb/switch."""
+        self._go_live = False
+        if self.handover.active is not None:
+            self.handover.switch(None)  # fades out from the next sample
+        self.get_logger().error(f"{self.config.active} held at zero: {reason}")
+        self.events.publish("rejected", self.last_k, SwitchRequest.of(
+            {"mode": self.mode, "design_file": self.design_file}, {}), OFF, "", reason=reason)
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         """Validate everything first, then apply: a rejected change leaves the node as it was."""
         pending = None
-        if any(name in changes for name in SWITCH_PARAMETERS):
-            config = self._configure(changes.get("mode", self.mode),
-                                     changes.get("design_file", self.design_file))  # ValueError: rejected
+        if any(name in changes for name in self._switch_parameters):
+            values = {**self._plugin_values, **{k: v for k, v in changes.items() if k in self._plugin_parameters}}
+            config = self._configure(changes.get("mode", self.mode), changes.get("design_file", self.design_file),
+                                     values)  # ValueError: rejected
             pending = (config, SwitchRequest.of(changes, self._values()))
+            self._plugin_values = values
         if "input_timeout_s" in changes:
             self.input_timeout_s = changes["input_timeout_s"]
+        if "pairing_timeout_s" in changes:
+            self.pairing_timeout_s = changes["pairing_timeout_s"]
         if "fade_s" in changes:
             self.handover.fade_samples = max(1, int(round(changes["fade_s"] / self.Ts)))
         if "reference_lockstep" in changes:
@@ -213,36 +297,36 @@ class AddonNode(Node):
             self.events.publish("accepted", self.last_k, pending[1], self.config.active, self.config.sha256)
 
     def _values(self) -> dict[str, Any]:
-        return {"mode": self.mode, "design_file": self.design_file,
-                "input_timeout_s": self.input_timeout_s, "reference_lockstep": self.reference_lockstep}
+        return {"mode": self.mode, "design_file": self.design_file, "input_timeout_s": self.input_timeout_s,
+                "reference_lockstep": self.reference_lockstep, **self._plugin_values}
 
     def _on_rejected(self, changes: dict[str, Any], reason: str) -> None:
         self.refused_parameter_changes += 1
-        if any(name in changes for name in SWITCH_PARAMETERS):
+        if any(name in changes for name in self._switch_parameters):
             self.events.publish("rejected", self.last_k, SwitchRequest.of(changes, self._values()),
                                 self.config.active, self.config.sha256, reason=reason)
 
     def _on_switch(self, m: ControllerSwitch) -> None:
-        """Follow the stabilizer's controller (for the pairing check)."""
+        """Follow the stabilizer's controller: the pairing check of the add-on held or running."""
         if m.node != STABILIZER_NODE:
             return
         if m.event in ("started", "applied"):
+            changed = self._stabilizer != (m.active, m.active_sha256)
             self._stabilizer, self._stabilizer_pending = (m.active, m.active_sha256), ""
-            self._check_running_pairing()
+            if self.pairing == "waiting" or (changed and self.pairing == "paired"):
+                self._hold_for_pairing()
         elif m.event == "accepted" and "controller_file" in m.parameters:
             self._stabilizer_pending = m.new_values[list(m.parameters).index("controller_file")]
 
-    def _check_running_pairing(self) -> None:
-        """Say so (once per stabilizer controller) when the running design is not paired with it."""
-        config = self.config
-        if config.design is None or self._stabilizer is None or self._pairing_warned == self._stabilizer[1]:
-            return
-        try:
-            require_controller_pairing(config.design, config.design_file, self._stabilizer[1], self._stabilizer[0])
-        except AddonFileError as err:
-            self._pairing_warned = self._stabilizer[1]
-            self.get_logger().error(f"the running {config.mode} add-on does not fit the stabilizer: {err}; "
-                                    "switch it off or to a design for that controller")
+    def _check_timeouts(self) -> None:
+        self._check_queue()
+        if self.pairing == "waiting" and \
+                (self._steady.now().nanoseconds - self._pairing_since) * 1e-9 > self.pairing_timeout_s:
+            self.pairing = "timed out"
+            self.pairing_reason = (f"no started/applied event from {STABILIZER_NODE} on {SWITCH_TOPIC} within "
+                                   f"pairing_timeout_s = {self.pairing_timeout_s:g} s, so the pairing with its "
+                                   "controller cannot be checked; set mode again once the stabilizer runs")
+            self._refuse_pairing(self.pairing_reason)
 
     # --- per sample -----------------------------------------------------------------------------
 
@@ -301,11 +385,22 @@ class AddonNode(Node):
             self._drain()
 
     def _process(self, k: int, y: np.ndarray) -> None:
-        switched = self._pending
+        switched, state = self._pending, ""
         if switched is not None:
             self.config, self._pending = switched[0], None
-            self.handover.switch(self.config.addon)
             self.switches.append((k, self.mode))
+            self.handover.switch(None)  # the outgoing add-on fades out; the incoming one is judged
+            self.pairing = "off"
+            state, _ = self._pairing_of(self.config)
+            self._go_live = state == "paired"
+        if self._go_live:  # proven paired: from rest at this sample boundary
+            self._go_live = False
+            self.handover.switch(self.config.addon)
+            self.live_from = k + 1
+            self.pairing, self.pairing_reason = "paired", ""
+            if switched is None:
+                self.get_logger().info(f"{self.config.active} paired with {STABILIZER_NODE}'s controller "
+                                       f"{self._stabilizer[0]}: live from sample {k + 1}")
         if self.handover.active is None and not self.handover.fading:
             c = self._zero
         elif not np.all(np.isfinite(y)):
@@ -319,8 +414,10 @@ class AddonNode(Node):
         self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
         self.last_k = k
         self.processed += 1
-        if switched is not None:  # after the correction: the event is not on the loop's path
+        if switched is not None:  # after the correction: the events are not on the loop's path
             self.events.publish("applied", k + 1, switched[1], self.config.active, self.config.sha256)
+            if state in ("waiting", "rejected"):
+                self._hold_for_pairing()  # starts the wait, or reports the refusal
 
     # --- health ---------------------------------------------------------------------------------
 
@@ -328,19 +425,23 @@ class AddonNode(Node):
         counts = (self.late_references, self.refused_inputs)
         troubled = counts != self._reported
         self._reported = counts
-        pairing = ("unchecked" if self._stabilizer is None or self.config.design is None else
-                   "paired" if self.config.design.metadata.get("provenance", {}).get("controller_sha256")
-                   == self._stabilizer[1] else "not paired")
         message = f"{self.config.active}, sample {self.last_k}"
+        held = self.pairing in ("rejected", "timed out")
+        if self.pairing == "waiting":
+            message += f" (held at zero: waiting for {STABILIZER_NODE}'s controller)"
+        elif held:
+            message += f" (held at zero: {self.pairing_reason})"
         if troubled:
             message += " (references late or inputs refused)"
-        return Health(WARN if troubled else OK, message, {
+        return Health(ERROR if held else WARN if troubled else OK, message, {
             "mode": self.mode, "design_file": self.design_file, "design_sha256": self.config.sha256,
             "samples_processed": self.processed, "last_sample": self.last_k,
             "late_references": self.late_references, "stale_samples": self.stale_samples,
             "refused_inputs": self.refused_inputs, "refused_parameter_changes": self.refused_parameter_changes,
             "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
-            "switch_pending": self._pending is not None, "stabilizer_pairing": pairing})
+            "switch_pending": self._pending is not None, "stabilizer_pairing": self.pairing,
+            "pairing_reason": self.pairing_reason, "live": self.handover.active is not None,
+            "live_from_sample": self.live_from})
 
 
 def main(argv: list[str] | None = None) -> int:

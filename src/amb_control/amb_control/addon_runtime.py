@@ -1,0 +1,134 @@
+"""The add-ons' runtime objects (ch. 3, sec. 4.4): the plug-in loop ``v = X (e + z^-m v)``,
+``c = F v`` of eq. 3.4/3.9/3.17 one sample per ``step()``, and the bumpless handover between
+add-ons. Both follow the runtime protocol ``step(y, r, out=)`` / ``reset()``
+(``amb_control.addons.plugin.AddonRuntime``); the add-on node and the offline closed loop run the
+same objects."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from amb_control.errors import DesignError
+from amb_control.internal_model import InternalModel
+
+if TYPE_CHECKING:
+    import control
+
+    from amb_control.addons.plugin import AddonRuntime
+
+
+class RepetitiveAddon:
+    """Runs ``v = X (e + z^-m v)``, ``c = F v`` one sample per ``step()`` (``amb_control.internal_model``).
+
+    ``step(y_k, r_k)`` returns the correction for sample k+1, computed from data up to k. The state
+    is a ring of the last m values of v, a delay line of d samples, X0's state per axis and F's
+    state; each step is a few small matrix products.
+    """
+
+    def __init__(self, F: control.StateSpace, model: InternalModel) -> None:
+        p = F.noutputs
+        if F.ninputs != p:
+            raise DesignError(f"F must be square, got {F.noutputs}x{F.ninputs}")
+        self.kind = model.kind
+        self.preview = m = model.preview
+        self.delay = d = model.delay
+        A0, B0, C0, D0 = (np.asarray(x, float) for x in (model.x0.A, model.x0.B, model.x0.C, model.x0.D))
+        n0 = A0.shape[0]
+        self._M0 = np.ascontiguousarray(np.block([[A0, B0], [C0, D0]]))  # [x0'; v] = M0 [x0; t]
+        AF, BF, CF, DF = (np.asarray(x, float) for x in (F.A, F.B, F.C, F.D))
+        nF = AF.shape[0]
+        self._MF = np.ascontiguousarray(np.block([[AF, BF], [CF, DF]]))  # [xF'; c] = MF [xF; v]
+        self._n0, self._nF, self._p = n0, nF, p
+        self._v = np.zeros((m + 1, p))   # v_{k-m} .. v_k, ring indexed by k mod (m+1)
+        self._s = np.zeros((d, p))       # s_{k-d+1} .. s_k, ring indexed by k mod d
+        self._x0t = np.zeros((n0 + 1, p))  # [x0; t] per axis (columns)
+        self._x0n = np.zeros((n0 + 1, p))
+        self._xFv = np.zeros(nF + p)     # [xF; v]
+        self._xFn = np.zeros(nF + p)
+        self._e = np.zeros(p)
+        self.k = 0
+
+    def reset(self) -> None:
+        for a in (self._v, self._s, self._x0t, self._x0n, self._xFv, self._xFn):
+            a[:] = 0.0
+        self.k = 0
+
+    def step(self, y, r=None, out: np.ndarray | None = None) -> np.ndarray:
+        """Take ``y_k`` and ``r_k`` (m); return ``c_{k+1}`` (m)."""
+        k, m, d = self.k, self.preview, self.delay
+        e = self._e
+        if r is None:
+            np.negative(y, out=e)
+        else:
+            np.subtract(r, y, out=e)
+        ring = self._v
+        s = self._s[k % d]
+        np.add(e, ring[(k - m) % (m + 1)], out=s)        # s_k = e_k + v_{k-m}
+        n0 = self._n0
+        self._x0t[n0] = self._s[(k + 1) % d]             # t_{k+1} = s_{k+1-d}
+        np.dot(self._M0, self._x0t, out=self._x0n)
+        self._x0t[:n0] = self._x0n[:n0]
+        v_next = self._x0n[n0]                           # v_{k+1}
+        ring[(k + 1) % (m + 1)] = v_next
+        nF = self._nF
+        self._xFv[nF:] = v_next
+        np.dot(self._MF, self._xFv, out=self._xFn)
+        self._xFv[:nF] = self._xFn[:nF]
+        self.k = k + 1
+        c = self._xFn[nF:]
+        if out is None:
+            return c.copy()
+        out[:] = c
+        return out
+
+
+class AddonHandover:
+    """Switches add-ons without a bump (sec. 4.4: the add-on is disconnected, the LQGi stays).
+
+    A correction that stops at once leaves the LQGi's integrators holding part of a
+    millimetre-sized oscillating integral: on the rig, switching the repetitive add-on off at
+    200 Hz this way gave a 66 um transient against the LQGi's steady 16 um. So the outgoing add-on
+    keeps running and its correction fades out with a raised cosine over ``fade_samples`` (20 ms
+    gave 16.7 um), while the incoming one starts from rest and adds its own. ``None`` is "off".
+    """
+
+    def __init__(self, active: "AddonRuntime | None" = None, fade_samples: int = 200) -> None:
+        if fade_samples < 1:
+            raise DesignError(f"fade_samples must be >= 1, got {fade_samples}")
+        self.active = active
+        self.fade_samples = fade_samples
+        self._fading: list[list] = []   # [add-on, samples faded so far]
+        self._c = None
+
+    @property
+    def fading(self) -> bool:
+        return bool(self._fading)
+
+    def switch(self, new: "AddonRuntime | None") -> None:
+        """From the next step on, ``new`` runs (from rest) and the active one fades out."""
+        if self.active is not None:
+            self._fading.append([self.active, 0])
+        self.active = new
+
+    def step(self, y, r=None, out: np.ndarray | None = None) -> np.ndarray:
+        """``c_{k+1}`` from y_k and r_k, like ``RepetitiveAddon.step``."""
+        p = len(y)
+        c = out if out is not None else np.zeros(p)
+        if self.active is not None:
+            self.active.step(y, r, out=c)
+        else:
+            c[:] = 0.0
+        if self._fading:
+            n = self.fade_samples
+            buf = np.zeros(p) if self._c is None or len(self._c) != p else self._c
+            self._c = buf
+            for item in self._fading:
+                item[1] += 1
+                weight = 0.5 * (1.0 + math.cos(math.pi * min(item[1], n) / n))
+                item[0].step(y, r, out=buf)
+                c += weight * buf
+            self._fading = [item for item in self._fading if item[1] < n]
+        return c

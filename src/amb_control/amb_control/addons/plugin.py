@@ -1,0 +1,100 @@
+"""The add-on plug-in interface: what one kind of add-on controller brings (figs. 3.1, 5.1, 6.1, 7.2).
+
+An add-on shapes the reference of the stabilized loop: it sees ``y_k`` and ``r_k`` and answers with
+the correction ``c_{k+1}`` (DESIGN.md, "One sample, k"). A kind is found by name through the
+registry (``amb_control.addons.registry``) and brings:
+
+- ``kind``: the name of the add-on node's ``mode`` and of ``design <kind>``;
+- ``parameters``: node parameters of its own, if any, declared by the add-on node as
+  ``<kind>.<name>`` and handed to ``runtime`` (a change is a switch: validated, then applied at a
+  sample boundary without a bump);
+- its design: ``add_design_arguments`` (the command line of ``design <kind>``) and ``design``
+  (runs it and writes the design file);
+- ``load``: read and validate its design file, without python-control (the node loads while the
+  rotor spins); the design it returns carries the file's ``metadata``, whose ``provenance`` names
+  the controller it was designed for (``controller_sha256``);
+- ``require_live``: the kind's own checks before a design goes live (for the plug-in repetitive
+  family the small-gain condition of eq. 3.2/3.11 as recorded and the robust peak against W_r of
+  eq. 3.8); the pairing with the stabilizer's controller is not the plug-in's to skip: the node
+  checks it for every kind (``addon_file.require_controller_pairing`` on that provenance), since
+  an add-on shapes the reference of one LQGi's loop;
+- ``runtime``: the object that runs, with the runtime protocol ``step(y, r, out=)`` and ``reset()``.
+
+Plug-in modules are algorithm modules: no rclpy, and python-control only inside functions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from amb_driver.framework.parameter_spec import ParameterSpec
+
+Progress = Callable[[str], None]
+
+
+class AddonRuntime(Protocol):
+    """A running add-on: ``step(y_k, r_k)`` returns ``c_{k+1}`` from data up to k (into ``out`` when
+    given, preallocated by the caller); ``reset()`` returns it to rest."""
+
+    def step(self, y: np.ndarray, r: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class DesignOutcome:
+    """What ``design <kind>`` reports: ``figures`` (the JSON object of ``--json``, with the written
+    file under ``addon_file``) and ``text`` (the one-line summary otherwise)."""
+
+    figures: dict[str, Any]
+    text: str
+
+
+class AddonPlugin(ABC):
+    """One kind of add-on (module docstring). Subclasses set ``kind`` and ``summary`` and may set
+    ``parameters``; a module registers one instance, ``PLUGIN``, in setup.py's entry points."""
+
+    kind: ClassVar[str]
+    summary: ClassVar[str]
+    parameters: ClassVar[tuple[ParameterSpec, ...]] = ()
+
+    def parameter_name(self, spec: ParameterSpec) -> str:
+        """The node parameter of ``spec``: ``<kind>.<name>``."""
+        return f"{self.kind}.{spec.name}"
+
+    def default_values(self) -> dict[str, Any]:
+        """This kind's ``parameters`` at their defaults, by spec name (what ``runtime`` takes)."""
+        return {spec.name: spec.default for spec in self.parameters}
+
+    @abstractmethod
+    def add_design_arguments(self, parser: argparse.ArgumentParser) -> None:
+        """Add the arguments of ``design <kind>`` (``--out`` and ``--json`` among them)."""
+
+    @abstractmethod
+    def design(self, args: argparse.Namespace, log: Progress) -> DesignOutcome:
+        """Run ``design <kind>`` with the parsed ``args``: design, write ``args.out``, report.
+
+        Raises ``UsageError`` for unusable arguments or input files, an ``AmbControlError`` when
+        the design fails."""
+
+    @abstractmethod
+    def load(self, path: str | os.PathLike, expected_Ts: float | None = None) -> Any:
+        """The design file at ``path``, validated, as ``runtime`` takes it; ``AmbControlError``
+        (naming the file and the field) if it is malformed, has another sample time or holds no
+        design of this kind."""
+
+    @abstractmethod
+    def require_live(self, design: Any, path: str | os.PathLike) -> None:
+        """Refuse (``AmbControlError`` with the reason) a loaded design that must not go live."""
+
+    @abstractmethod
+    def runtime(self, design: Any, values: Mapping[str, Any]) -> AddonRuntime:
+        """The runtime object for ``design``, from rest; ``values`` are this kind's ``parameters``
+        by their spec names."""
