@@ -10,15 +10,16 @@ import math
 import numpy as np
 import pytest
 
-from amb_msgs.msg import BearingSensors, PositionReference, ReferenceCorrection
+from amb_msgs.msg import BearingSensors, ControllerSwitch, PositionReference, ReferenceCorrection
 from amb_control.addon_file import load_addon_design
 from amb_driver.closed_loop import simulate_closed_loop
-from amb_control.lqgi import LQGiController
+from amb_control.lqgi import LQGiController, file_sha256
+from amb_control.nodes.switch_events import STABILIZER_NODE, SWITCH_TOPIC
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.addon_runtime import RepetitiveAddon
 from amb_bringup.cli.experiment import orbit as experiment_orbit
 from amb_driver.framework.node_processes import NodeProcess
-from amb_driver.framework.qos import MONITOR_QOS, SAMPLE_QOS
+from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.framework.wire import unpack_sensor_sample
 from amb_driver.rig import AXES, load_rig
 from amb_driver.framework.sample_inputs import sample_stamp
@@ -36,6 +37,12 @@ def test_addon_node_answers_k_plus_one_and_refuses_bad_parameters(addon_file, tm
     got: dict[int, tuple] = {}
     sensors_pub = probe.node.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
     ref_pub = probe.node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
+    # The probe stands in for the stabilizer: its latched started event proves the pairing (the
+    # add-on holds its correction at zero, and its first sample, until one does).
+    switch_pub = probe.node.create_publisher(ControllerSwitch, SWITCH_TOPIC, EVENT_QOS)
+    controller = addon_file["controller"]
+    switch_pub.publish(ControllerSwitch(node=STABILIZER_NODE, event="started", active=str(controller),
+                                        active_sha256=file_sha256(controller)))
     probe.node.create_subscription(ReferenceCorrection, "/amb/addon/correction",
                                    lambda m: got.setdefault(m.sample, (np.array(m.correction), m.controller,
                                                                      (m.header.stamp.sec, m.header.stamp.nanosec))),

@@ -6,8 +6,8 @@ registry (``amb_control.addons.registry``) and brings:
 
 - ``kind``: the name of the add-on node's ``mode`` and of ``design <kind>``;
 - ``parameters``: node parameters of its own, if any, declared by the add-on node as
-  ``<kind>.<name>`` and handed to ``runtime`` (a change is a switch: validated, then applied at a
-  sample boundary without a bump);
+  ``<kind>.<name>`` and handed to ``runtime`` (a change while the kind runs or is asked for is a
+  switch: validated, then applied at a sample boundary without a bump);
 - its design: ``add_design_arguments`` (the command line of ``design <kind>``) and ``design``
   (runs it and writes the design file);
 - ``load``: read and validate its design file, without python-control (the node loads while the
@@ -75,7 +75,8 @@ class AddonPlugin(ABC):
 
     @abstractmethod
     def add_design_arguments(self, parser: argparse.ArgumentParser) -> None:
-        """Add the arguments of ``design <kind>`` (``--out`` and ``--json`` among them)."""
+        """Add the arguments of ``design <kind>``; ``design`` itself adds ``--out`` (the file to
+        write) and ``--json`` to every kind."""
 
     @abstractmethod
     def design(self, args: argparse.Namespace, log: Progress) -> DesignOutcome:

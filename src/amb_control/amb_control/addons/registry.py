@@ -26,12 +26,19 @@ ENTRY_POINT_GROUP = "amb_control.addons"
 OFF = "off"
 
 
+def _order(ep: EntryPoint) -> tuple[bool, str]:
+    """amb_control's own kinds first, then the others; by name within each (setuptools writes a
+    group's lines sorted, and the order of distributions follows sys.path, so neither is kept)."""
+    dist = getattr(ep.dist, "name", "") or ""
+    return dist.replace("-", "_").lower() != "amb_control", ep.name
+
+
 @lru_cache(maxsize=8)
 def _entry_points(path: tuple[str, ...]) -> dict[str, EntryPoint]:
     """The group's entry points by kind on ``path`` (the cache key: sys.path as it was), in the
-    order of their distributions on the path and of their lines."""
+    order of ``_order``."""
     found: dict[str, EntryPoint] = {}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
+    for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=_order):
         seen = found.get(ep.name)
         if seen is None:
             if ep.name == OFF:
@@ -49,7 +56,7 @@ def _registered() -> dict[str, EntryPoint]:
 
 
 def addon_kinds() -> tuple[str, ...]:
-    """The registered kinds, amb_control's own first (in the order setup.py lists them)."""
+    """The registered kinds: amb_control's own first, then the others, by name within each."""
     return tuple(_registered())
 
 

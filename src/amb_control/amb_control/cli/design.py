@@ -32,7 +32,7 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -50,7 +50,7 @@ from amb_control.addons.registry import addon_plugin, addon_plugins
 from amb_control.errors import AddonPluginError, AmbControlError, ControllerFileError, DesignParamsError
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, file_sha256, save_design
-from amb_ident.model_file import SystemMatrices, load_model, save_model
+from amb_ident.model_file import load_model, save_model
 from amb_driver.framework.arguments import CliParser, UsageError
 from amb_driver.errors import AmbDriverError
 from amb_ident.errors import AmbIdentError, ReductionError

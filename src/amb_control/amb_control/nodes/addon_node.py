@@ -23,13 +23,18 @@ and the running add-on, the parameter values and any pending switch stay as they
 No check is skipped because the nodes start together. Until the stabilizer's event has been heard
 the pairing is unproven, and the add-on's correction is held at zero (``stabilizer_pairing``
 ``waiting`` in diagnostics); it goes live, from rest at a sample boundary, once an event proves the
-pairing. An event naming another controller refuses it: the add-on stays at zero (a running one
+pairing. The first sensor sample waits for that judgement (as ``reference_lockstep`` waits for a
+reference), up to ``pairing_timeout_s``: a lockstep stabilizer waits without limit for the add-on's
+first correction, so on the graph the paired add-on runs from the first sample as it does offline,
+whichever node's discovery came first; once it has published, a wait (a switch asked for before the
+stabilizer was ever heard) publishes zeros. An event naming another controller refuses it: the add-on stays at zero (a running one
 fades out) and a ``rejected`` event on /amb/switch and the diagnostics say why (``rejected``). No
 event within ``pairing_timeout_s`` of wall time leaves it at zero too, reported the same way
 (``timed out``). Either way it stays at zero until ``mode`` or ``design_file`` is set again.
 
 A kind's own parameters (``AddonPlugin.parameters``) are declared as ``<kind>.<name>``; setting one
-is a switch like ``mode``: validated by building the add-on, then applied at a sample boundary.
+of the kind that runs, or with ``mode`` asking for it, is a switch like ``mode`` (validated by
+building the add-on, applied at a sample boundary); one of another kind is kept for when it runs.
 
 ``mode = off`` needs no design and no check, so the add-on can always be switched off (the fault
 monitor does so with ``change_reason = "fault_monitor: <code>"``). An accepted change takes effect at
@@ -105,7 +110,8 @@ def addon_parameters() -> list[ParameterSpec]:
         ParameterSpec("pairing_timeout_s", float, 30.0,
                       "wall time an add-on waits, its correction held at zero, for amb_stabilizer's "
                       "started/applied event on /amb/switch to prove the pairing; past it the add-on stays "
-                      "at zero until it is asked for again", lo=0.1, hi=600.0),
+                      "at zero until it is asked for again. The first sample waits for it too: below the "
+                      "driver's startup_timeout_s (120 s), which covers it", lo=0.1, hi=100.0),
         ParameterSpec("fade_s", float, 0.02, "an outgoing add-on's correction fades out over this time "
                       "(raised cosine), s; a cut would leave the LQGi's integrators a bump", lo=1e-4, hi=1.0),
         ParameterSpec(CHANGE_REASON, str, "",
@@ -141,8 +147,8 @@ class AddonNode(Node):
             specs = addon_parameters()
         except AddonPluginError as err:  # a registered plug-in that does not load: say which
             raise StartupParameterError(str(err)) from err
-        self._plugin_parameters = tuple(s.name for s in specs if "." in s.name and s.name.split(".")[0]
-                                        in addon_kinds())
+        self._plugin_parameters = tuple(plugin.parameter_name(spec) for plugin in addon_plugins()
+                                        for spec in plugin.parameters)
         self._switch_parameters = SWITCH_PARAMETERS + self._plugin_parameters
         params = declare_specs(self, specs, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
@@ -255,7 +261,7 @@ class AddonNode(Node):
         state, reason = self._pairing_of(self.config)
         was = self.pairing
         self.pairing, self.pairing_reason = state, reason
-        self._go_live = state == "paired"
+        self._go_live = state == "paired" and self.handover.active is not self.config.addon  # not live yet
         if state == "waiting" and was != "waiting":
             self._pairing_since = self._steady.now().nanoseconds
             self.get_logger().info(f"{self.config.active}: correction held at zero until {STABILIZER_NODE}'s "
@@ -276,12 +282,15 @@ class AddonNode(Node):
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         """Validate everything first, then apply: a rejected change leaves the node as it was."""
         pending = None
-        if any(name in changes for name in self._switch_parameters):
-            values = {**self._plugin_values, **{k: v for k, v in changes.items() if k in self._plugin_parameters}}
-            config = self._configure(changes.get("mode", self.mode), changes.get("design_file", self.design_file),
+        values = {**self._plugin_values, **{k: v for k, v in changes.items() if k in self._plugin_parameters}}
+        mode = changes.get("mode", self.mode)
+        # a kind's own parameter switches only while that kind runs or is asked for; else it is kept
+        if any(name in changes for name in SWITCH_PARAMETERS) or \
+                any(name.startswith(f"{mode}.") for name in changes if name in self._plugin_parameters):
+            config = self._configure(mode, changes.get("design_file", self.design_file),
                                      values)  # ValueError: rejected
             pending = (config, SwitchRequest.of(changes, self._values()))
-            self._plugin_values = values
+        self._plugin_values = values
         if "input_timeout_s" in changes:
             self.input_timeout_s = changes["input_timeout_s"]
         if "pairing_timeout_s" in changes:
@@ -315,6 +324,7 @@ class AddonNode(Node):
             self._stabilizer, self._stabilizer_pending = (m.active, m.active_sha256), ""
             if self.pairing == "waiting" or (changed and self.pairing == "paired"):
                 self._hold_for_pairing()
+                self._drain()  # a first sample waiting for the pairing goes now
         elif m.event == "accepted" and "controller_file" in m.parameters:
             self._stabilizer_pending = m.new_values[list(m.parameters).index("controller_file")]
 
@@ -327,6 +337,7 @@ class AddonNode(Node):
                                    f"pairing_timeout_s = {self.pairing_timeout_s:g} s, so the pairing with its "
                                    "controller cannot be checked; set mode again once the stabilizer runs")
             self._refuse_pairing(self.pairing_reason)
+            self._drain()
 
     # --- per sample -----------------------------------------------------------------------------
 
@@ -362,9 +373,13 @@ class AddonNode(Node):
         self._queue.append((k, np.array(positions, dtype=float), self._steady.now().nanoseconds))
         self._drain()
 
+    def _first_awaits_pairing(self) -> bool:
+        """Before its first correction the node waits for the pairing to be judged (module docstring)."""
+        return self.pairing == "waiting" and self.processed == 0
+
     def _ready(self, k: int) -> bool:
-        return not (self.reference_lockstep and self._reference_waiting and k > self._first_k
-                    and not self.reference.has(k))
+        return not (self._first_awaits_pairing() or self.reference_lockstep and self._reference_waiting
+                    and k > self._first_k and not self.reference.has(k))
 
     def _drain(self) -> None:
         while self._queue and self._ready(self._queue[0][0]):
@@ -372,8 +387,9 @@ class AddonNode(Node):
             self._process(k, y)
 
     def _check_queue(self) -> None:
-        # No timeout before the first reference: its link may still be matching.
-        if self._queue and self._reference_seen and \
+        # No timeout before the first reference (its link may still be matching), nor while the
+        # first sample waits for the pairing (bounded by pairing_timeout_s).
+        if self._queue and self._reference_seen and not self._first_awaits_pairing() and \
                 (self._steady.now().nanoseconds - self._queue[0][2]) * 1e-9 > self.input_timeout_s:
             k, y, _ = self._queue.popleft()
             self.late_references += 1
