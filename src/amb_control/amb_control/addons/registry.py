@@ -16,10 +16,13 @@ from __future__ import annotations
 
 import sys
 from functools import lru_cache
-from importlib.metadata import EntryPoint, entry_points
+from typing import TYPE_CHECKING
 
 from amb_control.addons.plugin import AddonPlugin
 from amb_control.errors import AddonPluginError
+
+if TYPE_CHECKING:  # imported where the entry points are read: the nodes that only need OFF need none
+    from importlib.metadata import EntryPoint
 
 ENTRY_POINT_GROUP = "amb_control.addons"
 #: The add-on node's mode without an add-on; not a kind, never registered.
@@ -37,6 +40,8 @@ def _order(ep: EntryPoint) -> tuple[bool, str]:
 def _entry_points(path: tuple[str, ...]) -> dict[str, EntryPoint]:
     """The group's entry points by kind on ``path`` (the cache key: sys.path as it was), in the
     order of ``_order``."""
+    from importlib.metadata import entry_points
+
     found: dict[str, EntryPoint] = {}
     for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=_order):
         seen = found.get(ep.name)
@@ -62,6 +67,8 @@ def addon_kinds() -> tuple[str, ...]:
 
 @lru_cache(maxsize=None)
 def _load(name: str, value: str) -> AddonPlugin:
+    from importlib.metadata import EntryPoint
+
     ep = EntryPoint(name, value, ENTRY_POINT_GROUP)
     try:
         plugin = ep.load()

@@ -52,6 +52,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus
+from amb_control.addons.registry import OFF
 from amb_control.errors import AmbControlError, ControllerFileError, ThresholdFileError
 from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OBSERVER_SETTLE_S, OK, WARN, FaultLatch,
                                          ResidualDesign, ResidualDetector, ResidualSettings, Verdict,
@@ -446,7 +447,7 @@ class FaultMonitorNode(Node):
         reason = f"fault_monitor: {v.code} at sample {k}"
         self.get_logger().error(f"FAULT latched at sample {k} ({v.code}); falling back to the LQGi alone")
         if self.params["addon_node"]:
-            self._set_remote(self.params["addon_node"], {"mode": "off", "change_reason": reason})
+            self._set_remote(self.params["addon_node"], {"mode": OFF, "change_reason": reason})
         if self.params["driver_node"] and self.params["spin_down_on_fault"]:
             self._set_remote(self.params["driver_node"], {"spin_setpoint_hz": 0.0})
 

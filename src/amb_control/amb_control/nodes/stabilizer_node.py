@@ -53,6 +53,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionReference, ReferenceCorrection
+from amb_control.addons.registry import OFF
 from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import BumplessTransfer, LQGiController, file_sha256, load_controller_robust
@@ -185,7 +186,7 @@ class StabilizerNode(Node):
     def _addon_active(self) -> str:
         """The add-on's mode if it is active (module docstring), else ""."""
         mode = self._addon_mode
-        if not mode or mode == "off":
+        if not mode or mode == OFF:
             return ""
         wall, sample = self._addon_heard
         recent = time.monotonic() - wall < ADDON_ACTIVE_WALL_S or self.last_answered - sample < ADDON_ACTIVE_SAMPLES
