@@ -89,10 +89,11 @@ class AddonHandover:
     """Switches add-ons without a bump (sec. 4.4: the add-on is disconnected, the LQGi stays).
 
     A correction that stops at once leaves the LQGi's integrators holding part of a
-    millimetre-sized oscillating integral: on the rig, switching the repetitive add-on off at
-    200 Hz this way gave a 66 um transient against the LQGi's steady 16 um. So the outgoing add-on
-    keeps running and its correction fades out with a raised cosine over ``fade_samples`` (20 ms
-    gave 16.7 um), while the incoming one starts from rest and adds its own. ``None`` is "off".
+    millimetre-sized oscillating integral, a transient several times the LQGi's steady error
+    (docs/architecture.md, "Faults and fallbacks", has the figures). So the outgoing add-on keeps
+    running and its correction fades out with a raised cosine over ``fade_samples``, while the
+    incoming one starts from rest and adds its own. ``None`` is "off". Any runtime object of the
+    protocol (``AddonRuntime``) can be handed over, whatever its kind.
     """
 
     def __init__(self, active: "AddonRuntime | None" = None, fade_samples: int = 200) -> None:

@@ -81,8 +81,8 @@ def hinf_norm(sys: control.StateSpace) -> float:
     ``control.norm`` returns inf for any pole within 1e-5 of the unit circle, which the lightly damped
     housing mode of the closed loop (|z| = 0.9996) comes close to; AB13DD itself handles it. A
     discrete-time system is handed to AB13DD as its bilinear (Cayley) image in continuous time, which
-    has the same norm and which AB13DD computes an order of magnitude faster (0.7 s against 9.8 s for
-    the 256 states of the add-on's model matching, to 1e-10 of each other).
+    has the same norm and which AB13DD computes an order of magnitude faster
+    (``benchmarks/controller_step.py`` times the two side by side on the add-on's model matching).
     """
     import control
 
