@@ -99,7 +99,6 @@ class ErrorNotchPlugin(AddonPlugin):
 
     def design(self, args: argparse.Namespace, log: Progress) -> DesignOutcome:
         from amb_control.lqgi import file_sha256, load_controller_checked
-        from amb_ident.model_file import write_npz
 
         Ts = load_controller_checked(args.controller).Ts
         if not 0.0 < args.notch_hz < 0.5 / Ts:
@@ -107,14 +106,19 @@ class ErrorNotchPlugin(AddonPlugin):
         if not 0.0 < args.radius < 1.0:
             raise UsageError(f"--radius {args.radius}: must be in (0, 1)")
         b, a = notch_coefficients(args.notch_hz, args.radius, Ts)
-        meta = {"kind": FILE_KIND, "format_version": FILE_VERSION, "sample_time_s": Ts,
-                "notch_hz": args.notch_hz, "radius": args.radius, "peak_gain": notch_peak(b, a),
+        meta = {"notch_hz": args.notch_hz, "radius": args.radius, "peak_gain": notch_peak(b, a),
                 "provenance": {"tool": f"design {KIND}", "controller_file": str(args.controller),
                                "controller_sha256": file_sha256(args.controller)}}
-        path = write_npz(args.out, {"Ts": np.array(Ts), "b": b, "a": a}, meta)
+        path = self.save(args.out, NotchDesign(b, a, Ts, meta))
         log(f"{KIND} written to {path}")
         figures = {"addon_file": str(path), "notch_hz": args.notch_hz, "peak_gain": meta["peak_gain"]}
         return DesignOutcome(figures, f"{KIND} add-on written to {path}")
+
+    def save(self, path, design: NotchDesign) -> Path:
+        from amb_ident.model_file import write_npz
+
+        meta = {**design.metadata, "kind": FILE_KIND, "format_version": FILE_VERSION, "sample_time_s": design.Ts}
+        return write_npz(path, {"Ts": np.array(design.Ts), "b": design.b, "a": design.a}, meta)
 
     def load(self, path, expected_Ts: float | None = None) -> NotchDesign:
         from amb_ident.model_file import check_format, expect_sample_time, read_npz, sample_time_field

@@ -137,7 +137,7 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
                        "model_sha256": file_sha256(model_file)},
     }
     norms[kind] = analysis.stability_norm  # eq. 3.2/3.11 of these very arrays (analyze_addon)
-    path = save_addon_design(out, AddonDesign(inversion.F, G, models, metadata), norms)
+    path = plugin.save(out, AddonDesign(inversion.F, G, models, metadata), norms)
     plot = None
     if plots:
         from amb_control.addon_plots import plot_addon_analysis
@@ -212,6 +212,11 @@ class InternalModelPlugin(AddonPlugin):
                 f"(LQGi alone {result['lqgi_robust_peak']:.3f}), preview m = {result['preview']}, "
                 f"rig {'stable' if result['rig_stable'] else 'UNSTABLE'} at {args.speeds} Hz")
         return DesignOutcome(result, text)
+
+    def save(self, path: str | os.PathLike, design: AddonDesign, norms: Mapping[str, float] | None = None) -> Path:
+        """The add-on file (``save_addon_design``: the small-gain norms computed from the arrays, or
+        ``norms`` known for exactly these arrays, sealed with the recorded figures)."""
+        return save_addon_design(path, design, norms)
 
     def load(self, path: str | os.PathLike, expected_Ts: float | None = None) -> AddonDesign:
         """The add-on file as plain matrices (no python-control), checked as ``load_addon_design``

@@ -9,8 +9,8 @@ registry (``amb_control.addons.registry``) and brings:
   ``<kind>.<name>`` and handed to ``runtime`` (a change while the kind runs or is asked for is a
   switch: validated, then applied at a sample boundary without a bump);
 - its design: ``add_design_arguments`` (the command line of ``design <kind>``) and ``design``
-  (runs it and writes the design file);
-- ``load``: read and validate its design file, without python-control (the node loads while the
+  (runs it and writes the design file through ``save``);
+- ``save`` and ``load``: write, and read and validate, its design file, without python-control (the node loads while the
   rotor spins); the design it returns carries the file's ``metadata``, whose ``provenance`` names
   the controller it was designed for (``controller_sha256``);
 - ``require_live``: the kind's own checks before a design goes live (for the plug-in repetitive
@@ -30,6 +30,7 @@ import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
@@ -84,6 +85,11 @@ class AddonPlugin(ABC):
 
         Raises ``UsageError`` for unusable arguments or input files, an ``AmbControlError`` when
         the design fails."""
+
+    @abstractmethod
+    def save(self, path: str | os.PathLike, design: Any) -> Path:
+        """Write ``design`` as this kind's design file (what ``load`` reads back), sealed or checked
+        as the kind requires, with its provenance; returns the path written."""
 
     @abstractmethod
     def load(self, path: str | os.PathLike, expected_Ts: float | None = None) -> Any:
