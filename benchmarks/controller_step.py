@@ -31,8 +31,7 @@ import numpy as np
 
 
 def _default_controller():
-    from amb_control.analysis import current_to_sensor_block
-    from amb_control.analysis import rig_truth
+    from amb_control.analysis import current_to_sensor_block, rig_truth
     from amb_control.lqgi import LQGiController, design_lqgi
     from amb_ident.reduction import balanced_truncation
 
@@ -49,8 +48,7 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=50_000, help="timed steps (default 50000)")
     args = ap.parse_args(argv)
 
-    from amb_control.analysis import current_to_sensor_block
-    from amb_control.analysis import rig_truth
+    from amb_control.analysis import current_to_sensor_block, rig_truth
     from amb_control.lqgi import LQGiController
 
     from amb_control.controller_file import load_controller
