@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     red, _ = pipeline.reduce_model(sys_, dataclasses.replace(settings, reduction=how), o)
                     curve[f"{name}_{how}"][str(o)] = round(max_error(truth, red, freqs), 4)
-                except Exception as exc:  # an order above the truth's minimal order, etc.
+                except Exception as exc:  # noqa: BLE001 - an order above the truth's minimal order, etc.
                     curve[f"{name}_{how}"][str(o)] = None
                     log(f"  order {o} {name} {how}: {exc}")
     timings["order_curve_s"] = time.perf_counter() - t

@@ -65,7 +65,7 @@ def test_addon_node_answers_k_plus_one_and_refuses_bad_parameters(addon_file, tm
             s = BearingSensors(sample=k)
             s.positions = ys[k]
             sensors_pub.publish(s)
-            assert probe.spin_until(lambda: k + 1 in got, 20), f"no correction for {k + 1}\n{node.log_text()}"
+            assert probe.spin_until(lambda k=k: k + 1 in got, 20), f"no correction for {k + 1}\n{node.log_text()}"
 
         # malformed values: each refused with a reason naming the field; the add-on stays
         # (a wrong type too: the spec judges types, see amb_driver/framework/ros_parameters.py)

@@ -93,7 +93,7 @@ def test_without_a_stabilizer_the_addon_waits_its_bound_and_stays_at_zero(addon_
             s = BearingSensors(sample=k)
             s.positions = [1e-6, -1e-6, 2e-6, 0.0]
             sensors.publish(s)
-            assert probe.spin_until(lambda: k + 1 in got, 30), f"no correction for {k + 1}\n{node.log_text()}"
+            assert probe.spin_until(lambda k=k: k + 1 in got, 30), f"no correction for {k + 1}\n{node.log_text()}"
         assert probe.spin_until(lambda: any(e.event == "rejected" for e in events), 10)
     finally:
         node.stop()

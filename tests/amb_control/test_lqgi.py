@@ -277,7 +277,7 @@ def test_match_output_gives_bumpless_transfer(design):
     # After match_output(u), the next step returns u (to rounding, 1e-9 relative).
     c = LQGiController.from_design(design)
     rng = np.random.default_rng(2)
-    for k in range(30):
+    for _ in range(30):
         c.step(1e-7 * rng.standard_normal(4))
     target = np.array([0.1, -0.2, 0.05, 0.3])
     c.match_output(target)

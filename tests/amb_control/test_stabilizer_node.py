@@ -41,7 +41,7 @@ def test_answers_by_index_and_survives_bad_input(controller_file, tmp_path):
             msg = BearingSensors(sample=k)
             msg.positions = y
             sensors_pub.publish(msg)
-            assert probe.spin_until(lambda: k in answers, 20), f"no answer for sample {k}"
+            assert probe.spin_until(lambda k=k: k in answers, 20), f"no answer for sample {k}"
         assert node.running(), node.log_text()
     finally:
         node.stop()
@@ -101,7 +101,7 @@ def test_excitation_lockstep_waits_for_the_samples_excitation(controller_file, t
             probe.spin_for(0.8 if k == 0 else 0.15)
             assert k not in answers, f"sample {k} answered before its excitation"
             excitation(k)
-            assert probe.spin_until(lambda: k in answers, 20), f"no answer for sample {k}"
+            assert probe.spin_until(lambda k=k: k in answers, 20), f"no answer for sample {k}"
         sensors(6)  # the source falls silent: answered after the timeout with x_5 held
         assert probe.spin_until(lambda: 6 in answers, 20)
         sensors(7)  # no longer waiting: answered at once
@@ -110,7 +110,7 @@ def test_excitation_lockstep_waits_for_the_samples_excitation(controller_file, t
         excitation(8)
         for k in (8, 9):
             sensors(k)
-            assert probe.spin_until(lambda: k in answers, 20)
+            assert probe.spin_until(lambda k=k: k in answers, 20)
         sensors(10)
         probe.spin_for(0.2)
         assert 10 not in answers  # waiting again

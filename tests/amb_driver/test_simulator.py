@@ -118,7 +118,7 @@ def test_same_seed_same_run_and_reset(rig):
     assert not np.array_equal(runs[0], runs[2])
     s = Simulator(rig, seed=5)
     s.set_spin(100.0, math.inf)
-    for k in range(50):
+    for _ in range(50):
         s.measure()
         s.step(np.zeros(4))
     s.reset()
@@ -304,7 +304,7 @@ def test_without_control_current_the_rotor_touches_down_and_stays_finite(rig):
     s = Simulator(rig, seed=0)
     s.set_spin(200.0, math.inf)
     first = None
-    for k in range(10000):
+    for _ in range(10000):
         sample = s.measure()
         if sample.touchdown and first is None:
             first = sample.k

@@ -45,14 +45,14 @@ def known_tip_system():
 
 def _augmented(A, B, C, Bw, Cw):
     """The augmented plant of eq. 2.18 as one system: inputs [u; w], outputs [y; z]."""
-    n, m, p, q = A.shape[0], B.shape[1], C.shape[0], Cw.shape[0]
+    m, p, q = B.shape[1], C.shape[0], Cw.shape[0]
     return control.ss(A, np.hstack([B, Bw]), np.vstack([C, Cw]), np.zeros((p + q, m + Bw.shape[1])), TS)
 
 
 def _closed_loop_hammer(A, B, C, Bw, Cw, K):
     """w -> [y; z] with u = -K y, built in the time domain (independent of the fits' formulas)."""
     Ak, Bk, Ck, Dk = (np.asarray(M) for M in (K.A, K.B, K.C, K.D))
-    n, nk = A.shape[0], Ak.shape[0]
+    nk = Ak.shape[0]
     Acl = np.block([[A - B @ Dk @ C, -B @ Ck], [Bk @ C, Ak]])
     Bcl = np.vstack([Bw, np.zeros((nk, Bw.shape[1]))])
     Ccl = np.hstack([np.vstack([C, Cw]), np.zeros((C.shape[0] + Cw.shape[0], nk))])

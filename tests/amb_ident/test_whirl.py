@@ -30,7 +30,7 @@ def test_whirl_split_matches_the_rig(controller_file):
             simulate_closed_loop(sim, ctrl, 2000)
             x = reference_block(p.excitation(), p.n_samples)
             k0 = sim.k
-            run = simulate_closed_loop(sim, ctrl, p.n_samples, reference=lambda k: x[k - k0])
+            run = simulate_closed_loop(sim, ctrl, p.n_samples, reference=lambda k, x=x, k0=k0: x[k - k0])
             assert not run.touchdown and np.abs(run.positions).max() < 20e-6  # a gentle experiment
             records.append(ExcitationRecord(kind="multisine", y=run.positions, u=run.currents, x=x,
                                             Ts=sim.Ts, channels=p.channels, period=p.period,

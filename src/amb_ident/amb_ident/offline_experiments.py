@@ -56,7 +56,7 @@ def simulate_identification_experiments(rig, controller, seed: int = 0, plan: Ex
         x = reference_block(p.excitation(), n)
         k0 = sim.k
         if p.signal != "hammer":
-            run = simulate_closed_loop(sim, controller, n, reference=lambda k: x[k - k0])
+            run = simulate_closed_loop(sim, controller, n, reference=lambda k, x=x, k0=k0: x[k - k0])
             parts = [run]
             w = np.zeros((n, 2))
         else:

@@ -217,7 +217,7 @@ class ResonatorAddOn:
             st = self._st[ch]
             # h: the cascade's output for input 0 (state contribution only)
             y = 0.0
-            for (a1, a2), s_ in zip(self._sec, st):
+            for (_, a2), s_ in zip(self._sec, st):
                 y = a2 * y + s_[0]
             m = ((1.0 - g) * v[ch] - y) / (1.0 + g)
             x = m + v[ch]
