@@ -86,6 +86,10 @@ class GraphSamples:
     make it the slowest process on the machine), and the fault and switch events."""
 
     def __init__(self, logger) -> None:
+        # The codec once, here: the callbacks below run for every message of the loop.
+        from amb_driver.framework import wire
+
+        self.wire = wire
         self.logger = logger
         self.positions: dict[int, np.ndarray] = {}
         self.currents: dict[int, np.ndarray] = {}
@@ -101,14 +105,10 @@ class GraphSamples:
         self.touchdown = False
 
     def _decoded(self, decode, raw: bytes, type_name: str):
-        from amb_driver.framework.wire import decode_or_report
-
-        return decode_or_report(decode, raw, type_name, self.logger)  # logged and skipped if malformed
+        return self.wire.decode_or_report(decode, raw, type_name, self.logger)  # logged and skipped if malformed
 
     def on_sensors(self, raw: bytes) -> None:
-        from amb_driver.framework.wire import unpack_sensor_sample
-
-        m = self._decoded(unpack_sensor_sample, raw, "BearingSensors")
+        m = self._decoded(self.wire.unpack_sensor_sample, raw, "BearingSensors")
         if m is None:
             return
         self.duplicated += m.sample in self.positions
@@ -119,24 +119,18 @@ class GraphSamples:
         self.touchdown |= m.touchdown
 
     def on_currents(self, raw: bytes) -> None:
-        from amb_driver.framework.wire import unpack_currents
-
-        m = self._decoded(unpack_currents, raw, "CoilCurrents")
+        m = self._decoded(self.wire.unpack_currents, raw, "CoilCurrents")
         if m is not None:
             self.duplicated += m[0] in self.currents
             self.currents[m[0]] = np.array(m[1])
 
     def on_reference(self, raw: bytes) -> None:
-        from amb_driver.framework.wire import unpack_reference
-
-        m = self._decoded(unpack_reference, raw, "PositionReference")
+        m = self._decoded(self.wire.unpack_reference, raw, "PositionReference")
         if m is not None:
             self.refs[m[0]] = np.array(m[1])
 
     def on_correction(self, raw: bytes) -> None:
-        from amb_driver.framework.wire import unpack_correction
-
-        m = self._decoded(unpack_correction, raw, "ReferenceCorrection")
+        m = self._decoded(self.wire.unpack_correction, raw, "ReferenceCorrection")
         if m is not None:
             self.duplicated += m[0] in self.corrs
             self.corrs[m[0]] = np.array(m[1])
