@@ -17,7 +17,7 @@ from amb_control.stabilizer import LQGiController, file_sha256
 from amb_control.nodes.switch_events import STABILIZER_NODE, SWITCH_TOPIC
 from amb_control.orbits import OrbitReference, OrbitSettings
 from amb_control.addon_runtime import RepetitiveAddon
-from amb_bringup.cli.experiment import orbit as experiment_orbit
+from amb_bringup.scenario_run import orbit as experiment_orbit
 from amb_driver.framework.node_processes import NodeProcess
 from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.framework.wire import unpack_sensor_sample
