@@ -69,5 +69,6 @@ class GraphProbe:
         return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
 
     def close(self) -> None:
+        self.executor.shutdown()  # a pytest worker makes many probes: none may outlive its test
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)

@@ -110,6 +110,7 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
                     f"not every reader acknowledged this node's last messages within {FINAL_ACK_S:g} s: a "
                     "reader that went away, or Fast DDS's default 3 s heartbeat (FASTRTPS_DEFAULT_PROFILES_FILE "
                     "unset)")
+            executor.shutdown()  # it keeps the node's entities alive until then (experiment_runner.py)
             node.destroy_node()
             rclpy.try_shutdown()
         finally:
