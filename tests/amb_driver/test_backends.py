@@ -258,7 +258,8 @@ def test_a_backend_from_a_test_module_drives_the_unchanged_driver_in_lockstep(tm
                  "disturbances.hum.enabled: backend linear_test has no disturbances; the change is refused"),
                 ({"fault.kind": "sensor_gain"}, "fault.kind: backend linear_test has no fault injection"),
                 ({"spin_setpoint_hz": 100.0}, "spin_setpoint_hz: backend linear_test is a plant without a spin drive"),
-                ({"linear_test.pole": 0.5}, "linear_test.pole: fixed at start-up")):
+                # A start-up parameter's descriptor is read-only (ros_parameters.py): rclpy refuses first.
+                ({"linear_test.pole": 0.5}, "Trying to set a read-only parameter: linear_test.pole.")):
             result, = probe.set_parameters("/amb_driver", values, timeout_s=DISCOVERY_S)
             assert not result.successful and result.reason.startswith(reason), (values, result.reason)
         assert driver.running(), driver.log_text()
