@@ -58,3 +58,17 @@ def test_nothing_times_out_before_an_inputs_first_message():
     g = gate(correction=False)
     g.offer(0, "y0", 0.0)
     assert g.expire(1e6) == [] and g.waiting == 0          # the excitation source never published
+
+
+def test_a_pause_holds_everything_and_its_time_does_not_count_against_a_timeout():
+    g = gate(excitation=False)
+    g.put("correction", 0, [0.0])                          # seen: its timeout would run
+    g.pause()
+    assert samples(g.offer(0, "y0", 0.0)) == []            # nothing missing, but paused
+    assert g.expire(100.0) == [] and g.stale(0)            # no timeout while paused; 0 is waiting
+    assert samples(g.resume(100.0)) == [0]
+    assert samples(g.offer(1, "y1", 100.0)) == []           # the correction for 1 is missing
+    g.pause()
+    assert samples(g.resume(200.0)) == []                  # resumed at 200 s: sample 1 waits from there
+    assert g.expire(200.9) == [] and samples(g.expire(201.0)) == [1]
+    assert g.stale(1) and not g.stale(2)

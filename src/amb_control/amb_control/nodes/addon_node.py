@@ -50,7 +50,7 @@ refused inputs, switches, the active mode and file, the pairing (WARN when refer
 inputs refused since the last report, ERROR while an add-on is held by a refused pairing).
 
 With ``reference_lockstep`` sample k is processed only once r_k has arrived (from the second sample
-on, as the stabilizer does), so the add-on's error is the one the offline loop sees; after
+on, through the stabilizer's gate: ``amb_driver.framework.lockstep_gate``), so the add-on's error is the one the offline loop sees; after
 ``input_timeout_s`` (counted once the reference source has published at all) it goes on with the
 held reference and stops waiting until the source is back in step. Its timeout is below the
 stabilizer's, so a dead reference source does not make the stabilizer give up on the add-on too.
@@ -59,7 +59,6 @@ stabilizer's, so a dead reference source does not make the stabilizer give up on
 from __future__ import annotations
 
 import sys
-from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -78,6 +77,7 @@ from amb_control.stabilizer import file_sha256
 from amb_control.nodes.switch_events import CHANGE_REASON, STABILIZER_NODE, SWITCH_TOPIC, SwitchEvents, SwitchRequest
 from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
+from amb_driver.framework.lockstep_gate import GatedInput, LockstepGate, Released
 from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.framework.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_reference,
@@ -152,8 +152,6 @@ class AddonNode(Node):
         self._switch_parameters = SWITCH_PARAMETERS + self._plugin_parameters
         params = declare_specs(self, specs, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
-        self.reference_lockstep = params["reference_lockstep"]
-        self.input_timeout_s = params["input_timeout_s"]
         self.pairing_timeout_s = params["pairing_timeout_s"]
         self._plugin_values = {name: params[name] for name in self._plugin_parameters}
         # The stabilizer's active controller (path, sha256) from its latest started/applied event,
@@ -174,10 +172,9 @@ class AddonNode(Node):
         self.live_from = -1              # the first sample whose correction came from the live add-on
         n = len(AXES)
         self.reference = SampleAlignedInput(n)
-        self._reference_seen = False
-        self._reference_waiting = True  # False after a timeout
-        self._queue: deque = deque()  # (k, y, wall ns) waiting for r_k
-        self._first_k: int | None = None
+        # Samples (k, y) wait here for r_k, and the first one for the pairing (paused meanwhile).
+        self.gate = LockstepGate([GatedInput("reference", self.reference, params["reference_lockstep"],
+                                             params["input_timeout_s"])])
         self.last_k = -1
         self.processed = 0
         self.refused_inputs = 0
@@ -269,6 +266,7 @@ class AddonNode(Node):
                                    f"{self.pairing_timeout_s:g} s)")
         elif state == "rejected":
             self._refuse_pairing(reason)
+        self._pause_for_pairing()
 
     def _refuse_pairing(self, reason: str) -> None:
         """Hold the add-on at zero for good (until asked again) and report why on /amb/switch."""
@@ -291,14 +289,15 @@ class AddonNode(Node):
                                      values)  # ValueError: rejected
             pending = (config, SwitchRequest.of(changes, self._values()))
         self._plugin_values = values
+        reference = self.gate["reference"]
         if "input_timeout_s" in changes:
-            self.input_timeout_s = changes["input_timeout_s"]
+            reference.timeout_s = changes["input_timeout_s"]
         if "pairing_timeout_s" in changes:
             self.pairing_timeout_s = changes["pairing_timeout_s"]
         if "fade_s" in changes:
             self.handover.fade_samples = max(1, int(round(changes["fade_s"] / self.Ts)))
         if "reference_lockstep" in changes:
-            self.reference_lockstep = changes["reference_lockstep"]
+            reference.lockstep = reference.waiting = changes["reference_lockstep"]
         if pending is not None:
             if self._pending is not None:
                 self.get_logger().info(f"replaces the pending switch to {self._pending[0].active}")
@@ -306,8 +305,9 @@ class AddonNode(Node):
             self.events.publish("accepted", self.last_k, pending[1], self.config.active, self.config.sha256)
 
     def _values(self) -> dict[str, Any]:
-        return {"mode": self.mode, "design_file": self.design_file, "input_timeout_s": self.input_timeout_s,
-                "reference_lockstep": self.reference_lockstep, **self._plugin_values}
+        reference = self.gate["reference"]
+        return {"mode": self.mode, "design_file": self.design_file, "input_timeout_s": reference.timeout_s,
+                "reference_lockstep": reference.lockstep, **self._plugin_values}
 
     def _on_rejected(self, changes: dict[str, Any], reason: str) -> None:
         self.refused_parameter_changes += 1
@@ -323,13 +323,12 @@ class AddonNode(Node):
             changed = self._stabilizer != (m.active, m.active_sha256)
             self._stabilizer, self._stabilizer_pending = (m.active, m.active_sha256), ""
             if self.pairing == "waiting" or (changed and self.pairing == "paired"):
-                self._hold_for_pairing()
-                self._drain()  # a first sample waiting for the pairing goes now
+                self._hold_for_pairing()  # a first sample waiting for the pairing goes now
         elif m.event == "accepted" and "controller_file" in m.parameters:
             self._stabilizer_pending = m.new_values[list(m.parameters).index("controller_file")]
 
     def _check_timeouts(self) -> None:
-        self._check_queue()
+        self._run(self.gate.expire(self._now_s()))
         if self.pairing == "waiting" and \
                 (self._steady.now().nanoseconds - self._pairing_since) * 1e-9 > self.pairing_timeout_s:
             self.pairing = "timed out"
@@ -337,7 +336,7 @@ class AddonNode(Node):
                                    f"pairing_timeout_s = {self.pairing_timeout_s:g} s, so the pairing with its "
                                    "controller cannot be checked; set mode again once the stabilizer runs")
             self._refuse_pairing(self.pairing_reason)
-            self._drain()
+            self._pause_for_pairing()
 
     # --- per sample -----------------------------------------------------------------------------
 
@@ -353,11 +352,7 @@ class AddonNode(Node):
             self.get_logger().warning(f"refused reference for sample {sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return
-        self._reference_seen = True
-        if sample > self.last_k:
-            self._reference_waiting = True  # in time for a sample not yet processed: back in step
-        self.reference.put(sample, v)
-        self._drain()
+        self._run(self.gate.put("reference", sample, v))
 
     def _on_sensors(self, raw: bytes) -> None:
         decoded = decode_or_report(unpack_sensors, raw, "BearingSensors", self.get_logger())
@@ -365,40 +360,30 @@ class AddonNode(Node):
             self.refused_inputs += 1
             return
         k, positions = decoded
-        if k <= self.last_k or (self._queue and k <= self._queue[-1][0]):
+        if self.gate.stale(k):
             self.stale_samples += 1
             return  # a repeat of a sample processed or waiting
-        if self._first_k is None:
-            self._first_k = k
-        self._queue.append((k, np.array(positions, dtype=float), self._steady.now().nanoseconds))
-        self._drain()
+        self._run(self.gate.offer(k, np.array(positions, dtype=float), self._now_s()))
 
-    def _first_awaits_pairing(self) -> bool:
-        """Before its first correction the node waits for the pairing to be judged (module docstring)."""
-        return self.pairing == "waiting" and self.processed == 0
+    def _now_s(self) -> float:
+        return self._steady.now().nanoseconds * 1e-9
 
-    def _ready(self, k: int) -> bool:
-        return not (self._first_awaits_pairing() or self.reference_lockstep and self._reference_waiting
-                    and k > self._first_k and not self.reference.has(k))
+    def _pause_for_pairing(self) -> None:
+        """Before its first correction the node waits for the pairing to be judged (module docstring):
+        the gate is paused meanwhile, so no reference timeout runs either (pairing_timeout_s bounds it)."""
+        if self.pairing == "waiting" and self.processed == 0:
+            self.gate.pause()
+        elif self.gate.paused:
+            self._run(self.gate.resume(self._now_s()))
 
-    def _drain(self) -> None:
-        while self._queue and self._ready(self._queue[0][0]):
-            k, y, _ = self._queue.popleft()
-            self._process(k, y)
-
-    def _check_queue(self) -> None:
-        # No timeout before the first reference (its link may still be matching), nor while the
-        # first sample waits for the pairing (bounded by pairing_timeout_s).
-        if self._queue and self._reference_seen and not self._first_awaits_pairing() and \
-                (self._steady.now().nanoseconds - self._queue[0][2]) * 1e-9 > self.input_timeout_s:
-            k, y, _ = self._queue.popleft()
-            self.late_references += 1
-            self._reference_waiting = False
-            self.get_logger().error(f"sample {k}: no reference within input_timeout_s = "
-                                    f"{self.input_timeout_s:g} s; going on with the held reference",
-                                    throttle_duration_sec=1.0)
-            self._process(k, y)
-            self._drain()
+    def _run(self, released: list[Released]) -> None:
+        for r in released:
+            if r.late:
+                self.late_references += 1
+                self.get_logger().error(f"sample {r.sample}: no reference within input_timeout_s = "
+                                        f"{self.gate['reference'].timeout_s:g} s; going on with the held "
+                                        "reference", throttle_duration_sec=1.0)
+            self._process(r.sample, r.payload)
 
     def _process(self, k: int, y: np.ndarray) -> None:
         switched, state = self._pending, ""

@@ -11,6 +11,9 @@ the input is ahead of the node again: a dead source costs one pause, not the rot
   the first sample the node sees: it is waited for from the second on (``from_second_sample``).
 - No timeout runs before an input's first message: its link may still be matching, and the
   driver's start-up timeout judges a source that never comes.
+- The node may ``pause`` the gate for a condition of its own (the add-on's first sample waits for
+  the stabilizer's pairing to be judged): nothing is released or timed out until ``resume``, and
+  the samples waiting then start their timeouts afresh.
 
 Pure Python: the node passes wall time in, so the gate is tested without DDS."""
 
@@ -60,6 +63,7 @@ class LockstepGate:
     overtaken: int = 0
     last_done: int = -1
     first: int | None = None
+    paused: bool = False
     _queue: deque = field(default_factory=deque)
 
     def __post_init__(self) -> None:
@@ -72,6 +76,20 @@ class LockstepGate:
     def waiting(self) -> int | None:
         """The first sample waiting, or None."""
         return self._queue[0][0] if self._queue else None
+
+    def stale(self, k: int) -> bool:
+        """Sample k was answered already, or is waiting: a repeat."""
+        return k <= self.last_done or bool(self._queue) and k <= self._queue[-1][0]
+
+    def pause(self) -> None:
+        """Hold every sample, whatever its inputs, until ``resume``."""
+        self.paused = True
+
+    def resume(self, now_s: float) -> list[Released]:
+        """End a pause at wall time ``now_s``: what waits is released, or times out from now on."""
+        self.paused = False
+        self._queue = deque((k, payload, now_s) for k, payload, _ in self._queue)
+        return self._drain()
 
     def missing(self, k: int) -> list[str]:
         """The lockstep inputs sample k still waits for."""
@@ -108,7 +126,7 @@ class LockstepGate:
     def expire(self, now_s: float) -> list[Released]:
         """Let the first waiting sample go with the held inputs whose timeout has run out (only
         inputs that have published at all time out); returns what is answered now."""
-        if not self._queue:
+        if not self._queue or self.paused:
             return []
         k, payload, since = self._queue[0]
         missing = [self.inputs[n] for n in self.missing(k)]
@@ -124,7 +142,7 @@ class LockstepGate:
 
     def _drain(self) -> list[Released]:
         out = []
-        while self._queue and not self.missing(self._queue[0][0]):
+        while self._queue and not self.paused and not self.missing(self._queue[0][0]):
             k, payload, _ = self._queue.popleft()
             self.last_done = max(self.last_done, k)
             out.append(Released(k, payload))
