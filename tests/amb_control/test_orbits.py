@@ -77,20 +77,20 @@ def test_time_sync_period_is_one_over_the_frequency():
 
 
 @pytest.mark.parametrize("field, value, accepted", [
-    ("shape", "square", "one of 'circle', 'oval'"),
-    ("motion", "tilting", "one of 'rotational', 'translational'"),
-    ("sync", "clock", "one of 'encoder', 'time'"),
-    ("frequency_hz", 0.0, "(0, 5000) Hz"),
-    ("frequency_hz", 5000.0, "Nyquist"),
-    ("amplitude_m", -1.0, "(0, 0.0001] m"),
-    ("amplitude_m", 2e-4, "(0, 0.0001] m"),
-    ("amplitude_m", math.nan, "(0, 0.0001] m"),
-    ("oval_ratio", 0.0, "(0, 10]"),
-    ("phase_deg", "0", "[-360, 360] deg"),
-    ("ramp_s", -0.1, "[0, 3600] s"),
+    ("shape", "square", "'square' is not one of circle, oval"),
+    ("motion", "tilting", "'tilting' is not one of rotational, translational"),
+    ("sync", "clock", "'clock' is not one of encoder, time"),
+    ("frequency_hz", 0.0, "0.0 is outside the accepted range (0, inf) Hz"),
+    ("frequency_hz", 5000.0, "5000.0 is outside the accepted range (0, 5000) Hz, below the Nyquist frequency"),
+    ("amplitude_m", -1.0, "-1.0 is outside the accepted range (0, 0.0001] m"),
+    ("amplitude_m", 2e-4, "0.0002 is outside the accepted range (0, 0.0001] m"),
+    ("amplitude_m", math.nan, "must be finite, in (0, 0.0001] m"),
+    ("oval_ratio", 0.0, "0.0 is outside the accepted range (0, 10] (b / a)"),
+    ("phase_deg", "0", "expected a number in [-360, 360] deg, got '0'"),
+    ("ramp_s", -0.1, "-0.1 is outside the accepted range [0, 3600] s"),
 ])
 def test_bad_settings_are_rejected_naming_the_field(field, value, accepted):
-    with pytest.raises(OrbitError, match=f"^{field}: got") as err:
+    with pytest.raises(OrbitError, match=f"^{field}: ") as err:
         OrbitSettings.from_mapping({field: value})
     assert accepted in str(err.value)
     assert isinstance(err.value, ValueError)
@@ -101,7 +101,7 @@ def test_bad_settings_are_rejected_naming_the_field(field, value, accepted):
 def test_from_mapping():
     s = OrbitSettings.from_mapping({"shape": "oval", "frequency_hz": 200, "amplitude_m": 1e-5})
     assert s == OrbitSettings(shape="oval", frequency_hz=200.0, amplitude_m=1e-5)
-    with pytest.raises(OrbitError, match=r"unknown orbit setting\(s\) \['radius'\]; accepted keys"):
+    with pytest.raises(OrbitError, match=r"^radius: unknown key; accepted keys here: amplitude_m, frequency_hz"):
         OrbitSettings.from_mapping({"radius": 1e-5})
     assert OrbitSettings.from_mapping({"frequency_hz": 4000.0}, Ts=1e-4).frequency_hz == 4000.0
     with pytest.raises(OrbitError, match="frequency_hz.*below the Nyquist frequency of Ts = 0.001 s"):

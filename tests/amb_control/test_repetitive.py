@@ -74,10 +74,14 @@ def test_bad_internal_models_are_refused():
         peak_internal_model(100, 10, [60.0, 200.0], 10.0, 1 / FS)
     with pytest.raises(DesignError, match="must exceed the preview"):
         classical_internal_model(12, 10, 5, 1 / FS)
-    with pytest.raises(DesignParamsError, match="alpha"):
+    with pytest.raises(DesignParamsError, match=r"^alpha: -1.0 is outside the accepted range \[1e-09, 1000\]"):
         InversionSettings(alpha=-1.0)
-    with pytest.raises(DesignParamsError, match="unknown inversion setting"):
+    with pytest.raises(DesignParamsError, match="^gain: unknown key; accepted keys here: alpha, gamma_tolerance"):
         InversionSettings.from_mapping({"gain": 1})
+    with pytest.raises(DesignParamsError, match="^max_preview: 8 is below preview = 10"):
+        InversionSettings(max_preview=8)
+    with pytest.raises(DesignParamsError, match=r"^q_order: expected an integer in \[0, 50\], got 2.5"):
+        InversionSettings.from_mapping({"q_order": 2.5})
 
 
 def test_every_design_meets_its_condition_and_is_stable_on_the_rig(addon_file):

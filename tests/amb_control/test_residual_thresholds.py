@@ -7,6 +7,7 @@ some other threshold: a wrong threshold either hides a fault or raises false ala
 from __future__ import annotations
 
 import hashlib
+import re
 
 import pytest
 import yaml
@@ -48,11 +49,11 @@ def entry(**change):
      "listed twice (also thresholds[0])"),
     ({"format_version": 1, "thresholds": [entry(margin=1.0)]}, "thresholds[0].margin", "(1, 10]"),
     ({"format_version": 1, "thresholds": [entry(peaks_m={"spin": -1e-6})]}, "thresholds[0].peaks_m.spin", "[0, 1] m"),
-    ({"format_version": 1, "thresholds": [entry(threshold=3e-6)]}, "thresholds[0].threshold", "unknown field"),
-    ({"format_version": 1, "thresholds": [{"threshold_m": 3e-6}]}, "thresholds[0].controller_sha256", "required"),
-    ({"format_version": 2, "thresholds": []}, "format_version", "expected 1, got 2"),
-    ({"format_version": 1, "thresholds": {"a": 1}}, "thresholds", "a list of entries"),
-    ({"format_version": 1, "thresholds": [], "extra": 1}, "extra", "unknown field"),
+    ({"format_version": 1, "thresholds": [entry(threshold=3e-6)]}, "thresholds[0].threshold", "unknown key"),
+    ({"format_version": 1, "thresholds": [{"threshold_m": 3e-6}]}, "thresholds[0].controller_sha256", "missing required field"),
+    ({"format_version": 2, "thresholds": []}, "format_version", "2 is outside the accepted range [1, 1]"),
+    ({"format_version": 1, "thresholds": {"a": 1}}, "thresholds", "expected a list"),
+    ({"format_version": 1, "thresholds": [], "extra": 1}, "extra", "unknown key"),
 ])
 def test_a_malformed_file_is_refused_naming_the_field_and_the_range(tmp_path, document, field, says):
     path = tmp_path / "thresholds.yaml"
@@ -60,7 +61,7 @@ def test_a_malformed_file_is_refused_naming_the_field_and_the_range(tmp_path, do
     with pytest.raises(ThresholdFileError) as err:
         load_residual_thresholds(path)
     text = str(err.value)
-    assert text.startswith(f"{path}: {field}: "), text
+    assert re.match(rf"{re.escape(str(path))}:\d+: {re.escape(field)}: ", text), text  # file:line: field: range
     assert says in text, text
 
 

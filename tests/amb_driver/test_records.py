@@ -132,3 +132,23 @@ def _write(tmp_path, text: str):
     path = tmp_path / "m.yaml"
     path.write_text(text)
     return path
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Calibration:
+    record_error = PartError
+    margin: float | None = records.number(1.0, 10.0, lo_open=True, default=None)
+    peaks_m: dict[str, float] = dataclasses.field(default_factory=dict, metadata={"lo": 0.0, "hi": 1.0, "unit": "m"})
+
+
+def test_optional_and_named_value_fields():
+    c = records.from_mapping(Calibration, {"margin": 2, "peaks_m": {"spin": 1e-6, "rest": 0}})
+    assert c == Calibration(margin=2.0, peaks_m={"spin": 1e-6, "rest": 0.0})
+    assert isinstance(c.margin, float) and isinstance(c.peaks_m["rest"], float)
+    assert records.from_mapping(Calibration, {"margin": None}).margin is None
+    assert records.from_mapping(Calibration, records.to_mapping(c)) == c
+    for data, message in (({"margin": 1.0}, r"^margin: 1.0 is outside the accepted range \(1, 10\]$"),
+                          ({"peaks_m": {"spin": -1.0}}, r"^peaks_m.spin: -1.0 is outside the accepted range \[0, 1\] m$"),
+                          ({"peaks_m": [1.0]}, r"^peaks_m: expected a mapping of names to values, got \[1.0\]$")):
+        with pytest.raises(PartError, match=message):
+            records.from_mapping(Calibration, data)

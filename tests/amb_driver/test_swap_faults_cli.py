@@ -35,7 +35,7 @@ def test_swaps_lose_no_sample_and_stay_within_twice_the_steady_error(addon_file,
     from amb_control.residual_thresholds import load_residual_thresholds
 
     table = load_residual_thresholds(tmp_path / "swap" / "residual_thresholds.yaml")
-    assert {e.controller_file: e.threshold_m for e in table.entries} == r["thresholds"]
+    assert {e.controller_file: e.threshold_m for e in table.thresholds} == r["thresholds"]
     assert table.for_controller(file_sha256(b)).threshold_m == r["thresholds"][b]
     assert r["monitor"] == {"residual_controller": a, "residual_swaps": "2", "late_swap_samples": "0",
                             "residual_threshold_m": f"{r['threshold_m']:.6g}",
@@ -100,7 +100,7 @@ def test_thresholds_are_calibrated_per_swapped_controller_and_an_unloadable_one_
     cal, table = calibrate_thresholds(scenario, [dataclasses.replace(run, timeline=timeline)], files,
                                       tmp_path / "thresholds.yaml")
     a, b = str(addon_file["controller"]), str(files.second)
-    assert [e.controller_file for e in table.entries] == [a, b]
+    assert [e.controller_file for e in table.thresholds] == [a, b]
     assert table.for_controller(file_sha256(a)).threshold_m == cal.threshold_m
     assert table.for_controller(file_sha256(garbage)) is None
     assert load_residual_thresholds(tmp_path / "thresholds.yaml") == table

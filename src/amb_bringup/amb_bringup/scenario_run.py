@@ -125,7 +125,7 @@ def calibrate_monitor(controller: Path, addon_file: Path | None, cal: MonitorCal
     """The fault monitor's residual threshold for ``controller`` from clean offline runs of table 3's
     four conditions with the add-on in ``cal.mode`` (or off: a second stabilizer runs without it)
     (``amb_control.fault_calibration``, sec. 4.4)."""
-    from amb_control.addon_file import load_addon_design
+    from amb_control.addons.registry import addon_plugin
     from amb_control.fault_calibration import Condition, calibrate_threshold
     from amb_control.fault_detection import ResidualDesign, ResidualSettings
     from amb_control.stabilizer import load_controller_checked
@@ -139,7 +139,8 @@ def calibrate_monitor(controller: Path, addon_file: Path | None, cal: MonitorCal
     return calibrate_threshold(rig, str(controller), ResidualDesign.from_controller_file(cf), ResidualSettings(),
                                [Condition(label, spin, orb) for label, spin, orb in table3_conditions()],
                                duration_s=cal.duration_s, seed=cal.seed, margin=cal.margin,
-                               addon=None if addon_off else load_addon_design(addon_file, expected_Ts=rig.Ts),
+                               # loaded by its kind's plug-in, as the add-on node loads it
+                               addon=None if addon_off else addon_plugin(cal.mode).load(addon_file, expected_Ts=rig.Ts),
                                mode=None if addon_off else cal.mode)
 
 
@@ -295,7 +296,7 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                                          "margin": calibration.margin, "duration_s": calibration.duration_s,
                                          "seed": calibration.seed, "mode": scenario.monitor_calibration.mode,
                                          # per controller file: what the monitor follows the swaps with
-                                         "thresholds": {e.controller_file: e.threshold_m for e in thresholds.entries},
+                                         "thresholds": {e.controller_file: e.threshold_m for e in thresholds.thresholds},
                                          **({"thresholds_file": str(thresholds_file)} if record is not None else {})}
     if record is not None:
         result.update(bag=str(record), bags=bags, published=published)

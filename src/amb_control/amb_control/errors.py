@@ -42,13 +42,14 @@ class OrbitError(AmbControlError, ValueError):
     """Orbit reference settings are out of range, or the spin does not fit an encoder-synced orbit."""
 
 
-class ThresholdFileError(AmbControlError, ValueError):
-    """A residual thresholds file is unreadable or malformed: names the field and the accepted range."""
+class OrbitFieldError(OrbitError, RecordError):
+    """A field of the orbit settings (``records``) refused: ``field`` names it, the message the
+    accepted range."""
 
-    def __init__(self, field: str, reason: str = "") -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{field}: {reason}" if reason else field)
+
+class ThresholdFileError(AmbControlError, RecordError):
+    """A residual thresholds file is unreadable or malformed (``records``): names the file and line,
+    the field and the accepted range."""
 
 
 class AddonPluginError(AmbControlError, ValueError):

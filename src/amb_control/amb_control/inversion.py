@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from amb_control.errors import DesignError, DesignParamsError
-from amb_driver.framework.config_file import fields_mapping
+from amb_control.errors import DesignError, DesignParamsFieldError
+from amb_driver.framework import records
 
 if TYPE_CHECKING:  # the design functions import it: the add-on node running a loaded design needs none
     import control
@@ -117,14 +117,6 @@ def _cayley_continuous(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarra
 # the inversion filter (sec. 3.1.1)
 
 
-def _check_setting(name: str, value: Any, lo: float, hi: float, integer: bool = False) -> None:
-    kind = "an integer" if integer else "a number"
-    ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
-          and (not integer or float(value).is_integer()) and math.isfinite(value) and lo <= value <= hi)
-    if not ok:
-        raise DesignParamsError(f"{name} = {value!r}: must be {kind} in [{lo:g}, {hi:g}]")
-
-
 @dataclass(frozen=True)
 class InversionSettings:
     """Tuning of the inversion filter F of eq. 3.5.
@@ -146,32 +138,31 @@ class InversionSettings:
         gamma_tolerance: relative width at which the gamma bisection stops.
     """
 
-    preview: int = 10
-    max_preview: int = 30
-    preview_step: int = 2
-    alpha: float = 1e-4
-    q_order: int = 5
-    target_norm: float = 0.95
-    regularization: float = 1e-3
-    gamma_tolerance: float = 0.01
+    record_error = DesignParamsFieldError
+
+    preview: int = records.number(1, 200, unit="samples", default=10)
+    max_preview: int = records.number(1, 400, unit="samples", default=30)
+    preview_step: int = records.number(1, 100, unit="samples", default=2)
+    alpha: float = records.number(1e-9, 1e3, default=1e-4)
+    q_order: int = records.number(0, 50, default=5)
+    target_norm: float = records.number(1e-3, 1.0, default=0.95)
+    regularization: float = records.number(1e-9, 0.1, default=1e-3)
+    gamma_tolerance: float = records.number(1e-4, 0.5, default=0.01)
 
     def __post_init__(self) -> None:
-        _check_setting("preview", self.preview, 1, 200, integer=True)
-        _check_setting("max_preview", self.max_preview, self.preview, 400, integer=True)
-        _check_setting("preview_step", self.preview_step, 1, 100, integer=True)
-        _check_setting("alpha", self.alpha, 1e-9, 1e3)
-        _check_setting("q_order", self.q_order, 0, 50, integer=True)
-        _check_setting("target_norm", self.target_norm, 1e-3, 1.0)
-        _check_setting("regularization", self.regularization, 1e-9, 0.1)
-        _check_setting("gamma_tolerance", self.gamma_tolerance, 1e-4, 0.5)
+        records.check_fields(self)
+        if self.max_preview < self.preview:
+            raise DesignParamsFieldError("max_preview", f"{self.max_preview!r} is below preview = {self.preview}: "
+                                         "the largest preview tried cannot be below the first")
 
     @classmethod
     def from_mapping(cls, data: dict | None) -> "InversionSettings":
-        """From a parsed YAML mapping; missing keys take the defaults, unknown keys are refused."""
-        return cls(**fields_mapping(data, cls, "inversion setting", DesignParamsError))
+        """From a parsed YAML mapping (``records.from_mapping``); missing keys take the defaults,
+        unknown keys and values outside their ranges are refused, naming the field."""
+        return records.from_mapping(cls, data)
 
     def to_mapping(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return records.to_mapping(self)
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from amb_control.errors import OrbitError
-from amb_driver.framework.config_file import fields_mapping
+from amb_control.errors import OrbitError, OrbitFieldError
+from amb_driver.framework import records
 
 SHAPES = ("circle", "oval")
 MOTIONS = ("rotational", "translational")
@@ -34,51 +34,38 @@ def _finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _num(value: Any) -> float:
-    """``value`` as a float, NaN when it is not a finite number (so every range check fails)."""
-    return float(value) if _finite(value) else math.nan
-
-
 @dataclass(frozen=True)
 class OrbitSettings:
     """One orbit: shape, frequency, V semi-axis ``a`` (m), ``b / a`` for ovals, motion, sync, phase
-    and amplitude ramp (see the module docstring)."""
+    and amplitude ramp (see the module docstring). Each field is checked when the record is built;
+    the frequency's upper limit, the Nyquist frequency, when it is used (``validate``)."""
 
-    shape: str = "circle"
-    frequency_hz: float = 100.0
-    amplitude_m: float = 5e-6
-    oval_ratio: float = 0.5
-    motion: str = "rotational"
-    sync: str = "time"
-    phase_deg: float = 0.0
-    ramp_s: float = 0.05
+    record_error = OrbitFieldError
+
+    shape: str = records.choice(*SHAPES, default="circle")
+    frequency_hz: float = records.number(0.0, None, lo_open=True, unit="Hz", default=100.0)
+    amplitude_m: float = records.number(0.0, AMPLITUDE_MAX_M, lo_open=True, unit="m", default=5e-6)
+    oval_ratio: float = records.number(0.0, OVAL_RATIO_MAX, lo_open=True, unit="(b / a)", default=0.5)
+    motion: str = records.choice(*MOTIONS, default="rotational")
+    sync: str = records.choice(*SYNCS, default="time")
+    phase_deg: float = records.number(-360.0, 360.0, unit="deg", default=0.0)
+    ramp_s: float = records.number(0.0, RAMP_MAX_S, unit="s", default=0.05)
+
+    def __post_init__(self) -> None:
+        records.check_fields(self)
 
     def validate(self, Ts: float = 1e-4) -> None:
-        """Raise ``OrbitError`` naming the first field outside its accepted range (the frequency
-        must lie below the Nyquist frequency of the sample time ``Ts``)."""
-        for name, choices in (("shape", SHAPES), ("motion", MOTIONS), ("sync", SYNCS)):
-            if getattr(self, name) not in choices:
-                raise OrbitError(f"{name}: got {getattr(self, name)!r}; accepted: one of "
-                                 + ", ".join(repr(c) for c in choices))
+        """Raise ``OrbitFieldError`` if the frequency is not below the Nyquist frequency of ``Ts``."""
         nyquist = 0.5 / Ts
-        checks = (
-            ("frequency_hz", 0.0 < _num(self.frequency_hz) < nyquist,
-             f"(0, {nyquist:g}) Hz, below the Nyquist frequency of Ts = {Ts:g} s"),
-            ("amplitude_m", 0.0 < _num(self.amplitude_m) <= AMPLITUDE_MAX_M, f"(0, {AMPLITUDE_MAX_M:g}] m"),
-            ("oval_ratio", 0.0 < _num(self.oval_ratio) <= OVAL_RATIO_MAX, f"(0, {OVAL_RATIO_MAX:g}] (b / a)"),
-            ("phase_deg", -360.0 <= _num(self.phase_deg) <= 360.0, "[-360, 360] deg"),
-            ("ramp_s", 0.0 <= _num(self.ramp_s) <= RAMP_MAX_S, f"[0, {RAMP_MAX_S:g}] s"),
-        )
-        for name, ok, accepted in checks:
-            if not ok:
-                raise OrbitError(f"{name}: got {getattr(self, name)!r}; accepted: a number in {accepted}")
+        if self.frequency_hz >= nyquist:
+            raise OrbitFieldError("frequency_hz", f"{self.frequency_hz!r} is outside the accepted range "
+                                  f"(0, {nyquist:g}) Hz, below the Nyquist frequency of Ts = {Ts:g} s")
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], Ts: float = 1e-4) -> "OrbitSettings":
-        """Validated settings from a mapping (parameters, YAML); missing keys take the defaults."""
-        data = fields_mapping(data, cls, "orbit setting", OrbitError, optional=False)
-        settings = cls(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
-                          for k, v in data.items()})
+        """Validated settings from a mapping (parameters, YAML; ``records.from_mapping``): missing
+        keys take the defaults; an unknown key or a value outside its range is refused, naming it."""
+        settings = records.from_mapping(cls, data)
         settings.validate(Ts)
         return settings
 

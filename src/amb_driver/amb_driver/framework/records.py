@@ -2,7 +2,9 @@
 the field metadata, and the one builder that makes them from mappings (parsed YAML) and back.
 
 A field is declared with :func:`number`, :func:`numbers`, :func:`text`, :func:`choice` or
-:func:`keyed` (or plainly, for a bool or a nested record); its type hint says what it holds.
+:func:`keyed` (or plainly, for a bool or a nested record); its type hint says what it holds. A hint
+``X | None`` also takes None (a value not given); ``dict[str, X]`` is a mapping from names to
+values each checked as X with the field's range (``number``'s metadata).
 :func:`from_mapping` refuses unknown keys naming the known ones, a missing required field, a value of
 the wrong type and a number outside its range, each time naming the field by its path
 (``bearings.front.bias_current_a``) and saying what is accepted; when the mapping came from a file
@@ -21,6 +23,7 @@ import math
 import numbers as _abc
 import os
 import re
+import types
 import typing
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -141,6 +144,18 @@ def _value(hint: Any, meta: Mapping[str, Any], value: Any, path: str, error: typ
     """``value`` checked and normalized for a field of type ``hint`` (ints of a float field become
     floats, lists of a tuple field tuples), else ``error``."""
     origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) != 1 or len(typing.get_args(hint)) != 2:
+            raise TypeError(f"{path}: unsupported field type {hint!r}")  # only X | None
+        return None if value is None else _value(args[0], meta, value, path, error, has_default)
+    if origin is dict:
+        key, item = typing.get_args(hint)
+        if key is not str:
+            raise TypeError(f"{path}: unsupported field type {hint!r}")  # names are strings
+        if not isinstance(value, Mapping):
+            raise error(path, f"expected a mapping of names to values, got {value!r}")
+        return {str(k): _value(item, meta, v, _join(path, str(k)), error) for k, v in value.items()}
     if hint is bool:
         if not isinstance(value, bool):
             raise error(path, f"expected true or false, got {value!r}")
@@ -310,6 +325,8 @@ def _plain(value: Any) -> Any:
         return to_mapping(value)
     if isinstance(value, (tuple, list)):
         return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
     return value
 
 
