@@ -77,7 +77,7 @@ from pathlib import Path
 import numpy as np
 
 from amb_control.addons.registry import addon_kinds
-from amb_driver.framework.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, UsageError, run_command
 from amb_driver.framework.node_processes import NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
 from amb_bringup.experiment_designs import default_addon_pair
@@ -487,64 +487,60 @@ def check_durations(args: argparse.Namespace) -> None:
         raise UsageError("--seed must be in [0, 2147483647]")
 
 
-def main(argv: list[str] | None = None) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-        if args.command == "levitate":
-            max_spin = load_rig().spin.max_speed_hz
-            if not 0.0 <= args.spin_hz <= max_spin:
-                raise UsageError(f"--spin-hz: accepted range is [0, {max_spin:g}] Hz (the rig's rated speed)")
-            if not 0.0 < args.duration <= 3600.0 or not 0.0 <= args.settle <= 60.0:
-                raise UsageError("--duration must be in (0, 3600] s and --settle in [0, 60] s")
-            return levitate(args)
-        if args.command == "run":
-            check_durations(args)
-            for flag in ("controller", "addon"):
-                value = getattr(args, flag)
-                if value and not Path(value).is_file():
-                    raise UsageError(f"--{flag} {value}: no such file")
-            return scenario_experiment(args)
-        if args.command in ("table3", "peak", "phase_comp", "orbits"):
-            check_durations(args)
-            if args.controller and not args.addon:
-                raise UsageError("--addon: required with --controller (the add-on is designed for one "
-                                 "LQGi: `design repetitive --model M --controller C --out F`)")
-            for flag in ("controller", "addon"):
-                value = getattr(args, flag)
-                if value and not Path(value).is_file():
-                    raise UsageError(f"--{flag} {value}: no such file")
-            return addon_experiment(args)
-        if args.command in ("swap", "faults"):
-            if not 0.2 <= args.settle <= 60.0:
-                raise UsageError("--settle must be in [0.2, 60] s (the add-on and the residual settle)")
-            if args.command == "swap" and not 0.2 <= args.dwell <= 60.0:
-                raise UsageError("--dwell must be in [0.2, 60] s (a swap's transient window is 0.1 s)")
-            if args.command == "faults":
-                if not 0.05 <= args.after <= 60.0 or not 0.3 <= args.clean_duration <= 3600.0:
-                    raise UsageError("--after must be in [0.05, 60] s and --clean-duration in [0.3, 3600] s")
-                known = [c[0] for c in table3_conditions()]
-                if not args.clean_conditions or any(c not in known for c in args.clean_conditions):
-                    raise UsageError(f"--clean-conditions: got {','.join(args.clean_conditions)}; accepted: "
-                                     f"a comma-separated selection of {', '.join(known)}")
-            if not 0.1 <= args.calibration <= 60.0 or not 1.0 < args.margin <= 10.0:
-                raise UsageError("--calibration must be in [0.1, 60] s and --margin in (1, 10]")
-            if bool(args.controller) != bool(args.addon):
-                raise UsageError("--controller and --addon go together (the add-on is designed for one LQGi)")
-            for flag in ("controller", "addon") + (("second_controller",) if args.command == "swap" else ()):
-                value = getattr(args, flag)
-                if value and not Path(value).is_file():
-                    raise UsageError(f"--{flag.replace('_', '-')} {value}: no such file")
-            return swap_faults_experiment(args)
-    except UsageError as err:
-        print(err.report("experiment"), file=sys.stderr)
-        return 2
-    except ScenarioError as err:
-        print(f"experiment: {err}", file=sys.stderr)
-        return 2
-    except NodeStartError as err:
-        print(f"experiment: {err}", file=sys.stderr)
-        return 1
+def run_command_line(argv: list[str] | None) -> int:
+    """The subcommand ``argv`` names, its arguments checked first (UsageError)."""
+    args = build_parser().parse_args(argv)
+    if args.command == "levitate":
+        max_spin = load_rig().spin.max_speed_hz
+        if not 0.0 <= args.spin_hz <= max_spin:
+            raise UsageError(f"--spin-hz: accepted range is [0, {max_spin:g}] Hz (the rig's rated speed)")
+        if not 0.0 < args.duration <= 3600.0 or not 0.0 <= args.settle <= 60.0:
+            raise UsageError("--duration must be in (0, 3600] s and --settle in [0, 60] s")
+        return levitate(args)
+    if args.command == "run":
+        check_durations(args)
+        for flag in ("controller", "addon"):
+            value = getattr(args, flag)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{flag} {value}: no such file")
+        return scenario_experiment(args)
+    if args.command in ("table3", "peak", "phase_comp", "orbits"):
+        check_durations(args)
+        if args.controller and not args.addon:
+            raise UsageError("--addon: required with --controller (the add-on is designed for one "
+                             "LQGi: `design repetitive --model M --controller C --out F`)")
+        for flag in ("controller", "addon"):
+            value = getattr(args, flag)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{flag} {value}: no such file")
+        return addon_experiment(args)
+    if args.command in ("swap", "faults"):
+        if not 0.2 <= args.settle <= 60.0:
+            raise UsageError("--settle must be in [0.2, 60] s (the add-on and the residual settle)")
+        if args.command == "swap" and not 0.2 <= args.dwell <= 60.0:
+            raise UsageError("--dwell must be in [0.2, 60] s (a swap's transient window is 0.1 s)")
+        if args.command == "faults":
+            if not 0.05 <= args.after <= 60.0 or not 0.3 <= args.clean_duration <= 3600.0:
+                raise UsageError("--after must be in [0.05, 60] s and --clean-duration in [0.3, 3600] s")
+            known = [c[0] for c in table3_conditions()]
+            if not args.clean_conditions or any(c not in known for c in args.clean_conditions):
+                raise UsageError(f"--clean-conditions: got {','.join(args.clean_conditions)}; accepted: "
+                                 f"a comma-separated selection of {', '.join(known)}")
+        if not 0.1 <= args.calibration <= 60.0 or not 1.0 < args.margin <= 10.0:
+            raise UsageError("--calibration must be in [0.1, 60] s and --margin in (1, 10]")
+        if bool(args.controller) != bool(args.addon):
+            raise UsageError("--controller and --addon go together (the add-on is designed for one LQGi)")
+        for flag in ("controller", "addon") + (("second_controller",) if args.command == "swap" else ()):
+            value = getattr(args, flag)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{flag.replace('_', '-')} {value}: no such file")
+        return swap_faults_experiment(args)
     return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_command("experiment", lambda: run_command_line(argv), bad_input=(ScenarioError,),
+                       failures=(NodeStartError,))
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from amb_driver.framework.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, UsageError, run_command
 from amb_bringup.experiment_designs import default_controller_file, ensure_controller
 from amb_bringup.graph import amb_graph
 from amb_driver.framework.node_processes import NodeGraph, NodeStartError
@@ -382,35 +382,23 @@ def print_plan(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-        if args.command == "plan":
-            return print_plan(args)
-        if args.command == "whirl":
-            result = whirl(args)
-            print("\n".join(f"spin {p['spin_hz']:5g} Hz: backward {p['backward_hz']:.1f} Hz, forward "
-                             f"{p['forward_hz']:.1f} Hz" for p in result["whirl"]))
-            if args.json:
-                print(json.dumps(result))
-            return 0
-        if args.order is not None and not 1 <= args.order <= 1000:
-            raise UsageError("--order: accepted range [1, 1000] lags")
-        if args.reduce is not None and not 4 <= args.reduce <= 500:
-            raise UsageError("--reduce: accepted range [4, 500] states (at least the 4 unstable ones)")
-        result = run(args) if args.command == "run" else from_bags(args)
-    except UsageError as err:
-        print(err.report("identify"), file=sys.stderr)
-        return 2
-    except ScenarioError as err:
-        print(f"identify: {err}", file=sys.stderr)
-        return 2
-    except BagError as err:
-        print(f"identify: {err}", file=sys.stderr)
-        return 2
-    except (NodeStartError, AmbIdentError) as err:
-        print(f"identify: {err}", file=sys.stderr)
-        return 1
+def run_command_line(argv: list[str] | None) -> int:
+    """The subcommand ``argv`` names, its arguments checked first (UsageError)."""
+    args = build_parser().parse_args(argv)
+    if args.command == "plan":
+        return print_plan(args)
+    if args.command == "whirl":
+        result = whirl(args)
+        print("\n".join(f"spin {p['spin_hz']:5g} Hz: backward {p['backward_hz']:.1f} Hz, forward "
+                         f"{p['forward_hz']:.1f} Hz" for p in result["whirl"]))
+        if args.json:
+            print(json.dumps(result))
+        return 0
+    if args.order is not None and not 1 <= args.order <= 1000:
+        raise UsageError("--order: accepted range [1, 1000] lags")
+    if args.reduce is not None and not 4 <= args.reduce <= 500:
+        raise UsageError("--reduce: accepted range [4, 500] states (at least the 4 unstable ones)")
+    result = run(args) if args.command == "run" else from_bags(args)
     (Path(args.out) / "identification.json").write_text(json.dumps(result, indent=2, default=float))
     print_report(result)
     if args.json:
@@ -421,6 +409,10 @@ def main(argv: list[str] | None = None) -> int:
                          default=float))
     return 0
 
+
+def main(argv: list[str] | None = None) -> int:
+    return run_command("identify", lambda: run_command_line(argv), bad_input=(ScenarioError, BagError),
+                       failures=(NodeStartError, AmbIdentError))
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -4,6 +4,8 @@ so each tool's ``main(argv) -> int`` decides the exit code (2 for bad arguments)
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Callable
 
 
 class UsageError(Exception):
@@ -23,3 +25,21 @@ class CliParser(argparse.ArgumentParser):
 
     def error(self, message: str):  # type: ignore[override]
         raise UsageError(message, self.prog)
+
+
+def run_command(prog: str, command: Callable[[], int], *, bad_input: tuple[type[Exception], ...] = (),
+                failures: tuple[type[Exception], ...] = ()) -> int:
+    """A tool's ``main``: ``command()``'s exit code, or the error on stderr as ``PROG: ...`` and exit
+    code 2 for a UsageError or one of ``bad_input`` (nothing was started), 1 for one of ``failures``
+    (the work itself failed)."""
+    try:
+        return command()
+    except UsageError as err:
+        print(err.report(prog), file=sys.stderr)
+        return 2
+    except bad_input as err:
+        print(f"{prog}: {err}", file=sys.stderr)
+        return 2
+    except failures as err:
+        print(f"{prog}: {err}", file=sys.stderr)
+        return 1
