@@ -29,6 +29,7 @@ import yaml
 
 from amb_control.addons.registry import OFF, addon_kinds
 from amb_driver.errors import AmbDriverError
+from amb_driver.framework import records
 from amb_driver.fault_injection import FAULT_PARAMETERS
 from amb_driver.rig import load_rig
 
@@ -156,36 +157,22 @@ class Scenario:
         raise KeyError(name)
 
 
-# --- YAML with line numbers ------------------------------------------------------------------
-
-def _lines(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict[tuple, int]:
-    """The 1-based line of every value in a composed YAML document, by its path of keys/indices."""
-    out = {} if out is None else out
-    out[path] = node.start_mark.line + 1
-    if isinstance(node, yaml.MappingNode):
-        for key, value in node.value:
-            out[path + (key.value,)] = key.start_mark.line + 1
-            _lines(value, path + (key.value,), out)
-            out[path + (key.value,)] = key.start_mark.line + 1
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            _lines(item, path + (i,), out)
-    return out
-
-
 class _Checker:
-    """Reads typed fields out of the loaded document, raising ScenarioError with file:line."""
+    """Reads typed fields out of the loaded document, raising ScenarioError with file:line.
 
-    def __init__(self, source: str, lines: dict[tuple, int]) -> None:
+    ``lines`` are the records builder's (``records.yaml_lines``: a field path's line); a scenario is
+    read by hand rather than as one record, since its runs inherit unset fields from ``defaults``
+    and its node parameters are checked against the nodes' own specs."""
+
+    def __init__(self, source: str, lines: dict[str, int]) -> None:
         self.source, self.lines = source, lines
 
     def fail(self, path: tuple, reason: str) -> ScenarioError:
-        line = self.lines.get(path)
-        while line is None and path:
-            path = path[:-1]
-            line = self.lines.get(path)
-        where = f"{self.source}:{line}" if line else self.source
-        return ScenarioError(f"{where}: {self.name(path)}: {reason}")
+        return ScenarioError(f"{self.where(path)}: {self.name(path)}: {reason}")
+
+    def where(self, path: tuple) -> str:
+        """``file:line`` of the field at ``path`` (of its nearest enclosing field)."""
+        return records.where_in(self.source, self.lines, self.name(path))
 
     @staticmethod
     def name(path: tuple) -> str:
@@ -292,10 +279,9 @@ def _identification(c: _Checker, value: Any, path: tuple, max_spin: float, Ts: f
     for key, lo, hi in (("order", 1, 1000), ("reduce", 4, 500)):
         if value.get(key) is not None:
             optional[key] = c.number(value[key], path + (key,), lo, hi, integer=True)
-    line = c.lines.get(path + ("plan",))
     return Identification(
         kind=kind, plan=None if plan == "default" else dict(plan),
-        plan_at=f"{c.source}:{line}" if line else c.source,
+        plan_at=c.where(path + ("plan",)),
         seed=c.number(value.get("seed", d.seed), path + ("seed",), 0, 2**31 - 1, integer=True),
         speeds_hz=tuple(c.number(v, path + ("speeds_hz", i), 0.0, max_spin) for i, v in enumerate(speeds)),
         mode_hz=c.number(value.get("mode_hz", d.mode_hz), path + ("mode_hz",), 0.0, 0.5 / Ts, lo_open=True),
@@ -433,7 +419,7 @@ def parse_scenario(text: str, source: str = "<scenario>", metrics: dict[str, str
         where = f"{source}:{mark.line + 1}" if mark is not None else source
         started = f"; {err.context} started at line {context.line + 1}" if context is not None else ""
         raise ScenarioError(f"{where}: not valid YAML ({getattr(err, 'problem', None) or err}{started})") from None
-    c = _Checker(source, _lines(composed) if composed is not None else {})
+    c = _Checker(source, records.yaml_lines(composed) if composed is not None else {})
     data = c.mapping(data, (), TOP_FIELDS, required=("scenario",))
     version = data.get("version", SCENARIO_VERSION)
     if version != SCENARIO_VERSION:
