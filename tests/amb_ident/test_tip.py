@@ -10,14 +10,13 @@ from amb_driver.rig import load_rig
 from amb_driver.simulator import Simulator
 from amb_ident.error_bound import frequency_response
 from amb_ident.errors import TipError
+from amb_ident.mode_shapes import mode_shape_by_quadrature_peak, whirl_frequencies
 from amb_ident.tip import (
     fit_tip_input_matrix,
     fit_tip_kinematics,
     fit_tip_output_matrix,
-    mode_shape_by_quadrature_peak,
     static_calibration,
     tip_responses,
-    whirl_frequencies,
 )
 
 TS = 1e-4

@@ -17,7 +17,7 @@ import numpy as np
 from amb_ident.errors import IdentificationError
 from amb_ident.excitation import excitation_signal
 from amb_ident.experiment_plan import ExperimentPlan, default_plan
-from amb_ident.tip import WhirlPair, whirl_frequencies
+from amb_ident.mode_shapes import WhirlPair, whirl_frequencies
 
 DEFAULT_MODE_HZ = 1100.0   # the first bending mode the identification finds on the built-in rig
 DEFAULT_HALF_BAND_HZ = 200.0
