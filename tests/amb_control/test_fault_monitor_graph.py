@@ -209,9 +209,10 @@ def test_monitor_holds_through_a_shadowed_swap_and_turns_the_residual_off_for_a_
         # refused whole, with the field and the range, and changes nothing.
         bad = tmp_path / "bad_thresholds.yaml"
         bad.write_text(thresholds.read_text().replace("2.5e-06", "0.01"))
+        line = next(i for i, text in enumerate(bad.read_text().splitlines(), 1) if "0.01" in text)
         (refused,) = probe.set_parameters("amb_fault_monitor", {"residual_thresholds_file": str(bad)})
         assert not refused.successful and refused.reason == (
-            f"residual_thresholds_file: {bad}: thresholds[0].threshold_m: 0.01 is outside the accepted "
+            f"residual_thresholds_file: {bad}:{line}: thresholds[0].threshold_m: 0.01 is outside the accepted "
             "range [1e-09, 0.001] m"), refused.reason
         recalibrated = save_residual_thresholds(tmp_path / "recalibrated.yaml", ResidualThresholds(
             (ControllerThreshold(file_sha256(other), 2e-6, other),)))
@@ -245,7 +246,7 @@ def test_a_malformed_thresholds_file_stops_the_monitor_at_start_up_naming_the_fi
     monitor.start()
     try:
         assert monitor.process.wait(timeout=60) == 2, monitor.log_text()
-        assert (f"residual_thresholds_file: {bad}: thresholds[0].threshold_m: -3e-06 is outside the accepted "
+        assert (f"residual_thresholds_file: {bad}:3: thresholds[0].threshold_m: -3e-06 is outside the accepted "
                 "range [1e-09, 0.001] m") in monitor.log_text(), monitor.log_text()
     finally:
         monitor.stop()

@@ -84,7 +84,8 @@ class ResidualThresholds:
         return ResidualThresholds((*rest, entry))
 
     def to_mapping(self) -> dict[str, Any]:
-        return records.to_mapping(self)
+        plain = records.to_mapping(self)
+        return {"format_version": plain.pop("format_version"), **plain}  # the version first in the file
 
     @classmethod
     def from_mapping(cls, data: Any) -> ResidualThresholds:
