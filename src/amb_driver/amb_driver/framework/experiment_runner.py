@@ -96,6 +96,8 @@ class ExperimentRunner:
         """Advance the timeline: the calls for sample k go out once ``finished_before(k)`` says that
         every node has finished sample k - 1 (k = 0 needs nothing) and the called nodes can
         answer. Call it from the spin loop."""
+        if self.timeline.done:
+            return
         # Every client is polled each time, so its discovery wait runs from the graph's start.
         services = all([c.ready() for c in self._clients.values()])
         self.timeline.step(lambda k: services and (k == 0 or finished_before(k)),
