@@ -8,6 +8,7 @@ ratio they report is the graph's own overhead.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -22,6 +23,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from amb_driver.framework.diagnostics import FINAL_ACK_S, NodeDiagnostics
+from amb_driver.framework.node_processes import PARENT_PID_ENV
 from amb_driver.framework.ros_parameters import StartupParameterError
 
 #: Longest a node keeps spinning after a stop signal to take in what is still arriving.
@@ -84,7 +86,11 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
         # spin_once or slices in a loop, not spin(): the events executor's spin() does not return on
         # a signal, and the stop flag and done() are looked at in between.
         idle = Future()  # never done: a slice runs every event that comes for event_slice_s
+        starter = _starter_pid()
         while rclpy.ok() and not stop and not done(node):
+            if starter is not None and os.getppid() != starter:
+                node.get_logger().error("the process that started this node is gone: stopping")
+                break
             if event_slice_s is None:
                 executor.spin_once(timeout_sec=0.1)
             else:
@@ -116,6 +122,14 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
         finally:
             _restore(previous)
     return 0
+
+
+def _starter_pid() -> int | None:
+    """The pid of the ``NodeProcess`` starter (``PARENT_PID_ENV``): once it is no longer this
+    process's parent, the node ends as on a stop signal. None for a node started any other way
+    (``ros2 run``, ``ros2 launch``), which never ends for that."""
+    starter = os.environ.get(PARENT_PID_ENV, "")
+    return int(starter) if starter.isdigit() else None
 
 
 def _restore(handlers: dict[int, object]) -> None:

@@ -2,7 +2,9 @@
 
 An executable is found as ``<prefix>/lib/<package>/<name>`` through the ament index, parameters are
 passed as ``--ros-args -p name:=value``, and a node is stopped with SIGINT first (so it can finish
-cleanly), then SIGTERM, then SIGKILL."""
+cleanly), then SIGTERM, then SIGKILL. A node started here ends by itself, orderly, if the process
+that started it is gone (``PARENT_PID_ENV``; ``executor.run_node`` watches it): a runner killed
+outright leaves no orphaned nodes publishing in its DDS domain."""
 
 from __future__ import annotations
 
@@ -17,6 +19,10 @@ from typing import Any
 
 import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+
+#: The environment variable a started node finds its starter's pid in.
+PARENT_PID_ENV = "AMB_PARENT_PID"
 
 
 class NodeStartError(RuntimeError):
@@ -80,7 +86,8 @@ class NodeProcess:
         self.log_path = log_dir / f"{self.node_name or self.executable}.log"
         log = open(self.log_path, "wb")
         self.process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                        env={**os.environ, **(env or {})}, stdin=subprocess.DEVNULL)
+                                        env={**os.environ, **(env or {}), PARENT_PID_ENV: str(os.getpid())},
+                                        stdin=subprocess.DEVNULL)
         log.close()
 
     def running(self) -> bool:
