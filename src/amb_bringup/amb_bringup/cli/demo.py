@@ -51,6 +51,9 @@ TABLE_3_2 = {"V13": (0.41, 7.06, 4.95, 7.37), "W13": (0.46, 7.53, 3.96, 9.5),
              "V24": (0.48, 0.53, 5.56, 4.9), "W24": (0.45, 0.62, 5.84, 5.5)}
 CONDITIONS = ("levitate", "track", "spin", "spin_track")
 STEP_M = 20e-6
+#: Topics published at wall-clock rates (their message counts differ between runs); /rosout too, which
+#: rcl publishes and the nodes' final reports do not count.
+WALL_CLOCK_TOPICS = ("/diagnostics", "/rosout")
 STEP_SAMPLE = 2000
 
 
@@ -297,8 +300,11 @@ def print_report(result: dict) -> None:
     print(f"Run-up 50-300 Hz, commissioning LQGi: worst-axis RMS {su['max_rms_um']:.2f} um, peak {su['peak_um']:.2f} um")
     print()
     rec = result["recorded"]
-    print(f"Recorded: {rec['bags']} bags in {rec['run_dir']} ({sum(rec['published'].values())} messages); "
-          f"report {rec['report']}" + (f"; problems: {rec['problems']}" if rec["problems"] else ""))
+    # /diagnostics (about once a second per node) follows wall time, so its count changes from run to
+    # run; every other topic is published per sample or per event, the same in every run.
+    per_sample = sum(n for topic, n in rec["published"].items() if topic not in WALL_CLOCK_TOPICS)
+    print(f"Recorded: {rec['bags']} bags in {rec['run_dir']} ({per_sample} messages on the loop's topics, and "
+          f"the nodes' diagnostics); report {rec['report']}" + (f"; problems: {rec['problems']}" if rec["problems"] else ""))
     print("Plots: " + ", ".join(result["plots"] + result["rectifier"]["plots"]))
 
 
