@@ -50,9 +50,9 @@ refused inputs, switches, the active mode and file, the pairing (WARN when refer
 inputs refused since the last report, ERROR while an add-on is held by a refused pairing).
 
 With ``reference_lockstep`` sample k is processed only once r_k has arrived (from the second sample
-on, through the stabilizer's gate: ``amb_driver.framework.lockstep_gate``), so the add-on's error is the one the offline loop sees; after
-``input_timeout_s`` (counted once the reference source has published at all) it goes on with the
-held reference and stops waiting until the source is back in step. Its timeout is below the
+on; the stabilizer's gate, ``amb_driver.framework.lockstep_gate``), so the add-on's error is the one
+the offline loop sees; after ``input_timeout_s`` (counted once the reference source has published at
+all) it goes on with the held reference and stops waiting until the source is back in step. Its timeout is below the
 stabilizer's, so a dead reference source does not make the stabilizer give up on the add-on too.
 """
 
