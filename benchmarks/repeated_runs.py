@@ -1,10 +1,11 @@
 """Lockstep runs one after another in one runner process: each run's wall time, which must not grow.
 
 ``experiment run table3`` makes eight graph runs from one process, each with its own runner node
-(``amb_driver.framework.experiment_runner``). A runner that left anything of itself behind (its
-events executor, until #23 was mended, kept each run's node alive) made every later run slower: the
-fifth of five 3000-sample runs took 5.7 times the first. This prints each run's wall time and the
-last one's ratio to the first.
+(``amb_driver.framework.experiment_runner``). A runner that leaves anything of itself behind makes
+every later run slower: before its events executor was shut down at exit (268220d and earlier),
+this printed 3.6, 4.0, 7.1, 18.2 and 35.8 s, the fifth run 9.9 times the first; since, 4.6, 3.9,
+3.7, 3.3 and 3.5 s (2026-12-21, two cores). It prints each run's wall time and the last one's ratio
+to the first.
 
 Run inside ``source scripts/env.sh``: ``python benchmarks/repeated_runs.py [--runs 5] [--samples
 3000]`` (about 5 s per run on two cores); the last line is one JSON object.

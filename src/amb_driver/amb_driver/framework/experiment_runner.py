@@ -55,9 +55,8 @@ class ExperimentRunner:
     def __exit__(self, *exc) -> None:
         try:
             # The events executor keeps what it was given alive until it is shut down: without this
-            # every run of one process left its runner behind, and a process's fifth lockstep run
-            # went six times slower than its first (five 3000-sample runs in a row: 4.6 s, 4.2, 7.0,
-            # 14.7, 26.3 s; shut down, 4.6, 3.4, 4.0, 4.0, 3.5 s).
+            # every run of one process left its runner behind and slowed the next, the fifth of five
+            # lockstep runs ten times slower than the first (benchmarks/repeated_runs.py).
             self.executor.shutdown()
             self.node.destroy_node()
         finally:
