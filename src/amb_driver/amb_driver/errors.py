@@ -18,6 +18,10 @@ class SettingError(AmbDriverError, RecordError):
     """A runtime setting of the simulator (spin, disturbance, tip force) was refused: names the field and range."""
 
 
+class CuttingError(AmbDriverError, RecordError):
+    """A setting of the cut (``cutting.py``) was refused: names the field and the accepted range."""
+
+
 class CommandError(AmbDriverError, ValueError):
     """A current command handed to the simulator has the wrong shape or non-finite entries."""
 

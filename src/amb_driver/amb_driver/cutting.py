@@ -1,0 +1,153 @@
+"""The boring cut at the tool tip (sec. 4.2): the regenerative cutting force of eq. 4.4-4.9.
+
+The cutter sits on the tip at the cutter angle theta_c (the encoder angle, eq. 4.1) and bores the
+workpiece. Its radial deviation r_c = [cos theta_c, sin theta_c] z (eq. 4.8, z the tip's V and W
+displacements, m; positive into the material) cuts the chip of depth
+
+    delta = r_c(0) + r_c(t) - r_c(t - tau)                                   (eq. 4.6)
+
+where r_c(0) is the depth of cut and r_c(t - tau) is where the cutter was one revolution ago at the
+same angle: the surface that revolution left. The force on the chip area (f / Omega) delta is
+
+    F_c = K_c (f / Omega) delta = K_cl delta                                 (eq. 4.4-4.7, 4.12)
+
+(f the feed in m/s, Omega the spin in rev/s, K_c the cutting stiffness in N/m^2), and it pushes the
+tool back out of the material: w = -[cos theta_c, sin theta_c] F_c on the tip's V and W axes (eq. 4.9;
+the dissertation's block diagram, fig. 4.3, takes the sign into its negative feedback).
+
+The surface is remembered per angle, so the next revolution cuts what this one left, at whatever
+spin: ``bins`` cells over one revolution, each rewritten as the cutter sweeps it, with r_c
+interpolated over the sample's sweep. Where delta would be negative the cutter has left the material:
+no force, and the surface there stays as it was, so the next revolution meets one more depth of
+stock (the non-linearity that bounds chatter in amplitude). The depth ramps in over
+``engage_revolutions`` from the start and out over ``retract_revolutions`` once ``retract`` is
+called.
+
+Pure numpy, no rclpy: the simulator backend steps it, and the stability lobes are predicted from its
+linear part, K_cl (``linear_stiffness``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from amb_driver.errors import CuttingError
+from amb_driver.framework import records
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class CuttingSettings:
+    """The cut: cutting stiffness K_c, feed f, depth of cut r_c(0), the engage and retract ramps, and
+    the surface memory's resolution. The default K_c puts sec. 4.3's chatter point (3.5 mm/s at 100 Hz
+    against the LQGi's critical 0.2 N/um, eq. 4.14) at K_cl = K_c f / Omega."""
+
+    record_error = CuttingError
+
+    stiffness_n_per_mm2: float = records.number(0.0, 1e5, lo_open=True, unit="N/mm^2", default=5700.0)
+    feed_mm_per_s: float = records.number(0.0, 100.0, lo_open=True, unit="mm/s", default=1.7)
+    depth_um: float = records.number(0.0, 500.0, lo_open=True, unit="um", default=20.0)
+    engage_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=2.0)
+    retract_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=1.0)
+    bins: int = records.number(8, 65536, unit="per revolution", default=1024)
+
+    def __post_init__(self) -> None:
+        records.check_fields(self)
+
+    def linear_stiffness(self, spin_hz: float) -> float:
+        """K_cl = K_c f / Omega (eq. 4.12), N/m, at ``spin_hz``."""
+        if not spin_hz > 0.0:
+            raise CuttingError("spin_hz", f"the cut needs the spindle turning; got {spin_hz!r} Hz")
+        return self.stiffness_n_per_mm2 * 1e6 * self.feed_mm_per_s * 1e-3 / spin_hz
+
+
+class CuttingProcess:
+    """The regenerative cut (module docstring): ``step`` takes the cutter angle, the tip displacement
+    and the spin of one sample and returns the tip force (V, W) in N acting over that sample."""
+
+    def __init__(self, settings: CuttingSettings) -> None:
+        self.settings = settings
+        n = settings.bins
+        self.surface = np.zeros(n)   # r_c where the cutter last cut, per angle cell, m
+        self._cells = np.arange(n)
+        self._angle = None           # unwrapped cutter angle of the previous sample, rad
+        self._r_prev = 0.0
+        self._turned = 0.0           # revolutions since the cut started
+        self._retract_at: float | None = None
+        self.cutting = False         # the cutter took a chip this sample
+        self.last_force = 0.0        # F_c of the last sample, N
+        self.last_depth = 0.0        # delta of the last sample, m
+
+    def retract(self) -> None:
+        """Start taking the tool out of the cut: the depth ramps to zero over ``retract_revolutions``."""
+        if self._retract_at is None:
+            self._retract_at = self._turned
+
+    @property
+    def retracted(self) -> bool:
+        """The tool is out of the cut (after ``retract`` and its ramp)."""
+        return self._retract_at is not None and self.depth_m() == 0.0
+
+    def depth_m(self) -> float:
+        """The depth of cut r_c(0) now, m, along the engage and retract ramps."""
+        s = self.settings
+        engage = 1.0 if s.engage_revolutions == 0.0 else min(1.0, self._turned / s.engage_revolutions)
+        retract = 1.0
+        if self._retract_at is not None:
+            done = self._turned - self._retract_at
+            retract = 0.0 if s.retract_revolutions == 0.0 else max(0.0, 1.0 - done / s.retract_revolutions)
+        return s.depth_um * 1e-6 * engage * retract
+
+    def step(self, angle_rad: float, tip_m, spin_hz: float) -> np.ndarray:
+        """Tip force (V, W) in N for the sample at the unwrapped cutter angle ``angle_rad`` with the tip
+        displacement ``tip_m`` (V, W) in m (eq. 4.6-4.9)."""
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        r = c * float(tip_m[0]) + s * float(tip_m[1])          # eq. 4.8
+        first_sample = self._angle is None
+        if first_sample:
+            self._angle, self._r_prev = angle_rad, r
+        swept = angle_rad - self._angle
+        self._turned += max(0.0, swept) / TWO_PI
+        depth = self.depth_m()
+        self._sweep(self._angle, angle_rad, self._r_prev, r, depth, include_start=first_sample)
+        here = self._cell(angle_rad) % self.settings.bins
+        delta = depth + r - self._previous[here]               # eq. 4.6
+        self._angle, self._r_prev = angle_rad, r
+        if delta <= 0.0 or depth == 0.0:
+            self.cutting, self.last_force, self.last_depth = False, 0.0, 0.0
+            return np.zeros(2)
+        force = self.settings.linear_stiffness(spin_hz) * delta  # eq. 4.7, 4.12
+        self.cutting, self.last_force, self.last_depth = True, force, delta
+        return np.array([-c * force, -s * force])              # eq. 4.9, on the tool
+
+    def _cell(self, angle_rad: float) -> int:
+        """The (unwrapped) cell whose centre is nearest the angle: cell i is centred on i / bins of a
+        revolution, so samples at whole fractions of a revolution fall on centres, not on edges."""
+        return math.floor(angle_rad / TWO_PI * self.settings.bins + 0.5)
+
+    def _sweep(self, start: float, end: float, r_start: float, r_end: float, depth: float,
+               include_start: bool = False) -> None:
+        """Renew the surface of every cell whose centre the cutter swept over (start, end] (the cell
+        at ``start`` too on the first sample), r_c interpolated linearly over the sweep; keep what
+        they held (``_previous``) for the chip at ``end``."""
+        n = self.settings.bins
+        first, last = self._cell(start) + (0 if include_start else 1), self._cell(end)
+        self._previous = self.surface.copy() if last >= first else self.surface
+        if last < first:
+            return
+        count = min(last - first + 1, n)                     # at most one revolution per sample
+        cells = np.arange(last - count + 1, last + 1)
+        span = end - start
+        at = cells / n * TWO_PI
+        frac = np.clip((at - start) / span, 0.0, 1.0) if span > 0.0 else np.ones(count)
+        r = r_start + frac * (r_end - r_start)
+        idx = cells % n
+        old = self._previous[idx]
+        chip = depth + r - old
+        # cut: the surface is where the cutter went; not cut: the old surface stays, one more
+        # depth of stock ahead of the next revolution
+        self.surface[idx] = np.where((chip > 0.0) & (depth > 0.0), r, old - depth)
