@@ -179,6 +179,31 @@ def test_tip_response_matches_the_hammer_test(identified):
     assert f[0] >= 50.0 and f[-1] <= 2200.0
 
 
+def test_the_identified_tip_predicts_the_true_rigs_chatter_limit(identified, rig):
+    """Chatter prediction from the identified model (sec. 4.2, eq. 4.10-4.14) against the same
+    prediction from the rig's true linearization, with an LQGi designed on the identified model:
+    the critical cutting stiffness within 15 % (the issue's target; measured 0.45 against 0.45 N/um,
+    0.2 %), the chatter frequency at the first bending mode (1104 Hz both), the two axes' coupling
+    below 10 % (5.0 % and 3.6 %), and the lobes at 100, 150 and 200 Hz spin within 15 % of the true
+    ones (0.79, 1.14, 0.62 against 0.82, 1.16, 0.62 N/um; the 100 Hz lobe chatters at 174 Hz, a
+    rigid-body mode, as fig. 4.5 finds at some speeds)."""
+    from amb_control.stability_lobes import (critical_stiffness, lobe_frequencies, stability_lobes,
+                                             tip_compliance, tip_compliance_of_plant)
+
+    model = load_model(identified["path"])
+    K = design_lqgi(model, LQGiDesignParams()).feedback_controller()
+    f = lobe_frequencies()
+    P = model.plant
+    ident = tip_compliance(P.A, P.B, P.C, model.tip_input, model.tip_output, K, f, TS)
+    true = tip_compliance_of_plant(Simulator(rig).linearize(0.0), K, f)
+    k_id, k_true = critical_stiffness(ident), critical_stiffness(true)
+    assert k_id.stiffness_n_per_m == pytest.approx(k_true.stiffness_n_per_m, rel=0.15)
+    assert abs(k_id.chatter_hz - 1100.0) < 50.0 and abs(k_true.chatter_hz - 1100.0) < 50.0
+    assert ident.coupling < 0.1 and true.coupling < 0.1
+    for a, b in zip(stability_lobes(ident, [100.0, 150.0, 200.0]), stability_lobes(true, [100.0, 150.0, 200.0])):
+        assert a.stiffness_n_per_m == pytest.approx(b.stiffness_n_per_m, rel=0.15), (a, b)
+
+
 # -- the result and the model file ---------------------------------------------------------------------
 
 
