@@ -57,6 +57,20 @@ def ros2(*args: str, timeout_s: float = COMMAND_S) -> subprocess.CompletedProces
                           timeout=timeout_s, stdin=subprocess.DEVNULL)
 
 
+def ros2_seeing(*args: str, until=lambda text: "Node not found" not in text) -> str:
+    """A ``--no-daemon`` command that first discovers the graph, run again while its answer shows it
+    had not seen the graph yet (``until`` the output says it had; by default: no "Node not found"),
+    as a user would type it again. Each run discovers for ``--spin-time`` (ros2cli's default 0.5 s,
+    which a loaded machine can overrun: an empty node list once failed a suite); the tries are
+    bounded by COMMAND_S. Only commands that change nothing when they have not seen the node are
+    repeated."""
+    end = time.monotonic() + COMMAND_S
+    while True:
+        text = ros2(*args, "--no-daemon", "--spin-time", "2").stdout
+        if until(text) or time.monotonic() > end:
+            return text
+
+
 class Watch:
     """The test's own view of the graph: the latest sensor samples (best effort, so it can never
     hold the loop back), faults, and every node's diagnostics, final reports included."""
@@ -204,20 +218,21 @@ def test_levitate_launch_under_the_command_line(addon_file, tmp_path):
         watch.samples_beyond(500)
         watch.assert_levitated()
 
-        listed = ros2("node", "list", "--no-daemon").stdout.split()
-        assert {"/amb_driver", "/amb_stabilizer"} <= set(listed), listed
-        got = ros2("param", "get", "/amb_driver", "spin_setpoint_hz", "--no-daemon")
-        assert "Double value is: 0.0" in got.stdout, got.stdout
-        described = ros2("param", "describe", "/amb_driver", "spin_setpoint_hz", "seed", "--no-daemon").stdout
+        expected = {"/amb_driver", "/amb_stabilizer"}
+        listed = ros2_seeing("node", "list", until=lambda text: expected <= set(text.split())).split()
+        assert expected <= set(listed), listed
+        got = ros2_seeing("param", "get", "/amb_driver", "spin_setpoint_hz")
+        assert "Double value is: 0.0" in got, got
+        described = ros2_seeing("param", "describe", "/amb_driver", "spin_setpoint_hz", "seed")
         spin, seed = described.split("Parameter name: seed")
         assert re.search(r"Type: double.*Min value: 0\.0\s+Max value: \d+", spin, re.S), described
         assert "Read only" not in spin and "Additional constraints: a number in [0, " in spin, described
         assert re.search(r"Read only: true.*Min value: 0\s+Max value: 2147483647", seed, re.S), described
 
-        refused = ros2("param", "set", "/amb_driver", "spin_setpoint_hz", "-3", "--no-daemon").stdout
+        refused = ros2_seeing("param", "set", "/amb_driver", "spin_setpoint_hz", "-3")
         assert re.search(r"Setting parameter failed: spin_setpoint_hz: got -3\.0; accepted: a number in \[0, \d+",
                          refused), refused
-        fixed = ros2("param", "set", "/amb_driver", "seed", "4", "--no-daemon").stdout
+        fixed = ros2_seeing("param", "set", "/amb_driver", "seed", "4")
         assert "Setting parameter failed: Trying to set a read-only parameter: seed." in fixed, fixed
         called = ros2("service", "call", "/amb_driver/start", "std_srvs/srv/Trigger").stdout
         assert "success=False" in called and "already running" in called, called
@@ -253,11 +268,12 @@ def test_orbit_tracking_launch_under_the_command_line(addon_file, tmp_path):
     try:
         watch.samples_beyond(2000)
         watch.assert_levitated()
-        listed = ros2("node", "list", "--no-daemon").stdout.split()
-        assert {f"/{n}" for n in nodes} <= set(listed), listed
-        switched = ros2("param", "set", "/amb_addon", "mode", "peak", "--no-daemon").stdout
+        expected = {f"/{n}" for n in nodes}
+        listed = ros2_seeing("node", "list", until=lambda text: expected <= set(text.split())).split()
+        assert expected <= set(listed), listed
+        switched = ros2_seeing("param", "set", "/amb_addon", "mode", "peak")
         assert "Set parameter successful" in switched, switched
-        assert "String value is: peak" in ros2("param", "get", "/amb_addon", "mode", "--no-daemon").stdout
+        assert "String value is: peak" in ros2_seeing("param", "get", "/amb_addon", "mode")
 
         before = watch.samples_beyond(0)
         hz = _run_beside({"hz": ["topic", "hz", "/amb/sensors"]}, {"hz": "average rate"}, tmp_path, seconds=4.0)["hz"]
