@@ -204,6 +204,39 @@ def test_the_identified_tip_predicts_the_true_rigs_chatter_limit(identified, rig
         assert a.stiffness_n_per_m == pytest.approx(b.stiffness_n_per_m, rel=0.15), (a, b)
 
 
+def test_the_repetitive_addon_lowers_the_chatter_limit_and_the_identified_model_predicts_it(identified, rig,
+                                                                                           tmp_path):
+    """With the repetitive add-on of ch. 3 in the loop (K_rep of eq. 3.7, designed on the identified
+    model and its LQGi, as `make demo` does), the critical stiffness falls below the LQGi's, as
+    performance costs robustness (sec. 4.2.2: 0.15 against 0.2 N/um on the real rig; measured here
+    0.40 against 0.45 N/um, by 5 % asked), and the identified model still predicts the true rig's
+    within 15 % (0.40 against 0.39 N/um, 1.3 %; both chatter at 168 Hz, next to the add-on's
+    harmonics, where the LQGi alone chatters at the first bending mode)."""
+    from amb_control.addon_analysis import addon_controller_response
+    from amb_control.addon_file import load_addon_design
+    from amb_control.analysis import controller_from_2dof
+    from amb_ident.model_file import SystemMatrices
+    from amb_control.addons.plug_in_repetitive import design_addon
+    from amb_control.cli.design import design_from_file
+    from amb_control.stabilizer import load_controller_checked
+    from amb_control.stability_lobes import (critical_stiffness, lobe_frequencies, tip_compliance,
+                                             tip_compliance_of_plant)
+
+    controller = tmp_path / "lqgi.npz"
+    design_from_file(identified["path"], controller, LQGiDesignParams())
+    design_addon("repetitive", str(identified["path"]), str(controller), str(tmp_path / "addon.npz"))
+    cf, addon = load_controller_checked(controller), load_addon_design(tmp_path / "addon.npz")
+    model, f = load_model(identified["path"]), lobe_frequencies()
+    K_lq = controller_from_2dof(SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts))
+    K_rep = addon_controller_response(cf, addon.F, addon.models["repetitive"], f)
+    P, truth = model.plant, Simulator(rig).linearize(0.0)
+    lqgi = critical_stiffness(tip_compliance(P.A, P.B, P.C, model.tip_input, model.tip_output, K_lq, f, TS))
+    ident = critical_stiffness(tip_compliance(P.A, P.B, P.C, model.tip_input, model.tip_output, K_rep, f, TS))
+    true = critical_stiffness(tip_compliance_of_plant(truth, K_rep, f))
+    assert ident.stiffness_n_per_m < 0.95 * lqgi.stiffness_n_per_m, (ident, lqgi)
+    assert ident.stiffness_n_per_m == pytest.approx(true.stiffness_n_per_m, rel=0.15), (ident, true)
+
+
 # -- the result and the model file ---------------------------------------------------------------------
 
 

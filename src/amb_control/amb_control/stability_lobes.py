@@ -70,16 +70,18 @@ class TipCompliance:
         return float(off / max(np.abs(self.G[:, 0, 0]).max(), np.abs(self.G[:, 1, 1]).max()))
 
 
-def tip_compliance(A, B, C, Bw, Cw, K_lq: control.StateSpace, freqs_hz, Ts: float) -> TipCompliance:
-    """G of eq. 4.10 for the plant ``A, B, C`` with the tip's ``Bw, Cw`` (eq. 2.18) under ``u = -K_lq y``."""
+def tip_compliance(A, B, C, Bw, Cw, K: control.StateSpace | np.ndarray, freqs_hz, Ts: float) -> TipCompliance:
+    """G of eq. 4.10 for the plant ``A, B, C`` with the tip's ``Bw, Cw`` (eq. 2.18) under ``u = -K y``:
+    ``K`` the LQGi's ``K_lq`` (a system), or its response on ``freqs_hz``, ``(nf, 4, 4)``, such as
+    ``K_rep`` of an add-on loop (``addon_analysis.addon_controller_response``, eq. 3.7)."""
     freqs = np.asarray(freqs_hz, dtype=float)
-    _, Hz = tip_responses(A, B, C, Bw, Cw, freqs, Ts, controller=K_lq)
+    _, Hz = tip_responses(A, B, C, Bw, Cw, freqs, Ts, controller=K)
     if Hz.shape[1:] != (2, 2):
         raise AnalysisError(f"the tip has {Hz.shape[1]} outputs and {Hz.shape[2]} inputs; expected 2 and 2 (V, W)")
     return TipCompliance(freqs, Hz)
 
 
-def tip_compliance_of_plant(plant: control.StateSpace, K_lq: control.StateSpace, freqs_hz) -> TipCompliance:
+def tip_compliance_of_plant(plant: control.StateSpace, K: control.StateSpace | np.ndarray, freqs_hz) -> TipCompliance:
     """``tip_compliance`` of a 6x6 plant whose last two inputs are the tip forces and last two
     outputs the tip displacements (``Simulator.linearize``, the rig's true linearization)."""
     A, B, C, D = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C, plant.D))
@@ -87,7 +89,7 @@ def tip_compliance_of_plant(plant: control.StateSpace, K_lq: control.StateSpace,
         raise AnalysisError(f"a plant with tips has 6 inputs and 6 outputs, got {B.shape[1]} and {C.shape[0]}")
     if np.any(D):
         raise AnalysisError("the plant with tips must be strictly proper (D = 0), as the rig's linearization is")
-    return tip_compliance(A, B[:, :N_CURRENTS], C[:N_CURRENTS], B[:, N_CURRENTS:], C[N_CURRENTS:], K_lq,
+    return tip_compliance(A, B[:, :N_CURRENTS], C[:N_CURRENTS], B[:, N_CURRENTS:], C[N_CURRENTS:], K,
                           freqs_hz, float(plant.dt))
 
 
