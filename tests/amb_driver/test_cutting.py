@@ -121,13 +121,16 @@ def test_bad_settings_are_refused_naming_the_field_and_the_range(field, value, s
         CuttingSettings().linear_stiffness(0.0)
 
 
-def test_at_any_spin_every_cell_is_renewed_each_revolution():
+@pytest.mark.parametrize("spin", [130.0, 3.7])
+def test_at_any_spin_every_cell_is_renewed_each_revolution(spin):
     """130 Hz: 76.9 samples per revolution against 1024 cells, so samples fall anywhere between cell
-    centres and sweep 13 or 14 cells each. A rigid tool must still meet the nominal chip at every
-    sample of every revolution: a cell left stale would hold a surface from revolutions ago."""
+    centres and sweep 13 or 14 cells each; 3.7 Hz: 2.6 samples in each cell. A rigid tool must still
+    meet the nominal chip at every sample of every revolution: a cell left stale would hold a
+    surface from revolutions ago, and a cell read back in the revolution that renewed it the one
+    just cut."""
     s = CuttingSettings(engage_revolutions=0.0, bins=1024)
     p = CuttingProcess(s)
-    spin, chips = 130.0, []
+    chips = []
     for k in range(int(20 * FS / spin)):
         p.step(2 * math.pi * spin * k / FS, (0.0, 0.0), spin)
         chips.append(p.last_depth)
@@ -149,6 +152,6 @@ def test_at_any_spin_every_cell_is_renewed_each_revolution():
             want.append(s.depth_um * 1e-6 + r - wander(t - 1.0 / spin))   # eq. 4.6
     # the surface is read at the nearest cell centre, up to half a cell (1/2048 revolution) from the
     # sample's angle, where r differs by at most its slope times that time: 3 um * 2 pi 37 Hz /
-    # (130 Hz * 2048) = 2.6 nm; the bound allows twice that
-    np.testing.assert_allclose(got, want, rtol=0, atol=5.2e-9)
+    # (spin * 2048), 2.6 nm at 130 Hz; the bound allows twice that
+    np.testing.assert_allclose(got, want, rtol=0, atol=2 * 3e-6 * 2 * math.pi * 37.0 / (spin * 2048))
     assert np.max(np.abs(np.array(got) - want)) > 1e-10  # the comparison is not trivially exact

@@ -78,6 +78,7 @@ class CuttingProcess:
         self._r_prev = 0.0
         self._turned = 0.0           # revolutions since the cut started
         self._retract_at: float | None = None
+        self._held = (None, 0.0)      # (unwrapped cell, what the last revolution left there) of the cell now cut
         self.cutting = False         # the cutter took a chip this sample
         self.last_force = 0.0        # F_c of the last sample, N
         self.last_depth = 0.0        # delta of the last sample, m
@@ -113,9 +114,13 @@ class CuttingProcess:
         swept = angle_rad - self._angle
         self._turned += max(0.0, swept) / TWO_PI
         depth = self.depth_m()
-        self._sweep(self._angle, angle_rad, self._r_prev, r, depth, include_start=first_sample)
-        here = self._cell(angle_rad) % self.settings.bins
-        delta = depth + r - self._previous[here]               # eq. 4.6
+        left = self._sweep(self._angle, angle_rad, self._r_prev, r, depth, include_start=first_sample)
+        cell = self._cell(angle_rad)
+        if left is not None:
+            self._held = (cell, left)
+        # several samples in one cell (a slow spin): each cuts what the last revolution left there
+        before = self._held[1] if self._held[0] == cell else float(self.surface[cell % self.settings.bins])
+        delta = depth + r - before                               # eq. 4.6
         self._angle, self._r_prev = angle_rad, r
         if delta <= 0.0 or depth == 0.0:
             self.cutting, self.last_force, self.last_depth = False, 0.0, 0.0
@@ -130,15 +135,14 @@ class CuttingProcess:
         return math.floor(angle_rad / TWO_PI * self.settings.bins + 0.5)
 
     def _sweep(self, start: float, end: float, r_start: float, r_end: float, depth: float,
-               include_start: bool = False) -> None:
+               include_start: bool = False) -> float | None:
         """Renew the surface of every cell whose centre the cutter swept over (start, end] (the cell
-        at ``start`` too on the first sample), r_c interpolated linearly over the sweep; keep what
-        they held (``_previous``) for the chip at ``end``."""
+        at ``start`` too on the first sample), r_c interpolated linearly over the sweep; returns what
+        the cell at ``end`` held before (None if no cell was swept)."""
         n = self.settings.bins
         first, last = self._cell(start) + (0 if include_start else 1), self._cell(end)
-        self._previous = self.surface.copy() if last >= first else self.surface
         if last < first:
-            return
+            return None
         count = min(last - first + 1, n)                     # at most one revolution per sample
         cells = np.arange(last - count + 1, last + 1)
         span = end - start
@@ -146,8 +150,9 @@ class CuttingProcess:
         frac = np.clip((at - start) / span, 0.0, 1.0) if span > 0.0 else np.ones(count)
         r = r_start + frac * (r_end - r_start)
         idx = cells % n
-        old = self._previous[idx]
+        old = self.surface[idx]
         chip = depth + r - old
         # cut: the surface is where the cutter went; not cut: the old surface stays, one more
         # depth of stock ahead of the next revolution
         self.surface[idx] = np.where((chip > 0.0) & (depth > 0.0), r, old - depth)
+        return float(old[-1])
