@@ -34,9 +34,9 @@ def test_the_critical_stiffness_of_one_mode_is_the_closed_form():
     crit = critical_stiffness(single_mode())
     assert crit.stiffness_n_per_m == pytest.approx(2 * K * ZETA * (1 + ZETA), rel=1e-5)
     assert crit.chatter_hz == pytest.approx(FN * math.sqrt(1 + 2 * ZETA), rel=1e-4)
-    # eq. 4.14 as printed, at g's phase crossover (f_n: g = -j / (2 k zeta) is not real there; the
-    # crossing of the negative real axis of one mode is at infinity), so it is no bound here
-    assert crit.eq_4_14_n_per_m >= crit.stiffness_n_per_m
+    # eq. 4.14 as printed takes |g| at g's phase crossover, which one mode only approaches as f goes
+    # to infinity: on the grid there is none, so it gives no finite limit (and never one below the true)
+    assert crit.eq_4_14_n_per_m == math.inf and math.isnan(crit.phase_crossover_hz)
 
 
 @pytest.mark.parametrize("spin_hz", [50.0, 100.0, 150.0, 173.3, 400.0])
