@@ -117,8 +117,8 @@ def _cayley_continuous(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarra
 # the inversion filter (sec. 3.1.1)
 
 
-@dataclass(frozen=True)
-class InversionSettings:
+@dataclass(frozen=True, kw_only=True)
+class InversionSettings(records.CheckedRecord):
     """Tuning of the inversion filter F of eq. 3.5.
 
     Attributes:
@@ -149,8 +149,7 @@ class InversionSettings:
     regularization: float = records.number(1e-9, 0.1, default=1e-3)
     gamma_tolerance: float = records.number(1e-4, 0.5, default=0.01)
 
-    def __post_init__(self) -> None:
-        records.check_fields(self)
+    def _check(self) -> None:
         if self.max_preview < self.preview:
             raise DesignParamsFieldError("max_preview", f"{self.max_preview!r} is below preview = {self.preview}: "
                                          "the largest preview tried cannot be below the first")

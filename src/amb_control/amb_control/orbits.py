@@ -34,8 +34,8 @@ def _finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-@dataclass(frozen=True)
-class OrbitSettings:
+@dataclass(frozen=True, kw_only=True)
+class OrbitSettings(records.CheckedRecord):
     """One orbit: shape, frequency, V semi-axis ``a`` (m), ``b / a`` for ovals, motion, sync, phase
     and amplitude ramp (see the module docstring). Each field is checked when the record is built;
     the frequency's upper limit, the Nyquist frequency, when it is used (``validate``)."""
@@ -50,9 +50,6 @@ class OrbitSettings:
     sync: str = records.choice(*SYNCS, default="time")
     phase_deg: float = records.number(-360.0, 360.0, unit="deg", default=0.0)
     ramp_s: float = records.number(0.0, RAMP_MAX_S, unit="s", default=0.05)
-
-    def __post_init__(self) -> None:
-        records.check_fields(self)
 
     def validate(self, Ts: float = 1e-4) -> None:
         """Raise ``OrbitFieldError`` if the frequency is not below the Nyquist frequency of ``Ts``."""

@@ -40,8 +40,8 @@ from amb_driver.framework import records
 TWO_PI = 2.0 * math.pi
 
 
-@dataclass(frozen=True)
-class CuttingSettings:
+@dataclass(frozen=True, kw_only=True)
+class CuttingSettings(records.CheckedRecord):
     """The cut: cutting stiffness K_c, feed f, depth of cut r_c(0), the engage and retract ramps, and
     the surface memory's resolution. The default K_c puts sec. 4.3's chatter point (3.5 mm/s at 100 Hz
     against the LQGi's critical 0.2 N/um, eq. 4.14) at K_cl = K_c f / Omega."""
@@ -54,9 +54,6 @@ class CuttingSettings:
     engage_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=2.0)
     retract_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=1.0)
     bins: int = records.number(8, 65536, unit="per revolution", default=1024)
-
-    def __post_init__(self) -> None:
-        records.check_fields(self)
 
     def linear_stiffness(self, spin_hz: float) -> float:
         """K_cl = K_c f / Omega (eq. 4.12), N/m, at ``spin_hz``."""
