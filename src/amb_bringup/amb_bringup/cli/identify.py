@@ -414,5 +414,6 @@ def main(argv: list[str] | None = None) -> int:
     return run_command("identify", lambda: run_command_line(argv), bad_input=(ScenarioError, BagError),
                        failures=(NodeStartError, AmbIdentError))
 
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import sys
 
-from amb_driver.framework.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, run_command
 from amb_driver.errors import BagError
 from amb_ident.errors import RunReportError
 from amb_bringup.run_report import metrics_json, report_run, summary_text
@@ -35,21 +35,18 @@ def build_parser() -> CliParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-    except UsageError as err:
-        print(err.report("report"), file=sys.stderr)
-        return 2
-    try:
-        report = report_run(args.path, args.out)
-    except (RunReportError, BagError, OSError) as err:
-        print(f"report: {err}", file=sys.stderr)
-        return 1
+def run_command_line(argv: list[str] | None) -> int:
+    """The report ``argv`` asks for, its arguments checked first (UsageError)."""
+    args = build_parser().parse_args(argv)
+    report = report_run(args.path, args.out)
     print(summary_text(report))
     if args.json:
         print(json.dumps(metrics_json(report)))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_command("report", lambda: run_command_line(argv), failures=(RunReportError, BagError, OSError))
 
 
 if __name__ == "__main__":

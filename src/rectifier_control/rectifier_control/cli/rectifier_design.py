@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from amb_driver.framework.arguments import CliParser, UsageError
+from amb_driver.framework.arguments import CliParser, run_command
 from rectifier_control.circuit import load_circuit, read_config
 from rectifier_control.choke_tolerance import choke_tolerance
 from rectifier_control.controller_design import (
@@ -56,17 +56,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", help="rectifier YAML (circuit and controller); default: the package's")
     parser.add_argument("--out", required=True, help="design file to write (.npz)")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the figures")
-    try:
-        args = parser.parse_args(argv)
-        design, figures = write_design(args.out, args.config)
-        figures.update(tolerance_figures(design))
-    except (UsageError, CircuitConfigError) as err:
-        print(err.report("rectifier_design") if isinstance(err, UsageError) else f"rectifier_design: {err}",
-              file=sys.stderr)
-        return 2
-    except RectifierError as err:
-        print(f"rectifier_design: {err}", file=sys.stderr)
-        return 1
+    return run_command("rectifier_design", lambda: _design(parser.parse_args(argv)),
+                       bad_input=(CircuitConfigError,), failures=(RectifierError,))
+
+
+def _design(args) -> int:
+    """Write the design file ``args`` ask for and print its figures."""
+    design, figures = write_design(args.out, args.config)
+    figures.update(tolerance_figures(design))
     if args.json:
         print(json.dumps(figures))
     else:
