@@ -50,6 +50,7 @@ class LinearBackend:
     refusal_reason = None
     disturbances = None
     faults = None
+    cutting = None
     side_topics = None
     spin_hz = 0.0
 

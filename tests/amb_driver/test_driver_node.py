@@ -159,6 +159,40 @@ def test_parameters_are_validated_with_reasons(probe, tmp_path):
         driver.stop()
 
 
+def test_the_cut_is_parameters_refused_with_the_range_and_started_only_while_spinning(probe, tmp_path):
+    """cutting.* (amb_driver.cutting): a feed of 0 is refused with its range and nothing changes; a
+    cut at standstill is refused with the reason; once the spindle turns the cut starts, and the
+    driver's diagnostics show it engaging; a retract (the fault monitor's fallback) is accepted."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    responder = Responder(probe)
+    status: list = []
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                   lambda m: status.extend(s for s in m.status if "amb_driver" in s.name), 10)
+    driver = start_driver(tmp_path)
+    try:
+        results = probe.set_parameters("/amb_driver", {"cutting.feed_mm_per_s": 0.0}, timeout_s=DISCOVERY_S)
+        assert not results[0].successful
+        assert results[0].reason.startswith("cutting.feed_mm_per_s: 0.0 is outside the accepted range (0, 100] mm/s")
+        results = probe.set_parameters("/amb_driver", {"cutting.enabled": True})
+        assert not results[0].successful and "a cut needs at least 1 Hz" in results[0].reason
+        assert probe.set_parameters("/amb_driver", {"spin_setpoint_hz": 100.0})[0].successful
+        assert probe.spin_until(lambda: any(m.spin_hz > 5.0 for m in list(responder.sensors.values())[-5:]),
+                                DISCOVERY_S)
+        results = probe.set_parameters("/amb_driver", {"cutting.enabled": True, "cutting.feed_mm_per_s": 3.5})
+        assert all(r.successful for r in results), [r.reason for r in results]
+
+        def cut_state() -> str:
+            values = {v.key: v.value for s in status[-3:] for v in s.values}
+            return values.get("cut", "")
+
+        assert probe.spin_until(lambda: cut_state() in ("engaging", "cutting"), DISCOVERY_S), cut_state()
+        assert probe.set_parameters("/amb_driver", {"cutting.enabled": False})[0].successful
+        assert driver.running()
+    finally:
+        driver.stop()
+
+
 def test_malformed_rig_file_stops_start_up_with_the_field_named(tmp_path):
     rig = tmp_path / "bad_rig.yaml"
     rig.write_text("name: broken\nformat_version: 7\n")

@@ -184,8 +184,8 @@ def test_the_identified_tip_predicts_the_true_rigs_chatter_limit(identified, rig
     prediction from the rig's true linearization, with an LQGi designed on the identified model:
     the critical cutting stiffness within 15 % (the issue's target; measured 0.45 against 0.45 N/um,
     0.2 %), the chatter frequency at the first bending mode (1104 Hz both), the two axes' coupling
-    below 10 % (5.0 % and 3.6 %), and the lobes at 100, 150 and 200 Hz spin within 15 % of the true
-    ones (0.79, 1.14, 0.62 against 0.82, 1.16, 0.62 N/um; the 100 Hz lobe chatters at 174 Hz, a
+    below 10 % (5.0 % and 3.6 %), and the lobes of eq. 4.13 as printed at 100, 150 and 200 Hz spin
+    within 15 % of the true ones (0.79, 1.14, 0.62 against 0.82, 1.16, 0.62 N/um; the 100 Hz lobe chatters at 174 Hz, a
     rigid-body mode, as fig. 4.5 finds at some speeds)."""
     from amb_control.stability_lobes import (critical_stiffness, lobe_frequencies, stability_lobes,
                                              tip_compliance, tip_compliance_of_plant)
@@ -200,7 +200,8 @@ def test_the_identified_tip_predicts_the_true_rigs_chatter_limit(identified, rig
     assert k_id.stiffness_n_per_m == pytest.approx(k_true.stiffness_n_per_m, rel=0.15)
     assert abs(k_id.chatter_hz - 1100.0) < 50.0 and abs(k_true.chatter_hz - 1100.0) < 50.0
     assert ident.coupling < 0.1 and true.coupling < 0.1
-    for a, b in zip(stability_lobes(ident, [100.0, 150.0, 200.0]), stability_lobes(true, [100.0, 150.0, 200.0])):
+    speeds = [100.0, 150.0, 200.0]
+    for a, b in zip(stability_lobes(ident, speeds, "stationary"), stability_lobes(true, speeds, "stationary")):
         assert a.stiffness_n_per_m == pytest.approx(b.stiffness_n_per_m, rel=0.15), (a, b)
 
 
@@ -381,3 +382,36 @@ def test_simulation_refuses_a_plan_for_another_sample_time(rig, identified):
     plan = ExperimentPlan(experiments=(ExperimentSpec(name="p", signal="prbs", duration_s=0.1),), Ts=2e-4)
     with pytest.raises(IdentificationError, match="plan.Ts"):
         simulate_identification_experiments(rig, object(), plan=plan)
+
+
+def test_design_lobes_predicts_from_the_identified_model_what_the_rig_gives(identified, tmp_path, capsys):
+    """``design lobes`` on the identified model and an LQGi designed on it: K_crit within 15 % of the
+    rig's (the issue's bound; measured 0.2 %, as in the test above), the turning cutter's lobes at
+    each speed within 15 % of the rig's (at standstill, where both were linearized), chatter
+    predicted at the speeds' lobe frequencies, the lobes file and the figure written. A model without
+    the tip's matrices is refused with the reason (exit 2)."""
+    import json
+
+    from amb_control.cli import design as design_cli
+    from amb_control.cli.design import design_from_file
+
+    controller = tmp_path / "lqgi.npz"
+    design_from_file(identified["path"], controller, LQGiDesignParams())
+    out, plot = tmp_path / "lobes.npz", tmp_path / "lobes.png"
+    code = design_cli.main(["lobes", "--model", str(identified["path"]), "--controller", str(controller),
+                            "--speeds", "100,150,200", "--out", str(out), "--plot", str(plot), "--json"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["k_crit_n_per_um"] == pytest.approx(result["k_crit_true_n_per_um"], rel=0.15)
+    for a, b in zip(result["k_lobe_n_per_um"], result["k_lobe_true_n_per_um"]):
+        assert a == pytest.approx(b, rel=0.15)
+    assert all(a > b for a, b in zip(result["k_lobe_n_per_um"], result["k_lobe_printed_n_per_um"]))
+    assert len(result["chatter_hz"]) == 3 and all(c > 0 for c in result["chatter_hz"])
+    assert out.is_file() and plot.stat().st_size > 10_000
+    with np.load(out) as f:
+        assert f["k_lobe"].shape == (3,) and json.loads(str(f["metadata"]))["kind"] == "stability_lobes"
+    reduced = tmp_path / "reduced.npz"
+    reduce_rig(reduced, order=20)
+    code = design_cli.main(["lobes", "--model", str(reduced), "--controller", str(controller), "--out",
+                            str(tmp_path / "x.npz")])
+    assert code == 2 and "it has no tip matrices (B_w, C_w of eq. 2.18)" in capsys.readouterr().err

@@ -55,3 +55,8 @@ class ThresholdFileError(AmbControlError, RecordError):
 class AddonPluginError(AmbControlError, ValueError):
     """An add-on kind is unknown, or its registered plug-in cannot be loaded or is not an add-on
     plug-in: names the kind, the entry point and the kinds that are registered."""
+
+
+class ChatterSettingsError(AmbControlError, RecordError):
+    """A chatter detector setting (``chatter.ChatterSettings``) refused: ``field`` names it, the
+    message the accepted range."""

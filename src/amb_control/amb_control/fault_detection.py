@@ -228,6 +228,7 @@ class Verdict:
     value: float
     threshold: float
     detail: str
+    frequency_hz: float = 0.0  # of an oscillation the check found (chatter); 0 when none
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,22 @@ the limit over all speeds, the critical stiffness below which no speed chatters,
 g)) (the worst case e^{-j w tau} = -1 of eq. 4.14; eq. 4.14 as printed evaluates |g| at g's phase
 crossover instead, which ``critical_stiffness`` reports too: it bounds the true critical value from
 above). The frequency where the limit is met is the predicted chatter frequency.
+
+The dissertation's reduction holds for a tool that stands still, as on a lathe. A boring tool turns
+with the rotor: the chip is measured along the cutter's direction e(theta) = [cos theta, sin theta]
+(eq. 4.8), and the force acts along it (eq. 4.9), so r_c = e' G (e F_c) with e turning at Omega. For
+an isotropic G (G = [[a, b], [-b, a]], the symmetric rotor with gyroscopics) that is exactly linear
+and time-invariant in the cutter's frame, with the compliance
+
+    g_c(w) = 1/4 ([1, j] G(w + Omega) [1, -j]' + [1, -j] G(w - Omega) [1, j]')
+
+(the forward whirl seen at w + Omega, the backward at w - Omega; for G = g I it is (g(w + Omega) +
+g(w - Omega)) / 2): a sharp mode splits into two of half the height, so the turning tool tolerates
+up to twice the stiffness the printed lobes allow. ``stability_lobe`` takes the turning tool by
+default (``tool="rotating"``, what the simulated rig cuts with; a chatter at w in the cutter's frame
+is seen by the stationary probes at the dominant image, w + Omega or |w - Omega|), and the printed
+form with ``tool="stationary"``. What G has beyond the isotropic form makes the cut periodic in
+2 Omega; ``CutterCompliance.anisotropy`` measures it, so that reduction too is measured.
 """
 
 from __future__ import annotations
@@ -93,44 +109,114 @@ def tip_compliance_of_plant(plant: control.StateSpace, K: control.StateSpace | n
                           freqs_hz, float(plant.dt))
 
 
+TOOLS = ("rotating", "stationary")
+
+
+@dataclass(frozen=True)
+class CutterCompliance:
+    """The chip-thickness loop's compliance in the turning cutter's frame at one spin (module
+    docstring): ``g`` on ``freqs_hz`` (NaN where G is not known at both images), its forward and
+    backward parts, and ``anisotropy``, the peak of the 2 Omega-periodic part over the peak of g."""
+
+    spin_hz: float
+    freqs_hz: np.ndarray
+    g: np.ndarray
+    forward: np.ndarray
+    backward: np.ndarray
+    anisotropy: float
+
+
+def _G_at(compliance: TipCompliance, nu: np.ndarray) -> np.ndarray:
+    """G at signed frequencies nu (Hz), interpolated on the grid (G(-w) = conj G(w)); NaN off it."""
+    a = np.abs(nu)
+    out = np.empty((nu.size, 2, 2), dtype=complex)
+    f = compliance.freqs_hz
+    for i in range(2):
+        for j in range(2):
+            gij = compliance.G[:, i, j]
+            out[:, i, j] = (np.interp(a, f, gij.real, left=np.nan, right=np.nan)
+                            + 1j * np.interp(a, f, gij.imag, left=np.nan, right=np.nan))
+    out[nu < 0] = out[nu < 0].conj()
+    return out
+
+
+def cutter_compliance(compliance: TipCompliance, spin_hz: float) -> CutterCompliance:
+    """g_c of the turning cutter at ``spin_hz`` (module docstring), on the cutter's-frame frequencies
+    from one grid step up to the grid's top, in the grid's step; NaN where an image w +- Omega is off
+    the grid (G is not known there)."""
+    f = compliance.freqs_hz
+    step = float(f[1] - f[0]) if f.size > 1 else 1.0
+    w = np.arange(step, f[-1] + 0.5 * step, step)
+    plus, minus = _G_at(compliance, w + spin_hz), _G_at(compliance, w - spin_hz)
+    p, q = np.array([1.0, 1.0j]), np.array([1.0, -1.0j])
+    forward = 0.25 * np.einsum("i,fij,j->f", p, plus, q)
+    backward = 0.25 * np.einsum("i,fij,j->f", q, minus, p)
+    # the parts turning at +-2 Omega in the cutter's frame: zero for an isotropic G
+    periodic = np.maximum(np.abs(0.25 * np.einsum("i,fij,j->f", q, plus, q)),
+                          np.abs(0.25 * np.einsum("i,fij,j->f", p, minus, p)))
+    g = forward + backward
+    peak = np.nanmax(np.abs(g))
+    return CutterCompliance(float(spin_hz), w, g, forward, backward, float(np.nanmax(periodic) / peak))
+
+
 @dataclass(frozen=True)
 class Lobe:
     """The stability limit at one spin speed (eq. 4.13): the largest stable K_cl (N/m; inf if the
-    cut is stable at any stiffness there) and the frequency it chatters at past it (Hz)."""
+    cut is stable at any stiffness there), the frequency the probes see it chatter at past it
+    (``chatter_hz``, Hz, the stationary frame) and the chip thickness's (``cutter_hz``, the cutter's
+    frame: the same for a stationary tool), and the chatter's ``whirl`` (forward or backward)."""
 
     spin_hz: float
     stiffness_n_per_m: float
     chatter_hz: float
+    cutter_hz: float = math.nan
+    whirl: str = ""
 
 
-def _negative_real_crossings(freqs: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where L crosses the negative real axis between grid points (linear interpolation): the
-    crossing frequencies and the real parts there."""
+def _negative_real_crossings(freqs: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where L crosses the negative real axis between grid points (linear interpolation; NaN
+    points, where L is not known, break the curve): the crossing frequencies, the real parts there
+    and the grid index before each."""
     im = L.imag
-    i = np.nonzero(np.signbit(im[:-1]) != np.signbit(im[1:]))[0]
+    i = np.nonzero((np.signbit(im[:-1]) != np.signbit(im[1:])) & np.isfinite(im[:-1]) & np.isfinite(im[1:]))[0]
     t = im[i] / (im[i] - im[i + 1])
     re = L.real[i] + t * (L.real[i + 1] - L.real[i])
     f = freqs[i] + t * (freqs[i + 1] - freqs[i])
     keep = re < 0.0
-    return f[keep], re[keep]
+    return f[keep], re[keep], i[keep]
 
 
-def stability_lobe(compliance: TipCompliance, spin_hz: float) -> Lobe:
-    """The limiting linear cutting stiffness at ``spin_hz`` (eq. 4.13)."""
+def stability_lobe(compliance: TipCompliance, spin_hz: float, tool: str = "rotating") -> Lobe:
+    """The limiting linear cutting stiffness at ``spin_hz`` (eq. 4.13), for a cutter turning with the
+    rotor (``rotating``, g_c of the module docstring) or standing still (``stationary``, g as printed)."""
     if not spin_hz > 0.0:
         raise AnalysisError(f"spin_hz: a lobe needs the spindle turning; got {spin_hz!r}")
-    f = compliance.freqs_hz
-    L = compliance.g * (1.0 - np.exp(-2j * math.pi * f / spin_hz))
-    fc, re = _negative_real_crossings(f, L)
+    if tool not in TOOLS:
+        raise AnalysisError(f"tool: got {tool!r}; accepted: one of {', '.join(TOOLS)}")
+    cutter = cutter_compliance(compliance, spin_hz) if tool == "rotating" else None
+    f = compliance.freqs_hz if cutter is None else cutter.freqs_hz
+    g = compliance.g if cutter is None else cutter.g
+    L = g * (1.0 - np.exp(-2j * math.pi * f / spin_hz))
+    fc, re, before = _negative_real_crossings(f, L)
     if fc.size == 0:
         return Lobe(float(spin_hz), math.inf, math.nan)
     worst = int(np.argmin(re))  # the leftmost crossing: the smallest gain margin
-    return Lobe(float(spin_hz), float(-1.0 / re[worst]), float(fc[worst]))
+    w = float(fc[worst])
+    if cutter is None:
+        return Lobe(float(spin_hz), float(-1.0 / re[worst]), w, w, "")
+    # the forward part whirls forward at w + Omega; the backward part whirls backward at w - Omega
+    # (forward at Omega - w when the cutter's frequency is below the spin)
+    i = before[worst]
+    if abs(cutter.forward[i]) >= abs(cutter.backward[i]):
+        seen, whirl = w + spin_hz, "forward"
+    else:
+        seen, whirl = abs(w - spin_hz), "backward" if w > spin_hz else "forward"
+    return Lobe(float(spin_hz), float(-1.0 / re[worst]), seen, w, whirl)
 
 
-def stability_lobes(compliance: TipCompliance, speeds_hz: Sequence[float]) -> list[Lobe]:
+def stability_lobes(compliance: TipCompliance, speeds_hz: Sequence[float], tool: str = "rotating") -> list[Lobe]:
     """``stability_lobe`` at every speed (figs. 4.4-4.5)."""
-    return [stability_lobe(compliance, s) for s in speeds_hz]
+    return [stability_lobe(compliance, s, tool) for s in speeds_hz]
 
 
 @dataclass(frozen=True)
@@ -150,6 +236,6 @@ def critical_stiffness(compliance: TipCompliance) -> CriticalStiffness:
     i = int(np.argmin(g.real))
     if not g.real[i] < 0.0:
         raise AnalysisError("the tip compliance has no negative real part on the grid: no regenerative limit")
-    fc, re = _negative_real_crossings(compliance.freqs_hz, g)
+    fc, re, _ = _negative_real_crossings(compliance.freqs_hz, g)
     printed, f_cp = (math.inf, math.nan) if fc.size == 0 else (float(-0.5 / re.min()), float(fc[np.argmin(re)]))
     return CriticalStiffness(float(-0.5 / g.real[i]), float(compliance.freqs_hz[i]), printed, f_cp)

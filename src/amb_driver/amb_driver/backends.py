@@ -9,7 +9,7 @@ simulator zero control currents, the coils at their bias), and commands the spin
 to with the reason (``set_spin``). What only some backends can do is a capability, an attribute
 that is None when the backend lacks it and that the node looks at instead of asking which backend
 it has: ``disturbances`` (``DisturbanceInput``: the simulator's), ``faults`` (``FaultInput``: the
-simulator's), ``side_topics`` (``SideTopics``: the recorded per-sample topics a replay
+simulator's), ``cutting`` (``CuttingInput``: the simulator's boring cut), ``side_topics`` (``SideTopics``: the recorded per-sample topics a replay
 republishes). A change that needs what the backend lacks is refused by the node with
 ``refusal(...)``: the backend's own reason (``refusal_reason``, a replay's "cannot change the
 recorded run") or one naming the backend and what it lacks, after the parameter's name.
@@ -38,6 +38,7 @@ from amb_driver.framework.parameter_spec import ParameterSpec, check_parameters
 from amb_driver.rig import Rig
 
 if TYPE_CHECKING:
+    from amb_driver.cutting import CuttingProcess, CuttingSettings
     from amb_driver.fault_injection import InjectedFault
     from amb_driver.simulator import SensorSample
 
@@ -61,6 +62,18 @@ class FaultInput(Protocol):
 
     def clear_faults(self) -> None:
         """Remove every injected fault from the next unread sample on."""
+
+
+class CuttingInput(Protocol):
+    """A backend that bores (``amb_driver.cutting``): the cut of the present settings, or none."""
+
+    cut: CuttingProcess | None
+
+    def start_cut(self, settings: CuttingSettings) -> None:
+        """Start a new cut (the engage ramp, a fresh surface) from the next unread sample."""
+
+    def retract_cut(self) -> None:
+        """Take the tool out of the running cut over its retract ramp (nothing without a cut)."""
 
 
 class SideTopics(Protocol):
@@ -89,6 +102,7 @@ class DriverBackend(Protocol):
     refusal_reason: str | None            # why it refuses what it cannot take (None: the generic reason)
     disturbances: DisturbanceInput | None
     faults: FaultInput | None
+    cutting: CuttingInput | None
     side_topics: SideTopics | None
 
     @property

@@ -38,6 +38,9 @@ from amb_driver.errors import CuttingError
 from amb_driver.framework import records
 
 TWO_PI = 2.0 * math.pi
+#: Below this spin the cut stops (K_cl = K_c f / Omega grows without bound as the spindle stops):
+#: a cut is not started slower, and a running one is left at once (the tool out, no force).
+MIN_CUT_SPIN_HZ = 1.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -51,9 +54,22 @@ class CuttingSettings(records.CheckedRecord):
     stiffness_n_per_mm2: float = records.number(0.0, 1e5, lo_open=True, unit="N/mm^2", default=5700.0)
     feed_mm_per_s: float = records.number(0.0, 100.0, lo_open=True, unit="mm/s", default=1.7)
     depth_um: float = records.number(0.0, 500.0, lo_open=True, unit="um", default=20.0)
-    engage_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=2.0)
-    retract_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=1.0)
+    # A gradual engage excites the modes near the lobe less: at 150 Hz and 0.8 of the lobe the
+    # non-synchronous tip vibration peaked at 12.7 um after a 2-revolution engage, 5.6 um after 10.
+    engage_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=10.0)
+    # Half a revolution: out of the cut within 20 ms of a fault down to 25 Hz of spin.
+    retract_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=0.5)
     bins: int = records.number(8, 65536, unit="per revolution", default=1024)
+
+    #: What each field means, for the driver's parameter descriptions.
+    meaning = {
+        "stiffness_n_per_mm2": "cutting stiffness K_c of the workpiece material, N/mm^2 (eq. 4.4)",
+        "feed_mm_per_s": "feed f, mm/s; K_cl = K_c f / Omega (eq. 4.12)",
+        "depth_um": "depth of cut r_c(0), um (eq. 4.6)",
+        "engage_revolutions": "revolutions over which the depth ramps in",
+        "retract_revolutions": "revolutions over which the depth ramps out on retract",
+        "bins": "cells per revolution of the remembered surface (start of a cut only)",
+    }
 
     def linear_stiffness(self, spin_hz: float) -> float:
         """K_cl = K_c f / Omega (eq. 4.12), N/m, at ``spin_hz``."""
@@ -80,6 +96,22 @@ class CuttingProcess:
         self.last_force = 0.0        # F_c of the last sample, N
         self.last_depth = 0.0        # delta of the last sample, m
 
+    def change_settings(self, settings: CuttingSettings) -> None:
+        """Go on cutting with other settings (a feed override, say) from the next sample, on the
+        surface cut so far; the surface's resolution cannot change in a running cut."""
+        if settings.bins != self.settings.bins:
+            raise CuttingError("bins", f"{settings.bins} differs from the running cut's {self.settings.bins}; "
+                                       "accepted: the same (retract, then start a new cut)")
+        self.settings = settings
+
+    @property
+    def state(self) -> str:
+        """``engaging``, ``cutting``, ``retracting`` or ``retracted``, for the driver's diagnostics."""
+        if self._retract_at is not None:
+            return "retracted" if self.retracted else "retracting"
+        s = self.settings
+        return "engaging" if self._turned < s.engage_revolutions else "cutting"
+
     def retract(self) -> None:
         """Start taking the tool out of the cut: the depth ramps to zero over ``retract_revolutions``."""
         if self._retract_at is None:
@@ -103,6 +135,12 @@ class CuttingProcess:
     def step(self, angle_rad: float, tip_m, spin_hz: float) -> np.ndarray:
         """Tip force (V, W) in N for the sample at the unwrapped cutter angle ``angle_rad`` with the tip
         displacement ``tip_m`` (V, W) in m (eq. 4.6-4.9)."""
+        if not spin_hz >= MIN_CUT_SPIN_HZ:
+            self.retract()
+            self._turned = self._retract_at + self.settings.retract_revolutions  # out at once
+            self._angle = None
+            self.cutting, self.last_force, self.last_depth = False, 0.0, 0.0
+            return np.zeros(2)
         c, s = math.cos(angle_rad), math.sin(angle_rad)
         r = c * float(tip_m[0]) + s * float(tip_m[1])          # eq. 4.8
         first_sample = self._angle is None

@@ -281,6 +281,7 @@ class ReplayBackend:
     side_parameter = "replay.topics"
     disturbances = None
     faults = None
+    cutting = None
 
     def __init__(self, recording: Recording, sample_time_s: float | None = None) -> None:
         self.recording = recording

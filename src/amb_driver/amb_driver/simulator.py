@@ -31,6 +31,7 @@ from amb_driver.sensors import Digitizer, encoder_angle
 
 if TYPE_CHECKING:
     import control
+    from amb_driver.cutting import CuttingProcess
 
 # The gyroscopic matrix changes with speed. Rather than a first-order correction (which would cost a
 # second matrix product every sample and drift at high speed), the exact discretization is cached
@@ -164,6 +165,7 @@ class Simulator:
         self._held = [0.0] * 12  # residual bearing forces (4), tip force (2), unused (2), contact forces (4)
         self._no_disk_force = [0.0] * (self._w_disk.stop - self._w_disk.start)
         self._tip_force = (0.0, 0.0)
+        self.cut: CuttingProcess | None = None
         self._measured_k = -1                 # the last sample measured, and its tip force
         self._measured_force = (0.0, 0.0)
         self._spin = 0.0
@@ -291,6 +293,12 @@ class Simulator:
                                             f"{MAX_TIP_FORCE_N:g}] N, got {f.tolist()}")
         self._tip_force = (float(f[0]), float(f[1]))
 
+    def set_cut(self, process: CuttingProcess | None) -> None:
+        """Bore with ``process`` (``amb_driver.cutting``) from the next unmeasured sample on: its force,
+        from the true tip displacement and the cutter angle at t_k, is added to the tip force held over
+        [t_k, t_{k+1}] (and read by the load cell); None ends the cut at once."""
+        self.cut = process
+
     # -- the loop -------------------------------------------------------------------------------------
     def measure(self) -> SensorSample:
         """The sensor readings of the current sample k (the same object when called again)."""
@@ -313,8 +321,14 @@ class Simulator:
         return self._sample
 
     def _applied_tip_force(self, k: int) -> tuple[float, float]:
-        """The tip force over [t_k, t_{k+1}]: the held external force plus the hammer (its load cell reads it)."""
+        """The tip force over [t_k, t_{k+1}]: the held external force, the cut and the hammer (the load
+        cell reads it). Called once per sample: the cut remembers the surface it leaves."""
         fv, fw = self._tip_force
+        if self.cut is not None:
+            # the cutter sits on the rotor at the encoder's zero (eq. 4.1): its angle is the rotor's
+            cv, cw = self.cut.step(self._angle, self._c_tip @ self._x, self._spin)
+            fv += cv
+            fw += cw
         if self._dist.impulse_on:
             iv, iw = self._dist.impulse_force(k)
             fv += iv

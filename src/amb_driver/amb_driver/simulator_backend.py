@@ -2,7 +2,7 @@
 backend: the rig file's plant, its disturbances and its fault injection.
 
 It has no parameters of its own: the rig file (``rig_file``), the seed and the spin, disturbance
-and fault parameters are the driver's, since they describe the machine whatever runs it. Its
+fault and cutting parameters are the driver's, since they describe the machine whatever runs it. Its
 safe state is zero control currents, the coils at their bias. This module does not import rclpy.
 """
 
@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from amb_driver.backends import BackendContext, BackendType
+from amb_driver.cutting import CuttingProcess, CuttingSettings
 from amb_driver.rig import AXES, Rig
 from amb_driver.simulator import SensorSample, Simulator
 
@@ -36,6 +37,7 @@ class SimulatorBackend:
         self.description = f"rig '{rig.name}'"
         self.disturbances = self.sim   # set_disturbance
         self.faults = self.sim         # inject_fault, clear_faults
+        self.cutting = self            # start_cut, retract_cut
         self._safe = np.zeros(len(AXES))
 
     @property
@@ -54,8 +56,23 @@ class SimulatorBackend:
     def set_spin(self, setpoint_hz: float, ramp_hz_per_s: float) -> None:
         self.sim.set_spin(setpoint_hz, ramp_hz_per_s)
 
+    @property
+    def cut(self) -> CuttingProcess | None:
+        return self.sim.cut
+
+    def start_cut(self, settings: CuttingSettings) -> None:
+        self.sim.set_cut(CuttingProcess(settings))
+
+    def retract_cut(self) -> None:
+        if self.sim.cut is not None:
+            self.sim.cut.retract()
+
     def health(self) -> dict[str, Any]:
-        return {}
+        cut = self.sim.cut
+        if cut is None:
+            return {"cut": "none"}
+        return {"cut": cut.state, "cut_force_n": cut.last_force, "cut_chip_um": cut.last_depth * 1e6,
+                "cut_depth_um": cut.depth_m() * 1e6}
 
 
 def open_simulator(context: BackendContext, values: Mapping[str, Any]) -> SimulatorBackend:

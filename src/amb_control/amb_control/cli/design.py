@@ -22,6 +22,14 @@ Sub-commands:
     eq. 3.2/3.11 on the nominal model, robustness against the model file's W_r (eq. 3.8) and
     closed-loop stability on the rig at ``--speeds``; write the add-on design file.
 
+``design lobes --model MODEL.npz --controller CONTROLLER.npz [--addon ADDON.npz [--mode KIND]] [--speeds 50:700:5] [--plot FIG.png] --out LOBES.npz``
+    Predict chatter (sec. 4.2, ``amb_control.lobes_design``): the tip compliance of the identified
+    model (it must carry the hammer test's B_w, C_w) with the LQGi, or with the LQGi and the add-on,
+    the stability lobes at ``--speeds`` for the turning cutter and as eq. 4.13 prints them, and the
+    critical stiffness of eq. 4.14, each also from the rig's true linearization at standstill.
+    ``--json``: ``k_crit_n_per_um``, ``k_crit_true_n_per_um``, ``chatter_hz`` per speed (as the
+    probes see it), the lobes per speed and the coupling of the model's two tip axes.
+
 With ``--json`` each prints one JSON object on stdout. Exit codes: 0 done, 1 the design or the
 reduction failed, 2 bad arguments or input files.
 """
@@ -47,7 +55,7 @@ from amb_control.analysis import (
     parse_speeds,
 )
 from amb_control.addons.registry import addon_plugin, addon_plugins
-from amb_control.errors import AddonPluginError, AmbControlError, ControllerFileError, DesignParamsError
+from amb_control.errors import AddonPluginError, AmbControlError, AnalysisError, ControllerFileError, DesignParamsError
 from amb_ident.errors import ModelFileError
 from amb_control.lqgi import LQGiDesignParams, design_lqgi, save_design
 from amb_control.stabilizer import file_sha256
@@ -204,6 +212,17 @@ def _build_parser() -> argparse.ArgumentParser:
         a.add_argument("--out", required=True, help="add-on design file to write (.npz)")
         a.add_argument("--json", action="store_true", help="print one JSON object with the figures")
 
+    lb = sub.add_parser("lobes", help="stability lobes and critical cutting stiffness (sec. 4.2)")
+    lb.add_argument("--model", required=True, help="identified model file (.npz) with the tip matrices")
+    lb.add_argument("--controller", required=True, help="LQGi controller file (.npz) designed on it")
+    lb.add_argument("--addon", help="add-on design file (.npz) for that LQGi: the lobes of LQGi plus add-on")
+    lb.add_argument("--mode", help="the add-on's internal model (default: its first)")
+    lb.add_argument("--speeds", default="50:700:5", help="spin speeds, Hz, start:stop:step or a list (default 50:700:5)")
+    lb.add_argument("--rig", help="rig YAML file of the true linearization (default: the built-in spindle)")
+    lb.add_argument("--plot", help="write figs. 4.4-4.5 to this image file")
+    lb.add_argument("--out", required=True, help="lobes file to write (.npz)")
+    lb.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+
     r = sub.add_parser("reduce-rig", help="design model from the rig by balanced truncation")
     r.add_argument("--out", required=True, help="model file to write (.npz)")
     r.add_argument("--order", type=int, default=DEFAULT_ORDER, help="reduced order (default 20)")
@@ -238,6 +257,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"{result['bandwidth_hz']:.1f} Hz, sensitivity peak "
                     f"{result['sensitivity_peak']:.2f} (zone {result['iso_14839_zone']}), "
                     f"robust peak {result['robust_peak']:.3f}")
+        elif args.command == "lobes":
+            from amb_control.lobes_design import design_lobes, plot_lobes, save_lobes
+
+            try:
+                speeds = parse_speeds(args.speeds)
+            except ValueError as exc:
+                raise UsageError(f"--speeds: {exc}") from exc
+            if args.mode and not args.addon:
+                raise UsageError("--mode: only with --addon (the add-on's internal model)")
+            for flag in ("model", "controller", "addon"):
+                value = getattr(args, flag)
+                if value and not Path(value).is_file():
+                    raise UsageError(f"--{flag} {value}: no such file")
+            try:
+                lobes = design_lobes(args.model, args.controller, speeds, args.addon, args.mode, args.rig)
+            except AnalysisError as exc:  # a model without a tip, an add-on mode it lacks: the input
+                raise UsageError(str(exc)) from exc
+            save_lobes(args.out, lobes)
+            if args.plot:
+                plot_lobes(lobes, args.plot)
+            result = {**lobes.summary(), "lobes_file": str(args.out)}
+            worst = int(np.nanargmin(lobes.k_lobe))
+            text = (f"lobes written to {args.out}: K_crit {lobes.k_crit * 1e-6:.3f} N/um (rig "
+                    f"{lobes.k_crit_true * 1e-6:.3f}) at {lobes.k_crit_chatter_hz:.0f} Hz; lowest turning-cutter "
+                    f"lobe {lobes.k_lobe[worst] * 1e-6:.3f} N/um at {lobes.speeds_hz[worst]:g} Hz spin, chatter at "
+                    f"{lobes.chatter_hz[worst]:.0f} Hz")
         elif args.command != "reduce-rig":  # an add-on kind: its plug-in designs it
             log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731 - progress always shows
             outcome = addon_plugin(args.command).design(args, log)

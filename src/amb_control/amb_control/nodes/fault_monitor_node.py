@@ -10,9 +10,14 @@ steady-clock timer, so a loop that stands still is noticed).
 Verdicts go out on /amb/fault (amb_msgs/FaultStatus) when a check's level changes. The first FAULT
 latches until the ``~/reset`` service (std_srvs/Trigger) is called; on it the monitor turns the
 add-on off through ``/amb_addon``'s parameter service (``mode off`` with ``change_reason``) and asks
-the driver to spin down (``spin_setpoint_hz 0``); the LQGi alone keeps the rotor levitated. (Stopping
-a cut is the same kind of call once the rig has a cutting process, ch. 4; it has none yet.)
+the driver to retract the cut (``cutting.enabled false``, sec. 4.4: the cut stops when the fault
+detector fires) and to spin down (``spin_setpoint_hz 0``); the LQGi alone keeps the rotor levitated.
 Health goes out on /diagnostics.
+
+Chatter (``amb_control.chatter``): once per revolution the tip probes' non-synchronous vibration
+over the last ``chatter_revolutions`` revolutions is compared with ``chatter_threshold_m``; past it
+a FAULT ``chatter`` goes out with the vibration's frequency (``frequency_hz``) and whirl, and the
+fallback above takes the tool out of the cut.
 
 The observer starts at rest, like the rotor at sample 0; the node therefore subscribes to the
 sensors only once its commands link is matched, so that a lockstep driver waiting for its sensor
@@ -38,6 +43,7 @@ check off, with a WARN on /amb/fault, until a controller it can load runs again;
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import replace
@@ -51,6 +57,7 @@ from std_srvs.srv import Trigger
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, FaultStatus
 from amb_control.addons.registry import OFF
+from amb_control.chatter import ChatterDetector, ChatterSettings
 from amb_control.errors import AmbControlError, ControllerFileError, ThresholdFileError
 from amb_control.fault_detection import (FAULT, LEVEL_NAMES, OBSERVER_SETTLE_S, OK, WARN, FaultLatch,
                                          ResidualDesign, ResidualDetector, ResidualSettings, Verdict,
@@ -96,6 +103,11 @@ MONITOR_PARAMETERS = [
     ParameterSpec("addon_node", str, "amb_addon", "node whose `mode` is set to off on a FAULT ('' for none)"),
     ParameterSpec("driver_node", str, "amb_driver", "node asked to spin down on a FAULT ('' for none)"),
     ParameterSpec("spin_down_on_fault", bool, True, "set the driver's spin_setpoint_hz to 0 on a FAULT"),
+    ParameterSpec("retract_on_fault", bool, True, "set the driver's cutting.enabled to false on a FAULT"),
+    ParameterSpec("chatter_threshold_m", float, ChatterSettings().threshold_m,
+                  "chatter: RMS non-synchronous tip vibration over the window, m", lo=1e-8, hi=1e-3),
+    ParameterSpec("chatter_revolutions", int, ChatterSettings().revolutions,
+                  "chatter: the window, whole revolutions", lo=4, hi=64, runtime=False),
 ]
 
 
@@ -141,6 +153,8 @@ class FaultMonitorNode(Node):
         self.residual_swaps = 0
         self.late_swap_samples = 0    # samples judged against the old S because an applied event came late
         self.watchdogs = Watchdogs(self._watchdog_settings(params), self.Ts)
+        self.chatter = ChatterDetector(ChatterSettings(threshold_m=params["chatter_threshold_m"],
+                                                       revolutions=params["chatter_revolutions"]), self.Ts)
         self.latch = FaultLatch()
         self._levels: dict[str, int] = {}       # the last level published per check code
         self._quiet: dict[str, int] = {}        # judgements below that level since
@@ -287,6 +301,8 @@ class FaultMonitorNode(Node):
         self.residual_settings = replace(self.residual_settings, warn_fraction=merged["warn_fraction"])
         self.detector.settings = self.residual_settings
         self.watchdogs.settings = self._watchdog_settings(merged)
+        if "chatter_threshold_m" in changes:
+            self.chatter.settings = replace(self.chatter.settings, threshold_m=changes["chatter_threshold_m"])
 
     # --- samples --------------------------------------------------------------------------------
 
@@ -299,7 +315,7 @@ class FaultMonitorNode(Node):
         self._newest_sensor = max(self._newest_sensor, m.sample)
         if m.sample > self.last_sample:
             y = np.array(m.positions, dtype=float)
-            self._sensors[m.sample] = (y, m.spin_hz, m.touchdown, self._last_sensor_at)
+            self._sensors[m.sample] = (y, m.spin_hz, m.touchdown, self._last_sensor_at, m.tip)
             if len(self._sensors) > MAX_PENDING:  # no commands for long: command_stale has said so
                 del self._sensors[next(iter(self._sensors))]
             self._drain()
@@ -359,13 +375,22 @@ class FaultMonitorNode(Node):
         if k == 0:
             return
         self.detector.restart()
+        self.chatter.restart()
         arm = max(self.residual_settings.arm_samples * self.Ts, OBSERVER_SETTLE_S)
         self.get_logger().warning(f"judging from sample {k}, not from the loop's start: the observer starts "
                                   f"from rest, so the residual is judged only after {arm:g} s")
 
     def _step_sample(self, k: int, entry: tuple, u: np.ndarray) -> None:
-        y, spin, touchdown, _ = entry
+        y, spin, touchdown, _, tip = entry
         verdicts = self.watchdogs.step(k, y, u, touchdown)
+        if math.isfinite(tip[0]) and math.isfinite(tip[1]) and math.isfinite(spin):
+            reading = self.chatter.step(k, tip, spin)
+            if reading is not None and reading.chatter:
+                verdicts.append(Verdict(
+                    "chatter", FAULT, reading.rms_m, self.chatter.settings.threshold_m,
+                    f"non-synchronous tip vibration {reading.rms_m * 1e6:.2f} um RMS over "
+                    f"{self.chatter.settings.revolutions} revolutions at {reading.spin_hz:.1f} Hz spin, at "
+                    f"{reading.frequency_hz:.1f} Hz ({reading.whirl} whirl)", reading.frequency_hz))
         if np.all(np.isfinite(y)) and np.all(np.isfinite(u)) and np.isfinite(spin):
             value = self.detector.step(y, u, spin)
             if self.residual_off:  # a WARN for as long as it lasts (cleared like any check)
@@ -430,7 +455,8 @@ class FaultMonitorNode(Node):
     def _publish(self, k: int, v: Verdict) -> None:
         self._levels[v.code] = v.level
         msg = FaultStatus(sample=max(k, 0), level=v.level, code=v.code, source=self.get_name(),
-                          residual=float(v.value), threshold=float(v.threshold), detail=v.detail)
+                          residual=float(v.value), threshold=float(v.threshold), detail=v.detail,
+                          frequency_hz=float(v.frequency_hz))
         msg.header.stamp.sec, msg.header.stamp.nanosec = sample_stamp(max(k, 0), self.Ts)
         self.pub.publish(msg)
         log = self.get_logger()
@@ -448,8 +474,13 @@ class FaultMonitorNode(Node):
         self.get_logger().error(f"FAULT latched at sample {k} ({v.code}); falling back to the LQGi alone")
         if self.params["addon_node"]:
             self._set_remote(self.params["addon_node"], {"mode": OFF, "change_reason": reason})
-        if self.params["driver_node"] and self.params["spin_down_on_fault"]:
-            self._set_remote(self.params["driver_node"], {"spin_setpoint_hz": 0.0})
+        driver = {}
+        if self.params["retract_on_fault"]:
+            driver["cutting.enabled"] = False
+        if self.params["spin_down_on_fault"]:
+            driver["spin_setpoint_hz"] = 0.0
+        if self.params["driver_node"] and driver:
+            self._set_remote(self.params["driver_node"], driver)
 
     def _set_remote(self, node: str, values: dict[str, Any]) -> None:
         name = node if node.startswith("/") else f"/{node}"
@@ -478,6 +509,7 @@ class FaultMonitorNode(Node):
         was, at = self.latch.first_fault, self.latch.fault_sample
         self.latch.reset()
         self.detector.restart()  # the loop runs on: the observer restarts from rest on it
+        self.chatter.restart()
         self.watchdogs.reset()
         self._levels.clear()
         self._quiet.clear()

@@ -19,6 +19,14 @@ Fault injection (``amb_driver.fault_injection``, for the fault monitor of sec. 4
 every fault. A fault that cannot be injected (a sample that has passed, a size out of range) is
 refused with the reason and nothing changes.
 
+Boring (``amb_driver.cutting``, sec. 4.2): ``cutting.enabled true`` starts a cut with the
+``cutting.*`` settings of the moment (the depth ramping in over ``cutting.engage_revolutions``);
+``false`` retracts the tool over ``cutting.retract_revolutions``. A setting changed during a cut
+(a feed override) applies from the next sample on the surface cut so far. Each change is checked
+against ``CuttingSettings`` and refused with the field's range; a backend without a cutting
+process refuses the cut with its reason. The cut's state, force and chip are in the diagnostics,
+and its force in the load cell's reading (``tip_force`` of /amb/sensors).
+
 Replay (``backend replay``, ``amb_driver.replay``): the sensors come from the /amb/sensors of the
 bag ``replay.bag`` from ``replay.start_s`` on, numbered from 0, with the recorded messages of
 ``replay.topics`` republished per sample just before the sensors of that sample; ``replay.loop``
@@ -41,7 +49,8 @@ import numpy as np
 
 from amb_msgs.msg import BearingSensors, CoilCurrents
 from amb_driver.backends import BackendContext, BackendRegistry, DriverBackend, FaultInput, refusal
-from amb_driver.errors import AmbDriverError, BackendError
+from amb_driver.cutting import MIN_CUT_SPIN_HZ, CuttingSettings
+from amb_driver.errors import AmbDriverError, BackendError, CuttingError
 from amb_driver.fault_injection import FAULT_PARAMETERS, InjectedFault
 from amb_driver.framework.diagnostics import create_counted_publisher
 from amb_driver.framework.executor import run_node
@@ -101,6 +110,21 @@ def disturbance_parameter_specs(rig: Rig) -> list[ParameterSpec]:
     return specs
 
 
+def cutting_parameter_specs() -> list[ParameterSpec]:
+    """``cutting.enabled`` and ``cutting.<field>`` for every field of ``CuttingSettings``, with its
+    default and closed bounds (an open bound, such as a feed above 0, is checked by the record)."""
+    specs = [ParameterSpec("cutting.enabled", bool, False, "true starts a cut with the cutting.* settings "
+                           "(engaging over cutting.engage_revolutions); false retracts the tool")]
+    defaults = CuttingSettings()
+    hints = typing.get_type_hints(CuttingSettings)
+    for f in dataclasses.fields(CuttingSettings):
+        kind = int if hints[f.name] is int else float
+        value = getattr(defaults, f.name)
+        specs.append(ParameterSpec(f"cutting.{f.name}", kind, kind(value), CuttingSettings.meaning[f.name],
+                                   lo=f.metadata.get("lo"), hi=f.metadata.get("hi")))
+    return specs
+
+
 class DriverNode(PlantDriverNode):
     """Publishes its backend's sensors and applies the controller's current commands to it."""
 
@@ -118,6 +142,7 @@ class DriverNode(PlantDriverNode):
         disturbance_specs = disturbance_parameter_specs(self.rig)
         disturbances = declare_specs(self, disturbance_specs, self._apply_disturbance_parameters)
         self.fault_settings = declare_specs(self, FAULT_PARAMETERS, self._apply_fault_parameters)
+        self.cutting_values = declare_specs(self, cutting_parameter_specs(), self._apply_cutting_parameters)
         self.injected: list[InjectedFault] = []
         self.backend_name = params["backend"]
         self.backend = self._open_backend(registry)
@@ -140,6 +165,9 @@ class DriverNode(PlantDriverNode):
                 self._set_disturbances(changed)
             if self.fault_settings["fault.kind"] != "none":
                 self._inject(self.fault_settings)
+            settings = self._cutting_settings(self.cutting_values)
+            if self.cutting_values["cutting.enabled"]:
+                self._start_cut(settings)
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
         self._sensors_wire = SensorsEncoder("amb_rotor")
@@ -269,6 +297,56 @@ class DriverNode(PlantDriverNode):
         self._fault_input(("fault.kind",)).inject_fault(fault)  # SettingError (a ValueError) names the field
         self.injected.append(fault)
         self.get_logger().warning(f"fault injection: {fault.describe()}")
+
+    @staticmethod
+    def _cutting_settings(values: dict[str, Any]) -> CuttingSettings:
+        """The cut's record from ``cutting.*`` values; a ValueError naming the parameter and its range."""
+        fields = {name.split(".", 1)[1]: v for name, v in values.items() if name != "cutting.enabled"}
+        try:
+            return CuttingSettings(**fields)
+        except CuttingError as err:
+            raise BackendError(f"cutting.{err.field}", err.reason) from None
+
+    def _cutting_input(self, names: Iterable[str]):
+        """The backend's cutting process, or the refusal of a change of ``names`` without one."""
+        cutting = self.backend.cutting
+        if cutting is None:
+            raise refusal(self.backend, self.backend_name, names, "cutting process")
+        return cutting
+
+    def _start_cut(self, settings: CuttingSettings) -> None:
+        """A new cut from the next sample; refused (naming ``cutting.enabled``) while the spindle is
+        slower than a cut can run at, or by a backend without a cutting process."""
+        cutting = self._cutting_input(("cutting.enabled",))
+        if not self.backend.spin_hz >= MIN_CUT_SPIN_HZ:
+            raise BackendError("cutting.enabled", f"the spindle turns at {self.backend.spin_hz:g} Hz; "
+                                                  f"a cut needs at least {MIN_CUT_SPIN_HZ:g} Hz")
+        cutting.start_cut(settings)
+        self.get_logger().info(f"cut started: feed {settings.feed_mm_per_s:g} mm/s, depth {settings.depth_um:g} um, "
+                               f"K_c {settings.stiffness_n_per_mm2:g} N/mm^2 (K_cl "
+                               f"{settings.linear_stiffness(self.backend.spin_hz) * 1e-6:.3g} N/um now)")
+
+    def _apply_cutting_parameters(self, changes: dict[str, Any]) -> None:
+        if not hasattr(self, "_sensors_wire"):
+            return  # start-up values, read by the constructor
+        merged = {**self.cutting_values, **changes}
+        settings = self._cutting_settings(merged)  # refused whole if one field is out of range
+        if self.backend.cutting is None and set(changes) == {"cutting.enabled"} and not changes["cutting.enabled"]:
+            self.cutting_values = merged  # nothing cuts here: the tool is out already (a fault's fallback)
+            return
+        cutting = self._cutting_input(changes)
+        with self._lock:
+            if changes.get("cutting.enabled") is True and not self.cutting_values["cutting.enabled"]:
+                self._start_cut(settings)
+            elif changes.get("cutting.enabled") is False and self.cutting_values["cutting.enabled"]:
+                cutting.retract_cut()
+                self.get_logger().warning(f"cut retracting at sample {self.k}")
+            elif cutting.cut is not None and merged["cutting.enabled"]:
+                try:
+                    cutting.cut.change_settings(settings)
+                except CuttingError as err:
+                    raise BackendError(f"cutting.{err.field}", err.reason) from None
+            self.cutting_values = merged
 
     def health_values(self) -> dict[str, Any]:
         return {"spin_hz": float(self.backend.spin_hz),

@@ -1,0 +1,121 @@
+"""Chatter detection beside the loop (sec. 4.3): the tip's non-synchronous vibration over whole
+revolutions against a threshold, with its frequency.
+
+A cut that is stable leaves at the tip what the spin forces there: the static cutting force turning
+with the cutter, unbalance and runout, all synchronous (whole multiples of the spin), plus what
+the loop's other disturbances excite. Regenerative chatter is self-excited at a frequency of its
+own (``stability_lobes``: the lobe's chatter frequency, as the stationary probes see it), grows
+out of the noise and is bounded only by the tool leaving the cut. So once per revolution the
+detector takes the tip probes' complex displacement z = V + j W (positive frequencies forward
+whirl, negative backward) over the last ``revolutions`` whole revolutions, Hann-windowed, removes
+the bins of the spin's harmonics (with a window of whole revolutions they fall on every
+``revolutions``-th bin; the window's main lobe spreads each over two more on each side, so a line within two bins of a
+harmonic is not seen: 16 revolutions make that an eighth of the spin), and
+compares the RMS of what is left (Parseval: the non-synchronous vibration's radius, m) with
+``threshold_m``. The frequency is the largest remaining bin's, refined by parabolic interpolation
+of its log magnitude and its neighbours' (for a Hann window within a few percent of a bin).
+
+Pure numpy: the fault monitor node steps it with the samples of /amb/sensors, and the offline
+checks step it with the simulator's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from amb_control.errors import ChatterSettingsError
+from amb_driver.framework import records
+
+HARMONIC_BINS = 2  # bins on each side of a harmonic's that its Hann main lobe covers
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChatterSettings(records.CheckedRecord):
+    """The threshold on the non-synchronous tip vibration (RMS radius over the window, m), the
+    window in revolutions, the slowest spin judged and the lowest frequency counted (below it the
+    rotor's slow drift and the LQGi's integral action are not chatter)."""
+
+    record_error = ChatterSettingsError
+
+    # Between what a stable cut near its lobe leaves (up to 5.6 um at 150 Hz and 0.8 of the lobe, the
+    # mains hum resonating with the cut) and what a chatter past it settles at (20 um at 100 Hz, 1.25).
+    threshold_m: float = records.number(1e-8, 1e-3, unit="m", default=10e-6)
+    revolutions: int = records.number(4, 64, unit="revolutions", default=16)
+    min_spin_hz: float = records.number(1.0, 1000.0, unit="Hz", default=20.0)
+    min_frequency_hz: float = records.number(0.0, 1000.0, unit="Hz", default=20.0)
+
+
+@dataclass(frozen=True)
+class ChatterReading:
+    """One revolution's judgement: the non-synchronous RMS (m), whether it exceeds the threshold,
+    and the dominant non-synchronous frequency (Hz, positive; ``whirl`` forward or backward)."""
+
+    sample: int
+    rms_m: float
+    chatter: bool
+    frequency_hz: float
+    whirl: str
+    spin_hz: float
+
+
+class ChatterDetector:
+    """Steps sample by sample; gives a ``ChatterReading`` once per revolution (module docstring)."""
+
+    def __init__(self, settings: ChatterSettings, Ts: float) -> None:
+        self.settings = settings
+        self.Ts = Ts
+        # the longest window: the set number of revolutions at the slowest spin judged
+        self._n = int(math.ceil(settings.revolutions / (settings.min_spin_hz * Ts))) + 1
+        self._z = np.zeros(self._n, dtype=complex)
+        self._count = 0        # samples stored since the last restart
+        self._phase = 0.0      # revolutions since the last judgement
+        self.last: ChatterReading | None = None
+
+    def restart(self) -> None:
+        """Forget the history (after a gap in the samples)."""
+        self._count = 0
+        self._phase = 0.0
+
+    def step(self, k: int, tip_m, spin_hz: float) -> ChatterReading | None:
+        """Take the tip displacement (V, W, m) of sample k at the spin; a reading when a revolution
+        has passed and the window is full, else None."""
+        self._z[self._count % self._n] = complex(float(tip_m[0]), float(tip_m[1]))
+        self._count += 1
+        s = self.settings
+        if not spin_hz >= s.min_spin_hz:
+            self._phase = 0.0
+            return None
+        self._phase += spin_hz * self.Ts
+        if self._phase < 1.0:
+            return None
+        self._phase -= 1.0
+        length = int(round(s.revolutions / (spin_hz * self.Ts)))
+        if self._count < length:
+            return None
+        idx = np.arange(self._count - length, self._count) % self._n
+        self.last = self._judge(k, self._z[idx], spin_hz)
+        return self.last
+
+    def _judge(self, k: int, z: np.ndarray, spin_hz: float) -> ChatterReading:
+        s = self.settings
+        n = z.size
+        window = np.hanning(n)
+        X = np.fft.fft((z - z.mean()) * window)
+        freqs = np.fft.fftfreq(n, self.Ts)
+        bins = np.fft.fftfreq(n, 1.0 / n)                  # signed bin numbers
+        per_revolution = n * spin_hz * self.Ts              # bins between harmonics (~ revolutions)
+        off = np.abs(bins / per_revolution - np.round(bins / per_revolution)) * per_revolution
+        keep = (off > HARMONIC_BINS) & (np.abs(freqs) >= s.min_frequency_hz)
+        # Parseval with the window's power: the RMS radius of the non-synchronous part
+        rms = math.sqrt(float(np.sum(np.abs(X[keep]) ** 2)) / (n * float(np.sum(window ** 2))))
+        if not keep.any():
+            return ChatterReading(k, 0.0, False, math.nan, "", spin_hz)
+        mag = np.where(keep, np.abs(X), 0.0)
+        i = int(np.argmax(mag))
+        a, b, c = (math.log(max(abs(X[(i + d) % n]), 1e-300)) for d in (-1, 0, 1))
+        shift = 0.5 * (a - c) / (a - 2.0 * b + c) if (a - 2.0 * b + c) < 0.0 else 0.0
+        f = (bins[i] + shift) / (n * self.Ts)
+        return ChatterReading(k, rms, rms > s.threshold_m, abs(f), "forward" if f > 0 else "backward", spin_hz)
