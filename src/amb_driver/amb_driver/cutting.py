@@ -59,7 +59,9 @@ class CuttingSettings(records.CheckedRecord):
     engage_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=10.0)
     # Half a revolution: out of the cut within 20 ms of a fault down to 25 Hz of spin.
     retract_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=0.5)
-    bins: int = records.number(8, 65536, unit="per revolution", default=1024)
+    # 512 cells: a chatter wave of 1.1 kHz at 100 Hz spin spans 46 of them, and the sweep of a
+    # sample at 100 Hz renews five (its cost is most of the cut's, benchmarks/sim_step.py --cut)
+    bins: int = records.number(8, 65536, unit="per revolution", default=512)
 
     #: What each field means, for the driver's parameter descriptions.
     meaning = {
@@ -85,8 +87,9 @@ class CuttingProcess:
     def __init__(self, settings: CuttingSettings) -> None:
         self.settings = settings
         n = settings.bins
-        self.surface = np.zeros(n)   # r_c where the cutter last cut, per angle cell, m
-        self._cells = np.arange(n)
+        # r_c where the cutter last cut, per angle cell, m: a list, since a sample touches a few
+        # cells one by one (numpy's per-call cost on ten elements is several times the work)
+        self._surface = [0.0] * n
         self._angle = None           # unwrapped cutter angle of the previous sample, rad
         self._r_prev = 0.0
         self._turned = 0.0           # revolutions since the cut started
@@ -95,6 +98,11 @@ class CuttingProcess:
         self.cutting = False         # the cutter took a chip this sample
         self.last_force = 0.0        # F_c of the last sample, N
         self.last_depth = 0.0        # delta of the last sample, m
+
+    @property
+    def surface(self) -> np.ndarray:
+        """r_c where the cutter last cut, per angle cell (cell i centred on i / bins of a turn), m."""
+        return np.array(self._surface)
 
     def change_settings(self, settings: CuttingSettings) -> None:
         """Go on cutting with other settings (a feed override, say) from the next sample, on the
@@ -132,7 +140,7 @@ class CuttingProcess:
             retract = 0.0 if s.retract_revolutions == 0.0 else max(0.0, 1.0 - done / s.retract_revolutions)
         return s.depth_um * 1e-6 * engage * retract
 
-    def step(self, angle_rad: float, tip_m, spin_hz: float) -> np.ndarray:
+    def step(self, angle_rad: float, tip_m, spin_hz: float) -> tuple[float, float]:
         """Tip force (V, W) in N for the sample at the unwrapped cutter angle ``angle_rad`` with the tip
         displacement ``tip_m`` (V, W) in m (eq. 4.6-4.9)."""
         if not spin_hz >= MIN_CUT_SPIN_HZ:
@@ -140,7 +148,7 @@ class CuttingProcess:
             self._turned = self._retract_at + self.settings.retract_revolutions  # out at once
             self._angle = None
             self.cutting, self.last_force, self.last_depth = False, 0.0, 0.0
-            return np.zeros(2)
+            return 0.0, 0.0
         c, s = math.cos(angle_rad), math.sin(angle_rad)
         r = c * float(tip_m[0]) + s * float(tip_m[1])          # eq. 4.8
         first_sample = self._angle is None
@@ -154,15 +162,16 @@ class CuttingProcess:
         if left is not None:
             self._held = (cell, left)
         # several samples in one cell (a slow spin): each cuts what the last revolution left there
-        before = self._held[1] if self._held[0] == cell else float(self.surface[cell % self.settings.bins])
+        before = self._held[1] if self._held[0] == cell else self._surface[cell % self.settings.bins]
         delta = depth + r - before                               # eq. 4.6
         self._angle, self._r_prev = angle_rad, r
         if delta <= 0.0 or depth == 0.0:
             self.cutting, self.last_force, self.last_depth = False, 0.0, 0.0
-            return np.zeros(2)
-        force = self.settings.linear_stiffness(spin_hz) * delta  # eq. 4.7, 4.12
+            return 0.0, 0.0
+        st = self.settings
+        force = st.stiffness_n_per_mm2 * st.feed_mm_per_s * 1e3 / spin_hz * delta  # eq. 4.7, 4.12 (K_cl)
         self.cutting, self.last_force, self.last_depth = True, force, delta
-        return np.array([-c * force, -s * force])              # eq. 4.9, on the tool
+        return -c * force, -s * force                            # eq. 4.9, on the tool
 
     def _cell(self, angle_rad: float) -> int:
         """The (unwrapped) cell whose centre is nearest the angle: cell i is centred on i / bins of a
@@ -178,16 +187,18 @@ class CuttingProcess:
         first, last = self._cell(start) + (0 if include_start else 1), self._cell(end)
         if last < first:
             return None
-        count = min(last - first + 1, n)                     # at most one revolution per sample
-        cells = np.arange(last - count + 1, last + 1)
+        first = max(first, last - n + 1)                     # at most one revolution per sample
         span = end - start
-        at = cells / n * TWO_PI
-        frac = np.clip((at - start) / span, 0.0, 1.0) if span > 0.0 else np.ones(count)
-        r = r_start + frac * (r_end - r_start)
-        idx = cells % n
-        old = self.surface[idx]
-        chip = depth + r - old
-        # cut: the surface is where the cutter went; not cut: the old surface stays, one more
-        # depth of stock ahead of the next revolution
-        self.surface[idx] = np.where((chip > 0.0) & (depth > 0.0), r, old - depth)
-        return float(old[-1])
+        slope = (r_end - r_start) / span if span > 0.0 else 0.0
+        step = TWO_PI / n
+        surface = self._surface
+        old = 0.0
+        for cell in range(first, last + 1):
+            at = cell * step - start
+            r = r_end if span <= 0.0 else r_start + slope * (0.0 if at < 0.0 else span if at > span else at)
+            i = cell % n
+            old = surface[i]
+            # cut: the surface is where the cutter went; not cut: the old surface stays, one more
+            # depth of stock ahead of the next revolution
+            surface[i] = r if (depth > 0.0 and depth + r - old > 0.0) else old - depth
+        return old

@@ -94,10 +94,10 @@ class Simulator:
         backup = [("front_backup", 0), ("front_backup", 1), ("rear_backup", 0), ("rear_backup", 1)]
         coil_rows = np.zeros((8, lay.n_states))
         coil_rows[np.arange(8), lay.cur.start + np.arange(8)] = 1.0
-        # (16, n): actuator gaps, backup-bearing positions, coil currents
-        self._c_probe = np.vstack([plant.station_rows(lay, act + backup), coil_rows])
         self._c_backup_vel = plant.station_rows(lay, backup, velocity=True)
         self._c_tip = plant.station_rows(lay, [("tip", 0), ("tip", 1)])
+        # (18, n): actuator gaps, backup-bearing positions, coil currents, tip displacement (V, W)
+        self._c_probe = np.vstack([plant.station_rows(lay, act + backup), coil_rows, self._c_tip])
         axes = []
         for a in range(4):
             side, _ = plant.axis_side_plane(a)
@@ -326,7 +326,7 @@ class Simulator:
         fv, fw = self._tip_force
         if self.cut is not None:
             # the cutter sits on the rotor at the encoder's zero (eq. 4.1): its angle is the rotor's
-            cv, cw = self.cut.step(self._angle, self._c_tip @ self._x, self._spin)
+            cv, cw = self.cut.step(self._angle, self._probe[16:18], self._spin)
             fv += cv
             fw += cw
         if self._dist.impulse_on:
@@ -336,7 +336,7 @@ class Simulator:
         if self.faults:
             k_tip = self.faults.tip_stiffness(k)
             if k_tip:  # a plant change: a spring from the tip to the ground, at the state of t_k
-                tv, tw = (self._c_tip @ self._x).tolist()
+                tv, tw = self._probe[16:18]
                 fv -= k_tip * tv
                 fw -= k_tip * tw
         return fv, fw
@@ -365,7 +365,7 @@ class Simulator:
         k = self.k
         dist = self._dist
         # What eq. 2.1 adds to its linearization at the state of t_k, held over [t_k, t_{k+1}].
-        # probe = [actuator gaps (4), backup positions (4), coil currents (8)] at t_k.
+        # probe = [actuator gaps (4), backup positions (4), coil currents (8), tip (2)] at t_k.
         probe = self._probe
         held = self._held
         for a, (kf, gap, floor, ks, ki2) in enumerate(self._axis_consts):
