@@ -44,6 +44,8 @@ class GraphRun:
     bag: Path | None = None                 # the run's bag, when recorded
     published: dict | None = None           # messages published per topic, from the nodes' own counters
     final_reports: dict | None = None       # node -> the values of its last /diagnostics report, as it exited
+    encoder_angle: np.ndarray | None = None # rad, (n,)
+    tip_force: np.ndarray | None = None     # N, (n, 2): the load cell's (the cut's force)
 
     def arrays(self, Ts: float) -> RunArrays:
         """What the run saw as ``run_metrics`` arrays, events included: the same figures the
@@ -52,8 +54,9 @@ class GraphRun:
                          self.spin_hz, Ts, touchdown=self.touchdown,
                          switches=tuple(SwitchEvent(int(k), node, event, tuple(params), tuple(values), reason, active)
                                         for k, node, event, params, values, reason, active in self.switches or []),
-                         faults=tuple(FaultEvent(int(k), int(level), code, source, detail)
-                                      for k, level, code, source, detail in self.faults or []))
+                         faults=tuple(FaultEvent(int(k), int(level), code, source, detail, frequency)
+                                      for k, level, code, source, detail, frequency in self.faults or []),
+                         encoder_angle=self.encoder_angle, tip_force=self.tip_force)
 
     def errors(self) -> np.ndarray:
         """Tracking error r - y, m."""
@@ -94,6 +97,8 @@ class GraphSamples:
         self.positions: dict[int, np.ndarray] = {}
         self.currents: dict[int, np.ndarray] = {}
         self.tip: dict[int, np.ndarray] = {}
+        self.angle: dict[int, float] = {}
+        self.tip_force: dict[int, tuple] = {}
         self.spin: dict[int, float] = {}
         self.received_at: dict[int, float] = {}
         self.refs: dict[int, np.ndarray] = {}
@@ -114,6 +119,8 @@ class GraphSamples:
         self.duplicated += m.sample in self.positions
         self.positions[m.sample] = np.array(m.positions)
         self.tip[m.sample] = np.array(m.tip)
+        self.angle[m.sample] = m.encoder_angle
+        self.tip_force[m.sample] = m.tip_force
         self.spin[m.sample] = m.spin_hz
         self.received_at[m.sample] = time.monotonic()
         self.touchdown |= m.touchdown
@@ -137,7 +144,7 @@ class GraphSamples:
             self.modes[m[0]] = m[2]
 
     def on_fault(self, m) -> None:
-        self.faults.append((int(m.sample), int(m.level), m.code, m.source, m.detail))
+        self.faults.append((int(m.sample), int(m.level), m.code, m.source, m.detail, float(m.frequency_hz)))
 
     def on_switch(self, m) -> None:
         self.switches.append((int(m.sample), m.node, m.event, list(m.parameters), list(m.new_values), m.reason,
@@ -295,4 +302,6 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     np.array([heard.spin.get(k, 0.0) for k in ks]), heard.touchdown, rate,
                     heard.held(heard.refs, n_samples), heard.held(heard.corrs, n_samples),
                     heard.mode_per_sample(n_samples), heard.faults, heard.switches, lost, heard.duplicated,
-                    results, bag=record, published=published, final_reports=finals)
+                    results, bag=record, published=published, final_reports=finals,
+                    encoder_angle=np.array([heard.angle.get(k, np.nan) for k in ks]),
+                    tip_force=np.array([heard.tip_force.get(k, (np.nan, np.nan)) for k in ks]))

@@ -79,6 +79,13 @@ METRICS: dict[str, str] = {
     "alarm_code": "code of the monitor's first FAULT after settling ('' without one)",
     "addon_off_after_ms": "from settling to the add-on's first switch to 'off' at or after the "
                           "first alarm, ms (fig. 4.14)",
+    "chatter": "whether the fault monitor reported chatter (a FAULT 'chatter') after settling (sec. 4.3)",
+    "chatter_hz": "the frequency of the first chatter the monitor reported after settling, Hz (NaN without)",
+    "form_error_um": "the bore's form error against the commanded profile over the cut's last "
+                     "revolutions, RMS, um (amb_driver.cutting.machined_bore; NaN without a cut that long)",
+    "form_error_pv_um": "the same form error, peak to valley, um",
+    "retract_after_ms": "from settling (a fault run's injection) to the sample from which the load cell "
+                        "reads no cutting force to the run's end, ms (NaN if the tool never left the cut)",
 }
 
 
@@ -86,7 +93,9 @@ METRICS: dict[str, str] = {
 SWITCH_METRICS = {"switches_applied", "switches_rejected", "switch_transients_um", "worst_transient_um",
                   "steady_peak_um", "steady_worst_um", "addon_off_after_ms"}
 FAULT_METRICS = {"alarms", "alarms_before", "warnings", "fault_detected", "detection_latency_ms", "alarm_code",
-                 "addon_off_after_ms"}
+                 "addon_off_after_ms", "chatter", "chatter_hz"}
+#: The metrics that need the encoder angle and the load cell (``RunArrays.encoder_angle``, ``tip_force``).
+CUT_METRICS = {"form_error_um", "form_error_pv_um", "retract_after_ms"}
 
 
 @dataclass(frozen=True)
@@ -113,6 +122,7 @@ class FaultEvent:
     code: str
     source: str                 # node that raised it
     detail: str
+    frequency_hz: float = 0.0   # of the oscillation it found (chatter); 0 when none
 
 
 @dataclass(frozen=True)
@@ -137,12 +147,16 @@ class RunArrays:
     touchdown: bool | None = None
     switches: tuple[SwitchEvent, ...] = ()
     faults: tuple[FaultEvent, ...] = ()
+    encoder_angle: np.ndarray | None = None  # (n,) rad; for the cutting metrics (None: not kept)
+    tip_force: np.ndarray | None = None      # (n, 2) N, the load cell's (the cut's force)
 
     def __post_init__(self) -> None:
         n = len(self.samples)
         shapes = {"positions": (n, 4), "currents": (n, 4), "references": (n, 4),
-                  "corrections": (n, 4), "tip": (n, 2), "spin_hz": (n,)}
+                  "corrections": (n, 4), "tip": (n, 2), "spin_hz": (n,), "encoder_angle": (n,), "tip_force": (n, 2)}
         for name, shape in shapes.items():
+            if getattr(self, name) is None and name in ("encoder_angle", "tip_force"):
+                continue
             got = np.shape(getattr(self, name))
             if got != shape:
                 raise ValueError(f"RunArrays.{name}: shape {got}, expected {shape} for {n} samples")
@@ -271,6 +285,36 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
                       and e.active == "off" and e.sample >= first_alarm.sample])
         return float("nan") if off is None else (off.sample - settle) * Ts * 1e3
 
+    def cut_arrays() -> tuple[np.ndarray, np.ndarray]:
+        if arrays.encoder_angle is None or arrays.tip_force is None:
+            raise ValueError("the cutting metrics need the encoder angle and the load cell's force "
+                             "(RunArrays.encoder_angle, tip_force)")
+        return arrays.encoder_angle, arrays.tip_force
+
+    def bore():
+        if "bore" not in cache:
+            from amb_driver.cutting import machined_bore
+            from amb_driver.rig import load_rig
+
+            angle, force = cut_arrays()
+            w_f, w_r = load_rig().tip_from_sensors()
+            ref = arrays.references
+            commanded = w_f * ref[:, 0:2] + w_r * ref[:, 2:4]
+            cutting = np.any(np.abs(force) > 0.0, axis=1) & (np.arange(n) >= settle)
+            ok = np.isfinite(angle) & np.all(np.isfinite(arrays.tip), axis=1)
+            cache["bore"] = machined_bore(np.where(ok, angle, 0.0), np.where(ok[:, None], arrays.tip, 0.0),
+                                          commanded, cutting & ok)
+        return cache["bore"]
+
+    def retract_after_ms() -> float:
+        _, force = cut_arrays()
+        on = np.flatnonzero(np.any(np.abs(force) > 0.0, axis=1))
+        if on.size == 0 or on[-1] >= n - 1:
+            return float("nan")
+        return (max(int(on[-1]) + 1, settle) - settle) * Ts * 1e3
+
+    chatter = _first([f for f in monitor if f.level == _FAULT and f.code == "chatter" and f.sample >= settle])
+
     def lost_samples() -> int:
         have = (np.all(np.isfinite(arrays.positions), axis=1)
                 & np.all(np.isfinite(arrays.currents), axis=1))
@@ -301,6 +345,11 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
                                          else (first_alarm.sample - settle) * Ts * 1e3),
         "alarm_code": lambda: "" if first_alarm is None else first_alarm.code,
         "addon_off_after_ms": addon_off_after_ms,
+        "chatter": lambda: chatter is not None,
+        "chatter_hz": lambda: float("nan") if chatter is None else float(chatter.frequency_hz),
+        "form_error_um": lambda: float("nan") if bore() is None else bore().form_error_rms_um,
+        "form_error_pv_um": lambda: float("nan") if bore() is None else bore().form_error_pv_um,
+        "retract_after_ms": retract_after_ms,
     }
     assert set(compute) == set(METRICS)
     return {name: compute[name]() for name in names}
@@ -419,7 +468,9 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
                             f"(first kept), first {out['duplicates'][0]}")
         return out
 
-    sensors = samples_of(SENSORS_TOPIC, ("positions", "tip", "spin_hz", "touchdown"))
+    wanted_cut = bool(set(desc.get("metrics", []) if isinstance(desc.get("metrics"), list) else []) & CUT_METRICS)
+    sensors = samples_of(SENSORS_TOPIC, ("positions", "tip", "spin_hz", "touchdown")
+                         + (("encoder_angle", "tip_force") if wanted_cut else ()))
     if sensors is None:
         problems.append(f"{SENSORS_TOPIC} is not in the bag: no positions")
     n = n_known if n_known is not None else (
@@ -465,7 +516,7 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         for m in events(SWITCH_TOPIC, SWITCH_METRICS))
     faults = tuple(
         FaultEvent(sample=int(m.sample), level=int(m.level), code=str(m.code), source=str(m.source),
-                   detail=str(m.detail))
+                   detail=str(m.detail), frequency_hz=float(getattr(m, "frequency_hz", 0.0)))
         for m in events(FAULT_TOPIC, FAULT_METRICS))
     touchdown = None
     if sensors is not None:
@@ -476,5 +527,7 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         currents=place(currents, "currents", 4, CURRENTS_TOPIC),
         references=hold(REFERENCE_TOPIC, "positions"), corrections=hold(CORRECTION_TOPIC, "correction"),
         tip=place(sensors, "tip", 2, SENSORS_TOPIC), spin_hz=place(sensors, "spin_hz", None, SENSORS_TOPIC),
-        Ts=Ts, touchdown=touchdown, switches=switches, faults=faults)
+        Ts=Ts, touchdown=touchdown, switches=switches, faults=faults,
+        encoder_angle=place(sensors, "encoder_angle", None, SENSORS_TOPIC) if wanted_cut else None,
+        tip_force=place(sensors, "tip_force", 2, SENSORS_TOPIC) if wanted_cut else None)
     return arrays, desc, problems

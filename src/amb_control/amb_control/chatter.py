@@ -46,6 +46,11 @@ class ChatterSettings(records.CheckedRecord):
     revolutions: int = records.number(4, 64, unit="revolutions", default=16)
     min_spin_hz: float = records.number(1.0, 1000.0, unit="Hz", default=20.0)
     min_frequency_hz: float = records.number(0.0, 1000.0, unit="Hz", default=20.0)
+    # A fault alarm raised while the tip already whirls this much off the spin's harmonics is put
+    # down to chatter (``judge_now``): the forces of a growing chatter are more than the monitor's
+    # model explains, so its residual can fire first (at 100 Hz and 1.25 of the lobe with the tip
+    # at 7-8 um); a steady cut leaves under 1.5 um at 100 Hz.
+    onset_m: float = records.number(1e-8, 1e-3, unit="m", default=3e-6)
 
 
 @dataclass(frozen=True)
@@ -72,16 +77,28 @@ class ChatterDetector:
         self._z = np.zeros(self._n, dtype=complex)
         self._count = 0        # samples stored since the last restart
         self._phase = 0.0      # revolutions since the last judgement
+        self._idle = 0         # samples since the tool last cut
         self.last: ChatterReading | None = None
 
     def restart(self) -> None:
-        """Forget the history (after a gap in the samples)."""
+        """Forget the history (after a gap in the samples, or out of the cut)."""
         self._count = 0
         self._phase = 0.0
+        self._idle = 0
 
-    def step(self, k: int, tip_m, spin_hz: float) -> ChatterReading | None:
-        """Take the tip displacement (V, W, m) of sample k at the spin; a reading when a revolution
-        has passed and the window is full, else None."""
+    def step(self, k: int, tip_m, spin_hz: float, cutting: bool = True) -> ChatterReading | None:
+        """Take the tip displacement (V, W, m) of sample k at the spin, and whether the tool is in the
+        cut (the load cell reads a force); a reading when a revolution has passed and the window,
+        all of it cut, is full, else None. Out of the cut for a whole revolution (a chattering tool
+        leaves the cut for part of each wave) there is no chatter to judge: what a fault or a
+        retract leaves ringing is the fault monitor's residual's business."""
+        if cutting:
+            self._idle = 0
+        else:
+            self._idle += 1
+            if spin_hz <= 0.0 or self._idle * spin_hz * self.Ts > 1.0:
+                self.restart()
+                return None
         self._z[self._count % self._n] = complex(float(tip_m[0]), float(tip_m[1]))
         self._count += 1
         s = self.settings
@@ -95,9 +112,24 @@ class ChatterDetector:
         length = int(round(s.revolutions / (spin_hz * self.Ts)))
         if self._count < length:
             return None
-        idx = np.arange(self._count - length, self._count) % self._n
-        self.last = self._judge(k, self._z[idx], spin_hz)
+        self.last = self._judge(k, self._window(length), spin_hz)
         return self.last
+
+    def _window(self, length: int) -> np.ndarray:
+        return self._z[np.arange(self._count - length, self._count) % self._n]
+
+    def judge_now(self, k: int, spin_hz: float) -> ChatterReading | None:
+        """The reading of the window that ends at the latest sample, between revolutions (the
+        fault monitor asks when another check raised an alarm during a cut), judged against
+        ``onset_m``; None when the window is not full or the spin too slow."""
+        s = self.settings
+        if not spin_hz >= s.min_spin_hz:
+            return None
+        length = int(round(s.revolutions / (spin_hz * self.Ts)))
+        if self._count < length:
+            return None
+        r = self._judge(k, self._window(length), spin_hz)
+        return ChatterReading(r.sample, r.rms_m, r.rms_m > s.onset_m, r.frequency_hz, r.whirl, spin_hz)
 
     def _judge(self, k: int, z: np.ndarray, spin_hz: float) -> ChatterReading:
         s = self.settings

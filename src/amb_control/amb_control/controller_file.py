@@ -59,6 +59,8 @@ class ControllerFile:
         metadata: the JSON metadata.
         seal_error: None when the file's ``seal_sha256`` matches its arrays and recorded robust
             figures (or the content was not read from a file), else why it does not.
+        tip_input: the nominal model's tip-force input ``B_w`` (eq. 2.18, n_plant x 2) when the
+            model had one: the fault monitor's observer takes the load cell's force in through it.
     """
 
     Ac: np.ndarray
@@ -76,6 +78,7 @@ class ControllerFile:
     n_weight: int
     metadata: dict[str, Any]
     seal_error: str | None = None
+    tip_input: np.ndarray | None = None
 
     @property
     def Ts(self) -> float:
@@ -145,6 +148,8 @@ def save_controller(
     arrays.update(system_arrays(cf.plant_matrices))
     if cf.error_bound_matrices is not None:
         arrays.update(system_arrays(cf.error_bound_matrices, "Wr_"))
+    if cf.tip_input is not None:
+        arrays["tip_input"] = cf.tip_input
     arrays = {k: np.asarray(v, dtype=float) for k, v in arrays.items()}
     figures = robust_figures(_validate_controller_arrays(arrays, metadata, "<controller to save>"))
     metadata["design_figures"] = {**metadata.get("design_figures", {}), **figures}
@@ -205,9 +210,10 @@ def _validate_controller_arrays(arrays: dict, metadata: dict, path) -> Controlle
         raise err(f"{path}: 'current_limit_a' must be {nu} finite limits > 0 A")
     if not np.allclose(Cc, -K, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(K)))):
         raise err(f"{path}: 'Cc' must equal -K (eq. 2.33)")
+    tip = matrix_field(arrays, "tip_input", (n_p, 2), path, err) if "tip_input" in arrays else None
     return ControllerFile(
         Ac, Bc, Cc, Dc, K, L, SystemMatrices(Aw, Bw, Cw, Dw, Ts), SystemMatrices(A, B, C, D, Ts), Wr,
-        lim.astype(float), n_p, n_i, n_w, metadata,
+        lim.astype(float), n_p, n_i, n_w, metadata, tip_input=tip,
     )
 
 

@@ -96,18 +96,22 @@ def nominal_sensitivity(plant: SystemMatrices, controller_2dof: SystemMatrices) 
 
 @dataclass(frozen=True)
 class ResidualDesign:
-    """What the residual generator runs: the plant model, the observer gain and the S filter."""
+    """What the residual generator runs: the plant model, the observer gain and the S filter, and
+    the model's tip-force input B_w (eq. 2.18) when it has one, through which the observer takes the
+    load cell's measured force: a cut or a hammer hit at the tip is then an input the model
+    explains, not a fault."""
 
     plant: SystemMatrices
     L: np.ndarray
     S: SystemMatrices
+    tip_input: np.ndarray | None = None
 
     @classmethod
     def from_controller_file(cls, cf) -> "ResidualDesign":
         """From an LQGi design file's nominal model and controller (``ControllerFile``)."""
         ctrl = SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)
         plant = cf.plant_matrices
-        return cls(plant, low_gain_observer_gain(plant), nominal_sensitivity(plant, ctrl))
+        return cls(plant, low_gain_observer_gain(plant), nominal_sensitivity(plant, ctrl), cf.tip_input)
 
 
 @dataclass(frozen=True)
@@ -141,6 +145,7 @@ class ResidualDetector:
         P, S = design.plant, design.S
         self._A, self._B, self._C = (np.asarray(m, float) for m in (P.A, P.B, P.C))
         self._L = np.asarray(design.L, float)
+        self._Bw = None if design.tip_input is None else np.asarray(design.tip_input, float)
         # [x_S'; rf] = MS [x_S; eps]
         self._MS = np.block([[np.asarray(S.A, float), np.asarray(S.B, float)],
                              [np.asarray(S.C, float), np.asarray(S.D, float)]])
@@ -176,7 +181,9 @@ class ResidualDetector:
         re-arms as after a late join (``restart``)."""
         P, old = design.plant, (self._A, self._B, self._C, self._L)
         same = all(np.array_equal(np.asarray(m, float), o)
-                   for m, o in zip((P.A, P.B, P.C, design.L), old))
+                   for m, o in zip((P.A, P.B, P.C, design.L), old)) and (
+            (design.tip_input is None) == (self._Bw is None)
+            and (self._Bw is None or np.array_equal(np.asarray(design.tip_input, float), self._Bw)))
         self._use(design)
         if same:
             self._restart_filter(self.settings.arm_samples)
@@ -189,12 +196,15 @@ class ResidualDetector:
         """Judged only once the observer and S have settled and a slowest revolution is stored."""
         return self._arm_left < 0 and self._stored > self._ring_len
 
-    def step(self, y: np.ndarray, u: np.ndarray, spin_hz: float) -> float:
-        """Take y_k (m), the current command u_k answering it (A) and the spin rate; return the
+    def step(self, y: np.ndarray, u: np.ndarray, spin_hz: float, tip_force=None) -> float:
+        """Take y_k (m), the current command u_k answering it (A), the spin rate and the load
+        cell's tip force over [t_k, t_k+1] (N, V and W; used when the model has B_w); return the
         detection signal of sample k (m, largest axis)."""
         x = self._x
         eps = y - self._C @ x
         self._x = self._A @ x + self._B @ u + self._L @ eps
+        if self._Bw is not None and tip_force is not None:
+            self._x += self._Bw @ np.asarray(tip_force, dtype=float)
         xs = self._xs
         xs[self._nS:] = eps
         out = self._MS @ xs

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from amb_control.errors import AnalysisError
-from amb_control.stability_lobes import (TipCompliance, critical_stiffness, cutter_compliance, lobe_frequencies,
-                                         stability_lobes, tip_compliance, tip_compliance_of_plant)
+from amb_control.stability_lobes import (Lobe, TipCompliance, critical_stiffness, cutter_compliance,
+                                         lobe_frequencies, stability_lobe, stability_lobes, tip_compliance,
+                                         tip_compliance_of_plant)
 
 LOBES_FORMAT_VERSION = 1
 
@@ -73,41 +74,68 @@ def lobes_of(model: TipCompliance, truth: TipCompliance, speeds_hz: Sequence[flo
                        model.coupling, float(anisotropy), controller)
 
 
+def loop_controller(controller_file: str | Path, freqs_hz: np.ndarray, addon_file: str | Path | None = None,
+                    addon_mode: str | None = None, expected_Ts: float | None = None):
+    """The tip's loop controller: the LQGi's K_lq (a system) or, with an add-on, K_rep of eq. 3.7 on
+    ``freqs_hz`` with its internal model ``addon_mode`` (the file's first by default); and a label."""
+    from amb_control.addon_analysis import addon_controller_response
+    from amb_control.addon_file import load_addon_design
+    from amb_control.analysis import controller_from_2dof
+    from amb_control.stabilizer import load_controller_checked
+    from amb_ident.model_file import SystemMatrices
+
+    cf = load_controller_checked(controller_file, expected_Ts=expected_Ts)
+    label = Path(controller_file).name
+    if addon_file is None:
+        return controller_from_2dof(SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)), label
+    addon = load_addon_design(addon_file)
+    kind = addon_mode or next(iter(addon.models))
+    if kind not in addon.models:
+        raise AnalysisError(f"addon mode: got {kind!r}; accepted: one of {', '.join(addon.models)} "
+                            f"(the internal models of {addon_file})")
+    return (addon_controller_response(cf, addon.F, addon.models[kind], freqs_hz),
+            f"{label} + {kind} ({Path(addon_file).name})")
+
+
 def design_lobes(model_file: str | Path, controller_file: str | Path, speeds_hz: Sequence[float],
                  addon_file: str | Path | None = None, addon_mode: str | None = None,
                  rig_file: str | None = None) -> LobesResult:
     """``lobes_of`` the identified model in ``model_file`` (it must carry the tip's B_w, C_w) with
     the LQGi of ``controller_file``, or with it and the add-on's internal model ``addon_mode`` of
     ``addon_file`` (its only or first one by default), against the rig's linearization at 0 Hz."""
-    from amb_control.addon_analysis import addon_controller_response
-    from amb_control.addon_file import load_addon_design
-    from amb_control.analysis import controller_from_2dof
-    from amb_control.stabilizer import load_controller_checked
     from amb_driver.rig import load_rig
     from amb_driver.simulator import Simulator
-    from amb_ident.model_file import SystemMatrices, load_model
+    from amb_ident.model_file import load_model
 
     model = load_model(model_file)
     if model.tip_input is None or model.tip_output is None:
         raise AnalysisError(f"model {model_file}: it has no tip matrices (B_w, C_w of eq. 2.18); identify it "
                             "with the hammer test (`identify run`) to predict chatter")
-    cf = load_controller_checked(controller_file, expected_Ts=model.Ts)
     f = lobe_frequencies()
-    label = Path(controller_file).name
-    if addon_file is None:
-        K = controller_from_2dof(SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts))
-    else:
-        addon = load_addon_design(addon_file)
-        kind = addon_mode or next(iter(addon.models))
-        if kind not in addon.models:
-            raise AnalysisError(f"addon mode: got {kind!r}; accepted: one of {', '.join(addon.models)} "
-                                f"(the internal models of {addon_file})")
-        K = addon_controller_response(cf, addon.F, addon.models[kind], f)
-        label += f" + {kind} ({Path(addon_file).name})"
+    K, label = loop_controller(controller_file, f, addon_file, addon_mode, expected_Ts=model.Ts)
     P = model.plant
     ident = tip_compliance(P.A, P.B, P.C, model.tip_input, model.tip_output, K, f, model.Ts)
     truth = tip_compliance_of_plant(Simulator(load_rig(rig_file)).linearize(0.0), K, f)
     return lobes_of(ident, truth, speeds_hz, label)
+
+
+#: The grid of the cutting experiment's lobes: 1 Hz, a quarter of the cost of ``lobe_frequencies``'
+#: default for K_rep's response (50 s on this machine for a 116-state F) and within 0.5 % of it
+#: at 100 and 150 Hz spin (the crossings are interpolated between grid points).
+RIG_LOBE_STEP_HZ = 1.0
+
+
+def rig_lobes(controller_file: str | Path, speeds_hz: Sequence[float], addon_file: str | Path | None = None,
+              addon_mode: str | None = None, rig_file: str | None = None) -> list[Lobe]:
+    """The turning cutter's lobes at ``speeds_hz`` from the rig's true linearization at each speed
+    (gyroscopics included) with the LQGi, or LQGi plus add-on: what the cutting experiment cuts by."""
+    from amb_driver.rig import load_rig
+    from amb_driver.simulator import Simulator
+
+    f = lobe_frequencies(step_hz=RIG_LOBE_STEP_HZ)
+    K, _ = loop_controller(controller_file, f, addon_file, addon_mode)
+    sim = Simulator(load_rig(rig_file))
+    return [stability_lobe(tip_compliance_of_plant(sim.linearize(s), K, f), s) for s in speeds_hz]
 
 
 def save_lobes(path: str | Path, result: LobesResult) -> Path:

@@ -137,6 +137,8 @@ class LQGiDesign:
         params: the tuning that produced it.
         error_bound: ``W_r`` of eq. 2.14 carried from the model file, or None.
         metadata: provenance (e.g. the model file and its checksum).
+        tip_input: the model's tip-force input ``B_w`` of eq. 2.18 (n_plant x 2), carried to the
+            controller file for the fault monitor's observer, or None.
     """
 
     plant: control.StateSpace
@@ -148,6 +150,7 @@ class LQGiDesign:
     params: LQGiDesignParams
     error_bound: control.StateSpace | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    tip_input: np.ndarray | None = None
 
     @property
     def Ts(self) -> float:
@@ -226,7 +229,7 @@ class LQGiDesign:
             weighting_matrices=SystemMatrices.of(self.weighting), plant_matrices=SystemMatrices.of(self.plant),
             error_bound_matrices=None if self.error_bound is None else SystemMatrices.of(self.error_bound),
             current_limit_a=np.full(m, float(self.params.current_limit_a)),
-            n_plant=n_p, n_integrator=n_i, n_weight=n_w, metadata=metadata,
+            n_plant=n_p, n_integrator=n_i, n_weight=n_w, metadata=metadata, tip_input=self.tip_input,
         )
 
 
@@ -334,8 +337,10 @@ def design_lqgi(
     """
     params = LQGiDesignParams() if params is None else params
     metadata: dict[str, Any] = {}
+    tip_input = None
     if isinstance(model, DesignModel):
         plant = model.plant
+        tip_input = model.tip_input
         error_bound = model.error_bound if error_bound is None else error_bound
         metadata["provenance"] = {"model": dict(model.metadata)}
     else:
@@ -383,7 +388,7 @@ def design_lqgi(
     K = K_um.copy()
     K[:, n_p : n_p + p] /= UM
     L = L_um / UM
-    design = LQGiDesign(plant, weighting, K, L, P_lqr, P_kf, params, error_bound, metadata)
+    design = LQGiDesign(plant, weighting, K, L, P_lqr, P_kf, params, error_bound, metadata, tip_input)
     rho = closed_loop_spectral_radius(plant, design.feedback_controller())
     if rho >= 1.0:
         raise DesignError(f"the design does not stabilize its own model (spectral radius {rho:.6f})")

@@ -202,3 +202,74 @@ class CuttingProcess:
             # depth of stock ahead of the next revolution
             surface[i] = r if (depth > 0.0 and depth + r - old > 0.0) else old - depth
         return old
+
+
+#: What ``machined_bore`` measures over by default: the last whole revolutions of the cut, and the
+#: angle cells its profile is averaged in (4 degrees: the 2 theta of an oval spans 45 of them).
+BORE_REVOLUTIONS = 4
+BORE_CELLS = 90
+
+
+@dataclass(frozen=True)
+class MachinedBore:
+    """The bore the cut left over its last revolutions, against the profile commanded: per angle
+    cell (centres ``angle_rad``) the radius deviation the cutter left (``radius_m``) and the
+    commanded one (``commanded_m``), each relative to its least-squares circle (radius and centre
+    removed, as roundness is measured: a bore off centre is not out of form), and the form error
+    between them, um."""
+
+    angle_rad: np.ndarray
+    radius_m: np.ndarray
+    commanded_m: np.ndarray
+    revolutions: float
+
+    @property
+    def form_error_m(self) -> np.ndarray:
+        return self.radius_m - self.commanded_m
+
+    @property
+    def form_error_rms_um(self) -> float:
+        return float(np.sqrt(np.mean(self.form_error_m ** 2)) * 1e6)
+
+    @property
+    def form_error_pv_um(self) -> float:
+        return float((self.form_error_m.max() - self.form_error_m.min()) * 1e6)
+
+
+def machined_bore(angle_rad: np.ndarray, tip_m: np.ndarray, commanded_tip_m: np.ndarray, cutting: np.ndarray,
+                  revolutions: int = BORE_REVOLUTIONS, cells: int = BORE_CELLS) -> MachinedBore | None:
+    """The bore from per-sample cutter angles (rad, encoder), tip displacements (n, 2) m, commanded
+    tip positions (n, 2) m and whether the tool cut (n,): the surface at each angle is where the
+    cutter passed it, r_c = [cos theta, sin theta] z (eq. 4.8), over the last ``revolutions`` whole
+    revolutions of the cut (its last stretch of cutting samples); None when the cut is shorter."""
+    on = np.flatnonzero(np.asarray(cutting, dtype=bool))
+    if on.size == 0:
+        return None
+    # the last unbroken stretch of cutting samples
+    breaks = np.flatnonzero(np.diff(on) > 1)
+    stretch = on[breaks[-1] + 1:] if breaks.size else on
+    theta = np.unwrap(np.asarray(angle_rad, dtype=float)[stretch])
+    turned = (theta[-1] - theta) / TWO_PI
+    keep = turned < revolutions
+    if turned[0] < revolutions:
+        return None
+    idx = stretch[keep]
+    th = theta[keep]
+    c, s = np.cos(th), np.sin(th)
+    r = c * tip_m[idx, 0] + s * tip_m[idx, 1]
+    rc = c * commanded_tip_m[idx, 0] + s * commanded_tip_m[idx, 1]
+    cell = np.floor((th % TWO_PI) / TWO_PI * cells).astype(int)
+    count = np.bincount(cell, minlength=cells)
+    filled = count > 0
+    radius = np.bincount(cell, weights=r, minlength=cells)[filled] / count[filled]
+    commanded = np.bincount(cell, weights=rc, minlength=cells)[filled] / count[filled]
+    centres = (np.arange(cells) + 0.5) / cells * TWO_PI
+    at = centres[filled]
+    return MachinedBore(at, _off_circle(at, radius), _off_circle(at, commanded), float(revolutions))
+
+
+def _off_circle(angle: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """The radius profile less its least-squares circle: mean and first harmonic (the centre)."""
+    basis = np.column_stack([np.ones_like(angle), np.cos(angle), np.sin(angle)])
+    coef, *_ = np.linalg.lstsq(basis, radius, rcond=None)
+    return radius - basis @ coef

@@ -342,6 +342,13 @@ class Rig:
     def Ts(self) -> float:
         return self.sampling.Ts
 
+    def tip_from_sensors(self) -> tuple[float, float]:
+        """Weights (front, rear) that put a rigid rotor's tip where its front and rear sensor
+        positions extrapolate to along the axis: tip = w_f front + w_r rear (w_f + w_r = 1)."""
+        s_tip, s_f, s_r = self.sensors.tip.position_m, self.sensors.front.position_m, self.sensors.rear.position_m
+        w_r = (s_tip - s_f) / (s_r - s_f)
+        return 1.0 - w_r, w_r
+
     def stations(self) -> dict[str, float]:
         """Axial positions of every named point the models need (sensors, actuators, backups, tip, disks)."""
         out = {

@@ -54,6 +54,16 @@
     ``levitating`` (no touchdown and peak |r - y| after the fault below a quarter of the backup
     clearance); ``false_alarms`` over the clean runs.
 
+``experiment cutting [--controller F --addon F] [--spins 100,150] [--seed N] [--record DIR] [--json]``
+    The shipped ``cutting`` scenario (sec. 4.2-4.3, ``amb_bringup.cutting_experiment``): at 100 and
+    150 Hz spin, a circle bored at 0.8 and 1.25 times the turning cutter's stability lobe and a
+    20/40 um oval at 0.8, with the LQGi alone and with the repetitive add-on, the fault monitor
+    beside the loop; then a sensor fault injected mid-cut. Each run's feed comes from its lobe (the
+    rig's linearization at the spin with the loop's controller). ``--json``: last, ``runs``, a list
+    with per run ``name``, ``controller``, ``spin_hz``, ``k_cl_n_per_um``, ``k_lobe_n_per_um``,
+    ``predicted_chatter``, ``chatter``, ``chatter_hz``, ``chatter_hz_predicted``, ``rms_um`` (worst
+    axis), ``form_error_um`` (and ``_pv_um``), and for the fault run ``retract_after_ms``.
+
 ``experiment run SCENARIO [--record DIR] [--json]`` runs any scenario file (``amb_bringup.scenario``)
 or a shipped one by name; the named experiments above are shortcuts for the shipped files with their
 command lines' times. An identification scenario (``identification``, ``whirl``) is handed to
@@ -421,6 +431,27 @@ def swap_faults_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def cutting_experiment(args: argparse.Namespace) -> int:
+    """The shipped ``cutting`` scenario with its feeds from the predicted lobes."""
+    from amb_bringup.cutting_experiment import cutting_table, plan_cuts, print_cutting_table
+
+    controller, addon_file = (Path(args.controller), Path(args.addon)) if args.controller else default_addon_pair()
+    import dataclasses
+
+    shipped = load_scenario(resolve_scenario("cutting"))
+    runs = tuple(dataclasses.replace(r, seed=args.seed) for r in shipped.runs if r.spin_hz in args.spins)
+    scenario, predicted = plan_cuts(dataclasses.replace(shipped, runs=runs), controller, addon_file)
+    done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
+                        addon_file=addon_file)
+    rows = cutting_table(scenario, predicted, done.result["runs"])
+    print_cutting_table(rows)
+    if args.json:
+        print(json.dumps({"runs": rows, "controller_file": str(controller), "addon_file": str(addon_file),
+                          **{k: done.result[k] for k in ("bag", "bags", "published", "monitor_calibration")
+                             if k in done.result}}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = CliParser(prog="experiment", description="Experiments on the ROS graph.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
@@ -467,6 +498,14 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--calibration", type=float, default=1.0,
                        help="simulated seconds per condition of the fault monitor's offline threshold calibration")
         e.add_argument("--margin", type=float, default=1.5, help="threshold over the largest clean calibration peak")
+    cut = sub.add_parser("cutting", help="sec. 4.2-4.3: boring on both sides of the lobe, ovals, a fault mid-cut")
+    cut.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
+    cut.add_argument("--addon", help="add-on design file for it (default results/addon_rig.npz)")
+    cut.add_argument("--seed", type=int, default=0)
+    cut.add_argument("--spins", default="100,150", type=lambda t: [float(x) for x in t.split(",")],
+                     help="the scenario's spin speeds to run, Hz, comma-separated (default 100,150)")
+    cut.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
+    cut.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     sw.add_argument("--second-controller", help="the other LQGi (default: designed from the same model)")
     sw.add_argument("--dwell", type=float, default=1.0, help="simulated seconds between swaps")
     fa.add_argument("--mode", default="repetitive", choices=addon_kinds(),  # amb_control.addons.registry
@@ -514,6 +553,16 @@ def run_command_line(argv: list[str] | None) -> int:
             if value and not Path(value).is_file():
                 raise UsageError(f"--{flag} {value}: no such file")
         return addon_experiment(args)
+    if args.command == "cutting":
+        if not args.spins or any(s not in (100.0, 150.0) for s in args.spins):
+            raise UsageError(f"--spins: got {args.spins}; accepted: a selection of 100, 150 (the scenario's)")
+        if bool(args.controller) != bool(args.addon):
+            raise UsageError("--controller and --addon go together (the add-on is designed for one LQGi)")
+        for flag in ("controller", "addon"):
+            value = getattr(args, flag)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{flag} {value}: no such file")
+        return cutting_experiment(args)
     if args.command in ("swap", "faults"):
         if not 0.2 <= args.settle <= 60.0:
             raise UsageError("--settle must be in [0.2, 60] s (the add-on and the residual settle)")

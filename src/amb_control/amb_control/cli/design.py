@@ -86,6 +86,20 @@ def jsonable(x):
     return x
 
 
+def tip_matrices(reduced: control.StateSpace, truth: control.StateSpace, freqs_hz: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """B_w and C_w of ``reduced`` (currents to sensors) fitted to the tip responses of the rig's
+    linearization ``truth`` (its inputs and outputs 4-5 the tip's), eq. 2.22-2.24 in open loop."""
+    from amb_ident.error_bound import frequency_response
+    from amb_ident.tip import fit_tip_input_matrix, fit_tip_output_matrix
+
+    H = frequency_response(truth, freqs_hz)
+    A, B, C = (np.asarray(m, dtype=float) for m in (reduced.A, reduced.B, reduced.C))
+    Bw = fit_tip_input_matrix(A, B, C, freqs_hz, H[:, :4, 4:6], float(reduced.dt))
+    Cw = fit_tip_output_matrix(A, B, C, Bw, freqs_hz, H[:, 4:6, 4:6], float(reduced.dt))
+    return Bw, Cw
+
+
 def reduce_rig(out: str | Path, order: int = DEFAULT_ORDER, speed_hz: float = 0.0,
                bound_speeds_hz: Sequence[float] | None = None, rig_file: str | None = None,
                log: Callable[[str], None] = lambda s: None) -> dict:
@@ -115,6 +129,11 @@ def reduce_rig(out: str | Path, order: int = DEFAULT_ORDER, speed_hz: float = 0.
     log(f"W_r fitted: {fit.w_r.nstates} states per channel, covers the error "
         f"(min ratio {fit.min_ratio:.3f}), mean excess {fit.mean_excess_db:.2f} dB")
 
+    # The tip (eq. 2.18): B_w and C_w of the reduced states fitted to the rig's own tip-force
+    # responses by eq. 2.22-2.24 (open loop: the data are exact), as the hammer test fits them to an
+    # identified model; the fault monitor takes the load cell's force in through B_w, and the
+    # stability lobes need both.
+    tip_input, tip_output = tip_matrices(reduced, truth_at(speed_hz), freqs)
     provenance = {
         "source": "rig linearization reduced by balanced truncation",
         "tool": "design reduce-rig",
@@ -130,7 +149,8 @@ def reduce_rig(out: str | Path, order: int = DEFAULT_ORDER, speed_hz: float = 0.
             "mean_excess_db": fit.mean_excess_db,
         },
     }
-    path = save_model(out, reduced, error_bound=W_r, provenance=provenance,
+    path = save_model(out, reduced, tip_input=tip_input, tip_output=tip_output, error_bound=W_r,
+                      provenance=provenance,
                       extra_metadata={
                           "current_limit_a": rig.current_limit_a,
                           "hankel_singular_values": [

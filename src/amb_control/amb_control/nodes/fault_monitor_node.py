@@ -2,7 +2,9 @@
 
 It pairs every /amb/sensors sample k with the /amb/currents command answering it and steps the
 low-gain observer residual filtered through the nominal sensitivity
-(``amb_control.fault_detection``), built from the LQGi design file the stabilizer runs. Beside it:
+(``amb_control.fault_detection``), built from the LQGi design file the stabilizer runs; when that
+file carries its model's tip input B_w, the observer also takes the load cell's tip force (the
+cut's, a hammer's) as a known input. Beside it:
 touchdown, non-finite values and current saturation lasting longer than ``saturation_time_s``
 (per sample, simulated time), and stale sensor samples and stale commands (wall time, from a
 steady-clock timer, so a loop that stands still is noticed).
@@ -14,10 +16,13 @@ the driver to retract the cut (``cutting.enabled false``, sec. 4.4: the cut stop
 detector fires) and to spin down (``spin_setpoint_hz 0``); the LQGi alone keeps the rotor levitated.
 Health goes out on /diagnostics.
 
-Chatter (``amb_control.chatter``): once per revolution the tip probes' non-synchronous vibration
-over the last ``chatter_revolutions`` revolutions is compared with ``chatter_threshold_m``; past it
+Chatter (``amb_control.chatter``): while the tool cuts (the load cell reads a force), once per
+revolution the tip probes' non-synchronous vibration over the last ``chatter_revolutions``
+revolutions of the cut is compared with ``chatter_threshold_m``; past it
 a FAULT ``chatter`` goes out with the vibration's frequency (``frequency_hz``) and whirl, and the
-fallback above takes the tool out of the cut.
+fallback above takes the tool out of the cut. Another check's FAULT during a cut while that
+vibration is already past ``onset_m`` (its forces are more than the model explains, so the
+residual can fire first) is put down to chatter the same way.
 
 The observer starts at rest, like the rotor at sample 0; the node therefore subscribes to the
 sensors only once its commands link is matched, so that a lockstep driver waiting for its sensor
@@ -155,6 +160,7 @@ class FaultMonitorNode(Node):
         self.watchdogs = Watchdogs(self._watchdog_settings(params), self.Ts)
         self.chatter = ChatterDetector(ChatterSettings(threshold_m=params["chatter_threshold_m"],
                                                        revolutions=params["chatter_revolutions"]), self.Ts)
+        self._cutting, self._spin = False, 0.0   # the tool in the cut at the last sample judged, and the spin
         self.latch = FaultLatch()
         self._levels: dict[str, int] = {}       # the last level published per check code
         self._quiet: dict[str, int] = {}        # judgements below that level since
@@ -315,7 +321,7 @@ class FaultMonitorNode(Node):
         self._newest_sensor = max(self._newest_sensor, m.sample)
         if m.sample > self.last_sample:
             y = np.array(m.positions, dtype=float)
-            self._sensors[m.sample] = (y, m.spin_hz, m.touchdown, self._last_sensor_at, m.tip)
+            self._sensors[m.sample] = (y, m.spin_hz, m.touchdown, self._last_sensor_at, m.tip, m.tip_force)
             if len(self._sensors) > MAX_PENDING:  # no commands for long: command_stale has said so
                 del self._sensors[next(iter(self._sensors))]
             self._drain()
@@ -381,18 +387,17 @@ class FaultMonitorNode(Node):
                                   f"from rest, so the residual is judged only after {arm:g} s")
 
     def _step_sample(self, k: int, entry: tuple, u: np.ndarray) -> None:
-        y, spin, touchdown, _, tip = entry
+        y, spin, touchdown, _, tip, tip_force = entry
         verdicts = self.watchdogs.step(k, y, u, touchdown)
+        self._cutting = tip_force[0] != 0.0 or tip_force[1] != 0.0
+        self._spin = spin
         if math.isfinite(tip[0]) and math.isfinite(tip[1]) and math.isfinite(spin):
-            reading = self.chatter.step(k, tip, spin)
+            reading = self.chatter.step(k, tip, spin, cutting=self._cutting)
             if reading is not None and reading.chatter:
-                verdicts.append(Verdict(
-                    "chatter", FAULT, reading.rms_m, self.chatter.settings.threshold_m,
-                    f"non-synchronous tip vibration {reading.rms_m * 1e6:.2f} um RMS over "
-                    f"{self.chatter.settings.revolutions} revolutions at {reading.spin_hz:.1f} Hz spin, at "
-                    f"{reading.frequency_hz:.1f} Hz ({reading.whirl} whirl)", reading.frequency_hz))
+                verdicts.append(self._chatter_verdict(reading, self.chatter.settings.threshold_m))
         if np.all(np.isfinite(y)) and np.all(np.isfinite(u)) and np.isfinite(spin):
-            value = self.detector.step(y, u, spin)
+            force = tip_force if math.isfinite(tip_force[0]) and math.isfinite(tip_force[1]) else None
+            value = self.detector.step(y, u, spin, force)
             if self.residual_off:  # a WARN for as long as it lasts (cleared like any check)
                 verdicts.append(Verdict("residual_model", WARN, 0.0, 0.0, self.residual_off))
             elif self.detector.armed:
@@ -405,6 +410,12 @@ class FaultMonitorNode(Node):
         self.judged += 1
         self.last_sample = k
         self._judge(k, verdicts)
+
+    def _chatter_verdict(self, reading, threshold: float, cause: str = "") -> Verdict:
+        return Verdict("chatter", FAULT, reading.rms_m, threshold,
+                       f"non-synchronous tip vibration {reading.rms_m * 1e6:.2f} um RMS over "
+                       f"{self.chatter.settings.revolutions} revolutions at {reading.spin_hz:.1f} Hz spin, at "
+                       f"{reading.frequency_hz:.1f} Hz ({reading.whirl} whirl){cause}", reading.frequency_hz)
 
     def _check_stale(self) -> None:
         now = time.monotonic()
@@ -470,6 +481,12 @@ class FaultMonitorNode(Node):
             log.info(text)
 
     def _on_fault(self, k: int, v: Verdict) -> None:
+        if v.code != "chatter" and self._cutting:
+            # an alarm during a cut while the tip whirls off the spin's harmonics: the cause is chatter
+            reading = self.chatter.judge_now(k, self._spin)
+            if reading is not None and reading.chatter:
+                self._publish(k, self._chatter_verdict(reading, self.chatter.settings.onset_m,
+                                                       f", past the onset level when {v.code} raised the alarm"))
         reason = f"fault_monitor: {v.code} at sample {k}"
         self.get_logger().error(f"FAULT latched at sample {k} ({v.code}); falling back to the LQGi alone")
         if self.params["addon_node"]:

@@ -1,0 +1,70 @@
+"""``experiment cutting --spins 100`` on the graph (sec. 4.2-4.3): driver boring, stabilizer, the
+repetitive add-on, the fault monitor with its chatter check, in lockstep; each run's feed from the
+turning cutter's predicted lobe. What a machining engineer checks: no chatter at 0.8 of the lobe,
+chatter at 1.25 at the predicted frequency, the oval's form error, and the tool out of the cut
+soon after a fault."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+
+import pytest
+
+from amb_driver.framework.node_processes import executable_path
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def cutting(addon_file):
+    cmd = [str(executable_path("amb_bringup", "experiment")), "cutting", "--spins", "100", "--controller",
+           str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate()
+        raise AssertionError(f"experiment cutting did not finish within 600 s:\n{stderr[-3000:]}") from None
+    assert proc.returncode == 0, stderr[-3000:]
+    return {r["name"]: r for r in json.loads(stdout.strip().splitlines()[-1])["runs"]}
+
+
+def test_cuts_below_the_lobe_are_free_of_chatter_and_above_it_chatter_at_the_predicted_frequency(cutting):
+    """At 0.8 of its lobe no run chatters (the chatter check never fires, nor the residual: the
+    monitor's observer takes the load cell's force in); at 1.25 every run chatters, at the lobe's
+    frequency within 5 % (the issue's bound; measured within 1.3 %: 174.2 against 172.1 Hz with the
+    LQGi, 166.2 against 164.7 with the add-on)."""
+    runs = [r for r in cutting.values() if not r["name"].startswith("fault/")]
+    assert len(runs) == 6
+    for r in runs:
+        assert r["chatter"] == r["predicted_chatter"], r
+        assert not r["touchdown"], r
+        if r["chatter"]:
+            assert r["chatter_hz"] == pytest.approx(r["chatter_hz_predicted"], rel=0.05), r
+        else:
+            assert r["alarm_code"] == "", r
+
+
+def test_the_addon_lowers_the_lobe_and_bores_the_oval_within_a_micrometre(cutting):
+    """The repetitive add-on lowers the lobe (0.74 against 1.42 N/um at 100 Hz), as K_crit falls in
+    the dissertation (0.15 against 0.2 N/um); and with it the 20/40 um oval's form error against
+    its least-squares circle is at most 1 um RMS (measured 0.71) and at least 3 times lower than
+    with the LQGi alone."""
+    lqgi, rep = cutting["lqgi/100/oval_0.8"], cutting["repetitive/100/oval_0.8"]
+    assert rep["k_lobe_n_per_um"] < 0.8 * lqgi["k_lobe_n_per_um"]
+    assert rep["form_error_um"] <= 1.0
+    assert lqgi["form_error_um"] >= 3.0 * rep["form_error_um"]
+
+
+def test_a_fault_mid_cut_takes_the_tool_out_within_20_ms_and_the_rotor_stays_up(cutting):
+    """A halved V13 sensor gain 0.3 s into the oval's cut: detected, the add-on off, the tool out
+    of the cut within 20 ms of simulated time (measured 5.4 ms: detection at once, the monitor's
+    parameter call, half a revolution of retract), no touchdown."""
+    r = cutting["fault/100/sensor_gain"]
+    assert r["detected"] and r["addon_off_after_ms"] is not None
+    assert r["retract_after_ms"] is not None and r["retract_after_ms"] <= 20.0
+    assert not r["touchdown"]
