@@ -98,7 +98,18 @@ def test_reduced_model_is_20_states_with_the_rigs_unstable_poles(model_file, rig
     # The unstable Schur block is carried over, so the poles agree to rounding: 1e-9 absolute.
     m = load_model(model_file, expected_Ts=1e-4)
     assert m.plant.nstates == 20 and m.plant.ninputs == 4 and m.plant.noutputs == 4
-    assert m.tip_input is None and m.tip_output is None
+    # The tip's B_w and C_w, fitted to the rig's own tip responses (eq. 2.22-2.24, open loop): the
+    # model's tip force to sensors and to tip within 5 % of the rig's peak response from 10 Hz to
+    # 2.5 kHz (measured 1.1 % and 1.7 % with 20 states; what the truncated states cannot carry).
+    assert m.tip_input.shape == (20, 2) and m.tip_output.shape == (2, 20)
+    from amb_ident.error_bound import frequency_response
+    from amb_ident.tip import tip_responses
+
+    f = np.arange(10.0, 2500.0, 10.0)
+    H = frequency_response(rig(0.0), f)
+    Hyw, Hzw = tip_responses(m.plant.A, m.plant.B, m.plant.C, m.tip_input, m.tip_output, f, 1e-4)
+    assert np.abs(Hyw - H[:, :4, 4:6]).max() < 0.05 * np.abs(H[:, :4, 4:6]).max()
+    assert np.abs(Hzw - H[:, 4:6, 4:6]).max() < 0.05 * np.abs(H[:, 4:6, 4:6]).max()
     truth = current_to_sensor_block(rig(0.0))
     pt, pm = control.poles(truth), control.poles(m.plant)
     ut = np.sort_complex(pt[np.abs(pt) > 1])

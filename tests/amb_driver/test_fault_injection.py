@@ -66,17 +66,19 @@ def test_amplifier_saturation_clips_the_control_current(rig):
     assert np.array_equal(fault_sim.state, same_sim.state)
 
 
-def test_plant_change_is_a_tip_spring_the_dynamometer_reads(rig):
+def test_plant_change_is_a_tip_spring_the_dynamometer_does_not_read(rig):
+    """The spring ties the tip to the ground elsewhere than through the tool's dynamometer (a rub, a
+    crash), so the load cell reads nothing of it: the fault monitor's observer, which takes the
+    load cell's force as a known input, must see it as the plant change it is."""
     k_tip = 2e6
     sim, samples = pushed(rig, InjectedFault("plant_change", 10, tip_stiffness_n_per_m=k_tip), n=30)
-    assert samples[9].tip_force == (0.0, 0.0)
+    assert all(s.tip_force == (0.0, 0.0) for s in samples)
     # Replay to read the true tip displacement at each faulty sample: f = -k x_tip(t_k).
     replay = Simulator(rig, seed=3)
     rows = replay.plant.station_rows(replay._lay, [("tip", 0), ("tip", 1)])
     for k in range(30):
         if k >= 10:
             x_tip = rows @ replay.state  # the state of t_k, before sample k is read
-            assert np.allclose(samples[k].tip_force, -k_tip * x_tip, rtol=1e-12, atol=1e-15)
             replay.set_tip_force(-k_tip * x_tip)
         replay.measure()
         replay.step(PUSH_A)

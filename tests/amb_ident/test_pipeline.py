@@ -410,8 +410,9 @@ def test_design_lobes_predicts_from_the_identified_model_what_the_rig_gives(iden
     assert out.is_file() and plot.stat().st_size > 10_000
     with np.load(out) as f:
         assert f["k_lobe"].shape == (3,) and json.loads(str(f["metadata"]))["kind"] == "stability_lobes"
-    reduced = tmp_path / "reduced.npz"
-    reduce_rig(reduced, order=20)
-    code = design_cli.main(["lobes", "--model", str(reduced), "--controller", str(controller), "--out",
+    from amb_ident.model_file import save_model
+
+    bare = save_model(tmp_path / "bare.npz", load_model(identified["path"]).plant)  # no tip matrices
+    code = design_cli.main(["lobes", "--model", str(bare), "--controller", str(controller), "--out",
                             str(tmp_path / "x.npz")])
     assert code == 2 and "it has no tip matrices (B_w, C_w of eq. 2.18)" in capsys.readouterr().err

@@ -82,7 +82,8 @@ METRICS: dict[str, str] = {
     "chatter": "whether the fault monitor reported chatter (a FAULT 'chatter') after settling (sec. 4.3)",
     "chatter_hz": "the frequency of the first chatter the monitor reported after settling, Hz (NaN without)",
     "form_error_um": "the bore's form error against the commanded profile over the cut's last "
-                     "revolutions, RMS, um (amb_driver.cutting.machined_bore; NaN without a cut that long)",
+                     "revolutions, RMS, um (amb_driver.cutting.machined_bore; NaN without a cut that long, "
+                     "or without the encoder angle and the load cell in the arrays)",
     "form_error_pv_um": "the same form error, peak to valley, um",
     "retract_after_ms": "from settling (a fault run's injection) to the sample from which the load cell "
                         "reads no cutting force to the run's end, ms (NaN if the tool never left the cut)",
@@ -285,13 +286,15 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
                       and e.active == "off" and e.sample >= first_alarm.sample])
         return float("nan") if off is None else (off.sample - settle) * Ts * 1e3
 
+    # The cutting metrics need the encoder angle and the load cell: NaN for arrays without them
+    cut_known = arrays.encoder_angle is not None and arrays.tip_force is not None
+
     def cut_arrays() -> tuple[np.ndarray, np.ndarray]:
-        if arrays.encoder_angle is None or arrays.tip_force is None:
-            raise ValueError("the cutting metrics need the encoder angle and the load cell's force "
-                             "(RunArrays.encoder_angle, tip_force)")
         return arrays.encoder_angle, arrays.tip_force
 
     def bore():
+        if not cut_known:
+            return None
         if "bore" not in cache:
             from amb_driver.cutting import machined_bore
             from amb_driver.rig import load_rig
@@ -307,6 +310,8 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
         return cache["bore"]
 
     def retract_after_ms() -> float:
+        if not cut_known:
+            return float("nan")
         _, force = cut_arrays()
         on = np.flatnonzero(np.any(np.abs(force) > 0.0, axis=1))
         if on.size == 0 or on[-1] >= n - 1:

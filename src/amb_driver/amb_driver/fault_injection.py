@@ -9,9 +9,10 @@ Five classes, each what goes wrong on a real spindle:
   failing power stage, shorted turns);
 - ``amplifier_saturation``: one axis' control current is clipped to ``limit_a`` (a supply sagging
   under load);
-- ``plant_change``: a spring of ``tip_stiffness_n_per_m`` between the tool tip and the ground, as a
-  cut brings (sec. 4.2); it acts through the tip-force input, evaluated at each sample like the
-  cutting force, so the dynamometer reads it.
+- ``plant_change``: a spring of ``tip_stiffness_n_per_m`` between the tool tip and the ground (a
+  rub, a crash); it acts through the tip-force input, evaluated at each sample like the cutting
+  force, but not through the tool's dynamometer, which does not read it (the fault monitor takes
+  what the dynamometer reads as a known input, and must see this as the plant change it is).
 
 A fault starts at sample ``at_sample`` and lasts ``duration_s`` of simulated time (``inf``: until
 cleared). Settings are checked on construction with the field and accepted range in the error.

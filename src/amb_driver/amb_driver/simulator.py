@@ -55,7 +55,7 @@ class SensorSample:
     spin_hz: float
     housing_accel: np.ndarray  # (2,) m/s^2, V and W
     touchdown: bool  # latched from the first backup-bearing contact until reset
-    tip_force: tuple[float, float] = (0.0, 0.0)  # N, V and W: the force acting over [t_k, t_{k+1}]
+    tip_force: tuple[float, float] = (0.0, 0.0)  # N, V and W: the load cell over [t_k, t_{k+1}] (hammer, cut)
 
 
 
@@ -168,6 +168,7 @@ class Simulator:
         self.cut: CuttingProcess | None = None
         self._measured_k = -1                 # the last sample measured, and its tip force
         self._measured_force = (0.0, 0.0)
+        self._load_cell = (0.0, 0.0)          # what the load cell read at the last sample measured
         self._spin = 0.0
         self._spin_set = 0.0
         self._ramp = self.rig.spin.default_ramp_hz_per_s
@@ -317,12 +318,14 @@ class Simulator:
         if self._measured_k != k:  # the force read at k is the one step(k) applies, whatever changes after
             self._measured_k, self._measured_force = k, self._applied_tip_force(k)
         self._sample = SensorSample(k, codes[:4], codes[4:6], encoder_angle(self._angle, self.rig.encoder),
-                                    self._spin, codes[6:], self._touchdown, self._measured_force)
+                                    self._spin, codes[6:], self._touchdown, self._load_cell)
         return self._sample
 
     def _applied_tip_force(self, k: int) -> tuple[float, float]:
-        """The tip force over [t_k, t_{k+1}]: the held external force, the cut and the hammer (the load
-        cell reads it). Called once per sample: the cut remembers the surface it leaves."""
+        """The tip force over [t_k, t_{k+1}]: the held external force, the cut and the hammer, which
+        the load cell reads (``_load_cell``), and a plant-change fault's spring to the ground, which
+        it does not (the spring is not between the tool and the workpiece). Called once per sample:
+        the cut remembers the surface it leaves."""
         fv, fw = self._tip_force
         if self.cut is not None:
             # the cutter sits on the rotor at the encoder's zero (eq. 4.1): its angle is the rotor's
@@ -333,6 +336,7 @@ class Simulator:
             iv, iw = self._dist.impulse_force(k)
             fv += iv
             fw += iw
+        self._load_cell = (fv, fw)
         if self.faults:
             k_tip = self.faults.tip_stiffness(k)
             if k_tip:  # a plant change: a spring from the tip to the ground, at the state of t_k
