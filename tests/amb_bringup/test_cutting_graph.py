@@ -15,13 +15,16 @@ import pytest
 
 from amb_driver.framework.node_processes import executable_path
 
-pytestmark = pytest.mark.ros
+# The first test pays for the experiment: seven recorded graphs (about 2 min alone, 5 min beside
+# the rest of the suite on 2 cores) and, if no other test asked first, the add-on designs.
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(900)]
 
 
 @pytest.fixture(scope="module")
-def cutting(addon_file):
+def recorded(addon_file, tmp_path_factory):
+    record = tmp_path_factory.mktemp("cutting") / "run"
     cmd = [str(executable_path("amb_bringup", "experiment")), "cutting", "--spins", "100", "--controller",
-           str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--json"]
+           str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--record", str(record), "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         stdout, stderr = proc.communicate(timeout=600)
@@ -30,7 +33,12 @@ def cutting(addon_file):
         stdout, stderr = proc.communicate()
         raise AssertionError(f"experiment cutting did not finish within 600 s:\n{stderr[-3000:]}") from None
     assert proc.returncode == 0, stderr[-3000:]
-    return {r["name"]: r for r in json.loads(stdout.strip().splitlines()[-1])["runs"]}
+    return {"runs": {r["name"]: r for r in json.loads(stdout.strip().splitlines()[-1])["runs"]}, "record": record}
+
+
+@pytest.fixture(scope="module")
+def cutting(recorded):
+    return recorded["runs"]
 
 
 def test_cuts_below_the_lobe_are_free_of_chatter_and_above_it_chatter_at_the_predicted_frequency(cutting):
@@ -68,3 +76,23 @@ def test_a_fault_mid_cut_takes_the_tool_out_within_20_ms_and_the_rotor_stays_up(
     assert r["detected"] and r["addon_off_after_ms"] is not None
     assert r["retract_after_ms"] is not None and r["retract_after_ms"] <= 20.0
     assert not r["touchdown"]
+
+
+def test_the_report_of_the_recorded_cuts_repeats_the_live_figures_and_draws_the_bores(recorded, tmp_path):
+    """``report DIR`` from the bags alone: the same chatter verdicts, chatter frequencies and form
+    errors as the live runner (to 1e-9: the same samples through the same function), and a cut
+    figure (the bore and the tip's spectrogram with the chatter onset) per run that cut."""
+    from amb_bringup.run_report import report_run
+
+    report = report_run(recorded["record"], tmp_path / "report")
+    by_name = {r.name: r for r in report.runs}
+    for name, live in recorded["runs"].items():
+        m = by_name[name].metrics
+        assert m["chatter"] == live["chatter"], name
+        for key in ("chatter_hz", "form_error_um"):
+            if live[key] is None:
+                assert m[key] != m[key], (name, key)  # NaN
+            else:
+                assert m[key] == pytest.approx(live[key], rel=1e-9, abs=1e-12), (name, key)
+    cuts = sorted(p.name for p in (tmp_path / "report" / "figures").glob("cut_*.png"))
+    assert len(cuts) == len(recorded["runs"]), cuts

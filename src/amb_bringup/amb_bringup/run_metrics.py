@@ -293,20 +293,8 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
         return arrays.encoder_angle, arrays.tip_force
 
     def bore():
-        if not cut_known:
-            return None
         if "bore" not in cache:
-            from amb_driver.cutting import machined_bore
-            from amb_driver.rig import load_rig
-
-            angle, force = cut_arrays()
-            w_f, w_r = load_rig().tip_from_sensors()
-            ref = arrays.references
-            commanded = w_f * ref[:, 0:2] + w_r * ref[:, 2:4]
-            cutting = np.any(np.abs(force) > 0.0, axis=1) & (np.arange(n) >= settle)
-            ok = np.isfinite(angle) & np.all(np.isfinite(arrays.tip), axis=1)
-            cache["bore"] = machined_bore(np.where(ok, angle, 0.0), np.where(ok[:, None], arrays.tip, 0.0),
-                                          commanded, cutting & ok)
+            cache["bore"] = bore_of(arrays, settle)
         return cache["bore"]
 
     def retract_after_ms() -> float:
@@ -358,6 +346,24 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
     }
     assert set(compute) == set(METRICS)
     return {name: compute[name]() for name in names}
+
+
+def bore_of(arrays: RunArrays, settle: int):
+    """The bore a run's cut left after ``settle`` (``amb_driver.cutting.MachinedBore``) against the
+    tip the references command (a rigid rotor's, extrapolated from the front and rear references on
+    the built-in rig); None without the encoder angle and the load cell, or a cut that short."""
+    if arrays.encoder_angle is None or arrays.tip_force is None:
+        return None
+    from amb_driver.cutting import machined_bore
+    from amb_driver.rig import load_rig
+
+    angle, force = arrays.encoder_angle, arrays.tip_force
+    w_f, w_r = load_rig().tip_from_sensors()
+    ref = arrays.references
+    commanded = w_f * ref[:, 0:2] + w_r * ref[:, 2:4]
+    cutting = np.any(np.abs(np.nan_to_num(force)) > 0.0, axis=1) & (np.arange(arrays.n) >= settle)
+    ok = np.isfinite(angle) & np.all(np.isfinite(arrays.tip), axis=1)
+    return machined_bore(np.where(ok, angle, 0.0), np.where(ok[:, None], arrays.tip, 0.0), commanded, cutting & ok)
 
 
 def amplitude_spectrum(x: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:

@@ -4,7 +4,9 @@
 them back (``amb_bringup.run_metrics.arrays_from_bag``) and computes each run's metrics with the same
 function the live runner used, so the report repeats its figures exactly. Figures: the error
 amplitude spectra (figs. 3.13-3.15), a spectrogram of the front V error with the spin frequency
-(figs. 5.9, 6.8, 7.10), the orbits (front and rear) and the control effort (fig. 3.21). The bags'
+(figs. 5.9, 6.8, 7.10), the orbits (front and rear), the control effort (fig. 3.21) and, for a run
+that cut, its bore against the commanded profile and the tip's spectrogram with the chatter onset
+(sec. 4.2-4.3). The bags'
 /amb/switch and /amb/fault events give the switch and fault metrics of sec. 4.4; the per-switch
 transients and steady errors get their own tables. A bag that was not finalized, or lacks a topic,
 is reported with what is missing, never as an exception.
@@ -25,7 +27,8 @@ import yaml
 
 from amb_driver.errors import BagError
 from amb_driver.rig import AXES
-from amb_bringup.run_metrics import METRICS, RUN_KEY, RunArrays, amplitude_spectrum, arrays_from_bag, compute_metrics, nest_by_run
+from amb_bringup.run_metrics import (METRICS, RUN_KEY, RunArrays, amplitude_spectrum, arrays_from_bag, bore_of,
+                                     compute_metrics, nest_by_run)
 from amb_ident.errors import RunReportError
 
 #: Runs at least this long get a spectrogram, s.
@@ -293,6 +296,41 @@ def plot_effort(runs: Sequence[tuple[str, dict[str, float]]], path: Path) -> Pat
     return _save(fig, path)
 
 
+def plot_cut(run: RunSummary, arrays: RunArrays, path: Path) -> Path:
+    """A cutting run (sec. 4.2-4.3): the bore left over the cut's last revolutions against the
+    commanded profile, both off their least-squares circles, and the tip's V displacement spectrum
+    against time with the spin and the fault monitor's chatter report (its onset) marked."""
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6.4))
+    bore = bore_of(arrays, run.settle_samples)
+    if bore is not None:
+        deg = np.degrees(bore.angle_rad)
+        a.plot(deg, bore.radius_m * 1e6, label="bored (tip probes)")
+        a.plot(deg, bore.commanded_m * 1e6, "--", label="commanded")
+        a.set_title(f"{run.name}: bore over the last {bore.revolutions:g} revolutions, form error "
+                    f"{bore.form_error_rms_um:.2f} um RMS, {bore.form_error_pv_um:.2f} um p-v", fontsize=9)
+        a.legend(fontsize=8)
+    else:
+        a.set_title(f"{run.name}: the cut was too short for a bore", fontsize=9)
+    a.set_xlabel("cutter angle [deg]")
+    a.set_ylabel("radius off its circle [um]")
+    a.grid(alpha=0.3)
+    x = np.nan_to_num(arrays.tip[:, 0] * 1e6, nan=0.0)
+    t, f, amp = spectrogram(x, arrays.Ts)
+    mesh = b.pcolormesh(t, f, 20 * np.log10(np.maximum(amp.T, 1e-6)), shading="auto", cmap="viridis")
+    fig.colorbar(mesh, ax=b, label="tip V [dB re 1 um]")
+    b.plot(np.arange(arrays.n) * arrays.Ts, arrays.spin_hz, "w--", lw=1.0, label="spin")
+    for e in arrays.faults:
+        if e.code == "chatter" and e.level == 2:
+            b.axvline(e.sample * arrays.Ts, color="r", lw=1.2, label=f"chatter at {e.frequency_hz:.0f} Hz")
+            break
+    b.set_ylim(0, _f_max(arrays.Ts))
+    b.set_xlabel("time [s]")
+    b.set_ylabel("frequency [Hz]")
+    b.legend(fontsize=8, loc="upper right")
+    return _save(fig, path)
+
+
 def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "run"
 
@@ -309,6 +347,9 @@ def _figures(runs: list[tuple[RunSummary, RunArrays]], fig_dir: Path) -> list[Pa
         for i, (s, a) in enumerate(with_y):
             if a.n * a.Ts >= SPECTROGRAM_MIN_S:
                 paths.append(plot_spectrogram(s, a, fig_dir / f"spectrogram_{i:02d}_{_slug(s.name)}.png"))
+    for i, (s, a) in enumerate(with_y):
+        if a.tip_force is not None and np.any(np.nan_to_num(a.tip_force[s.settle_samples:]) != 0.0):
+            paths.append(plot_cut(s, a, fig_dir / f"cut_{i:02d}_{_slug(s.name)}.png"))
     efforts = [(s.name, compute_metrics(a, ["effort_a"], s.settle_samples)["effort_a"])
                for s, a in runs if has(a, a.currents, s.settle_samples)]
     if efforts:

@@ -241,14 +241,16 @@ def machined_bore(angle_rad: np.ndarray, tip_m: np.ndarray, commanded_tip_m: np.
     """The bore from per-sample cutter angles (rad, encoder), tip displacements (n, 2) m, commanded
     tip positions (n, 2) m and whether the tool cut (n,): the surface at each angle is where the
     cutter passed it, r_c = [cos theta, sin theta] z (eq. 4.8), over the last ``revolutions`` whole
-    revolutions of the cut (its last stretch of cutting samples); None when the cut is shorter."""
+    revolutions of the cut (the samples that cut in its last stretch); None when the cut is shorter."""
     on = np.flatnonzero(np.asarray(cutting, dtype=bool))
     if on.size == 0:
         return None
-    # the last unbroken stretch of cutting samples
-    breaks = np.flatnonzero(np.diff(on) > 1)
+    # the last stretch of the cut: cutting samples with no whole revolution between them (a
+    # chattering tool leaves the material on every wave, and where it does the surface stays)
+    turned = np.unwrap(np.asarray(angle_rad, dtype=float))
+    breaks = np.flatnonzero(np.diff(turned[on]) >= TWO_PI)
     stretch = on[breaks[-1] + 1:] if breaks.size else on
-    theta = np.unwrap(np.asarray(angle_rad, dtype=float)[stretch])
+    theta = turned[stretch]
     turned = (theta[-1] - theta) / TWO_PI
     keep = turned < revolutions
     if turned[0] < revolutions:

@@ -106,7 +106,7 @@ MONITOR_PARAMETERS = [
     ParameterSpec("command_timeout_s", float, 1.0, "wall time a sensor sample may wait for its command "
                   "before a FAULT; WARN at half", lo=1e-3, hi=600.0),
     ParameterSpec("addon_node", str, "amb_addon", "node whose `mode` is set to off on a FAULT ('' for none)"),
-    ParameterSpec("driver_node", str, "amb_driver", "node asked to spin down on a FAULT ('' for none)"),
+    ParameterSpec("driver_node", str, "amb_driver", "node asked to retract the cut and spin down on a FAULT ('' for none)"),
     ParameterSpec("spin_down_on_fault", bool, True, "set the driver's spin_setpoint_hz to 0 on a FAULT"),
     ParameterSpec("retract_on_fault", bool, True, "set the driver's cutting.enabled to false on a FAULT"),
     ParameterSpec("chatter_threshold_m", float, ChatterSettings().threshold_m,
