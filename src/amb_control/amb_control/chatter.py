@@ -30,6 +30,7 @@ from amb_control.errors import ChatterSettingsError
 from amb_driver.framework import records
 
 HARMONIC_BINS = 2  # bins on each side of a harmonic's that its Hann main lobe covers
+NEVER_CUT = 2 ** 62  # samples since the tool last cut, before it ever has
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,32 +78,27 @@ class ChatterDetector:
         self._z = np.zeros(self._n, dtype=complex)
         self._count = 0        # samples stored since the last restart
         self._phase = 0.0      # revolutions since the last judgement
-        self._idle = 0         # samples since the tool last cut
+        self._idle = NEVER_CUT  # samples since the tool last cut
         self.last: ChatterReading | None = None
 
     def restart(self) -> None:
         """Forget the history (after a gap in the samples, or out of the cut)."""
         self._count = 0
         self._phase = 0.0
-        self._idle = 0
+        self._idle = NEVER_CUT
 
     def step(self, k: int, tip_m, spin_hz: float, cutting: bool = True) -> ChatterReading | None:
         """Take the tip displacement (V, W, m) of sample k at the spin, and whether the tool is in the
-        cut (the load cell reads a force); a reading when a revolution has passed and the window,
-        all of it cut, is full, else None. Out of the cut for a whole revolution (a chattering tool
-        leaves the cut for part of each wave) there is no chatter to judge: what a fault or a
+        cut (the load cell reads a force); a reading when a revolution has passed and the window is
+        full, else None. The window takes the samples before the cut too (the tip at rest in it),
+        so a chatter that grows from the first revolution is judged without waiting for a window's
+        worth of cut; but out of the cut (``in_cut``) nothing is judged: what a fault or a
         retract leaves ringing is the fault monitor's residual's business."""
-        if cutting:
-            self._idle = 0
-        else:
-            self._idle += 1
-            if spin_hz <= 0.0 or self._idle * spin_hz * self.Ts > 1.0:
-                self.restart()
-                return None
         self._z[self._count % self._n] = complex(float(tip_m[0]), float(tip_m[1]))
         self._count += 1
+        self._idle = 0 if cutting else self._idle + 1
         s = self.settings
-        if not spin_hz >= s.min_spin_hz:
+        if not spin_hz >= s.min_spin_hz or not self.in_cut(spin_hz):
             self._phase = 0.0
             return None
         self._phase += spin_hz * self.Ts
@@ -115,6 +111,11 @@ class ChatterDetector:
         self.last = self._judge(k, self._window(length), spin_hz)
         return self.last
 
+    def in_cut(self, spin_hz: float) -> bool:
+        """The tool cut within the last revolution (a chattering tool leaves the material for part
+        of each wave)."""
+        return spin_hz > 0.0 and self._idle * spin_hz * self.Ts <= 1.0
+
     def _window(self, length: int) -> np.ndarray:
         return self._z[np.arange(self._count - length, self._count) % self._n]
 
@@ -123,7 +124,7 @@ class ChatterDetector:
         fault monitor asks when another check raised an alarm during a cut), judged against
         ``onset_m``; None when the window is not full or the spin too slow."""
         s = self.settings
-        if not spin_hz >= s.min_spin_hz:
+        if not spin_hz >= s.min_spin_hz or not self.in_cut(spin_hz):
             return None
         length = int(round(s.revolutions / (spin_hz * self.Ts)))
         if self._count < length:
@@ -148,6 +149,9 @@ class ChatterDetector:
         mag = np.where(keep, np.abs(X), 0.0)
         i = int(np.argmax(mag))
         a, b, c = (math.log(max(abs(X[(i + d) % n]), 1e-300)) for d in (-1, 0, 1))
-        shift = 0.5 * (a - c) / (a - 2.0 * b + c) if (a - 2.0 * b + c) < 0.0 else 0.0
+        # only a local maximum is refined: beside a removed harmonic the neighbour is the harmonic's
+        # leakage, which would drag the estimate towards it by more than a bin
+        peak = a <= b >= c and (a - 2.0 * b + c) < 0.0
+        shift = 0.5 * (a - c) / (a - 2.0 * b + c) if peak else 0.0
         f = (bins[i] + shift) / (n * self.Ts)
         return ChatterReading(k, rms, rms > s.threshold_m, abs(f), "forward" if f > 0 else "backward", spin_hz)
