@@ -163,11 +163,10 @@ def recorded_table3(addon_file, tmp_path_factory):
     its JSON result and the record directory, shared by the table-3 checks and the recording checks
     (eight graphs, too long to run twice)."""
     import json
-    import signal
-    import subprocess
 
     from amb_driver.framework.node_processes import executable_path
     from amb_driver.rig import load_rig
+    from experiment_process import run_experiment
 
     def build(d):
         record = d / "run"
@@ -176,17 +175,7 @@ def recorded_table3(addon_file, tmp_path_factory):
         cmd = [str(executable_path("amb_bringup", "experiment")), "run", "table3", "--controller",
                str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--settle", str(settle_s),
                "--duration", str(duration_s), "--record", str(record), "--json"]
-        # Its own process group: past the timeout the experiment and every node process it started
-        # go together, instead of leaving orphaned nodes publishing in this session's DDS domain.
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                start_new_session=True)
-        try:
-            stdout, stderr = proc.communicate(timeout=900)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            stdout, stderr = proc.communicate()
-            raise AssertionError(f"experiment run table3 did not finish within 900 s:\n{stderr[-3000:]}") from None
-        assert proc.returncode == 0, stderr[-3000:]
+        stdout, stderr = run_experiment(cmd, 900, "experiment run table3")
         print(stderr[-1500:])  # the runs' wall times: shown on a failure, or with -s -n 0 (one process)
         return {"result": json.loads(stdout.strip().splitlines()[-1]), "record": record,
                 "stderr": stderr, "settle_samples": round(settle_s * rate_hz),

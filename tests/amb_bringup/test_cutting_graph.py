@@ -7,13 +7,11 @@ soon after a fault."""
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 
 import pytest
 
 from amb_driver.framework.node_processes import executable_path
+from experiment_process import run_experiment
 
 # The first test pays for the experiment: seven recorded graphs (about 2 min alone, 5 min beside
 # the rest of the suite on 2 cores) and, if no other test asked first, the add-on designs.
@@ -25,14 +23,7 @@ def recorded(addon_file, tmp_path_factory):
     record = tmp_path_factory.mktemp("cutting") / "run"
     cmd = [str(executable_path("amb_bringup", "experiment")), "cutting", "--spins", "100", "--controller",
            str(addon_file["controller"]), "--addon", str(addon_file["path"]), "--record", str(record), "--json"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        stdout, stderr = proc.communicate(timeout=600)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        stdout, stderr = proc.communicate()
-        raise AssertionError(f"experiment cutting did not finish within 600 s:\n{stderr[-3000:]}") from None
-    assert proc.returncode == 0, stderr[-3000:]
+    stdout, _ = run_experiment(cmd, 600, "experiment cutting")
     return {"runs": {r["name"]: r for r in json.loads(stdout.strip().splitlines()[-1])["runs"]}, "record": record}
 
 

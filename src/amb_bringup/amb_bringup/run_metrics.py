@@ -286,22 +286,15 @@ def compute_metrics(arrays: RunArrays, names: Sequence[str], settle_samples: int
                       and e.active == "off" and e.sample >= first_alarm.sample])
         return float("nan") if off is None else (off.sample - settle) * Ts * 1e3
 
-    # The cutting metrics need the encoder angle and the load cell: NaN for arrays without them
-    cut_known = arrays.encoder_angle is not None and arrays.tip_force is not None
-
-    def cut_arrays() -> tuple[np.ndarray, np.ndarray]:
-        return arrays.encoder_angle, arrays.tip_force
-
     def bore():
         if "bore" not in cache:
             cache["bore"] = bore_of(arrays, settle)
         return cache["bore"]
 
     def retract_after_ms() -> float:
-        if not cut_known:
+        if arrays.tip_force is None:  # the load cell not kept: NaN, like a metric over no samples
             return float("nan")
-        _, force = cut_arrays()
-        on = np.flatnonzero(np.any(np.abs(force) > 0.0, axis=1))
+        on = np.flatnonzero(np.any(np.abs(arrays.tip_force) > 0.0, axis=1))
         if on.size == 0 or on[-1] >= n - 1:
             return float("nan")
         return (max(int(on[-1]) + 1, settle) - settle) * Ts * 1e3

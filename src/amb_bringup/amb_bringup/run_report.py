@@ -231,21 +231,24 @@ def plot_spectrogram(run: RunSummary, arrays: RunArrays, path: Path) -> Path:
     """Figs. 5.9, 6.8, 7.10: the front V error's spectrum against time over the whole run, in dB
     re 1 um, with the spin frequency the sensors reported (missing samples count as zero error)."""
     plt = _pyplot()
-    x = np.nan_to_num(arrays.errors()[:, 0] * 1e6, nan=0.0)
-    t, f, amp = spectrogram(x, arrays.Ts)
     fig, ax = plt.subplots(figsize=(8, 3.6))
-    mesh = ax.pcolormesh(t, f, 20 * np.log10(np.maximum(amp.T, 1e-6)), shading="auto",
-                         cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label="|r - y| V13 [dB re 1 um]")
-    time = np.arange(arrays.n) * arrays.Ts
-    ax.plot(time, arrays.spin_hz, "w--", lw=1.0, label="spin (sensors)")
+    _draw_spectrogram(fig, ax, arrays.errors()[:, 0], arrays, "|r - y| V13 [dB re 1 um]")
+    ax.set_title(f"{run.name}: front V error", fontsize=9)
+    ax.legend(fontsize=8, loc="upper right")
+    return _save(fig, path)
+
+
+def _draw_spectrogram(fig, ax, x_m: np.ndarray, arrays: RunArrays, label: str) -> None:
+    """The spectrogram of ``x_m`` (m; missing samples as zero) in dB re 1 um on ``ax``, with the spin
+    frequency the sensors reported."""
+    t, f, amp = spectrogram(np.nan_to_num(x_m * 1e6, nan=0.0), arrays.Ts)
+    mesh = ax.pcolormesh(t, f, 20 * np.log10(np.maximum(amp.T, 1e-6)), shading="auto", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=label)
+    ax.plot(np.arange(arrays.n) * arrays.Ts, arrays.spin_hz, "w--", lw=1.0, label="spin (sensors)")
     ax.set_ylim(0, _f_max(arrays.Ts))
     ax.set_xlim(0, arrays.n * arrays.Ts)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("frequency [Hz]")
-    ax.set_title(f"{run.name}: front V error", fontsize=9)
-    ax.legend(fontsize=8, loc="upper right")
-    return _save(fig, path)
 
 
 def orbit_window(arrays: RunArrays, stop: int) -> int:
@@ -315,18 +318,11 @@ def plot_cut(run: RunSummary, arrays: RunArrays, path: Path) -> Path:
     a.set_xlabel("cutter angle [deg]")
     a.set_ylabel("radius off its circle [um]")
     a.grid(alpha=0.3)
-    x = np.nan_to_num(arrays.tip[:, 0] * 1e6, nan=0.0)
-    t, f, amp = spectrogram(x, arrays.Ts)
-    mesh = b.pcolormesh(t, f, 20 * np.log10(np.maximum(amp.T, 1e-6)), shading="auto", cmap="viridis")
-    fig.colorbar(mesh, ax=b, label="tip V [dB re 1 um]")
-    b.plot(np.arange(arrays.n) * arrays.Ts, arrays.spin_hz, "w--", lw=1.0, label="spin")
+    _draw_spectrogram(fig, b, arrays.tip[:, 0], arrays, "tip V [dB re 1 um]")
     for e in arrays.faults:
         if e.code == "chatter" and e.level == 2:
             b.axvline(e.sample * arrays.Ts, color="r", lw=1.2, label=f"chatter at {e.frequency_hz:.0f} Hz")
             break
-    b.set_ylim(0, _f_max(arrays.Ts))
-    b.set_xlabel("time [s]")
-    b.set_ylabel("frequency [Hz]")
     b.legend(fontsize=8, loc="upper right")
     return _save(fig, path)
 

@@ -168,8 +168,7 @@ class CuttingProcess:
         if delta <= 0.0 or depth == 0.0:
             self.cutting, self.last_force, self.last_depth = False, 0.0, 0.0
             return 0.0, 0.0
-        st = self.settings
-        force = st.stiffness_n_per_mm2 * st.feed_mm_per_s * 1e3 / spin_hz * delta  # eq. 4.7, 4.12 (K_cl)
+        force = self.settings.linear_stiffness(spin_hz) * delta  # eq. 4.7, 4.12
         self.cutting, self.last_force, self.last_depth = True, force, delta
         return -c * force, -s * force                            # eq. 4.9, on the tool
 
@@ -251,9 +250,9 @@ def machined_bore(angle_rad: np.ndarray, tip_m: np.ndarray, commanded_tip_m: np.
     breaks = np.flatnonzero(np.diff(turned[on]) >= TWO_PI)
     stretch = on[breaks[-1] + 1:] if breaks.size else on
     theta = turned[stretch]
-    turned = (theta[-1] - theta) / TWO_PI
-    keep = turned < revolutions
-    if turned[0] < revolutions:
+    before_end = (theta[-1] - theta) / TWO_PI              # revolutions before the stretch's last sample
+    keep = before_end < revolutions
+    if before_end[0] < revolutions:
         return None
     idx = stretch[keep]
     th = theta[keep]

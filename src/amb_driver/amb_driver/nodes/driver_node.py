@@ -42,7 +42,7 @@ import dataclasses
 import math
 import sys
 import typing
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -83,46 +83,47 @@ def spin_parameter_specs(rig: Rig) -> list[ParameterSpec]:
     ]
 
 
+def record_parameter_specs(prefix: str, record: Any, describe: Callable[[str], str]) -> list[ParameterSpec]:
+    """``<prefix>.<field>`` for every scalar field of ``record`` (a ``records`` dataclass): its value
+    the default, its range and choices from the field's declaration, ``describe(field)`` the text.
+    Per-axis and per-harmonic tuples are left out (they stay in the file); an open bound (a feed
+    above 0) is declared closed here and checked by the record when the value is used."""
+    specs = []
+    hints = typing.get_type_hints(type(record))
+    for f in dataclasses.fields(record):
+        value = getattr(record, f.name)
+        if isinstance(value, bool):
+            kind: type = bool
+        elif hints[f.name] is int:
+            kind = int  # a sample index or a count, not a level
+        elif isinstance(value, (int, float)):
+            kind, value = float, float(value)
+        elif isinstance(value, str) and f.metadata.get("choices"):
+            kind = str
+        else:
+            continue
+        specs.append(ParameterSpec(
+            f"{prefix}.{f.name}", kind, value, describe(f.name), lo=f.metadata.get("lo"), hi=f.metadata.get("hi"),
+            choices=tuple(f.metadata["choices"]) if f.metadata.get("choices") else None))
+    return specs
+
+
 def disturbance_parameter_specs(rig: Rig) -> list[ParameterSpec]:
     """`disturbances.<name>.<field>` for every scalar setting of every disturbance in the rig file,
     with the rig file's value as default and its accepted range."""
     specs = []
     for dist in dataclasses.fields(rig.disturbances):
-        spec = getattr(rig.disturbances, dist.name)
-        hints = typing.get_type_hints(type(spec))
-        for f in dataclasses.fields(spec):
-            value = getattr(spec, f.name)
-            if isinstance(value, bool):
-                kind: type = bool
-            elif hints[f.name] is int:
-                kind = int  # a sample index, not a level
-            elif isinstance(value, (int, float)):
-                kind, value = float, float(value)
-            elif isinstance(value, str) and f.metadata.get("choices"):
-                kind = str
-            else:
-                continue  # per-axis and per-harmonic tuples stay in the rig file
-            specs.append(ParameterSpec(
-                f"disturbances.{dist.name}.{f.name}", kind, value,
-                f"{dist.name} disturbance: {f.name.replace('_', ' ')}",
-                lo=f.metadata.get("lo"), hi=f.metadata.get("hi"),
-                choices=tuple(f.metadata["choices"]) if f.metadata.get("choices") else None))
+        specs += record_parameter_specs(f"disturbances.{dist.name}", getattr(rig.disturbances, dist.name),
+                                        lambda field, d=dist.name: f"{d} disturbance: {field.replace('_', ' ')}")
     return specs
 
 
 def cutting_parameter_specs() -> list[ParameterSpec]:
     """``cutting.enabled`` and ``cutting.<field>`` for every field of ``CuttingSettings``, with its
-    default and closed bounds (an open bound, such as a feed above 0, is checked by the record)."""
-    specs = [ParameterSpec("cutting.enabled", bool, False, "true starts a cut with the cutting.* settings "
-                           "(engaging over cutting.engage_revolutions); false retracts the tool")]
-    defaults = CuttingSettings()
-    hints = typing.get_type_hints(CuttingSettings)
-    for f in dataclasses.fields(CuttingSettings):
-        kind = int if hints[f.name] is int else float
-        value = getattr(defaults, f.name)
-        specs.append(ParameterSpec(f"cutting.{f.name}", kind, kind(value), CuttingSettings.meaning[f.name],
-                                   lo=f.metadata.get("lo"), hi=f.metadata.get("hi")))
-    return specs
+    default and its range."""
+    return [ParameterSpec("cutting.enabled", bool, False, "true starts a cut with the cutting.* settings "
+                          "(engaging over cutting.engage_revolutions); false retracts the tool"),
+            *record_parameter_specs("cutting", CuttingSettings(), CuttingSettings.meaning.__getitem__)]
 
 
 class DriverNode(PlantDriverNode):
