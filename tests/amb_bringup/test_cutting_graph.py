@@ -34,9 +34,10 @@ def cutting(recorded):
 
 def test_cuts_below_the_lobe_are_free_of_chatter_and_above_it_chatter_at_the_predicted_frequency(cutting):
     """At 0.8 of its lobe no run chatters (the chatter check never fires, nor the residual: the
-    monitor's observer takes the load cell's force in); at 1.25 every run chatters, at the lobe's
-    frequency within 5 % (the issue's bound; measured within 1.3 %: 174.2 against 172.1 Hz with the
-    LQGi, 166.2 against 164.7 with the add-on)."""
+    monitor's observer takes the load cell's force in), and no root of the cut grows; at 1.25 every
+    run chatters, at its fastest-growing root's frequency within 5 % (the issue's bound; measured
+    within 0.3 %: 174.4 against 174.9 Hz with the LQGi, 166.2 against 166.2 with the add-on; the
+    lobes' crossings are at 172.1 and 164.7 Hz)."""
     runs = [r for r in cutting.values() if not r["name"].startswith("fault/")]
     assert len(runs) == 6
     for r in runs:

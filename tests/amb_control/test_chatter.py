@@ -29,7 +29,7 @@ def test_synchronous_motion_is_not_chatter_and_a_whirl_between_harmonics_is_with
     threshold (what a whole-revolution Hann window leaks); a 12 um backward whirl at 172.3 Hz on top
     is found at 12 um (RMS of a circular whirl is its radius; within 5 %, the window's loss next to
     the removed harmonic bins) and at its frequency within 0.5 Hz (parabolic interpolation on a
-    6.25 Hz bin)."""
+    5 Hz bin of the 0.2 s window)."""
     spin, n = 100.0, 6000
     t = np.arange(n) * TS
     sync = 3e-6 + sum(50e-6 / h * np.exp(1j * (2 * math.pi * h * spin * t + h)) for h in range(1, 5))
@@ -45,16 +45,18 @@ def test_synchronous_motion_is_not_chatter_and_a_whirl_between_harmonics_is_with
 
 
 def test_the_detector_waits_for_a_full_window_and_says_nothing_below_its_slowest_spin():
-    d = ChatterDetector(ChatterSettings(revolutions=4), TS)
+    d = ChatterDetector(ChatterSettings(window_s=0.04), TS)
     z = np.zeros(10_000, dtype=complex)
     assert readings(d, z, 10.0) == []                      # below min_spin_hz (20 Hz)
-    first = readings(ChatterDetector(ChatterSettings(revolutions=4), TS), z, 100.0)[0]
+    first = readings(ChatterDetector(ChatterSettings(window_s=0.04), TS), z, 100.0)[0]
     assert first.sample == 399                             # 4 revolutions of 100 samples
+    at_150 = readings(ChatterDetector(ChatterSettings(window_s=0.04), TS), z, 150.0)[0]
+    assert at_150.sample == 399                            # 6 revolutions of 66.7 samples span 0.04 s
 
 
 def test_settings_out_of_range_are_refused_with_the_range():
-    with pytest.raises(ChatterSettingsError, match=r"^revolutions: 2 is outside the accepted range \[4, 64\]"):
-        ChatterSettings(revolutions=2)
+    with pytest.raises(ChatterSettingsError, match=r"^window_s: 0.01 is outside the accepted range \[0.02, 1\] s"):
+        ChatterSettings(window_s=0.01)
     with pytest.raises(ChatterSettingsError, match="^threshold_m"):
         ChatterSettings(threshold_m=-1.0)
 
@@ -114,3 +116,32 @@ def test_the_turning_cutter_chatters_past_its_lobe_and_not_below_it(lqgi):
     first = next(r for r in above if r.chatter)
     assert first.frequency_hz == pytest.approx(lobe.chatter_hz, rel=0.05)
     assert first.whirl == lobe.whirl
+
+
+def test_the_cuts_roots_sit_on_the_axis_at_the_lobe_and_name_the_simulated_chatter_past_it(lqgi):
+    """The characteristic roots (``chatter_roots``, Newton from each lobe crossing on the closed
+    loop's state space at complex s): the state space gives the grid's compliance (to 1e-6 of its
+    peak, a Schur form against LU solves); at the lobe's own stiffness a root sits on the imaginary
+    axis at the lobe's frequency (|growth| under 0.5 /s, within 0.5 Hz); and at 1.25 of the lobe,
+    cutting offline at 100 Hz, the chatter the detector resolves is at the fastest root's frequency
+    within 1 % (measured 170.2 against 171.1 Hz; the lobe's crossing is at 168.5 Hz)."""
+    from amb_control.stability_lobes import (chatter_roots, lobe_frequencies, stability_lobe,
+                                             tip_compliance_of_plant, tip_loop_of_plant)
+    from amb_driver.rig import load_rig
+    from amb_driver.simulator import Simulator
+
+    path, K = lqgi
+    spin = 100.0
+    plant = Simulator(load_rig()).linearize(spin)
+    f = lobe_frequencies(step_hz=1.0)
+    grid, loop = tip_compliance_of_plant(plant, K, f), tip_loop_of_plant(plant, K)
+    state_space = loop.compliance(f[::50])
+    assert np.abs(state_space.G - grid.G[::50]).max() < 1e-6 * np.abs(grid.G).max()
+    lobe = stability_lobe(grid, spin)
+    at_lobe = chatter_roots(loop, grid, spin, lobe.stiffness_n_per_m)[0]
+    assert abs(at_lobe.growth_per_s) < 0.5 and at_lobe.chatter_hz == pytest.approx(lobe.chatter_hz, abs=0.5)
+    fastest = chatter_roots(loop, grid, spin, 1.25 * lobe.stiffness_n_per_m)[0]
+    assert fastest.growth_per_s > 0.0 and fastest.whirl == lobe.whirl
+    seen = [r for r in cut_offline(path, spin, 1.25 * lobe.stiffness_n_per_m, seconds=0.4) if r.chatter]
+    assert seen and all(r.frequency_hz == pytest.approx(fastest.chatter_hz, rel=0.01) for r in seen)
+    assert seen[0].whirl == fastest.whirl

@@ -108,3 +108,35 @@ def ensure_addon(path: Path, controller: Path, log=sys.stderr) -> Path:
     for tmp in (first, second):
         tmp.unlink(missing_ok=True)
     return path
+
+
+#: How many of the spin's harmonics a spin-matched peak filter holds (the shipped one: 100-400 Hz).
+MATCHED_PEAK_HARMONICS = 4
+
+
+def matched_period_samples(spin_hz: float, Ts: float, longest: int = 2000) -> int:
+    """The fewest samples N >= 2 whose base frequency fs / N has ``spin_hz`` as a whole multiple (the
+    peak filter's harmonics sit on multiples of fs / N, eq. 3.12): 100 at 100 Hz, 200 at 150 Hz."""
+    for n in range(2, longest + 1):
+        h = spin_hz * n * Ts
+        if h >= 1.0 - 1e-9 and abs(h - round(h)) < 1e-6:
+            return n
+    raise NodeStartError(f"spin {spin_hz:g} Hz: no period of up to {longest} samples has it as a harmonic")
+
+
+def spin_matched_peak(addon_file: Path, controller: Path, spin_hz: float, log=sys.stderr) -> Path:
+    """An add-on file with the inversion filter (and other internal models) of ``addon_file`` and a
+    peak filter on the first ``MATCHED_PEAK_HARMONICS`` harmonics of ``spin_hz``, designed next to it
+    if missing or older than it: the add-on an experiment at a spin the shipped filter misses runs."""
+    from amb_control.stabilizer import load_controller_checked
+
+    out = addon_file.with_name(f"{addon_file.stem}_peak{spin_hz:g}.npz")
+    if out.is_file() and out.stat().st_mtime >= addon_file.stat().st_mtime:
+        return out
+    Ts = load_controller_checked(controller).Ts
+    peaks = ",".join(f"{h * spin_hz:g}" for h in range(1, MATCHED_PEAK_HARMONICS + 1))
+    print(f"[experiment] designing a peak add-on on {peaks} Hz at {out}", file=log)
+    _run_tool([str(executable_path("amb_control", "design")), "peak", "--model", design_model_of(controller, "a peak add-on"),
+               "--controller", str(controller), "--inversion", str(addon_file),
+               "--period-samples", str(matched_period_samples(spin_hz, Ts)), "--peaks-hz", peaks, "--out", str(out)])
+    return out

@@ -2,7 +2,9 @@
 # 0.8 and 1.25 times the turning cutter's stability lobe (amb_control.stability_lobes, from the
 # rig's linearization at the spin with the loop's controller), and a 20/40 um oval (a 1x orbit of
 # 20 um on V and 40 um on W, front and rear together, so the tip follows it) at 0.8 of the lobe,
-# with the LQGi alone and with the repetitive add-on. The cut starts at settle_s and the metrics
+# with the LQGi alone and with an add-on: the repetitive one at 100 Hz; at 150 Hz, where no whole number of
+# samples makes a period at 10 kHz, a peak filter on 150-600 Hz (`experiment cutting` designs it from the
+# add-on file's inversion filter when that file's peak filter misses the spin). The cut starts at settle_s and the metrics
 # count from there. The fault monitor runs beside it (threshold calibrated as for the faults
 # scenario); on chatter or any FAULT it takes the tool out of the cut, turns the add-on off and
 # spins down. The last run injects a sensor fault 0.3 s into an oval's cut (a sensor gain shows
@@ -43,12 +45,12 @@ runs:
     labels: {factor: "0.8"}
     addon: {mode: repetitive}
     orbit: {shape: oval, frequency_hz: 100.0, amplitude_um: 20.0, oval_ratio: 2.0, motion: translational}
-  - {name: repetitive/150/circle_0.8, spin_hz: 150.0, labels: {factor: "0.8"}, addon: {mode: repetitive}}
-  - {name: repetitive/150/circle_1.25, spin_hz: 150.0, labels: {factor: "1.25"}, addon: {mode: repetitive}}
-  - name: repetitive/150/oval_0.8
+  - {name: peak/150/circle_0.8, spin_hz: 150.0, labels: {factor: "0.8"}, addon: {mode: peak}}
+  - {name: peak/150/circle_1.25, spin_hz: 150.0, labels: {factor: "1.25"}, addon: {mode: peak}}
+  - name: peak/150/oval_0.8
     spin_hz: 150.0
     labels: {factor: "0.8"}
-    addon: {mode: repetitive}
+    addon: {mode: peak}
     orbit: {shape: oval, frequency_hz: 150.0, amplitude_um: 20.0, oval_ratio: 2.0, motion: translational}
   - name: fault/100/sensor_gain
     spin_hz: 100.0

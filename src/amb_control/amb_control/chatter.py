@@ -7,13 +7,14 @@ the loop's other disturbances excite. Regenerative chatter is self-excited at a 
 own (``stability_lobes``: the lobe's chatter frequency, as the stationary probes see it), grows
 out of the noise and is bounded only by the tool leaving the cut. So once per revolution the
 detector takes the tip probes' complex displacement z = V + j W (positive frequencies forward
-whirl, negative backward) over the last ``revolutions`` whole revolutions, Hann-windowed, removes
-the bins of the spin's harmonics (with a window of whole revolutions they fall on every
-``revolutions``-th bin; the window's main lobe spreads each over two more on each side, so a line within two bins of a
-harmonic is not seen: 16 revolutions make that an eighth of the spin), and
+whirl, negative backward) over the whole revolutions that span the last ``window_s``, Hann-windowed,
+removes the bins of the spin's harmonics (with a window of whole revolutions they fall on every
+revolutions-th bin; the window's main lobe spreads each over two more on each side, so a line within
+two bins, 2 / window_s Hz, of a harmonic is not seen: 10 Hz at 0.2 s, whatever the spin), and
 compares the RMS of what is left (Parseval: the non-synchronous vibration's radius, m) with
 ``threshold_m``. The frequency is the largest remaining bin's, refined by parabolic interpolation
-of its log magnitude and its neighbours' (for a Hann window within a few percent of a bin).
+of its log magnitude and its neighbours' (for a Hann window within a few percent of a bin), when
+that bin is a line (a local maximum), and unresolved (NaN) when it is a harmonic's skirt.
 
 Pure numpy: the fault monitor node steps it with the samples of /amb/sensors, and the offline
 checks step it with the simulator's.
@@ -36,7 +37,7 @@ NEVER_CUT = 2 ** 62  # samples since the tool last cut, before it ever has
 @dataclass(frozen=True, kw_only=True)
 class ChatterSettings(records.CheckedRecord):
     """The threshold on the non-synchronous tip vibration (RMS radius over the window, m), the
-    window in revolutions, the slowest spin judged and the lowest frequency counted (below it the
+    window's shortest span (it takes the whole revolutions that cover it), the slowest spin judged and the lowest frequency counted (below it the
     rotor's slow drift and the LQGi's integral action are not chatter)."""
 
     record_error = ChatterSettingsError
@@ -44,7 +45,11 @@ class ChatterSettings(records.CheckedRecord):
     # Between what a stable cut near its lobe leaves (up to 5.6 um at 150 Hz and 0.8 of the lobe, the
     # mains hum resonating with the cut) and what a chatter past it settles at (20 um at 100 Hz, 1.25).
     threshold_m: float = records.number(1e-8, 1e-3, unit="m", default=10e-6)
-    revolutions: int = records.number(4, 64, unit="revolutions", default=16)
+    # The window sets the resolution in Hz, and a line within two bins (2 / window_s) of a harmonic
+    # is not seen. 0.2 s: at 150 Hz and 1.25 of the LQGi's lobe the chatter grows at 123.5 Hz, 26 Hz
+    # from the spin, while the engage still moves the synchronous deflection; 16 revolutions
+    # (0.107 s) put the estimate on the removed band's edge, 131.2 Hz; 30 (0.2 s) found 125.9 Hz.
+    window_s: float = records.number(0.02, 1.0, unit="s", default=0.2)
     min_spin_hz: float = records.number(1.0, 1000.0, unit="Hz", default=20.0)
     min_frequency_hz: float = records.number(0.0, 1000.0, unit="Hz", default=20.0)
     # A fault alarm raised while the tip already whirls this much off the spin's harmonics is put
@@ -73,13 +78,17 @@ class ChatterDetector:
     def __init__(self, settings: ChatterSettings, Ts: float) -> None:
         self.settings = settings
         self.Ts = Ts
-        # the longest window: the set number of revolutions at the slowest spin judged
-        self._n = int(math.ceil(settings.revolutions / (settings.min_spin_hz * Ts))) + 1
+        # the longest window: whole revolutions over window_s at the slowest spin judged
+        self._n = int(math.ceil(self.revolutions(settings.min_spin_hz) / (settings.min_spin_hz * Ts))) + 1
         self._z = np.zeros(self._n, dtype=complex)
         self._count = 0        # samples stored since the last restart
         self._phase = 0.0      # revolutions since the last judgement
         self._idle = NEVER_CUT  # samples since the tool last cut
         self.last: ChatterReading | None = None
+
+    def revolutions(self, spin_hz: float) -> int:
+        """The whole revolutions of the window at ``spin_hz``: the fewest that span ``window_s``."""
+        return max(1, math.ceil(self.settings.window_s * spin_hz - 1e-9))
 
     def restart(self) -> None:
         """Forget the history (after a gap in the samples, or out of the cut)."""
@@ -105,7 +114,7 @@ class ChatterDetector:
         if self._phase < 1.0:
             return None
         self._phase -= 1.0
-        length = int(round(s.revolutions / (spin_hz * self.Ts)))
+        length = int(round(self.revolutions(spin_hz) / (spin_hz * self.Ts)))
         if self._count < length:
             return None
         self.last = self._judge(k, self._window(length), spin_hz)
@@ -126,7 +135,7 @@ class ChatterDetector:
         s = self.settings
         if not spin_hz >= s.min_spin_hz or not self.in_cut(spin_hz):
             return None
-        length = int(round(s.revolutions / (spin_hz * self.Ts)))
+        length = int(round(self.revolutions(spin_hz) / (spin_hz * self.Ts)))
         if self._count < length:
             return None
         r = self._judge(k, self._window(length), spin_hz)
@@ -149,9 +158,11 @@ class ChatterDetector:
         mag = np.where(keep, np.abs(X), 0.0)
         i = int(np.argmax(mag))
         a, b, c = (math.log(max(abs(X[(i + d) % n]), 1e-300)) for d in (-1, 0, 1))
-        # only a local maximum is refined: beside a removed harmonic the neighbour is the harmonic's
-        # leakage, which would drag the estimate towards it by more than a bin
-        peak = a <= b >= c and (a - 2.0 * b + c) < 0.0
-        shift = 0.5 * (a - c) / (a - 2.0 * b + c) if peak else 0.0
-        f = (bins[i] + shift) / (n * self.Ts)
+        # A line is a local maximum. The largest remaining bin on a removed band's edge, with the
+        # harmonic's skirt rising beyond it, is no line: the frequency is unresolved (NaN). That is
+        # what a window holds while the engage still moves the synchronous deflection (at 150 Hz and
+        # 1.25 of the LQGi's lobe, the first 85 ms of the cut; a fault check can fire in them).
+        if not (a <= b >= c and (a - 2.0 * b + c) < 0.0):
+            return ChatterReading(k, rms, rms > s.threshold_m, math.nan, "", spin_hz)
+        f = (bins[i] + 0.5 * (a - c) / (a - 2.0 * b + c)) / (n * self.Ts)
         return ChatterReading(k, rms, rms > s.threshold_m, abs(f), "forward" if f > 0 else "backward", spin_hz)

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from amb_control.errors import AnalysisError
-from amb_control.stability_lobes import (Lobe, TipCompliance, critical_stiffness, cutter_compliance,
-                                         lobe_frequencies, stability_lobe, stability_lobes, tip_compliance,
-                                         tip_compliance_of_plant)
+from amb_control.stability_lobes import (ChatterRoot, Lobe, TipCompliance, TipLoop, chatter_roots,
+                                         critical_stiffness, cutter_compliance, lobe_frequencies, stability_lobe,
+                                         stability_lobes, tip_compliance, tip_compliance_of_plant, tip_loop_of_plant)
 
 LOBES_FORMAT_VERSION = 1
 
@@ -74,25 +74,39 @@ def lobes_of(model: TipCompliance, truth: TipCompliance, speeds_hz: Sequence[flo
                        model.coupling, float(anisotropy), controller)
 
 
-def loop_controller(controller_file: str | Path, freqs_hz: np.ndarray, addon_file: str | Path | None = None,
-                    addon_mode: str | None = None, expected_Ts: float | None = None):
-    """The tip's loop controller: the LQGi's K_lq (a system) or, with an add-on, K_rep of eq. 3.7 on
-    ``freqs_hz`` with its internal model ``addon_mode`` (the file's first by default); and a label."""
-    from amb_control.addon_analysis import addon_controller_response
+def loop_system(controller_file: str | Path, addon_file: str | Path | None = None, addon_mode: str | None = None,
+                expected_Ts: float | None = None):
+    """The tip's loop controller as a system, ``u = -K y``: the LQGi's K_lq, or with an add-on K_rep of
+    eq. 3.7 with its internal model ``addon_mode`` (the file's first by default); with the controller
+    file, the add-on design (or None) and the model's kind."""
+    from amb_control.addon_analysis import addon_feedback_controller
     from amb_control.addon_file import load_addon_design
     from amb_control.analysis import controller_from_2dof
     from amb_control.stabilizer import load_controller_checked
     from amb_ident.model_file import SystemMatrices
 
     cf = load_controller_checked(controller_file, expected_Ts=expected_Ts)
-    label = Path(controller_file).name
     if addon_file is None:
-        return controller_from_2dof(SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)), label
+        return controller_from_2dof(SystemMatrices(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts)), cf, None, None
     addon = load_addon_design(addon_file)
     kind = addon_mode or next(iter(addon.models))
     if kind not in addon.models:
         raise AnalysisError(f"addon mode: got {kind!r}; accepted: one of {', '.join(addon.models)} "
                             f"(the internal models of {addon_file})")
+    return addon_feedback_controller(cf, addon.F, addon.models[kind]), cf, addon, kind
+
+
+def loop_controller(controller_file: str | Path, freqs_hz: np.ndarray, addon_file: str | Path | None = None,
+                    addon_mode: str | None = None, expected_Ts: float | None = None):
+    """The tip's loop controller on ``freqs_hz``: the LQGi's K_lq (a system) or, with an add-on, K_rep
+    of eq. 3.7 on the grid (``addon_controller_response``: from responses, cheaper than K_rep's
+    states); and a label."""
+    from amb_control.addon_analysis import addon_controller_response
+
+    label = Path(controller_file).name
+    if addon_file is None:
+        return loop_system(controller_file, expected_Ts=expected_Ts)[0], label
+    _, cf, addon, kind = loop_system(controller_file, addon_file, addon_mode, expected_Ts)
     return (addon_controller_response(cf, addon.F, addon.models[kind], freqs_hz),
             f"{label} + {kind} ({Path(addon_file).name})")
 
@@ -119,23 +133,42 @@ def design_lobes(model_file: str | Path, controller_file: str | Path, speeds_hz:
     return lobes_of(ident, truth, speeds_hz, label)
 
 
-#: The grid of the cutting experiment's lobes: 1 Hz, a quarter of the cost of ``lobe_frequencies``'
-#: default for K_rep's response (50 s on this machine for a 116-state F) and within 0.5 % of it
+#: The grid of the cutting experiment's lobes: 1 Hz, within 0.5 % of ``lobe_frequencies``' default
 #: at 100 and 150 Hz spin (the crossings are interpolated between grid points).
 RIG_LOBE_STEP_HZ = 1.0
 
 
-def rig_lobes(controller_file: str | Path, speeds_hz: Sequence[float], addon_file: str | Path | None = None,
-              addon_mode: str | None = None, rig_file: str | None = None) -> list[Lobe]:
-    """The turning cutter's lobes at ``speeds_hz`` from the rig's true linearization at each speed
-    (gyroscopics included) with the LQGi, or LQGi plus add-on: what the cutting experiment cuts by."""
+@dataclass(frozen=True)
+class RigCut:
+    """The cut at one spin on the rig's true linearization with the loop's controller: its
+    turning cutter's lobe, and the loop that gives the cut's roots at any K_cl."""
+
+    lobe: Lobe
+    loop: TipLoop
+    compliance: TipCompliance
+
+    def roots(self, k_cl: float) -> list[ChatterRoot]:
+        """The cut's roots at ``k_cl`` (N/m), fastest-growing first (``chatter_roots``)."""
+        return chatter_roots(self.loop, self.compliance, self.lobe.spin_hz, k_cl)
+
+
+def rig_cuts(controller_file: str | Path, speeds_hz: Sequence[float], addon_file: str | Path | None = None,
+             addon_mode: str | None = None, rig_file: str | None = None) -> list[RigCut]:
+    """The turning cutter's lobes and roots at ``speeds_hz`` from the rig's true linearization at each
+    speed (gyroscopics included) with the LQGi, or LQGi plus add-on (K_rep's states): what the
+    cutting experiment cuts by."""
     from amb_driver.rig import load_rig
     from amb_driver.simulator import Simulator
 
     f = lobe_frequencies(step_hz=RIG_LOBE_STEP_HZ)
-    K, _ = loop_controller(controller_file, f, addon_file, addon_mode)
+    K = loop_system(controller_file, addon_file, addon_mode)[0]
     sim = Simulator(load_rig(rig_file))
-    return [stability_lobe(tip_compliance_of_plant(sim.linearize(s), K, f), s) for s in speeds_hz]
+    cuts = []
+    for s in speeds_hz:
+        loop = tip_loop_of_plant(sim.linearize(s), K)
+        compliance = loop.compliance(f)
+        cuts.append(RigCut(stability_lobe(compliance, s), loop, compliance))
+    return cuts
 
 
 def save_lobes(path: str | Path, result: LobesResult) -> Path:

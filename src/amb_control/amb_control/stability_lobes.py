@@ -239,3 +239,140 @@ def critical_stiffness(compliance: TipCompliance) -> CriticalStiffness:
     fc, re, _ = _negative_real_crossings(compliance.freqs_hz, g)
     printed, f_cp = (math.inf, math.nan) if fc.size == 0 else (float(-0.5 / re.min()), float(fc[np.argmin(re)]))
     return CriticalStiffness(float(-0.5 / g.real[i]), float(compliance.freqs_hz[i]), printed, f_cp)
+
+
+# -- the cut's characteristic roots past the lobe ------------------------------------------------------
+
+
+class TipLoop:
+    """The closed loop of eq. 4.10 as a state space, ``G(z) = C (zI - A)^-1 B`` (tip force to tip
+    displacement, 2x2), to evaluate G off the unit circle where the cut's roots lie. A is kept in
+    its complex Schur form A = U T U^H, so each evaluation is one triangular solve."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, Ts: float) -> None:
+        import scipy.linalg
+
+        self.Ts = float(Ts)
+        self._T, U = scipy.linalg.schur(np.asarray(A, dtype=complex), output="complex")
+        self._UB, self._CU = U.conj().T @ B, np.asarray(C) @ U
+        self._eye = np.eye(self._T.shape[0])
+
+    @property
+    def order(self) -> int:
+        return self._T.shape[0]
+
+    def G(self, z: complex) -> np.ndarray:
+        import scipy.linalg
+
+        return self._CU @ scipy.linalg.solve_triangular(z * self._eye - self._T, self._UB)
+
+    def compliance(self, freqs_hz) -> TipCompliance:
+        """G on the unit circle at ``freqs_hz``: the same ``TipCompliance`` as ``tip_compliance`` of
+        the open loop and controller (to rounding), for a loop whose controller is a large system."""
+        f = np.asarray(freqs_hz, dtype=float)
+        return TipCompliance(f, np.array([self.G(np.exp(2j * math.pi * fi * self.Ts)) for fi in f]))
+
+
+def tip_loop_of_plant(plant: control.StateSpace, K: control.StateSpace) -> TipLoop:
+    """Eq. 4.10 for a 6x6 plant with tips (``tip_compliance_of_plant``'s) under ``u = -K y``, ``K`` a
+    system (the LQGi's K_lq, or K_rep of ``addon_analysis.addon_feedback_controller``, eq. 3.7):
+    A = [[A_p - B_u D_k C_y, -B_u C_k], [B_k C_y, A_k]], B = [B_w; 0], C = [C_w, 0]."""
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C, plant.D))
+    if B.shape[1] != N_CURRENTS + 2 or C.shape[0] != N_CURRENTS + 2 or np.any(D):
+        raise AnalysisError("a plant with tips is strictly proper with 6 inputs and 6 outputs "
+                            f"(the rig's linearization); got {B.shape[1]} inputs, {C.shape[0]} outputs")
+    if not np.isclose(float(K.dt), float(plant.dt), rtol=1e-9):
+        raise AnalysisError(f"controller dt {K.dt!r} is not the plant's sample time {plant.dt!r}")
+    Bu, Bw, Cy, Cz = B[:, :N_CURRENTS], B[:, N_CURRENTS:], C[:N_CURRENTS], C[N_CURRENTS:]
+    Ak, Bk, Ck, Dk = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (K.A, K.B, K.C, K.D))
+    nk = Ak.shape[0] if Ak.size else 0
+    Acl = np.block([[A - Bu @ Dk @ Cy, -Bu @ Ck], [Bk @ Cy, Ak]]) if nk else A - Bu @ Dk @ Cy
+    Bcl = np.vstack([Bw, np.zeros((nk, 2))])
+    Ccl = np.hstack([Cz, np.zeros((2, nk))])
+    return TipLoop(Acl, Bcl, Ccl, float(plant.dt))
+
+
+@dataclass(frozen=True)
+class ChatterRoot:
+    """A root s = ``growth_per_s`` + j 2 pi ``cutter_hz`` of the turning cutter's characteristic
+    equation at one K_cl (growing when ``growth_per_s`` > 0), with the frequency and whirl the
+    probes see it at (``chatter_hz``, the dominant image, as for ``Lobe``)."""
+
+    spin_hz: float
+    stiffness_n_per_m: float
+    growth_per_s: float
+    cutter_hz: float
+    chatter_hz: float
+    whirl: str
+
+
+def _cutter_parts(loop: TipLoop, s: complex, spin_hz: float) -> tuple[complex, complex]:
+    """The forward and backward parts of g_c (module docstring) at a complex s (rad/s)."""
+    p, q = np.array([1.0, 1.0j]), np.array([1.0, -1.0j])
+    w = 2.0 * math.pi * spin_hz
+    plus, minus = loop.G(np.exp((s + 1j * w) * loop.Ts)), loop.G(np.exp((s - 1j * w) * loop.Ts))
+    return 0.25 * (p @ plus @ q), 0.25 * (q @ minus @ p)
+
+
+def _characteristic(loop: TipLoop, s: complex, spin_hz: float, k_cl: float) -> complex:
+    forward, backward = _cutter_parts(loop, s, spin_hz)
+    return 1.0 + k_cl * (forward + backward) * (1.0 - np.exp(-s / spin_hz))
+
+
+def _newton(loop: TipLoop, s: complex, spin_hz: float, k_cl: float, iterations: int = 40) -> complex | None:
+    """A root of the characteristic equation from ``s`` by Newton steps on a central difference (the
+    equation is analytic in s), each at most 10 Hz long; None if it does not converge or leaves the
+    band where the roots of a cut lie (|Re s| and Im s within the grid's reach)."""
+    h, longest = 1e-3 * 2.0 * math.pi, 10.0 * 2.0 * math.pi
+    for _ in range(iterations):
+        try:
+            f = _characteristic(loop, s, spin_hz, k_cl)
+            df = (_characteristic(loop, s + h, spin_hz, k_cl) - _characteristic(loop, s - h, spin_hz, k_cl)) / (2 * h)
+        except np.linalg.LinAlgError:
+            return None
+        step = f / df if df != 0 and np.isfinite(df) else complex(math.nan)
+        if not np.isfinite(step):
+            return None
+        if abs(step) > longest:
+            step *= longest / abs(step)
+        s = s - step
+        if abs(s.real) > longest * 50 or s.imag < 0.0:
+            return None
+        if abs(step) < 1e-6 * max(1.0, abs(s)):
+            return s
+    return None
+
+
+def chatter_roots(loop: TipLoop, compliance: TipCompliance, spin_hz: float, k_cl: float,
+                  continuation_steps: int = 4, reach: float = 2.0) -> list[ChatterRoot]:
+    """The roots of 1 + K_cl g_c(s) (1 - e^{-s tau}) = 0 at ``k_cl`` (N/m) that cross the imaginary
+    axis on ``compliance``'s grid, fastest-growing first: each from its lobe's crossing (where it is
+    the root at that crossing's own stiffness, s = j w), followed in K to ``k_cl`` by Newton steps.
+
+    Past the lowest lobe the cut chatters at the fastest-growing of these, which need not be the
+    lowest lobe's: at 1.25 of it a second crossing may be passed too, and grow faster. Crossings whose
+    own stiffness is over ``reach`` times ``k_cl`` are not followed (their roots are far from the axis)."""
+    if not k_cl > 0.0:
+        raise AnalysisError(f"k_cl: got {k_cl!r}; accepted: a cutting stiffness above 0 N/m")
+    cutter = cutter_compliance(compliance, spin_hz)
+    L = cutter.g * (1.0 - np.exp(-2j * math.pi * cutter.freqs_hz / spin_hz))
+    fc, re, _ = _negative_real_crossings(cutter.freqs_hz, L)
+    roots: list[ChatterRoot] = []
+    for f0, r0 in zip(fc, re):
+        k0, s = -1.0 / r0, 2j * math.pi * f0
+        if k0 > reach * k_cl:   # its root lies deep in the left half-plane at k_cl
+            continue
+        for k in np.geomspace(k0, k_cl, continuation_steps + 1)[1:]:
+            s = _newton(loop, s, spin_hz, float(k))
+            if s is None:
+                break
+        if s is None or any(abs(s - (r.growth_per_s + 2j * math.pi * r.cutter_hz)) < 2.0 * math.pi * 0.5 for r in roots):
+            continue
+        w = s.imag / (2.0 * math.pi)
+        forward, backward = _cutter_parts(loop, 1j * s.imag, spin_hz)
+        if abs(forward) >= abs(backward):
+            seen, whirl = w + spin_hz, "forward"
+        else:
+            seen, whirl = abs(w - spin_hz), "backward" if w > spin_hz else "forward"
+        roots.append(ChatterRoot(float(spin_hz), float(k_cl), float(s.real), float(w), float(seen), whirl))
+    return sorted(roots, key=lambda r: -r.growth_per_s)

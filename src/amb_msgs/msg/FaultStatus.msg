@@ -12,4 +12,4 @@ string source              # name of the node that raised it
 float64 residual           # value of the monitored quantity, in the unit of the check (m for residuals, s for timeouts)
 float64 threshold          # threshold the residual is compared against, same unit as residual
 string detail              # human-readable explanation
-float64 frequency_hz       # Hz, the frequency of what the check found oscillating (chatter); 0 when none
+float64 frequency_hz       # Hz, the frequency of what the check found oscillating (chatter); 0 when none, NaN when not resolved

@@ -57,12 +57,16 @@
 ``experiment cutting [--controller F --addon F] [--spins 100,150] [--seed N] [--record DIR] [--json]``
     The shipped ``cutting`` scenario (sec. 4.2-4.3, ``amb_bringup.cutting_experiment``): at 100 and
     150 Hz spin, a circle bored at 0.8 and 1.25 times the turning cutter's stability lobe and a
-    20/40 um oval at 0.8, with the LQGi alone and with the repetitive add-on, the fault monitor
-    beside the loop; then a sensor fault injected mid-cut. Each run's feed comes from its lobe (the
-    rig's linearization at the spin with the loop's controller). ``--json``: last, ``runs``, a list
-    with per run ``name``, ``controller``, ``spin_hz``, ``k_cl_n_per_um``, ``k_lobe_n_per_um``,
-    ``predicted_chatter``, ``chatter``, ``chatter_hz``, ``chatter_hz_predicted``, ``rms_um`` (worst
-    axis), ``form_error_um`` (and ``_pv_um``), and for the fault run ``retract_after_ms``.
+    20/40 um oval at 0.8, with the LQGi alone and with an add-on (repetitive at 100 Hz, a peak filter
+    matched to 150 Hz, designed on first use), the fault monitor beside the loop; then a sensor
+    fault injected mid-cut. Each run's feed comes from its lobe (the rig's linearization at the spin
+    with the loop's controller). ``--json``: last, ``runs``, a list with per run ``name``,
+    ``controller``, ``spin_hz``, ``k_cl_n_per_um``, ``k_lobe_n_per_um``, ``predicted_chatter``,
+    ``chatter``, ``chatter_hz`` (null when none or not resolved), ``chatter_hz_predicted`` (the
+    fastest-growing root's at K_cl; below the lobe the least damped one's), ``growing_roots``,
+    ``chatter_hz_root`` (the growing root nearest the observed chatter), ``chatter_hz_lobe``,
+    ``rms_um`` (worst axis), ``form_error_um`` (and ``_pv_um``), and for the fault run
+    ``retract_after_ms``.
 
 ``experiment run SCENARIO [--record DIR] [--json]`` runs any scenario file (``amb_bringup.scenario``)
 or a shipped one by name; the named experiments above are shortcuts for the shipped files with their

@@ -17,8 +17,8 @@ detector fires) and to spin down (``spin_setpoint_hz 0``); the LQGi alone keeps 
 Health goes out on /diagnostics.
 
 Chatter (``amb_control.chatter``): while the tool cuts (the load cell reads a force), once per
-revolution the tip probes' non-synchronous vibration over the last ``chatter_revolutions``
-revolutions of the cut is compared with ``chatter_threshold_m``; past it
+revolution the tip probes' non-synchronous vibration over the last ``chatter_window_s`` (whole
+revolutions) of the cut is compared with ``chatter_threshold_m``; past it
 a FAULT ``chatter`` goes out with the vibration's frequency (``frequency_hz``) and whirl, and the
 fallback above takes the tool out of the cut. Another check's FAULT during a cut while that
 vibration is already past ``onset_m`` (its forces are more than the model explains, so the
@@ -111,8 +111,9 @@ MONITOR_PARAMETERS = [
     ParameterSpec("retract_on_fault", bool, True, "set the driver's cutting.enabled to false on a FAULT"),
     ParameterSpec("chatter_threshold_m", float, ChatterSettings().threshold_m,
                   "chatter: RMS non-synchronous tip vibration over the window, m", lo=1e-8, hi=1e-3),
-    ParameterSpec("chatter_revolutions", int, ChatterSettings().revolutions,
-                  "chatter: the window, whole revolutions", lo=4, hi=64, runtime=False),
+    ParameterSpec("chatter_window_s", float, ChatterSettings().window_s,
+                  "chatter: the window's shortest span, s (whole revolutions covering it)", lo=0.02, hi=1.0,
+                  runtime=False),
 ]
 
 
@@ -159,7 +160,7 @@ class FaultMonitorNode(Node):
         self.late_swap_samples = 0    # samples judged against the old S because an applied event came late
         self.watchdogs = Watchdogs(self._watchdog_settings(params), self.Ts)
         self.chatter = ChatterDetector(ChatterSettings(threshold_m=params["chatter_threshold_m"],
-                                                       revolutions=params["chatter_revolutions"]), self.Ts)
+                                                       window_s=params["chatter_window_s"]), self.Ts)
         self._cutting, self._spin = False, 0.0   # the tool in the cut at the last sample judged, and the spin
         self.latch = FaultLatch()
         self._levels: dict[str, int] = {}       # the last level published per check code
@@ -412,10 +413,12 @@ class FaultMonitorNode(Node):
         self._judge(k, verdicts)
 
     def _chatter_verdict(self, reading, threshold: float, cause: str = "") -> Verdict:
+        at = (f"at {reading.frequency_hz:.1f} Hz ({reading.whirl} whirl)" if math.isfinite(reading.frequency_hz)
+              else "its frequency not yet resolved from the spin's harmonics")
         return Verdict("chatter", FAULT, reading.rms_m, threshold,
                        f"non-synchronous tip vibration {reading.rms_m * 1e6:.2f} um RMS over "
-                       f"{self.chatter.settings.revolutions} revolutions at {reading.spin_hz:.1f} Hz spin, at "
-                       f"{reading.frequency_hz:.1f} Hz ({reading.whirl} whirl){cause}", reading.frequency_hz)
+                       f"{self.chatter.revolutions(reading.spin_hz)} revolutions at {reading.spin_hz:.1f} Hz spin, "
+                       f"{at}{cause}", reading.frequency_hz)
 
     def _check_stale(self) -> None:
         now = time.monotonic()
