@@ -36,6 +36,11 @@ default (``tool="rotating"``, what the simulated rig cuts with; a chatter at w i
 is seen by the stationary probes at the dominant image, w + Omega or |w - Omega|), and the printed
 form with ``tool="stationary"``. What G has beyond the isotropic form makes the cut periodic in
 2 Omega; ``CutterCompliance.anisotropy`` measures it, so that reduction too is measured.
+
+A lobe says where the cut turns unstable, not how it chatters past that: at a K_cl above the lobe
+more than one crossing may be passed. ``chatter_roots`` solves the characteristic equation above
+for s off the imaginary axis (G on the closed loop's state space, ``TipLoop``), so each unstable
+root comes with its growth rate and frequency.
 """
 
 from __future__ import annotations
