@@ -73,7 +73,7 @@ def lqgi(controller_file):
 
 def cut_offline(controller_file, spin_hz: float, k_cl: float, seconds: float = 1.0):
     """The rig levitated at spin for 0.3 s by the LQGi, then cutting at K_cl (the feed that gives it
-    at K_c 5700 N/mm^2, 20 um deep, engaging over 10 revolutions): the chatter readings of the cut."""
+    at K_c 5700 N/mm^2, 20 um deep, engaging over 20 revolutions): the chatter readings of the cut."""
     from amb_control.stabilizer import LQGiController
     from amb_driver.closed_loop import simulate_closed_loop
     from amb_driver.cutting import CuttingProcess, CuttingSettings

@@ -76,20 +76,43 @@ def test_the_next_revolution_cuts_what_this_one_left():
 
 
 def test_a_tool_out_of_the_material_cuts_nothing_and_the_stock_waits_for_the_next_revolution():
+    """A rigid tool cuts one revolution, is pulled back out of the material over the first half of
+    the next (no force there), and on the third meets two depths of stock where it did not cut."""
     s = CuttingSettings(engage_revolutions=0.0, bins=PER_REV)
     p = CuttingProcess(s)
     depth = s.depth_um * 1e-6
-    pulled = 2.5 * depth  # the tool pulled back out of the material over the first half revolution
-    first = revolution(p, lambda k, angle: ((-pulled * math.cos(angle), -pulled * math.sin(angle))
-                                            if k < PER_REV // 2 else (0.0, 0.0)))
-    assert np.all(first[: PER_REV // 2] == 0.0) and np.all(first[PER_REV // 2:, 0] ** 2 + first[PER_REV // 2:, 1] ** 2 > 0)
+    revolution(p, lambda k, angle: (0.0, 0.0))
+    pulled = 2.5 * depth
+    second = revolution(p, lambda k, angle: ((-pulled * math.cos(angle), -pulled * math.sin(angle))
+                                             if k < PER_REV + PER_REV // 2 else (0.0, 0.0)), start_k=PER_REV)
+    assert np.all(second[: PER_REV // 2] == 0.0)
+    assert np.all(second[PER_REV // 2:, 0] ** 2 + second[PER_REV // 2:, 1] ** 2 > 0)
     chips = []
-    for k in range(PER_REV, 2 * PER_REV):
+    for k in range(2 * PER_REV, 3 * PER_REV):
         p.step(2 * math.pi * SPIN * k / FS, (0.0, 0.0), SPIN)
         chips.append(p.last_depth)
     # where nothing was cut, two depths of stock; elsewhere the nominal one
     np.testing.assert_allclose(chips[: PER_REV // 2], 2 * depth, rtol=1e-12)
     np.testing.assert_allclose(chips[PER_REV // 2:], depth, rtol=1e-12)
+
+
+def test_the_stock_starts_at_the_cutter_so_the_chip_grows_along_the_engage_whatever_the_orbit():
+    """A tip running a 30 um offset oval in the cutter's direction as the cut starts: the first
+    revolution's chip is the engage ramp's depth alone (the stock meets the cutter where it first
+    sweeps), not the ramp plus the orbit's 20-40 um."""
+    s = CuttingSettings(engage_revolutions=2.0, bins=PER_REV)
+    p = CuttingProcess(s)
+    def oval(k, angle):
+        r = 30e-6 - 10e-6 * math.cos(2 * angle)
+        return r * math.cos(angle), r * math.sin(angle)
+
+    chips = []
+    for k in range(PER_REV):
+        angle = 2 * math.pi * SPIN * k / FS
+        p.step(angle, oval(k, angle), SPIN)
+        chips.append(p.last_depth)
+    ramp = s.depth_um * 1e-6 * np.minimum(1.0, np.arange(PER_REV) / PER_REV / s.engage_revolutions)
+    np.testing.assert_allclose(chips[1:], ramp[1:], rtol=1e-9, atol=1e-15)
 
 
 def test_the_depth_ramps_in_and_out_and_the_tool_ends_retracted():

@@ -325,13 +325,13 @@ def residual_verdict(k: int, value: float, settings: ResidualSettings) -> Verdic
 
 
 def detection_signal(design: ResidualDesign, settings: ResidualSettings, Ts: float, positions: np.ndarray,
-                     currents: np.ndarray, spin_hz: np.ndarray) -> np.ndarray:
+                     currents: np.ndarray, spin_hz: np.ndarray, tip_force: np.ndarray | None = None) -> np.ndarray:
     """The detection signal of a recorded run (m per sample; zero before the detector arms), as the
-    monitor node computes it sample by sample."""
+    monitor node computes it sample by sample (with the load cell's ``tip_force`` when given)."""
     det = ResidualDetector(design, settings, Ts)
     out = np.zeros(len(positions))
     for k in range(len(positions)):
-        value = det.step(positions[k], currents[k], float(spin_hz[k]))
+        value = det.step(positions[k], currents[k], float(spin_hz[k]), None if tip_force is None else tip_force[k])
         out[k] = value if det.armed else 0.0
     return out
 

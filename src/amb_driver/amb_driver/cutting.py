@@ -21,7 +21,11 @@ interpolated over the sample's sweep. Where delta would be negative the cutter h
 no force, and the surface there stays as it was, so the next revolution meets one more depth of
 stock (the non-linearity that bounds chatter in amplitude). The depth ramps in over
 ``engage_revolutions`` from the start and out over ``retract_revolutions`` once ``retract`` is
-called.
+called. The stock starts where the cutter first meets it: a cell the cutter has never swept holds
+the cutter's own position there (a pre-bored hole the tool touches as it engages), so the chip grows
+from nothing along the engage ramp whatever orbit the tip runs. A stock circle at r_c = 0 would put
+the orbit's mean radial offset into the first chip at once (30 um on the 20/40 um oval), a step of
+force the fault monitor's residual took for a fault.
 
 Pure numpy, no rclpy: the simulator backend steps it, and the stability lobes are predicted from its
 linear part, K_cl (``linear_stiffness``).
@@ -54,9 +58,12 @@ class CuttingSettings(records.CheckedRecord):
     stiffness_n_per_mm2: float = records.number(0.0, 1e5, lo_open=True, unit="N/mm^2", default=5700.0)
     feed_mm_per_s: float = records.number(0.0, 100.0, lo_open=True, unit="mm/s", default=1.7)
     depth_um: float = records.number(0.0, 500.0, lo_open=True, unit="um", default=20.0)
-    # A gradual engage excites the modes near the lobe less: at 150 Hz and 0.8 of the lobe the
-    # non-synchronous tip vibration peaked at 12.7 um after a 2-revolution engage, 5.6 um after 10.
-    engage_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=10.0)
+    # A gradual engage excites the modes near the lobe less (at 150 Hz and 0.8 of the lobe the
+    # non-synchronous tip vibration peaked at 12.7 um after a 2-revolution engage, 5.6 um after 10),
+    # and the synchronous deflection it ramps in spreads over less than 1 / T_engage Hz: over 20
+    # revolutions a chatter line 26 Hz from the 150 Hz harmonic is resolved while the depth still
+    # ramps, which it was not over 10 when a fault check fired early in the cut.
+    engage_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=20.0)
     # Half a revolution: out of the cut within 20 ms of a fault down to 25 Hz of spin.
     retract_revolutions: float = records.number(0.0, 1000.0, unit="revolutions", default=0.5)
     # 512 cells: a chatter wave of 1.1 kHz at 100 Hz spin spans 46 of them, and the sweep of a
@@ -87,9 +94,10 @@ class CuttingProcess:
     def __init__(self, settings: CuttingSettings) -> None:
         self.settings = settings
         n = settings.bins
-        # r_c where the cutter last cut, per angle cell, m: a list, since a sample touches a few
-        # cells one by one (numpy's per-call cost on ten elements is several times the work)
-        self._surface = [0.0] * n
+        # r_c where the cutter last cut, per angle cell, m (NaN: never swept, the stock meets the
+        # cutter there): a list, since a sample touches a few cells one by one (numpy's per-call
+        # cost on ten elements is several times the work)
+        self._surface = [math.nan] * n
         self._angle = None           # unwrapped cutter angle of the previous sample, rad
         self._r_prev = 0.0
         self._turned = 0.0           # revolutions since the cut started
@@ -101,7 +109,8 @@ class CuttingProcess:
 
     @property
     def surface(self) -> np.ndarray:
-        """r_c where the cutter last cut, per angle cell (cell i centred on i / bins of a turn), m."""
+        """r_c where the cutter last cut, per angle cell (cell i centred on i / bins of a turn), m;
+        NaN where it has not swept yet."""
         return np.array(self._surface)
 
     def change_settings(self, settings: CuttingSettings) -> None:
@@ -163,6 +172,8 @@ class CuttingProcess:
             self._held = (cell, left)
         # several samples in one cell (a slow spin): each cuts what the last revolution left there
         before = self._held[1] if self._held[0] == cell else self._surface[cell % self.settings.bins]
+        if before != before:                                     # never swept: the stock is at the cutter
+            before = r
         delta = depth + r - before                               # eq. 4.6
         self._angle, self._r_prev = angle_rad, r
         if delta <= 0.0 or depth == 0.0:
@@ -197,6 +208,8 @@ class CuttingProcess:
             r = r_end if span <= 0.0 else r_start + slope * (0.0 if at < 0.0 else span if at > span else at)
             i = cell % n
             old = surface[i]
+            if old != old:      # never swept: the stock is where the cutter meets it
+                old = r
             # cut: the surface is where the cutter went; not cut: the old surface stays, one more
             # depth of stock ahead of the next revolution
             surface[i] = r if (depth > 0.0 and depth + r - old > 0.0) else old - depth

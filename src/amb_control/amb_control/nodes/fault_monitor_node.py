@@ -484,8 +484,10 @@ class FaultMonitorNode(Node):
             log.info(text)
 
     def _on_fault(self, k: int, v: Verdict) -> None:
-        if v.code != "chatter" and self._cutting:
-            # an alarm during a cut while the tip whirls off the spin's harmonics: the cause is chatter
+        if v.code != "chatter" and self.chatter.in_cut(self._spin):
+            # an alarm during a cut while the tip whirls off the spin's harmonics: the cause is chatter.
+            # In the cut within the last revolution, not at this sample: a chattering tool leaves the
+            # material on part of every wave, and an alarm may fall there
             reading = self.chatter.judge_now(k, self._spin)
             if reading is not None and reading.chatter:
                 self._publish(k, self._chatter_verdict(reading, self.chatter.settings.onset_m,
