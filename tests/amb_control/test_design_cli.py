@@ -120,6 +120,26 @@ def test_reduced_model_is_20_states_with_the_rigs_unstable_poles(model_file, rig
     assert m.metadata["provenance"]["error_bound"]["speeds_hz"] == [50.0 * i for i in range(8)]
 
 
+def test_the_reduced_models_tip_closed_by_its_lqgi_is_the_rigs(model_file, designs, rig):
+    """What chatter prediction needs of the design model (sec. 4.2, eq. 4.10): the tip compliance
+    closed by the LQGi designed on it. C_w is fitted to the tip's response to the currents too
+    (P_12), so the model's closed loop is within 15 % of the rig's peak (measured 9.9 % with 20
+    states, 1e-4 with 32) and its critical stiffness within 15 % of the rig's with the same
+    controller (0.49 against 0.46 N/um). Fitted to P_11 alone, the 32-state model's closed-loop tip
+    was 15 times the rig's at 75 Hz and K_crit 0.008 N/um."""
+    from amb_control.stability_lobes import critical_stiffness, lobe_frequencies, tip_compliance, tip_compliance_of_plant
+
+    m = load_model(model_file, expected_Ts=1e-4)
+    cf = load_controller_checked(designs["weighted"][1])
+    K = controller_from_2dof(control.ss(cf.Ac, cf.Bc, cf.Cc, cf.Dc, cf.Ts))
+    f = lobe_frequencies(step_hz=1.0)
+    model = tip_compliance(m.plant.A, m.plant.B, m.plant.C, m.tip_input, m.tip_output, K, f, 1e-4)
+    truth = tip_compliance_of_plant(rig(0.0), K, f)
+    assert np.abs(model.G - truth.G).max() < 0.15 * np.abs(truth.G).max()
+    assert critical_stiffness(model).stiffness_n_per_m == pytest.approx(critical_stiffness(truth).stiffness_n_per_m,
+                                                                        rel=0.15)
+
+
 def test_error_bound_is_honest(model_file, rig):
     # Recompute the multiplicative error of eq. 2.13 against the full-order truth independently
     # at speeds of the fitting set (the ends and the middle) on the analysis grid: |w_r| must

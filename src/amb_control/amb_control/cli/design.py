@@ -89,14 +89,24 @@ def jsonable(x):
 def tip_matrices(reduced: control.StateSpace, truth: control.StateSpace, freqs_hz: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
     """B_w and C_w of ``reduced`` (currents to sensors) fitted to the tip responses of the rig's
-    linearization ``truth`` (its inputs and outputs 4-5 the tip's), eq. 2.22-2.24 in open loop."""
+    linearization ``truth`` (its inputs and outputs 4-5 the tip's), eq. 2.22-2.24 in open loop.
+
+    C_w is fitted to the tip's response to the coil currents as well as to the tip force (P_12 and
+    P_11 of eq. 2.18, stacked, the currents' columns scaled to the force's peak): a closed loop's
+    tip compliance is P_11 - P_12 K S P_21, a small difference of two large terms on the unstable
+    rotor, so a C_w fitted to P_11 alone gave a closed-loop tip 15 times the rig's at 75 Hz and
+    a critical stiffness of 0.008 against 0.45 N/um. (A hammer test in closed loop, eq. 2.24 as
+    the identification fits it, holds P_12 implicitly.)"""
     from amb_ident.error_bound import frequency_response
     from amb_ident.tip import fit_tip_input_matrix, fit_tip_output_matrix
 
     H = frequency_response(truth, freqs_hz)
     A, B, C = (np.asarray(m, dtype=float) for m in (reduced.A, reduced.B, reduced.C))
     Bw = fit_tip_input_matrix(A, B, C, freqs_hz, H[:, :4, 4:6], float(reduced.dt))
-    Cw = fit_tip_output_matrix(A, B, C, Bw, freqs_hz, H[:, 4:6, 4:6], float(reduced.dt))
+    H_zw, H_zu = H[:, 4:6, 4:6], H[:, 4:6, :4]
+    scale = float(np.abs(H_zw).max() / np.abs(H_zu).max())
+    Cw = fit_tip_output_matrix(A, B, C, np.hstack([Bw, scale * B]), freqs_hz,
+                               np.concatenate([H_zw, scale * H_zu], axis=2), float(reduced.dt))
     return Bw, Cw
 
 
