@@ -18,6 +18,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from amb_control.addons.registry import OFF
 from amb_control.lobes_design import RigCut, rig_cuts
 from amb_control.stability_lobes import ChatterRoot
 from amb_driver.cutting import CuttingSettings
@@ -28,8 +29,9 @@ LQGI = "lqgi"
 
 
 def loop_kind(run: Run) -> str:
-    """``lqgi`` for a run without an add-on, else the add-on's mode."""
-    return LQGI if run.addon is None else str(run.addon.get("mode", LQGI))
+    """``lqgi`` for a run without an add-on (or with it off), else the add-on's mode."""
+    mode = LQGI if run.addon is None else str(run.addon.get("mode", LQGI))
+    return LQGI if mode == OFF else mode
 
 
 def _factor(run: Run) -> float:
@@ -60,10 +62,10 @@ def _covers(addon_file: Path, mode: str, spin_hz: float) -> bool | None:
 def _addon_for_spin(run: Run, controller: Path, addon_file: Path) -> Run:
     """``run`` with its add-on's design file: the scenario's, or, for a peak filter that misses the
     spin, one matched to it (``experiment_designs.spin_matched_peak``). A repetitive internal model
-    on another base is refused: it would fight the spin's harmonics instead of cancelling them."""
+    on another base is refused: it does not cancel the spin's harmonics."""
     from amb_bringup.experiment_designs import spin_matched_peak
 
-    if run.addon is None:
+    if loop_kind(run) == LQGI:
         return run
     mode, path = loop_kind(run), Path(run.addon.get("design_file") or addon_file)
     covered = _covers(path, mode, run.spin_hz)
