@@ -77,6 +77,12 @@ def _addon_for_spin(run: Run, controller: Path, addon_file: Path) -> Run:
     return dataclasses.replace(run, addon={**run.addon, "design_file": str(path)})
 
 
+def _loop_key(run: Run) -> tuple[str, str | None]:
+    """The loop a run's lobes come from: ``(lqgi, None)``, or the add-on's mode and design file."""
+    kind = loop_kind(run)
+    return (LQGI, None) if kind == LQGI else (kind, run.addon.get("design_file"))
+
+
 def _root_row(root: ChatterRoot) -> dict[str, Any]:
     return {"chatter_hz": root.chatter_hz, "whirl": root.whirl, "growth_per_s": root.growth_per_s}
 
@@ -94,15 +100,14 @@ def plan_cuts(scenario: Scenario, controller: Path, addon_file: Path) -> tuple[S
                             "or an identified model), with its add-on")
     settings = CuttingSettings()
     planned = [_addon_for_spin(r, controller, addon_file) for r in scenario.runs]
-    loops = {(loop_kind(r), (r.addon or {}).get("design_file")) for r in planned}
     cuts: dict[tuple[str, str | None, float], RigCut] = {}
-    for kind, path in sorted(loops, key=str):
-        speeds = sorted({r.spin_hz for r in planned if (loop_kind(r), (r.addon or {}).get("design_file")) == (kind, path)})
+    for kind, path in sorted({_loop_key(r) for r in planned}, key=str):
+        speeds = sorted({r.spin_hz for r in planned if _loop_key(r) == (kind, path)})
         found = rig_cuts(controller, speeds) if kind == LQGI else rig_cuts(controller, speeds, path, kind)
         cuts.update({(kind, path, s): c for s, c in zip(speeds, found)})
     runs, predicted = [], {}
     for run in planned:
-        cut, factor = cuts[(loop_kind(run), (run.addon or {}).get("design_file"), run.spin_hz)], _factor(run)
+        cut, factor = cuts[(*_loop_key(run), run.spin_hz)], _factor(run)
         lobe = cut.lobe
         k_cl = factor * lobe.stiffness_n_per_m
         k_c = float(run.driver.get("cutting.stiffness_n_per_mm2", settings.stiffness_n_per_mm2))
@@ -125,7 +130,7 @@ def plan_cuts(scenario: Scenario, controller: Path, addon_file: Path) -> tuple[S
                                "growth_per_s_predicted": first.growth_per_s if first else math.nan,
                                "growing_roots": [_root_row(r) for r in growing],
                                "chatter_hz_lobe": lobe.chatter_hz, "factor": factor,
-                               "addon_file": (run.addon or {}).get("design_file")}
+                               "addon_file": _loop_key(run)[1]}
     return dataclasses.replace(scenario, runs=tuple(runs)), predicted
 
 

@@ -37,8 +37,9 @@ NEVER_CUT = 2 ** 62  # samples since the tool last cut, before it ever has
 @dataclass(frozen=True, kw_only=True)
 class ChatterSettings(records.CheckedRecord):
     """The threshold on the non-synchronous tip vibration (RMS radius over the window, m), the
-    window's shortest span (it takes the whole revolutions that cover it), the slowest spin judged and the lowest frequency counted (below it the
-    rotor's slow drift and the LQGi's integral action are not chatter)."""
+    window's shortest span (it takes the whole revolutions that cover it), the slowest spin judged
+    and the lowest frequency counted (below it the rotor's slow drift and the LQGi's integral action
+    are not chatter)."""
 
     record_error = ChatterSettingsError
 
@@ -90,6 +91,10 @@ class ChatterDetector:
         """The whole revolutions of the window at ``spin_hz``: the fewest that span ``window_s``."""
         return max(1, math.ceil(self.settings.window_s * spin_hz - 1e-9))
 
+    def _length(self, spin_hz: float) -> int:
+        """The window's samples at ``spin_hz``: its whole revolutions."""
+        return int(round(self.revolutions(spin_hz) / (spin_hz * self.Ts)))
+
     def restart(self) -> None:
         """Forget the history (after a gap in the samples, or out of the cut)."""
         self._count = 0
@@ -114,7 +119,7 @@ class ChatterDetector:
         if self._phase < 1.0:
             return None
         self._phase -= 1.0
-        length = int(round(self.revolutions(spin_hz) / (spin_hz * self.Ts)))
+        length = self._length(spin_hz)
         if self._count < length:
             return None
         self.last = self._judge(k, self._window(length), spin_hz)
@@ -131,11 +136,12 @@ class ChatterDetector:
     def judge_now(self, k: int, spin_hz: float) -> ChatterReading | None:
         """The reading of the window that ends at the latest sample, between revolutions (the
         fault monitor asks when another check raised an alarm during a cut), judged against
-        ``onset_m``; None when the window is not full or the spin too slow."""
+        ``onset_m``; None when the window is not full, the spin too slow or the tool out of the cut
+        for a revolution."""
         s = self.settings
         if not spin_hz >= s.min_spin_hz or not self.in_cut(spin_hz):
             return None
-        length = int(round(self.revolutions(spin_hz) / (spin_hz * self.Ts)))
+        length = self._length(spin_hz)
         if self._count < length:
             return None
         r = self._judge(k, self._window(length), spin_hz)

@@ -102,16 +102,21 @@ def tip_compliance(A, B, C, Bw, Cw, K: control.StateSpace | np.ndarray, freqs_hz
     return TipCompliance(freqs, Hz)
 
 
-def tip_compliance_of_plant(plant: control.StateSpace, K: control.StateSpace | np.ndarray, freqs_hz) -> TipCompliance:
-    """``tip_compliance`` of a 6x6 plant whose last two inputs are the tip forces and last two
+def _plant_with_tips(plant: control.StateSpace) -> tuple[np.ndarray, ...]:
+    """``A, B_u, C_y, B_w, C_w`` of a 6x6 plant whose last two inputs are the tip forces and last two
     outputs the tip displacements (``Simulator.linearize``, the rig's true linearization)."""
     A, B, C, D = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C, plant.D))
     if B.shape[1] != N_CURRENTS + 2 or C.shape[0] != N_CURRENTS + 2:
         raise AnalysisError(f"a plant with tips has 6 inputs and 6 outputs, got {B.shape[1]} and {C.shape[0]}")
     if np.any(D):
         raise AnalysisError("the plant with tips must be strictly proper (D = 0), as the rig's linearization is")
-    return tip_compliance(A, B[:, :N_CURRENTS], C[:N_CURRENTS], B[:, N_CURRENTS:], C[N_CURRENTS:], K,
-                          freqs_hz, float(plant.dt))
+    return A, B[:, :N_CURRENTS], C[:N_CURRENTS], B[:, N_CURRENTS:], C[N_CURRENTS:]
+
+
+def tip_compliance_of_plant(plant: control.StateSpace, K: control.StateSpace | np.ndarray, freqs_hz) -> TipCompliance:
+    """``tip_compliance`` of a 6x6 plant with tips (``_plant_with_tips``)."""
+    A, Bu, Cy, Bw, Cz = _plant_with_tips(plant)
+    return tip_compliance(A, Bu, Cy, Bw, Cz, K, freqs_hz, float(plant.dt))
 
 
 TOOLS = ("rotating", "stationary")
@@ -145,6 +150,24 @@ def _G_at(compliance: TipCompliance, nu: np.ndarray) -> np.ndarray:
     return out
 
 
+_P, _Q = np.array([1.0, 1.0j]), np.array([1.0, -1.0j])
+
+
+def _images(plus: np.ndarray, minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """g_c's forward and backward parts (module docstring) from G at w + Omega and at w - Omega
+    (``(..., 2, 2)``): 1/4 [1, j] G(w + Omega) [1, -j]' and 1/4 [1, -j] G(w - Omega) [1, j]'."""
+    return (0.25 * np.einsum("i,...ij,j->...", _P, plus, _Q), 0.25 * np.einsum("i,...ij,j->...", _Q, minus, _P))
+
+
+def _seen_at(cutter_hz: float, forward: complex, backward: complex, spin_hz: float) -> tuple[float, str]:
+    """The frequency the stationary probes see a chatter at ``cutter_hz`` in the cutter's frame at,
+    and its whirl: the forward part whirls forward at w + Omega; the backward part whirls backward
+    at w - Omega (forward at Omega - w when the cutter's frequency is below the spin)."""
+    if abs(forward) >= abs(backward):
+        return cutter_hz + spin_hz, "forward"
+    return abs(cutter_hz - spin_hz), "backward" if cutter_hz > spin_hz else "forward"
+
+
 def cutter_compliance(compliance: TipCompliance, spin_hz: float) -> CutterCompliance:
     """g_c of the turning cutter at ``spin_hz`` (module docstring), on the cutter's-frame frequencies
     from one grid step up to the grid's top, in the grid's step; NaN where an image w +- Omega is off
@@ -153,12 +176,10 @@ def cutter_compliance(compliance: TipCompliance, spin_hz: float) -> CutterCompli
     step = float(f[1] - f[0]) if f.size > 1 else 1.0
     w = np.arange(step, f[-1] + 0.5 * step, step)
     plus, minus = _G_at(compliance, w + spin_hz), _G_at(compliance, w - spin_hz)
-    p, q = np.array([1.0, 1.0j]), np.array([1.0, -1.0j])
-    forward = 0.25 * np.einsum("i,fij,j->f", p, plus, q)
-    backward = 0.25 * np.einsum("i,fij,j->f", q, minus, p)
+    forward, backward = _images(plus, minus)
     # the parts turning at +-2 Omega in the cutter's frame: zero for an isotropic G
-    periodic = np.maximum(np.abs(0.25 * np.einsum("i,fij,j->f", q, plus, q)),
-                          np.abs(0.25 * np.einsum("i,fij,j->f", p, minus, p)))
+    periodic = np.maximum(np.abs(0.25 * np.einsum("i,fij,j->f", _Q, plus, _Q)),
+                          np.abs(0.25 * np.einsum("i,fij,j->f", _P, minus, _P)))
     g = forward + backward
     peak = np.nanmax(np.abs(g))
     return CutterCompliance(float(spin_hz), w, g, forward, backward, float(np.nanmax(periodic) / peak))
@@ -191,6 +212,11 @@ def _negative_real_crossings(freqs: np.ndarray, L: np.ndarray) -> tuple[np.ndarr
     return f[keep], re[keep], i[keep]
 
 
+def _regenerative_crossings(freqs: np.ndarray, g: np.ndarray, spin_hz: float):
+    """``_negative_real_crossings`` of L = g (1 - e^{-j w tau}), tau one revolution (eq. 4.13)."""
+    return _negative_real_crossings(freqs, g * (1.0 - np.exp(-2j * math.pi * freqs / spin_hz)))
+
+
 def stability_lobe(compliance: TipCompliance, spin_hz: float, tool: str = "rotating") -> Lobe:
     """The limiting linear cutting stiffness at ``spin_hz`` (eq. 4.13), for a cutter turning with the
     rotor (``rotating``, g_c of the module docstring) or standing still (``stationary``, g as printed)."""
@@ -201,21 +227,15 @@ def stability_lobe(compliance: TipCompliance, spin_hz: float, tool: str = "rotat
     cutter = cutter_compliance(compliance, spin_hz) if tool == "rotating" else None
     f = compliance.freqs_hz if cutter is None else cutter.freqs_hz
     g = compliance.g if cutter is None else cutter.g
-    L = g * (1.0 - np.exp(-2j * math.pi * f / spin_hz))
-    fc, re, before = _negative_real_crossings(f, L)
+    fc, re, before = _regenerative_crossings(f, g, spin_hz)
     if fc.size == 0:
         return Lobe(float(spin_hz), math.inf, math.nan)
     worst = int(np.argmin(re))  # the leftmost crossing: the smallest gain margin
     w = float(fc[worst])
     if cutter is None:
         return Lobe(float(spin_hz), float(-1.0 / re[worst]), w, w, "")
-    # the forward part whirls forward at w + Omega; the backward part whirls backward at w - Omega
-    # (forward at Omega - w when the cutter's frequency is below the spin)
     i = before[worst]
-    if abs(cutter.forward[i]) >= abs(cutter.backward[i]):
-        seen, whirl = w + spin_hz, "forward"
-    else:
-        seen, whirl = abs(w - spin_hz), "backward" if w > spin_hz else "forward"
+    seen, whirl = _seen_at(w, cutter.forward[i], cutter.backward[i], spin_hz)
     return Lobe(float(spin_hz), float(-1.0 / re[worst]), seen, w, whirl)
 
 
@@ -282,13 +302,9 @@ def tip_loop_of_plant(plant: control.StateSpace, K: control.StateSpace) -> TipLo
     """Eq. 4.10 for a 6x6 plant with tips (``tip_compliance_of_plant``'s) under ``u = -K y``, ``K`` a
     system (the LQGi's K_lq, or K_rep of ``addon_analysis.addon_feedback_controller``, eq. 3.7):
     A = [[A_p - B_u D_k C_y, -B_u C_k], [B_k C_y, A_k]], B = [B_w; 0], C = [C_w, 0]."""
-    A, B, C, D = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C, plant.D))
-    if B.shape[1] != N_CURRENTS + 2 or C.shape[0] != N_CURRENTS + 2 or np.any(D):
-        raise AnalysisError("a plant with tips is strictly proper with 6 inputs and 6 outputs "
-                            f"(the rig's linearization); got {B.shape[1]} inputs, {C.shape[0]} outputs")
+    A, Bu, Cy, Bw, Cz = _plant_with_tips(plant)
     if not np.isclose(float(K.dt), float(plant.dt), rtol=1e-9):
         raise AnalysisError(f"controller dt {K.dt!r} is not the plant's sample time {plant.dt!r}")
-    Bu, Bw, Cy, Cz = B[:, :N_CURRENTS], B[:, N_CURRENTS:], C[:N_CURRENTS], C[N_CURRENTS:]
     Ak, Bk, Ck, Dk = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (K.A, K.B, K.C, K.D))
     nk = Ak.shape[0] if Ak.size else 0
     Acl = np.block([[A - Bu @ Dk @ Cy, -Bu @ Ck], [Bk @ Cy, Ak]]) if nk else A - Bu @ Dk @ Cy
@@ -313,10 +329,9 @@ class ChatterRoot:
 
 def _cutter_parts(loop: TipLoop, s: complex, spin_hz: float) -> tuple[complex, complex]:
     """The forward and backward parts of g_c (module docstring) at a complex s (rad/s)."""
-    p, q = np.array([1.0, 1.0j]), np.array([1.0, -1.0j])
     w = 2.0 * math.pi * spin_hz
-    plus, minus = loop.G(np.exp((s + 1j * w) * loop.Ts)), loop.G(np.exp((s - 1j * w) * loop.Ts))
-    return 0.25 * (p @ plus @ q), 0.25 * (q @ minus @ p)
+    forward, backward = _images(loop.G(np.exp((s + 1j * w) * loop.Ts)), loop.G(np.exp((s - 1j * w) * loop.Ts)))
+    return complex(forward), complex(backward)
 
 
 def _characteristic(loop: TipLoop, s: complex, spin_hz: float, k_cl: float) -> complex:
@@ -360,8 +375,7 @@ def chatter_roots(loop: TipLoop, compliance: TipCompliance, spin_hz: float, k_cl
     if not k_cl > 0.0:
         raise AnalysisError(f"k_cl: got {k_cl!r}; accepted: a cutting stiffness above 0 N/m")
     cutter = cutter_compliance(compliance, spin_hz)
-    L = cutter.g * (1.0 - np.exp(-2j * math.pi * cutter.freqs_hz / spin_hz))
-    fc, re, _ = _negative_real_crossings(cutter.freqs_hz, L)
+    fc, re, _ = _regenerative_crossings(cutter.freqs_hz, cutter.g, spin_hz)
     roots: list[ChatterRoot] = []
     for f0, r0 in zip(fc, re):
         k0, s = -1.0 / r0, 2j * math.pi * f0
@@ -374,10 +388,6 @@ def chatter_roots(loop: TipLoop, compliance: TipCompliance, spin_hz: float, k_cl
         if s is None or any(abs(s - (r.growth_per_s + 2j * math.pi * r.cutter_hz)) < 2.0 * math.pi * 0.5 for r in roots):
             continue
         w = s.imag / (2.0 * math.pi)
-        forward, backward = _cutter_parts(loop, 1j * s.imag, spin_hz)
-        if abs(forward) >= abs(backward):
-            seen, whirl = w + spin_hz, "forward"
-        else:
-            seen, whirl = abs(w - spin_hz), "backward" if w > spin_hz else "forward"
+        seen, whirl = _seen_at(w, *_cutter_parts(loop, 1j * s.imag, spin_hz), spin_hz)
         roots.append(ChatterRoot(float(spin_hz), float(k_cl), float(s.real), float(w), float(seen), whirl))
     return sorted(roots, key=lambda r: -r.growth_per_s)

@@ -161,7 +161,7 @@ class FaultMonitorNode(Node):
         self.watchdogs = Watchdogs(self._watchdog_settings(params), self.Ts)
         self.chatter = ChatterDetector(ChatterSettings(threshold_m=params["chatter_threshold_m"],
                                                        window_s=params["chatter_window_s"]), self.Ts)
-        self._cutting, self._spin = False, 0.0   # the tool in the cut at the last sample judged, and the spin
+        self._spin = 0.0   # the spin at the last sample judged
         self.latch = FaultLatch()
         self._levels: dict[str, int] = {}       # the last level published per check code
         self._quiet: dict[str, int] = {}        # judgements below that level since
@@ -390,10 +390,10 @@ class FaultMonitorNode(Node):
     def _step_sample(self, k: int, entry: tuple, u: np.ndarray) -> None:
         y, spin, touchdown, _, tip, tip_force = entry
         verdicts = self.watchdogs.step(k, y, u, touchdown)
-        self._cutting = tip_force[0] != 0.0 or tip_force[1] != 0.0
+        cutting = tip_force[0] != 0.0 or tip_force[1] != 0.0
         self._spin = spin
         if math.isfinite(tip[0]) and math.isfinite(tip[1]) and math.isfinite(spin):
-            reading = self.chatter.step(k, tip, spin, cutting=self._cutting)
+            reading = self.chatter.step(k, tip, spin, cutting=cutting)
             if reading is not None and reading.chatter:
                 verdicts.append(self._chatter_verdict(reading, self.chatter.settings.threshold_m))
         if np.all(np.isfinite(y)) and np.all(np.isfinite(u)) and np.isfinite(spin):
@@ -484,10 +484,10 @@ class FaultMonitorNode(Node):
             log.info(text)
 
     def _on_fault(self, k: int, v: Verdict) -> None:
-        if v.code != "chatter" and self.chatter.in_cut(self._spin):
+        if v.code != "chatter":
             # an alarm during a cut while the tip whirls off the spin's harmonics: the cause is chatter.
-            # In the cut within the last revolution, not at this sample: a chattering tool leaves the
-            # material on part of every wave, and an alarm may fall there
+            # judge_now judges while the tool cut within the last revolution, not only at this sample:
+            # a chattering tool leaves the material on part of every wave, and an alarm may fall there
             reading = self.chatter.judge_now(k, self._spin)
             if reading is not None and reading.chatter:
                 self._publish(k, self._chatter_verdict(reading, self.chatter.settings.onset_m,
