@@ -22,6 +22,7 @@ ADDON_PLUGINS = [
     "repetitive = amb_control.addons.repetitive:PLUGIN",
     "peak = amb_control.addons.peak:PLUGIN",
     "phase_comp = amb_control.addons.phase_comp:PLUGIN",
+    "afc = amb_control.addons.afc:PLUGIN",
 ]
 
 setup(

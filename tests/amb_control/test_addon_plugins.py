@@ -65,7 +65,7 @@ class ErrorNotch:
         self._z1[:] = 0.0
         self._z2[:] = 0.0
 
-    def step(self, y, r=None, out: np.ndarray | None = None) -> np.ndarray:
+    def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
         e = -np.asarray(y, float) if r is None else np.asarray(r, float) - np.asarray(y, float)
         b0, b1, b2 = self.b
         _, a1, a2 = self.a

@@ -56,8 +56,8 @@ class RepetitiveAddon:
             a[:] = 0.0
         self.k = 0
 
-    def step(self, y, r=None, out: np.ndarray | None = None) -> np.ndarray:
-        """Take ``y_k`` and ``r_k`` (m); return ``c_{k+1}`` (m)."""
+    def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
+        """Take ``y_k`` and ``r_k`` (m); return ``c_{k+1}`` (m). ``sample`` is not needed."""
         k, m, d = self.k, self.preview, self.delay
         e = self._e
         if r is None:
@@ -114,12 +114,12 @@ class AddonHandover:
             self._fading.append([self.active, 0])
         self.active = new
 
-    def step(self, y, r=None, out: np.ndarray | None = None) -> np.ndarray:
-        """``c_{k+1}`` from y_k and r_k, like ``RepetitiveAddon.step``."""
+    def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
+        """``c_{k+1}`` from y_k, r_k and ``sample``, like ``RepetitiveAddon.step``."""
         p = len(y)
         c = out if out is not None else np.zeros(p)
         if self.active is not None:
-            self.active.step(y, r, out=c)
+            self.active.step(y, r, out=c, sample=sample)
         else:
             c[:] = 0.0
         if self._fading:
@@ -129,7 +129,7 @@ class AddonHandover:
             for item in self._fading:
                 item[1] += 1
                 weight = 0.5 * (1.0 + math.cos(math.pi * min(item[1], n) / n))
-                item[0].step(y, r, out=buf)
+                item[0].step(y, r, out=buf, sample=sample)
                 c += weight * buf
             self._fading = [item for item in self._fading if item[1] < n]
         return c

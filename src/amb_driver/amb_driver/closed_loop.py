@@ -2,7 +2,8 @@
 graph, stepped in the same order, in one process.
 
 Order per sample k, as in lockstep on the graph: measure y_k, form r_k, u_k = controller.step(y_k,
-r_k + c_k), let the add-on (if any) compute c_{k+1} = addon.step(y_k, r_k) and the reference source
+r_k + c_k), let the add-on (if any) compute c_{k+1} = addon.step(y_k, r_k, sample=) (``sample``: the
+encoder angle, spin and u_k of sample k, as the add-on node hears them) and the reference source
 (if any) r_{k+1} from sample k's encoder angle, apply u_k and step the rig to k+1. With the same seed
 the graph reproduces this run sample for sample; the tests hold the two to 1e-9 m.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -39,6 +40,16 @@ class ClosedLoopRun:
     def rms_um(self, start: int = 0) -> np.ndarray:
         """RMS tracking error r - y per axis in µm (about zero without a reference), from ``start``."""
         return np.sqrt(np.mean(self.errors()[start:] ** 2, axis=0)) * 1e6
+
+
+class LoopSample(NamedTuple):
+    """What an add-on may read of sample k beyond y_k and r_k: the encoder angle (rad), the spin
+    (Hz) and the stabilizer's current command u_k answering the sample (A)."""
+
+    k: int
+    encoder_angle: float
+    spin_hz: float
+    currents: np.ndarray
 
 
 class SteppableController(Protocol):
@@ -93,7 +104,8 @@ def simulate_closed_loop(sim: Simulator, controller: SteppableController, n_samp
         corr[i] = c
         u = controller.step(s.positions, r + c)
         if addon is not None:
-            c = np.array(addon.step(s.positions, r), dtype=float)
+            c = np.array(addon.step(s.positions, r, sample=LoopSample(s.k, s.encoder_angle, s.spin_hz, u)),
+                         dtype=float)
         currents[i] = u
         sim.step(u)
     if addon is not None:

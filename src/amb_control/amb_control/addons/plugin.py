@@ -18,7 +18,10 @@ registry (``amb_control.addons.registry``) and brings:
   eq. 3.8); the pairing with the stabilizer's controller is not the plug-in's to skip: the node
   checks it for every kind (``addon_file.require_controller_pairing`` on that provenance), since
   an add-on shapes the reference of one LQGi's loop;
-- ``runtime``: the object that runs, with the runtime protocol ``step(y, r, out=)`` and ``reset()``.
+- ``runtime``: the object that runs, with the runtime protocol ``step(y, r, out=, sample=)`` and
+  ``reset()``; it may refuse ``values`` (``AmbControlError`` with the reason: the AFC's LTI
+  equivalent unstable somewhere in its band), and the node rejects the change;
+- ``needs_currents``: whether the runtime reads the stabilizer's current u_k.
 
 Plug-in modules are algorithm modules: no rclpy, and python-control only inside functions.
 """
@@ -41,10 +44,13 @@ Progress = Callable[[str], None]
 
 
 class AddonRuntime(Protocol):
-    """A running add-on: ``step(y_k, r_k)`` returns ``c_{k+1}`` from data up to k (into ``out`` when
-    given, preallocated by the caller); ``reset()`` returns it to rest."""
+    """A running add-on: ``step(y_k, r_k, sample=)`` returns ``c_{k+1}`` from data up to k (into
+    ``out`` when given, preallocated by the caller); ``sample`` (``amb_driver.closed_loop.LoopSample``)
+    carries sample k's encoder angle, spin and the current u_k answering it, for the kinds that
+    adapt to them (``AddonPlugin.needs_currents``); ``reset()`` returns it to rest."""
 
-    def step(self, y: np.ndarray, r: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray: ...
+    def step(self, y: np.ndarray, r: np.ndarray | None = None, out: np.ndarray | None = None,
+             sample: Any = None) -> np.ndarray: ...
 
     def reset(self) -> None: ...
 
@@ -65,6 +71,9 @@ class AddonPlugin(ABC):
     kind: ClassVar[str]
     summary: ClassVar[str]
     parameters: ClassVar[tuple[ParameterSpec, ...]] = ()
+    #: The runtime reads u_k (``sample.currents``): the add-on node then waits for the stabilizer's
+    #: command for sample k before answering it, as the offline loop computes it.
+    needs_currents: ClassVar[bool] = False
 
     def parameter_name(self, spec: ParameterSpec) -> str:
         """The node parameter of ``spec``: ``<kind>.<name>``."""

@@ -2,8 +2,8 @@
 
 Each installed distribution may declare add-on plug-ins in the entry-point group
 ``amb_control.addons`` (``kind = package.module:PLUGIN`` in its setup.py ``entry_points``), as a
-pluginlib manifest declares a package's controllers: amb_control declares its own three
-(repetitive, peak, phase_comp), and a new kind is one module and one such line, in this package or
+pluginlib manifest declares a package's controllers: amb_control declares its own four
+(repetitive, peak, phase_comp, afc), and a new kind is one module and one such line, in this package or
 any other. The add-on node's ``mode`` choices, ``design <kind>``, the add-on file's model kinds and
 the scenario validator all ask this module.
 

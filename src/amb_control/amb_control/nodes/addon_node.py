@@ -67,7 +67,7 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from amb_msgs.msg import BearingSensors, ControllerSwitch, PositionReference, ReferenceCorrection
+from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, PositionReference, ReferenceCorrection
 from amb_control.addon_file import AddonFileError, require_controller_pairing
 from amb_control.addon_runtime import AddonHandover
 from amb_control.addons.plugin import AddonPlugin, AddonRuntime
@@ -80,8 +80,9 @@ from amb_driver.framework.executor import run_node
 from amb_driver.framework.lockstep_gate import GatedInput, LockstepGate, Released
 from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.framework.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_reference,
-                                   unpack_sensors)
+from amb_driver.closed_loop import LoopSample
+from amb_driver.framework.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_currents,
+                                       unpack_reference, unpack_sensor_sample)
 from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.framework.sample_inputs import SampleAlignedInput, sample_stamp
@@ -172,9 +173,14 @@ class AddonNode(Node):
         self.live_from = -1              # the first sample whose correction came from the live add-on
         n = len(AXES)
         self.reference = SampleAlignedInput(n)
-        # Samples (k, y) wait here for r_k, and the first one for the pairing (paused meanwhile).
+        self.currents = SampleAlignedInput(n)
+        # Samples wait here for r_k (and, for a kind that reads it, u_k), and the first one for the
+        # pairing (paused meanwhile).
         self.gate = LockstepGate([GatedInput("reference", self.reference, params["reference_lockstep"],
-                                             params["input_timeout_s"])])
+                                             params["input_timeout_s"]),
+                                  GatedInput("currents", self.currents, False, params["input_timeout_s"],
+                                             from_second_sample=False)])
+        self._gate_currents()
         self.last_k = -1
         self.processed = 0
         self.refused_inputs = 0
@@ -190,6 +196,7 @@ class AddonNode(Node):
         self.events = SwitchEvents(self, self.Ts)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
+        self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS, raw=True)
         self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
         self.create_timer(0.05, self._check_timeouts, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "add-on", self._health)
@@ -205,6 +212,14 @@ class AddonNode(Node):
     @property
     def design_file(self) -> str:
         return self.config.design_file
+
+    def _gate_currents(self) -> None:
+        """Wait for u_k before answering sample k while the add-on running or asked for reads it
+        (``AddonPlugin.needs_currents``: the AFC on u), as the offline loop computes it."""
+        configs = [self.config] + ([self._pending[0]] if getattr(self, "_pending", None) else [])
+        currents = self.gate["currents"]
+        currents.lockstep = currents.waiting = any(c.plugin is not None and c.plugin.needs_currents
+                                                   for c in configs)
 
     # --- designs ------------------------------------------------------------------------------
 
@@ -291,7 +306,7 @@ class AddonNode(Node):
         self._plugin_values = values
         reference = self.gate["reference"]
         if "input_timeout_s" in changes:
-            reference.timeout_s = changes["input_timeout_s"]
+            reference.timeout_s = self.gate["currents"].timeout_s = changes["input_timeout_s"]
         if "pairing_timeout_s" in changes:
             self.pairing_timeout_s = changes["pairing_timeout_s"]
         if "fade_s" in changes:
@@ -302,6 +317,7 @@ class AddonNode(Node):
             if self._pending is not None:
                 self.get_logger().info(f"replaces the pending switch to {self._pending[0].active}")
             self._pending = pending
+            self._gate_currents()
             self.events.publish("accepted", self.last_k, pending[1], self.config.active, self.config.sha256)
 
     def _values(self) -> dict[str, Any]:
@@ -354,16 +370,30 @@ class AddonNode(Node):
             return
         self._run(self.gate.put("reference", sample, v))
 
-    def _on_sensors(self, raw: bytes) -> None:
-        decoded = decode_or_report(unpack_sensors, raw, "BearingSensors", self.get_logger())
+    def _on_currents(self, raw: bytes) -> None:
+        decoded = decode_or_report(unpack_currents, raw, "CoilCurrents", self.get_logger())
         if decoded is None:
             self.refused_inputs += 1
             return
-        k, positions = decoded
+        sample, currents = decoded
+        v = np.array(currents)
+        if not np.all(np.isfinite(v)):
+            self.refused_inputs += 1
+            self.get_logger().warning(f"refused currents for sample {sample}: values must be "
+                                      f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
+            return
+        self._run(self.gate.put("currents", sample, v))
+
+    def _on_sensors(self, raw: bytes) -> None:
+        decoded = decode_or_report(unpack_sensor_sample, raw, "BearingSensors", self.get_logger())
+        if decoded is None:
+            self.refused_inputs += 1
+            return
+        k = decoded.sample
         if self.gate.stale(k):
             self.stale_samples += 1
             return  # a repeat of a sample processed or waiting
-        self._run(self.gate.offer(k, np.array(positions, dtype=float), self._now_s()))
+        self._run(self.gate.offer(k, decoded, self._now_s()))
 
     def _now_s(self) -> float:
         return self._steady.now().nanoseconds * 1e-9
@@ -380,15 +410,17 @@ class AddonNode(Node):
         for r in released:
             if r.late:
                 self.late_references += 1
-                self.get_logger().error(f"sample {r.sample}: no reference within input_timeout_s = "
+                self.get_logger().error(f"sample {r.sample}: no {' or '.join(r.late)} within input_timeout_s = "
                                         f"{self.gate['reference'].timeout_s:g} s; going on with the held "
-                                        "reference", throttle_duration_sec=1.0)
+                                        "value", throttle_duration_sec=1.0)
             self._process(r.sample, r.payload)
 
-    def _process(self, k: int, y: np.ndarray) -> None:
+    def _process(self, k: int, s) -> None:
+        y = np.array(s.positions, dtype=float)
         switched, state = self._pending, ""
         if switched is not None:
             self.config, self._pending = switched[0], None
+            self._gate_currents()
             self.switches.append((k, self.mode))
             self.handover.switch(None)  # the outgoing add-on fades out; the incoming one is judged
             self.pairing = "off"
@@ -410,7 +442,8 @@ class AddonNode(Node):
                                     throttle_duration_sec=1.0)
             c = self._c
         else:
-            c = self.handover.step(y, self.reference.at(k), out=self._c)
+            sample = LoopSample(k, s.encoder_angle, s.spin_hz, self.currents.at(k))
+            c = self.handover.step(y, self.reference.at(k), out=self._c, sample=sample)
         header = stamped_header(*sample_stamp(k + 1, self.Ts))
         self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
         self.last_k = k
