@@ -11,9 +11,12 @@ node sees; only the ``step()`` call is timed. The add-on is the classical repeti
 same controller, or the one in ``--addon FILE``; its design is timed from the controller to the
 runtime object. Beside them, the fault monitor's per-sample work (issue 7: it must keep up with
 the 10 kHz loop): one ``ResidualDetector.step()`` (low-gain observer, S filter, revolution
-comparison) for the same controller. The last line printed is one JSON object with
-``lqgi_step_us_median``, ``repetitive_step_us_median``, ``repetitive_design_s`` and
-``residual_step_us_median``; with a designed add-on also ``hinf_s`` against ``hinf_discrete_ab13dd_s``:
+comparison) for the same controller, and one AFC step (ch. 5, issue 25: no slower than the
+repetitive add-on's) with two frequencies (1x and 2x) on u, at a steady 200 Hz spin and during a
+run-up (the spin changes every sample, so T is interpolated at every step). The last line printed
+is one JSON object with ``lqgi_step_us_median``, ``repetitive_step_us_median``,
+``afc_step_us_median``, ``afc_ramp_step_us_median``, ``afc_to_repetitive_ratio``,
+``repetitive_design_s`` and ``residual_step_us_median``; with a designed add-on also ``hinf_s`` against ``hinf_discrete_ab13dd_s``:
 the H-infinity norm of eq. 3.2 for the designed F as the design computes it (AB13DD on the
 bilinear image) and, side by side, AB13DD on the discrete system (with both norms).
 
@@ -95,6 +98,17 @@ def main(argv=None) -> int:
     from amb_control.fault_detection import ResidualDesign, ResidualDetector, ResidualSettings
 
     detector = ResidualDetector(ResidualDesign.from_controller_file(cf), ResidualSettings(), cf.Ts)
+
+    from amb_control.afc import AdaptiveFeedforward, AfcSettings, CorrectionLoop, TransferGrid
+    from amb_driver.closed_loop import LoopSample
+
+    grid = TransferGrid.of_loop(CorrectionLoop.of_controller(cf), "u", 1.0, 1300.0)
+    afc_settings = AfcSettings("u", (1, 2), 50.0, "mimo", (30.0, 520.0))
+    afc_steady = AdaptiveFeedforward(grid, afc_settings, cf.Ts)
+    afc_ramp = AdaptiveFeedforward(grid, afc_settings, cf.Ts)
+    c_afc = np.zeros(C.shape[0])
+    afc_times = np.empty(args.samples)
+    afc_ramp_times = np.empty(args.samples)
     A, B, C = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C))
     x = np.zeros(A.shape[0])
     rng = np.random.default_rng(0)
@@ -115,11 +129,21 @@ def main(argv=None) -> int:
         t2 = clock()
         detector.step(y, u, 200.0)
         t3 = clock()
+        angle = (2 * np.pi * 200.0 * k * cf.Ts) % (2 * np.pi)
+        steady = LoopSample(k, angle, 200.0, u)
+        ramping = LoopSample(k, angle, 100.0 + 1e-3 * k, u)  # 10 Hz/s: a new spin every sample
+        t4 = clock()
+        afc_steady.step(y, r, out=c_afc, sample=steady)
+        t5 = clock()
+        afc_ramp.step(y, r, out=c_afc, sample=ramping)
+        t6 = clock()
         x = A @ x + B @ u
         if k >= 1000:  # warm-up excluded
             times[k - 1000] = t1 - t0
             addon_times[k - 1000] = t2 - t1
             residual_times[k - 1000] = t3 - t2
+            afc_times[k - 1000] = t5 - t4
+            afc_ramp_times[k - 1000] = t6 - t5
     us = times / 1e3
     addon_us = addon_times / 1e3
     result = {
@@ -132,6 +156,9 @@ def main(argv=None) -> int:
         "repetitive_design_s": design_s,
         "inversion_states": int(addon._nF),
         "residual_step_us_median": float(np.median(residual_times / 1e3)),
+        "afc_step_us_median": float(np.median(afc_times / 1e3)),
+        "afc_ramp_step_us_median": float(np.median(afc_ramp_times / 1e3)),
+        "afc_to_repetitive_ratio": float(np.median(afc_times) / np.median(addon_times)),
         "residual_states": int(detector.design.plant.nstates + detector.design.S.nstates),
         "samples": int(args.samples),
         "saturated_samples": int(ctrl.saturated_samples),
@@ -143,6 +170,9 @@ def main(argv=None) -> int:
     print(f"repetitive add-on step: median {result['repetitive_step_us_median']:.2f} us, p99 "
           f"{result['repetitive_step_us_p99']:.2f} us (F: {addon._nF} states); design "
           f"{design_s:.1f} s", file=sys.stderr)
+    print(f"AFC step (1x and 2x on u): median {result['afc_step_us_median']:.2f} us at a steady spin, "
+          f"{result['afc_ramp_step_us_median']:.2f} us on a run-up; {result['afc_to_repetitive_ratio']:.2f} "
+          "times the repetitive step", file=sys.stderr)
     print(f"fault monitor residual step: median {result['residual_step_us_median']:.2f} us "
           f"({result['residual_states']} states)", file=sys.stderr)
     print(json.dumps(result))

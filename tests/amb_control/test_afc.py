@@ -175,3 +175,19 @@ def test_the_convergence_time_at_200_hz_is_the_lti_equivalents(afc):
     rate = decay_rate(run.currents, angle, rev_samples=50, Ts=design.Ts)
     measured = math.log(20.0) / rate
     assert measured == pytest.approx(predicted.time_s, rel=0.25), (measured, predicted)
+
+
+def test_at_55_hz_the_negative_stiffness_bounds_the_housing_reduction(afc):
+    """Why the run-up's housing is not 20 dB down from 50 Hz: at a steady 55 Hz, converged (1.5 s
+    of 2 s), MIMO AFC lowers the synchronous current by more than 25 dB (measured 29-43) yet the
+    housing acceleration by less than 20 dB (measured 16): with the control current gone, the
+    bearings' negative stiffness still passes k_s x of the unbalance response, which m Omega^2
+    only outweighs by about 7 times at 55 Hz."""
+    values = {"gain": 90.0, "band_low_hz": 40.0}
+    off, a0, h0, _ = _run(afc, 55.0, None, 20000)
+    on, a1, h1, _ = _run(afc, 55.0, values, 20000)
+    last = slice(15000, None)
+    current = _db(lock_in(on.currents[last], a1[last]), lock_in(off.currents[last], a0[last]))
+    housing = _db(lock_in(h1[last], a1[last]), lock_in(h0[last], a0[last]))
+    print(f"55 Hz: current {np.round(current, 1)} dB, housing {np.round(housing, 1)} dB")
+    assert current.max() <= -25.0 and -20.0 < housing.max() < -10.0, (current, housing)

@@ -46,6 +46,7 @@ class GraphRun:
     final_reports: dict | None = None       # node -> the values of its last /diagnostics report, as it exited
     encoder_angle: np.ndarray | None = None # rad, (n,)
     tip_force: np.ndarray | None = None     # N, (n, 2): the load cell's (the cut's force)
+    housing_accel: np.ndarray | None = None # m/s^2, (n, 2): the housing accelerometer's (V, W)
 
     def arrays(self, Ts: float) -> RunArrays:
         """What the run saw as ``run_metrics`` arrays, events included: the same figures the
@@ -56,7 +57,8 @@ class GraphRun:
                                         for k, node, event, params, values, reason, active in self.switches or []),
                          faults=tuple(FaultEvent(int(k), int(level), code, source, detail, frequency)
                                       for k, level, code, source, detail, frequency in self.faults or []),
-                         encoder_angle=self.encoder_angle, tip_force=self.tip_force)
+                         encoder_angle=self.encoder_angle, tip_force=self.tip_force,
+                         housing_accel=self.housing_accel)
 
     def errors(self) -> np.ndarray:
         """Tracking error r - y, m."""
@@ -99,6 +101,7 @@ class GraphSamples:
         self.tip: dict[int, np.ndarray] = {}
         self.angle: dict[int, float] = {}
         self.tip_force: dict[int, tuple] = {}
+        self.housing: dict[int, tuple] = {}
         self.spin: dict[int, float] = {}
         self.received_at: dict[int, float] = {}
         self.refs: dict[int, np.ndarray] = {}
@@ -121,6 +124,7 @@ class GraphSamples:
         self.tip[m.sample] = np.array(m.tip)
         self.angle[m.sample] = m.encoder_angle
         self.tip_force[m.sample] = m.tip_force
+        self.housing[m.sample] = m.housing_accel
         self.spin[m.sample] = m.spin_hz
         self.received_at[m.sample] = time.monotonic()
         self.touchdown |= m.touchdown
@@ -304,4 +308,5 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     heard.mode_per_sample(n_samples), heard.faults, heard.switches, lost, heard.duplicated,
                     results, bag=record, published=published, final_reports=finals,
                     encoder_angle=np.array([heard.angle.get(k, np.nan) for k in ks]),
-                    tip_force=np.array([heard.tip_force.get(k, (np.nan, np.nan)) for k in ks]))
+                    tip_force=np.array([heard.tip_force.get(k, (np.nan, np.nan)) for k in ks]),
+                    housing_accel=np.array([heard.housing.get(k, (np.nan, np.nan)) for k in ks]))

@@ -150,13 +150,15 @@ class RunArrays:
     faults: tuple[FaultEvent, ...] = ()
     encoder_angle: np.ndarray | None = None  # (n,) rad; for the cutting metrics (None: not kept)
     tip_force: np.ndarray | None = None      # (n, 2) N, the load cell's (the cut's force)
+    housing_accel: np.ndarray | None = None  # (n, 2) m/s^2, the housing accelerometer's (None: not kept)
 
     def __post_init__(self) -> None:
         n = len(self.samples)
         shapes = {"positions": (n, 4), "currents": (n, 4), "references": (n, 4),
-                  "corrections": (n, 4), "tip": (n, 2), "spin_hz": (n,), "encoder_angle": (n,), "tip_force": (n, 2)}
+                  "corrections": (n, 4), "tip": (n, 2), "spin_hz": (n,), "encoder_angle": (n,), "tip_force": (n, 2),
+                  "housing_accel": (n, 2)}
         for name, shape in shapes.items():
-            if getattr(self, name) is None and name in ("encoder_angle", "tip_force"):
+            if getattr(self, name) is None and name in ("encoder_angle", "tip_force", "housing_accel"):
                 continue
             got = np.shape(getattr(self, name))
             if got != shape:
@@ -473,8 +475,14 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         return out
 
     wanted_cut = bool(set(desc.get("metrics", []) if isinstance(desc.get("metrics"), list) else []) & CUT_METRICS)
-    sensors = samples_of(SENSORS_TOPIC, ("positions", "tip", "spin_hz", "touchdown")
-                         + (("encoder_angle", "tip_force") if wanted_cut else ()))
+    # an AFC run's report plots the housing and the weights against the encoder angle (figs. 5.9-5.11)
+    addon = desc.get("addon") if isinstance(desc.get("addon"), dict) else {}
+    wanted_afc = addon.get("mode") == "afc" or any(
+        isinstance(a, dict) and isinstance(a.get("set"), dict) and a["set"].get("mode") == "afc"
+        for a in desc.get("timeline", []) if isinstance(desc.get("timeline"), list))
+    angle_fields = ("encoder_angle",) if wanted_cut or wanted_afc else ()
+    sensors = samples_of(SENSORS_TOPIC, ("positions", "tip", "spin_hz", "touchdown") + angle_fields
+                         + (("tip_force",) if wanted_cut else ()) + (("housing_accel",) if wanted_afc else ()))
     if sensors is None:
         problems.append(f"{SENSORS_TOPIC} is not in the bag: no positions")
     n = n_known if n_known is not None else (
@@ -532,6 +540,7 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         references=hold(REFERENCE_TOPIC, "positions"), corrections=hold(CORRECTION_TOPIC, "correction"),
         tip=place(sensors, "tip", 2, SENSORS_TOPIC), spin_hz=place(sensors, "spin_hz", None, SENSORS_TOPIC),
         Ts=Ts, touchdown=touchdown, switches=switches, faults=faults,
-        encoder_angle=place(sensors, "encoder_angle", None, SENSORS_TOPIC) if wanted_cut else None,
-        tip_force=place(sensors, "tip_force", 2, SENSORS_TOPIC) if wanted_cut else None)
+        encoder_angle=place(sensors, "encoder_angle", None, SENSORS_TOPIC) if angle_fields else None,
+        tip_force=place(sensors, "tip_force", 2, SENSORS_TOPIC) if wanted_cut else None,
+        housing_accel=place(sensors, "housing_accel", 2, SENSORS_TOPIC) if wanted_afc else None)
     return arrays, desc, problems

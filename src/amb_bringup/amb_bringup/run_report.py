@@ -238,10 +238,10 @@ def plot_spectrogram(run: RunSummary, arrays: RunArrays, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _draw_spectrogram(fig, ax, x_m: np.ndarray, arrays: RunArrays, label: str) -> None:
-    """The spectrogram of ``x_m`` (m; missing samples as zero) in dB re 1 um on ``ax``, with the spin
-    frequency the sensors reported."""
-    t, f, amp = spectrogram(np.nan_to_num(x_m * 1e6, nan=0.0), arrays.Ts)
+def _draw_spectrogram(fig, ax, x_m: np.ndarray, arrays: RunArrays, label: str, scale: float = 1e6) -> None:
+    """The spectrogram of ``x_m`` (m, or any unit with ``scale`` to the one of ``label``; missing
+    samples as zero) in dB on ``ax``, with the spin frequency the sensors reported."""
+    t, f, amp = spectrogram(np.nan_to_num(x_m * scale, nan=0.0), arrays.Ts)
     mesh = ax.pcolormesh(t, f, 20 * np.log10(np.maximum(amp.T, 1e-6)), shading="auto", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label=label)
     ax.plot(np.arange(arrays.n) * arrays.Ts, arrays.spin_hz, "w--", lw=1.0, label="spin (sensors)")
@@ -327,6 +327,43 @@ def plot_cut(run: RunSummary, arrays: RunArrays, path: Path) -> Path:
     return _save(fig, path)
 
 
+def fourier_weights(arrays: RunArrays, axis: int = 0, harmonic: int = 1) -> tuple[np.ndarray, ...]:
+    """The AFC's weights of fig. 5.10 from what it published: per revolution, the sine and cosine
+    coefficients (a, b of eq. 5.6, m) of its correction on ``axis`` at ``harmonic`` times the
+    encoder angle; returns the revolutions' mid times (s), a and b."""
+    angle = np.nan_to_num(arrays.encoder_angle, nan=0.0)
+    starts = np.flatnonzero(np.diff(angle) < -np.pi) + 1
+    t, a, b = [], [], []
+    for lo, hi in zip(starts[:-1], starts[1:]):
+        c, th = arrays.corrections[lo:hi, axis], harmonic * angle[lo:hi]
+        t.append(0.5 * (lo + hi) * arrays.Ts)
+        a.append(2.0 / len(th) * np.sum(c * np.sin(th)))
+        b.append(2.0 / len(th) * np.sum(c * np.cos(th)))
+    return np.array(t), np.array(a), np.array(b)
+
+
+def plot_afc(run: RunSummary, arrays: RunArrays, path: Path) -> Path:
+    """An AFC run (ch. 5): the spectrograms of the front V current (fig. 5.9) and of the housing's V
+    acceleration (fig. 5.11) with the spin, and the weights of the front V channel per revolution
+    (fig. 5.10)."""
+    plt = _pyplot()
+    fig, (a, b, c) = plt.subplots(3, 1, figsize=(8, 9.0))
+    _draw_spectrogram(fig, a, arrays.currents[:, 0], arrays, "current V13 [dB re 1 mA]", scale=1e3)
+    a.set_title(f"{run.name}: front V control current", fontsize=9)
+    _draw_spectrogram(fig, b, arrays.housing_accel[:, 0], arrays, "housing V [dB re 1 mm/s^2]", scale=1e3)
+    b.set_title("housing acceleration, V", fontsize=9)
+    t, wa, wb = fourier_weights(arrays)
+    c.plot(t, wa * 1e6, label="a (sine)")
+    c.plot(t, wb * 1e6, label="b (cosine)")
+    c.set_xlim(0, arrays.n * arrays.Ts)
+    c.set_xlabel("time [s]")
+    c.set_ylabel("weight, V13 [um]")
+    c.set_title("adaptive weights of the front V channel, 1x (per revolution, from the correction)", fontsize=9)
+    c.grid(alpha=0.3)
+    c.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "run"
 
@@ -344,6 +381,8 @@ def _figures(runs: list[tuple[RunSummary, RunArrays]], fig_dir: Path) -> list[Pa
             if a.n * a.Ts >= SPECTROGRAM_MIN_S:
                 paths.append(plot_spectrogram(s, a, fig_dir / f"spectrogram_{i:02d}_{_slug(s.name)}.png"))
     for i, (s, a) in enumerate(with_y):
+        if a.housing_accel is not None and a.encoder_angle is not None and np.any(a.corrections != 0.0):
+            paths.append(plot_afc(s, a, fig_dir / f"afc_{i:02d}_{_slug(s.name)}.png"))
         if a.tip_force is not None and np.any(np.nan_to_num(a.tip_force[s.settle_samples:]) != 0.0):
             paths.append(plot_cut(s, a, fig_dir / f"cut_{i:02d}_{_slug(s.name)}.png"))
     efforts = [(s.name, compute_metrics(a, ["effort_a"], s.settle_samples)["effort_a"])

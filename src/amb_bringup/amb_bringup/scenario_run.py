@@ -240,7 +240,7 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                        "n_samples": n, "settle_samples": settle, "metrics": list(scenario.metrics),
                        "spin_hz": run.spin_hz, "labels": run.labels, "controller_file": str(controller),
                        "addon_file": str(addon_file) if addon_file else "",
-                       "fault": run.fault or {}, "monitor": monitor or {},
+                       "fault": run.fault or {}, "monitor": monitor or {}, "addon": addon or {},
                        "excitation": ({"at_s": run.excitation.at_s, "duration_s": run.excitation.duration_s,
                                        **run.excitation.parameters} if run.excitation else {}),
                        "timeline": [{"at_s": a.at_s, "sample": k, "node": node, "set": values, "expect": a.expect}

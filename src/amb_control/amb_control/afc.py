@@ -113,7 +113,7 @@ class TransferGrid:
 
     step_hz: float
     values: np.ndarray
-    _sigma: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _nodes: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def of_loop(cls, loop: CorrectionLoop, objective: str, step_hz: float, top_hz: float) -> TransferGrid:
@@ -133,12 +133,34 @@ class TransferGrid:
         node = min(int(x), len(self.values) - 2)
         return node, (node + 1) - x    # alpha = (w_{l+1} - w) / delta_w, l = node
 
-    def sigma(self, f_hz: float) -> float:
-        """``sigma_max(T)`` interpolated like T (eq. 5.22): the gain normalization's scale."""
-        if self._sigma is None:
-            object.__setattr__(self, "_sigma", np.linalg.norm(self.values, ord=2, axis=(1, 2)))
-        node, alpha = self._blend(f_hz)
-        return float(alpha * self._sigma[node] + (1.0 - alpha) * self._sigma[node + 1])
+    def gradient_nodes(self, coupling: str) -> tuple[np.ndarray, np.ndarray]:
+        """The gradient's direction at each node, normalized: ``N = T^H / sigma_max(T)^2`` (MIMO)
+        or ``I / sigma_max(T)`` (SISO), ``(nf, p, p)``, and the step to the next node,
+        ``N_l - N_{l+1}``; computed once per coupling."""
+        cached = self._nodes.get(coupling)
+        if cached is None:
+            sigma = np.linalg.norm(self.values, ord=2, axis=(1, 2))
+            if coupling == "siso":
+                nodes = np.eye(self.values.shape[1])[None] / sigma[:, None, None] + 0j
+            else:
+                nodes = self.values.conj().transpose(0, 2, 1) / (sigma * sigma)[:, None, None]
+            cached = self._nodes[coupling] = (nodes, nodes[:-1] - nodes[1:])
+        return cached
+
+    def gradient_at(self, freqs_hz, coupling: str) -> np.ndarray:
+        """``gradient_nodes`` interpolated at each of ``freqs_hz`` as eq. 5.22-5.23 interpolates T:
+        ``alpha N_l + (1 - alpha) N_{l+1} = N_{l+1} + alpha (N_l - N_{l+1})``, ``(len(freqs), p, p)``."""
+        nodes, steps = self.gradient_nodes(coupling)
+        node, alpha = self.nodes_of(freqs_hz)
+        return nodes[node + 1] + alpha[:, None, None] * steps[node]
+
+    def nodes_of(self, freqs_hz) -> tuple[np.ndarray, np.ndarray]:
+        """The node l below each frequency and its alpha (eq. 5.23)."""
+        x = np.asarray(freqs_hz, float) / self.step_hz
+        if np.any(x < 0) or np.any(x > len(self.values) - 1 + 1e-9):
+            raise DesignError(f"frequencies {np.asarray(freqs_hz)} Hz: outside the grid 0 to {self.top_hz:g} Hz")
+        node = np.minimum(x.astype(int), len(self.values) - 2)
+        return node, node + 1 - x
 
     def at(self, f_hz: float) -> np.ndarray:
         """Eq. 5.22 with alpha of eq. 5.23: ``alpha T(w_l) + (1 - alpha) T(w_{l+1})``."""
@@ -184,17 +206,15 @@ class AfcSettings:
         return np.asarray(self.harmonics, float) * spin_hz
 
 
-def gradient_map(grid: TransferGrid, settings: AfcSettings, f_hz: float, Ts: float) -> np.ndarray:
-    """What multiplies ``e_k e^{-j h theta_k}`` in one update of the weights (eq. 5.11, 5.21):
-    ``mu Ts T^H / sigma_max(T)^2`` (MIMO) or ``mu Ts I / sigma_max(T)`` (SISO, eq. 5.14), T
-    interpolated at ``f_hz`` (eq. 5.22). The normalization by sigma_max(T) makes mu a rate in 1/s
-    whatever the objective (T in A/m for u, m/m for y) and the spin: this rig's T falls 14-fold
-    from 100 to 500 Hz, so an unnormalized mu stable at 50 Hz converges 200 times slower at
-    500 Hz. At one frequency it is a positive factor on mu, so no verdict of sec. 5.4 changes."""
-    sigma = grid.sigma(f_hz)
-    if settings.coupling == "siso":
-        return np.eye(grid.values.shape[1]) * (settings.gain * Ts / sigma)
-    return grid.at(f_hz).conj().T * (settings.gain * Ts / (sigma * sigma))
+def gradient_map(grid: TransferGrid, settings: AfcSettings, freqs_hz, Ts: float) -> np.ndarray:
+    """What multiplies ``e_k e^{-j h theta_k}`` in one update of the weights (eq. 5.11, 5.21) at each
+    of ``freqs_hz``: ``mu Ts T^H / sigma_max(T)^2`` (MIMO) or ``mu Ts I / sigma_max(T)`` (SISO,
+    eq. 5.14), interpolated between the grid's nodes (eq. 5.22). The normalization by sigma_max(T)
+    makes mu a rate in 1/s whatever the objective (T in A/m for u, m/m for y) and the spin: this
+    rig's T falls 14-fold from 100 to 500 Hz, so an unnormalized mu stable at 50 Hz converges 200
+    times slower at 500 Hz. At one frequency it is a positive factor on mu, so no verdict of sec.
+    5.4 changes. ``(len(freqs), p, p)``."""
+    return grid.gradient_at(freqs_hz, settings.coupling) * (settings.gain * Ts)
 
 
 class AdaptiveFeedforward:
@@ -214,10 +234,19 @@ class AdaptiveFeedforward:
         self.grid = grid
         self.Ts = float(Ts)
         p = grid.values.shape[1]
+        m = len(settings.harmonics)
         self._h = np.asarray(settings.harmonics, float)
-        self.weights = np.zeros((len(self._h), p), complex)
-        self._spin = math.nan            # the spin of the cached T^H
-        self._TH = np.zeros((len(self._h), p, p), complex)
+        self._minus_jh = -1j * self._h
+        self._plus_jh = 1j * self._h
+        self._advance = TWO_PI * self.Ts
+        self.weights = np.zeros((m, p), complex)
+        self._spin = math.nan            # the spin of the cached map
+        self._M = np.zeros((m * p, p), complex)
+        self._node_key: tuple = ()
+        self._n_nodes, self._grid_step = len(grid.values), grid.step_hz
+        self._shape = (m, p)
+        self._lo, self._hi = settings.band_hz
+        self._use_u = settings.objective == "u"
         self._e = np.zeros(p)
         self.held_samples = 0            # samples outside the band (weights held)
 
@@ -226,35 +255,48 @@ class AdaptiveFeedforward:
         self._spin = math.nan
         self.held_samples = 0
 
-    def _gradient_map(self, spin_hz: float) -> np.ndarray:
-        """``gradient_map`` per harmonic at this spin, cached while the spin holds."""
-        if spin_hz != self._spin:
-            for i, f in enumerate(self._h * spin_hz):
-                self._TH[i] = gradient_map(self.grid, self.settings, float(f), self.Ts)
-            self._spin = spin_hz
-        return self._TH
+    def _update_map(self, spin: float) -> None:
+        """``gradient_map`` per harmonic at this spin (kept while the spin holds); the nodes around
+        each harmonic are fetched only when the spin crosses one, as they do every few hundred
+        samples on a run-up. The band lies inside the grid (checked at construction), so the
+        nodes are found without ``nodes_of``'s checks: plain floats, a few harmonics."""
+        last = self._n_nodes - 2
+        x = [h * spin / self._grid_step for h in self.settings.harmonics]
+        node = tuple(min(int(v), last) for v in x)
+        if node != self._node_key:
+            nodes, steps = self.grid.gradient_nodes(self.settings.coupling)
+            scale = self.settings.gain * self.Ts
+            index = np.asarray(node)
+            self._upper, self._step_to = nodes[index + 1] * scale, steps[index] * scale
+            self._node_key = node
+        alpha = np.array([n + 1 - v for n, v in zip(node, x)])
+        # the same sum as gradient_map: N_{l+1} + alpha (N_l - N_{l+1}), times mu Ts
+        self._M = (self._upper + alpha[:, None, None] * self._step_to).reshape(self._M.shape)
+        self._spin = spin
 
     def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
         """Take y_k, r_k and ``sample`` (``encoder_angle``, ``spin_hz``, ``currents``); return c_{k+1}."""
         if sample is None:
             raise DesignError("afc: step needs the sample's encoder angle and spin (sample=)")
-        e = self._e
-        if self.settings.objective == "u":
-            e[:] = sample.currents
+        if self._use_u:
+            e = sample.currents
         elif r is None:
-            e[:] = y
+            e = y
         else:
+            e = self._e
             np.subtract(y, r, out=e)   # centering about the commanded position
-        theta, spin = float(sample.encoder_angle), float(sample.spin_hz)
-        lo, hi = self.settings.band_hz
-        if lo <= spin <= hi:
-            rot = np.exp(-1j * self._h * theta)
-            # C_h <- C_h - mu Ts T_h^H e e^{-j h theta} (eq. 5.11, 5.21, descending; gradient_map)
-            self.weights -= np.einsum("hij,j->hi", self._gradient_map(spin), e) * rot[:, None]
+        theta, spin = sample.encoder_angle, sample.spin_hz
+        if self._lo <= spin <= self._hi:
+            if spin != self._spin:
+                self._update_map(spin)
+            # C_h <- C_h - mu Ts T_h^H e e^{-j h theta} (eq. 5.11, 5.21, descending)
+            step = np.dot(self._M, e).reshape(self._shape)
+            step *= np.exp(self._minus_jh * theta)[:, None]
+            self.weights -= step
         else:
             self.held_samples += 1
-        ahead = np.exp(1j * self._h * (theta + TWO_PI * spin * self.Ts))
-        c = (self.weights * ahead[:, None]).real.sum(axis=0)   # eq. 5.12-5.13 at theta_{k+1}
+        ahead = np.exp(self._plus_jh * (theta + self._advance * spin))
+        c = np.dot(ahead, self.weights).real   # eq. 5.12-5.13 at theta_{k+1}
         if out is None:
             return c
         out[:] = c
@@ -276,8 +318,9 @@ def _afc_matrices(grid: TransferGrid, settings: AfcSettings, spin_hz: float, Ts:
     B = np.zeros((2 * p * m, p))
     C = np.zeros((p, 2 * p * m))
     eye = np.eye(p)
+    maps = gradient_map(grid, settings, settings.frequencies(spin_hz), Ts)
     for i, f in enumerate(settings.frequencies(spin_hz)):
-        M = gradient_map(grid, settings, float(f), Ts)
+        M = maps[i]
         G = np.vstack([-M.real, -M.imag])                   # -mu Ts T^H e, split into Re and Im
         w = TWO_PI * f * Ts
         R = np.block([[math.cos(w) * eye, -math.sin(w) * eye], [math.sin(w) * eye, math.cos(w) * eye]])

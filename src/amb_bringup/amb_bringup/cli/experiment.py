@@ -54,6 +54,14 @@
     ``levitating`` (no touchdown and peak |r - y| after the fault below a quarter of the backup
     clearance); ``false_alarms`` over the clean runs.
 
+``experiment afc [--controller F [--afc F]] [--seed N] [--record DIR] [--json]``
+    The shipped ``afc`` scenario (ch. 5, ``amb_bringup.afc_experiment``): a run-up to 500 Hz,
+    500 Hz steady, 250 Hz with one and two frequencies and with e = y, and the AFC switched on at
+    200 Hz, each against the LQGi alone. ``--json`` prints, last, ``runs`` keyed ``run_up``,
+    ``steady_500``, ``one_freq_250``, ``two_freq_250``, ``centering_250``, ``convergence_200`` with
+    the levels in dB (``sync_current_db``, ``housing_accel_db``, ``sync_position_db``, ``_2x`` for
+    the second harmonic) and ``convergence_time_s`` against ``convergence_time_predicted_s``.
+
 ``experiment cutting [--controller F --addon F] [--spins 100,150] [--seed N] [--record DIR] [--json]``
     The shipped ``cutting`` scenario (sec. 4.2-4.3, ``amb_bringup.cutting_experiment``): at 100 and
     150 Hz spin, a circle bored at 0.8 and 1.25 times the turning cutter's stability lobe and a
@@ -456,6 +464,30 @@ def cutting_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def afc_experiment(args: argparse.Namespace) -> int:
+    """The shipped ``afc`` scenario with the AFC designed for the add-on pair's LQGi (ch. 5)."""
+    from amb_bringup.afc_experiment import afc_table, ensure_afc_design, plan_afc, print_afc_table
+
+    controller = Path(args.controller) if args.controller else default_addon_pair()[0]
+    afc_file = Path(args.afc) if args.afc else ensure_afc_design(controller)
+    import dataclasses
+
+    shipped = load_scenario(resolve_scenario("afc"))
+    scenario = plan_afc(dataclasses.replace(shipped, runs=tuple(dataclasses.replace(r, seed=args.seed)
+                                                                for r in shipped.runs)), afc_file)
+    done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
+                        addon_file=afc_file)
+    Ts = 1.0 / load_rig().sampling.rate_hz
+    rows = afc_table(scenario, done.graphs, afc_file, Ts)
+    print_afc_table(rows)
+    touchdown = {name: g.touchdown for name, g in done.graphs.items()}
+    if args.json:
+        print(json.dumps({"runs": rows, "touchdown": touchdown, "controller_file": str(controller),
+                          "afc_file": str(afc_file),
+                          **{k: done.result[k] for k in ("bag", "bags", "published") if k in done.result}}))
+    return 1 if any(touchdown.values()) else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = CliParser(prog="experiment", description="Experiments on the ROS graph.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
@@ -510,6 +542,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the scenario's spin speeds to run, Hz, comma-separated (default 100,150)")
     cut.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
     cut.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    af = sub.add_parser("afc", help="ch. 5: adaptive feedforward of the unbalance against the LQGi alone")
+    af.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
+    af.add_argument("--afc", help="AFC design file for it (default: `design afc`, made on first use)")
+    af.add_argument("--seed", type=int, default=0)
+    af.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
+    af.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     sw.add_argument("--second-controller", help="the other LQGi (default: designed from the same model)")
     sw.add_argument("--dwell", type=float, default=1.0, help="simulated seconds between swaps")
     fa.add_argument("--mode", default="repetitive", choices=addon_kinds(),  # amb_control.addons.registry
@@ -567,6 +605,16 @@ def run_command_line(argv: list[str] | None) -> int:
             if value and not Path(value).is_file():
                 raise UsageError(f"--{flag} {value}: no such file")
         return cutting_experiment(args)
+    if args.command == "afc":
+        if args.afc and not args.controller:
+            raise UsageError("--afc: goes with --controller (the AFC is designed for one LQGi)")
+        for flag in ("controller", "afc"):
+            value = getattr(args, flag)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{flag} {value}: no such file")
+        if not 0 <= args.seed <= 2**31 - 1:
+            raise UsageError("--seed must be in [0, 2147483647]")
+        return afc_experiment(args)
     if args.command in ("swap", "faults"):
         if not 0.2 <= args.settle <= 60.0:
             raise UsageError("--settle must be in [0.2, 60] s (the add-on and the residual settle)")

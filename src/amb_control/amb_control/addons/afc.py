@@ -171,8 +171,7 @@ def design_afc(model_file: str, controller_file: str, out: str, *, settings: Afc
         raise UsageError(f"--model {model_file}: not the model the controller {controller_file} was "
                          "designed from (its plant differs)")
     loop = CorrectionLoop.of_controller(cf)
-    nyquist = 0.5 / cf.Ts
-    top = min(nyquist, max(settings.harmonics) * settings.band_hz[1] * 1.25 + grid_step_hz)
+    top = 0.5 / cf.Ts * (1.0 - 1e-9)   # to Nyquist: any harmonic of any band the rig can spin to
     grids = {o: TransferGrid.of_loop(loop, o, grid_step_hz, top) for o in OBJECTIVES}
     interpolation = {o: grids[o].interpolation_error(loop, o) for o in OBJECTIVES}
     log(f"T (eq. 5.7) on {len(grids['u'].values)} nodes every {grid_step_hz:g} Hz to {top:g} Hz; "
@@ -182,9 +181,9 @@ def design_afc(model_file: str, controller_file: str, out: str, *, settings: Afc
     rig = open_rig(rig_file)
     grid = grids[settings.objective]
     speeds = [float(v) for v in speeds_hz]
-    if max(speeds) * max(settings.harmonics) > top:
-        raise UsageError(f"--speeds: {max(speeds):g} Hz times harmonic {max(settings.harmonics)} is beyond T's grid "
-                         f"(to {top:g} Hz, set by the band)")
+    if max(speeds) * max(settings.harmonics) > grids["u"].top_hz:
+        raise UsageError(f"--speeds: {max(speeds):g} Hz times harmonic {max(settings.harmonics)} is beyond "
+                         f"Nyquist ({grids['u'].top_hz:g} Hz)")
     gains: dict[str, dict[str, float]] = {c: {} for c in COUPLINGS}
     gains_true: dict[str, dict[str, float]] = {c: {} for c in COUPLINGS}
     times: dict[str, float | None] = {}

@@ -1,4 +1,4 @@
-"""The `amb_addon` node: the plug-in add-on controllers (ch. 3) beside the stabilizer.
+"""The `amb_addon` node: the add-on controllers (ch. 3 and 5) beside the stabilizer.
 
 For each /amb/sensors sample k it takes y_k and the reference r_k, steps the active add-on (the
 runtime object of its kind's plug-in, ``amb_control.addons``) and publishes the correction c_{k+1}
@@ -48,6 +48,12 @@ the new mode, ``rejected`` with the reason; ``change_reason`` set in the same at
 Health goes to /diagnostics about once a second: samples processed, late references, stale and
 refused inputs, switches, the active mode and file, the pairing (WARN when references were late or
 inputs refused since the last report, ERROR while an add-on is held by a refused pairing).
+
+A kind whose runtime reads the stabilizer's current (``AddonPlugin.needs_currents``: the AFC of ch.
+5 on e = u) gets it from /amb/currents: while such a kind runs or is asked for, sample k is
+answered only once u_k has arrived, as the offline loop computes c_{k+1} after u_k, and with the
+encoder angle and spin of the sensor sample (``amb_driver.closed_loop.LoopSample``). A non-finite
+current is refused and counted; past ``input_timeout_s`` it goes on with the held one.
 
 With ``reference_lockstep`` sample k is processed only once r_k has arrived (from the second sample
 on; the stabilizer's gate, ``amb_driver.framework.lockstep_gate``), so the add-on's error is the one

@@ -41,6 +41,10 @@ def executable_path(package: str, executable: str) -> Path:
     return path
 
 
+#: Words rcl's YAML reader takes for booleans: quoted when they are meant as strings.
+YAML_11_BOOLEANS = frozenset({"y", "n", "yes", "no", "on", "off", "true", "false"})
+
+
 def ros_parameter_value(value: Any) -> str:
     """A Python value as the YAML text `-p name:=value` expects."""
     if isinstance(value, bool):
@@ -49,9 +53,10 @@ def ros_parameter_value(value: Any) -> str:
         return repr(value)
     if isinstance(value, str):
         # `-p name:=value` parses value as YAML: quote what it would not read back as this string
-        # ("off" and "no" are booleans there, "1e-3" a number).
+        # ("off" and "no" are booleans there, "1e-3" a number; rcl's parser also takes the YAML 1.1
+        # booleans PyYAML reads as strings, "y" and "n" among them).
         try:
-            plain = yaml.safe_load(value) == value
+            plain = yaml.safe_load(value) == value and value.lower() not in YAML_11_BOOLEANS
         except yaml.YAMLError:
             plain = False
         return value if value and plain else "'" + value.replace("'", "''") + "'"
