@@ -32,7 +32,8 @@ import numpy as np
 
 from amb_control.addons.plugin import AddonPlugin, AddonRuntime, DesignOutcome, Progress
 from amb_control.afc import (COUPLINGS, OBJECTIVES, AdaptiveFeedforward, AfcSettings, CorrectionLoop,
-                             TransferGrid, convergence, first_unstable_spin, max_stable_gain)
+                             TransferGrid, convergence, first_unstable_spin, is_stable, max_stable_gain,
+                             sensitivity_peaks)
 from amb_control.errors import ControllerFileError, DesignError
 from amb_driver.framework.arguments import UsageError
 from amb_driver.framework.parameter_spec import ParameterSpec
@@ -155,6 +156,17 @@ def require_setting(design: AfcDesign, settings: AfcSettings, path="the design")
             f"throughout: lower afc.gain or narrow the band")
 
 
+def t_figures(T: np.ndarray) -> dict[str, Any]:
+    """Why a SISO law is stable or not at a frequency (sec. 5.4.1): the smallest real part of T's
+    eigenvalues (the averaged SISO law C' = -mu T C / 2 is stable iff it is positive), the phase of
+    T's diagonal against +-90 degrees, and the coupling the SISO form ignores (sigma_max of T's
+    off-diagonal part over that of its diagonal)."""
+    diag = np.diag(np.diag(T))
+    return {"min_real_eig_T": float(np.linalg.eigvals(T).real.min()),
+            "diagonal_phase_deg": [round(float(np.degrees(np.angle(d))), 2) for d in np.diag(T)],
+            "coupling": float(np.linalg.norm(T - diag, 2) / np.linalg.norm(diag, 2))}
+
+
 def design_afc(model_file: str, controller_file: str, out: str, *, settings: AfcSettings = DEFAULTS,
                grid_step_hz: float = 1.0, check_step_hz: float = 5.0,
                speeds_hz=tuple(range(5, 521, 5)), rig_file: str | None = None, log: Progress = lambda s: None) -> dict:
@@ -187,10 +199,22 @@ def design_afc(model_file: str, controller_file: str, out: str, *, settings: Afc
     gains: dict[str, dict[str, float]] = {c: {} for c in COUPLINGS}
     gains_true: dict[str, dict[str, float]] = {c: {} for c in COUPLINGS}
     times: dict[str, float | None] = {}
+    why: dict[str, dict[str, Any]] = {}
+    peaks: dict[str, dict[str, float]] = {}
     for spin in speeds:
         truth = rig.linearize(float(spin))
         rig_loop = CorrectionLoop.of(truth.A, truth.B, truth.C, truth.D, cf.Ac, cf.Bc, cf.Cc, cf.Ts)
         key = f"{spin:g}"
+        f0 = float(spin) * settings.harmonics[0]
+        why[key] = {**t_figures(grid.at(f0)),
+                    "min_real_eig_T_true": float(np.linalg.eigvals(rig_loop.response([f0], settings.objective)[0])
+                                                 .real.min())}
+        near = np.linspace(0.8 * f0, 1.2 * f0, 40)  # even: f0 itself, the internal model's pole, left out
+        if not settings.band_hz[0] <= spin <= settings.band_hz[1]:
+            near = near[:0]
+        if len(near) and is_stable(loop, grid, settings, float(spin)):
+            S, T = sensitivity_peaks(loop, grid, settings, float(spin), near)
+            peaks[key] = {"sensitivity": float(S.max()), "complementary": float(T.max())}
         for coupling in COUPLINGS:
             s = replace(settings, coupling=coupling)
             gains[coupling][key] = max_stable_gain(loop, grid, s, float(spin))
@@ -208,8 +232,8 @@ def design_afc(model_file: str, controller_file: str, out: str, *, settings: Afc
         "convergence_time_s": times,
         "siso_unstable_for_every_gain_hz": siso_unstable,
         "mimo_stable_where_siso_is_not_hz": [f for f in siso_unstable if gains["mimo"][f"{f:g}"] > 0.0],
-        "min_real_eig_T": {f"{s:g}": float(np.linalg.eigvals(grid.at(float(s) * settings.harmonics[0])).real.min())
-                           for s in speeds},
+        "min_real_eig_T": {k: v["min_real_eig_T"] for k, v in why.items()},
+        "T": why, "sensitivity_peaks": peaks,
     }
     metadata = {"design_figures": figures, "defaults": {
         "objective": settings.objective, "harmonics": list(settings.harmonics), "gain": settings.gain,
