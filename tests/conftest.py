@@ -43,11 +43,12 @@ def pytest_terminal_summary(terminalreporter, exitstatus):
 
 
 # Under pytest-xdist whole files are handed out in collection order, two at a time per worker: the
-# longest (one to four minutes of a worker each, measured on a 2-core machine) go first, so that
+# longest (one to five minutes of a worker each, measured on a 2-core machine) go first, so that
 # short files even out the end. The swap/fault runs and the identification pipeline open the two
 # workers; the files that reuse the recorded table 3 follow its first user. The rest keep their
 # order (the Makefile turns off xdist's reordering by test count, which put these last).
 LONG_FILES = (
+    "tests/amb_bringup/test_afc_experiment.py",
     "tests/amb_driver/test_swap_faults_cli.py",
     "tests/amb_ident/test_pipeline.py",
     "tests/amb_driver/test_recording.py",

@@ -236,12 +236,19 @@ class AdaptiveFeedforward:
         p = grid.values.shape[1]
         m = len(settings.harmonics)
         self._h = np.asarray(settings.harmonics, float)
-        self._minus_jh = -1j * self._h
-        self._plus_jh = 1j * self._h
+        self._harmonics = tuple(settings.harmonics)
+        self._rot = np.zeros((m, 1), complex)   # e^{-j h theta_k}
+        self._ahead = np.zeros(m, complex)      # e^{+j h theta_{k+1}}
+        self._step_re = np.zeros(2 * m * p)     # mu Ts T^H e, real and imaginary parts interleaved
+        self._step = self._step_re.view(complex).reshape(m, p)
+        self._c = np.zeros(p, complex)
+        self._c_re = self._c.real
         self._advance = TWO_PI * self.Ts
         self.weights = np.zeros((m, p), complex)
         self._spin = math.nan            # the spin of the cached map
-        self._M = np.zeros((m * p, p), complex)
+        # mu Ts T_h^H per harmonic, stacked, with each row's real and imaginary parts interleaved:
+        # its product with the real e_k, read as complex, is T^H e without a cast to complex
+        self._M = np.zeros((2 * m * p, p))
         self._node_key: tuple = ()
         self._n_nodes, self._grid_step = len(grid.values), grid.step_hz
         self._shape = (m, p)
@@ -271,7 +278,8 @@ class AdaptiveFeedforward:
             self._node_key = node
         alpha = np.array([n + 1 - v for n, v in zip(node, x)])
         # the same sum as gradient_map: N_{l+1} + alpha (N_l - N_{l+1}), times mu Ts
-        self._M = (self._upper + alpha[:, None, None] * self._step_to).reshape(self._M.shape)
+        M = (self._upper + alpha[:, None, None] * self._step_to).reshape(-1, self._M.shape[1])
+        self._M[0::2], self._M[1::2] = M.real, M.imag
         self._spin = spin
 
     def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
@@ -286,20 +294,25 @@ class AdaptiveFeedforward:
             e = self._e
             np.subtract(y, r, out=e)   # centering about the commanded position
         theta, spin = sample.encoder_angle, sample.spin_hz
+        rot, ahead = self._rot, self._ahead
+        ahead_angle = theta + self._advance * spin
+        for i, h in enumerate(self._harmonics):   # a few scalars: cheaper than numpy's exp
+            rot[i, 0] = complex(math.cos(h * theta), -math.sin(h * theta))
+            ahead[i] = complex(math.cos(h * ahead_angle), math.sin(h * ahead_angle))
         if self._lo <= spin <= self._hi:
             if spin != self._spin:
                 self._update_map(spin)
-            # C_h <- C_h - mu Ts T_h^H e e^{-j h theta} (eq. 5.11, 5.21, descending)
-            step = np.dot(self._M, e).reshape(self._shape)
-            step *= np.exp(self._minus_jh * theta)[:, None]
-            self.weights -= step
+            # C_h <- C_h - mu Ts T_h^H e e^{-j h theta} (eq. 5.11, 5.21, descending), in place
+            np.dot(self._M, e, out=self._step_re)
+            step = self._step          # the complex view of _step_re, (harmonics, p)
+            np.multiply(step, rot, out=step)
+            np.subtract(self.weights, step, out=self.weights)
         else:
             self.held_samples += 1
-        ahead = np.exp(self._plus_jh * (theta + self._advance * spin))
-        c = np.dot(ahead, self.weights).real   # eq. 5.12-5.13 at theta_{k+1}
+        np.dot(ahead, self.weights, out=self._c)   # eq. 5.12-5.13 at theta_{k+1}
         if out is None:
-            return c
-        out[:] = c
+            return self._c.real.copy()
+        out[:] = self._c_re
         return out
 
     def fourier_weights(self) -> tuple[np.ndarray, np.ndarray]:

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 
-from amb_driver.simulator import Simulator
+if TYPE_CHECKING:  # the add-on node imports LoopSample from here: not the simulator's scipy.signal
+    from amb_driver.simulator import Simulator
 
 
 @dataclass
