@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -200,7 +200,8 @@ class AfcSettings:
             raise DesignError(f"afc.gain: got {self.gain!r}; accepted: a finite number > 0")
         lo, hi = self.band_hz
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-            raise DesignError(f"afc band: got {lo:g} to {hi:g} Hz; accepted: 0 < low < high")
+            raise DesignError(f"afc.band_low_hz, afc.band_high_hz: got {lo:g} and {hi:g} Hz; accepted: "
+                              "0 < afc.band_low_hz < afc.band_high_hz")
 
     def frequencies(self, spin_hz: float) -> np.ndarray:
         return np.asarray(self.harmonics, float) * spin_hz
@@ -377,8 +378,7 @@ def convergence(loop: CorrectionLoop, grid: TransferGrid, settings: AfcSettings,
     ev = None
     # follow the AFC's poles from mu ~ 0 (where they sit on the internal model's) to mu
     for mu in np.geomspace(settings.gain * 1e-6, settings.gain, steps):
-        s = AfcSettings(settings.objective, settings.harmonics, float(mu), settings.coupling, settings.band_hz)
-        ev = np.linalg.eigvals(equivalent_loop(loop, grid, s, spin_hz))
+        ev = np.linalg.eigvals(equivalent_loop(loop, grid, replace(settings, gain=float(mu)), spin_hz))
         _, cols = linear_sum_assignment(np.abs(poles[:, None] - ev[None, :]))
         poles = ev[cols]
     rho = float(np.max(np.abs(ev)))
@@ -419,8 +419,7 @@ def max_stable_gain(loop: CorrectionLoop, grid: TransferGrid, settings: AfcSetti
     weights by their own size in one sample), 0 if it is unstable at 1e-3 1/s already: unstable
     for every gain there."""
     def stable(mu: float) -> bool:
-        return is_stable(loop, grid, AfcSettings(settings.objective, settings.harmonics, mu, settings.coupling,
-                                                 settings.band_hz), spin_hz)
+        return is_stable(loop, grid, replace(settings, gain=mu), spin_hz)
     lo, hi = 1e-3, 1e6
     if not stable(lo):
         return 0.0
