@@ -191,3 +191,12 @@ def test_at_55_hz_the_negative_stiffness_bounds_the_housing_reduction(afc):
     housing = _db(lock_in(h1[last], a1[last]), lock_in(h0[last], a0[last]))
     print(f"55 Hz: current {np.round(current, 1)} dB, housing {np.round(housing, 1)} dB")
     assert current.max() <= -25.0 and -20.0 < housing.max() < -10.0, (current, housing)
+
+
+def test_the_analysis_figure_is_drawn(afc, tmp_path):
+    """``design afc --plot``: fig. 5.3 as this rig has it, from the design's figures (the gaps where
+    no gain is stable are NaN, not zeros on a log axis)."""
+    from amb_control.addon_plots import plot_afc_analysis
+
+    path = plot_afc_analysis(afc["figures"], tmp_path / "afc.png")
+    assert path.stat().st_size > 20_000

@@ -1,12 +1,14 @@
 """``experiment afc`` (ch. 5): the shipped ``afc`` scenario with the AFC's design file filled in, and
 the levels of each AFC run against the LQGi alone's.
 
-Every level is a synchronous component: the lock-in of the signal at a harmonic of the encoder
+The runs are ``RunArrays``: a graph run's (``GraphRun.arrays``) or a recorded bag's, the same
+figures from either. Every level is a synchronous component: the lock-in of the signal at a harmonic of the encoder
 angle over whole revolutions (``amb_control.afc.lock_in``), per axis, the worst axis reported, in dB
 of the AFC run against the LQGi run beside it (negative is lower). The steady runs are measured over
 their last 0.5 s; the run-up in windows of 0.1 s from the start of the ramp, each at its mean spin;
 the convergence time from the AFC's switch-on (``decay_rate``), against the LTI equivalent's
-(``amb_control.afc.convergence``) for the setting that ran.
+(``amb_control.afc.convergence``) for the setting that ran, and its levels over its last 0.2 s
+against the 0.2 s before the switch (the same run: the LQGi alone until then).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from amb_bringup.graph_run import GraphRun
+from amb_bringup.run_metrics import RunArrays
 from amb_bringup.scenario import Scenario, ScenarioError
 
 #: AFC run -> the LQGi run it is compared with.
@@ -72,20 +74,31 @@ def _db(afc: np.ndarray, lqgi: np.ndarray) -> float:
     return float(np.max(20.0 * np.log10(afc / lqgi)))
 
 
-def steady_levels(afc: GraphRun, lqgi: GraphRun, harmonics=(1,), Ts: float = 1e-4) -> dict[str, float]:
+#: The levels reported, and the RunArrays field each is measured on.
+LEVELS = (("sync_current_db", "currents"), ("housing_accel_db", "housing_accel"), ("sync_position_db", "positions"))
+
+
+def levels_db(afc: RunArrays, lqgi: RunArrays, span: slice, lqgi_span: slice | None = None,
+              harmonic: int = 1) -> dict[str, float]:
+    """Every level of ``LEVELS`` of ``afc`` over ``span`` against ``lqgi`` over ``lqgi_span``
+    (default the same), at ``harmonic``; keys with ``_<h>x`` beyond the first."""
+    suffix = "" if harmonic == 1 else f"_{harmonic}x"
+    other = span if lqgi_span is None else lqgi_span
+    return {key + suffix: _db(_levels(getattr(afc, field), afc.encoder_angle, span, harmonic),
+                              _levels(getattr(lqgi, field), lqgi.encoder_angle, other, harmonic))
+            for key, field in LEVELS}
+
+
+def steady_levels(afc: RunArrays, lqgi: RunArrays, harmonics=(1,), Ts: float = 1e-4) -> dict[str, float]:
     n = len(afc.samples)
     span = slice(n - int(round(STEADY_S / Ts)), n)
     out: dict[str, float] = {}
     for h in harmonics:
-        suffix = "" if h == 1 else f"_{h}x"
-        for key, field in (("sync_current_db", "currents"), ("housing_accel_db", "housing_accel"),
-                           ("sync_position_db", "positions")):
-            out[key + suffix] = _db(_levels(getattr(afc, field), afc.encoder_angle, span, h),
-                                    _levels(getattr(lqgi, field), lqgi.encoder_angle, span, h))
+        out.update(levels_db(afc, lqgi, span, harmonic=h))
     return out
 
 
-def run_up_levels(afc: GraphRun, lqgi: GraphRun, ramp_from: int, Ts: float) -> dict[str, Any]:
+def run_up_levels(afc: RunArrays, lqgi: RunArrays, ramp_from: int, Ts: float) -> dict[str, Any]:
     """Per window of ``WINDOW_S`` from ``ramp_from``: the spin and the levels; the worst above
     ``RUN_UP_FROM_HZ`` and the lowest spin from which every window is 20 dB down or more."""
     width = int(round(WINDOW_S / Ts))
@@ -95,26 +108,21 @@ def run_up_levels(afc: GraphRun, lqgi: GraphRun, ramp_from: int, Ts: float) -> d
         spin = float(np.mean(lqgi.spin_hz[span]))
         if spin < RUN_UP_FROM_HZ:
             continue
-        rows.append({"spin_hz": spin,
-                     "housing_accel_db": _db(_levels(afc.housing_accel, afc.encoder_angle, span),
-                                             _levels(lqgi.housing_accel, lqgi.encoder_angle, span)),
-                     "sync_current_db": _db(_levels(afc.currents, afc.encoder_angle, span),
-                                            _levels(lqgi.currents, lqgi.encoder_angle, span))})
+        rows.append({"spin_hz": spin, **levels_db(afc, lqgi, span)})
     if not rows:
         raise ScenarioError(f"run-up: no window of {WINDOW_S:g} s above {RUN_UP_FROM_HZ:g} Hz")
     above = [r["spin_hz"] for i, r in enumerate(rows) if all(x["housing_accel_db"] <= -20.0 for x in rows[i:])]
-    return {"housing_accel_db": max(r["housing_accel_db"] for r in rows),
-            "sync_current_db": max(r["sync_current_db"] for r in rows),
+    return {**{key: max(r[key] for r in rows) for key, _ in LEVELS},
             "housing_20db_from_hz": above[0] if above else None, "windows": rows}
 
 
-def convergence_levels(run: GraphRun, design_file: Path, values: dict, Ts: float) -> dict[str, Any]:
+def convergence_levels(run: RunArrays, design_file: Path, values: dict, Ts: float) -> dict[str, Any]:
     """The convergence after the AFC went live (its ``applied`` switch event): the measured time
     (ln 20 over ``decay_rate`` of the synchronous current) and the LTI equivalent's at the mean spin."""
     from amb_control.addons.afc import PLUGIN, load_afc_design, settings_of
     from amb_control.afc import convergence, decay_rate
 
-    live = [k for k, node, event, *_ in run.switches or [] if node == "amb_addon" and event == "applied"]
+    live = [e.sample for e in run.switches if e.node == "amb_addon" and e.event == "applied"]
     if not live:
         raise ScenarioError("afc/convergence_200: the add-on never switched to afc (no applied event)")
     start = int(live[-1])
@@ -128,11 +136,10 @@ def convergence_levels(run: GraphRun, design_file: Path, values: dict, Ts: float
     after = slice(len(run.samples) - int(round(0.2 / Ts)), len(run.samples))
     return {"convergence_time_s": math.log(20.0) / rate if rate > 0 else None,
             "convergence_time_predicted_s": predicted.time_s, "live_from_sample": start,
-            "sync_current_db": _db(_levels(run.currents, run.encoder_angle, after),
-                                   _levels(run.currents, run.encoder_angle, before))}
+            **levels_db(run, run, after, before)}   # its last 0.2 s against the 0.2 s before it went live
 
 
-def afc_table(scenario: Scenario, graphs: dict[str, GraphRun], afc_file: Path, Ts: float) -> dict[str, dict]:
+def afc_table(scenario: Scenario, graphs: dict[str, RunArrays], afc_file: Path, Ts: float) -> dict[str, dict]:
     """The ``runs`` of ``experiment afc --json`` (module docstring), keyed by the issue's names."""
     from amb_control.addons.afc import parse_harmonics
 

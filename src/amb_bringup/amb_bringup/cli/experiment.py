@@ -478,7 +478,7 @@ def afc_experiment(args: argparse.Namespace) -> int:
     done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
                         addon_file=afc_file)
     Ts = 1.0 / load_rig().sampling.rate_hz
-    rows = afc_table(scenario, done.graphs, afc_file, Ts)
+    rows = afc_table(scenario, {name: g.arrays(Ts) for name, g in done.graphs.items()}, afc_file, Ts)
     print_afc_table(rows)
     touchdown = {name: g.touchdown for name, g in done.graphs.items()}
     if args.json:

@@ -10,7 +10,7 @@ equivalent (eq. 5.15-5.19) must be stable at every spin of its band, checked eve
 and the add-on node rejects the change. Outside the band the weights are held.
 
 ``design afc --model M --controller K [--objective u|y] [--harmonics 1,2] [--gain MU]
-[--band 30:520] [--speeds 5:520:5] [--grid-step-hz 1] --out F [--json]`` prints, per frequency of the analysis grid,
+[--band 30:520] [--speeds 5:520:5] [--grid-step-hz 1] [--plot F.png] --out F [--json]`` prints, per frequency of the analysis grid,
 the largest stable gain of the MIMO and the SISO law on the identified model (``max_stable_gain``)
 and on the rig's true linearization at that spin (``max_stable_gain_true``: the SISO verdict
 follows the sign of Re eig T, which the gyroscopic rig shares with the model), and the
@@ -280,6 +280,7 @@ class AfcPlugin(AddonPlugin):
         parser.add_argument("--speeds", default="5:520:5",
                             help="spins (Hz) of the reported largest stable gains, start:stop:step or a list")
         parser.add_argument("--rig", help="rig YAML file of the true linearization (default: the built-in spindle)")
+        parser.add_argument("--plot", help="write fig. 5.3 as this rig has it (largest stable gains) to this image")
 
     def design(self, args: argparse.Namespace, log: Progress) -> DesignOutcome:
         try:
@@ -303,6 +304,9 @@ class AfcPlugin(AddonPlugin):
         result = design_afc(args.model, args.controller, args.out, settings=settings,
                             grid_step_hz=args.grid_step_hz, check_step_hz=args.check_step_hz,
                             speeds_hz=speeds, rig_file=args.rig, log=log)
+        if args.plot:
+            from amb_control.addon_plots import plot_afc_analysis
+            result["plot"] = str(plot_afc_analysis(result, args.plot))
         unstable = result["siso_unstable_for_every_gain_hz"]
         text = (f"afc design written to {result['addon_file']}: MIMO on {settings.objective} at gain "
                 f"{settings.gain:g} 1/s stable over {lo:g}-{hi:g} Hz; SISO unstable for every gain at "
