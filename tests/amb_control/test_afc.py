@@ -200,3 +200,21 @@ def test_the_analysis_figure_is_drawn(afc, tmp_path):
 
     path = plot_afc_analysis(afc["figures"], tmp_path / "afc.png")
     assert path.stat().st_size > 20_000
+
+
+def test_the_fault_monitor_sees_the_afc_loop_as_clean_as_the_lqgi_alone(afc, addon_file):
+    """The monitor's residual (sec. 4.4) on a clean run at 500 Hz peaks no higher with the AFC on
+    (its default setting) than with the LQGi alone, within 10 %: the monitor's calibrated
+    threshold holds with the AFC, so its fallback is not set off by the AFC itself (measured:
+    2.51 against 2.50 um)."""
+    from amb_control.controller_file import load_controller
+    from amb_control.fault_calibration import Condition, clean_peak
+    from amb_control.fault_detection import ResidualDesign, ResidualSettings
+
+    controller = str(afc["controller"])
+    design = ResidualDesign.from_controller_file(load_controller(controller))
+    condition = Condition("spin", 500.0)
+    alone = clean_peak(load_rig(), controller, design, ResidualSettings(), condition, 10000, 5)
+    with_afc = clean_peak(load_rig(), controller, design, ResidualSettings(), condition, 10000, 5,
+                          afc["design"], "afc")
+    assert with_afc <= 1.1 * alone, (with_afc, alone)
