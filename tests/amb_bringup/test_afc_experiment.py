@@ -11,7 +11,9 @@ still passes k_s x of the unbalance response to the housing, 16 dB down at a ste
 from __future__ import annotations
 
 import json
+import math
 
+import numpy as np
 import pytest
 
 from amb_driver.framework.node_processes import executable_path
@@ -51,3 +53,25 @@ def test_afc_on_the_graph(afc_result):
     assert run_up["housing_accel_db"] <= -10.0, run_up
     above_200 = [w["housing_accel_db"] for w in run_up["windows"] if w["spin_hz"] >= 200.0]
     assert max(above_200) <= -30.0, above_200
+
+
+def test_the_reports_weights_are_the_corrections_fourier_coefficients(tmp_path):
+    """The report's fig. 5.10 reads the weights back from the published correction: for
+    c = a sin(theta) + b cos(theta) at a constant spin, each revolution gives back a and b (to 1e-9
+    of their size: one revolution is whole to a sample, 50 samples at 200 Hz), and the figure is drawn."""
+    from amb_bringup.run_metrics import RunArrays
+    from amb_bringup.run_report import RunSummary, fourier_weights, plot_afc
+
+    n, Ts = 2000, 1e-4
+    angle = (2 * math.pi * 200.0 * Ts * np.arange(n)) % (2 * math.pi)
+    a, b = 3e-4, -1e-4
+    corrections = np.zeros((n, 4))
+    corrections[:, 0] = a * np.sin(angle) + b * np.cos(angle)
+    arrays = RunArrays(np.arange(n), np.zeros((n, 4)), np.zeros((n, 4)), np.zeros((n, 4)), corrections,
+                       np.zeros((n, 2)), np.full(n, 200.0), Ts, encoder_angle=angle,
+                       housing_accel=np.zeros((n, 2)))
+    t, wa, wb = fourier_weights(arrays)
+    assert len(t) == 38 and np.allclose(wa, a, rtol=1e-9) and np.allclose(wb, b, rtol=1e-9)
+    summary = RunSummary(name="afc/test", bag=tmp_path, description={}, samples=n, received=n, touchdown=False,
+                         spin_hz=200.0, settle_samples=0, labels={}, metrics={}, problems=[], sample_time_s=Ts)
+    assert plot_afc(summary, arrays, tmp_path / "afc.png").stat().st_size > 20_000

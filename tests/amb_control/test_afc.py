@@ -218,3 +218,4 @@ def test_the_fault_monitor_sees_the_afc_loop_as_clean_as_the_lqgi_alone(afc, add
     with_afc = clean_peak(load_rig(), controller, design, ResidualSettings(), condition, 10000, 5,
                           afc["design"], "afc")
     assert with_afc <= 1.1 * alone, (with_afc, alone)
+

@@ -331,15 +331,16 @@ def fourier_weights(arrays: RunArrays, axis: int = 0, harmonic: int = 1) -> tupl
     """The AFC's weights of fig. 5.10 from what it published: per revolution, the sine and cosine
     coefficients (a, b of eq. 5.6, m) of its correction on ``axis`` at ``harmonic`` times the
     encoder angle; returns the revolutions' mid times (s), a and b."""
+    from amb_control.afc import synchronous_phasor
+
     angle = np.nan_to_num(arrays.encoder_angle, nan=0.0)
     starts = np.flatnonzero(np.diff(angle) < -np.pi) + 1
-    t, a, b = [], [], []
+    t, phasors = [], []
     for lo, hi in zip(starts[:-1], starts[1:]):
-        c, th = arrays.corrections[lo:hi, axis], harmonic * angle[lo:hi]
         t.append(0.5 * (lo + hi) * arrays.Ts)
-        a.append(2.0 / len(th) * np.sum(c * np.sin(th)))
-        b.append(2.0 / len(th) * np.sum(c * np.cos(th)))
-    return np.array(t), np.array(a), np.array(b)
+        phasors.append(synchronous_phasor(arrays.corrections[lo:hi, axis], angle[lo:hi], harmonic)[0])
+    phasors = np.array(phasors)
+    return np.array(t), -phasors.imag, phasors.real   # b - j a
 
 
 def plot_afc(run: RunSummary, arrays: RunArrays, path: Path) -> Path:

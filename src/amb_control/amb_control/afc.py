@@ -446,12 +446,19 @@ def sensitivity_peaks(loop: CorrectionLoop, grid: TransferGrid, settings: AfcSet
     return np.linalg.norm(S, ord=2, axis=(1, 2)), np.linalg.norm(np.eye(loop.p) - S, ord=2, axis=(1, 2))
 
 
-def lock_in(signal: np.ndarray, angle: np.ndarray, harmonic: int = 1) -> np.ndarray:
-    """The amplitude of each column's component at ``harmonic`` times the encoder angle:
-    ``|2/N sum x_k e^{-j h theta_k}|`` (a lock-in over the samples given, whole revolutions)."""
+def synchronous_phasor(signal: np.ndarray, angle: np.ndarray, harmonic: int = 1) -> np.ndarray:
+    """Each column's component at ``harmonic`` times the encoder angle as the phasor
+    ``2/N sum x_k e^{-j h theta_k}`` over the samples given (whole revolutions): ``b - j a`` for
+    ``x = a sin(h theta) + b cos(h theta)``, the convention of the weights (eq. 5.6)."""
     x = np.asarray(signal, float)
     rot = np.exp(-1j * harmonic * np.asarray(angle, float))
-    return np.abs(2.0 / len(rot) * (rot @ x.reshape(len(rot), -1)))
+    return 2.0 / len(rot) * (rot @ x.reshape(len(rot), -1))
+
+
+def lock_in(signal: np.ndarray, angle: np.ndarray, harmonic: int = 1) -> np.ndarray:
+    """The amplitude of each column's component at ``harmonic`` times the encoder angle (a lock-in
+    over the samples given, whole revolutions): ``|synchronous_phasor|``."""
+    return np.abs(synchronous_phasor(signal, angle, harmonic))
 
 
 def whole_revolutions(angle: np.ndarray) -> slice:

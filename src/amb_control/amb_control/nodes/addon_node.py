@@ -222,7 +222,7 @@ class AddonNode(Node):
     def _gate_currents(self) -> None:
         """Wait for u_k before answering sample k while the add-on running or asked for reads it
         (``AddonPlugin.needs_currents``: the AFC on u), as the offline loop computes it."""
-        configs = [self.config] + ([self._pending[0]] if getattr(self, "_pending", None) else [])
+        configs = [self.config] + ([self._pending[0]] if self._pending is not None else [])
         currents = self.gate["currents"]
         currents.lockstep = currents.waiting = any(c.plugin is not None and c.plugin.needs_currents
                                                    for c in configs)
