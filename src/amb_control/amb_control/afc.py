@@ -212,8 +212,8 @@ def gradient_map(grid: TransferGrid, settings: AfcSettings, freqs_hz, Ts: float)
     of ``freqs_hz``: ``mu Ts T^H / sigma_max(T)^2`` (MIMO) or ``mu Ts I / sigma_max(T)`` (SISO,
     eq. 5.14), interpolated between the grid's nodes (eq. 5.22). The normalization by sigma_max(T)
     makes mu a rate in 1/s whatever the objective (T in A/m for u, m/m for y) and the spin: this
-    rig's T falls 14-fold from 100 to 500 Hz, so an unnormalized mu stable at 50 Hz converges 200
-    times slower at 500 Hz. At one frequency it is a positive factor on mu, so no verdict of sec.
+    rig's sigma_max(T_u) falls 12-fold from 100 to 500 Hz, so an unnormalized mu adapts about 150
+    times slower at 500 Hz than at 100 Hz. At one frequency it is a positive factor on mu, so no verdict of sec.
     5.4 changes. ``(len(freqs), p, p)``."""
     return grid.gradient_at(freqs_hz, settings.coupling) * (settings.gain * Ts)
 

@@ -162,7 +162,7 @@ def t_figures(T: np.ndarray) -> dict[str, Any]:
     T's diagonal against +-90 degrees, and the coupling the SISO form ignores (sigma_max of T's
     off-diagonal part over that of its diagonal)."""
     diag = np.diag(np.diag(T))
-    return {"min_real_eig_T": float(np.linalg.eigvals(T).real.min()),
+    return {"min_real_eig_T": float(np.linalg.eigvals(T).real.min()), "sigma_max": float(np.linalg.norm(T, 2)),
             "diagonal_phase_deg": [round(float(np.degrees(np.angle(d))), 2) for d in np.diag(T)],
             "coupling": float(np.linalg.norm(T - diag, 2) / np.linalg.norm(diag, 2))}
 
