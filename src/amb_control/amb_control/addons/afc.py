@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from amb_control.addons.plugin import AddonPlugin, AddonRuntime, DesignOutcome, Progress
+from amb_control.addons.plugin import AddonPlugin, AddonRuntime, DesignOutcome, Progress, load_design_pair
 from amb_control.afc import (COUPLINGS, OBJECTIVES, AdaptiveFeedforward, AfcSettings, CorrectionLoop,
                              TransferGrid, convergence, first_unstable_spin, is_stable, max_stable_gain,
                              sensitivity_peaks)
@@ -173,15 +173,10 @@ def design_afc(model_file: str, controller_file: str, out: str, *, settings: Afc
     """Design the AFC for the LQGi loop of ``controller_file`` on ``model_file``, write ``out``,
     return the figures (module docstring)."""
     from amb_control.analysis import open_rig
-    from amb_control.stabilizer import file_sha256, load_controller_checked
-    from amb_ident.model_file import load_model
+    from amb_control.stabilizer import file_sha256
 
     started = time.monotonic()
-    cf = load_controller_checked(controller_file)
-    model = load_model(model_file, expected_Ts=cf.Ts)
-    if model.plant.nstates != cf.plant.nstates or not np.allclose(model.plant.A, cf.plant.A):
-        raise UsageError(f"--model {model_file}: not the model the controller {controller_file} was "
-                         "designed from (its plant differs)")
+    cf, model = load_design_pair(model_file, controller_file)
     loop = CorrectionLoop.of_controller(cf)
     top = 0.5 / cf.Ts * (1.0 - 1e-9)   # to Nyquist: any harmonic of any band the rig can spin to
     grids = {o: TransferGrid.of_loop(loop, o, grid_step_hz, top) for o in OBJECTIVES}

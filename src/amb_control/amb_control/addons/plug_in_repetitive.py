@@ -36,7 +36,7 @@ from amb_control.addon_analysis import addon_feedback_controller, analyze_addon,
 from amb_control.addon_file import (AddonDesign, AddonFileError, load_addon_design, require_robust_model,
                                     save_addon_design)
 from amb_control.addon_runtime import RepetitiveAddon
-from amb_control.addons.plugin import AddonPlugin, AddonRuntime, DesignOutcome, Progress
+from amb_control.addons.plugin import AddonPlugin, AddonRuntime, DesignOutcome, Progress, load_design_pair
 from amb_control.addons.registry import addon_plugin
 from amb_control.internal_model import InternalModel
 from amb_control.inversion import InversionFilter, InversionSettings, design_inversion
@@ -67,19 +67,14 @@ def design_addon(kind: str, model_file: str, controller_file: str, out: str, *,
     add-on file are reused, provided it was designed for the same LQGi loop."""
     from amb_control.analysis import closed_loop_spectral_radius, current_to_sensor_block, rig_truth
     from amb_control.errors import DesignError
-    from amb_control.stabilizer import file_sha256, load_controller_checked
-    from amb_ident.model_file import load_model
+    from amb_control.stabilizer import file_sha256
 
     plugin = addon_plugin(kind)
     if not isinstance(plugin, InternalModelPlugin):
         raise UsageError(f"{kind}: not an add-on of the plug-in repetitive family (no internal model on F)")
 
     started = time.monotonic()
-    cf = load_controller_checked(controller_file)
-    model = load_model(model_file, expected_Ts=cf.Ts)
-    if model.plant.nstates != cf.plant.nstates or not np.allclose(model.plant.A, cf.plant.A):
-        raise UsageError(f"--model {model_file}: not the model the controller {controller_file} was "
-                         "designed from (its plant differs)")
+    cf, model = load_design_pair(model_file, controller_file)
     if model.error_bound is None:
         # The robust peak the file records is what the add-on node checks before the design goes
         # live; without W_r it would be T unscaled, not the condition of eq. 3.8.

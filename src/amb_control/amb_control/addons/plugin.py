@@ -114,3 +114,18 @@ class AddonPlugin(ABC):
     def runtime(self, design: Any, values: Mapping[str, Any]) -> AddonRuntime:
         """The runtime object for ``design``, from rest; ``values`` are this kind's ``parameters``
         by their spec names."""
+
+
+def load_design_pair(model_file: str, controller_file: str):
+    """What every add-on design starts from: the LQGi controller file, checked, and the model file
+    it was designed from at its sample time; ``UsageError`` when the model is not that controller's."""
+    from amb_control.stabilizer import load_controller_checked
+    from amb_driver.framework.arguments import UsageError
+    from amb_ident.model_file import load_model
+
+    cf = load_controller_checked(controller_file)
+    model = load_model(model_file, expected_Ts=cf.Ts)
+    if model.plant.nstates != cf.plant.nstates or not np.allclose(model.plant.A, cf.plant.A):
+        raise UsageError(f"--model {model_file}: not the model the controller {controller_file} was "
+                         "designed from (its plant differs)")
+    return cf, model

@@ -363,32 +363,26 @@ class AddonNode(Node):
     # --- per sample -----------------------------------------------------------------------------
 
     def _on_reference(self, raw: bytes) -> None:
-        decoded = decode_or_report(unpack_reference, raw, "PositionReference", self.get_logger())
-        if decoded is None:
-            self.refused_inputs += 1
-            return
-        sample, positions = decoded
-        v = np.array(positions)
-        if not np.all(np.isfinite(v)):
-            self.refused_inputs += 1
-            self.get_logger().warning(f"refused reference for sample {sample}: values must be "
-                                      f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
-            return
-        self._run(self.gate.put("reference", sample, v))
+        self._on_gated_input(raw, "reference", unpack_reference, "PositionReference")
 
     def _on_currents(self, raw: bytes) -> None:
-        decoded = decode_or_report(unpack_currents, raw, "CoilCurrents", self.get_logger())
+        self._on_gated_input(raw, "currents", unpack_currents, "CoilCurrents")
+
+    def _on_gated_input(self, raw: bytes, name: str, decode, type_name: str) -> None:
+        """A per-sample input of the gate (r_k, u_k): decoded, refused and counted if malformed or
+        not finite, else put in for its sample."""
+        decoded = decode_or_report(decode, raw, type_name, self.get_logger())
         if decoded is None:
             self.refused_inputs += 1
             return
-        sample, currents = decoded
-        v = np.array(currents)
+        sample, values = decoded
+        v = np.array(values)
         if not np.all(np.isfinite(v)):
             self.refused_inputs += 1
-            self.get_logger().warning(f"refused currents for sample {sample}: values must be "
+            self.get_logger().warning(f"refused {name} for sample {sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return
-        self._run(self.gate.put("currents", sample, v))
+        self._run(self.gate.put(name, sample, v))
 
     def _on_sensors(self, raw: bytes) -> None:
         decoded = decode_or_report(unpack_sensor_sample, raw, "BearingSensors", self.get_logger())

@@ -41,8 +41,9 @@ def executable_path(package: str, executable: str) -> Path:
     return path
 
 
-#: Words rcl's YAML reader takes for booleans: quoted when they are meant as strings.
-YAML_11_BOOLEANS = frozenset({"y", "n", "yes", "no", "on", "off", "true", "false"})
+#: Words rcl's YAML reader takes for booleans that PyYAML reads back as strings (it already
+#: refuses "yes", "off" and the like): quoted when they are meant as strings.
+YAML_11_BOOLEANS = frozenset({"y", "n"})
 
 
 def ros_parameter_value(value: Any) -> str:
