@@ -23,6 +23,7 @@ ADDON_PLUGINS = [
     "peak = amb_control.addons.peak:PLUGIN",
     "phase_comp = amb_control.addons.phase_comp:PLUGIN",
     "afc = amb_control.addons.afc:PLUGIN",
+    "adaptive_im = amb_control.addons.adaptive_im:PLUGIN",
 ]
 
 setup(

@@ -182,18 +182,20 @@ class InversionFilter:
 
 
 def model_matching_plant(G: control.StateSpace, preview: int, alpha: float,
-                         weight_taps) -> control.StateSpace:
+                         weight, floor: float = 0.0) -> control.StateSpace:
     """The generalized plant of fig. 3.3: inputs ``[w; u]``, outputs ``[e; alpha u; y]``.
 
     ``y = W w`` is what F sees, ``u = F y`` its output, ``e = z^-m W w - G u``; so the closed loop
     from w is ``[(z^-m I - G F) W; alpha F W]``, eq. 3.5 with the causal weight ``W = z^-Nq q``
-    (``|W| = |q|``).
-    """
+    (``|W| = |q|``; ``weight`` its taps) or, for the band-limited inversion of eq. 6.5, a band-pass
+    (``weight`` a SISO state space). ``floor > 0`` adds an unweighted input ``w_2`` to what F sees,
+    ``y = W w + floor w_2``, which also penalizes ``floor [G F; alpha F]`` at every frequency: F
+    tends to 0 where W is small (eq. 6.5's "F ~ 0 else")."""
     import control
 
     Ts = G.dt
     p = G.noutputs
-    Wq = fir_state_space(weight_taps, Ts, p)
+    Wq = (diagonal(weight, p) if isinstance(weight, control.StateSpace) else fir_state_space(weight, Ts, p))
     Dl = delay_state_space(preview, Ts, p)
     Aq, Bq, Cq, Dq = (np.asarray(x, float) for x in (Wq.A, Wq.B, Wq.C, Wq.D))
     Ad, Bd, Cd, Dd = (np.asarray(x, float) for x in (Dl.A, Dl.B, Dl.C, Dl.D))
@@ -205,7 +207,19 @@ def model_matching_plant(G: control.StateSpace, preview: int, alpha: float,
                   [Z((ng, nq)), Z((ng, nd)), Ag]])
     B = np.block([[Bq, Z((nq, p))], [Bd @ Dq, Z((nd, p))], [Z((ng, p)), Bg]])
     C = np.block([[Dd @ Cq, Cd, -Cg], [Z((p, nq + nd + ng))], [Cq, Z((p, nd + ng))]])
-    D = np.block([[Dd @ Dq, Z((p, p))], [Z((p, p)), alpha * np.eye(p)], [Dq, Z((p, p))]])
+    a0 = 0.0 if isinstance(alpha, control.StateSpace) else alpha
+    D = np.block([[Dd @ Dq, Z((p, p))], [Z((p, p)), a0 * np.eye(p)], [Dq, Z((p, p))]])
+    if isinstance(alpha, control.StateSpace):  # a frequency-dependent weight W_u on u: [e; W_u u; y]
+        Wu = diagonal(alpha, p)
+        Au, Bu, Cu, Du = (np.asarray(x, float) for x in (Wu.A, Wu.B, Wu.C, Wu.D))
+        nu, n0 = Au.shape[0], A.shape[0]
+        A = np.block([[A, Z((n0, nu))], [Z((nu, n0)), Au]])
+        B = np.vstack([B, np.hstack([Z((nu, p)), Bu])])
+        C = np.hstack([C, np.vstack([Z((p, nu)), Cu, Z((p, nu))])])
+        D[p:2 * p, p:] = Du
+    if floor > 0.0:  # w_2 enters y only, just before u
+        B = np.hstack([B[:, :p], Z((B.shape[0], p)), B[:, p:]])
+        D = np.hstack([D[:, :p], np.vstack([Z((2 * p, p)), floor * np.eye(p)]), D[:, p:]])
     return control.ss(A, B, C, D, Ts)
 
 
