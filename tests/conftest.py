@@ -183,3 +183,17 @@ def recorded_table3(addon_file, tmp_path_factory):
                 "n_samples": round((settle_s + duration_s) * rate_hz)}
 
     return built_once(tmp_path_factory, "table3", build)
+
+
+@pytest.fixture(scope="session")
+def adaptive_im_file(addon_file, tmp_path_factory):
+    """The adaptive internal model's design (ch. 6) for the add-on pair's LQGi: F of eq. 6.5 by
+    band-limited model matching, the observer of eq. 6.6, eq. 6.4 over 30-300 Hz for two notches."""
+    from amb_control.addons.adaptive_im import design_adaptive_im
+
+    def build(d):
+        out = d / "adaptive_im.npz"
+        figures = design_adaptive_im(str(addon_file["model"]), str(addon_file["controller"]), str(out))
+        return {"path": out, "figures": figures}
+
+    return built_once(tmp_path_factory, "adaptive_im", build)

@@ -15,7 +15,7 @@ This module builds L exactly for any m: each notch ``N_i / D_i`` is replaced by
 ``H~_i = 1 + z^-(m+1) S_i``, ``S_i = (a_i + b_i z^-1) / D_i``; the zeros of N_i (the notch at w_i)
 stay, and ``L = 1 - prod H~_i`` has relative degree m + 1 by construction. For m = 0 and one notch
 this is eq. 6.1-6.3 exactly. With ``U_j = sin((j + 1) w) / sin w`` the series is
-``q_j = U_j - 2 rho cos w U_(j-1) + rho^2 U_(j-2)``, and ``a = -q_(m+1)``, ``b = q_m - d_(m+2)``
+``q_j = U_j - 2 rho cos w U_(j-1) + rho^2 U_(j-2)`` (U_j = 0 for j < 0), and ``a = -q_(m+1)``, ``b = q_m - d_(m+2)``
 (d the coefficients of D), so a frequency update costs a few sines. Off the notches Q changes |L| by
 a few per cent at this rig's m = 10 (docs/architecture.md has the figures).
 
@@ -67,7 +67,7 @@ def lookahead_section(w: float, rho: float, m: int) -> tuple[float, float]:
     c = math.cos(w)
 
     def U(j: int) -> float:
-        return math.sin((j + 1) * w) / s if j >= -1 else -1.0  # U_-1 = 0, U_-2 = -1
+        return math.sin((j + 1) * w) / s if j >= 0 else 0.0  # the series of 1 / N starts at j = 0
 
     def q(j: int) -> float:
         return U(j) - 2.0 * rho * c * U(j - 1) + rho * rho * U(j - 2)
