@@ -293,6 +293,10 @@ class AdaptiveInternalModel:
     def std_hz(self) -> np.ndarray:
         return self._estimator.std_hz if self._estimator is not None else np.zeros(self._n)
 
+    def estimates(self) -> dict[str, np.ndarray]:
+        """What the add-on node publishes of this model (``ESTIMATES_TOPIC``, diagnostics)."""
+        return {"frequency_hz": self.frequencies_hz, "std_hz": self.std_hz}
+
     def reset(self) -> None:
         for a in (self._xFv, self._xFn, self._v, self._x, self._tau):
             a[:] = 0.0

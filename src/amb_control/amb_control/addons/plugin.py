@@ -21,7 +21,10 @@ registry (``amb_control.addons.registry``) and brings:
 - ``runtime``: the object that runs, with the runtime protocol ``step(y, r, out=, sample=)`` and
   ``reset()``; it may refuse ``values`` (``AmbControlError`` with the reason: the AFC's LTI
   equivalent unstable somewhere in its band), and the node rejects the change;
-- ``needs_currents``: whether the runtime reads the stabilizer's current u_k.
+- ``needs_currents``: whether the runtime reads the stabilizer's current u_k;
+- optionally, on the runtime, ``estimates()``: named arrays (the adaptive internal model's
+  frequencies and their spreads) that the add-on node publishes on /amb/addon/estimates and in its
+  diagnostics.
 
 Plug-in modules are algorithm modules: no rclpy, and python-control only inside functions.
 """

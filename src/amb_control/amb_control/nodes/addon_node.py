@@ -72,6 +72,7 @@ from typing import Any
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, PositionReference, ReferenceCorrection
 from amb_control.addon_file import AddonFileError, require_controller_pairing
@@ -95,6 +96,11 @@ from amb_driver.framework.sample_inputs import SampleAlignedInput, sample_stamp
 
 #: The parameters whose change is a switch of what runs (with every kind's own, ``<kind>.<name>``).
 SWITCH_PARAMETERS = ("mode", "design_file")
+#: A running add-on's estimates (the adaptive internal model's frequencies, ch. 6) go out every
+#: this many samples (100 Hz at 10 kHz) on this topic: data = [sample, then each named block of
+#: layout.dim in turn], so that a bag holds them beside the loop.
+ESTIMATES_EVERY = 100
+ESTIMATES_TOPIC = "/amb/addon/estimates"
 
 #: Pairing states (module docstring): no add-on; held at zero waiting for the stabilizer's
 #: announcement; live; held because the design is for another controller; held because none came.
@@ -198,6 +204,7 @@ class AddonNode(Node):
         self._c = np.zeros(n)
         self._zero = np.zeros(n)
         self.pub = create_counted_publisher(self, ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
+        self._estimates_pub = create_counted_publisher(self, Float64MultiArray, ESTIMATES_TOPIC, SAMPLE_QOS)
         self._wire = CorrectionEncoder()  # published serialized (amb_driver/framework/wire.py)
         self.events = SwitchEvents(self, self.Ts)
         self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
@@ -446,12 +453,26 @@ class AddonNode(Node):
             c = self.handover.step(y, self.reference.at(k), out=self._c, sample=sample)
         header = stamped_header(*sample_stamp(k + 1, self.Ts))
         self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
+        if k % ESTIMATES_EVERY == 0:
+            self._publish_estimates(k + 1)
         self.last_k = k
         self.processed += 1
         if switched is not None:  # after the correction: the events are not on the loop's path
             self.events.publish("applied", k + 1, switched[1], self.config.active, self.config.sha256)
             if state in ("waiting", "rejected"):
                 self._hold_for_pairing()  # starts the wait, or reports the refusal
+
+    def _publish_estimates(self, k: int) -> None:
+        """The running add-on's estimates (``AddonRuntime.estimates``: the adaptive internal
+        model's frequencies and their spreads), for sample k, on /amb/addon/estimates."""
+        estimates = getattr(self.handover.active, "estimates", None)
+        if estimates is None:
+            return
+        values = estimates()
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=name, size=len(v), stride=len(v)) for name, v in values.items()]
+        msg.data = [float(k)] + [float(x) for v in values.values() for x in v]
+        self._estimates_pub.publish(msg)
 
     # --- health ---------------------------------------------------------------------------------
 
@@ -475,7 +496,13 @@ class AddonNode(Node):
             "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
             "switch_pending": self._pending is not None, "stabilizer_pairing": self.pairing,
             "pairing_reason": self.pairing_reason, "live": self.handover.active is not None,
-            "live_from_sample": self.live_from})
+            "live_from_sample": self.live_from, **self._estimate_values()})
+
+    def _estimate_values(self) -> dict[str, str]:
+        estimates = getattr(self.handover.active, "estimates", None)
+        if estimates is None:
+            return {}
+        return {name: ",".join(f"{x:.3f}" for x in v) for name, v in estimates().items()}
 
 
 def main(argv: list[str] | None = None) -> int:
