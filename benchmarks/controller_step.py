@@ -13,10 +13,14 @@ runtime object. Beside them, the fault monitor's per-sample work (issue 7: it mu
 the 10 kHz loop): one ``ResidualDetector.step()`` (low-gain observer, S filter, revolution
 comparison) for the same controller, and one AFC step (ch. 5, issue 25: no slower than the
 repetitive add-on's) with two frequencies (1x and 2x) on u, at a steady 200 Hz spin and during a
-run-up (the spin changes every sample, so T is interpolated at every step). The last line printed
+run-up (the spin changes every sample, so T is interpolated at every step), and one adaptive
+internal model step (ch. 6, issue 26: at most 40 us) with two frequencies, estimator included (the
+observer, two lattice notches and the coefficient update of both notches every sample), on the
+band-limited F of eq. 6.5 designed for the same controller (look-ahead 10) and the observer on the
+controller's model. The last line printed
 is one JSON object with ``lqgi_step_us_median``, ``repetitive_step_us_median``,
 ``afc_step_us_median``, ``afc_ramp_step_us_median``, ``afc_to_repetitive_ratio``,
-``repetitive_design_s`` and ``residual_step_us_median``; with a designed add-on also ``hinf_s`` against ``hinf_discrete_ab13dd_s``:
+``repetitive_design_s``, ``residual_step_us_median`` and ``adaptive_im_step_us_median``; with a designed add-on also ``hinf_s`` against ``hinf_discrete_ab13dd_s``:
 the H-infinity norm of eq. 3.2 for the designed F as the design computes it (AB13DD on the
 bilinear image) and, side by side, AB13DD on the discrete system (with both norms).
 
@@ -108,6 +112,24 @@ def main(argv=None) -> int:
     afc_ramp = AdaptiveFeedforward(grid, afc_settings, cf.Ts)
     c_afc = np.zeros(cf.Cc.shape[0])
     afc_times = np.empty(args.samples)
+
+    import control
+
+    from amb_control.adaptive_im import AdaptiveImSettings, AdaptiveInternalModel, BandInversionSettings, band_weights
+    from amb_control.addons.adaptive_im import PROCESS_NOISE
+    from amb_control.frequency_estimation import DisturbanceObserver
+    from amb_control.inversion import hinf_model_matching, model_matching_plant
+
+    G_cl = lqgi_closed_loop(cf)
+    W, Wu = band_weights(BandInversionSettings(), cf.Ts)
+    F_band, _ = hinf_model_matching(model_matching_plant(G_cl, 10, Wu, W, BandInversionSettings().floor),
+                                    G_cl.noutputs, 0.05)
+    model_plant = current_to_sensor_block(control.ss(cf.plant.A, cf.plant.B, cf.plant.C, cf.plant.D, cf.Ts))
+    observer = DisturbanceObserver.design(model_plant.A, model_plant.B, model_plant.C, PROCESS_NOISE)
+    im = AdaptiveInternalModel(F_band, 10, observer, AdaptiveImSettings(frequencies=2, initial_hz=(150.0, 80.0),
+                                                                          encoder_harmonics=(1, 0)), cf.Ts)
+    c_im = np.zeros(cf.Cc.shape[0])
+    im_times = np.empty(args.samples)
     afc_ramp_times = np.empty(args.samples)
     A, B, C = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C))
     x = np.zeros(A.shape[0])
@@ -137,6 +159,8 @@ def main(argv=None) -> int:
         t5 = clock()
         afc_ramp.step(y, r, out=c_afc, sample=ramping)
         t6 = clock()
+        im.step(y, r, out=c_im, sample=steady)
+        t7 = clock()
         x = A @ x + B @ u
         if k >= 1000:  # warm-up excluded
             times[k - 1000] = t1 - t0
@@ -144,6 +168,7 @@ def main(argv=None) -> int:
             residual_times[k - 1000] = t3 - t2
             afc_times[k - 1000] = t5 - t4
             afc_ramp_times[k - 1000] = t6 - t5
+            im_times[k - 1000] = t7 - t6
     us = times / 1e3
     addon_us = addon_times / 1e3
     result = {
@@ -159,6 +184,8 @@ def main(argv=None) -> int:
         "afc_step_us_median": float(np.median(afc_times / 1e3)),
         "afc_ramp_step_us_median": float(np.median(afc_ramp_times / 1e3)),
         "afc_to_repetitive_ratio": float(np.median(afc_times) / np.median(addon_times)),
+        "adaptive_im_step_us_median": float(np.median(im_times / 1e3)),
+        "adaptive_im_step_us_p99": float(np.percentile(im_times / 1e3, 99)),
         "residual_states": int(detector.design.plant.nstates + detector.design.S.nstates),
         "samples": int(args.samples),
         "saturated_samples": int(ctrl.saturated_samples),
@@ -173,6 +200,9 @@ def main(argv=None) -> int:
     print(f"AFC step (1x and 2x on u): median {result['afc_step_us_median']:.2f} us at a steady spin, "
           f"{result['afc_ramp_step_us_median']:.2f} us on a run-up; {result['afc_to_repetitive_ratio']:.2f} "
           "times the repetitive step", file=sys.stderr)
+    print(f"adaptive internal model step (two frequencies, estimator included): median "
+          f"{result['adaptive_im_step_us_median']:.2f} us, p99 {result['adaptive_im_step_us_p99']:.2f} us",
+          file=sys.stderr)
     print(f"fault monitor residual step: median {result['residual_step_us_median']:.2f} us "
           f"({result['residual_states']} states)", file=sys.stderr)
     print(json.dumps(result))

@@ -63,17 +63,14 @@ def notch_radius(width_hz: float, fs: float) -> float:
 
 def lookahead_section(w: float, rho: float, m: int) -> tuple[float, float]:
     """(a, b) of ``S = (a + b z^-1) / D`` for the notch at w rad/sample (module docstring)."""
-    s = math.sin(w)
-    c = math.cos(w)
-
-    def U(j: int) -> float:
-        return math.sin((j + 1) * w) / s if j >= 0 else 0.0  # the series of 1 / N starts at j = 0
-
-    def q(j: int) -> float:
-        return U(j) - 2.0 * rho * c * U(j - 1) + rho * rho * U(j - 2)
-
-    d_m2 = rho * rho if m == 0 else 0.0
-    return -q(m + 1), q(m) - d_m2
+    inv = 1.0 / math.sin(w)
+    k = 2.0 * rho * math.cos(w)
+    r2 = rho * rho
+    # U_(m-2) .. U_(m+1), U_j = sin((j + 1) w) / sin w and 0 for j < 0 (the series of 1 / N)
+    u0, u1, u2, u3 = (math.sin((j + 1) * w) * inv if j >= 0 else 0.0 for j in (m - 2, m - 1, m, m + 1))
+    q_m = u2 - k * u1 + r2 * u0
+    q_m1 = u3 - k * u2 + r2 * u1
+    return -q_m1, q_m - (r2 if m == 0 else 0.0)   # b = q_m - d_(m+2); d_2 = rho^2
 
 
 def peak_response(freqs_hz, notch_hz: Sequence[float], rho: float, m: int, fs: float) -> np.ndarray:
@@ -277,8 +274,11 @@ class AdaptiveInternalModel:
         self._x = np.zeros((n, 2, p))           # coupled-form state per notch, per axis
         self._tau = np.zeros((n, m + 1, p))     # tau_i(k-m) .. tau_i(k), ring by k mod (m+1)
         self._A = np.zeros((n, 2, 2))
-        self._C = np.zeros((n, 2))
-        self._a = np.zeros(n)
+        self._C = np.zeros((n, 1, 2))
+        self._a = np.zeros((n, 1))
+        self._inputs = np.zeros((n, p))        # each section's input y_(i-1)(k)
+        self._t = np.zeros((n, 1, p))
+        self._xn = np.zeros((n, 2, p))
         self._y = np.zeros(p)
         self._e = np.zeros(p)
         self._observer = observer
@@ -312,8 +312,9 @@ class AdaptiveInternalModel:
         """The sections' coefficients for ``frequencies_hz``, clamped to the band (state untouched)."""
         s = self.settings
         rho, m = self._rho, self.preview
-        for i, f in enumerate(self.frequencies_hz):
-            f = min(max(float(f), s.band_low_hz), s.band_high_hz)
+        A, C, a_ = self._A, self._C, self._a
+        for i, f in enumerate(self.frequencies_hz.tolist()):
+            f = min(max(f, s.band_low_hz), s.band_high_hz)
             if f == self._set_hz[i]:
                 continue
             self._set_hz[i] = f
@@ -322,9 +323,12 @@ class AdaptiveInternalModel:
             a, b = lookahead_section(w, rho, m)
             # S = a + (beta1 z + beta0) / (z^2 - 2 rho c z + rho^2) on x+ = rho R(w) x + [u; 0]
             beta1, beta0 = b + 2.0 * a * rho * c, -a * rho * rho
-            self._A[i] = rho * np.array([[c, -sn], [sn, c]])
-            self._C[i] = (beta1, (beta0 + beta1 * rho * c) / (rho * sn))
-            self._a[i] = a
+            A[i, 0, 0] = A[i, 1, 1] = rho * c
+            A[i, 0, 1] = -rho * sn
+            A[i, 1, 0] = rho * sn
+            C[i, 0, 0] = beta1
+            C[i, 0, 1] = (beta0 + beta1 * rho * c) / (rho * sn)
+            a_[i, 0] = a
 
     def _source_frequencies(self, y, sample) -> None:
         s = self.settings
@@ -357,22 +361,23 @@ class AdaptiveInternalModel:
         ring = self._v
         w = self._y
         np.add(e, ring[(k - m) % (m + 1)], out=w)             # s_k = e_k + v_{k-m}
-        now = k % (m + 1)                                      # tau_i(k-m-1) sits there
+        # Section i's input is y_(i-1)(k) = s_k + sum_(j<i) tau_j(k-m-1), all known now: the delayed
+        # terms sit in the rings' slot k mod (m+1), which tau_i(k) then takes over.
+        now = k % (m + 1)
+        Y = self._inputs
+        Y[0] = w
+        for i in range(1, self._n):
+            np.add(Y[i - 1], self._tau[i - 1, now], out=Y[i])
+        T = self._t
+        np.matmul(self._C, self._x, out=T)                     # tau_i(k) = C_i x_i + a_i y_(i-1)
+        T[:, 0] += self._a * Y
+        self._tau[:, now] = T[:, 0]
+        np.matmul(self._A, self._x, out=self._xn)              # x_i+ = rho R(w_i) x_i + [y_(i-1); 0]
+        self._xn[:, 0] += Y
+        self._x, self._xn = self._xn, self._x
         v_next = ring[(k + 1) % (m + 1)]
-        v_next[:] = 0.0
-        for i in range(self._n):
-            tau = self._tau[i]
-            x = self._x[i]
-            t_now = self._C[i] @ x                             # tau_i(k) = C x + a y_{i-1}
-            t_now += self._a[i] * w
-            # y_i(k) = y_{i-1}(k) + tau_i(k - m - 1): the entry about to be overwritten
-            delayed = tau[now].copy()
-            tau[now] = t_now
-            new_x = self._A[i] @ x
-            new_x[0] += w
-            x[:] = new_x
-            v_next -= t_now                                    # v_{k+1} = (L w)(k+m+1) = -sum tau_i(k)
-            w = w + delayed
+        np.sum(T[:, 0], axis=0, out=v_next)
+        np.negative(v_next, out=v_next)                        # v_{k+1} = (L s)(k+m+1) = -sum tau_i(k)
         nF = self._nF
         self._xFv[nF:] = v_next
         np.dot(self._MF, self._xFv, out=self._xFn)

@@ -97,42 +97,41 @@ class LatticeNotch:
         self._lam = settings.forgetting
         self._warm = int(math.ceil(0.1 * settings.memory_samples))
         self._initial = min(max(float(initial_hz), settings.band_low_hz), settings.band_high_hz)
-        self._x1 = np.zeros(n_ch)   # the inner delay (x_1 of eq. 6.13)
-        self._x2 = np.zeros(n_ch)   # the outer delay
-        self._f1 = np.zeros(n_ch)
-        self._e = np.zeros(n_ch)
+        self._x1 = [0.0] * n_ch     # the inner delay (x_1 of eq. 6.13)
+        self._x2 = [0.0] * n_ch     # the outer delay
+        self._e = [0.0] * n_ch
         self.reset()
 
     def reset(self) -> None:
         self._theta = math.asin(notch_sine(self._initial, self.fs))
-        self._x1[:] = 0.0
-        self._x2[:] = 0.0
+        self._x1[:] = [0.0] * len(self._x1)
+        self._x2[:] = [0.0] * len(self._x2)
         self._power = 0.0
         self._k = 0
         self.frequency_hz = self._initial
         self._mean = self._initial
         self.variance_hz2 = 0.0
 
-    def step(self, u: np.ndarray) -> np.ndarray:
-        """Sample k of the input per channel; the notch output e_k (eq. 6.12) per channel."""
+    def step(self, u) -> list[float]:
+        """Sample k of the input per channel; the notch output e_k (eq. 6.12) per channel.
+
+        Plain floats per channel: for four channels that is several times faster than numpy's
+        per-call overhead (``benchmarks/controller_step.py``)."""
         s2, c2 = self._s2, self._c2
         s1, c1 = math.sin(self._theta), math.cos(self._theta)
-        x1, x2, f1, e = self._x1, self._x2, self._f1, self._e
-        # outer rotation (theta_2): f_1 = c2 u - s2 x2, all-pass output g_2 = s2 u + c2 x2
-        np.multiply(c2, u, out=f1)
-        f1 -= s2 * x2
-        np.multiply(s2, u, out=e)
-        e += c2 * x2
-        e += u
-        e *= 0.5                                    # e = (u + A u) / 2
-        # the gradient of eq. 6.13 uses x_1 before this sample's update
-        grad = float(np.dot(e, x1))
-        self._power = self._lam * self._power + float(np.dot(x1, x1))   # eq. 6.14's sum
-        # inner rotation (theta_1): x_1' = c1 f_1 - s1 x_1, x_2' = s1 f_1 + c1 x_1
-        g1 = s1 * f1 + c1 * x1
-        x1 *= -s1
-        x1 += c1 * f1
-        x2[:] = g1
+        x1, x2, e = self._x1, self._x2, self._e
+        h = 0.5 * (1.0 + s2)
+        grad = power = 0.0
+        for i, ui in enumerate(u):
+            a, b = x1[i], x2[i]
+            f1 = c2 * ui - s2 * b                    # outer rotation (theta_2)
+            ei = h * ui + 0.5 * c2 * b               # e = (u + A u) / 2, A u = s2 u + c2 x2
+            e[i] = ei
+            grad += ei * a                           # eq. 6.13's gradient, x_1 before the update
+            power += a * a
+            x2[i] = s1 * f1 + c1 * a                 # inner rotation (theta_1)
+            x1[i] = c1 * f1 - s1 * a
+        self._power = self._lam * self._power + power            # eq. 6.14's sum
         self._k += 1
         if self._k > self._warm and self._power > 0.0:
             theta = self._theta - grad / self._power                     # eq. 6.13
@@ -167,7 +166,9 @@ class CascadedNotches:
             n.reset()
         self.frequencies_hz[:] = [n.frequency_hz for n in self.notches]
 
-    def step(self, u: np.ndarray) -> np.ndarray:
+    def step(self, u) -> np.ndarray:
+        if isinstance(u, np.ndarray):
+            u = u.tolist()
         for i, notch in enumerate(self.notches):
             u = notch.step(u)
             self.frequencies_hz[i] = notch.frequency_hz
@@ -261,6 +262,8 @@ class DisturbanceObserver:
         self._z = np.zeros(n + m + p)
         self._n, self._m = n, m
         self._r = np.zeros(p)
+        self._Cx = np.zeros(p)
+        self._x_next = np.zeros(n)
 
     def fresh(self) -> DisturbanceObserver:
         """The same observer at rest (each runtime runs its own)."""
@@ -285,8 +288,10 @@ class DisturbanceObserver:
         """r_k = y_k - C x^_k, then x^_{k+1} from u_k and y_k."""
         n, m = self._n, self._m
         z = self._z
-        np.subtract(y, self._C @ z[:n], out=self._r)
+        np.dot(self._C, z[:n], out=self._Cx)
+        np.subtract(y, self._Cx, out=self._r)
         z[n:n + m] = u
         z[n + m:] = y
-        z[:n] = self._M @ z
+        np.dot(self._M, z, out=self._x_next)
+        z[:n] = self._x_next
         return self._r

@@ -50,10 +50,11 @@ DEFAULTS = AdaptiveImSettings()
 #: The frozen-frequency grid of the live check, Hz: sigma_max(z^-m I - G F) is smooth, so the
 #: worst placement of a notch of several hertz lies within a few per cent of a grid node's.
 CHECK_STEP_HZ = 10.0
-#: The process noise of the observer's Riccati equation (Q = q B B', R = I; A^2 per m^2 of sensor
-#: noise): 1e-10 makes the observer a few times faster than the open-loop unstable poles, so its
-#: residual keeps the disturbance's lines well above the sensor noise (docs/architecture.md).
-PROCESS_NOISE = 1e-10
+#: The process noise of the observer's Riccati equation (Q = q B B', R = I, with u in A and y in m).
+#: On the add-on pair's model the centering figures at 250 Hz are the same to 1e-3 um from 1e-10 to
+#: 1e2 (the residual keeps the disturbance's lines either way); 1e-2 keeps the Riccati equation well
+#: conditioned on every reduced model tried (1e-10 left a 20-state model's A - L C unstable).
+PROCESS_NOISE = 1e-2
 
 
 class AdaptiveImFileError(ControllerFileError):
