@@ -10,6 +10,8 @@ the graph reproduces this run sample for sample; the tests hold the two to 1e-9 
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol
@@ -51,6 +53,7 @@ class LoopSample(NamedTuple):
     encoder_angle: float
     spin_hz: float
     currents: np.ndarray
+    injection_hz: float = math.nan   # the output injection's reference frequency (Hz), NaN: none
 
 
 class SteppableController(Protocol):
@@ -105,8 +108,8 @@ def simulate_closed_loop(sim: Simulator, controller: SteppableController, n_samp
         corr[i] = c
         u = controller.step(s.positions, r + c)
         if addon is not None:
-            c = np.array(addon.step(s.positions, r, sample=LoopSample(s.k, s.encoder_angle, s.spin_hz, u)),
-                         dtype=float)
+            sample = LoopSample(s.k, s.encoder_angle, s.spin_hz, u, getattr(s, "injection_hz", math.nan))
+            c = np.array(addon.step(s.positions, r, sample=sample), dtype=float)
         currents[i] = u
         sim.step(u)
     if addon is not None:

@@ -291,6 +291,17 @@ class DisturbanceSet:
         inj = self._injection(k, "current").tolist()
         return tuple(a + b for a, b in zip(u, inj))
 
+    def output_injection_hz(self, k: int) -> float:
+        """The frequency of the injection on the sensor outputs at sample k, Hz (the sine's, else
+        the chirp's instantaneous one); NaN without one."""
+        if self.sine_on and self._spec.sine.target == "output":
+            return float(self._spec.sine.frequency_hz)
+        if self.chirp_on and self._spec.chirp.target == "output":
+            c: ChirpSpec = self._spec.chirp
+            tau = math.fmod((k - self._chirp_start_k) * self._ts, c.duration_s)
+            return c.start_hz + (c.stop_hz - c.start_hz) * tau / c.duration_s
+        return math.nan
+
     def _injection(self, k: int, target: str) -> np.ndarray:
         out = np.zeros(4)
         if self.sine_on and self._spec.sine.target == target:

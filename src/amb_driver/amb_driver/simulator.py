@@ -56,6 +56,7 @@ class SensorSample:
     housing_accel: np.ndarray  # (2,) m/s^2, V and W
     touchdown: bool  # latched from the first backup-bearing contact until reset
     tip_force: tuple[float, float] = (0.0, 0.0)  # N, V and W: the load cell over [t_k, t_{k+1}] (hammer, cut)
+    injection_hz: float = math.nan  # the output injection's frequency at k (its generator's reference), Hz
 
 
 
@@ -318,7 +319,8 @@ class Simulator:
         if self._measured_k != k:  # the force read at k is the one step(k) applies, whatever changes after
             self._measured_k, self._measured_force = k, self._applied_tip_force(k)
         self._sample = SensorSample(k, codes[:4], codes[4:6], encoder_angle(self._angle, self.rig.encoder),
-                                    self._spin, codes[6:], self._touchdown, self._load_cell)
+                                    self._spin, codes[6:], self._touchdown, self._load_cell,
+                                    dist.output_injection_hz(k))
         return self._sample
 
     def _applied_tip_force(self, k: int) -> tuple[float, float]:

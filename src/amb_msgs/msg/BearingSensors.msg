@@ -9,4 +9,6 @@ float64 encoder_angle      # rotor angle from the encoder, rad, in [0, 2*pi)
 float64 spin_hz            # spin rate, Hz (revolutions per second)
 float64[2] housing_accel   # housing acceleration from the accelerometer, m/s^2 (V, W)
 float64[2] tip_force       # force at the tool tip (hammer load cell, cutting dynamometer), N (V, W), over [t_k, t_k+1]
+float64 injection_hz       # frequency of the sine or chirp injected on the sensor outputs at sample k, Hz; NaN without one
+                           # (the signal generator's reference: what ch. 6's encoder-updated internal model uses for a line it injects)
 bool touchdown             # true while the rotor touches a backup bearing

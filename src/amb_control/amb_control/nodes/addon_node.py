@@ -449,7 +449,7 @@ class AddonNode(Node):
                                     throttle_duration_sec=1.0)
             c = self._c
         else:
-            sample = LoopSample(k, s.encoder_angle, s.spin_hz, self.currents.at(k))
+            sample = LoopSample(k, s.encoder_angle, s.spin_hz, self.currents.at(k), s.injection_hz)
             c = self.handover.step(y, self.reference.at(k), out=self._c, sample=sample)
         header = stamped_header(*sample_stamp(k + 1, self.Ts))
         self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))

@@ -14,6 +14,7 @@ Events, diagnostics and parameters stay ordinary messages.
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Callable, NamedTuple, TypeVar
 
@@ -25,7 +26,7 @@ T = TypeVar("T")
 
 _STAMP = struct.Struct("<iI")          # builtin_interfaces/Time: sec, nanosec
 _U32 = struct.Struct("<I")
-_SENSORS = struct.Struct("<Q4d2ddd2d2d?")  # sample .. touchdown, naturally aligned after the header
+_SENSORS = struct.Struct("<Q4d2ddd2d2dd?")  # sample .. touchdown, naturally aligned after the header
 _CURRENTS = struct.Struct("<Q4d")        # sample and 4 values: CoilCurrents, PositionReference, RectifierMeasurement
 _DUTY = struct.Struct("<Qd")             # sample, duty (RectifierDuty)
 _ENCAPSULATION = 4                       # CDR header bytes before the payload
@@ -70,12 +71,13 @@ class SensorsEncoder:
         self._body = _body_offset(self._buf)
 
     def pack(self, sec: int, nanosec: int, sample: int, positions, tip, encoder_angle: float,
-             spin_hz: float, housing_accel, tip_force, touchdown: bool) -> bytes:
+             spin_hz: float, housing_accel, tip_force, touchdown: bool, injection_hz: float = math.nan) -> bytes:
         buf = self._buf
         _STAMP.pack_into(buf, _ENCAPSULATION, sec, nanosec)
         _SENSORS.pack_into(buf, self._body, sample, positions[0], positions[1], positions[2],
                            positions[3], tip[0], tip[1], encoder_angle, spin_hz,
-                           housing_accel[0], housing_accel[1], tip_force[0], tip_force[1], touchdown)
+                           housing_accel[0], housing_accel[1], tip_force[0], tip_force[1], injection_hz,
+                           touchdown)
         return bytes(buf)
 
 
@@ -95,13 +97,14 @@ class SensorSample(NamedTuple):
     spin_hz: float
     housing_accel: tuple[float, float]
     tip_force: tuple[float, float]
+    injection_hz: float
     touchdown: bool
 
 
 def unpack_sensor_sample(buf: bytes) -> SensorSample:
     """The whole sample of a serialized BearingSensors message."""
     v = _SENSORS.unpack_from(buf, _body_offset(buf))
-    return SensorSample(v[0], v[1:5], v[5:7], v[7], v[8], v[9:11], v[11:13], v[13])
+    return SensorSample(v[0], v[1:5], v[5:7], v[7], v[8], v[9:11], v[11:13], v[13], v[14])
 
 
 def decode_or_report(decode: Callable[[bytes], T], buf: bytes, type_name: str, logger) -> T | None:

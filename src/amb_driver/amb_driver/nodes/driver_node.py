@@ -215,7 +215,7 @@ class DriverNode(PlantDriverNode):
         s = self.backend.read()
         return self._sensors_wire.pack(
             sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle), float(s.spin_hz),
-            s.housing_accel, s.tip_force, bool(s.touchdown))
+            s.housing_accel, s.tip_force, bool(s.touchdown), float(getattr(s, "injection_hz", math.nan)))
 
     def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
         return unpack_currents(raw)
