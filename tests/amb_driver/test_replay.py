@@ -32,7 +32,8 @@ def _sensor_msg(store, s: int):
     return t[SENSORS](header=header, sample=s, positions=np.array([1, 2, 3, 4]) * 1e-6 * s,
                       tip=np.array([s, -s]) * 1e-7, encoder_angle=(0.01 * s) % (2 * np.pi),
                       spin_hz=200.0 + 1e-3 * s, housing_accel=np.array([s, 2 * s]) * 1e-3,
-                      tip_force=np.array([0.5 * s, -0.25 * s]), touchdown=bool(s % 11 == 0))
+                      tip_force=np.array([0.5 * s, -0.25 * s]), injection_hz=float(s),
+                      touchdown=bool(s % 11 == 0))
 
 
 def _reference_msg(store, s: int, stamped: bool, value: float):

@@ -19,7 +19,7 @@ from amb_driver.framework.sample_inputs import held as held_values
 from amb_driver.framework.timeline import ParameterAction
 from amb_driver.rig import load_rig
 from amb_bringup.graph import amb_graph
-from amb_bringup.run_metrics import FaultEvent, RunArrays, SwitchEvent
+from amb_bringup.run_metrics import ESTIMATES_TOPIC, FaultEvent, RunArrays, SwitchEvent
 
 
 @dataclass
@@ -47,6 +47,7 @@ class GraphRun:
     encoder_angle: np.ndarray | None = None # rad, (n,)
     tip_force: np.ndarray | None = None     # N, (n, 2): the load cell's (the cut's force)
     housing_accel: np.ndarray | None = None # m/s^2, (n, 2): the housing accelerometer's (V, W)
+    estimates: dict | None = None           # sample -> the add-on's estimates after it (/amb/addon/estimates)
 
     def arrays(self, Ts: float) -> RunArrays:
         """What the run saw as ``run_metrics`` arrays, events included: the same figures the
@@ -58,7 +59,7 @@ class GraphRun:
                          faults=tuple(FaultEvent(int(k), int(level), code, source, detail, frequency)
                                       for k, level, code, source, detail, frequency in self.faults or []),
                          encoder_angle=self.encoder_angle, tip_force=self.tip_force,
-                         housing_accel=self.housing_accel)
+                         housing_accel=self.housing_accel, estimates=dict(self.estimates or {}))
 
     def errors(self) -> np.ndarray:
         """Tracking error r - y, m."""
@@ -109,6 +110,7 @@ class GraphSamples:
         self.modes: dict[int, str] = {}
         self.faults: list[tuple] = []
         self.switches: list[tuple] = []
+        self.estimates: dict[int, tuple[float, ...]] = {}
         self.duplicated = 0
         self.touchdown = False
 
@@ -153,6 +155,9 @@ class GraphSamples:
     def on_switch(self, m) -> None:
         self.switches.append((int(m.sample), m.node, m.event, list(m.parameters), list(m.new_values), m.reason,
                               m.active))
+
+    def on_estimates(self, m) -> None:
+        self.estimates[int(m.data[0])] = tuple(float(x) for x in m.data[1:])
 
     def held(self, values: dict[int, np.ndarray], n: int) -> np.ndarray:
         samples = sorted(values)
@@ -212,6 +217,10 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
         corr_sub = runner.subscribe(ReferenceCorrection, "/amb/addon/correction", heard.on_correction)
         runner.subscribe(FaultStatus, "/amb/fault", heard.on_fault, EVENT_QOS, raw=False)
         runner.subscribe(ControllerSwitch, "/amb/switch", heard.on_switch, EVENT_QOS, raw=False)
+        if addon is not None:
+            from std_msgs.msg import Float64MultiArray
+
+            runner.subscribe(Float64MultiArray, ESTIMATES_TOPIC, heard.on_estimates, raw=False)
         # Actions land exactly at their sample (amb_driver.framework.timeline). Past the end none is due.
         first_hold = runner.plan([ParameterAction(int(k), name, values) for k, name, values in actions or []
                                   if k < n_samples])
@@ -309,4 +318,5 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                     results, bag=record, published=published, final_reports=finals,
                     encoder_angle=np.array([heard.angle.get(k, np.nan) for k in ks]),
                     tip_force=np.array([heard.tip_force.get(k, (np.nan, np.nan)) for k in ks]),
-                    housing_accel=np.array([heard.housing.get(k, (np.nan, np.nan)) for k in ks]))
+                    housing_accel=np.array([heard.housing.get(k, (np.nan, np.nan)) for k in ks]),
+                    estimates=dict(sorted(heard.estimates.items())))

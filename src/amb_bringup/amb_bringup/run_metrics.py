@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ REFERENCE_TOPIC = "/amb/reference"
 CORRECTION_TOPIC = "/amb/addon/correction"
 SWITCH_TOPIC = "/amb/switch"
 FAULT_TOPIC = "/amb/fault"
+ESTIMATES_TOPIC = "/amb/addon/estimates"  # amb_control.nodes.addon_node.ESTIMATES_TOPIC
 
 #: The node whose /amb/fault verdicts are the fault detection of sec. 4.4 (the driver's own
 #: watchdog verdicts on the same topic do not count as alarms).
@@ -151,6 +152,9 @@ class RunArrays:
     encoder_angle: np.ndarray | None = None  # (n,) rad; for the cutting metrics (None: not kept)
     tip_force: np.ndarray | None = None      # (n, 2) N, the load cell's (the cut's force)
     housing_accel: np.ndarray | None = None  # (n, 2) m/s^2, the housing accelerometer's (None: not kept)
+    #: The add-on's published estimates (/amb/addon/estimates, ch. 6): sample -> the values after it
+    #: (the frequencies, then their spreads, Hz), every 100 samples while an estimating add-on ran.
+    estimates: dict[int, tuple[float, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = len(self.samples)
@@ -530,6 +534,8 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         FaultEvent(sample=int(m.sample), level=int(m.level), code=str(m.code), source=str(m.source),
                    detail=str(m.detail), frequency_hz=float(getattr(m, "frequency_hz", 0.0)))
         for m in events(FAULT_TOPIC, FAULT_METRICS))
+    estimates = ({int(m.data[0]): tuple(float(x) for x in m.data[1:]) for _, m in read_topic(path, ESTIMATES_TOPIC)}
+                 if ESTIMATES_TOPIC in status.types else {})
     touchdown = None
     if sensors is not None:
         flags = np.asarray(sensors["touchdown"], dtype=bool)
@@ -542,5 +548,6 @@ def arrays_from_bag(path: Path | str) -> tuple[RunArrays, dict[str, Any], list[s
         Ts=Ts, touchdown=touchdown, switches=switches, faults=faults,
         encoder_angle=place(sensors, "encoder_angle", None, SENSORS_TOPIC) if angle_fields else None,
         tip_force=place(sensors, "tip_force", 2, SENSORS_TOPIC) if wanted_cut else None,
-        housing_accel=place(sensors, "housing_accel", 2, SENSORS_TOPIC) if wanted_afc else None)
+        housing_accel=place(sensors, "housing_accel", 2, SENSORS_TOPIC) if wanted_afc else None,
+        estimates=estimates)
     return arrays, desc, problems

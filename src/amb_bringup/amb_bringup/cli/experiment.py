@@ -62,6 +62,17 @@
     the levels in dB (``sync_current_db``, ``housing_accel_db``, ``sync_position_db``, ``_2x`` for
     the second harmonic) and ``convergence_time_s`` against ``convergence_time_predicted_s``.
 
+``experiment adaptive_im [--controller F [--design F]] [--only table6_1,...] [--offline] [--seed N] [--record DIR] [--json]``
+    The shipped ``adaptive_im`` scenario (ch. 6, ``amb_bringup.adaptive_im_experiment``): four
+    experiments, each with the LQGi alone, the notches at the encoder's frequencies and at the
+    lattice's estimates: a spin-up to 250 Hz and back (table 6.1), the same with a 100 Hz line
+    injected (6.2), a spin-up to 125 Hz with 250 Hz injected (6.3), 250 Hz with a chirp crossing it
+    (6.4). ``--json`` prints, last, ``rms_um`` keyed by experiment (``table6_1`` ... ``table6_4``),
+    controller (``lqgi``, ``encoder``, ``estimate``) and axis, and ``estimators``: per experiment,
+    each estimate's ``bias_hz`` and ``std_hz`` in steady state. ``--offline`` runs the same runs
+    offline (``adaptive_im_experiment.offline_run``: the simulator and the same controller and
+    add-on objects the nodes run, no graph), ``--only`` a subset of the experiments.
+
 ``experiment cutting [--controller F --addon F] [--spins 100,150] [--seed N] [--record DIR] [--json]``
     The shipped ``cutting`` scenario (sec. 4.2-4.3, ``amb_bringup.cutting_experiment``): at 100 and
     150 Hz spin, a circle bored at 0.8 and 1.25 times the turning cutter's stability lobe and a
@@ -488,6 +499,41 @@ def afc_experiment(args: argparse.Namespace) -> int:
     return 1 if any(touchdown.values()) else 0
 
 
+def adaptive_im_experiment(args: argparse.Namespace) -> int:
+    """The shipped ``adaptive_im`` scenario with the design for the add-on pair's LQGi (ch. 6)."""
+    import dataclasses
+
+    from amb_bringup.adaptive_im_experiment import (ensure_adaptive_im_design, estimator_table,
+                                                    injection_references, offline_run, plan_adaptive_im,
+                                                    print_tables, rms_table)
+
+    controller = Path(args.controller) if args.controller else default_addon_pair()[0]
+    design_file = Path(args.design) if args.design else ensure_adaptive_im_design(controller)
+    shipped = load_scenario(resolve_scenario("adaptive_im"))
+    scenario = plan_adaptive_im(dataclasses.replace(shipped, runs=tuple(dataclasses.replace(r, seed=args.seed)
+                                                                        for r in shipped.runs)), design_file,
+                                args.only)
+    rate = load_rig().sampling.rate_hz
+    if args.offline:
+        graphs = {r.name: offline_run(r, controller, design_file, rate) for r in scenario.runs}
+        done = None
+    else:
+        done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
+                            addon_file=design_file)
+        graphs = {name: g.arrays(1.0 / rate) for name, g in done.graphs.items()}
+    settle = {r.name: int(round(r.settle_s * rate)) for r in scenario.runs}
+    rms = rms_table(graphs, settle)
+    estimators = estimator_table(graphs, injection_references(scenario))
+    print_tables(rms, estimators)
+    touchdown = {name: bool(g.touchdown) for name, g in graphs.items()}
+    if args.json:
+        extra = {} if done is None else {k: done.result[k] for k in ("bag", "bags", "published") if k in done.result}
+        print(json.dumps({"touchdown": touchdown, "controller_file": str(controller), "design_file": str(design_file),
+                          "offline": bool(args.offline), **extra,
+                          "rms_um": rms, "estimators": estimators}))
+    return 1 if any(touchdown.values()) else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = CliParser(prog="experiment", description="Experiments on the ROS graph.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
@@ -542,6 +588,17 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the scenario's spin speeds to run, Hz, comma-separated (default 100,150)")
     cut.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
     cut.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    im = sub.add_parser("adaptive_im", help="ch. 6: the adaptive internal model, estimated, encoder-updated and off")
+    im.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
+    im.add_argument("--design", help="adaptive_im design file for it (default: `design adaptive_im`, made on first use)")
+    im.add_argument("--seed", type=int, default=0)
+    im.add_argument("--only", default=",".join(("table6_1", "table6_2", "table6_3", "table6_4")),
+                    type=lambda t: [x.strip() for x in t.split(",") if x.strip()],
+                    help="the experiments to run, comma-separated (default all four)")
+    im.add_argument("--offline", action="store_true",
+                    help="run the same scenario offline (the simulator and the same controller objects, no graph)")
+    im.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
+    im.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     af = sub.add_parser("afc", help="ch. 5: adaptive feedforward of the unbalance against the LQGi alone")
     af.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
     af.add_argument("--afc", help="AFC design file for it (default: `design afc`, made on first use)")
@@ -605,6 +662,21 @@ def run_command_line(argv: list[str] | None) -> int:
             if value and not Path(value).is_file():
                 raise UsageError(f"--{flag} {value}: no such file")
         return cutting_experiment(args)
+    if args.command == "adaptive_im":
+        if args.design and not args.controller:
+            raise UsageError("--design: goes with --controller (the design is made for one LQGi)")
+        for flag in ("controller", "design"):
+            value = getattr(args, flag)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{flag} {value}: no such file")
+        if not 0 <= args.seed <= 2**31 - 1:
+            raise UsageError("--seed must be in [0, 2147483647]")
+        unknown = [e for e in args.only if e not in ("table6_1", "table6_2", "table6_3", "table6_4")]
+        if unknown or not args.only:
+            raise UsageError(f"--only {','.join(args.only)}: accepted table6_1, table6_2, table6_3, table6_4")
+        if args.offline and args.record:
+            raise UsageError("--record: a graph run's; --offline records nothing")
+        return adaptive_im_experiment(args)
     if args.command == "afc":
         if args.afc and not args.controller:
             raise UsageError("--afc: goes with --controller (the AFC is designed for one LQGi)")
