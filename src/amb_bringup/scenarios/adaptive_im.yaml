@@ -6,6 +6,9 @@
 #   table6_3  spin-up to 125 Hz, then 250 Hz (2x) injected on V13, two notches (6.3);
 #   table6_4  250 Hz with a chirp 150 -> 350 Hz over 2 s on V13, crossing the spin (6.4).
 # The injections act on the rig file's axes (V13 alone: per-axis weights are not parameters).
+# Tuning (sec. 6.2.1): the estimators forget faster than the default (lambda 0.998, 50 ms of
+# memory) to follow the 250 Hz/s ramps; one notch may be 30 Hz wide (eq. 6.4 holds, 0.92), two
+# must stay at the default 10 Hz (at 15 Hz two coinciding notches break eq. 6.4).
 # `experiment adaptive_im` fills in the design file (`design adaptive_im` for the add-on pair's
 # LQGi, made on first use) and reports the RMS per axis over each run's measured span.
 scenario: adaptive_im
@@ -23,11 +26,11 @@ runs:
       - {at_s: 1.5, node: amb_driver, set: {spin_setpoint_hz: 0.0}}
   - name: encoder/table6_1
     duration_s: 2.4
-    addon: {mode: adaptive_im, adaptive_im.frequency_source: encoder}
+    addon: {mode: adaptive_im, adaptive_im.frequency_source: encoder, adaptive_im.width_hz: 30.0}
     timeline: *spin_up_and_down
   - name: estimate/table6_1
     duration_s: 2.4
-    addon: {mode: adaptive_im}
+    addon: {mode: adaptive_im, adaptive_im.width_hz: 30.0, adaptive_im.forgetting: 0.998}
     timeline: *spin_up_and_down
 
   - name: lqgi/table6_2
@@ -45,7 +48,8 @@ runs:
   - name: estimate/table6_2
     duration_s: 2.4
     driver: *line_100
-    addon: {mode: adaptive_im, adaptive_im.frequencies: 2, adaptive_im.initial_hz: "150,80"}
+    addon: {mode: adaptive_im, adaptive_im.frequencies: 2, adaptive_im.initial_hz: "150,80",
+            adaptive_im.forgetting: 0.998}
     timeline: *spin_up_and_down
 
   - name: lqgi/table6_3
@@ -61,7 +65,8 @@ runs:
     timeline: *spin_to_125
   - name: estimate/table6_3
     duration_s: 1.5
-    addon: {mode: adaptive_im, adaptive_im.frequencies: 2, adaptive_im.initial_hz: "100,200"}
+    addon: {mode: adaptive_im, adaptive_im.frequencies: 2, adaptive_im.initial_hz: "100,200",
+            adaptive_im.forgetting: 0.998}
     timeline: *spin_to_125
 
   - name: lqgi/table6_4
@@ -81,5 +86,5 @@ runs:
     spin_hz: 250.0
     duration_s: 2.2
     addon: {mode: adaptive_im, adaptive_im.frequencies: 2, adaptive_im.initial_hz: "250,150",
-            adaptive_im.band_high_hz: 400.0}
+            adaptive_im.band_high_hz: 400.0, adaptive_im.forgetting: 0.998}
     timeline: *chirp_across
