@@ -64,7 +64,7 @@ def test_tables_6_1_to_6_4(offline):
     f = offline["estimators"]["table6_1"][0]      # at 250 Hz, held: bias <= 1 Hz, std <= 0.5 Hz
     assert abs(f["bias_hz"]) <= 1.0 and f["std_hz"] <= 0.5, f
     # Table 6.3, 125 Hz with 250 Hz injected on V13: the estimate within 30 % of the encoder's
-    # (the issue asks 15 %; measured 25 % on the injected axis, 3 % on the others) and below
+    # (the issue asks 15 %; measured 23-25 % on the front axes, 2-4 % on the rear) and below
     # 1.35 um (measured 1.21 on V13, 0.94-0.96 on the others)
     t3 = rms["table6_3"]
     assert np.all(t3["estimate"] <= 1.3 * t3["encoder"]) and np.all(t3["estimate"] <= 1.35), t3
