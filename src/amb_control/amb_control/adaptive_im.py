@@ -17,7 +17,7 @@ stay, and ``L = 1 - prod H~_i`` has relative degree m + 1 by construction. For m
 this is eq. 6.1-6.3 exactly. With ``U_j = sin((j + 1) w) / sin w`` the series is
 ``q_j = U_j - 2 rho cos w U_(j-1) + rho^2 U_(j-2)`` (U_j = 0 for j < 0), and ``a = -q_(m+1)``, ``b = q_m - d_(m+2)``
 (d the coefficients of D), so a frequency update costs a few sines. Off the notches Q changes |L| by
-a few per cent at this rig's m = 10 (docs/architecture.md has the figures).
+less than 10 % at this rig's m = 10 (docs/architecture.md, "Adaptive internal model").
 
 **Moving frequencies.** Each S_i runs as a coupled-form section, ``x+ = rho R(w) x + [y; 0]``, whose
 state matrix is a rotation scaled by rho for every w: a frequency change moves only the output
