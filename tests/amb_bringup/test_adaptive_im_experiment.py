@@ -57,20 +57,21 @@ def test_tables_6_1_to_6_4(offline):
         # this rig: 3.5-6.2)
         assert np.all(rows["lqgi"][:2] >= 2.0), (e, rows["lqgi"])
     # Table 6.1, one notch over the run-up and down: the estimate within 15 % of the encoder's on
-    # every axis (the issue; measured within 9 %). Not the issue's 1.0 um: what one notch leaves
+    # every axis (the issue; measured within 11 %). Not the issue's 1.0 um: what one notch leaves
     # is this rig's 2x runout (0.8 um at the front target), 1.18 um measured; bound 1.3 um.
     t1 = rms["table6_1"]
     assert np.all(t1["estimate"] <= 1.15 * t1["encoder"]) and np.all(t1["estimate"] <= 1.3), t1
     f = offline["estimators"]["table6_1"][0]      # at 250 Hz, held: bias <= 1 Hz, std <= 0.5 Hz
     assert abs(f["bias_hz"]) <= 1.0 and f["std_hz"] <= 0.5, f
     # Table 6.3, 125 Hz with 250 Hz injected on V13: the estimate within 30 % of the encoder's
-    # (the issue asks 15 %; measured 23-25 % on the front axes, 2-4 % on the rear) and below
-    # 1.35 um (measured 1.21 on V13, 0.94-0.96 on the others)
+    # (the issue asks 15 %; measured 23-26 % on the front axes, 2-5 % on the rear) and below
+    # 1.35 um (measured 1.22 on V13, 0.94-0.97 on the others)
     t3 = rms["table6_3"]
     assert np.all(t3["estimate"] <= 1.3 * t3["encoder"]) and np.all(t3["estimate"] <= 1.35), t3
     # The crossings (tables 6.2 and 6.4): the estimated notches lose the lines where they cross
     # (the dissertation's crossings cost it 0.5 um at most; here 0.6-0.9 um on the injected axis):
-    # bounded at 2.5 um and at half the LQGi alone's on every axis (measured 2.2 um at worst)
+    # bounded at 2.5 um and at half the LQGi alone's on every axis (measured 2.17 um at worst, 0.47
+    # of the LQGi alone's on table 6.2's V24)
     for e in ("table6_2", "table6_4"):
         t = rms[e]
         assert np.all(t["estimate"] <= 2.5) and np.all(t["estimate"] <= 0.5 * t["lqgi"]), (e, t)

@@ -166,3 +166,18 @@ def test_the_estimate_reads_no_encoder(centering, adaptive_im_file):
     # and the garbling reaches the add-on: the encoder-updated model is thrown off by it
     thrown, _ = _centering(files, "encoder", n=2000, sim_class=_GarbledEncoder)
     assert not np.array_equal(thrown.corrections, runs["encoder"][0].corrections[:2000])
+
+
+def test_the_residuals_highpass_is_the_butterworth_it_names():
+    """The estimators see the residual high-passed (DC passes every notch and would pull one to the
+    band's end): the per-channel filter equals scipy's lfilter of the same design to rounding."""
+    import scipy.signal
+
+    from amb_control.frequency_estimation import HighPass
+
+    u = np.random.default_rng(4).standard_normal((2000, 4)) + 3.0     # with an offset
+    hp = HighPass(15.0, FS, 4)
+    got = np.array([list(hp.step(row.tolist())) for row in u])
+    b, a = scipy.signal.butter(2, 15.0, btype="highpass", fs=FS)
+    np.testing.assert_allclose(got, scipy.signal.lfilter(b, a, u, axis=0), atol=1e-12)
+    assert abs(got[-500:].mean()) < 0.05      # the offset is gone

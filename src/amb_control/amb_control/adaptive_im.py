@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from amb_control.errors import DesignError, DesignParamsFieldError
-from amb_control.frequency_estimation import CascadedNotches, DisturbanceObserver, EstimatorSettings
+from amb_control.frequency_estimation import CascadedNotches, DisturbanceObserver, EstimatorSettings, HighPass
 from amb_driver.framework import records
 
 if TYPE_CHECKING:
@@ -52,6 +52,9 @@ if TYPE_CHECKING:
 
 TWO_PI = 2.0 * math.pi
 SOURCES = ("estimate", "encoder", "fixed")
+#: The residual is high-passed at this fraction of band_low_hz before the estimators
+#: (``frequency_estimation.HighPass``): its DC and drift would pull a notch to the band's end.
+RESIDUAL_HIGHPASS = 0.5
 MAX_FREQUENCIES = 3
 
 
@@ -284,6 +287,7 @@ class AdaptiveInternalModel:
         self._observer = observer
         self._estimator = (CascadedNotches(settings.estimator(), fs, p, n, settings.initial_hz)
                            if settings.frequency_source == "estimate" else None)
+        self._highpass = HighPass(RESIDUAL_HIGHPASS * settings.band_low_hz, fs, p)
         self.frequencies_hz = np.array(settings.initial_hz, float)
         self._set_hz = np.full(n, np.nan)
         self.k = 0
@@ -304,6 +308,7 @@ class AdaptiveInternalModel:
             self._observer.reset()
         if self._estimator is not None:
             self._estimator.reset()
+        self._highpass.reset()
         self.frequencies_hz[:] = self.settings.initial_hz
         self.k = 0
         self._apply_frequencies()
@@ -334,7 +339,7 @@ class AdaptiveInternalModel:
         s = self.settings
         if s.frequency_source == "estimate":
             r = self._observer.step(y, sample.currents)
-            self.frequencies_hz[:] = self._estimator.step(r)
+            self.frequencies_hz[:] = self._estimator.step(self._highpass.step(r.tolist()))
         elif s.frequency_source == "encoder":
             spin = float(sample.spin_hz)
             reference = getattr(sample, "injection_hz", math.nan)

@@ -238,6 +238,39 @@ class FftPeakTracker:
                 old[j] = None
 
 
+class HighPass:
+    """A second-order Butterworth high-pass per channel (direct form II transposed, plain floats):
+    the residual before the estimators, so that its DC and low-frequency drift, which no line of
+    the band carries, do not pull a notch to the band's lower end (a lattice notch descends the
+    power of what it lets through, and DC passes every notch)."""
+
+    def __init__(self, cutoff_hz: float, fs: float, n_ch: int) -> None:
+        import scipy.signal
+
+        b, a = scipy.signal.butter(2, cutoff_hz, btype="highpass", fs=fs)
+        self._b = [float(x) for x in b]
+        self._a = [float(x) for x in a]
+        self._z1 = [0.0] * n_ch
+        self._z2 = [0.0] * n_ch
+        self._y = [0.0] * n_ch
+
+    def reset(self) -> None:
+        n = len(self._z1)
+        self._z1[:] = [0.0] * n
+        self._z2[:] = [0.0] * n
+
+    def step(self, u) -> list[float]:
+        b0, b1, b2 = self._b
+        _, a1, a2 = self._a
+        z1, z2, y = self._z1, self._z2, self._y
+        for i, ui in enumerate(u):
+            yi = b0 * ui + z1[i]
+            z1[i] = b1 * ui - a1 * yi + z2[i]
+            z2[i] = b2 * ui - a2 * yi
+            y[i] = yi
+        return y
+
+
 class DisturbanceObserver:
     """The steady-state Kalman predictor on the open-loop model (eq. 6.6-6.7)::
 
