@@ -7,7 +7,8 @@ objective is geometric centering: r = 0) over each run's measured span, per axis
 estimators are judged where their truth holds still: each estimate sample (every 100 samples, from
 /amb/addon/estimates) inside a span where the spin is constant and at least ``STEADY_AFTER_S`` old,
 against the nearest of the lines the rig has there (the spin, the injected line; for table 6.4,
-whose chirp never holds still, the spin alone, outside ``CROSSING_HZ`` of the chirp).
+whose chirp never holds still, the spin and the chirp's instantaneous frequency from the chirp's
+start, except within ``CROSSING_HZ`` of their crossing).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from amb_driver.rig import AXES
 EXPERIMENTS = ("table6_1", "table6_2", "table6_3", "table6_4")
 CONTROLLERS = ("lqgi", "encoder", "estimate")
 STEADY_AFTER_S = 0.1     # an estimate counts this long after the spin stopped changing
-CROSSING_HZ = 30.0       # table 6.4: estimates within this of the chirp are the crossing's
+CROSSING_HZ = 30.0       # table 6.4: while the chirp is this close to the spin, no estimate counts
 
 
 def ensure_adaptive_im_design(controller: Path, log=sys.stderr) -> Path:
@@ -105,12 +106,17 @@ def estimator_table(graphs: dict[str, RunArrays], injections: dict[str, Any]) ->
                 continue
             truths = _truths(e, float(spin[k]), float(injections.get(e, math.nan)))
             chirp = injections.get("chirp") if e == "table6_4" else None
+            if chirp is not None:
+                # the chirp's line is a truth from its start on; near the crossing no estimate counts
+                t = k * Ts - chirp["from_s"]
+                if t < 0:
+                    continue
+                line = chirp["start_hz"] + chirp["rate_hz_per_s"] * t
+                if abs(line - truths[0]) < CROSSING_HZ:
+                    continue
+                truths.append(line)
             for i in range(count):
                 f = values[i]
-                if chirp is not None:
-                    t = k * Ts - chirp["from_s"]
-                    if 0 <= t and abs(f - (chirp["start_hz"] + chirp["rate_hz_per_s"] * t)) < CROSSING_HZ:
-                        continue
                 errors[i].append(f - min(truths, key=lambda x: abs(x - f)))
         out[e] = [{"bias_hz": float(np.mean(err)) if err else None, "std_hz": float(np.std(err)) if err else None,
                    "samples": len(err)} for err in errors]
