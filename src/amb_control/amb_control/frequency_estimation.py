@@ -115,8 +115,8 @@ class LatticeNotch:
     def step(self, u) -> list[float]:
         """Sample k of the input per channel; the notch output e_k (eq. 6.12) per channel.
 
-        Plain floats per channel: for four channels that is several times faster than numpy's
-        per-call overhead (``benchmarks/controller_step.py``)."""
+        Plain floats per channel: on four channels numpy's per-call overhead would dominate (the
+        whole add-on step is timed by ``benchmarks/controller_step.py``)."""
         s2, c2 = self._s2, self._c2
         s1, c1 = math.sin(self._theta), math.cos(self._theta)
         x1, x2, e = self._x1, self._x2, self._e
