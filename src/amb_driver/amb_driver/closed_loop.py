@@ -11,7 +11,6 @@ the graph reproduces this run sample for sample; the tests hold the two to 1e-9 
 from __future__ import annotations
 
 import math
-
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol
