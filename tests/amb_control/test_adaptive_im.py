@@ -181,3 +181,16 @@ def test_the_residuals_highpass_is_the_butterworth_it_names():
     b, a = scipy.signal.butter(2, 15.0, btype="highpass", fs=FS)
     np.testing.assert_allclose(got, scipy.signal.lfilter(b, a, u, axis=0), atol=1e-12)
     assert abs(got[-500:].mean()) < 0.05      # the offset is gone
+
+
+def test_a_non_finite_current_holds_the_estimates_instead_of_poisoning_the_observer(adaptive_im_file):
+    from amb_driver.closed_loop import LoopSample
+
+    design = load_adaptive_im_design(adaptive_im_file["path"])
+    rt = PLUGIN.runtime(design, PLUGIN.default_values())
+    rng = np.random.default_rng(5)
+    for k in range(3000):
+        u = np.full(4, np.nan) if k == 1500 else 0.01 * rng.standard_normal(4)
+        c = rt.step(1e-6 * rng.standard_normal(4), sample=LoopSample(k, 0.0, 0.0, u))
+        assert np.all(np.isfinite(c)) and np.all(np.isfinite(rt.frequencies_hz)), k
+    assert rt.skipped_samples == 1

@@ -291,6 +291,7 @@ class AdaptiveInternalModel:
         self.frequencies_hz = np.array(settings.initial_hz, float)
         self._set_hz = np.full(n, np.nan)
         self.k = 0
+        self.skipped_samples = 0   # samples whose u_k was not finite: the estimates held
         self._apply_frequencies()
 
     @property
@@ -338,7 +339,11 @@ class AdaptiveInternalModel:
     def _source_frequencies(self, y, sample) -> None:
         s = self.settings
         if s.frequency_source == "estimate":
-            r = self._observer.step(y, sample.currents)
+            u = sample.currents
+            if not np.all(np.isfinite(u)):
+                self.skipped_samples += 1   # a bad u_k from the wire would poison the observer for good
+                return
+            r = self._observer.step(y, u)
             self.frequencies_hz[:] = self._estimator.step(self._highpass.step(r.tolist()))
         elif s.frequency_source == "encoder":
             spin = float(sample.spin_hz)
