@@ -34,16 +34,10 @@ CROSSING_HZ = 30.0       # table 6.4: while the chirp is this close to the spin,
 def ensure_adaptive_im_design(controller: Path, log=sys.stderr) -> Path:
     """``design adaptive_im`` for ``controller`` beside it (``adaptive_im_<controller>.npz``), made
     when missing or older than the controller."""
-    from amb_bringup.experiment_designs import design_model_of
+    from amb_bringup.experiment_designs import design_beside
     from amb_control.addons.adaptive_im import design_adaptive_im
 
-    out = controller.with_name(f"adaptive_im_{controller.stem}.npz")
-    if out.is_file() and out.stat().st_mtime >= controller.stat().st_mtime:
-        return out
-    print(f"[experiment] designing the adaptive internal model for {controller} at {out}", file=log, flush=True)
-    design_adaptive_im(design_model_of(controller, "the adaptive internal model"), str(controller), str(out),
-                       log=lambda line: print(f"[design adaptive_im] {line}", file=log, flush=True))
-    return out
+    return design_beside(controller, "adaptive_im", design_adaptive_im, "the adaptive internal model", log)
 
 
 def plan_adaptive_im(scenario: Scenario, design_file: Path, experiments=EXPERIMENTS) -> Scenario:

@@ -35,16 +35,10 @@ RUN_UP_FROM_HZ = 50.0   # the run-up counts from this spin
 def ensure_afc_design(controller: Path, log=sys.stderr) -> Path:
     """``design afc`` for ``controller`` beside it (``afc_<controller>.npz``), made when missing or
     older than the controller."""
-    from amb_bringup.experiment_designs import design_model_of
+    from amb_bringup.experiment_designs import design_beside
     from amb_control.addons.afc import design_afc
 
-    out = controller.with_name(f"afc_{controller.stem}.npz")
-    if out.is_file() and out.stat().st_mtime >= controller.stat().st_mtime:
-        return out
-    print(f"[experiment] designing the AFC for {controller} at {out}", file=log, flush=True)
-    design_afc(design_model_of(controller, "the AFC"), str(controller), str(out),
-               log=lambda line: print(f"[design afc] {line}", file=log, flush=True))
-    return out
+    return design_beside(controller, "afc", design_afc, "the AFC", log)
 
 
 def plan_afc(scenario: Scenario, afc_file: Path) -> Scenario:

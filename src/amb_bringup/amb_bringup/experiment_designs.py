@@ -73,6 +73,18 @@ def design_model_of(controller: Path, what: str) -> str:
     return model
 
 
+def design_beside(controller: Path, kind: str, design, what: str, log=sys.stderr) -> Path:
+    """``<kind>_<controller>.npz`` beside ``controller``, made by ``design(model, controller, out,
+    log=)`` from the controller's model when missing or older than the controller."""
+    out = controller.with_name(f"{kind}_{controller.stem}.npz")
+    if out.is_file() and out.stat().st_mtime >= controller.stat().st_mtime:
+        return out
+    print(f"[experiment] designing {what} for {controller} at {out}", file=log, flush=True)
+    design(design_model_of(controller, what), str(controller), str(out),
+           log=lambda line: print(f"[design {kind}] {line}", file=log, flush=True))
+    return out
+
+
 def second_controller(controller: Path, log=sys.stderr) -> Path:
     """A second LQGi for the same model as ``controller`` (``SECOND_LQGI_PARAMS``), designed if missing."""
     import yaml

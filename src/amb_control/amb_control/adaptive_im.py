@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from amb_control.addon_runtime import InversionStage, deliver, tracking_error
 from amb_control.errors import DesignError, DesignParamsFieldError
 from amb_control.frequency_estimation import CascadedNotches, DisturbanceObserver, EstimatorSettings, HighPass
 from amb_driver.framework import records
@@ -254,9 +255,8 @@ class AdaptiveInternalModel:
 
     def __init__(self, F: control.StateSpace, preview: int, observer: DisturbanceObserver | None,
                  settings: AdaptiveImSettings, Ts: float) -> None:
-        p = F.noutputs
-        if F.ninputs != p:
-            raise DesignError(f"F must be square, got {F.noutputs}x{F.ninputs}")
+        self._F = InversionStage(F)
+        p = self._F.p
         if settings.frequency_source == "estimate" and observer is None:
             raise DesignError("frequency_source = estimate needs the disturbance observer")
         self.kind = "adaptive_im"
@@ -267,12 +267,6 @@ class AdaptiveInternalModel:
         self._rho = notch_radius(settings.width_hz, fs)
         n = settings.frequencies
         self._n, self._p = n, p
-        AF, BF, CF, DF = (np.asarray(x, float) for x in (F.A, F.B, F.C, F.D))
-        nF = AF.shape[0]
-        self._MF = np.ascontiguousarray(np.block([[AF, BF], [CF, DF]]))
-        self._nF = nF
-        self._xFv = np.zeros(nF + p)
-        self._xFn = np.zeros(nF + p)
         self._v = np.zeros((m + 1, p))          # v_{k-m} .. v_k, ring by k mod (m+1)
         self._x = np.zeros((n, 2, p))           # coupled-form state per notch, per axis
         self._tau = np.zeros((n, m + 1, p))     # tau_i(k-m) .. tau_i(k), ring by k mod (m+1)
@@ -303,8 +297,9 @@ class AdaptiveInternalModel:
         return {"frequency_hz": self.frequencies_hz, "std_hz": self.std_hz}
 
     def reset(self) -> None:
-        for a in (self._xFv, self._xFn, self._v, self._x, self._tau):
+        for a in (self._v, self._x, self._tau):
             a[:] = 0.0
+        self._F.reset()
         if self._observer is not None:
             self._observer.reset()
         if self._estimator is not None:
@@ -360,11 +355,7 @@ class AdaptiveInternalModel:
         """Take ``y_k``, ``r_k`` (m) and ``sample`` (u_k for the estimator, the spin for the encoder
         source); return ``c_{k+1}`` (m)."""
         k, m = self.k, self.preview
-        e = self._e
-        if r is None:
-            np.negative(y, out=e)
-        else:
-            np.subtract(r, y, out=e)
+        e = tracking_error(y, r, self._e)
         if self.settings.frequency_source != "fixed":
             self._source_frequencies(y, sample)
             self._apply_frequencies()
@@ -388,16 +379,8 @@ class AdaptiveInternalModel:
         v_next = ring[(k + 1) % (m + 1)]
         np.sum(T[:, 0], axis=0, out=v_next)
         np.negative(v_next, out=v_next)                        # v_{k+1} = (L s)(k+m+1) = -sum tau_i(k)
-        nF = self._nF
-        self._xFv[nF:] = v_next
-        np.dot(self._MF, self._xFv, out=self._xFn)
-        self._xFv[:nF] = self._xFn[:nF]
         self.k = k + 1
-        c = self._xFn[nF:]
-        if out is None:
-            return c.copy()
-        out[:] = c
-        return out
+        return deliver(self._F.step(v_next), out)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -20,6 +20,49 @@ if TYPE_CHECKING:
     from amb_control.addons.plugin import AddonRuntime
 
 
+class InversionStage:
+    """``c = F v`` one sample per ``step``: the inversion filter every plug-in loop ends in (eq. 3.5,
+    6.5), F as one matrix ``[xF'; c] = MF [xF; v]``. ``step(v)`` returns c (a view, valid until the
+    next step)."""
+
+    def __init__(self, F: control.StateSpace) -> None:
+        p = F.noutputs
+        if F.ninputs != p:
+            raise DesignError(f"F must be square, got {F.noutputs}x{F.ninputs}")
+        AF, BF, CF, DF = (np.asarray(x, float) for x in (F.A, F.B, F.C, F.D))
+        self.n = n = AF.shape[0]
+        self.p = p
+        self._MF = np.ascontiguousarray(np.block([[AF, BF], [CF, DF]]))
+        self._xFv = np.zeros(n + p)     # [xF; v]
+        self._xFn = np.zeros(n + p)
+
+    def reset(self) -> None:
+        self._xFv[:] = 0.0
+        self._xFn[:] = 0.0
+
+    def step(self, v: np.ndarray) -> np.ndarray:
+        n = self.n
+        self._xFv[n:] = v
+        np.dot(self._MF, self._xFv, out=self._xFn)
+        self._xFv[:n] = self._xFn[:n]
+        return self._xFn[n:]
+
+
+def deliver(c: np.ndarray, out: np.ndarray | None) -> np.ndarray:
+    """The runtime protocol's return: ``c`` copied into ``out`` when given, else a copy."""
+    if out is None:
+        return c.copy()
+    out[:] = c
+    return out
+
+
+def tracking_error(y, r, e: np.ndarray) -> np.ndarray:
+    """``e = r - y`` into ``e`` (``-y`` without a reference)."""
+    if r is None:
+        return np.negative(y, out=e)
+    return np.subtract(r, y, out=e)
+
+
 class RepetitiveAddon:
     """Runs ``v = X (e + z^-m v)``, ``c = F v`` one sample per ``step()`` (``amb_control.internal_model``).
 
@@ -29,41 +72,32 @@ class RepetitiveAddon:
     """
 
     def __init__(self, F: control.StateSpace, model: InternalModel) -> None:
-        p = F.noutputs
-        if F.ninputs != p:
-            raise DesignError(f"F must be square, got {F.noutputs}x{F.ninputs}")
+        self._F = InversionStage(F)
+        p = self._F.p
         self.kind = model.kind
         self.preview = m = model.preview
         self.delay = d = model.delay
         A0, B0, C0, D0 = (np.asarray(x, float) for x in (model.x0.A, model.x0.B, model.x0.C, model.x0.D))
         n0 = A0.shape[0]
         self._M0 = np.ascontiguousarray(np.block([[A0, B0], [C0, D0]]))  # [x0'; v] = M0 [x0; t]
-        AF, BF, CF, DF = (np.asarray(x, float) for x in (F.A, F.B, F.C, F.D))
-        nF = AF.shape[0]
-        self._MF = np.ascontiguousarray(np.block([[AF, BF], [CF, DF]]))  # [xF'; c] = MF [xF; v]
-        self._n0, self._nF, self._p = n0, nF, p
+        self._n0, self._nF, self._p = n0, self._F.n, p
         self._v = np.zeros((m + 1, p))   # v_{k-m} .. v_k, ring indexed by k mod (m+1)
         self._s = np.zeros((d, p))       # s_{k-d+1} .. s_k, ring indexed by k mod d
         self._x0t = np.zeros((n0 + 1, p))  # [x0; t] per axis (columns)
         self._x0n = np.zeros((n0 + 1, p))
-        self._xFv = np.zeros(nF + p)     # [xF; v]
-        self._xFn = np.zeros(nF + p)
         self._e = np.zeros(p)
         self.k = 0
 
     def reset(self) -> None:
-        for a in (self._v, self._s, self._x0t, self._x0n, self._xFv, self._xFn):
+        for a in (self._v, self._s, self._x0t, self._x0n):
             a[:] = 0.0
+        self._F.reset()
         self.k = 0
 
     def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
         """Take ``y_k`` and ``r_k`` (m); return ``c_{k+1}`` (m). ``sample`` is not needed."""
         k, m, d = self.k, self.preview, self.delay
-        e = self._e
-        if r is None:
-            np.negative(y, out=e)
-        else:
-            np.subtract(r, y, out=e)
+        e = tracking_error(y, r, self._e)
         ring = self._v
         s = self._s[k % d]
         np.add(e, ring[(k - m) % (m + 1)], out=s)        # s_k = e_k + v_{k-m}
@@ -73,16 +107,8 @@ class RepetitiveAddon:
         self._x0t[:n0] = self._x0n[:n0]
         v_next = self._x0n[n0]                           # v_{k+1}
         ring[(k + 1) % (m + 1)] = v_next
-        nF = self._nF
-        self._xFv[nF:] = v_next
-        np.dot(self._MF, self._xFv, out=self._xFn)
-        self._xFv[:nF] = self._xFn[:nF]
         self.k = k + 1
-        c = self._xFn[nF:]
-        if out is None:
-            return c.copy()
-        out[:] = c
-        return out
+        return deliver(self._F.step(v_next), out)
 
 
 class AddonHandover:

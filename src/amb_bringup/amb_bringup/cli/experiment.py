@@ -534,6 +534,19 @@ def adaptive_im_experiment(args: argparse.Namespace) -> int:
     return 1 if any(touchdown.values()) else 0
 
 
+def _check_design_pair(args: argparse.Namespace, flag: str, why: str) -> None:
+    """``--controller`` and the add-on design ``--<flag>`` made for it: the design only with the
+    controller, both existing files; ``--seed`` in range. ``UsageError`` otherwise."""
+    if getattr(args, flag) and not args.controller:
+        raise UsageError(f"--{flag}: goes with --controller ({why})")
+    for name in ("controller", flag):
+        value = getattr(args, name)
+        if value and not Path(value).is_file():
+            raise UsageError(f"--{name} {value}: no such file")
+    if not 0 <= args.seed <= 2**31 - 1:
+        raise UsageError("--seed must be in [0, 2147483647]")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = CliParser(prog="experiment", description="Experiments on the ROS graph.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=CliParser)
@@ -592,7 +605,7 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
     im.add_argument("--design", help="adaptive_im design file for it (default: `design adaptive_im`, made on first use)")
     im.add_argument("--seed", type=int, default=0)
-    im.add_argument("--only", default=",".join(("table6_1", "table6_2", "table6_3", "table6_4")),
+    im.add_argument("--only", default="table6_1,table6_2,table6_3,table6_4",
                     type=lambda t: [x.strip() for x in t.split(",") if x.strip()],
                     help="the experiments to run, comma-separated (default all four)")
     im.add_argument("--offline", action="store_true",
@@ -663,29 +676,17 @@ def run_command_line(argv: list[str] | None) -> int:
                 raise UsageError(f"--{flag} {value}: no such file")
         return cutting_experiment(args)
     if args.command == "adaptive_im":
-        if args.design and not args.controller:
-            raise UsageError("--design: goes with --controller (the design is made for one LQGi)")
-        for flag in ("controller", "design"):
-            value = getattr(args, flag)
-            if value and not Path(value).is_file():
-                raise UsageError(f"--{flag} {value}: no such file")
-        if not 0 <= args.seed <= 2**31 - 1:
-            raise UsageError("--seed must be in [0, 2147483647]")
-        unknown = [e for e in args.only if e not in ("table6_1", "table6_2", "table6_3", "table6_4")]
+        _check_design_pair(args, "design", "the design is made for one LQGi")
+        from amb_bringup.adaptive_im_experiment import EXPERIMENTS
+
+        unknown = [e for e in args.only if e not in EXPERIMENTS]
         if unknown or not args.only:
-            raise UsageError(f"--only {','.join(args.only)}: accepted table6_1, table6_2, table6_3, table6_4")
+            raise UsageError(f"--only {','.join(args.only)}: accepted {', '.join(EXPERIMENTS)}")
         if args.offline and args.record:
             raise UsageError("--record: a graph run's; --offline records nothing")
         return adaptive_im_experiment(args)
     if args.command == "afc":
-        if args.afc and not args.controller:
-            raise UsageError("--afc: goes with --controller (the AFC is designed for one LQGi)")
-        for flag in ("controller", "afc"):
-            value = getattr(args, flag)
-            if value and not Path(value).is_file():
-                raise UsageError(f"--{flag} {value}: no such file")
-        if not 0 <= args.seed <= 2**31 - 1:
-            raise UsageError("--seed must be in [0, 2147483647]")
+        _check_design_pair(args, "afc", "the AFC is designed for one LQGi")
         return afc_experiment(args)
     if args.command in ("swap", "faults"):
         if not 0.2 <= args.settle <= 60.0:
