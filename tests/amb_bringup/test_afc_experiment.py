@@ -1,6 +1,13 @@
-"""``experiment afc --json`` on the graph (ch. 5): MIMO AFC on u against the LQGi alone, as sec. 5.5
-measures it, with the add-on pair's LQGi (the rig reduced to 32 states at standstill, the identified
-model's stand-in) and its AFC design, every run a graph of driver, stabilizer and add-on.
+"""``experiment afc --json`` (ch. 5): MIMO AFC on u against the LQGi alone, as sec. 5.5 measures
+it, with the add-on pair's LQGi (the rig reduced to 32 states at standstill, the identified model's
+stand-in) and its AFC design.
+
+The table comes from ``--offline`` (the same runs with the simulator and the same controller and
+add-on objects the nodes run, ``amb_bringup.offline_run``); that the graph gives the same is shown
+on two rows that ``--only`` runs on the graph: the AFC at 250 Hz from the start against its LQGi
+run, and the convergence run, whose AFC is switched on mid-run through the add-on node's parameter
+service. Their levels equal the offline ones to 1e-6 dB (the runs agree sample for sample; the
+tolerance is the JSON's printed precision and the lock-in's rounding, far below any bound).
 
 Bounds are the issue's where this rig reaches them; where physics does not let it (the run-up's
 housing below about 85 Hz: with the current at the spin minimized, the bearings' negative stiffness
@@ -21,20 +28,40 @@ from experiment_process import run_experiment
 
 pytestmark = pytest.mark.ros
 
+GRAPH_ROWS = ("one_freq_250", "convergence_200")
 
-@pytest.fixture(scope="module")
-def afc_result(addon_file):
+
+def _experiment(addon_file, *extra):
     cmd = [str(executable_path("amb_bringup", "experiment")), "afc", "--controller",
-           str(addon_file["controller"]), "--json"]
-    stdout, stderr = run_experiment(cmd, 1500, "experiment afc")
+           str(addon_file["controller"]), "--json", *extra]
+    stdout, stderr = run_experiment(cmd, 900, "experiment afc")
     print(stderr[-3000:])
     return json.loads(stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.timeout(1600)
-def test_afc_on_the_graph(afc_result):
-    runs = afc_result["runs"]
-    assert not any(afc_result["touchdown"].values()), afc_result["touchdown"]
+@pytest.fixture(scope="module")
+def offline(addon_file):
+    return _experiment(addon_file, "--offline")
+
+
+@pytest.mark.timeout(900)
+def test_the_graph_gives_the_offline_levels(addon_file, offline):
+    graph = _experiment(addon_file, "--only", ",".join(GRAPH_ROWS))
+    assert not graph["offline"] and not any(graph["touchdown"].values()), graph["touchdown"]
+    assert set(graph["runs"]) == set(GRAPH_ROWS)
+    for row in GRAPH_ROWS:
+        got, want = graph["runs"][row], offline["runs"][row]
+        for key, value in want.items():
+            if isinstance(value, float):
+                assert got[key] == pytest.approx(value, abs=1e-6), (row, key, got[key], value)
+    # the graph's switch-on is where the offline run put it: the parameter held to its sample
+    assert graph["runs"]["convergence_200"]["live_from_sample"] == offline["runs"]["convergence_200"]["live_from_sample"]
+
+
+@pytest.mark.timeout(900)
+def test_the_afc_levels_against_the_lqgi_alone(offline):
+    runs = offline["runs"]
+    assert offline["offline"] and not any(offline["touchdown"].values()), offline["touchdown"]
     # 500 Hz steady (sec. 5.5.2): 60 and 30 dB (the dissertation: 100 and 35)
     steady = runs["steady_500"]
     assert steady["sync_current_db"] <= -60.0 and steady["housing_accel_db"] <= -30.0, steady

@@ -41,14 +41,26 @@ def ensure_afc_design(controller: Path, log=sys.stderr) -> Path:
     return design_beside(controller, "afc", design_afc, "the AFC", log)
 
 
-def plan_afc(scenario: Scenario, afc_file: Path) -> Scenario:
-    """Each run with an AFC (``addon.mode`` afc, or off at start and switched on) gets ``afc_file``."""
+#: The rows of ``experiment afc``, each named after its AFC run.
+EXPERIMENTS = tuple(name.split("/", 1)[1] for name in BASELINES) + ("convergence_200",)
+
+
+def plan_afc(scenario: Scenario, afc_file: Path, experiments=EXPERIMENTS) -> Scenario:
+    """The runs of ``experiments`` (each AFC run and the LQGi run it is compared with); each run
+    with an AFC (``addon.mode`` afc, or off at start and switched on) gets ``afc_file``."""
+    unknown = [e for e in experiments if e not in EXPERIMENTS]
+    if unknown:
+        raise ScenarioError(f"experiment afc: no experiment {', '.join(unknown)}; accepted: {', '.join(EXPERIMENTS)}")
+    wanted = {f"afc/{e}" for e in experiments}
+    wanted |= {BASELINES[name] for name in wanted if name in BASELINES}
     runs = []
     for run in scenario.runs:
+        if run.name not in wanted:
+            continue
         if run.addon is not None and run.name.startswith("afc/"):
             run = dataclasses.replace(run, addon={**run.addon, "design_file": str(afc_file)})
         runs.append(run)
-    missing = [name for name in (*BASELINES, *BASELINES.values()) if name not in {r.name for r in runs}]
+    missing = sorted(wanted - {r.name for r in runs})
     if missing:
         raise ScenarioError(f"scenario {scenario.name}: experiment afc needs the runs {', '.join(missing)}")
     return dataclasses.replace(scenario, runs=tuple(runs))
@@ -134,12 +146,15 @@ def convergence_levels(run: RunArrays, design_file: Path, values: dict, Ts: floa
 
 
 def afc_table(scenario: Scenario, graphs: dict[str, RunArrays], afc_file: Path, Ts: float) -> dict[str, dict]:
-    """The ``runs`` of ``experiment afc --json`` (module docstring), keyed by the issue's names."""
+    """The ``runs`` of ``experiment afc --json`` (module docstring), keyed by the issue's names:
+    those of the experiments ``scenario`` has the runs of (``plan_afc``)."""
     from amb_control.addons.afc import parse_harmonics
 
     by_name = {r.name: r for r in scenario.runs}
     rows: dict[str, dict] = {}
     for name, baseline in BASELINES.items():
+        if name not in by_name:
+            continue
         key = name.split("/", 1)[1]
         if key == "run_up":
             ramp = next(int(round(a.at_s / Ts)) for a in by_name[name].timeline if "spin_setpoint_hz" in a.values)
@@ -147,9 +162,10 @@ def afc_table(scenario: Scenario, graphs: dict[str, RunArrays], afc_file: Path, 
         else:
             harmonics = parse_harmonics(str(by_name[name].addon.get("afc.harmonics", "1")))
             rows[key] = steady_levels(graphs[name], graphs[baseline], harmonics, Ts)
-    run = by_name["afc/convergence_200"]
-    values = {k.split(".", 1)[1]: v for k, v in run.addon.items() if k.startswith("afc.")}
-    rows["convergence_200"] = convergence_levels(graphs["afc/convergence_200"], afc_file, values, Ts)
+    run = by_name.get("afc/convergence_200")
+    if run is not None:
+        values = {k.split(".", 1)[1]: v for k, v in run.addon.items() if k.startswith("afc.")}
+        rows["convergence_200"] = convergence_levels(graphs[run.name], afc_file, values, Ts)
     return rows
 
 

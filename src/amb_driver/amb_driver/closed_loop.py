@@ -34,6 +34,8 @@ class ClosedLoopRun:
     references: np.ndarray | None = None   # r_k, m (zero without a reference)
     corrections: np.ndarray | None = None  # c_k the add-on supplied, m (zero without one)
     tip_force: np.ndarray | None = None    # the load cell's tip force over [t_k, t_k+1], N (V, W)
+    encoder_angle: np.ndarray | None = None  # rad
+    housing_accel: np.ndarray | None = None  # m/s^2 (V, W)
 
     def errors(self) -> np.ndarray:
         """Tracking error r - y per sample and axis, m."""
@@ -81,6 +83,8 @@ def simulate_closed_loop(sim: Simulator, controller: SteppableController, n_samp
     positions = np.empty((n_samples, 4))
     tip = np.empty((n_samples, 2))
     tip_force = np.empty((n_samples, 2))
+    angle = np.empty(n_samples)
+    housing = np.empty((n_samples, 2))
     currents = np.empty((n_samples, 4))
     refs = np.zeros((n_samples, 4))
     corr = np.zeros((n_samples, 4))
@@ -95,6 +99,8 @@ def simulate_closed_loop(sim: Simulator, controller: SteppableController, n_samp
         positions[i] = s.positions
         tip[i] = s.tip
         tip_force[i] = s.tip_force
+        angle[i] = s.encoder_angle
+        housing[i] = s.housing_accel
         spin[i] = s.spin_hz
         touchdown |= bool(s.touchdown)
         r = refs[i]
@@ -115,4 +121,4 @@ def simulate_closed_loop(sim: Simulator, controller: SteppableController, n_samp
         addon.pending_correction = c
     if reference_source is not None:
         reference_source.pending_reference = r_next
-    return ClosedLoopRun(positions, tip, currents, spin, touchdown, sim.Ts, refs, corr, tip_force)
+    return ClosedLoopRun(positions, tip, currents, spin, touchdown, sim.Ts, refs, corr, tip_force, angle, housing)

@@ -54,13 +54,15 @@
     ``levitating`` (no touchdown and peak |r - y| after the fault below a quarter of the backup
     clearance); ``false_alarms`` over the clean runs.
 
-``experiment afc [--controller F [--afc F]] [--seed N] [--record DIR] [--json]``
+``experiment afc [--controller F [--afc F]] [--only run_up,...] [--offline] [--seed N] [--record DIR] [--json]``
     The shipped ``afc`` scenario (ch. 5, ``amb_bringup.afc_experiment``): a run-up to 500 Hz,
     500 Hz steady, 250 Hz with one and two frequencies and with e = y, and the AFC switched on at
     200 Hz, each against the LQGi alone. ``--json`` prints, last, ``runs`` keyed ``run_up``,
     ``steady_500``, ``one_freq_250``, ``two_freq_250``, ``centering_250``, ``convergence_200`` with
     the levels in dB (``sync_current_db``, ``housing_accel_db``, ``sync_position_db``, ``_2x`` for
     the second harmonic) and ``convergence_time_s`` against ``convergence_time_predicted_s``.
+    ``--offline`` runs the same runs offline (``amb_bringup.offline_run``), ``--only`` some rows
+    (each with its AFC run and the LQGi run it is compared with).
 
 ``experiment adaptive_im [--controller F [--design F]] [--only table6_1,...] [--offline] [--seed N] [--record DIR] [--json]``
     The shipped ``adaptive_im`` scenario (ch. 6, ``amb_bringup.adaptive_im_experiment``): four
@@ -70,8 +72,8 @@
     (6.4). ``--json`` prints, last, ``rms_um`` keyed by experiment (``table6_1`` ... ``table6_4``),
     controller (``lqgi``, ``encoder``, ``estimate``) and axis, and ``estimators``: per experiment,
     each estimate's ``bias_hz`` and ``std_hz`` in steady state. ``--offline`` runs the same runs
-    offline (``adaptive_im_experiment.offline_run``: the simulator and the same controller and
-    add-on objects the nodes run, no graph), ``--only`` a subset of the experiments.
+    offline (``amb_bringup.offline_run``: the simulator and the same controller and add-on objects
+    the nodes run, no graph), ``--only`` a subset of the experiments.
 
 ``experiment cutting [--controller F --addon F] [--spins 100,150] [--seed N] [--record DIR] [--json]``
     The shipped ``cutting`` scenario (sec. 4.2-4.3, ``amb_bringup.cutting_experiment``): at 100 and
@@ -113,6 +115,8 @@ from amb_control.addons.registry import addon_kinds
 from amb_driver.framework.arguments import CliParser, UsageError, run_command
 from amb_driver.framework.node_processes import NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
+from amb_bringup.adaptive_im_experiment import EXPERIMENTS as ADAPTIVE_IM_EXPERIMENTS
+from amb_bringup.afc_experiment import EXPERIMENTS as AFC_EXPERIMENTS
 from amb_bringup.experiment_designs import default_addon_pair
 from amb_bringup.scenario_run import run_scenario, table3_conditions
 from amb_bringup.run_metrics import SWITCH_WINDOW_S, amplitude_spectrum
@@ -477,26 +481,38 @@ def cutting_experiment(args: argparse.Namespace) -> int:
 
 def afc_experiment(args: argparse.Namespace) -> int:
     """The shipped ``afc`` scenario with the AFC designed for the add-on pair's LQGi (ch. 5)."""
+    import dataclasses
+
     from amb_bringup.afc_experiment import afc_table, ensure_afc_design, plan_afc, print_afc_table
 
     controller = Path(args.controller) if args.controller else default_addon_pair()[0]
     afc_file = Path(args.afc) if args.afc else ensure_afc_design(controller)
-    import dataclasses
-
     shipped = load_scenario(resolve_scenario("afc"))
     scenario = plan_afc(dataclasses.replace(shipped, runs=tuple(dataclasses.replace(r, seed=args.seed)
-                                                                for r in shipped.runs)), afc_file)
-    done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
-                        addon_file=afc_file)
+                                                                for r in shipped.runs)), afc_file, args.only)
+    graphs, extra = _run_graphs_or_offline(args, scenario, controller, afc_file)
     Ts = 1.0 / load_rig().sampling.rate_hz
-    rows = afc_table(scenario, {name: g.arrays(Ts) for name, g in done.graphs.items()}, afc_file, Ts)
+    rows = afc_table(scenario, graphs, afc_file, Ts)
     print_afc_table(rows)
-    touchdown = {name: g.touchdown for name, g in done.graphs.items()}
+    touchdown = {name: bool(g.touchdown) for name, g in graphs.items()}
     if args.json:
         print(json.dumps({"runs": rows, "touchdown": touchdown, "controller_file": str(controller),
-                          "afc_file": str(afc_file),
-                          **{k: done.result[k] for k in ("bag", "bags", "published") if k in done.result}}))
+                          "afc_file": str(afc_file), "offline": bool(args.offline), **extra}))
     return 1 if any(touchdown.values()) else 0
+
+
+def _run_graphs_or_offline(args: argparse.Namespace, scenario, controller: Path, addon_file: Path):
+    """Every run of ``scenario`` as ``RunArrays``, on the graph (recorded with ``--record``) or,
+    with ``--offline``, by ``offline_run``; and what the graph runner reports of its bags."""
+    rate = load_rig().sampling.rate_hz
+    if args.offline:
+        from amb_bringup.offline_run import offline_run
+
+        return {r.name: offline_run(r, controller, rate) for r in scenario.runs}, {}
+    done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
+                        addon_file=addon_file)
+    return ({name: g.arrays(1.0 / rate) for name, g in done.graphs.items()},
+            {k: done.result[k] for k in ("bag", "bags", "published") if k in done.result})
 
 
 def adaptive_im_experiment(args: argparse.Namespace) -> int:
@@ -504,8 +520,8 @@ def adaptive_im_experiment(args: argparse.Namespace) -> int:
     import dataclasses
 
     from amb_bringup.adaptive_im_experiment import (ensure_adaptive_im_design, estimator_table,
-                                                    injection_references, offline_run, plan_adaptive_im,
-                                                    print_tables, rms_table)
+                                                    injection_references, plan_adaptive_im, print_tables,
+                                                    rms_table)
 
     controller = Path(args.controller) if args.controller else default_addon_pair()[0]
     design_file = Path(args.design) if args.design else ensure_adaptive_im_design(controller)
@@ -513,25 +529,27 @@ def adaptive_im_experiment(args: argparse.Namespace) -> int:
     scenario = plan_adaptive_im(dataclasses.replace(shipped, runs=tuple(dataclasses.replace(r, seed=args.seed)
                                                                         for r in shipped.runs)), design_file,
                                 args.only)
+    graphs, extra = _run_graphs_or_offline(args, scenario, controller, design_file)
     rate = load_rig().sampling.rate_hz
-    if args.offline:
-        graphs = {r.name: offline_run(r, controller, design_file, rate) for r in scenario.runs}
-        done = None
-    else:
-        done = run_scenario(scenario, Path(args.record) if args.record else None, controller=controller,
-                            addon_file=design_file)
-        graphs = {name: g.arrays(1.0 / rate) for name, g in done.graphs.items()}
     settle = {r.name: int(round(r.settle_s * rate)) for r in scenario.runs}
     rms = rms_table(graphs, settle)
     estimators = estimator_table(graphs, injection_references(scenario))
     print_tables(rms, estimators)
     touchdown = {name: bool(g.touchdown) for name, g in graphs.items()}
     if args.json:
-        extra = {} if done is None else {k: done.result[k] for k in ("bag", "bags", "published") if k in done.result}
         print(json.dumps({"touchdown": touchdown, "controller_file": str(controller), "design_file": str(design_file),
                           "offline": bool(args.offline), **extra,
                           "rms_um": rms, "estimators": estimators}))
     return 1 if any(touchdown.values()) else 0
+
+
+def _check_only_and_offline(args: argparse.Namespace, experiments: tuple[str, ...]) -> None:
+    """``--only`` names some of ``experiments``; ``--record`` is not for ``--offline``."""
+    unknown = [e for e in args.only if e not in experiments]
+    if unknown or not args.only:
+        raise UsageError(f"--only {','.join(args.only)}: accepted {', '.join(experiments)}")
+    if args.offline and args.record:
+        raise UsageError("--record: a graph run's; --offline records nothing")
 
 
 def _check_design_pair(args: argparse.Namespace, flag: str, why: str) -> None:
@@ -545,6 +563,15 @@ def _check_design_pair(args: argparse.Namespace, flag: str, why: str) -> None:
             raise UsageError(f"--{name} {value}: no such file")
     if not 0 <= args.seed <= 2**31 - 1:
         raise UsageError("--seed must be in [0, 2147483647]")
+
+
+def _add_only_and_offline(parser: argparse.ArgumentParser, experiments: tuple[str, ...]) -> None:
+    parser.add_argument("--only", default=",".join(experiments),
+                        type=lambda t: [x.strip() for x in t.split(",") if x.strip()],
+                        help=f"the experiments to run, comma-separated, of {', '.join(experiments)} (default all)")
+    parser.add_argument("--offline", action="store_true",
+                        help="run the same runs offline (amb_bringup.offline_run: the simulator and the same "
+                             "controller and add-on objects, no graph)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -605,17 +632,14 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
     im.add_argument("--design", help="adaptive_im design file for it (default: `design adaptive_im`, made on first use)")
     im.add_argument("--seed", type=int, default=0)
-    im.add_argument("--only", default="table6_1,table6_2,table6_3,table6_4",
-                    type=lambda t: [x.strip() for x in t.split(",") if x.strip()],
-                    help="the experiments to run, comma-separated (default all four)")
-    im.add_argument("--offline", action="store_true",
-                    help="run the same scenario offline (the simulator and the same controller objects, no graph)")
+    _add_only_and_offline(im, ADAPTIVE_IM_EXPERIMENTS)
     im.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
     im.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     af = sub.add_parser("afc", help="ch. 5: adaptive feedforward of the unbalance against the LQGi alone")
     af.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
     af.add_argument("--afc", help="AFC design file for it (default: `design afc`, made on first use)")
     af.add_argument("--seed", type=int, default=0)
+    _add_only_and_offline(af, AFC_EXPERIMENTS)
     af.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
     af.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     sw.add_argument("--second-controller", help="the other LQGi (default: designed from the same model)")
@@ -677,16 +701,11 @@ def run_command_line(argv: list[str] | None) -> int:
         return cutting_experiment(args)
     if args.command == "adaptive_im":
         _check_design_pair(args, "design", "the design is made for one LQGi")
-        from amb_bringup.adaptive_im_experiment import EXPERIMENTS
-
-        unknown = [e for e in args.only if e not in EXPERIMENTS]
-        if unknown or not args.only:
-            raise UsageError(f"--only {','.join(args.only)}: accepted {', '.join(EXPERIMENTS)}")
-        if args.offline and args.record:
-            raise UsageError("--record: a graph run's; --offline records nothing")
+        _check_only_and_offline(args, ADAPTIVE_IM_EXPERIMENTS)
         return adaptive_im_experiment(args)
     if args.command == "afc":
         _check_design_pair(args, "afc", "the AFC is designed for one LQGi")
+        _check_only_and_offline(args, AFC_EXPERIMENTS)
         return afc_experiment(args)
     if args.command in ("swap", "faults"):
         if not 0.2 <= args.settle <= 60.0:
