@@ -24,6 +24,8 @@ ADDON_PLUGINS = [
     "phase_comp = amb_control.addons.phase_comp:PLUGIN",
     "afc = amb_control.addons.afc:PLUGIN",
     "adaptive_im = amb_control.addons.adaptive_im:PLUGIN",
+    "rhac = amb_control.addons.rhac:PLUGIN",
+    "decoupling = amb_control.addons.decoupling:PLUGIN",
 ]
 
 setup(

@@ -176,6 +176,13 @@ class MultichannelLattice:
         self.gamma = 1.0          # the order-N conversion factor's square root (cosines' product)
         self.prior_error = np.zeros(q)
 
+    def set_forgetting(self, forgetting: float) -> None:
+        """Change lambda from the next sample on (the memory so far stays as it was weighted)."""
+        from dataclasses import replace
+
+        self.settings = replace(self.settings, forgetting=forgetting)   # validated there
+        self._root_lambda = math.sqrt(forgetting)
+
     def update(self, x, y) -> np.ndarray:
         """Take x(t) (p) and y(t) (q); return the a posteriori error y(t) - W(t)' X(t)."""
         p, q = self.settings.channels, self.settings.outputs
