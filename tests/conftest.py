@@ -198,3 +198,19 @@ def adaptive_im_file(addon_file, tmp_path_factory):
         return {"path": out, "figures": figures}
 
     return built_once(tmp_path_factory, "adaptive_im", build)
+
+
+@pytest.fixture(scope="session")
+def prediction_files(addon_file, tmp_path_factory):
+    """The two ch. 7 designs for the add-on pair's LQGi: ``design rhac`` (h = 20, R = 1e-9) and
+    ``design decoupling`` (the robust inverse), with their figures."""
+    from amb_control.addons.decoupling import design_decoupling
+    from amb_control.addons.rhac import design_rhac
+
+    def build(d):
+        model, controller = str(addon_file["model"]), str(addon_file["controller"])
+        return {"rhac": d / "rhac.npz", "decoupling": d / "decoupling.npz",
+                "rhac_figures": design_rhac(model, controller, str(d / "rhac.npz")),
+                "decoupling_figures": design_decoupling(model, controller, str(d / "decoupling.npz"))}
+
+    return built_once(tmp_path_factory, "prediction", build)

@@ -58,6 +58,21 @@ class _AddonSettings:
                 raise ScenarioError(f"{self.run.name}: the offline run knows no add-on parameter {name!r}")
         return switch or any(name.startswith(f"{self.mode}.") for name in values)
 
+    def kind_values(self, kind: str) -> dict[str, Any]:
+        from amb_control.addons.registry import addon_plugin
+
+        return {**addon_plugin(kind).default_values(), **self.values.get(kind, {})}
+
+    def in_place(self, running, mode: str, values: dict[str, Any]) -> dict[str, Any] | None:
+        """The node's in-place rule (``AddonNode._in_place``): the running kind's values when
+        ``values`` only set its settings and its runtime takes them without a handover."""
+        if running is None or not hasattr(running, "can_retune") or mode != self.mode or \
+                any(name in ("mode", "design_file") for name in values) or \
+                not all(name.startswith(f"{mode}.") for name in values):
+            return None
+        merged = self.kind_values(mode)
+        return merged if running.can_retune(merged) else None
+
     def runtime(self, controller_sha256: str, controller: Path):
         """The runtime the node would build now (None for ``off``), with the node's checks."""
         from amb_control.addon_file import require_controller_pairing
@@ -71,7 +86,7 @@ class _AddonSettings:
         design = plugin.load(self.design_file, expected_Ts=self.Ts)
         plugin.require_live(design, self.design_file)
         require_controller_pairing(design, self.design_file, controller_sha256, str(controller))
-        return plugin.runtime(design, {**plugin.default_values(), **self.values.get(self.mode, {})})
+        return plugin.runtime(design, self.kind_values(self.mode))
 
 
 def offline_run(run: Run, controller: Path, rate_hz: float) -> RunArrays:
@@ -126,12 +141,19 @@ def offline_run(run: Run, controller: Path, rate_hz: float) -> RunArrays:
     def apply_addon(k: int, values: dict) -> None:
         if handover is None:
             raise ScenarioError(f"{run.name}: an add-on action, but the run has no add-on")
-        if settings.update(values):
+        running, mode = handover.active, settings.mode
+        switch = settings.update(values)
+        names = tuple(values)
+        in_place = settings.in_place(running, mode, values)
+        if in_place is not None:   # the node's rule: the running add-on takes it at this sample
+            running.retune(in_place)
+            switches.append(SwitchEvent(k + 1, ADDON, "applied", names, tuple(str(values[x]) for x in names), "",
+                                        f"{settings.mode} from {settings.design_file}"))
+        elif switch:
             handover.fade_samples = max(1, int(round(settings.fade_s / Ts)))
             new = settings.runtime(sha, controller)
             handover.switch(None)   # the node: the outgoing add-on fades, the incoming starts from rest
             handover.switch(new)
-            names = tuple(values)
             switches.append(SwitchEvent(k + 1, ADDON, "applied", names, tuple(str(values[x]) for x in names), "",
                                         "off" if new is None else f"{settings.mode} from {settings.design_file}"))
 

@@ -153,7 +153,8 @@ class RunArrays:
     tip_force: np.ndarray | None = None      # (n, 2) N, the load cell's (the cut's force)
     housing_accel: np.ndarray | None = None  # (n, 2) m/s^2, the housing accelerometer's (None: not kept)
     #: The add-on's published estimates (/amb/addon/estimates, ch. 6): sample -> the values after it
-    #: (the frequencies, then their spreads, Hz), every 100 samples while an estimating add-on ran.
+    #: (the adaptive internal model: the frequencies, then their spreads, Hz; ch. 7: the predictions
+    #: target, then its error), every 100 samples while an estimating add-on ran.
     estimates: dict[int, tuple[float, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

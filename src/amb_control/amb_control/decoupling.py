@@ -135,8 +135,16 @@ class DecouplingAddon:
         self._F.reset()
         self._c[:] = 0.0
 
-    def retune(self, values) -> bool:
-        return self.prediction.retune(values)
+    def estimates(self) -> dict[str, np.ndarray]:
+        """The lattice's last target and a posteriori prediction error per channel, for the node
+        to publish (``DisturbancePrediction``)."""
+        return self.prediction.estimates()
+
+    def can_retune(self, values) -> bool:
+        return self.prediction.can_retune(values)
+
+    def retune(self, values) -> None:
+        self.prediction.retune(values)
 
     def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
         """Take y_k and r_k (m); return c_{k+1} (m). ``sample`` is not needed (no encoder)."""

@@ -41,6 +41,7 @@ class DisturbancePrediction:
         self._ring = np.zeros((2 * self._size, p))   # w^_{k-lead} .. w^_k, twice over: windows are slices
         self.k = 0
         self.prediction_error = np.zeros(lattice.outputs)
+        self.target = np.zeros(lattice.outputs)
 
     def reset(self) -> None:
         self.lattice = MultichannelLattice(self.lattice_settings)
@@ -64,7 +65,12 @@ class DisturbancePrediction:
         to the newest estimate: the prediction ``lead`` samples past it."""
         if self.adapting:
             self.prediction_error = self.lattice.update(window[0], target)
+            self.target = target
         return self.lattice.filter(window[-1])
+
+    def estimates(self) -> dict[str, np.ndarray]:
+        """The last target and its a posteriori prediction error, per channel."""
+        return {"prediction_target": self.target, "prediction_error": self.prediction_error}
 
     def advance(self, c_k: np.ndarray) -> np.ndarray:
         """x^_{k+1} = A x^_k + B c_k (c_k: the correction applied at k); returns x^_{k+1}."""
@@ -72,15 +78,17 @@ class DisturbancePrediction:
         self.k += 1
         return self._x
 
-    def retune(self, values: Mapping[str, Any]) -> bool:
-        """Take ``values`` (``adapt``, ``forgetting``, ``order``, ``regularization``) in place when
-        only ``IN_PLACE`` ones differ from the running settings (True); else False and nothing
-        changes (the caller makes a new runtime)."""
+    def can_retune(self, values: Mapping[str, Any]) -> bool:
+        """Whether ``values`` (``adapt``, ``forgetting``, ``order``, ``regularization``) differ from
+        the running settings only in ``IN_PLACE`` ones (else a new lattice is needed)."""
         s = self.lattice.settings
-        if int(values.get("order", s.order)) != s.order or \
-                float(values.get("regularization", s.regularization)) != s.regularization:
-            return False
+        return int(values.get("order", s.order)) == s.order and \
+            float(values.get("regularization", s.regularization)) == s.regularization
+
+    def retune(self, values: Mapping[str, Any]) -> None:
+        """Take ``values`` in place (``can_retune`` must hold): from the next sample on."""
+        if not self.can_retune(values):
+            raise DesignError("the lattice's order and regularization cannot change in place")
         if "forgetting" in values:
             self.lattice.set_forgetting(float(values["forgetting"]))
         self.adapting = bool(values.get("adapt", self.adapting))
-        return True

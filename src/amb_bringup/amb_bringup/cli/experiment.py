@@ -115,6 +115,7 @@ from amb_control.addons.registry import addon_kinds
 from amb_driver.framework.arguments import CliParser, UsageError, run_command
 from amb_driver.framework.node_processes import NodeStartError, executable_path
 from amb_driver.rig import AXES, load_rig
+from amb_bringup.adaptive_experiment import EXPERIMENTS as ADAPTIVE_EXPERIMENTS
 from amb_bringup.adaptive_im_experiment import EXPERIMENTS as ADAPTIVE_IM_EXPERIMENTS
 from amb_bringup.afc_experiment import EXPERIMENTS as AFC_EXPERIMENTS
 from amb_bringup.experiment_designs import default_addon_pair
@@ -543,6 +544,29 @@ def adaptive_im_experiment(args: argparse.Namespace) -> int:
     return 1 if any(touchdown.values()) else 0
 
 
+def adaptive_experiment(args: argparse.Namespace) -> int:
+    """The shipped ``adaptive`` scenario with RHAC and the decoupling controller designed for the
+    add-on pair's LQGi (ch. 7)."""
+    import dataclasses
+
+    from amb_bringup.adaptive_experiment import adaptive_table, ensure_designs, plan_adaptive, print_adaptive_table
+
+    controller = Path(args.controller) if args.controller else default_addon_pair()[0]
+    designs = ensure_designs(controller)
+    shipped = load_scenario(resolve_scenario("adaptive"))
+    scenario = plan_adaptive(dataclasses.replace(shipped, runs=tuple(dataclasses.replace(r, seed=args.seed)
+                                                                     for r in shipped.runs)), designs, args.only)
+    graphs, extra = _run_graphs_or_offline(args, scenario, controller, designs["rhac"])
+    rows = adaptive_table(scenario, graphs)
+    print_adaptive_table(rows)
+    touchdown = {name: bool(g.touchdown) for name, g in graphs.items()}
+    if args.json:
+        print(json.dumps({"touchdown": touchdown, "controller_file": str(controller),
+                          "design_files": {k: str(v) for k, v in designs.items()}, "offline": bool(args.offline),
+                          **extra, "runs": rows}))
+    return 1 if any(touchdown.values()) else 0
+
+
 def _check_only_and_offline(args: argparse.Namespace, experiments: tuple[str, ...]) -> None:
     """``--only`` names some of ``experiments``; ``--record`` is not for ``--offline``."""
     unknown = [e for e in args.only if e not in experiments]
@@ -635,6 +659,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_only_and_offline(im, ADAPTIVE_IM_EXPERIMENTS)
     im.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
     im.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    ad = sub.add_parser("adaptive", help="ch. 7: RHAC and the decoupling controller against the LQGi alone")
+    ad.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz); the "
+                    "add-ons are designed for it on first use")
+    ad.add_argument("--seed", type=int, default=0)
+    _add_only_and_offline(ad, ADAPTIVE_EXPERIMENTS)
+    ad.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
+    ad.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     af = sub.add_parser("afc", help="ch. 5: adaptive feedforward of the unbalance against the LQGi alone")
     af.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz)")
     af.add_argument("--afc", help="AFC design file for it (default: `design afc`, made on first use)")
@@ -703,6 +734,13 @@ def run_command_line(argv: list[str] | None) -> int:
         _check_design_pair(args, "design", "the design is made for one LQGi")
         _check_only_and_offline(args, ADAPTIVE_IM_EXPERIMENTS)
         return adaptive_im_experiment(args)
+    if args.command == "adaptive":
+        if args.controller and not Path(args.controller).is_file():
+            raise UsageError(f"--controller {args.controller}: no such file")
+        if not 0 <= args.seed <= 2**31 - 1:
+            raise UsageError("--seed must be in [0, 2147483647]")
+        _check_only_and_offline(args, ADAPTIVE_EXPERIMENTS)
+        return adaptive_experiment(args)
     if args.command == "afc":
         _check_design_pair(args, "afc", "the AFC is designed for one LQGi")
         _check_only_and_offline(args, AFC_EXPERIMENTS)

@@ -35,6 +35,9 @@ event within ``pairing_timeout_s`` of wall time leaves it at zero too, reported 
 A kind's own parameters (``AddonPlugin.parameters``) are declared as ``<kind>.<name>``; setting one
 of the kind that runs, or with ``mode`` asking for it, is a switch like ``mode`` (validated by
 building the add-on, applied at a sample boundary); one of another kind is kept for when it runs.
+A setting the running add-on takes in place (its runtime's ``can_retune``: the adaptation and the
+forgetting of ch. 7's predictors) is applied to it at the next sample boundary instead, with no
+handover: the add-on goes on from where it is (``accepted`` and ``applied`` events as for a switch).
 
 ``mode = off`` needs no design and no check, so the add-on can always be switched off (the fault
 monitor does so with ``change_reason = "fault_monitor: <code>"``). An accepted change takes effect at
@@ -177,6 +180,7 @@ class AddonNode(Node):
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
         self._pending: tuple[AddonConfig, SwitchRequest] | None = None  # at the next sample boundary
+        self._pending_retune: tuple[dict[str, Any], SwitchRequest] | None = None   # likewise, in place
         # Nothing is live before its pairing is proven (module docstring): the handover starts empty.
         self.handover = AddonHandover(None, max(1, int(round(params["fade_s"] / self.Ts))))
         self.pairing, self.pairing_reason = "off", ""
@@ -310,8 +314,11 @@ class AddonNode(Node):
         pending = None
         values = {**self._plugin_values, **{k: v for k, v in changes.items() if k in self._plugin_parameters}}
         mode = changes.get("mode", self.mode)
+        in_place = self._in_place(changes, values)
         # a kind's own parameter switches only while that kind runs or is asked for; else it is kept
-        if any(name in changes for name in SWITCH_PARAMETERS) or \
+        if in_place is not None:
+            self._pending_retune = (in_place, SwitchRequest.of(changes, self._values()))
+        elif any(name in changes for name in SWITCH_PARAMETERS) or \
                 any(name.startswith(f"{mode}.") for name in changes if name in self._plugin_parameters):
             config = self._configure(mode, changes.get("design_file", self.design_file),
                                      values)  # ValueError: rejected
@@ -326,12 +333,29 @@ class AddonNode(Node):
             self.handover.fade_samples = max(1, int(round(changes["fade_s"] / self.Ts)))
         if "reference_lockstep" in changes:
             reference.lockstep = reference.waiting = changes["reference_lockstep"]
+        if in_place is not None:
+            self.events.publish("accepted", self.last_k, self._pending_retune[1], self.config.active,
+                                self.config.sha256)
         if pending is not None:
             if self._pending is not None:
                 self.get_logger().info(f"replaces the pending switch to {self._pending[0].active}")
             self._pending = pending
             self._gate_currents()
             self.events.publish("accepted", self.last_k, pending[1], self.config.active, self.config.sha256)
+
+    def _in_place(self, changes: dict[str, Any], values: dict[str, Any]) -> dict[str, Any] | None:
+        """The running kind's values when ``changes`` are only settings its runtime takes in place
+        (``can_retune``: the adaptation of ch. 7's predictors), applied at the next sample boundary
+        without a handover; None when the change is a switch (or nothing for the running kind)."""
+        runtime, plugin = self.config.addon, self.config.plugin
+        if runtime is None or plugin is None or self._pending is not None or not hasattr(runtime, "can_retune") \
+                or any(name in changes for name in SWITCH_PARAMETERS):
+            return None
+        own = [name for name in changes if name in self._plugin_parameters]
+        if not own or any(not name.startswith(f"{self.mode}.") for name in own):
+            return None
+        kind_values = {spec.name: values[plugin.parameter_name(spec)] for spec in plugin.parameters}
+        return kind_values if runtime.can_retune(kind_values) else None
 
     def _values(self) -> dict[str, Any]:
         reference = self.gate["reference"]
@@ -424,6 +448,11 @@ class AddonNode(Node):
 
     def _process(self, k: int, s) -> None:
         y = np.array(s.positions, dtype=float)
+        retuned = self._pending_retune
+        if retuned is not None:   # in place, at this sample boundary: the same runtime goes on
+            self._pending_retune = None
+            self.config.addon.retune(retuned[0])
+            self.config = replace(self.config, values=retuned[0])
         switched, state = self._pending, ""
         if switched is not None:
             self.config, self._pending = switched[0], None
@@ -457,6 +486,8 @@ class AddonNode(Node):
             self._publish_estimates(k + 1)
         self.last_k = k
         self.processed += 1
+        if retuned is not None:
+            self.events.publish("applied", k + 1, retuned[1], self.config.active, self.config.sha256)
         if switched is not None:  # after the correction: the events are not on the loop's path
             self.events.publish("applied", k + 1, switched[1], self.config.active, self.config.sha256)
             if state in ("waiting", "rejected"):
