@@ -171,12 +171,12 @@ def test_the_registry_finds_the_kind_through_its_entry_point(notch_registered):
     from amb_control.addons.registry import addon_kinds, addon_plugin
     from amb_control.nodes.addon_node import addon_parameters
 
-    assert addon_kinds() == ("adaptive_im", "afc", "peak", "phase_comp", "repetitive", KIND)  # amb_control's first
+    assert addon_kinds() == ("adaptive_im", "afc", "decoupling", "peak", "phase_comp", "repetitive", "rhac", KIND)  # amb_control's first
     assert addon_plugin(KIND) is PLUGIN
     spec = next(s for s in addon_parameters() if s.name == f"{KIND}.gain")
     assert (spec.default, spec.lo, spec.hi) == (0.2, 0.0, 0.5)
     mode = next(s for s in addon_parameters() if s.name == "mode")
-    assert mode.choices == ("off", "adaptive_im", "afc", "peak", "phase_comp", "repetitive", KIND)
+    assert mode.choices == ("off", "adaptive_im", "afc", "decoupling", "peak", "phase_comp", "repetitive", "rhac", KIND)
 
 
 def test_without_the_distribution_the_kind_is_unknown():
@@ -185,7 +185,8 @@ def test_without_the_distribution_the_kind_is_unknown():
 
     assert KIND not in addon_kinds()
     with pytest.raises(AddonPluginError, match=r"add-on kind 'error_notch' is not registered; registered "
-                                               r"\(amb_control.addons entry points\): adaptive_im, afc, peak, phase_comp, repetitive"):
+                                               r"\(amb_control.addons entry points\): adaptive_im, afc, decoupling, peak, "
+                                               r"phase_comp, repetitive, rhac"):
         addon_plugin(KIND)
 
 
@@ -218,7 +219,8 @@ monitor_calibration: {{mode: {KIND}}}
     assert scenario.runs[0].addon == {"mode": KIND, "design_file": "notch.npz", f"{KIND}.gain": 0.1}
     assert scenario.monitor_calibration.mode == KIND
     with pytest.raises(ScenarioError, match=r"notch.yaml:8: runs\[0\].addon.mode: got 'lms'; accepted: one of "
-                                            r"'off', 'adaptive_im', 'afc', 'peak', 'phase_comp', 'repetitive', 'error_notch'"):
+                                            r"'off', 'adaptive_im', 'afc', 'decoupling', 'peak', 'phase_comp', "
+                                            r"'repetitive', 'rhac', 'error_notch'"):
         parse_scenario(text.replace(f"mode: {KIND}, design", "mode: lms, design"), "notch.yaml")
 
 

@@ -147,7 +147,8 @@ def test_addon_refuses_malformed_and_unsafe_changes_and_reports_its_switches(add
             (started,) = watch.of("amb_addon", "started")
             assert started.active == f"repetitive from {design}" and started.active_sha256 == file_sha256(design)
             cases = [
-                ({"mode": 5}, "mode: got 5 (int); accepted: one of 'off', 'adaptive_im', 'afc', 'peak', 'phase_comp', 'repetitive'"),
+                ({"mode": 5}, "mode: got 5 (int); accepted: one of 'off', 'adaptive_im', 'afc', 'decoupling', "
+                              "'peak', 'phase_comp', 'repetitive', 'rhac'"),
                 ({"input_timeout_s": -1.0}, "input_timeout_s: got -1.0; accepted: a number in [0.001, 60]"),
                 ({"mode": "lms"}, "mode: got 'lms'"),
                 ({"design_file": str(tmp_path / "missing.npz")}, f"design_file: {str(tmp_path / 'missing.npz')!r} "
