@@ -17,10 +17,14 @@ run-up (the spin changes every sample, so T is interpolated at every step), and 
 internal model step (ch. 6, issue 26: at most 40 us) with two frequencies, estimator included (the
 observer, two lattice notches and the coefficient update of both notches every sample), on the
 band-limited F of eq. 6.5 designed for the same controller (look-ahead 10) and the observer on the
-controller's model. The last line printed
+controller's model; and the ch. 7 add-ons (issue 27: the lattice's update, 4 channels of order 3,
+at most 30 us; the whole RHAC or decoupling step at most 60 us): one ``MultichannelLattice.update``
+and one step of each runtime with its defaults (RHAC h = 20, the robust decoupling inverse). The
+last line printed
 is one JSON object with ``lqgi_step_us_median``, ``repetitive_step_us_median``,
 ``afc_step_us_median``, ``afc_ramp_step_us_median``, ``afc_to_repetitive_ratio``,
-``repetitive_design_s``, ``residual_step_us_median`` and ``adaptive_im_step_us_median``; with a designed add-on also ``hinf_s`` against ``hinf_discrete_ab13dd_s``:
+``repetitive_design_s``, ``residual_step_us_median``, ``adaptive_im_step_us_median``,
+``lattice_step_us_median``, ``rhac_step_us_median`` and ``decoupling_step_us_median``; with a designed add-on also ``hinf_s`` against ``hinf_discrete_ab13dd_s``:
 the H-infinity norm of eq. 3.2 for the designed F as the design computes it (AB13DD on the
 bilinear image) and, side by side, AB13DD on the discrete system (with both norms).
 
@@ -130,6 +134,23 @@ def main(argv=None) -> int:
                                                                           encoder_harmonics=(1, 0)), cf.Ts)
     c_im = np.zeros(cf.Cc.shape[0])
     im_times = np.empty(args.samples)
+
+    from amb_control.addons.decoupling import PRESETS
+    from amb_control.addons.rhac import DEFAULTS as RHAC_DEFAULTS
+    from amb_control.decoupling import DecouplingAddon, design_inverse
+    from amb_control.lattice_rls import MultichannelLattice
+    from amb_control.rhac import RecedingHorizonAddon, rhac_gains
+    from amb_ident.model_file import SystemMatrices
+    from amb_control.addons.adaptive_prediction import DEFAULT_LATTICE
+
+    G_m = SystemMatrices.of(G_cl)
+    rhac = RecedingHorizonAddon(G_m, rhac_gains(G_m.A, G_m.B, G_m.C, RHAC_DEFAULTS), DEFAULT_LATTICE)
+    F_dec, _ = design_inverse(G_cl, PRESETS["robust"])
+    decoupling = DecouplingAddon(G_m, F_dec, PRESETS["robust"].delay, DEFAULT_LATTICE)
+    lattice = MultichannelLattice(DEFAULT_LATTICE)
+    y_before = np.zeros(cf.Cc.shape[0])
+    c_rhac, c_dec = np.zeros(cf.Cc.shape[0]), np.zeros(cf.Cc.shape[0])
+    lattice_times, rhac_times, dec_times = (np.empty(args.samples) for _ in range(3))
     afc_ramp_times = np.empty(args.samples)
     A, B, C = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C))
     x = np.zeros(A.shape[0])
@@ -161,6 +182,13 @@ def main(argv=None) -> int:
         t6 = clock()
         im.step(y, r, out=c_im, sample=steady)
         t7 = clock()
+        lattice.update(y_before, y)
+        t8 = clock()
+        rhac.step(y, r, out=c_rhac)
+        t9 = clock()
+        decoupling.step(y, r, out=c_dec)
+        t10 = clock()
+        y_before = y
         x = A @ x + B @ u
         if k >= 1000:  # warm-up excluded
             times[k - 1000] = t1 - t0
@@ -169,6 +197,9 @@ def main(argv=None) -> int:
             afc_times[k - 1000] = t5 - t4
             afc_ramp_times[k - 1000] = t6 - t5
             im_times[k - 1000] = t7 - t6
+            lattice_times[k - 1000] = t8 - t7
+            rhac_times[k - 1000] = t9 - t8
+            dec_times[k - 1000] = t10 - t9
     us = times / 1e3
     addon_us = addon_times / 1e3
     result = {
@@ -186,6 +217,9 @@ def main(argv=None) -> int:
         "afc_to_repetitive_ratio": float(np.median(afc_times) / np.median(addon_times)),
         "adaptive_im_step_us_median": float(np.median(im_times / 1e3)),
         "adaptive_im_step_us_p99": float(np.percentile(im_times / 1e3, 99)),
+        "lattice_step_us_median": float(np.median(lattice_times / 1e3)),
+        "rhac_step_us_median": float(np.median(rhac_times / 1e3)),
+        "decoupling_step_us_median": float(np.median(dec_times / 1e3)),
         "residual_states": int(detector.design.plant.nstates + detector.design.S.nstates),
         "samples": int(args.samples),
         "saturated_samples": int(ctrl.saturated_samples),
@@ -203,6 +237,9 @@ def main(argv=None) -> int:
     print(f"adaptive internal model step (two frequencies, estimator included): median "
           f"{result['adaptive_im_step_us_median']:.2f} us, p99 {result['adaptive_im_step_us_p99']:.2f} us",
           file=sys.stderr)
+    print(f"ch. 7: lattice update (4 channels, order 3) median {result['lattice_step_us_median']:.1f} us, "
+          f"RHAC step {result['rhac_step_us_median']:.1f} us, decoupling step "
+          f"{result['decoupling_step_us_median']:.1f} us (estimate, lattice update and filter, correction)")
     print(f"fault monitor residual step: median {result['residual_step_us_median']:.2f} us "
           f"({result['residual_states']} states)", file=sys.stderr)
     print(json.dumps(result))

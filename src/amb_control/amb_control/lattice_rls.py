@@ -186,11 +186,11 @@ class MultichannelLattice:
     def update(self, x, y) -> np.ndarray:
         """Take x(t) (p) and y(t) (q); return the a posteriori error y(t) - W(t)' X(t)."""
         p, q = self.settings.channels, self.settings.outputs
-        x = [float(v) for v in x]
-        e = [float(v) for v in y]
+        x = np.asarray(x, float).ravel().tolist()
+        e = np.asarray(y, float).ravel().tolist()
         if len(x) != p or len(e) != q:
             raise ValueError(f"MultichannelLattice.update: x has {len(x)} channels, y {len(e)}; expected {p} and {q}")
-        if not all(math.isfinite(v) for v in x + e):
+        if not math.isfinite(sum(x) + sum(e)):   # a NaN or an infinity anywhere (inf - inf is NaN)
             raise ValueError("MultichannelLattice.update: x and y must be finite")
         lam = self._root_lambda
         f = x            # angle-normalized f_0(t) = b_0(t) = x(t) (gamma_0 = 1)
