@@ -8,7 +8,7 @@ lower), the worst axis reported:
 - ``attenuation_db``: the position at the spin (the lock-in over whole revolutions of the encoder
   angle, ``afc_experiment.levels_db``) over the last ``STEADY_S`` of the hold at full speed
   (``steady``) and, during the run-up, the least in windows of ``WINDOW_S`` from ``RUN_UP_FROM_HZ``
-  on (``run_up``);
+  on (``run_up``) and their median (``run_up_median``);
 - ``broadband_attenuation_db``: the position's power per band (below 150 Hz, 150-500 Hz, above:
   ``BANDS``), from Welch's periodogram, over the span ``MEASURED`` names for the experiment; for
   ``broadband`` also over the span after the adaptation was switched off (``after_adapt_off``);
@@ -31,6 +31,9 @@ from amb_bringup.scenario import Scenario, ScenarioError
 
 EXPERIMENTS = ("spin", "broadband", "both")
 CONTROLLERS = ("rhac", "decoupling")
+#: The other add-ons on the same spin-up (``--compare``): ch. 5's AFC, ch. 6's adaptive internal
+#: model and ch. 3's repetitive add-on.
+COMPARED = ("afc", "adaptive_im", "repetitive")
 BANDS = (("below_150", 1.0, 150.0), ("150_500", 150.0, 500.0), ("above_500", 500.0, 5000.0))
 STEADY_S = 0.5          # the hold's last span measured
 WINDOW_S = 0.1          # the run-up's windows
@@ -38,20 +41,30 @@ RUN_UP_FROM_HZ = 50.0   # the run-up counts from this spin
 CONVERGE_S = 0.5        # the broadband runs count from this long after the settle
 
 
-def ensure_designs(controller: Path, log=sys.stderr) -> dict[str, Path]:
+def ensure_designs(controller: Path, compare_addon: Path | None = None, log=sys.stderr) -> dict[str, Path]:
     """``design rhac`` and ``design decoupling`` for ``controller`` beside it, made when missing
-    or older than the controller."""
+    or older than the controller; with ``compare_addon`` (the repetitive family's file for the
+    same controller) also the AFC's and the adaptive internal model's (``COMPARED``)."""
     from amb_bringup.experiment_designs import design_beside
     from amb_control.addons.decoupling import design_decoupling
     from amb_control.addons.rhac import design_rhac
 
-    return {"rhac": design_beside(controller, "rhac", design_rhac, "the RHAC", log),
-            "decoupling": design_beside(controller, "decoupling", design_decoupling, "the decoupling inverse", log)}
+    designs = {"rhac": design_beside(controller, "rhac", design_rhac, "the RHAC", log),
+               "decoupling": design_beside(controller, "decoupling", design_decoupling, "the decoupling inverse",
+                                           log)}
+    if compare_addon is not None:
+        from amb_bringup.adaptive_im_experiment import ensure_adaptive_im_design
+        from amb_bringup.afc_experiment import ensure_afc_design
+
+        designs.update(afc=ensure_afc_design(controller, log), adaptive_im=ensure_adaptive_im_design(controller, log),
+                       repetitive=compare_addon)
+    return designs
 
 
 def plan_adaptive(scenario: Scenario, designs: dict[str, Path], experiments=EXPERIMENTS) -> Scenario:
-    """The runs of ``experiments``, each add-on run with its kind's design file; every experiment
-    needs its LQGi run and one run per add-on."""
+    """The runs of ``experiments`` whose add-on ``designs`` has (``COMPARED`` ones only with their
+    files), each with its kind's design file; every experiment needs its LQGi run and one run per
+    ch. 7 add-on."""
     runs = []
     for run in scenario.runs:
         if run.name.split("/", 1)[-1] not in experiments:
@@ -59,6 +72,8 @@ def plan_adaptive(scenario: Scenario, designs: dict[str, Path], experiments=EXPE
         if run.addon is not None:
             kind = run.addon.get("mode")
             if kind not in designs:
+                if kind in COMPARED:
+                    continue
                 raise ScenarioError(f"{run.name}: experiment adaptive runs {', '.join(designs)}, not {kind!r}")
             run = dataclasses.replace(run, addon={**run.addon, "design_file": str(designs[kind])})
         runs.append(run)
@@ -118,14 +133,17 @@ def adaptive_table(scenario: Scenario, graphs: dict[str, RunArrays]) -> dict[str
         Ts = lqgi.Ts
         settle = int(round(by_name[f"lqgi/{e}"].settle_s / Ts))
         out[e] = {}
-        for c in CONTROLLERS:
+        for c in (*CONTROLLERS, *COMPARED):
+            if f"{c}/{e}" not in graphs:
+                continue
             run = graphs[f"{c}/{e}"]
             row: dict[str, Any] = {}
             if e in ("spin", "both"):
                 steady, windows = _spin_spans(run, lqgi)
                 level = levels_db(run, lqgi, steady)["sync_position_db"]
                 run_up = [levels_db(run, lqgi, w)["sync_position_db"] for w in windows]
-                row["attenuation_db"] = {"steady": -level, "run_up": -max(run_up) if run_up else None}
+                row["attenuation_db"] = {"steady": -level, "run_up": -max(run_up) if run_up else None,
+                                         "run_up_median": -float(np.median(run_up)) if run_up else None}
                 measured = slice(settle, len(run.samples))
             else:
                 off = next(int(round(a.at_s / Ts)) for a in by_name[f"{c}/{e}"].timeline
@@ -148,9 +166,10 @@ def print_adaptive_table(rows: dict[str, dict[str, dict[str, Any]]]) -> None:
             shown = []
             if "attenuation_db" in row:
                 att = row["attenuation_db"]
-                shown.append(f"at the spin {att['steady']:.1f} steady, {att['run_up']:.1f} run-up")
+                shown.append(f"at the spin {att['steady']:.1f} steady, {att['run_up']:.1f} run-up "
+                             f"(median {att['run_up_median']:.1f})")
             shown.append("bands " + " ".join(f"{k} {v:.1f}" for k, v in row["broadband_attenuation_db"].items()))
             if "after_adapt_off" in row:
                 shown.append("adaptation off: " + " ".join(f"{v:.1f}" for v in row["after_adapt_off"].values()))
             shown.append(f"max |y| {row['max_error_um']:.2f} um (LQGi {row['lqgi_max_error_um']:.2f})")
-            print(f"  {e:<10} {c:<11} " + "; ".join(shown))
+            print(f"  {e:<10} {c:<12} " + "; ".join(shown))

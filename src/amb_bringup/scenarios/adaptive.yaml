@@ -56,3 +56,18 @@ runs:
     driver: *broadband
     addon: {mode: decoupling}
     timeline: *spin_up_and_down
+
+  # `experiment adaptive --compare`: the same spin-up with the other add-ons (ch. 3, 5, 6), for the
+  # README's side-by-side: the AFC on e = u as ch. 5 runs it up (the synchronous current minimized,
+# from the encoder; on e = y its LTI equivalent is unstable above 340 Hz for any gain), the adaptive
+  # internal model estimating the spin (no encoder; one notch, its band to 400 Hz) and the
+  # repetitive add-on of the add-on pair (its internal model at 100 Hz).
+  - name: afc/spin
+    addon: {mode: afc, afc.gain: 90.0, afc.band_low_hz: 40.0, afc.band_high_hz: 520.0}
+    timeline: *spin_up_and_down
+  - name: adaptive_im/spin
+    addon: {mode: adaptive_im, adaptive_im.band_high_hz: 400.0, adaptive_im.forgetting: 0.998}
+    timeline: *spin_up_and_down
+  - name: repetitive/spin
+    addon: {mode: repetitive}
+    timeline: *spin_up_and_down

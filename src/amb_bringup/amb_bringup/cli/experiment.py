@@ -552,7 +552,10 @@ def adaptive_experiment(args: argparse.Namespace) -> int:
     from amb_bringup.adaptive_experiment import adaptive_table, ensure_designs, plan_adaptive, print_adaptive_table
 
     controller = Path(args.controller) if args.controller else default_addon_pair()[0]
-    designs = ensure_designs(controller)
+    compare = None
+    if args.compare:
+        compare = Path(args.addon) if args.addon else default_addon_pair()[1]
+    designs = ensure_designs(controller, compare)
     shipped = load_scenario(resolve_scenario("adaptive"))
     scenario = plan_adaptive(dataclasses.replace(shipped, runs=tuple(dataclasses.replace(r, seed=args.seed)
                                                                      for r in shipped.runs)), designs, args.only)
@@ -663,6 +666,9 @@ def build_parser() -> argparse.ArgumentParser:
     ad.add_argument("--controller", help="LQGi design file (default results/lqgi_addon_rig.npz); the "
                     "add-ons are designed for it on first use")
     ad.add_argument("--seed", type=int, default=0)
+    ad.add_argument("--compare", action="store_true",
+                    help="add the AFC, the adaptive internal model and the repetitive add-on on the same spin-up")
+    ad.add_argument("--addon", help="with --compare and --controller: the repetitive add-on file for it")
     _add_only_and_offline(ad, ADAPTIVE_EXPERIMENTS)
     ad.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
     ad.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -735,8 +741,13 @@ def run_command_line(argv: list[str] | None) -> int:
         _check_only_and_offline(args, ADAPTIVE_IM_EXPERIMENTS)
         return adaptive_im_experiment(args)
     if args.command == "adaptive":
-        if args.controller and not Path(args.controller).is_file():
-            raise UsageError(f"--controller {args.controller}: no such file")
+        for flag in ("controller", "addon"):
+            value = getattr(args, flag)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{flag} {value}: no such file")
+        if args.addon and not (args.controller and args.compare):
+            raise UsageError("--addon: goes with --controller and --compare (the repetitive add-on compared is "
+                             "designed for one LQGi)")
         if not 0 <= args.seed <= 2**31 - 1:
             raise UsageError("--seed must be in [0, 2147483647]")
         _check_only_and_offline(args, ADAPTIVE_EXPERIMENTS)
