@@ -54,6 +54,7 @@ LONG_FILES = (
     "tests/amb_driver/test_recording.py",
     "tests/amb_bringup/test_adaptive_im_experiment.py",
     "tests/amb_bringup/test_afc_experiment.py",
+    "tests/amb_bringup/test_adaptive_experiment.py",
     "tests/amb_control/test_fault_monitor_graph.py",
     "tests/rectifier/test_rectifier_experiment_cli.py",
     "tests/amb_ident/test_recorder_node.py",
