@@ -68,7 +68,7 @@ def peer_run(w: np.ndarray, ahead: int, lam: float, n: int) -> dict:
     peers = [pa.filters.FilterRLS(ORDER * 4, mu=lam, eps=1e-6, w="zeros") for _ in range(4)]
     t_lattice, t_peer = np.empty(n - ahead), np.empty(n - ahead)
     pred_lattice, pred_peer = np.empty((n - ahead, 4)), np.empty((n - ahead, 4))
-    # one loop per filter over the same samples: interleaved, each evicts the other's caches
+    # one loop per filter over the same samples, each timed alone
     for k in range(ahead, n):
         t0 = time.perf_counter()
         lattice.update(w[k - ahead], w[k])
