@@ -4,6 +4,7 @@ timeline and recording, its metrics, and the fault monitor's calibration a scena
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -275,6 +276,10 @@ def run_scenario(scenario: Scenario, record: Path | None = None, overrides: dict
                           f"(expected {o['expect']}): {o['reason']}", file=sys.stderr)
         if graph.touchdown:
             print(f"[experiment] {run.name}: the rotor touched down", file=sys.stderr)
+        if graph.duplicated_samples:   # one lockstep graph publishes each sample once
+            print(f"[experiment] {run.name}: heard {graph.duplicated_samples} sample(s) twice on the loop's "
+                  f"topics: another graph on DDS domain {os.environ.get('ROS_DOMAIN_ID', '0')}? Its figures "
+                  "are not this run's alone", file=sys.stderr)
         if "rms_um" in per_run[run.name]:
             log_condition(run.name, "", per_run[run.name]["rms_um"], graph.steps_per_s)
         if bag is not None:
