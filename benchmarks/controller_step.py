@@ -19,7 +19,7 @@ observer, two lattice notches and the coefficient update of both notches every s
 band-limited F of eq. 6.5 designed for the same controller (look-ahead 10) and the observer on the
 controller's model; and the ch. 7 add-ons (issue 27: the lattice's update, 4 channels of order 3,
 at most 30 us; the whole RHAC or decoupling step at most 60 us): one ``MultichannelLattice.update``
-and one step of each runtime with its defaults (RHAC h = 20, the robust decoupling inverse). The
+and one step of each runtime with its defaults (RHAC h = 30, the robust decoupling inverse). The
 last line printed
 is one JSON object with ``lqgi_step_us_median``, ``repetitive_step_us_median``,
 ``afc_step_us_median``, ``afc_ramp_step_us_median``, ``afc_to_repetitive_ratio``,

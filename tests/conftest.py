@@ -203,7 +203,7 @@ def adaptive_im_file(addon_file, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def prediction_files(addon_file, tmp_path_factory):
-    """The two ch. 7 designs for the add-on pair's LQGi: ``design rhac`` (h = 20, R = 1e-9) and
+    """The two ch. 7 designs for the add-on pair's LQGi: ``design rhac`` (h = 30, R = 1e-9) and
     ``design decoupling`` (the robust inverse), with their figures."""
     from amb_control.addons.decoupling import design_decoupling
     from amb_control.addons.rhac import design_rhac

@@ -63,14 +63,14 @@ def test_the_stacked_response_starts_one_sample_on():
 
 
 def test_the_defaults_on_the_add_on_pairs_loop(prediction_files, addon_file):
-    """Eq. 7.24 with the defaults (h = 20, R = 1e-9): at least 35 dB down at 350 Hz (measured
-    38.1) and within 1 dB of 0 dB at 1 kHz (measured -0.3: no inversion where the model of a
+    """Eq. 7.24 with the defaults (h = 30, R = 1e-9): at least 45 dB down at 350 Hz (measured
+    53.2) and within 1 dB of 0 dB at 1 kHz (measured -0.1: no inversion where the model of a
     spinning rotor is not known); A - B K_x stable. A short horizon with a large R makes A - B K_x
     unstable (h = 5, R = 1e-7: radius 1.03), and the design refuses it with the radius."""
     from amb_control.addons.rhac import design_rhac
 
     figures = prediction_files["rhac_figures"]
-    assert figures["delayed_inverse_db"]["350"] <= -35.0 and figures["delayed_inverse_db"]["1000"] >= -1.0, figures
+    assert figures["delayed_inverse_db"]["350"] <= -45.0 and figures["delayed_inverse_db"]["1000"] >= -1.0, figures
     assert figures["feedback_spectral_radius"] < 1.0
     with pytest.raises(DesignError, match=r"A - B K_x has spectral radius 1\.0\d+"):
         design_rhac(str(addon_file["model"]), str(addon_file["controller"]), "/nonexistent/x.npz",
@@ -79,11 +79,10 @@ def test_the_defaults_on_the_add_on_pairs_loop(prediction_files, addon_file):
 
 def test_on_the_exact_model_only_the_prediction_error_is_left(prediction_files):
     """The plant is G itself (no model error) with a 2 um line at 350 Hz on every output: after
-    0.5 s the line is down by what eq. 7.24 says for a perfect prediction, within 3 dB (sigma_max
-    38.1 dB down; measured 37.4 on the rear axes, its worst direction, 44.6 on the front): the
-    lattice predicts a line h + 1 samples ahead to well below that. Switching the adaptation off
-    in place leaves the correction continuous: the step at the switch is no larger than the
-    largest step before it."""
+    0.5 s the line is at least 40 dB down (measured 45.5-46.7). Eq. 7.24 says 53 dB for a perfect
+    prediction; what is left is the lattice's error predicting the line h + 1 = 31 samples ahead.
+    Switching the adaptation off in place leaves the correction continuous: the step at the
+    switch is no larger than the largest step before it."""
     from amb_control.addons.rhac import PLUGIN, load_rhac_design
 
     design = load_rhac_design(prediction_files["rhac"])
@@ -104,8 +103,7 @@ def test_on_the_exact_model_only_the_prediction_error_is_left(prediction_files):
         x = G.A @ x + G.B @ c
         c = c_next
     left = np.sqrt(np.mean(y[5000:6000] ** 2, axis=0)) / np.sqrt(np.mean(w[5000:6000] ** 2, axis=0))
-    ideal = prediction_files["rhac_figures"]["delayed_inverse_db"]["350"]
-    assert np.all(20 * np.log10(left) <= ideal + 3.0), (20 * np.log10(left), ideal)
+    assert np.all(20 * np.log10(left) <= -40.0), 20 * np.log10(left)
     steps = np.max(np.abs(np.diff(corrections, axis=0)), axis=1)
     assert steps[6000:6005].max() <= steps[5000:6000].max(), (steps[6000:6005], steps[5000:6000].max())
 

@@ -556,6 +556,7 @@ def adaptive_experiment(args: argparse.Namespace) -> int:
     if args.compare:
         compare = Path(args.addon) if args.addon else default_addon_pair()[1]
     designs = ensure_designs(controller, compare)
+    designs.update({kind: Path(getattr(args, kind)) for kind in ("rhac", "decoupling") if getattr(args, kind)})
     shipped = load_scenario(resolve_scenario("adaptive"))
     scenario = plan_adaptive(dataclasses.replace(shipped, runs=tuple(dataclasses.replace(r, seed=args.seed)
                                                                      for r in shipped.runs)), designs, args.only)
@@ -669,6 +670,10 @@ def build_parser() -> argparse.ArgumentParser:
     ad.add_argument("--compare", action="store_true",
                     help="add the AFC, the adaptive internal model and the repetitive add-on on the same spin-up")
     ad.add_argument("--addon", help="with --compare and --controller: the repetitive add-on file for it")
+    ad.add_argument("--rhac", help="with --controller: an RHAC design file for it (default: `design rhac`, made on "
+                    "first use)")
+    ad.add_argument("--decoupling", help="with --controller: a decoupling design file for it (default: "
+                    "`design decoupling`, made on first use)")
     _add_only_and_offline(ad, ADAPTIVE_EXPERIMENTS)
     ad.add_argument("--record", help="record every run into DIR/<run> (rosbag2, MCAP), report with `report DIR`")
     ad.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -745,6 +750,12 @@ def run_command_line(argv: list[str] | None) -> int:
             value = getattr(args, flag)
             if value and not Path(value).is_file():
                 raise UsageError(f"--{flag} {value}: no such file")
+        for kind in ("rhac", "decoupling"):
+            value = getattr(args, kind)
+            if value and not Path(value).is_file():
+                raise UsageError(f"--{kind} {value}: no such file")
+            if value and not args.controller:
+                raise UsageError(f"--{kind}: goes with --controller (the design is made for one LQGi)")
         if args.addon and not (args.controller and args.compare):
             raise UsageError("--addon: goes with --controller and --compare (the repetitive add-on compared is "
                              "designed for one LQGi)")

@@ -2,19 +2,21 @@
 finite-horizon gains on the LQGi's closed loop G and the lattice's prediction of their non-causal
 part, no encoder.
 
-``design rhac --model M --controller K [--horizon 20] [--input-weight 1e-9] [--terminal-weight 0]
+``design rhac --model M --controller K [--horizon 30] [--input-weight 1e-9] [--terminal-weight 0]
 --out F [--json]`` computes K_x and K_w of eq. 7.4 from G, refuses a design whose state feedback
 A - B K_x is not stable, and writes them with G and sigma_max of eq. 7.24 on a 10 Hz grid.
 ``--json`` prints the horizon, the weights, the feedback's spectral radius and eq. 7.24 in dB at
 50, 150, 350, 700 and 1000 Hz (``delayed_inverse_db``).
 
-**The defaults** (the dissertation prints none). On the add-on pair's loop: h = 20 and r = 1e-9
-give eq. 7.24 38 dB down at 350 Hz and within 0.3 dB of 0 dB from 1 kHz on, so the add-on
+**The defaults** (the dissertation prints none). On the add-on pair's loop: h = 30 and r = 1e-9
+give eq. 7.24 53 dB down at 350 Hz and within 0.1 dB of 0 dB from 1 kHz on, so the add-on
 inverts the spin band and leaves alone the band where the model of a spinning rotor is not known
 (the standstill model's G is 10-20 dB off at 50-300 Hz at 350 Hz spin and 0 dB off at 2 kHz).
-Shorter horizons or smaller r invert further up (h = 10, r = 1e-11: 60 dB down at 350 Hz, 4 dB at
-1 kHz) and diverge on the rig at 350 Hz spin; at h = 5 or at h = 10 with r = 1e-7 A - B K_x is
-unstable. q = 0: ``amb_control.rhac`` says why.
+On the spin-up of ``experiment adaptive`` h = 30 gives 37.3 dB at 350 Hz against 33.9 at h = 20
+(38 dB down in eq. 7.24) and 37.9 at h = 40: the prediction, h + 1 samples ahead, takes over.
+Smaller r inverts further up (h = 10, r = 1e-11: 60 dB down at 350 Hz, 4 dB at 1 kHz) and
+diverges on the rig at 350 Hz spin; at h = 5, or at h = 10 with r = 1e-7, A - B K_x is unstable.
+q = 0: ``amb_control.rhac`` says why.
 
 On the add-on node (``mode rhac``): ``rhac.adapt``, ``rhac.order``, ``rhac.forgetting``,
 ``rhac.regularization`` (``amb_control.addons.adaptive_prediction``).
@@ -42,7 +44,7 @@ from amb_driver.framework.arguments import UsageError
 from amb_ident.model_file import SystemMatrices, matrix_field
 
 KIND = "rhac_design"
-DEFAULTS = RhacSettings(horizon=20, input_weight=1e-9, terminal_weight=0.0)
+DEFAULTS = RhacSettings(horizon=30, input_weight=1e-9, terminal_weight=0.0)
 SIGMA_STEP_HZ = 10.0
 REPORTED_HZ = (50.0, 150.0, 350.0, 700.0, 1000.0)
 
