@@ -424,21 +424,14 @@ class BandInversionSettings(records.CheckedRecord):
 
 def band_weights(settings: BandInversionSettings, Ts: float):
     """(W, W_u): the band-pass on the matching error and the weight on F, as SISO state spaces."""
-    import control
-    import scipy.signal
+    from amb_control.inversion import butterworth_weight, rolloff_weight
 
     fs = 1.0 / Ts
     if not settings.high_hz < 0.5 * fs or not settings.rolloff_hz < 0.5 * fs:
         raise DesignError(f"band inversion: high_hz {settings.high_hz:g} and rolloff_hz {settings.rolloff_hz:g} "
                           f"must lie below the Nyquist frequency {0.5 * fs:g} Hz")
-    W = control.ss(*scipy.signal.zpk2ss(*scipy.signal.butter(
-        2, [settings.low_hz, settings.high_hz], btype="bandpass", fs=fs, output="zpk")), Ts)
-    Wu = control.ss([], [], [], [[settings.alpha]], Ts)
-    if settings.rolloff_gain > 0:
-        hp = control.ss(*scipy.signal.zpk2ss(*scipy.signal.butter(
-            2, settings.rolloff_hz, btype="highpass", fs=fs, output="zpk")), Ts)
-        Wu = control.parallel(Wu, settings.rolloff_gain * hp)
-    return W, Wu
+    W = butterworth_weight([settings.low_hz, settings.high_hz], "bandpass", Ts)
+    return W, rolloff_weight(settings.alpha, settings.rolloff_hz, settings.rolloff_gain, Ts)
 
 
 def matching_error_sigma(G, F, preview: int, freqs_hz) -> np.ndarray:

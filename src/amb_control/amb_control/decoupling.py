@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from amb_control.addon_runtime import InversionStage, deliver
-from amb_control.disturbance_prediction import DisturbancePrediction
+from amb_control.disturbance_prediction import DisturbancePrediction, PredictiveAddon
 from amb_control.errors import DesignError
 from amb_control.lattice_rls import LatticeSettings
 
@@ -42,7 +42,6 @@ class InverseWeights:
     0: none), and the unweighted ``floor`` that keeps the inverse small where W1 is."""
 
     delay: int = 10
-    error_gain: float = 1.0
     error_lowpass_hz: float = 450.0
     alpha: float = 1e-5
     rolloff_hz: float = 1500.0
@@ -52,7 +51,7 @@ class InverseWeights:
     def __post_init__(self) -> None:
         if not isinstance(self.delay, int) or isinstance(self.delay, bool) or not 1 <= self.delay <= 100:
             raise DesignError(f"InverseWeights.delay: {self.delay!r}; accepted: an integer in [1, 100] samples")
-        for name, lo, hi in (("error_gain", 1e-3, 1e6), ("error_lowpass_hz", 1.0, 5000.0), ("alpha", 1e-9, 1e3), ("rolloff_hz", 1.0, 5000.0),
+        for name, lo, hi in (("error_lowpass_hz", 1.0, 5000.0), ("alpha", 1e-9, 1e3), ("rolloff_hz", 1.0, 5000.0),
                              ("rolloff_gain", 0.0, 1e3), ("floor", 1e-6, 10.0)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and lo <= value <= hi):
@@ -67,22 +66,15 @@ PRESETS = {
 
 def inverse_weights(weights: InverseWeights, Ts: float):
     """(W1, W2) as SISO state spaces."""
-    import control
-    import scipy.signal
+    from amb_control.inversion import butterworth_weight, rolloff_weight
 
     fs = 1.0 / Ts
     for name in ("error_lowpass_hz", "rolloff_hz"):
         if not getattr(weights, name) < 0.5 * fs:
             raise DesignError(f"InverseWeights.{name}: {getattr(weights, name):g} Hz; accepted: below the "
                               f"Nyquist frequency {0.5 * fs:g} Hz")
-    W1 = weights.error_gain * control.ss(*scipy.signal.zpk2ss(*scipy.signal.butter(
-        2, weights.error_lowpass_hz, fs=fs, output="zpk")), Ts)
-    W2 = control.ss([], [], [], [[weights.alpha]], Ts)
-    if weights.rolloff_gain > 0:
-        hp = control.ss(*scipy.signal.zpk2ss(*scipy.signal.butter(
-            2, weights.rolloff_hz, btype="highpass", fs=fs, output="zpk")), Ts)
-        W2 = control.parallel(W2, weights.rolloff_gain * hp)
-    return W1, W2
+    W1 = butterworth_weight(weights.error_lowpass_hz, "lowpass", Ts)
+    return W1, rolloff_weight(weights.alpha, weights.rolloff_hz, weights.rolloff_gain, Ts)
 
 
 def design_inverse(G, weights: InverseWeights, log=lambda s: None):
@@ -117,7 +109,7 @@ def require_robust(peak: float, at_hz: float, path="the design") -> None:
                           f"peaks at {peak:.3f} at {at_hz:.4g} Hz, margin {1.0 - peak:+.3f} (must be positive)")
 
 
-class DecouplingAddon:
+class DecouplingAddon(PredictiveAddon):
     """The decoupling add-on's runtime (module docstring): ``step(y_k, r_k)`` returns c_{k+1}; the
     estimate, the lattice and the in-place switch of adaptation are ``DisturbancePrediction``'s."""
 
@@ -134,17 +126,6 @@ class DecouplingAddon:
         self.prediction.reset()
         self._F.reset()
         self._c[:] = 0.0
-
-    def estimates(self) -> dict[str, np.ndarray]:
-        """The lattice's last target and a posteriori prediction error per channel, for the node
-        to publish (``DisturbancePrediction``)."""
-        return self.prediction.estimates()
-
-    def can_retune(self, values) -> bool:
-        return self.prediction.can_retune(values)
-
-    def retune(self, values) -> None:
-        self.prediction.retune(values)
 
     def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
         """Take y_k and r_k (m); return c_{k+1} (m). ``sample`` is not needed (no encoder)."""

@@ -65,7 +65,7 @@ class DisturbancePrediction:
         to the newest estimate: the prediction ``lead`` samples past it."""
         if self.adapting:
             self.prediction_error = self.lattice.update(window[0], target)
-            self.target = target
+            self.target = np.array(target)   # the decoupling's is a view into the ring
         return self.lattice.filter(window[-1])
 
     def estimates(self) -> dict[str, np.ndarray]:
@@ -92,3 +92,21 @@ class DisturbancePrediction:
         if "forgetting" in values:
             self.lattice.set_forgetting(float(values["forgetting"]))
         self.adapting = bool(values.get("adapt", self.adapting))
+
+
+class PredictiveAddon:
+    """What the runtimes of ch. 7 add to the runtime protocol, through their ``prediction``: the
+    estimates the add-on node publishes and the in-place switch of adaptation (``can_retune``,
+    ``retune``) it asks for."""
+
+    prediction: DisturbancePrediction
+
+    def estimates(self) -> dict[str, np.ndarray]:
+        """The lattice's last target and a posteriori prediction error per channel."""
+        return self.prediction.estimates()
+
+    def can_retune(self, values: Mapping[str, Any]) -> bool:
+        return self.prediction.can_retune(values)
+
+    def retune(self, values: Mapping[str, Any]) -> None:
+        self.prediction.retune(values)

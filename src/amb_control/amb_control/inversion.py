@@ -181,6 +181,28 @@ class InversionFilter:
     history: tuple[tuple[int, float, float], ...] = ()
 
 
+def butterworth_weight(cutoff_hz, btype: str, Ts: float) -> control.StateSpace:
+    """A second-order digital Butterworth filter (``btype`` lowpass, highpass or bandpass, the
+    latter with a (low, high) cutoff) as a SISO state space: the weights of eq. 6.5 and 7.27."""
+    import control
+    import scipy.signal
+
+    return control.ss(*scipy.signal.zpk2ss(*scipy.signal.butter(2, cutoff_hz, btype=btype, fs=1.0 / Ts,
+                                                                output="zpk")), Ts)
+
+
+def rolloff_weight(alpha: float, rolloff_hz: float, rolloff_gain: float, Ts: float) -> control.StateSpace:
+    """The weight on F of eq. 6.5 and 7.27: ``alpha`` plus, when ``rolloff_gain`` > 0, that gain
+    times a second-order high-pass from ``rolloff_hz``, so that F rolls off where the model is
+    not known instead of inverting G to Nyquist."""
+    import control
+
+    Wu = control.ss([], [], [], [[alpha]], Ts)
+    if rolloff_gain > 0:
+        Wu = control.parallel(Wu, rolloff_gain * butterworth_weight(rolloff_hz, "highpass", Ts))
+    return Wu
+
+
 def model_matching_plant(G: control.StateSpace, preview: int, alpha: float,
                          weight, floor: float = 0.0) -> control.StateSpace:
     """The generalized plant of fig. 3.3: inputs ``[w; u]``, outputs ``[e; alpha u; y]``.

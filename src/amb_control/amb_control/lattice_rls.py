@@ -174,7 +174,7 @@ class MultichannelLattice:
         self._c_now = [np.vstack([np.zeros((m * p, p)), np.eye(p)]) for m in range(N)]
         self.samples = 0
         self.gamma = 1.0          # the order-N conversion factor's square root (cosines' product)
-        self.prior_error = np.zeros(q)
+        self._angle_normalized = [0.0] * q   # the last sample's order-N angle-normalized error
 
     def set_forgetting(self, forgetting: float) -> None:
         """Change lambda from the next sample on (the memory so far stays as it was weighted)."""
@@ -221,8 +221,14 @@ class MultichannelLattice:
             self._predictors(kappa_f, kappa_b)
         self.samples += 1
         self.gamma = gamma
-        self.prior_error = np.array(e) / gamma
+        self._angle_normalized = e
         return np.array(e) * gamma
+
+    @property
+    def prior_error(self) -> np.ndarray:
+        """The last sample's a priori error y(t) - W(t-1)' X(t) (the angle-normalized error over
+        the conversion factor's square root)."""
+        return np.array(self._angle_normalized) / self.gamma
 
     def filter(self, x) -> np.ndarray:
         """W(t)' X'(t): the filter adapted up to this sample applied to the sequence x' given to

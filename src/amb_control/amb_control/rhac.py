@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from amb_control.addon_runtime import deliver
-from amb_control.disturbance_prediction import DisturbancePrediction
+from amb_control.disturbance_prediction import DisturbancePrediction, PredictiveAddon
 from amb_control.errors import DesignError
 from amb_control.lattice_rls import LatticeSettings
 
@@ -144,7 +144,7 @@ def delayed_inverse_sensitivity(A, B, C, gains: RhacGains, freqs_hz, Ts: float) 
     return out
 
 
-class RecedingHorizonAddon:
+class RecedingHorizonAddon(PredictiveAddon):
     """The RHAC add-on's runtime (module docstring): ``step(y_k, r_k)`` returns c_{k+1}; the
     estimate, the lattice and the in-place switch of adaptation are ``DisturbancePrediction``'s."""
 
@@ -161,17 +161,6 @@ class RecedingHorizonAddon:
     def reset(self) -> None:
         self.prediction.reset()
         self._c[:] = 0.0
-
-    def estimates(self) -> dict[str, np.ndarray]:
-        """The lattice's last target and a posteriori prediction error per channel, for the node
-        to publish (``DisturbancePrediction``)."""
-        return self.prediction.estimates()
-
-    def can_retune(self, values) -> bool:
-        return self.prediction.can_retune(values)
-
-    def retune(self, values) -> None:
-        self.prediction.retune(values)
 
     def step(self, y, r=None, out: np.ndarray | None = None, sample=None) -> np.ndarray:
         """Take y_k and r_k (m); return c_{k+1} (m). ``sample`` is not needed (no encoder)."""
