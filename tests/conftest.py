@@ -48,14 +48,14 @@ def pytest_terminal_summary(terminalreporter, exitstatus):
 # workers; the files that reuse the recorded table 3 follow its first user. The rest keep their
 # order (the Makefile turns off xdist's reordering by test count, which put these last).
 LONG_FILES = (
-    "tests/amb_bringup/test_cutting_graph.py",
+    "tests/amb_bringup/test_afc_experiment.py",
     "tests/amb_driver/test_swap_faults_cli.py",
     "tests/amb_ident/test_pipeline.py",
     "tests/amb_driver/test_recording.py",
     "tests/amb_bringup/test_adaptive_im_experiment.py",
-    "tests/amb_bringup/test_afc_experiment.py",
-    "tests/amb_bringup/test_adaptive_experiment.py",
     "tests/amb_control/test_fault_monitor_graph.py",
+    "tests/amb_bringup/test_cutting_graph.py",
+    "tests/amb_bringup/test_adaptive_experiment.py",
     "tests/rectifier/test_rectifier_experiment_cli.py",
     "tests/amb_ident/test_recorder_node.py",
     "tests/amb_control/test_addon_graph.py",
