@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from amb_driver.errors import CommandError, SettingError
+from amb_driver.fault_injection import InjectedFault
 from amb_driver.rig import load_rig
 from amb_driver.rotor import rigid_body_properties
 from amb_driver.simulator import SensorSample, Simulator
@@ -342,6 +343,65 @@ def test_spin_follows_its_ramp_and_the_encoder_turns(rig):
     s.set_spin(0.0)  # back down at the rig's default ramp
     s.step(np.zeros(4))
     assert s.spin_hz == pytest.approx(100.0 - rig.spin.default_ramp_hz_per_s * s.Ts)
+
+
+LATE_COMMANDS = {
+    "spin ramp": lambda s: s.set_spin(150.0, 2000.0),
+    "spin step": lambda s: s.set_spin(150.0, math.inf),
+    "sine on the outputs": lambda s: s.set_disturbance("sine", enabled=True, target="output", amplitude=3e-6,
+                                                       frequency_hz=250.0),
+    "sine on the currents": lambda s: s.set_disturbance("sine", enabled=True, target="current", amplitude=0.1,
+                                                        frequency_hz=250.0),
+    "unbalance doubled": lambda s: s.set_disturbance("unbalance", scale=2.0),
+    "actuator fault cleared": lambda s: s.clear_faults(),
+}
+
+
+@pytest.mark.parametrize("command", LATE_COMMANDS)
+def test_a_command_after_the_measurement_takes_effect_from_the_next_sample(rig, command):
+    """The node graph's timeline delivers a command for sample 20 to the driver either before or
+    after it stepped past sample 19, which it has measured and published; both must give the same
+    run, bit for bit (the graph's tables equal the offline ones). The offline runner gives it
+    before sample 20 is measured."""
+    def run(command_at: str) -> np.ndarray:
+        s = Simulator(rig, seed=3)
+        s.set_spin(100.0, math.inf)
+        s.inject_fault(InjectedFault("actuator_gain", 0, "V13", gain=0.5))
+        readings = []
+        for k in range(40):
+            if k == 20 and command_at == "before measuring 20":
+                LATE_COMMANDS[command](s)
+            m = s.measure()
+            readings.append([*m.positions, m.spin_hz, *s.state])
+            if k == 19 and command_at == "after measuring 19":
+                LATE_COMMANDS[command](s)
+            s.step(np.full(4, 0.01 * math.sin(0.3 * k)))
+        return np.array(readings)
+
+    late, on_time, untouched = run("after measuring 19"), run("before measuring 20"), run("never")
+    np.testing.assert_array_equal(late, on_time)  # exact: the same arithmetic, in the same order
+    np.testing.assert_array_equal(late[:20], untouched[:20])  # nothing acted before sample 20 ...
+    assert not np.array_equal(late[20:], untouched[20:])  # ... and the command did act
+
+
+def test_late_disturbance_changes_are_checked_at_once_and_act_as_one(rig):
+    """A change waiting for the next sample is refused at the call (naming the field) and leaves
+    what waits untouched; two changes to one source within a sample act as their sum."""
+    def run(*calls) -> np.ndarray:
+        s = Simulator(rig, seed=3)
+        for k in range(30):
+            s.measure()
+            if k == 9:
+                for name, levels in calls:
+                    s.set_disturbance(name, **levels)
+                with pytest.raises(SettingError, match=r"disturbances\.sine\.frequency_hz"):
+                    s.set_disturbance("sine", frequency_hz=1e6)
+            s.step(np.zeros(4))
+        return s.state
+
+    together = run(("sine", {"enabled": True, "amplitude": 3e-6, "frequency_hz": 250.0}))
+    apart = run(("sine", {"enabled": True, "amplitude": 3e-6}), ("sine", {"frequency_hz": 250.0}))
+    np.testing.assert_array_equal(together, apart)
 
 
 @pytest.mark.parametrize("args, message", [

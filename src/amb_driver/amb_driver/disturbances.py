@@ -136,8 +136,9 @@ class DisturbanceSet:
             raise SettingError("disturbance", f"unknown disturbance {name!r}; accepted: {', '.join(NAMES)}")
         return getattr(self._spec, name)
 
-    def set(self, name: str, k: int, enabled: bool | None = None, **levels) -> None:
-        """Switch a source and/or change its levels from sample k on; every value is range-checked."""
+    def check(self, name: str, k: int, enabled: bool | None = None, **levels):
+        """The settings ``set`` would give the source from sample k on; a SettingError names a field
+        out of range, and nothing changes either way."""
         old = self.get(name)
         changes = dict(levels)
         if enabled is not None:
@@ -161,6 +162,14 @@ class DisturbanceSet:
             raise SettingError("disturbances.impulse.start_sample",
                                f"sample {new.start_sample} has passed (the rig is at sample {k}); "
                                f"accepted: -1 (the next sample) or a sample >= {k}")
+        return new
+
+    def set(self, name: str, k: int, enabled: bool | None = None, **levels) -> None:
+        """Switch a source and/or change its levels from sample k on; every value is range-checked.
+
+        The caller makes the change before sample k is evaluated (``Simulator.set_disturbance``)."""
+        old = self.get(name)
+        new = self.check(name, k, enabled, **levels)
         self._spec = dataclasses.replace(self._spec, **{name: new})
         if name == "sine" and new.enabled and not old.enabled:
             self._sine_phase = 0.0

@@ -118,8 +118,9 @@ class FaultSet:
     def add(self, fault: InjectedFault) -> None:
         self.faults.append(fault)
 
-    def clear(self) -> None:
-        self.faults.clear()
+    def remove(self, faults: tuple[InjectedFault, ...]) -> None:
+        """Remove these faults (the same objects; a fault added since stays)."""
+        self.faults = [f for f in self.faults if all(f is not g for g in faults)]
 
     def _active(self, k: int, kinds: tuple[str, ...]):
         return [f for f in self.faults if f.kind in kinds and f.active(k, self.Ts)]

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -173,6 +173,9 @@ class Simulator:
         self._spin = 0.0
         self._spin_set = 0.0
         self._ramp = self.rig.spin.default_ramp_hz_per_s
+        # Settings given after the present sample was measured, applied once step() has left it.
+        self._deferred: list[Callable[[], None]] = []
+        self._deferred_disturbances: dict[str, dict] = {}
         self._angle = 0.0
         self._touchdown = False
         self._touchdown_k: int | None = None
@@ -193,6 +196,7 @@ class Simulator:
 
     @property
     def spin_setpoint_hz(self) -> float:
+        """The setpoint in force (one commanded after a measurement is in force from the next sample)."""
         return self._spin_set
 
     @property
@@ -244,7 +248,9 @@ class Simulator:
         """Spin-drive setpoint, reached at the ramp rate in Hz/s (the rig's default when None).
 
         ``math.inf`` sets the speed at once, from the current sample on (a convenience for tests and
-        steady-state experiments; the drive itself ramps).
+        steady-state experiments; the drive itself ramps). Like ``set_disturbance``, a command given
+        after sample k was measured (and published) takes effect from sample k + 1: the speed read
+        at k is the one step(k) starts from, and the ramp does not begin a sample early.
         """
         sp = check_number(setpoint_hz, "spin.setpoint_hz", {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"},
                           error=SettingError)
@@ -256,6 +262,9 @@ class Simulator:
             ramp = check_number(ramp_hz_per_s, "spin.ramp_hz_per_s",
                                 {"lo": 0.0, "lo_open": True, "hi": 1e6, "unit": "Hz/s (or inf for a step)"},
                                 error=SettingError)
+        self._from_next_unmeasured_sample(lambda: self._apply_spin(sp, ramp))
+
+    def _apply_spin(self, sp: float, ramp: float) -> None:
         self._spin_set = sp
         self._ramp = ramp
         if ramp == math.inf:  # a step: the rotor is at the new speed from this sample on
@@ -266,9 +275,20 @@ class Simulator:
         """Switch a disturbance on or off and/or change its levels; values are checked like the rig file.
 
         A change made after sample k was measured (and published) takes effect from sample k + 1, so
-        what was read at k (the hammer's load cell among it) is what acted over [t_k, t_k+1]."""
-        self._dist.set(name, self.k + (1 if self._measured_k == self.k else 0), enabled, **levels)
-        self._sample = None
+        what was read at k (the hammer's load cell among it) is what acted over [t_k, t_k+1]: the
+        unbalance, a current injection and the sine's phase too. The change is checked at once (a
+        SettingError names the field); several changes within one sample act as one."""
+        if self._measured_k != self.k:
+            self._dist.set(name, self.k, enabled, **levels)
+            self._sample = None
+            return
+        merged = {**self._deferred_disturbances.get(name, {}), **levels}
+        if enabled is not None:
+            merged["enabled"] = enabled
+        self._dist.check(name, self.k + 1, **merged)
+        if name not in self._deferred_disturbances:
+            self._deferred.append(lambda: self._dist.set(name, self.k, **self._deferred_disturbances[name]))
+        self._deferred_disturbances[name] = merged
 
     def inject_fault(self, fault: InjectedFault) -> None:
         """Inject a fault (``amb_driver.fault_injection``) from its ``at_sample`` on.
@@ -282,8 +302,17 @@ class Simulator:
         self.faults.add(fault)
 
     def clear_faults(self) -> None:
-        """Remove every injected fault from the next unmeasured sample on."""
-        self.faults.clear()
+        """Remove every fault injected so far from the next unmeasured sample on."""
+        present = tuple(self.faults.faults)
+        self._from_next_unmeasured_sample(lambda: self.faults.remove(present))
+
+    def _from_next_unmeasured_sample(self, change: Callable[[], None]) -> None:
+        """Make ``change`` now, or, once sample k was measured (and published), when step() has left
+        it: what was read at k is what acted over [t_k, t_k+1], whenever a command arrives."""
+        if self._measured_k == self.k:
+            self._deferred.append(change)
+        else:
+            change()
 
     def set_tip_force(self, f2) -> None:
         """External tip force (V, W) in N, held from the next unmeasured sample on (for cutting forces)."""
@@ -429,6 +458,11 @@ class Simulator:
             dist.advance(k)
         self.k = k + 1
         self._sample = None
+        if self._deferred:  # what was set after sample k was measured acts from k + 1 on
+            for change in self._deferred:
+                change()
+            self._deferred.clear()
+            self._deferred_disturbances.clear()
 
     def _coil_references(self, u0: float, u1: float, u2: float, u3: float, noise: list[float] | None
                          ) -> list[float]:
