@@ -11,6 +11,7 @@ CONSOLE_SCRIPTS = [
     "amb_driver_node = amb_driver.nodes.driver_node:main",
     "amb_bag_recorder_node = amb_driver.nodes.bag_recorder_node:main",
     "rig_info = amb_driver.cli.rig_info:main",
+    "reference_target = amb_driver.reference_target:main",
 ]
 
 # The driver's backends by name, the `backend` parameter's choices (amb_driver.backends.BackendRegistry
@@ -19,6 +20,7 @@ CONSOLE_SCRIPTS = [
 DRIVER_BACKENDS = [
     "simulator = amb_driver.simulator_backend:SIMULATOR",
     "replay = amb_driver.replay:REPLAY",
+    "target = amb_driver.target_backend:TARGET",
 ]
 
 setup(

@@ -207,13 +207,13 @@ def _start_up_failure(tmp_path: Path, params: dict, env: dict | None = None) -> 
 
 @pytest.mark.ros
 def test_the_drivers_backend_choices_are_the_registrys(tmp_path):
-    """Without the plug-in on its path the driver offers the installed two; with it, three, and
+    """Without the plug-in on its path the driver offers the installed three; with it, four, and
     the plug-in's parameters are checked against its specs at start-up."""
     log = _start_up_failure(tmp_path / "plain", {"backend": "nonesuch"})
-    assert "backend: got 'nonesuch'; accepted: one of 'replay', 'simulator'\n" in log, log
+    assert "backend: got 'nonesuch'; accepted: one of 'replay', 'simulator', 'target'\n" in log, log
     env = plugin_environment(tmp_path / "site")
     log = _start_up_failure(tmp_path / "plugged", {"backend": "nonesuch"}, env)
-    assert "accepted: one of 'linear_test', 'replay', 'simulator'\n" in log, log
+    assert "accepted: one of 'linear_test', 'replay', 'simulator', 'target'\n" in log, log
     log = _start_up_failure(tmp_path / "bad_pole", {"backend": "linear_test", "linear_test.pole": 2.0}, env)
     assert "linear_test.pole: got 2.0; accepted: a number in [-0.999, 0.999]" in log, log
 

@@ -141,7 +141,9 @@ def amb_graph(controller_file: Path | str, *, n_samples: int = 0, spin_hz: float
     are applied last and win over the graph's own."""
     widened = any(x is not None for x in (addon, orbit, monitor, excitation))
     timeouts = SIDE_CHANNEL_TIMEOUTS_S if widened else {}
-    sim = {"use_sim_time": True}
+    # A lockstep driver publishes /clock, which the nodes follow; in real time there is none (the
+    # rig's time is the wall's), and a node on simulated time would never see its clock move.
+    sim = {"use_sim_time": (driver_parameters or {}).get("mode", "lockstep") == "lockstep"}
     side: list[GraphNode] = []
     if addon is not None:
         side.append(GraphNode("amb_control", "amb_addon_node", "amb_addon", {

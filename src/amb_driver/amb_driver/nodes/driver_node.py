@@ -41,18 +41,21 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import time
 import typing
 from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
+import rclpy
 
-from amb_msgs.msg import BearingSensors, CoilCurrents
+from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus
 from amb_driver.backends import BackendContext, BackendRegistry, DriverBackend, FaultInput, refusal
 from amb_driver.cutting import MIN_CUT_SPIN_HZ, CuttingSettings
 from amb_driver.errors import AmbDriverError, BackendError, CuttingError
 from amb_driver.fault_injection import FAULT_PARAMETERS, InjectedFault
 from amb_driver.framework.diagnostics import create_counted_publisher
+from amb_driver.framework.commands import check_command
 from amb_driver.framework.executor import run_node
 from amb_driver.framework.plant_driver import PlantDriverNode
 from amb_driver.framework.qos import SAMPLE_QOS
@@ -148,6 +151,13 @@ class DriverNode(PlantDriverNode):
         self.backend_name = params["backend"]
         self.backend = self._open_backend(registry)
         backend = self.backend
+        # A backend whose target owns time (a real-time I/O target) paces the loop: realtime only.
+        self.paced = bool(getattr(backend, "paced", False))
+        if self.paced and self.mode != "realtime":
+            raise StartupParameterError(f"mode: backend {self.backend_name} is paced by its target, which owns "
+                                        "time; accepted: realtime")
+        self._answered = -1                  # paced: the last sample whose command went out
+        self._last_command_at = 0.0
         self.Ts = backend.Ts
         self.safe_state_text = backend.safe_state_text
         self.safe_command = np.zeros(len(AXES))
@@ -225,6 +235,68 @@ class DriverNode(PlantDriverNode):
 
     def apply_safe(self) -> None:
         self.backend.write_safe()
+
+    # --- a paced backend (its target owns time) ------------------------------------------------
+
+    def _realtime_loop(self) -> None:
+        if not self.paced:
+            super()._realtime_loop()
+            return
+        self._paced_loop()
+
+    def _paced_loop(self) -> None:
+        """Publish each new sample of the target as it comes (the target paces the loop); the
+        commands go out from ``_on_command_realtime`` the moment they come. A sample left
+        unanswered is counted missing; the target then holds and falls back to bias by itself."""
+        backend = self.backend
+        backend.start()
+        self._last_command_at = time.monotonic()
+        while rclpy.ok() and not self.finished:
+            got = backend.next_sample(0.02)
+            self._report_wire_events()
+            now = time.monotonic()
+            with self._lock:
+                if not self.safe_state and now - self._last_command_at > self.command_timeout_s:
+                    self._enter_safe_state(now - self._last_command_at)
+                if not got:
+                    continue
+                if self._first_published_at is not None and self._answered != self.k:
+                    self.counters.missing += 1
+                self.k = backend.read().k
+                if self.safe_state:
+                    backend.write_safe()
+                    self._answered = self.k
+                self._publish_sample()
+                if self.max_samples and self.k + 1 >= self.max_samples:
+                    break
+        self._finish()
+
+    def _on_command_realtime(self, sample: int, values: tuple[float, ...]) -> None:
+        if not self.paced:
+            super()._on_command_realtime(sample, values)
+            return
+        with self._lock:
+            refusal = check_command(sample, values, sample, self.command_width)
+            if refusal is not None:
+                self._refuse(refusal.kind, refusal.detail, sample)
+                return
+            if self.safe_state or sample != self.k or self._answered == self.k:
+                self.counters.late += 1  # a newer sample is out (or this one was answered): too late
+                return
+            self.counters.accepted += 1
+            self._answered = self.k
+            self._last_command_at = time.monotonic()
+            self.backend.write(np.array(values))
+
+    def _report_wire_events(self) -> None:
+        """The link's new wire faults on /amb/fault, a message per class and second at most (the
+        counts are in the diagnostics); a silent or restarted target is a FAULT, the rest a WARN."""
+        for kind, detail in self.backend.take_events():
+            level = FaultStatus.FAULT if kind in ("silent", "restart") else FaultStatus.WARN
+            count = self.backend.link.counters.counts[kind]
+            self._fault(f"wire_{kind}", float(count), 0.0, detail, level=level, throttle_s=1.0)
+            if level == FaultStatus.FAULT:
+                self.get_logger().error(f"target: {detail}")
 
     def publish_side_messages(self, k: int) -> None:
         side = self.backend.side_topics
@@ -355,10 +427,16 @@ class DriverNode(PlantDriverNode):
                 **self.backend.health()}
 
 
+def _exit(node: DriverNode) -> None:
+    node.finish()
+    close = getattr(node.backend, "close", None)
+    if close is not None:
+        close()
+
+
 def main(argv: list[str] | None = None) -> int:
     return run_node("amb_driver", DriverNode, argv,
-                    done=lambda node: node.finished and bool(node.max_samples),
-                    on_exit=lambda node: node.finish())
+                    done=lambda node: node.finished and bool(node.max_samples), on_exit=_exit)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,344 @@
+"""The reference real-time I/O target: the rig's simulator behind the datagram protocol
+(``amb_driver.target_protocol``, ``docs/target_protocol.md``), paced by the wall clock in a
+process of its own. It is a test fixture and a bench tool, not a rig: it lets the ``target``
+backend, its wire faults and the whole graph run here, and it keeps the target-side contract a
+real target keeps.
+
+The contract (what the target does whatever the host does):
+- at each tick it sends sample k, then applies over [t_k, t_{k+1}] the command answering k if a
+  valid one came before the tick t_{k+1} (one sample of computational delay, as the simulator's
+  loop has); a command answering an older sample, or a sample of an earlier boot (another
+  session), is late and ignored; one from another address or that fails its checks is invalid and
+  ignored;
+- without one it holds the last command applied, for at most ``bias_after_samples`` samples in a
+  row; from then on it applies bias current only (control currents zero) until a valid command
+  comes, and says so in the status of every sample it sends.
+
+``WireFaults`` spoils the target's own datagrams on purpose (lost, duplicated, reordered, delayed,
+truncated, corrupted, a target that falls silent or restarts), so each class of fault at the wire
+can be shown to be counted and survived. ``ros2 run amb_driver reference_target --help`` runs one. This module does
+not import rclpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import select
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from amb_driver.errors import SettingError
+from amb_driver.rig import Rig, load_rig
+from amb_driver.simulator import Simulator
+from amb_driver.target_protocol import (COMMAND_SPIN, STATUS_BIAS_ONLY, STATUS_TOUCHDOWN, DatagramError,
+                                        SampleDatagram, decode_command, encode_sample)
+
+#: The target's default ports on the loopback address: it listens on TARGET_PORT, the host on HOST_PORT.
+TARGET_PORT = 47410
+HOST_PORT = 47411
+
+
+@dataclass(frozen=True)
+class WireFaults:
+    """Faults the reference target puts on its own sample datagrams (0: never). The schedule counts
+    samples from the first one the host answers (sample 0 of the schedule: where the host's own
+    numbering starts), so a run has its faults where its host sees them. ``*_every`` N spoils
+    every N-th sample (from ``first_sample`` on); ``silent_after`` stops sending (and hearing: the
+    target is gone) after that sample; ``restart_at`` reboots the target there: a new session, its
+    sample index from 0 again, the rotor's physics going on."""
+
+    lose_every: int = 0
+    duplicate_every: int = 0
+    reorder_every: int = 0        # sample k goes out after sample k + 1
+    delay_every: int = 0          # sample k goes out ``delay_s`` late (still before k + 1 at slow rates)
+    delay_s: float = 0.0
+    truncate_every: int = 0
+    corrupt_every: int = 0
+    first_sample: int = 0
+    silent_after: int = 0
+    restart_at: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("lose_every", "duplicate_every", "reorder_every", "delay_every", "truncate_every",
+                     "corrupt_every", "first_sample", "silent_after", "restart_at"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise SettingError(f"wire_faults.{name}", f"expected an integer >= 0, got {value!r}")
+        if not (isinstance(self.delay_s, (int, float)) and 0.0 <= self.delay_s <= 1.0):
+            raise SettingError("wire_faults.delay_s", f"{self.delay_s!r} is outside the accepted range [0, 1] s")
+
+    def hits(self, every: int, n: int) -> bool:
+        """Whether sample ``n`` of the schedule (-1: not armed yet) is one ``every`` spoils."""
+        return every > 0 and n >= self.first_sample and (n - self.first_sample) % every == every - 1
+
+
+@dataclass(frozen=True)
+class TargetSettings:
+    """Where the target listens and sends, its pace and its side of the contract."""
+
+    address: str = "127.0.0.1"
+    port: int = TARGET_PORT
+    host_address: str = "127.0.0.1"
+    host_port: int = HOST_PORT
+    rate_factor: float = 1.0          # simulated seconds per wall second (1: the rig's real time)
+    bias_after_samples: int = 3       # consecutive samples without a valid command before bias only
+    max_samples: int = 0              # 0: until stopped
+    seed: int = 0
+    spin_hz: float = 0.0              # the drive's setpoint at boot (the host's commands change it)
+    faults: WireFaults = field(default_factory=WireFaults)
+
+    def __post_init__(self) -> None:
+        for name in ("port", "host_port"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 65535:
+                raise SettingError(f"target.{name}", f"{value!r} is outside the accepted range [0, 65535]")
+        if not (isinstance(self.rate_factor, (int, float)) and 1e-4 <= self.rate_factor <= 10.0):
+            raise SettingError("target.rate_factor", f"{self.rate_factor!r} is outside the accepted range [1e-4, 10]")
+        if isinstance(self.bias_after_samples, bool) or not isinstance(self.bias_after_samples, int) \
+                or not 1 <= self.bias_after_samples <= 10_000:
+            raise SettingError("target.bias_after_samples",
+                               f"{self.bias_after_samples!r} is outside the accepted range [1, 10000]")
+
+
+class ReferenceTarget:
+    """One target: a simulator, a socket, and the contract's bookkeeping (module docstring)."""
+
+    def __init__(self, settings: TargetSettings, rig: Rig | None = None) -> None:
+        self.settings = settings
+        self.sim = Simulator(rig or load_rig(), seed=settings.seed)
+        if settings.spin_hz:
+            self.sim.set_spin(settings.spin_hz, math.inf)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((settings.address, settings.port))
+        self.sock.setblocking(False)
+        self.host = (settings.host_address, settings.host_port)
+        self.session = int.from_bytes(os.urandom(4), "little") or 1
+        self.k = 0                     # this boot's sample index
+        self.ticks = 0                 # samples since the process started (across reboots)
+        self.armed_at: int | None = None  # the tick of the schedule's sample 0 (the first answered)
+        self.answer: np.ndarray | None = None     # the valid command answering sample k
+        self.applied = np.zeros(4)     # what acts now (held while commands are missing)
+        self.misses = 0                # consecutive samples without a valid command
+        self.commands_applied = self.commands_late = self.commands_invalid = self.bias_only_samples = 0
+        self._spin_command: tuple[float, float] | None = None
+        self._held_back: bytes | None = None       # a sample datagram the reordering holds back
+        self._delayed: list[tuple[float, bytes]] = []
+
+    @property
+    def bias_only(self) -> bool:
+        return self.misses >= self.settings.bias_after_samples
+
+    # -- the wire -------------------------------------------------------------------------------
+    def _sample_datagram(self) -> bytes:
+        m = self.sim.measure()
+        status = (STATUS_BIAS_ONLY if self.bias_only else 0) | (STATUS_TOUCHDOWN if m.touchdown else 0)
+        counts = self.sim.rig.encoder.counts_per_rev
+        return encode_sample(SampleDatagram(
+            session=self.session, sample=self.k, target_time_ns=time.monotonic_ns(),
+            probes=tuple(m.positions), tip=tuple(m.tip), encoder_angle=m.encoder_angle,
+            encoder_count=int(round(m.encoder_angle / (2 * math.pi) * counts)) % counts, spin_hz=m.spin_hz,
+            housing_accel=tuple(m.housing_accel), load_cell=tuple(m.tip_force), status=status,
+            commands_applied=self.commands_applied & 0xFFFFFFFF, commands_late=self.commands_late & 0xFFFFFFFF,
+            commands_invalid=self.commands_invalid & 0xFFFFFFFF,
+            bias_only_samples=self.bias_only_samples & 0xFFFFFFFF))
+
+    @property
+    def schedule_sample(self) -> int:
+        """The present sample's index in the wire faults' schedule; -1 before the host answered."""
+        return -1 if self.armed_at is None else self.ticks - self.armed_at
+
+    def _send(self, raw: bytes, now: float) -> None:
+        """Sample k's datagram to the host, through the wire faults of ``settings.faults``."""
+        f, k = self.settings.faults, self.schedule_sample
+        if f.hits(f.lose_every, k):
+            return
+        if f.hits(f.truncate_every, k):
+            raw = raw[: len(raw) // 2]
+        if f.hits(f.corrupt_every, k):
+            raw = raw[:20] + bytes([raw[20] ^ 0x40]) + raw[21:]
+        if f.hits(f.delay_every, k):
+            self._delayed.append((now + f.delay_s, raw))
+            return
+        if f.hits(f.reorder_every, k):
+            self._held_back = raw
+            return
+        self._sendto(raw)
+        if f.hits(f.duplicate_every, k):
+            self._sendto(raw)
+        if self._held_back is not None:
+            self._sendto(self._held_back)
+            self._held_back = None
+
+    def _sendto(self, raw: bytes) -> None:
+        try:
+            self.sock.sendto(raw, self.host)
+        except OSError:
+            pass  # no host listening yet: a target sends whatever the host does
+
+    def _receive(self) -> None:
+        """Every datagram waiting: the answer to sample k, late and invalid ones counted."""
+        while True:
+            try:
+                raw, sender = self.sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:
+                continue  # an ICMP error of an earlier send to a closed port
+            if sender[0] != self.settings.host_address or sender[1] != self.settings.host_port:
+                self.commands_invalid += 1
+                continue
+            try:
+                c = decode_command(raw)
+            except DatagramError:
+                self.commands_invalid += 1
+                continue
+            if self.armed_at is None and c.session == self.session and c.sample <= self.k:
+                self.armed_at = self.ticks - (self.k - c.sample)
+            if c.session != self.session or c.sample < self.k or (c.sample == self.k and self.answer is not None):
+                self.commands_late += 1
+                continue
+            if c.sample > self.k:
+                self.commands_invalid += 1  # answers a sample not sent yet
+                continue
+            if c.flags & COMMAND_SPIN and (c.spin_setpoint_hz, c.spin_ramp_hz_per_s) != self._spin_command:
+                try:
+                    self.sim.set_spin(c.spin_setpoint_hz, c.spin_ramp_hz_per_s)
+                except SettingError:
+                    self.commands_invalid += 1
+                    continue
+                self._spin_command = (c.spin_setpoint_hz, c.spin_ramp_hz_per_s)
+            self.answer = np.array(c.currents)
+
+    # -- the loop ---------------------------------------------------------------------------------
+    @property
+    def silent(self) -> bool:
+        """Gone (``faults.silent_after``): it neither sends nor hears."""
+        after = self.settings.faults.silent_after
+        return bool(after) and self.schedule_sample > after
+
+    def send_sample(self) -> None:
+        """Sample k out to the host (through the wire faults), and any delayed one now due."""
+        now = time.monotonic()
+        if not self.silent:
+            self._send(self._sample_datagram(), now)
+        self._flush_delayed(now)
+
+    def _flush_delayed(self, now: float) -> None:
+        for due, raw in [d for d in self._delayed if d[0] <= now]:
+            self._delayed.remove((due, raw))
+            self._sendto(raw)
+
+    def await_answer(self, deadline: float) -> None:
+        """Take datagrams until the answer to sample k has come or the wall clock reaches ``deadline``."""
+        while True:
+            now = time.monotonic()
+            self._flush_delayed(now)
+            if not self.silent:
+                self._receive()
+            if self.answer is not None or now >= deadline:
+                return
+            wait = min([deadline] + [d[0] for d in self._delayed]) - now
+            select.select([self.sock], [], [], max(wait, 0.0))
+
+    def step(self) -> None:
+        """Apply over [t_k, t_{k+1}] what the contract says, and go to sample k + 1 (or reboot
+        there, ``faults.restart_at``)."""
+        if self.silent:
+            self.answer = None  # a silent target hears nothing either
+        if self.answer is not None:
+            self.applied, self.misses = self.answer, 0
+            self.commands_applied += 1
+        else:
+            self.misses += 1
+        if self.bias_only:
+            self.bias_only_samples += 1
+            self.sim.step(np.zeros(4))
+        else:
+            self.sim.step(self.applied)
+        self.answer = None
+        self.k += 1
+        self.ticks += 1
+        if self.settings.faults.restart_at and self.schedule_sample == self.settings.faults.restart_at:
+            self._restart()
+
+    def _restart(self) -> None:
+        """A reboot: a new session, the index from 0, nothing held; the rotor's physics goes on."""
+        self.session = (self.session + 1) & 0xFFFFFFFF or 1
+        self.k = 0
+        self.answer, self.misses = None, self.settings.bias_after_samples
+        self.applied = np.zeros(4)
+        self._held_back, self._delayed = None, []
+
+    def run(self) -> None:
+        """Tick at the rig's sample rate times ``rate_factor`` until ``max_samples`` (0: forever)."""
+        s = self.settings
+        period = self.sim.Ts / s.rate_factor
+        next_tick = time.monotonic()
+        while not s.max_samples or self.ticks < s.max_samples:
+            self.send_sample()
+            next_tick += period
+            self.await_answer(next_tick)
+            self.step()
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.5:
+                next_tick = time.monotonic()  # far behind (a suspended process): no burst to catch up
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="reference_target",
+        description="The reference real-time I/O target: the rig's simulator behind the datagram protocol "
+                    "of docs/target_protocol.md, paced by the wall clock. A test fixture and a bench tool, "
+                    "not a rig.")
+    parser.add_argument("--address", default="127.0.0.1", help="address to listen on (default: loopback)")
+    parser.add_argument("--port", type=int, default=TARGET_PORT)
+    parser.add_argument("--host-address", default="127.0.0.1", help="the driver's address, the only sender accepted")
+    parser.add_argument("--host-port", type=int, default=HOST_PORT)
+    parser.add_argument("--rate-factor", type=float, default=1.0,
+                        help="simulated seconds per wall second (1: the rig's 10 kHz in real time)")
+    parser.add_argument("--bias-after-samples", type=int, default=3)
+    parser.add_argument("--max-samples", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--spin-hz", type=float, default=0.0)
+    for name in ("lose_every", "duplicate_every", "reorder_every", "delay_every", "truncate_every",
+                 "corrupt_every", "first_sample", "silent_after", "restart_at"):
+        parser.add_argument(f"--{name.replace('_', '-')}", type=int, default=0,
+                            help=f"wire fault: {name} (samples counted from the first the host answers)")
+    parser.add_argument("--delay-s", type=float, default=0.0, help="wire fault: how late a delayed sample goes out")
+    a = parser.parse_args(argv)
+    try:
+        faults = WireFaults(**{n: getattr(a, n) for n in (
+            "lose_every", "duplicate_every", "reorder_every", "delay_every", "delay_s", "truncate_every",
+            "corrupt_every", "first_sample", "silent_after", "restart_at")})
+        settings = TargetSettings(address=a.address, port=a.port, host_address=a.host_address,
+                                  host_port=a.host_port, rate_factor=a.rate_factor,
+                                  bias_after_samples=a.bias_after_samples, max_samples=a.max_samples,
+                                  seed=a.seed, spin_hz=a.spin_hz, faults=faults)
+        target = ReferenceTarget(settings)
+    except (SettingError, OSError) as err:
+        print(f"reference_target: {err}", file=sys.stderr)
+        return 2
+    print(f"reference_target: session {target.session:08x} on {a.address}:{a.port}, host "
+          f"{a.host_address}:{a.host_port}, {1.0 / target.sim.Ts * a.rate_factor:.0f} samples/s wall", flush=True)
+    try:
+        target.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        target.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
