@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from amb_bringup.graph import (ORBIT_TRACKING_ARGUMENTS, SIDE_CHANNEL_TIMEOUTS_S, LaunchArgumentError, amb_graph,
-                               levitate_arguments, levitate_graph, orbit_tracking_graph, read_launch_arguments)
+                               levitate_arguments, levitate_graph, orbit_tracking_graph, read_launch_arguments,
+                               target_arguments, target_graph)
 
 ORBIT_ARGS = {"controller_file": "/designs/lqgi.npz", "design_file": "/designs/addon.npz", "mode": "off",
               "spin_hz": "100", "orbit_hz": "200.0", "seed": "3"}
@@ -49,6 +50,16 @@ def test_the_graph_links_its_side_channels_in_lockstep_and_widens_the_watchdogs(
     # the caller's own parameters win
     assert amb_graph("c.npz", driver_parameters={"wait_for_subscribers": 9}).driver.parameters[
         "wait_for_subscribers"] == 9
+
+
+def test_the_target_graph_runs_the_driver_on_the_target_in_real_time_and_every_node_on_wall_time():
+    """A real-time driver publishes no /clock: a node on simulated time would wait for ever."""
+    g = target_graph(read_launch_arguments(target_arguments(), {"controller_file": "c.npz", "target_port": "5000"}))
+    d = g.driver.parameters
+    assert (d["backend"], d["mode"], d["target.address"], d["target.port"], d["target.local_port"]) == (
+        "target", "realtime", "127.0.0.1", 5000, 47411)
+    assert g.stabilizer.parameters["use_sim_time"] is False
+    assert amb_graph("c.npz").stabilizer.parameters["use_sim_time"] is True  # lockstep: the driver's clock
 
 
 def test_launch_arguments_are_read_as_their_kinds_and_a_malformed_one_is_named():
@@ -105,14 +116,19 @@ def _parameters_given(cmd: list[str]) -> dict:
 
 
 @needs_launch
-@pytest.mark.parametrize("which", ["levitate", "orbit_tracking"])
+@pytest.mark.parametrize("which", ["levitate", "orbit_tracking", "target"])
 def test_the_launch_files_start_the_graphs_processes(which, tmp_path):
     """The two products of one graph agree exactly: executable, package, node name and every parameter,
     value and type, as the parameter file launch_ros writes for the node holds it (the runner passes
     the same values as ``-p name:=value``, ``node_processes.ros_parameter_value``)."""
-    from amb_bringup.graph import levitate_launch_description, orbit_tracking_launch_description
+    from amb_bringup.graph import (levitate_launch_description, orbit_tracking_launch_description,
+                                   target_launch_description)
 
-    if which == "levitate":
+    if which == "target":
+        arguments = {"controller_file": "/designs/lqgi.npz", "target_port": "5000", "params_file": ""}
+        graph = target_graph(read_launch_arguments(target_arguments(), arguments))
+        description = target_launch_description()
+    elif which == "levitate":
         arguments = {"controller_file": "/designs/lqgi.npz", "spin_hz": "50", "params_file": ""}
         graph = levitate_graph(read_launch_arguments(levitate_arguments(), arguments))
         description = levitate_launch_description()

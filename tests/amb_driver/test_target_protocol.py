@@ -44,9 +44,10 @@ def sample(k: int, session: int = 7, delay_ns: int = 0, **fields) -> SampleDatag
 # -- the datagrams ---------------------------------------------------------------------------
 
 def test_datagrams_round_trip_exactly_at_their_stated_sizes():
-    d = sample(123456789012, status=3, commands_applied=5, commands_late=6, commands_invalid=7, bias_only_samples=8)
+    d = sample(123456789012, status=3, commands_applied=5, commands_late=6, commands_invalid=7, bias_only_samples=8,
+               period_ns=100_000)
     raw = encode_sample(d)
-    assert len(raw) == SAMPLE_SIZE == 156
+    assert len(raw) == SAMPLE_SIZE == 160
     assert decode_sample(raw) == d
     c = CommandDatagram(session=7, sample=42, sequence=9, currents=(0.1, -0.2, 0.3, -0.4), spin_setpoint_hz=200.0,
                         spin_ramp_hz_per_s=math.inf, flags=COMMAND_SPIN)
@@ -58,10 +59,10 @@ def test_datagrams_round_trip_exactly_at_their_stated_sizes():
 def test_every_refused_datagram_names_its_class():
     raw = encode_sample(sample(5))
     for cut in (0, 1, 24, SAMPLE_SIZE - 1):
-        with pytest.raises(DatagramError, match=r"^truncated: a sample datagram has 156 bytes, got") as err:
+        with pytest.raises(DatagramError, match=r"^truncated: a sample datagram has 160 bytes, got") as err:
             decode_sample(raw[:cut])
         assert err.value.kind == "truncated"
-    with pytest.raises(DatagramError, match=r"^corrupted: a sample datagram has 156 bytes, got 157"):
+    with pytest.raises(DatagramError, match=r"^corrupted: a sample datagram has 160 bytes, got 161"):
         decode_sample(raw + b"\0")
     # every single-bit flip is caught by the CRC-32
     for byte in range(0, SAMPLE_SIZE, 7):
@@ -338,3 +339,49 @@ def test_target_settings_are_checked_naming_the_field():
         TargetSettings(bias_after_samples=0)
     with pytest.raises(SettingError, match=r"wire_faults\.lose_every: expected an integer >= 0, got -1"):
         WireFaults(lose_every=-1)
+
+
+def doc_rows(heading: str) -> list[tuple[int, int, str, str]]:
+    """(offset, bytes, field, type) of the table under ``heading`` in docs/target_protocol.md."""
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[2] / "docs" / "target_protocol.md").read_text()
+    table = text.split(heading, 1)[1].split("\n## ", 1)[0]
+    rows = []
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 5 and cells[0].isdigit():
+            rows.append((int(cells[0]), int(cells[1]), cells[2].strip("`"), cells[3]))
+    return rows
+
+
+FORMATS = {"4s": "4s", "u16": "H", "u32": "I", "u64": "Q", "i64": "q", "f64": "d", "4 x f64": "4d", "2 x f64": "2d"}
+
+
+@pytest.mark.parametrize("heading, raw", [
+    ("## Sample (target to host)",
+     encode_sample(sample(77, status=2, commands_applied=11, commands_late=12, commands_invalid=13,
+                          bias_only_samples=14, period_ns=100_000))),
+    ("## Command (host to target)",
+     encode_command(CommandDatagram(session=5, sample=77, sequence=3, currents=(0.5, -0.25, 0.125, 1.0),
+                                    spin_setpoint_hz=200.0, spin_ramp_hz_per_s=500.0, flags=COMMAND_SPIN))),
+])
+def test_the_specifications_tables_are_the_bytes_on_the_wire(heading, raw):
+    """Every field of docs/target_protocol.md's tables, read at its stated offset with its stated
+    type from a datagram this module encodes, is that datagram's value; the rows tile the datagram."""
+    rows = doc_rows(heading)
+    assert rows and rows[0][0] == 0 and sum(r[1] for r in rows) == len(raw)
+    assert all(a[0] + a[1] == b[0] for a, b in zip(rows, rows[1:]))
+    is_sample = raw[:4] == b"AMBS"
+    d = decode_sample(raw) if is_sample else decode_command(raw)
+    for offset, size, name, kind in rows:
+        value = struct.unpack_from("<" + FORMATS[kind], raw, offset)
+        assert struct.calcsize("<" + FORMATS[kind]) == size, name
+        if name == "magic":
+            assert value == (raw[:4],)
+        elif name == "version":
+            assert value == (1,)
+        elif name == "crc32":
+            assert value == (zlib.crc32(raw[:offset]),) and offset + 4 == len(raw)
+        else:
+            want = getattr(d, name)
+            assert value == (tuple(want) if isinstance(want, tuple) else (want,)), name

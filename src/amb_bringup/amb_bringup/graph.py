@@ -228,6 +228,16 @@ def levitate_arguments() -> tuple[ParameterSpec, ...]:
             ParameterSpec(PARAMS_FILE.name, str, _shipped_levitate_params(), PARAMS_FILE.description))
 
 
+def target_arguments() -> tuple[ParameterSpec, ...]:
+    """The arguments of ``target.launch.py``: the controller, where the target is, and the spin."""
+    return (CONTROLLER_FILE,
+            ParameterSpec("target_address", str, "127.0.0.1", "the real-time I/O target's IPv4 address"),
+            ParameterSpec("target_port", int, 47410, "the target's UDP port"),
+            ParameterSpec("local_port", int, 47411, "the UDP port the driver listens on"),
+            ParameterSpec("spin_hz", float, 0.0, "spin setpoint, Hz"),
+            PARAMS_FILE)
+
+
 def read_launch_arguments(specs: tuple[ParameterSpec, ...], text: Mapping[str, str]) -> dict[str, Any]:
     """The launch arguments' texts as values of their specs' kinds (a missing one: its default)."""
     values: dict[str, Any] = {}
@@ -246,6 +256,14 @@ def read_launch_arguments(specs: tuple[ParameterSpec, ...], text: Mapping[str, s
 def levitate_graph(values: Mapping[str, Any]) -> AmbGraph:
     """The graph of ``levitate.launch.py``: driver and stabilizer, running until shut down."""
     return amb_graph(values["controller_file"], spin_hz=values["spin_hz"], seed=values["seed"])
+
+
+def target_graph(values: Mapping[str, Any]) -> AmbGraph:
+    """The graph of ``target.launch.py``: the driver on a real-time I/O target (``backend target``,
+    ``mode realtime``; docs/target_protocol.md) and the stabilizer, running until shut down."""
+    return amb_graph(values["controller_file"], spin_hz=values["spin_hz"], driver_parameters={
+        "backend": "target", "mode": "realtime", "target.address": values["target_address"],
+        "target.port": values["target_port"], "target.local_port": values["local_port"]})
 
 
 def orbit_tracking_graph(values: Mapping[str, Any]) -> AmbGraph:
@@ -279,6 +297,11 @@ def _launch_description(specs: tuple[ParameterSpec, ...], build) -> Any:
 def levitate_launch_description() -> Any:
     """What ``levitate.launch.py`` launches: ``levitate_graph`` from its arguments."""
     return _launch_description(levitate_arguments(), levitate_graph)
+
+
+def target_launch_description() -> Any:
+    """What ``target.launch.py`` launches: ``target_graph`` from its arguments."""
+    return _launch_description(target_arguments(), target_graph)
 
 
 def orbit_tracking_launch_description() -> Any:

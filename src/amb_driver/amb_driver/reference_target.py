@@ -23,9 +23,11 @@ not import rclpy.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import select
+import signal
 import socket
 import sys
 import time
@@ -42,6 +44,8 @@ from amb_driver.target_protocol import (COMMAND_SPIN, STATUS_BIAS_ONLY, STATUS_T
 #: The target's default ports on the loopback address: it listens on TARGET_PORT, the host on HOST_PORT.
 TARGET_PORT = 47410
 HOST_PORT = 47411
+
+_LATENCY_RING = 1024  # samples whose answer's latency can still be timed
 
 
 @dataclass(frozen=True)
@@ -120,6 +124,7 @@ class ReferenceTarget:
         self.host = (settings.host_address, settings.host_port)
         self.session = int.from_bytes(os.urandom(4), "little") or 1
         self.k = 0                     # this boot's sample index
+        self._period_ns = round(self.sim.Ts / settings.rate_factor * 1e9)
         self.ticks = 0                 # samples since the process started (across reboots)
         self.armed_at: int | None = None  # the tick of the schedule's sample 0 (the first answered)
         self.answer: np.ndarray | None = None     # the valid command answering sample k
@@ -129,6 +134,11 @@ class ReferenceTarget:
         self._spin_command: tuple[float, float] | None = None
         self._held_back: bytes | None = None       # a sample datagram the reordering holds back
         self._delayed: list[tuple[float, bytes]] = []
+        # The bench's figures: when each recent sample went out, the latency of its first answer.
+        self._sent_ns = np.zeros(_LATENCY_RING, dtype=np.int64)
+        self._answered = np.ones(_LATENCY_RING, dtype=bool)
+        self.latencies_ns: list[int] = []
+        self.overruns = 0              # ticks that began half a period late or more (the target fell behind)
 
     @property
     def bias_only(self) -> bool:
@@ -140,7 +150,7 @@ class ReferenceTarget:
         status = (STATUS_BIAS_ONLY if self.bias_only else 0) | (STATUS_TOUCHDOWN if m.touchdown else 0)
         counts = self.sim.rig.encoder.counts_per_rev
         return encode_sample(SampleDatagram(
-            session=self.session, sample=self.k, target_time_ns=time.monotonic_ns(),
+            session=self.session, sample=self.k, period_ns=self._period_ns, target_time_ns=time.monotonic_ns(),
             probes=tuple(m.positions), tip=tuple(m.tip), encoder_angle=m.encoder_angle,
             encoder_count=int(round(m.encoder_angle / (2 * math.pi) * counts)) % counts, spin_hz=m.spin_hz,
             housing_accel=tuple(m.housing_accel), load_cell=tuple(m.tip_force), status=status,
@@ -175,6 +185,15 @@ class ReferenceTarget:
             self._sendto(self._held_back)
             self._held_back = None
 
+    def _time_answer(self, session: int, sample: int) -> None:
+        """The latency of the first answer to ``sample`` (of this boot, one of the recent ones)."""
+        if session != self.session or not 0 <= self.k - sample < _LATENCY_RING:
+            return
+        slot = sample % _LATENCY_RING
+        if not self._answered[slot]:
+            self._answered[slot] = True
+            self.latencies_ns.append(time.monotonic_ns() - int(self._sent_ns[slot]))
+
     def _sendto(self, raw: bytes) -> None:
         try:
             self.sock.sendto(raw, self.host)
@@ -200,6 +219,7 @@ class ReferenceTarget:
                 continue
             if self.armed_at is None and c.session == self.session and c.sample <= self.k:
                 self.armed_at = self.ticks - (self.k - c.sample)
+            self._time_answer(c.session, c.sample)
             if c.session != self.session or c.sample < self.k or (c.sample == self.k and self.answer is not None):
                 self.commands_late += 1
                 continue
@@ -226,7 +246,10 @@ class ReferenceTarget:
         """Sample k out to the host (through the wire faults), and any delayed one now due."""
         now = time.monotonic()
         if not self.silent:
-            self._send(self._sample_datagram(), now)
+            raw = self._sample_datagram()
+            slot = self.k % _LATENCY_RING
+            self._sent_ns[slot], self._answered[slot] = time.monotonic_ns(), False
+            self._send(raw, now)
         self._flush_delayed(now)
 
     def _flush_delayed(self, now: float) -> None:
@@ -288,11 +311,32 @@ class ReferenceTarget:
             delay = next_tick - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -0.5:
-                next_tick = time.monotonic()  # far behind (a suspended process): no burst to catch up
+            elif delay < -0.5 * period:
+                self.overruns += 1  # the next sample goes out half a period late or more
+                if delay < -0.5:
+                    next_tick = time.monotonic()  # far behind (a suspended process): no burst to catch up
+
+    def report(self) -> dict:
+        """The bench's figures since the host first answered: samples, how many had their command
+        in time (before the next tick) and the fraction that missed it, the answers' latency
+        (from the sample's send to its first answer's arrival, late ones included) in us, and
+        the ticks the target itself began half a period late or more."""
+        ticks = self.ticks - (self.armed_at or 0) if self.armed_at is not None else 0
+        lat = np.array(self.latencies_ns, dtype=float) * 1e-3
+        pct = (lambda q: float(np.percentile(lat, q))) if lat.size else (lambda q: math.nan)
+        return {"samples": ticks, "applied": self.commands_applied, "late": self.commands_late,
+                "invalid": self.commands_invalid, "bias_only_samples": self.bias_only_samples,
+                "missed_fraction": 1.0 - self.commands_applied / ticks if ticks else math.nan,
+                "answered": int(lat.size), "latency_us": {"median": pct(50), "p99": pct(99), "p999": pct(99.9),
+                                                          "worst": float(lat.max()) if lat.size else math.nan},
+                "target_overruns": self.overruns}
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -316,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument(f"--{name.replace('_', '-')}", type=int, default=0,
                             help=f"wire fault: {name} (samples counted from the first the host answers)")
     parser.add_argument("--delay-s", type=float, default=0.0, help="wire fault: how late a delayed sample goes out")
+    parser.add_argument("--report", action="store_true",
+                        help="print the bench's figures as one JSON line at the end (ReferenceTarget.report)")
     a = parser.parse_args(argv)
     try:
         faults = WireFaults(**{n: getattr(a, n) for n in (
@@ -331,12 +377,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"reference_target: session {target.session:08x} on {a.address}:{a.port}, host "
           f"{a.host_address}:{a.host_port}, {1.0 / target.sim.Ts * a.rate_factor:.0f} samples/s wall", flush=True)
+    signal.signal(signal.SIGTERM, _interrupt)  # a bench stops it with SIGTERM; the report still goes out
     try:
         target.run()
     except KeyboardInterrupt:
         pass
     finally:
         target.close()
+        if a.report:
+            print(json.dumps(target.report()), flush=True)
     return 0
 
 

@@ -302,7 +302,7 @@ class TargetBackend:
                                   "wire_received": self.link.counters.received,
                                   **{f"wire_{k}": n for k, n in self.link.counters.counts.items()}}
         if d is not None:
-            values.update(target_sample=d.sample, target_bias_only=d.bias_only,
+            values.update(target_sample=d.sample, target_period_us=d.period_ns * 1e-3, target_bias_only=d.bias_only,
                           target_commands_applied=d.commands_applied, target_commands_late=d.commands_late,
                           target_commands_invalid=d.commands_invalid, target_bias_only_samples=d.bias_only_samples)
         return values

@@ -36,10 +36,11 @@ COMMAND_MAGIC = b"AMBC"
 
 # Header: magic, version, flags, session, sample index.
 _HEADER = "<4sHHIQ"
-# Sample: target time (ns), probes V13 W13 V24 W24 (m), tip V W (m), encoder angle (rad) and count,
-# spin (Hz), housing acceleration V W (m/s^2), load cell V W (N), amplifier status, the target's
-# counters (commands applied, late, invalid; samples spent in bias only).
-_SAMPLE = _HEADER + "Q4d2ddqd2d2dIIIII"
+# Sample: the target's tick period (ns of its clock), target time (ns), probes V13 W13 V24 W24 (m),
+# tip V W (m), encoder angle (rad) and count, spin (Hz), housing acceleration V W (m/s^2), load
+# cell V W (N), amplifier status, the target's counters (commands applied, late, invalid; samples
+# spent in bias only). Every double is at an offset that is a multiple of 8.
+_SAMPLE = _HEADER + "IQ4d2ddqd2d2dIIIII"
 # Command: sequence, currents V13 W13 V24 W24 (A), spin setpoint (Hz) and ramp (Hz/s).
 _COMMAND = _HEADER + "I4ddd"
 _CRC = "<I"
@@ -85,6 +86,7 @@ class SampleDatagram:
     commands_late: int = 0
     commands_invalid: int = 0
     bias_only_samples: int = 0
+    period_ns: int = 0
     flags: int = 0
 
     @property
@@ -131,7 +133,8 @@ def _open(raw: bytes, size: int, magic: bytes, what: str) -> bytes:
 
 
 def encode_sample(d: SampleDatagram) -> bytes:
-    return _seal(struct.pack(_SAMPLE, SAMPLE_MAGIC, VERSION, d.flags, d.session, d.sample, d.target_time_ns,
+    return _seal(struct.pack(_SAMPLE, SAMPLE_MAGIC, VERSION, d.flags, d.session, d.sample, d.period_ns,
+                             d.target_time_ns,
                              *d.probes, *d.tip, d.encoder_angle, d.encoder_count, d.spin_hz,
                              *d.housing_accel, *d.load_cell, d.status, d.commands_applied, d.commands_late,
                              d.commands_invalid, d.bias_only_samples))
@@ -140,10 +143,10 @@ def encode_sample(d: SampleDatagram) -> bytes:
 def decode_sample(raw: bytes) -> SampleDatagram:
     """The sample in ``raw``; a ``DatagramError`` naming its class when it is refused."""
     v = struct.unpack(_SAMPLE, _open(raw, SAMPLE_SIZE, SAMPLE_MAGIC, "sample"))
-    return SampleDatagram(session=v[3], sample=v[4], target_time_ns=v[5], probes=v[6:10], tip=v[10:12],
-                          encoder_angle=v[12], encoder_count=v[13], spin_hz=v[14], housing_accel=v[15:17],
-                          load_cell=v[17:19], status=v[19], commands_applied=v[20], commands_late=v[21],
-                          commands_invalid=v[22], bias_only_samples=v[23], flags=v[2])
+    return SampleDatagram(session=v[3], sample=v[4], period_ns=v[5], target_time_ns=v[6], probes=v[7:11],
+                          tip=v[11:13], encoder_angle=v[13], encoder_count=v[14], spin_hz=v[15],
+                          housing_accel=v[16:18], load_cell=v[18:20], status=v[20], commands_applied=v[21],
+                          commands_late=v[22], commands_invalid=v[23], bias_only_samples=v[24], flags=v[2])
 
 
 def encode_command(d: CommandDatagram) -> bytes:
