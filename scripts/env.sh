@@ -43,6 +43,9 @@ for _amb_bin in "$_amb_root"/install/*/lib/*; do
   [ -d "$_amb_bin" ] || continue
   case ":$PATH:" in *":$_amb_bin:"*) ;; *) export PATH="$_amb_bin:$PATH" ;; esac
 done
+# Discovery stays on this host unless widened on purpose (a rig's nodes must not meet a stranger's):
+# export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET before sourcing to reach other machines.
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 # Fast DDS discovery and heartbeat timings for the graph (the file says why).
 _amb_dds="$_amb_root/install/amb_driver/share/amb_driver/config/fastdds_graph.xml"
 if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] && [ -f "$_amb_dds" ]; then

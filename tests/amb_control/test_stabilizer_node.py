@@ -37,6 +37,9 @@ def test_answers_by_index_and_survives_bad_input(controller_file, tmp_path):
         bad_ref = PositionReference(sample=5)
         bad_ref.positions = np.array([math.nan, 0.0, 0.0, 0.0])
         ref_pub.publish(bad_ref)  # refused: must not poison the reference
+        far = PositionReference(sample=7)
+        far.positions = np.array([0.0, 0.0, -1e-3, 0.0])  # 1 mm: four times the backup clearance
+        ref_pub.publish(far)  # refused too: beyond max_reference_m
         for k, y in enumerate(ys):
             msg = BearingSensors(sample=k)
             msg.positions = y
@@ -58,6 +61,7 @@ def test_answers_by_index_and_survives_bad_input(controller_file, tmp_path):
     np.testing.assert_array_equal(got, np.array(expected))  # exact: same float64 operations
     log = node.log_text()
     assert "non-finite sensor values" in log and "refused reference for sample 5" in log
+    assert "refused reference for sample 7: -1000.0 um on V24; accepted: within +/-112.5 um (max_reference_m)" in log
 
 
 def test_excitation_lockstep_waits_for_the_samples_excitation(controller_file, tmp_path):

@@ -81,6 +81,20 @@ def test_force_stays_finite_at_and_beyond_the_stator(rig):
     assert f[0] == pytest.approx(k * 100.0 / (MIN_GAP_FRACTION * g) ** 2)
 
 
+def test_saturation_caps_each_coils_force_at_the_load_capacity(rig):
+    """With i / g saturating at I_max / g_0 a coil never pulls harder than the load capacity, at
+    any gap; below saturation the force is eq. 2.1's exactly (the small-signal plant is unchanged)."""
+    b = rig.bearings.front
+    k, g, ib, imax = b.force_constant_n_m2_per_a2, b.nominal_gap_m, b.bias_current_a, b.max_coil_current_a
+    capacity = load_capacity_n(b)
+    assert bearing_force(k, g, imax, 0.0, 0.0, imax) == pytest.approx(capacity, rel=1e-12)
+    x = np.array([0.5, 0.9, 1.0, 2.0]) * g
+    np.testing.assert_allclose(bearing_force(k, g, imax, 0.0, x, imax), capacity, rtol=1e-12)
+    assert bearing_force(k, g, imax, 0.0, 0.9 * g) > 50 * capacity  # what eq. 2.1 alone would give
+    for xi, i in ((0.1 * g, 0.5), (-0.3 * g, 1.0), (0.4 * g, 0.0)):
+        assert bearing_force(k, g, ib + i, ib - i, xi, imax) == bearing_force(k, g, ib + i, ib - i, xi)
+
+
 def test_coil_references_are_bias_plus_minus_control_within_zero_and_imax():
     assert coil_references(0.5, 2.0, 10.0) == (2.5, 1.5)
     assert coil_references(3.0, 2.0, 10.0) == (5.0, 0.0)  # the opposite coil cannot go negative

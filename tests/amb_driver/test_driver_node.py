@@ -83,16 +83,26 @@ def test_lockstep_publishes_every_sample_once_and_waits_for_each_answer(probe, t
         driver.stop()
 
 
-def test_zero_current_lets_the_rotor_touch_down_and_it_is_reported(probe, tmp_path):
-    r = Responder(probe)
+@pytest.mark.parametrize("currents", [[0.0] * 4, [10.0, -10.0, 10.0, -10.0]], ids=["bias only", "full current"])
+def test_a_touchdown_is_reported_once_and_the_backup_bearings_hold_the_rotor(probe, tmp_path, currents):
+    """Bias current only, or every axis driven to I_max into the backup bearings: the rotor touches
+    down, the driver reports it once as a FAULT and runs on, and every reading stays finite and
+    within the probes' 500 um range (the backups stop the rotor at their 225 um clearance plus the
+    contact's give under at most the bearings' saturated force)."""
+    r = Responder(probe, answer=lambda msg: (msg.sample, currents))
     driver = start_driver(tmp_path, max_samples=3000)
     try:
         assert probe.spin_until(lambda: driver.process.poll() is not None, 180), driver.log_text()
         probe.spin_for(0.3)
         touched = [k for k, m in sorted(r.sensors.items()) if m.touchdown]
-        assert touched, "the unstable rotor never reached the backup bearings with bias current only"
+        assert touched, "the rotor never reached the backup bearings"
         positions = np.array([r.sensors[k].positions for k in sorted(r.sensors)])
         assert np.all(np.isfinite(positions)), "touchdown produced non-finite positions"
+        assert np.abs(positions).max() < 450e-6, np.abs(positions).max()
+        reports = [f for f in r.faults if f.code == "touchdown" and f.source == "amb_driver"]
+        assert len(reports) == 1 and reports[0].level == FaultStatus.FAULT and reports[0].sample == touched[0], \
+            [(f.code, f.sample) for f in r.faults]
+        assert "done after 3000 samples" in driver.log_text()
     finally:
         driver.stop()
 

@@ -325,6 +325,32 @@ def test_without_control_current_the_rotor_touches_down_and_stays_finite(rig):
 
 # -- settings ---------------------------------------------------------------------------------------
 
+@pytest.mark.parametrize("currents", [[10.0, 0.0, 0.0, 0.0], [-100.0, 100.0, -100.0, 100.0]])
+def test_full_current_into_the_backup_bearings_stays_finite_and_the_contact_holds(rig, currents):
+    """Spinning at 200 Hz and driven beyond I_max into the backups for 0.5 s: the state stays
+    finite, and the rotor comes to rest where the contact's spring balances at most the bearings'
+    saturated forces, F = sqrt(2) (F_front + F_rear), d = F / k_c (56 um) beyond the clearance c.
+    The impact overshoots by no more than the work F does from the centre, 1/2 k_c d^2 = F (c + d)
+    (227 um, the stator's gap is 450 um): the contact is the backup bearing, not a clip."""
+    from amb_driver.bearing import load_capacity_n
+
+    s = Simulator(rig, seed=0)
+    s.set_spin(200.0, math.inf)
+    bound = math.sqrt(2.0) * (load_capacity_n(rig.bearings.front) + load_capacity_n(rig.bearings.rear)) \
+        / rig.backup_bearings.contact_stiffness_n_m
+    worst = 0.0
+    for _ in range(5000):
+        m = s.measure()
+        assert np.all(np.isfinite(m.positions)) and np.all(np.isfinite(s.state))
+        s.step(np.array(currents))
+        worst = max(worst, *(np.hypot(*s.displacement(st)) for st in ("front_backup", "rear_backup")))
+    assert s.touchdown
+    clearance = rig.backup_bearings.front.clearance_m
+    final = [np.hypot(*s.displacement(st)) - clearance for st in ("front_backup", "rear_backup")]
+    impact = bound + math.sqrt(bound ** 2 + 2 * bound * clearance)
+    assert max(final) < bound and worst - clearance < impact, (final, worst, bound, impact)
+
+
 def test_spin_follows_its_ramp_and_the_encoder_turns(rig):
     s = quiet(rig)
     s.set_spin(100.0, ramp_hz_per_s=1000.0)

@@ -165,8 +165,11 @@ def amb_graph(controller_file: Path | str, *, n_samples: int = 0, spin_hz: float
             "bag_path": str(record), "description": json.dumps(dict(description or {})), "use_sim_time": False,
             **({"topics": list(record_topics)} if record_topics else {})})
     readers = 1 + len(side) + (recorder is not None) + listeners  # the stabilizer, the side nodes, ...
+    # Only the stabilizer may command the coils: any other publisher of /amb/currents is a FAULT,
+    # and the driver does not start while one is on the graph.
     driver = GraphNode("amb_driver", "amb_driver_node", "amb_driver", {
         "seed": int(seed), "max_samples": int(n_samples), "wait_for_start": wait_for_start,
+        "command_source": "/amb_stabilizer",
         "wait_for_subscribers": readers, "spin_setpoint_hz": float(spin_hz),
         **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
     stabilizer = GraphNode("amb_control", "amb_stabilizer_node", "amb_stabilizer", {

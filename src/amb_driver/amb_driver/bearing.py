@@ -25,10 +25,16 @@ import numpy as np
 
 from amb_driver.rig import AmplifierSpec, BearingSpec
 
-# The force law is singular where the rotor would touch the stator. The backup bearings stop the
-# rotor well before that (their clearance is smaller than the gap), so the gap in eq. 2.1 is only
-# floored at this fraction of the nominal gap to keep the force finite in any transient.
+# The force law is singular where the rotor would touch the stator; the gap in eq. 2.1 is floored at
+# this fraction of the nominal gap, which only a bearing without saturation (below) ever reaches.
 MIN_GAP_FRACTION = 0.02
+
+# Magnetic saturation: the iron carries at most the flux density it has with I_max across the
+# nominal gap g_0, where the rig's load capacity is taken (B ~ i / g in the gap), so a coil's force
+# is k (i / g)^2 with i / g at most I_max / g_0, never above the load capacity. Without it eq. 2.1's
+# 1/g^2 outgrows the backup bearings: pressed in at full current, its negative stiffness at the
+# backup clearance (2 F / g, 5e7 N/m at the front bearing) is the contact's own, and the rotor would
+# push through them.
 
 
 @dataclass(frozen=True)
@@ -40,12 +46,15 @@ class BearingGains:
 
 
 def bearing_force(force_constant: float, gap: float, i_plus: float | np.ndarray,
-                  i_minus: float | np.ndarray, x: float | np.ndarray) -> float | np.ndarray:
-    """Net force of an opposing coil pair (eq. 2.1) for coil currents i_plus, i_minus at displacement x."""
+                  i_minus: float | np.ndarray, x: float | np.ndarray,
+                  max_current: float = math.inf) -> float | np.ndarray:
+    """Net force of an opposing coil pair (eq. 2.1) for coil currents i_plus, i_minus at displacement
+    x, each coil's i / g saturating at ``max_current`` / ``gap`` (module comment; inf: none)."""
     floor = MIN_GAP_FRACTION * gap
-    gp = np.maximum(gap - x, floor)
-    gm = np.maximum(gap + x, floor)
-    return force_constant * (i_plus * i_plus / (gp * gp) - i_minus * i_minus / (gm * gm))
+    limit = max_current / gap
+    rp = np.minimum(i_plus / np.maximum(gap - x, floor), limit)
+    rm = np.minimum(i_minus / np.maximum(gap + x, floor), limit)
+    return force_constant * (rp * rp - rm * rm)
 
 
 def linearized_gains(spec: BearingSpec, control_current_a: float = 0.0) -> BearingGains:

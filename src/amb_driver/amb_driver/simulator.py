@@ -41,6 +41,10 @@ if TYPE_CHECKING:
 # half-power bandwidth. Spin-dependent forcing (unbalance, runout) uses the exact speed and angle.
 SPEED_GRID_HZ = 1.0
 STEP_CACHE_SIZE = 512
+# Sub-steps of a sample while a backup bearing is in contact: its spring (5e7 N/m in the default
+# rig) and the bearing's force held over a whole sample are an explicit integration that diverges
+# when the rotor is pressed into the backup bearing at full current; at Ts/16 it is well damped.
+CONTACT_SUBSTEPS = 16
 MAX_TIP_FORCE_N = 10_000.0
 
 
@@ -108,7 +112,8 @@ class Simulator:
                          g.negative_stiffness_n_m, 0.5 * g.current_gain_n_a, spec.bias_current_a,
                          spec.max_coil_current_a))
         self._axes = tuple(axes)
-        self._axis_consts = tuple(ax[:5] for ax in axes)
+        # per axis: k, g_0, the gap floor, k_s, k_i / 2, and the saturation limit of i / g (bearing.py)
+        self._axis_consts = tuple(ax[:5] + (ax[6] / ax[1],) for ax in axes)
         self._clearance = (rig.backup_bearings.front.clearance_m, rig.backup_bearings.rear.clearance_m)
         self._clear2 = tuple(c * c for c in self._clearance)
         self._bias = tuple(ax[5] for ax in axes)
@@ -127,19 +132,21 @@ class Simulator:
         assert lay.acc.start == lay.sens.stop
         self._meas = slice(lay.sens.start, lay.acc.stop)  # 4 feedback + 2 tip probes, then 2 accelerometer
 
-    def _step_matrix(self, spin_hz: float) -> np.ndarray:
-        """[Phi | Gamma] of the simulator's form at the grid speed nearest to spin_hz (cached)."""
+    def _step_matrix(self, spin_hz: float, substeps: int = 1) -> np.ndarray:
+        """[Phi | Gamma] of the simulator's form over Ts / ``substeps`` at the grid speed nearest
+        to spin_hz (cached)."""
         cell = int(round(spin_hz / SPEED_GRID_HZ))
-        m = self._step_cache.get(cell)
+        key = cell if substeps == 1 else (cell, substeps)
+        m = self._step_cache.get(key)
         if m is None:
             a, b = self.plant.sim_matrices(cell * SPEED_GRID_HZ)
-            phi, gam = zoh(a, b, self.Ts)
+            phi, gam = zoh(a, b, self.Ts / substeps)
             step = np.hstack([phi, gam])
             # Extra rows give the next step's probe (gaps, backup positions, coil currents) for free.
             m = np.ascontiguousarray(np.vstack([step, self._c_probe @ step]))
             if len(self._step_cache) >= STEP_CACHE_SIZE:
                 self._step_cache.pop(next(iter(self._step_cache)))
-            self._step_cache[cell] = m
+            self._step_cache[key] = m
         return m
 
     # -- state ------------------------------------------------------------------------------------
@@ -403,22 +410,7 @@ class Simulator:
         # probe = [actuator gaps (4), backup positions (4), coil currents (8), tip (2)] at t_k.
         probe = self._probe
         held = self._held
-        for a, (kf, gap, floor, ks, ki2) in enumerate(self._axis_consts):
-            xa = probe[a]
-            ip = probe[8 + 2 * a]
-            im = probe[9 + 2 * a]
-            gp = gap - xa
-            gm = gap + xa
-            if gp < floor:
-                gp = floor
-            if gm < floor:
-                gm = floor
-            held[a] = kf * (ip * ip / (gp * gp) - im * im / (gm * gm)) - ks * xa - ki2 * (ip - im)
-        # The backup bearings: a stiff, damped contact beyond the clearance (never a clip).
-        if self._in_contact:
-            held[8:12] = self._contact_forces(probe, self._x)
-        else:
-            held[8:12] = (0.0, 0.0, 0.0, 0.0)
+        self._bearing_residuals(probe, held)
         # The tip force and the hammer: what the load cell read at k, if sample k was measured.
         held[4], held[5] = self._measured_force if self._measured_k == k else self._applied_tip_force(k)
         spin0 = self._spin
@@ -436,12 +428,27 @@ class Simulator:
             disk = dist.unbalance_forces(omega, alpha, self._angle + 0.5 * dtheta, avg)
         else:
             disk = self._no_disk_force
-        # Held inputs in layout order: coil references, residuals, tip force, disk forces, contacts.
-        self._w[:] = self._coil_ref + held[0:6] + disk + held[8:12]
         out = self._out
-        np.dot(self._m_step, self._z, out=out)
-        self._x[:] = out[:self._ns]
-        self._probe = probe = out[self._ns:].tolist()
+        if self._in_contact:
+            # The backup bearings (a stiff, damped contact beyond the clearance, never a clip) and
+            # the bearings' forces, re-evaluated every sub-step (CONTACT_SUBSTEPS).
+            m = self._step_matrix(cell * SPEED_GRID_HZ, CONTACT_SUBSTEPS)
+            for j in range(CONTACT_SUBSTEPS):
+                if j:
+                    self._bearing_residuals(probe, held)
+                held[8:12] = self._contact_forces(probe, self._x)
+                self._w[:] = self._coil_ref + held[0:6] + disk + held[8:12]
+                np.dot(m, self._z, out=out)
+                self._x[:] = out[:self._ns]
+                probe = out[self._ns:].tolist()
+        else:
+            held[8:12] = (0.0, 0.0, 0.0, 0.0)
+            # Held inputs in layout order: coil references, residuals, tip force, disk forces, contacts.
+            self._w[:] = self._coil_ref + held[0:6] + disk + held[8:12]
+            np.dot(self._m_step, self._z, out=out)
+            self._x[:] = out[:self._ns]
+            probe = out[self._ns:].tolist()
+        self._probe = probe
         self._in_contact = (probe[4] * probe[4] + probe[5] * probe[5] > self._clear2[0]
                             or probe[6] * probe[6] + probe[7] * probe[7] > self._clear2[1])
         if self._in_contact:
@@ -463,6 +470,24 @@ class Simulator:
                 change()
             self._deferred.clear()
             self._deferred_disturbances.clear()
+
+    def _bearing_residuals(self, probe: list[float], held: list[float]) -> None:
+        """What eq. 2.1 adds to its linearization at the gaps and coil currents of ``probe``, per
+        axis into ``held[0:4]``: ``bearing.bearing_force`` with saturation, on plain floats (this
+        runs every sample)."""
+        for a, (kf, gap, floor, ks, ki2, limit) in enumerate(self._axis_consts):
+            xa = probe[a]
+            ip = probe[8 + 2 * a]
+            im = probe[9 + 2 * a]
+            gp = gap - xa
+            gm = gap + xa
+            rp = ip / (gp if gp > floor else floor)
+            rm = im / (gm if gm > floor else floor)
+            if rp > limit:
+                rp = limit
+            if rm > limit:
+                rm = limit
+            held[a] = kf * (rp * rp - rm * rm) - ks * xa - ki2 * (ip - im)
 
     def _coil_references(self, u0: float, u1: float, u2: float, u3: float, noise: list[float] | None
                          ) -> list[float]:

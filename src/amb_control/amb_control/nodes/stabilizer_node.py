@@ -74,6 +74,10 @@ SHADOW_SAMPLES = 500  # 50 ms at 10 kHz: many observer time constants of a ~50 H
 ADDON_ACTIVE_WALL_S = 0.5
 ADDON_ACTIVE_SAMPLES = 1000
 
+#: The default bound on a reference or correction: half the default rig's backup clearance, so
+#: that nothing an outside node publishes can ask the rotor into the backup bearings.
+MAX_REFERENCE_M = 112.5e-6
+
 STABILIZER_PARAMETERS = [
     ParameterSpec("controller_file", str, "", "LQGi design file (npz) written by `design lqgi`"),
     ParameterSpec("sample_time_s", float, 1e-4, "the loop's sample time; a controller file must match",
@@ -96,6 +100,9 @@ STABILIZER_PARAMETERS = [
                   "wall time to wait for a lockstep correction or reference before going on with "
                   "the held value (and without waiting until that input publishes again); below the "
                   "driver's command_timeout_s, so a dead add-on does not stop the loop", lo=1e-3, hi=60.0),
+    ParameterSpec("max_reference_m", float, MAX_REFERENCE_M,
+                  "largest reference or add-on correction taken on any axis, m (half the rig's 225 um "
+                  "backup clearance by default); a larger one is refused and counted", lo=1e-7, hi=1e-3),
     ParameterSpec(CHANGE_REASON, str, "",
                   "why the controller_file change set in the same (atomic) call is made; reported in its "
                   "/amb/switch event and used by that change only"),
@@ -115,6 +122,7 @@ class StabilizerNode(Node):
         params = declare_specs(self, STABILIZER_PARAMETERS, self._apply_parameters, self._on_rejected)
         self.Ts = params["sample_time_s"]
         self.shadow_samples = params["shadow_samples"]
+        self.max_reference_m = params["max_reference_m"]
         self.late_inputs = 0
         if not params["controller_file"]:
             raise StartupParameterError("controller_file: required; give the LQGi design file (npz)")
@@ -216,6 +224,8 @@ class StabilizerNode(Node):
             candidate = (controller, path, sha, SwitchRequest.of(changes, self._values()))
         if "shadow_samples" in changes:
             self.shadow_samples = changes["shadow_samples"]
+        if "max_reference_m" in changes:
+            self.max_reference_m = changes["max_reference_m"]
         g = self.gate
         if "excitation_timeout_s" in changes:
             g["excitation"].timeout_s = changes["excitation_timeout_s"]
@@ -243,6 +253,15 @@ class StabilizerNode(Node):
             self.get_logger().warning(f"refused {what} for sample {sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return None
+        if what in ("reference", "correction"):
+            limit = self.max_reference_m
+            axis = int(np.argmax(np.abs(v)))
+            if abs(v[axis]) > limit:
+                self.refused_inputs += 1
+                self.get_logger().warning(
+                    f"refused {what} for sample {sample}: {v[axis] * 1e6:.1f} um on {AXES[axis]}; accepted: "
+                    f"within +/-{limit * 1e6:g} um (max_reference_m)", throttle_duration_sec=1.0)
+                return None
         return v
 
     def _on_reference(self, raw: bytes) -> None:

@@ -72,6 +72,10 @@ PLANT_DRIVER_PARAMETERS = [
     ParameterSpec("hold_at_sample", int, -1,
                   "lockstep: step to this sample and hold it, unpublished, until this parameter changes "
                   "(an experiment runner's timeline); -1 holds nothing", lo=-1, hi=2**62),
+    ParameterSpec("command_source", str, "",
+                  "the node allowed to publish commands (its full name, /amb_stabilizer); any other "
+                  "publisher of the command topic is a FAULT, and the driver does not start while one "
+                  "is there; empty: any", runtime=False),
     ParameterSpec("realtime_rate_factor", float, 1.0,
                   "real-time mode: simulated seconds per wall second (above 1: faster than real time, "
                   "for a replay)", lo=1e-4, hi=100.0, runtime=False),
@@ -120,6 +124,9 @@ class PlantDriverNode(Node):
         self._rt_thread: threading.Thread | None = None
         self.safe_state_reason = ""
         self._controller_seen = False  # controller_lost needs a controller that was there
+        self.command_source = self.params["command_source"]
+        self._foreign: set[str] = set()  # foreign publishers of the command topic seen (reported once each)
+        self._command_topic = command_topic
         self._reported_counts = (0, 0, 0)
         self.diagnostics = NodeDiagnostics(self, "plant driver", self._health)
 
@@ -208,8 +215,9 @@ class PlantDriverNode(Node):
         waiting = self.params["wait_for_subscribers"]
         # Matched endpoints, not graph entries: a subscriber seen in the graph may not yet be
         # matched to this publisher, and samples published before matching would be its history.
+        foreign = self._foreign_publishers()
         ready = (self._start_requested and self.pub_measurement.get_subscription_count() >= waiting
-                 and (waiting == 0 or self.sub_command.get_publisher_count() >= 1))
+                 and (waiting == 0 or self.sub_command.get_publisher_count() >= 1) and not foreign)
         if not ready:
             if time.monotonic() - self._created > self.startup_timeout_s:
                 self._fault("startup_timeout", time.monotonic() - self._created, self.startup_timeout_s,
@@ -309,7 +317,30 @@ class PlantDriverNode(Node):
 
     safe_state_text = "safe command applied"
 
+    def _foreign_publishers(self) -> set[str]:
+        """Publishers of the command topic other than ``command_source`` (none when it is empty),
+        each new one reported as a FAULT naming it: their commands cannot be told from the
+        controller's (Jazzy's rclpy gives a subscriber no publisher identity), so they must not be."""
+        if not self.command_source:
+            return set()
+        names = set()
+        for info in self.get_publishers_info_by_topic(self._command_topic):
+            ns = info.node_namespace.rstrip("/")
+            names.add(f"{ns}/{info.node_name}")
+        foreign = names - {self.command_source}
+        for name in sorted(foreign - self._foreign):
+            what = "the driver does not start while it is there" if not self.started else \
+                "its commands would drive the plant as the controller's do"
+            self.get_logger().error(f"foreign publisher {name} on {self._command_topic} (only "
+                                    f"{self.command_source} may command): {what}")
+            self._fault("foreign_publisher", float(len(foreign)), 0.0,
+                        f"{name} publishes {self._command_topic}, where only {self.command_source} may; {what}")
+        self._foreign = foreign
+        return foreign
+
     def _check_watchdog(self) -> None:
+        if self.command_source and not self.finished:
+            self._foreign_publishers()
         if not self.started or self.safe_state or self.finished:
             return
         publishers = self.sub_command.get_publisher_count()

@@ -157,6 +157,7 @@ class DriverNode(PlantDriverNode):
             raise StartupParameterError(f"mode: backend {self.backend_name} is paced by its target, which owns "
                                         "time; accepted: realtime")
         self._answered = -1                  # paced: the last sample whose command went out
+        self._touchdown_reported = self._non_finite_reported = False  # each a FAULT once per run
         self._last_command_at = 0.0
         self.Ts = backend.Ts
         self.safe_state_text = backend.safe_state_text
@@ -223,6 +224,17 @@ class DriverNode(PlantDriverNode):
 
     def measure_and_encode(self, sec: int, nanosec: int) -> bytes:
         s = self.backend.read()
+        if s.touchdown and not self._touchdown_reported:
+            self._touchdown_reported = True
+            self.get_logger().error(f"touchdown: the rotor touched a backup bearing (sample {self.k})")
+            self._fault("touchdown", float(np.max(np.abs(s.positions))), 0.0,
+                        f"the rotor touched a backup bearing at sample {self.k}; probes "
+                        f"{np.round(np.asarray(s.positions) * 1e6, 1).tolist()} um")
+        if not (np.all(np.isfinite(s.positions)) and np.all(np.isfinite(s.tip))) and not self._non_finite_reported:
+            self._non_finite_reported = True
+            self.get_logger().error(f"non-finite sensor values at sample {self.k}")
+            self._fault("non_finite_state", math.nan, 0.0, f"the {self.backend_name} backend gave non-finite "
+                                                           f"sensor values at sample {self.k}")
         return self._sensors_wire.pack(
             sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle), float(s.spin_hz),
             s.housing_accel, s.tip_force, bool(s.touchdown), float(getattr(s, "injection_hz", math.nan)))
