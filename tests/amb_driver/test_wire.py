@@ -8,7 +8,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from amb_msgs.msg import (BearingSensors, CoilCurrents, PositionReference, RectifierDuty, RectifierMeasurement,
                           ReferenceCorrection)
-from amb_driver.framework.wire import (CorrectionEncoder, CurrentsEncoder, SensorsEncoder, decode_or_report,
+from amb_driver.framework.wire import (CommandEncoder, CorrectionEncoder, CurrentsEncoder, SensorsEncoder,
+                                   decode_or_report, unpack_command,
                                    header_bytes, pack_duty, stamped_header, unpack_correction, unpack_currents,
                                    unpack_duty, unpack_rectifier_measurement, unpack_reference,
                                    unpack_sensor_sample, unpack_sensors)
@@ -45,20 +46,25 @@ def test_sensors_match_rclpy_serialization(frame_id):
             assert getattr(full, field) == tuple(getattr(m, field))
 
 
+@pytest.mark.parametrize("source", ["/amb_stabilizer", "", "/ns/x"])
 @pytest.mark.parametrize("frame_id", ["amb_rotor", "", "xyz", "abcdefgh"])
-def test_currents_match_rclpy_serialization(frame_id):
+def test_currents_match_rclpy_serialization(frame_id, source):
+    """The stabilizer's command (``CommandEncoder``: the sample's header, the currents and its own
+    name as ``source``) is the bytes rclpy serializes; both decoders read it."""
     rng = np.random.default_rng(3)
     s = BearingSensors()
     s.header.frame_id = frame_id
     s.header.stamp.sec, s.header.stamp.nanosec = 5, 123
-    c = CoilCurrents(sample=77)
+    c = CoilCurrents(sample=77, source=source)
     c.header = s.header
     c.currents = rng.normal(size=4)
-    packed = CurrentsEncoder().pack(header_bytes(serialize_message(s)), 77, c.currents)
-    assert len(packed) == len(serialize_message(c))
+    packed = CommandEncoder().pack(header_bytes(serialize_message(s)), 77, c.currents, source)
+    assert len(packed) == len(serialize_message(c))  # (rclpy leaves its alignment padding unset)
     back = deserialize_message(packed, CoilCurrents)
     assert back.header == c.header and back.sample == 77 and np.array_equal(back.currents, c.currents)
+    assert back.source == source
     assert unpack_currents(serialize_message(c)) == (77, tuple(c.currents))
+    assert unpack_command(serialize_message(c)) == (77, tuple(c.currents), source)
 
 
 @pytest.mark.parametrize("frame_id", ["amb_rotor", "", "xyz", "abcdefgh"])

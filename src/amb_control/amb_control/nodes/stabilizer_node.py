@@ -61,7 +61,7 @@ from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchR
 from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
 from amb_driver.framework.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
-from amb_driver.framework.wire import (CurrentsEncoder, decode_or_report, header_bytes, unpack_correction,
+from amb_driver.framework.wire import (CommandEncoder, decode_or_report, header_bytes, unpack_correction,
                                    unpack_reference, unpack_sensors)
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
 from amb_driver.framework.parameter_spec import ParameterSpec
@@ -157,7 +157,8 @@ class StabilizerNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._u = np.zeros(n)
         self._r = np.zeros(n)
-        self._wire = CurrentsEncoder()
+        self._wire = CommandEncoder()
+        self._source = self.get_fully_qualified_name()  # what a driver's command_source checks
         self._last_answer = b""
         self._y = np.zeros(n)
         self.pub = create_counted_publisher(self, CoilCurrents, "/amb/currents", SAMPLE_QOS)
@@ -354,7 +355,7 @@ class StabilizerNode(Node):
             np.add(self.reference.at(k), self.correction.at(k), out=r)
             r += self.excitation.at(k)
             self._step(y, r)
-        self._last_answer = self._wire.pack(header_bytes(raw), k, self._u)
+        self._last_answer = self._wire.pack(header_bytes(raw), k, self._u, self._source)
         self.pub.publish(self._last_answer)
         self.last_answered = k
         self.answered += 1

@@ -20,7 +20,8 @@ it goes to its safe state at once with the fault ``controller_lost``, without wa
 command timeout. Health (mode, samples, command counters, safe state) goes out on /diagnostics.
 
 A subclass names its topics and supplies the plant: ``measure_and_encode(sec, nanosec)`` returns
-the serialized measurement of the present sample, ``decode_command(raw)`` the (sample, values) of a
+the serialized measurement of the present sample, ``decode_command(raw)`` the (sample, values,
+source) of a
 serialized command, ``apply(values)`` steps the plant, ``safe_command`` is what it applies in the
 safe state.
 """
@@ -143,7 +144,8 @@ class PlantDriverNode(Node):
     def measure_and_encode(self, sec: int, nanosec: int) -> bytes:
         raise NotImplementedError
 
-    def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
+    def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...], str | None]:
+        """(sample, values, source) of a serialized command; source None when the message names none."""
         raise NotImplementedError
 
     def apply(self, values: np.ndarray) -> None:
@@ -237,9 +239,13 @@ class PlantDriverNode(Node):
 
     def _on_command(self, raw: bytes) -> None:
         try:
-            sample, values = self.decode_command(raw)
+            sample, values, source = self.decode_command(raw)
         except struct.error:
             self._refuse("malformed", f"a command message of {len(raw)} bytes could not be decoded", -1)
+            return
+        if self.command_source and source is not None and source != self.command_source:
+            self._refuse("foreign", f"sent by {source or 'a node that does not name itself'}; only "
+                                    f"{self.command_source} may command", sample)
             return
         if self.mode == "realtime":
             self._on_command_realtime(sample, values)

@@ -183,6 +183,12 @@ class CorrectionEncoder:
         return bytes(payload)
 
 
+# A CoilCurrents command with its source has the ReferenceCorrection layout (header, sample, four
+# float64, one string): the same encoder and decoder serve it.
+CommandEncoder = CorrectionEncoder
+unpack_command = unpack_correction  # (sample, currents, source) of a serialized CoilCurrents
+
+
 def stamp_ns(raw: bytes | bytearray | memoryview) -> int:
     """The time stamp of a serialized message whose first field is a builtin_interfaces/Time (every
     amb_msgs message through its std_msgs/Header, rosgraph_msgs/Clock), in ns."""

@@ -60,7 +60,7 @@ from amb_driver.framework.executor import run_node
 from amb_driver.framework.plant_driver import PlantDriverNode
 from amb_driver.framework.qos import SAMPLE_QOS
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.framework.wire import SensorsEncoder, message_class, unpack_currents
+from amb_driver.framework.wire import SensorsEncoder, message_class, unpack_command
 from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES, Rig, load_rig
 
@@ -239,8 +239,8 @@ class DriverNode(PlantDriverNode):
             sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle), float(s.spin_hz),
             s.housing_accel, s.tip_force, bool(s.touchdown), float(getattr(s, "injection_hz", math.nan)))
 
-    def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
-        return unpack_currents(raw)
+    def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...], str | None]:
+        return unpack_command(raw)
 
     def apply(self, values: np.ndarray) -> None:
         self.backend.write(values)

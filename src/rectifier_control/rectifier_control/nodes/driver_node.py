@@ -62,9 +62,9 @@ class RectifierDriverNode(PlantDriverNode):
         return self._wire.pack(stamped_header(sec, nanosec, "rectifier"), s.k,
                                (s.source_voltage, s.input_current, s.dc_voltage, s.source_angle))
 
-    def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
+    def decode_command(self, raw: bytes) -> tuple[int, tuple[float, ...], str | None]:
         sample, duty = unpack_duty(raw)  # struct.error for a malformed buffer: refused and counted
-        return sample, (duty,)
+        return sample, (duty,), None     # a RectifierDuty names no source
 
     def apply(self, values: np.ndarray) -> None:
         self.plant.step(float(values[0]))
