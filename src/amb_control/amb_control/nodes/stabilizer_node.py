@@ -74,8 +74,8 @@ SHADOW_SAMPLES = 500  # 50 ms at 10 kHz: many observer time constants of a ~50 H
 ADDON_ACTIVE_WALL_S = 0.5
 ADDON_ACTIVE_SAMPLES = 1000
 
-#: The default bound on a reference or correction: half the default rig's backup clearance, so
-#: that nothing an outside node publishes can ask the rotor into the backup bearings.
+#: The default bound on a reference: half the default rig's backup clearance, so that no reference
+#: an outside node publishes can ask the rotor into the backup bearings.
 MAX_REFERENCE_M = 112.5e-6
 
 STABILIZER_PARAMETERS = [
@@ -101,8 +101,8 @@ STABILIZER_PARAMETERS = [
                   "the held value (and without waiting until that input publishes again); below the "
                   "driver's command_timeout_s, so a dead add-on does not stop the loop", lo=1e-3, hi=60.0),
     ParameterSpec("max_reference_m", float, MAX_REFERENCE_M,
-                  "largest reference or add-on correction taken on any axis, m (half the rig's 225 um "
-                  "backup clearance by default); a larger one is refused and counted", lo=1e-7, hi=1e-3),
+                  "largest reference taken on any axis, m (half the rig's 225 um backup clearance by "
+                  "default); a larger one is refused and counted, the reference in force kept", lo=1e-7, hi=1e-3),
     ParameterSpec(CHANGE_REASON, str, "",
                   "why the controller_file change set in the same (atomic) call is made; reported in its "
                   "/amb/switch event and used by that change only"),
@@ -254,7 +254,10 @@ class StabilizerNode(Node):
             self.get_logger().warning(f"refused {what} for sample {sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return None
-        if what in ("reference", "correction"):
+        if what == "reference":
+            # Corrections are not bounded so: an add-on's passes through its inversion filter, the
+            # loop's inverse, and legitimately exceeds the clearance (-192 um in a table-3 run of
+            # the repetitive add-on) while the rotor moves by microns.
             limit = self.max_reference_m
             axis = int(np.argmax(np.abs(v)))
             if abs(v[axis]) > limit:
@@ -286,8 +289,11 @@ class StabilizerNode(Node):
 
     def _on_input(self, sample: int, values, what: str) -> None:
         v = self._checked(sample, values, what)
-        if v is not None:
-            self._answer_released(self.gate.put(what, sample, v))
+        if v is None:
+            # A refused input never acts: the value in force stands in for it, at once, so a
+            # lockstep loop does not wait out input_timeout_s for the sample.
+            v = self.gate[what].buffer.at(sample - 1)
+        self._answer_released(self.gate.put(what, sample, v))
 
     def _check_deferred(self) -> None:
         now = self._steady.now().nanoseconds * 1e-9
