@@ -87,7 +87,7 @@ def test_a_foreign_publisher_is_a_fault_the_driver_waits_for_it_to_go_and_its_co
             answering["on"] = True
             assert stranger.spin_until(lambda: len(reported()) >= 2, START_S), processes.driver.log_text()
             began = max(positions)
-            assert "its commands would drive the plant" in reported()[1].detail
+            assert "its commands are refused unless they name /amb_stabilizer as their source" in reported()[1].detail
             assert stranger.spin_until(lambda: int(driver_status.get("refused_foreign", 0)) > 1000, START_S), \
                 (driver_status, processes.driver.log_text())
             graph.check_alive()

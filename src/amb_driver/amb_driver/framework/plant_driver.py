@@ -14,6 +14,10 @@ While it holds, nothing waits for a command, so no command timeout runs.
 Real time: a fixed-rate loop applies the latest command with a zero-order hold; commands that
 answer an older sample are late, samples with no answer at all are missing, and both are counted.
 
+With ``command_source`` set, only that node may command: another publisher of the command topic
+is a FAULT naming it, the driver does not start while one is there, and a command whose message
+names another source is refused and counted (``foreign``).
+
 In both modes the driver also watches the controller itself: once started, if no publisher of its
 command topic is left on the graph (the controller process exited or was killed and DDS noticed),
 it goes to its safe state at once with the fault ``controller_lost``, without waiting for the
@@ -325,8 +329,9 @@ class PlantDriverNode(Node):
 
     def _foreign_publishers(self) -> set[str]:
         """Publishers of the command topic other than ``command_source`` (none when it is empty),
-        each new one reported as a FAULT naming it: their commands cannot be told from the
-        controller's (Jazzy's rclpy gives a subscriber no publisher identity), so they must not be."""
+        each new one reported as a FAULT naming it. Jazzy's rclpy gives a subscriber no publisher
+        identity per message, so the graph's publisher list is where a stranger shows; its
+        commands are refused one by one only if they name their source (``decode_command``)."""
         if not self.command_source:
             return set()
         names = set()
@@ -336,7 +341,7 @@ class PlantDriverNode(Node):
         foreign = names - {self.command_source}
         for name in sorted(foreign - self._foreign):
             what = "the driver does not start while it is there" if not self.started else \
-                "its commands would drive the plant as the controller's do"
+                f"its commands are refused unless they name {self.command_source} as their source"
             self.get_logger().error(f"foreign publisher {name} on {self._command_topic} (only "
                                     f"{self.command_source} may command): {what}")
             self._fault("foreign_publisher", float(len(foreign)), 0.0,
