@@ -50,7 +50,8 @@ def main() -> None:
                 seen = len([f for f in faults if f.code == "foreign_publisher"])
                 made = time.monotonic()
                 publisher = node.create_publisher(CoilCurrents, "/amb/currents", SAMPLE_QOS)
-                if not probe.spin_until(lambda: len([f for f in faults if f.code == "foreign_publisher"]) > seen, 30):
+                if not probe.spin_until(lambda seen=seen: len([f for f in faults if f.code == "foreign_publisher"]) > seen,
+                                        30):
                     raise SystemExit("the driver never reported the stranger")
                 detect.append(time.monotonic() - made)
                 print(f"foreign publisher named after {detect[-1] * 1e3:.0f} ms", flush=True)
