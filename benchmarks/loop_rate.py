@@ -58,7 +58,7 @@ def ping(n: int) -> None:
     import numpy as np
     import rclpy
     from amb_msgs.msg import BearingSensors, CoilCurrents
-    from amb_driver.framework.qos import LOCKSTEP_QOS, SAMPLE_QOS
+    from amb_driver.framework.qos import COMMAND_QOS, SAMPLE_QOS
 
     from amb_driver.framework.executor import graph_executor
 
@@ -88,7 +88,7 @@ def ping(n: int) -> None:
             return
         send()
 
-    node.create_subscription(CoilCurrents, "/bench/currents", on_answer, LOCKSTEP_QOS)
+    node.create_subscription(CoilCurrents, "/bench/currents", on_answer, COMMAND_QOS)  # as the driver's
     while node.count_subscribers("/bench/sensors") < 1 or node.count_publishers("/bench/currents") < 1:
         executor.spin_once(timeout_sec=0.02)
     time.sleep(0.5)

@@ -98,4 +98,6 @@ def test_a_foreign_publisher_is_a_fault_the_driver_waits_for_it_to_go_and_its_co
     assert "sent by a node that does not name itself; only /amb_stabilizer may command" in log
     after = np.array([v for k, v in positions.items() if k >= began])
     assert len(after) > 1000 and np.abs(after).max() < 20e-6, np.abs(after).max()
-    assert int(driver_status["commands_accepted"]) >= max(positions)  # the stabilizer's, every sample
+    # In lockstep the driver at sample k has taken one command per sample before it: the
+    # stabilizer's, never one of the stranger's as well (one report, so the two counts agree).
+    assert int(driver_status["commands_accepted"]) == int(driver_status["sample"]) > 1000, driver_status

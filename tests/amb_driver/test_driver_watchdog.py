@@ -48,15 +48,21 @@ def test_killing_the_stabilizer_puts_the_driver_in_its_safe_state(probe, control
         stabilizer.process.wait(10)
         killed_at = time.monotonic()
 
-        def safe():
-            d = probe.diagnostics.get("amb_driver", {})
-            return d.get("safe_state") == "true" and any(f.source == "amb_driver" and f.level == FaultStatus.FAULT
-                                                         for f in probe.faults)
-        assert probe.spin_until(safe, 30.0), (probe.diagnostics.get("amb_driver"), driver.log_text()[-2000:])
-        fault = next(f for f in probe.faults if f.source == "amb_driver" and f.level == FaultStatus.FAULT)
         # Either watchdog may fire first: the controller's publisher leaving the graph, or the
-        # 0.5 s command timeout (DDS may take longer to notice a killed process).
-        assert fault.code in ("controller_lost", "command_timeout")
+        # 0.5 s command timeout (DDS may take longer to notice a killed process). In real time the
+        # last command is held until then, and the rotor may touch down first: a FAULT of its own.
+        watchdogs = ("controller_lost", "command_timeout")
+
+        def watchdog_faults():
+            return [f for f in probe.faults if f.source == "amb_driver" and f.level == FaultStatus.FAULT
+                    and f.code in watchdogs]
+
+        def safe():
+            return probe.diagnostics.get("amb_driver", {}).get("safe_state") == "true" and bool(watchdog_faults())
+        assert probe.spin_until(safe, 30.0), (probe.diagnostics.get("amb_driver"), driver.log_text()[-2000:])
+        fault = watchdog_faults()[0]
+        others = {f.code for f in probe.faults if f.source == "amb_driver" and f.level == FaultStatus.FAULT} - set(watchdogs)
+        assert others <= ({"touchdown"} if mode == "realtime" else set()), others
         assert "safe state" in fault.detail
         # Within the command timeout and the 50 ms watchdog tick (the driver publishes its
         # diagnostics on entering the safe state), plus 4 s for a loaded machine's DDS and probe

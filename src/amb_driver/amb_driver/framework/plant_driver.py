@@ -47,7 +47,7 @@ from std_srvs.srv import Trigger
 from amb_msgs.msg import FaultStatus
 from amb_driver.framework.commands import CommandCounters, check_command
 from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
-from amb_driver.framework.qos import CLOCK_QOS, EVENT_QOS, LOCKSTEP_QOS, SAMPLE_QOS
+from amb_driver.framework.qos import CLOCK_QOS, COMMAND_QOS, EVENT_QOS, SAMPLE_QOS
 from amb_driver.framework.ros_parameters import declare_specs
 from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.framework.sample_inputs import sample_stamp
@@ -122,7 +122,7 @@ class PlantDriverNode(Node):
         self.pub_fault = create_counted_publisher(self, FaultStatus, fault_topic, EVENT_QOS)
         # The lockstep path publishes and takes serialized messages (see nodes/wire.py).
         self.sub_command = self.create_subscription(command_type, command_topic, self._on_command,
-                                                    LOCKSTEP_QOS, raw=True)
+                                                    COMMAND_QOS, raw=True)
         self._start_requested = not self.params["wait_for_start"]
         self.create_service(Trigger, "~/start", self._on_start_request)
         self._clock_msg = Clock()

@@ -24,11 +24,15 @@ def _per_sample(depth: int) -> QoSProfile:
 # Publishers of per-sample topics: a deep history, for readers that match late.
 SAMPLE_QOS = _per_sample(_DEEP)
 
-# The loop partners' readers (the driver's /amb/currents, the stabilizer's /amb/sensors): in
+# The loop partners' readers (the stabilizer's /amb/sensors, the rectifier controller's): in
 # lockstep one message is outstanding at a time, and a partner that joins a running graph must act
 # on the latest sample, not replay the history.
 LOCKSTEP_QOS = _per_sample(10)
 
+# A driver's command reader: deep like the writers' histories, so that no writer's burst (a
+# stranger's history delivered when it matches, a backlog after a stall) can push the controller's
+# answer out of the queue before the driver has taken it; commands for other samples are refused.
+COMMAND_QOS = _per_sample(_DEEP)
 # Readers that must see every sample without pacing the loop (experiment runners, recorders,
 # monitors, and the stabilizer's reference, correction and excitation inputs). Fast DDS fills the
 # queue from its own threads, so a Python callback that falls behind catches up later.
