@@ -10,7 +10,7 @@ to with the reason (``set_spin``). What only some backends can do is a capabilit
 that is None when the backend lacks it and that the node looks at instead of asking which backend
 it has: ``disturbances`` (``DisturbanceInput``: the simulator's), ``faults`` (``FaultInput``: the
 simulator's), ``cutting`` (``CuttingInput``: the simulator's boring cut), ``side_topics`` (``SideTopics``: the recorded per-sample topics a replay
-republishes). A change that needs what the backend lacks is refused by the node with
+republishes), ``paced`` (``PacedBackend``: a target that owns time; False or absent otherwise). A change that needs what the backend lacks is refused by the node with
 ``refusal(...)``: the backend's own reason (``refusal_reason``, a replay's "cannot change the
 recorded run") or one naming the backend and what it lacks, after the parameter's name.
 
@@ -87,6 +87,23 @@ class SideTopics(Protocol):
 
     def side_messages(self, k: int) -> list[tuple[str, bytes]]:
         """``(topic, serialized message)`` for sample k, in the order they are to go out."""
+
+
+class PacedBackend(Protocol):
+    """A backend whose target owns time (a real-time I/O target, ``amb_driver.target_backend``):
+    ``paced`` is True, the driver runs it in ``mode realtime`` only, waits for each sample with
+    ``next_sample`` instead of its own clock, and reports the wire's fault events."""
+
+    paced: bool
+
+    def start(self) -> None:
+        """The driver's loop starts: what came before is stale, the next sample is sample 0."""
+
+    def next_sample(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the target's next sample; False when none came."""
+
+    def take_events(self) -> list[tuple[str, str]]:
+        """The wire's fault events since the last call, as (class, detail)."""
 
 
 class DriverBackend(Protocol):

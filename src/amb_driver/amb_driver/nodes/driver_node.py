@@ -305,8 +305,7 @@ class DriverNode(PlantDriverNode):
         counts are in the diagnostics); a silent or restarted target is a FAULT, the rest a WARN."""
         for kind, detail in self.backend.take_events():
             level = FaultStatus.FAULT if kind in ("silent", "restart") else FaultStatus.WARN
-            count = self.backend.link.counters.counts[kind]
-            self._fault(f"wire_{kind}", float(count), 0.0, detail, level=level, throttle_s=1.0)
+            self._fault(f"wire_{kind}", 0.0, 0.0, detail, level=level, throttle_s=1.0)  # the count: in the detail
             if level == FaultStatus.FAULT:
                 self.get_logger().error(f"target: {detail}")
 
