@@ -410,6 +410,35 @@ def test_a_command_after_the_measurement_takes_effect_from_the_next_sample(rig, 
     assert not np.array_equal(late[20:], untouched[20:])  # ... and the command did act
 
 
+@pytest.mark.parametrize("command", [None, *LATE_COMMANDS])
+def test_advance_then_step_is_step(rig, command):
+    """A real-time target integrates each interval while its host computes the command
+    (``advance``, then ``step`` with the command): the run must be the one ``step`` alone gives,
+    bit for bit, with a setting given between the two, and through a touchdown (sub-stepped
+    contact), which the command of 3 A on W13 from sample 25 on causes."""
+    def run(split: bool) -> np.ndarray:
+        s = Simulator(rig, seed=3)
+        s.set_spin(100.0, math.inf)
+        s.inject_fault(InjectedFault("actuator_gain", 0, "V13", gain=0.5))
+        readings = []
+        for k in range(120):
+            m = s.measure()
+            readings.append([*m.positions, m.spin_hz, *s.coil_currents])
+            if split:
+                s.advance()
+                s.advance()  # a second call integrates nothing more
+            if k == 19 and command is not None:
+                LATE_COMMANDS[command](s)
+            u = np.full(4, 0.01 * math.sin(0.3 * k))
+            if k >= 25:
+                u[1] = 3.0
+            s.step(u)
+        assert s.touchdown
+        return np.concatenate([np.ravel(readings), s.state])
+
+    np.testing.assert_array_equal(run(True), run(False))  # exact: the same arithmetic, in the same order
+
+
 def test_late_disturbance_changes_are_checked_at_once_and_act_as_one(rig):
     """A change waiting for the next sample is refused at the call (naming the field) and leaves
     what waits untouched; two changes to one source within a sample act as their sum."""

@@ -189,6 +189,7 @@ class Simulator:
         self._touchdown_axes = np.zeros(4, dtype=bool)
         self._in_contact = False
         self._sample: SensorSample | None = None
+        self._advanced: tuple[float, float] | None = None  # (spin, angle step) once advance() integrated
         self.faults = FaultSet(self.Ts)
         self._m_step = self._step_matrix(0.0)
         self._m_cell = 0
@@ -404,6 +405,43 @@ class Simulator:
                 raise CommandError(f"currents: expected 4 numbers in A, got {currents!r}") from None
         if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3)):
             raise CommandError(f"currents: every value must be finite, got {[u0, u1, u2, u3]}")
+        if self._advanced is None:
+            self._integrate()
+        spin1, dtheta = self._advanced
+        self._advanced = None
+        k = self.k
+        dist = self._dist
+        # The command given now drives the amplifiers over the next interval (one-sample delay).
+        if dist.current_injection_on:
+            u0, u1, u2, u3 = dist.current_offsets(k, (u0, u1, u2, u3))
+        if self.faults:
+            u0, u1, u2, u3 = self.faults.currents(k, [u0, u1, u2, u3])
+        self._coil_ref = self._coil_references(u0, u1, u2, u3, dist.coil_noise(k + 1))
+        self._spin = spin1
+        self._angle += dtheta
+        if dist.sine_on or dist.impulse_on:
+            dist.advance(k)
+        self.k = k + 1
+        self._sample = None
+        if self._deferred:  # what was set after sample k was measured acts from k + 1 on
+            for change in self._deferred:
+                change()
+            self._deferred.clear()
+            self._deferred_disturbances.clear()
+
+    def advance(self) -> None:
+        """Integrate over [t_k, t_{k+1}] before the command answering sample k is known, which
+        ``step`` then completes: that command drives the amplifiers only from t_{k+1} on (the
+        one-sample delay), so a real-time target (``reference_target``) computes the interval
+        while its host computes the command. Sample k is measured first; until ``step`` the
+        state is t_{k+1}'s. ``step`` alone does both, bit for bit the same."""
+        if self._advanced is None:
+            self.measure()
+            self._integrate()
+
+    def _integrate(self) -> None:
+        """The physics of [t_k, t_{k+1}] (eq. 2.1's residuals and the backup bearings held over
+        the interval or its sub-steps), with the coil references in force."""
         k = self.k
         dist = self._dist
         # What eq. 2.1 adds to its linearization at the state of t_k, held over [t_k, t_{k+1}].
@@ -453,23 +491,7 @@ class Simulator:
                             or probe[6] * probe[6] + probe[7] * probe[7] > self._clear2[1])
         if self._in_contact:
             self._latch_touchdown(probe, k + 1)
-        # The command given now drives the amplifiers over the next interval (one-sample delay).
-        if dist.current_injection_on:
-            u0, u1, u2, u3 = dist.current_offsets(k, (u0, u1, u2, u3))
-        if self.faults:
-            u0, u1, u2, u3 = self.faults.currents(k, [u0, u1, u2, u3])
-        self._coil_ref = self._coil_references(u0, u1, u2, u3, dist.coil_noise(k + 1))
-        self._spin = spin1
-        self._angle += dtheta
-        if dist.sine_on or dist.impulse_on:
-            dist.advance(k)
-        self.k = k + 1
-        self._sample = None
-        if self._deferred:  # what was set after sample k was measured acts from k + 1 on
-            for change in self._deferred:
-                change()
-            self._deferred.clear()
-            self._deferred_disturbances.clear()
+        self._advanced = (spin1, dtheta)
 
     def _bearing_residuals(self, probe: list[float], held: list[float]) -> None:
         """What eq. 2.1 adds to its linearization at the gaps and coil currents of ``probe``, per
