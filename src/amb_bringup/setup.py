@@ -13,6 +13,7 @@ CONSOLE_SCRIPTS = [
     "identify = amb_bringup.cli.identify:main",
     "report = amb_bringup.cli.report:main",
     "demo = amb_bringup.cli.demo:main",
+    "realtime_loop = amb_bringup.loop_host:main",
 ]
 
 setup(

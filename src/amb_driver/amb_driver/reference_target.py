@@ -10,9 +10,16 @@ The contract (what the target does whatever the host does):
   loop has); a command answering an older sample, or a sample of an earlier boot (another
   session), is late and ignored; one from another address or that fails its checks is invalid and
   ignored;
+- "came before the tick" is judged by the kernel's receive timestamp of the datagram, so the
+  target's own scheduling (a bench process, not an FPGA) does not count against its host;
 - without one it holds the last command applied, for at most ``bias_after_samples`` samples in a
   row; from then on it applies bias current only (control currents zero) until a valid command
   comes, and says so in the status of every sample it sends.
+
+In real time (``run``) it integrates each interval while the host computes its command
+(``Simulator.advance``: that command acts from the next tick on), prepares the next sample before
+its tick and sends it at the tick within microseconds (``framework.scheduling``: a final poll rather
+than a sleep, SCHED_FIFO and a CPU where permitted, ``TargetSettings.scheduling``).
 
 ``WireFaults`` spoils the target's own datagrams on purpose (lost, duplicated, reordered, delayed,
 truncated, corrupted, a target that falls silent or restarts), so each class of fault at the wire
@@ -26,9 +33,9 @@ import argparse
 import json
 import math
 import os
-import select
 import signal
 import socket
+import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -36,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from amb_driver.errors import SettingError
+from amb_driver.framework.scheduling import RealtimeScheduling, wait_readable, wait_until
 from amb_driver.rig import Rig, load_rig
 from amb_driver.simulator import Simulator
 from amb_driver.target_protocol import (COMMAND_SPIN, STATUS_BIAS_ONLY, STATUS_TOUCHDOWN, DatagramError,
@@ -46,6 +54,10 @@ TARGET_PORT = 47410
 HOST_PORT = 47411
 
 _LATENCY_RING = 1024  # samples whose answer's latency can still be timed
+# SO_TIMESTAMPNS (Linux, asm-generic/socket.h; the socket module does not name it): each datagram
+# comes with the kernel's receive time, CLOCK_REALTIME, as a struct timespec.
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
 
 
 @dataclass(frozen=True)
@@ -95,7 +107,9 @@ class TargetSettings:
     max_samples: int = 0              # 0: until stopped
     seed: int = 0
     spin_hz: float = 0.0              # the drive's setpoint at boot (the host's commands change it)
+    start_on_answer: bool = False     # hold sample 0 (sent every 10 ms) until the host answers it
     faults: WireFaults = field(default_factory=WireFaults)
+    scheduling: RealtimeScheduling = field(default_factory=RealtimeScheduling)  # of ``run``'s thread
 
     def __post_init__(self) -> None:
         for name in ("port", "host_port"):
@@ -121,6 +135,11 @@ class ReferenceTarget:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((settings.address, settings.port))
         self.sock.setblocking(False)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            self._stamped = sys.platform.startswith("linux")
+        except OSError:
+            self._stamped = False  # then a datagram's arrival is when the target reads it
         self.host = (settings.host_address, settings.host_port)
         self.session = int.from_bytes(os.urandom(4), "little") or 1
         self.k = 0                     # this boot's sample index
@@ -134,7 +153,10 @@ class ReferenceTarget:
         self._spin_command: tuple[float, float] | None = None
         self._held_back: bytes | None = None       # a sample datagram the reordering holds back
         self._delayed: list[tuple[float, bytes]] = []
-        # The bench's figures: when each recent sample went out, the latency of its first answer.
+        self._prepared: bytes | None = None        # sample k's datagram, made before its tick
+        self._deadline_ns: int | None = None       # CLOCK_REALTIME by which k's answer must arrive
+        # The bench's figures: when each recent sample went out (CLOCK_REALTIME, as the kernel's
+        # receive stamps), the latency of its first answer.
         self._sent_ns = np.zeros(_LATENCY_RING, dtype=np.int64)
         self._answered = np.ones(_LATENCY_RING, dtype=bool)
         self.latencies_ns: list[int] = []
@@ -145,12 +167,13 @@ class ReferenceTarget:
         return self.misses >= self.settings.bias_after_samples
 
     # -- the wire -------------------------------------------------------------------------------
-    def _sample_datagram(self) -> bytes:
+    def _sample_datagram(self, stamp_ns: int | None = None) -> bytes:
         m = self.sim.measure()
         status = (STATUS_BIAS_ONLY if self.bias_only else 0) | (STATUS_TOUCHDOWN if m.touchdown else 0)
         counts = self.sim.rig.encoder.counts_per_rev
         return encode_sample(SampleDatagram(
-            session=self.session, sample=self.k, period_ns=self._period_ns, target_time_ns=time.monotonic_ns(),
+            session=self.session, sample=self.k, period_ns=self._period_ns,
+            target_time_ns=time.monotonic_ns() if stamp_ns is None else stamp_ns,
             probes=tuple(m.positions), tip=tuple(m.tip), encoder_angle=m.encoder_angle,
             encoder_count=int(round(m.encoder_angle / (2 * math.pi) * counts)) % counts, spin_hz=m.spin_hz,
             housing_accel=tuple(m.housing_accel), load_cell=tuple(m.tip_force), status=status,
@@ -185,14 +208,27 @@ class ReferenceTarget:
             self._sendto(self._held_back)
             self._held_back = None
 
-    def _time_answer(self, session: int, sample: int) -> None:
+    def _time_answer(self, session: int, sample: int, arrived_ns: int) -> None:
         """The latency of the first answer to ``sample`` (of this boot, one of the recent ones)."""
         if session != self.session or not 0 <= self.k - sample < _LATENCY_RING:
             return
         slot = sample % _LATENCY_RING
         if not self._answered[slot]:
             self._answered[slot] = True
-            self.latencies_ns.append(time.monotonic_ns() - int(self._sent_ns[slot]))
+            self.latencies_ns.append(arrived_ns - int(self._sent_ns[slot]))
+
+    def _recv(self) -> tuple[bytes, tuple, int]:
+        """One datagram, its sender and its arrival (CLOCK_REALTIME ns: the kernel's stamp where
+        there is one)."""
+        if not self._stamped:
+            raw, sender = self.sock.recvfrom(2048)
+            return raw, sender, time.time_ns()
+        raw, ancillary, _, sender = self.sock.recvmsg(2048, 64)
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+                sec, nsec = _TIMESPEC.unpack_from(data)
+                return raw, sender, sec * 1_000_000_000 + nsec
+        return raw, sender, time.time_ns()
 
     def _sendto(self, raw: bytes) -> None:
         try:
@@ -204,7 +240,7 @@ class ReferenceTarget:
         """Every datagram waiting: the answer to sample k, late and invalid ones counted."""
         while True:
             try:
-                raw, sender = self.sock.recvfrom(2048)
+                raw, sender, arrived_ns = self._recv()
             except (BlockingIOError, InterruptedError):
                 return
             except ConnectionRefusedError:
@@ -219,8 +255,9 @@ class ReferenceTarget:
                 continue
             if self.armed_at is None and c.session == self.session and c.sample <= self.k:
                 self.armed_at = self.ticks - (self.k - c.sample)
-            self._time_answer(c.session, c.sample)
-            if c.session != self.session or c.sample < self.k or (c.sample == self.k and self.answer is not None):
+            self._time_answer(c.session, c.sample, arrived_ns)
+            if c.session != self.session or c.sample < self.k or (c.sample == self.k and self.answer is not None) \
+                    or (self._deadline_ns is not None and arrived_ns > self._deadline_ns):
                 self.commands_late += 1
                 continue
             if c.sample > self.k:
@@ -242,14 +279,19 @@ class ReferenceTarget:
         after = self.settings.faults.silent_after
         return bool(after) and self.schedule_sample > after
 
+    def prepare_sample(self, tick: float) -> None:
+        """Make sample k's datagram ahead of its tick (monotonic s, its stamp), for ``send_sample``."""
+        self._prepared = None if self.silent else self._sample_datagram(int(tick * 1e9))
+
     def send_sample(self) -> None:
         """Sample k out to the host (through the wire faults), and any delayed one now due."""
         now = time.monotonic()
         if not self.silent:
-            raw = self._sample_datagram()
+            raw = self._prepared or self._sample_datagram()
             slot = self.k % _LATENCY_RING
-            self._sent_ns[slot], self._answered[slot] = time.monotonic_ns(), False
+            self._sent_ns[slot], self._answered[slot] = time.time_ns(), False
             self._send(raw, now)
+        self._prepared = None
         self._flush_delayed(now)
 
     def _flush_delayed(self, now: float) -> None:
@@ -258,16 +300,18 @@ class ReferenceTarget:
             self._sendto(raw)
 
     def await_answer(self, deadline: float) -> None:
-        """Take datagrams until the answer to sample k has come or the wall clock reaches ``deadline``."""
+        """Take datagrams until the answer to sample k has come or the wall clock reaches
+        ``deadline`` (monotonic s); one that arrived after it is late, whenever it is read."""
+        self._deadline_ns = time.time_ns() + round((deadline - time.monotonic()) * 1e9)
         while True:
             now = time.monotonic()
             self._flush_delayed(now)
             if not self.silent:
                 self._receive()
             if self.answer is not None or now >= deadline:
+                self._deadline_ns = None
                 return
-            wait = min([deadline] + [d[0] for d in self._delayed]) - now
-            select.select([self.sock], [], [], max(wait, 0.0))
+            wait_readable(self.sock, min([deadline] + [d[0] for d in self._delayed]))
 
     def step(self) -> None:
         """Apply over [t_k, t_{k+1}] what the contract says, and go to sample k + 1 (or reboot
@@ -299,18 +343,30 @@ class ReferenceTarget:
         self._held_back, self._delayed = None, []
 
     def run(self) -> None:
-        """Tick at the rig's sample rate times ``rate_factor`` until ``max_samples`` (0: forever)."""
+        """Tick at the rig's sample rate times ``rate_factor`` until ``max_samples`` (0: forever):
+        send sample k at its tick, integrate [t_k, t_{k+1}] while the host computes, take the
+        answer until the next tick, apply it, make sample k + 1 and send it at its tick."""
         s = self.settings
         period = self.sim.Ts / s.rate_factor
+        sent = False
+        if s.start_on_answer:  # the rig's loop enabled by its host: sample 0 waits for the answer
+            while self.answer is None:
+                self.send_sample()
+                self.await_answer(time.monotonic() + 0.01)
+            sent = True
         next_tick = time.monotonic()
         while not s.max_samples or self.ticks < s.max_samples:
-            self.send_sample()
+            if not sent:
+                self.send_sample()
+            sent = False
+            self.sim.advance()
             next_tick += period
             self.await_answer(next_tick)
             self.step()
+            self.prepare_sample(next_tick)
             delay = next_tick - time.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                wait_until(next_tick)
             elif delay < -0.5 * period:
                 self.overruns += 1  # the next sample goes out half a period late or more
                 if delay < -0.5:
@@ -355,11 +411,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-samples", type=int, default=0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--spin-hz", type=float, default=0.0)
+    parser.add_argument("--start-on-answer", action="store_true",
+                        help="hold sample 0 (sent again every 10 ms) until the host answers it, then tick: the "
+                             "rotor does not fall before the host is up (in contact the simulator's sub-steps "
+                             "cannot keep a 10 kHz tick)")
     for name in ("lose_every", "duplicate_every", "reorder_every", "delay_every", "truncate_every",
                  "corrupt_every", "first_sample", "silent_after", "restart_at"):
         parser.add_argument(f"--{name.replace('_', '-')}", type=int, default=0,
                             help=f"wire fault: {name} (samples counted from the first the host answers)")
     parser.add_argument("--delay-s", type=float, default=0.0, help="wire fault: how late a delayed sample goes out")
+    parser.add_argument("--priority", type=int, default=0,
+                        help="SCHED_FIFO priority 1-99 of the ticking thread where permitted (0: normal scheduling)")
+    parser.add_argument("--cpu", type=int, action="append", default=[],
+                        help="a CPU the ticking thread may run on (repeat for several; default: any)")
     parser.add_argument("--report", action="store_true",
                         help="print the bench's figures as one JSON line at the end (ReferenceTarget.report)")
     a = parser.parse_args(argv)
@@ -370,7 +434,8 @@ def main(argv: list[str] | None = None) -> int:
         settings = TargetSettings(address=a.address, port=a.port, host_address=a.host_address,
                                   host_port=a.host_port, rate_factor=a.rate_factor,
                                   bias_after_samples=a.bias_after_samples, max_samples=a.max_samples,
-                                  seed=a.seed, spin_hz=a.spin_hz, faults=faults)
+                                  seed=a.seed, spin_hz=a.spin_hz, start_on_answer=a.start_on_answer, faults=faults,
+                                  scheduling=RealtimeScheduling(a.priority, tuple(a.cpu)))
         target = ReferenceTarget(settings)
     except (SettingError, OSError) as err:
         print(f"reference_target: {err}", file=sys.stderr)
@@ -378,6 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"reference_target: session {target.session:08x} on {a.address}:{a.port}, host "
           f"{a.host_address}:{a.host_port}, {1.0 / target.sim.Ts * a.rate_factor:.0f} samples/s wall", flush=True)
     signal.signal(signal.SIGTERM, _interrupt)  # a bench stops it with SIGTERM; the report still goes out
+    print(f"reference_target: {'; '.join(settings.scheduling.apply())}", flush=True)
     try:
         target.run()
     except KeyboardInterrupt:

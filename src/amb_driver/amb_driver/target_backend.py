@@ -103,6 +103,7 @@ class TargetLink:
         self._silent_since: float | None = None
         self._last_sample_at = time.monotonic()
         self._sequence = 0
+        self.poll = False   # wait for a sample by polling the socket, not sleeping in select (a CPU's worth)
 
     def start_from_now(self) -> None:
         """Drop every datagram waiting (what the target sent before the host was ready: stale)
@@ -146,7 +147,12 @@ class TargetLink:
                                       f"for {self.settings.timeout_s:g} s (after host sample {self.k})")
             if now >= end:
                 return None
-            select.select([self.sock], [], [], end - now)
+            if not self.poll:
+                select.select([self.sock], [], [], end - now)
+
+    def waiting(self) -> bool:
+        """Whether a sample (or another datagram) has come after the one given last."""
+        return bool(self._queue) or bool(select.select([self.sock], [], [], 0.0)[0])
 
     def _drain(self) -> None:
         """Every datagram waiting: new samples to the queue, the rest classified."""
@@ -281,6 +287,10 @@ class TargetBackend:
 
     def write(self, currents: np.ndarray) -> None:
         self.link.send(currents, self._spin)
+
+    def sample_waiting(self) -> bool:
+        """Whether a newer sample has come already (``realtime_loop``: the answer was late)."""
+        return self.link.waiting()
 
     def write_safe(self) -> None:
         self.link.send((0.0, 0.0, 0.0, 0.0), self._spin)

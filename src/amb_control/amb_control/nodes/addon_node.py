@@ -63,11 +63,18 @@ on; the stabilizer's gate, ``amb_driver.framework.lockstep_gate``), so the add-o
 the offline loop sees; after ``input_timeout_s`` (counted once the reference source has published at
 all) it goes on with the held reference and stops waiting until the source is back in step. Its timeout is below the
 stabilizer's, so a dead reference source does not make the stabilizer give up on the add-on too.
+
+Hosted by the in-process real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does
+not read /amb/sensors or /amb/currents nor publish /amb/addon/correction: the loop calls ``correct``
+with sample k and u_k once u_k is out, and takes c_{k+1} in memory. Parameters, pairing, events and
+diagnostics are the same; what the executor's thread changes reaches the loop's thread at a sample
+boundary (``_lock``), and a design is loaded and checked outside it.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -157,8 +164,11 @@ class AddonConfig:
 class AddonNode(Node):
     """Hosts one add-on design and publishes the correction for the next sample."""
 
-    def __init__(self) -> None:
+    def __init__(self, hosted: bool = False) -> None:
         super().__init__("amb_addon")
+        self.hosted = hosted
+        # The loop's thread (hosted) and the executor's share the handover and the pairing.
+        self._lock = threading.RLock()
         try:
             specs = addon_parameters()
         except AddonPluginError as err:  # a registered plug-in that does not load: say which
@@ -211,9 +221,10 @@ class AddonNode(Node):
         self._estimates_pub = create_counted_publisher(self, Float64MultiArray, ESTIMATES_TOPIC, SAMPLE_QOS)
         self._wire = CorrectionEncoder()  # published serialized (amb_driver/framework/wire.py)
         self.events = SwitchEvents(self, self.Ts)
-        self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
+        if not hosted:
+            self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
+            self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
-        self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS, raw=True)
         self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
         self.create_timer(0.05, self._check_timeouts, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "add-on", self._health)
@@ -323,6 +334,10 @@ class AddonNode(Node):
             config = self._configure(mode, changes.get("design_file", self.design_file),
                                      values)  # ValueError: rejected
             pending = (config, SwitchRequest.of(changes, self._values()))
+        with self._lock:  # loaded and checked above; applied at a sample boundary of a hosting loop
+            self._apply_checked(changes, values, in_place, pending)
+
+    def _apply_checked(self, changes: dict[str, Any], values: dict[str, Any], in_place, pending) -> None:
         self._plugin_values = values
         reference = self.gate["reference"]
         if "input_timeout_s" in changes:
@@ -372,6 +387,10 @@ class AddonNode(Node):
         """Follow the stabilizer's controller: the pairing check of the add-on held or running."""
         if m.node != STABILIZER_NODE:
             return
+        with self._lock:
+            self._follow_stabilizer(m)
+
+    def _follow_stabilizer(self, m: ControllerSwitch) -> None:
         if m.event in ("started", "applied"):
             changed = self._stabilizer != (m.active, m.active_sha256)
             self._stabilizer, self._stabilizer_pending = (m.active, m.active_sha256), ""
@@ -381,6 +400,10 @@ class AddonNode(Node):
             self._stabilizer_pending = m.new_values[list(m.parameters).index("controller_file")]
 
     def _check_timeouts(self) -> None:
+        with self._lock:
+            self._expire()
+
+    def _expire(self) -> None:
         self._run(self.gate.expire(self._now_s()))
         if self.pairing == "waiting" and \
                 (self._steady.now().nanoseconds - self._pairing_since) * 1e-9 > self.pairing_timeout_s:
@@ -413,7 +436,8 @@ class AddonNode(Node):
             self.get_logger().warning(f"refused {name} for sample {sample}: values must be "
                                       f"{len(AXES)} finite numbers", throttle_duration_sec=1.0)
             return
-        self._run(self.gate.put(name, sample, v))
+        with self._lock:
+            self._run(self.gate.put(name, sample, v))
 
     def _on_sensors(self, raw: bytes) -> None:
         decoded = decode_or_report(unpack_sensor_sample, raw, "BearingSensors", self.get_logger())
@@ -446,7 +470,25 @@ class AddonNode(Node):
                                         "value", throttle_duration_sec=1.0)
             self._process(r.sample, r.payload)
 
+    def correct(self, sample, currents: np.ndarray) -> tuple[np.ndarray, str]:
+        """c_{k+1} from sample k (``simulator.SensorSample``) and u_k, and the mode it came from, for
+        the hosting loop (``amb_driver.realtime_loop.CorrectionStage``); the array is reused."""
+        with self._lock:
+            c, after = self._correction(sample.k, sample, currents)
+            self._processed(sample.k, *after)
+        return c, self.mode
+
     def _process(self, k: int, s) -> None:
+        c, after = self._correction(k, s, self.currents.at(k))
+        header = stamped_header(*sample_stamp(k + 1, self.Ts))
+        self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
+        if k % ESTIMATES_EVERY == 0:
+            self._publish_estimates(k + 1)
+        self._processed(k, *after)
+
+    def _correction(self, k: int, s, currents) -> tuple[np.ndarray, tuple]:
+        """c_{k+1} of the add-on live at this sample boundary (a pending switch or retune taken
+        first), and what ``_processed`` reports after it has gone out."""
         y = np.array(s.positions, dtype=float)
         retuned = self._pending_retune
         if retuned is not None:   # in place, at this sample boundary: the same runtime goes on
@@ -478,12 +520,12 @@ class AddonNode(Node):
                                     throttle_duration_sec=1.0)
             c = self._c
         else:
-            sample = LoopSample(k, s.encoder_angle, s.spin_hz, self.currents.at(k), s.injection_hz)
+            sample = LoopSample(k, s.encoder_angle, s.spin_hz, currents, s.injection_hz)
             c = self.handover.step(y, self.reference.at(k), out=self._c, sample=sample)
-        header = stamped_header(*sample_stamp(k + 1, self.Ts))
-        self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
-        if k % ESTIMATES_EVERY == 0:
-            self._publish_estimates(k + 1)
+        return c, (retuned, switched, state)
+
+    def _processed(self, k: int, retuned, switched, state: str) -> None:
+        """Sample k's bookkeeping and events, after its correction has gone out."""
         self.last_k = k
         self.processed += 1
         if retuned is not None:

@@ -39,11 +39,18 @@ the timing of the processes (DESIGN.md, "Time"). Until the first excitation mess
 waits without limit (the driver's start-up timeout judges a source that never comes); after that,
 if none arrives within ``excitation_timeout_s`` (wall time) it answers with the held excitation,
 reports it, and stops waiting until the excitation source publishes again.
+
+Hosted by the in-process real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does
+not read /amb/sensors or /amb/addon/correction nor publish /amb/currents: the loop calls ``answer``
+for every sample with the add-on's correction in memory, and publishes decimated topics itself. Its
+parameters, services, events and diagnostics are the same; a controller swap is loaded and checked
+on the executor's thread and handed to the loop's at a sample boundary (``_lock``).
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -112,8 +119,11 @@ STABILIZER_PARAMETERS = [
 class StabilizerNode(Node):
     """Hosts one LQGiController and answers every sensor sample with a current command."""
 
-    def __init__(self) -> None:
+    def __init__(self, hosted: bool = False) -> None:
         super().__init__("amb_stabilizer")
+        self.hosted = hosted
+        # The loop's thread (hosted) and the executor's share the controller and the inputs.
+        self._lock = threading.RLock()
         self.transfer: BumplessTransfer | None = None  # the live LQGi and a pending one shadowing it
         self.pending_file = ""
         self.pending_sha256 = ""
@@ -157,16 +167,18 @@ class StabilizerNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._u = np.zeros(n)
         self._r = np.zeros(n)
+        self._zero_correction = np.zeros(n)
         self._wire = CommandEncoder()
         self._source = self.get_fully_qualified_name()  # what a driver's command_source checks
         self._last_answer = b""
         self._y = np.zeros(n)
         self.pub = create_counted_publisher(self, CoilCurrents, "/amb/currents", SAMPLE_QOS)
         # The lockstep path takes and publishes serialized messages (see amb_driver/framework/wire.py).
-        self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS, raw=True)
+        if not hosted:
+            self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, LOCKSTEP_QOS, raw=True)
+            self.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction,
+                                     MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
-        self.create_subscription(ReferenceCorrection, "/amb/addon/correction", self._on_correction, MONITOR_QOS,
-                                 raw=True)
         self.create_subscription(Excitation, "/amb/excitation", self._on_excitation, MONITOR_QOS)
         # Wall-time timer: in lockstep, simulated time stands still while the loop waits.
         self.create_timer(0.05, self._check_deferred, clock=self._steady)
@@ -238,8 +250,9 @@ class StabilizerNode(Node):
         if candidate is not None:
             if self.transfer.pending is not None:
                 self.get_logger().info(f"replaces the pending switch to {self.pending_file}")
-            controller, self.pending_file, self.pending_sha256, self.pending_request = candidate
-            self.transfer.request(controller, self.shadow_samples)
+            with self._lock:  # at a sample boundary of a hosting loop
+                controller, self.pending_file, self.pending_sha256, self.pending_request = candidate
+                self.transfer.request(controller, self.shadow_samples)
             self.events.publish("accepted", self.last_answered, self.pending_request, self.controller_file,
                                 self.controller_sha256)
             self.get_logger().info(f"controller_file {self.pending_file}: shadowing for "
@@ -289,11 +302,12 @@ class StabilizerNode(Node):
 
     def _on_input(self, sample: int, values, what: str) -> None:
         v = self._checked(sample, values, what)
-        if v is None:
-            # A refused input never acts: the value in force stands in for it, at once, so a
-            # lockstep loop does not wait out input_timeout_s for the sample.
-            v = self.gate[what].buffer.at(sample - 1)
-        self._answer_released(self.gate.put(what, sample, v))
+        with self._lock:
+            if v is None:
+                # A refused input never acts: the value in force stands in for it, at once, so a
+                # lockstep loop does not wait out input_timeout_s for the sample.
+                v = self.gate[what].buffer.at(sample - 1)
+            self._answer_released(self.gate.put(what, sample, v))
 
     def _check_deferred(self) -> None:
         now = self._steady.now().nanoseconds * 1e-9
@@ -348,6 +362,27 @@ class StabilizerNode(Node):
             else:
                 self.stale_samples += 1
             return
+        self._control(k, positions, self.correction.at(k))
+        self._last_answer = self._wire.pack(header_bytes(raw), k, self._u, self._source)
+        self.pub.publish(self._last_answer)
+        self._answered_sample(k)
+
+    def answer(self, k: int, positions, correction: np.ndarray, addon_mode: str) -> np.ndarray:
+        """u_k for sample k with the add-on's c_k (from ``addon_mode``), for the hosting loop
+        (``amb_driver.realtime_loop.SampleStage``); the returned array is reused next sample."""
+        if addon_mode:
+            self._addon_mode, self._addon_heard = addon_mode, (time.monotonic(), k)
+        if not np.all(np.isfinite(correction)):  # never into the observer (module docstring)
+            self.refused_inputs += 1
+            self.get_logger().error(f"sample {k}: a non-finite correction from the add-on; refused",
+                                    throttle_duration_sec=1.0)
+            correction = self._zero_correction
+        self._control(k, positions, correction)
+        self._answered_sample(k)
+        return self._u
+
+    def _control(self, k: int, positions, correction: np.ndarray) -> None:
+        """One step of the live controller on y_k and r_k + c_k + x_k into ``self._u``."""
         y = self._y
         y[:] = positions
         if not np.all(np.isfinite(y)):
@@ -356,13 +391,14 @@ class StabilizerNode(Node):
             self.refused_inputs += 1
             self.get_logger().error(f"sample {k}: non-finite sensor values; holding the last command",
                                     throttle_duration_sec=1.0)
-        else:
+            return
+        with self._lock:
             r = self._r
-            np.add(self.reference.at(k), self.correction.at(k), out=r)
+            np.add(self.reference.at(k), correction, out=r)
             r += self.excitation.at(k)
             self._step(y, r)
-        self._last_answer = self._wire.pack(header_bytes(raw), k, self._u, self._source)
-        self.pub.publish(self._last_answer)
+
+    def _answered_sample(self, k: int) -> None:
         self.last_answered = k
         self.answered += 1
         if self._switched is not None:  # after the answer: the event is not on the loop's path

@@ -50,7 +50,8 @@ def graph_executor(context: rclpy.Context | None = None) -> rclpy.executors.Exec
 def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = None,
              done: Callable[[N], bool] = lambda node: False,
              on_exit: Callable[[N], None] = lambda node: None,
-             draining: Callable[[N], bool] | None = None, event_slice_s: float | None = None) -> int:
+             draining: Callable[[N], bool] | None = None, event_slice_s: float | None = None,
+             hosted: Callable[[N], list[Node]] = lambda node: []) -> int:
     """Run one node until SIGINT, SIGTERM, shutdown or ``done(node)``: exit code 0, or 2 with the
     reason on stderr when a start-up parameter is malformed.
 
@@ -68,6 +69,9 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
     message cost a bag recorder beside the loop about 15 % of the loop's rate on two cores, while
     the slices make the loop itself about 15 % slower (``benchmarks/loop_rate.py``, run with either
     choice for every node).
+
+    ``hosted(node)`` are further nodes of the same process (``amb_bringup.loop_host``): spun by the
+    same executor, each sending its final report at the exit before the main node.
     """
     stop: list[int] = []
     previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
@@ -81,7 +85,9 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
         _restore(previous)
         return 2
     executor = graph_executor()
-    executor.add_node(node)
+    companions = hosted(node)
+    for n in (*companions, node):
+        executor.add_node(n)
     try:
         # spin_once or slices in a loop, not spin(): the events executor's spin() does not return on
         # a signal, and the stop flag and done() are looked at in between.
@@ -110,14 +116,16 @@ def run_node(name: str, make_node: Callable[[], N], argv: list[str] | None = Non
         signal.signal(signal.SIGTERM, previous[signal.SIGTERM])
         try:
             on_exit(node)
-            diagnostics = getattr(node, "diagnostics", None)
-            if isinstance(diagnostics, NodeDiagnostics) and rclpy.ok() and not diagnostics.final():
-                node.get_logger().warning(
-                    f"not every reader acknowledged this node's last messages within {FINAL_ACK_S:g} s: a "
-                    "reader that went away, or Fast DDS's default 3 s heartbeat (FASTRTPS_DEFAULT_PROFILES_FILE "
-                    "unset)")
+            for n in (*companions, node):
+                diagnostics = getattr(n, "diagnostics", None)
+                if isinstance(diagnostics, NodeDiagnostics) and rclpy.ok() and not diagnostics.final():
+                    n.get_logger().warning(
+                        f"not every reader acknowledged this node's last messages within {FINAL_ACK_S:g} s: a "
+                        "reader that went away, or Fast DDS's default 3 s heartbeat (FASTRTPS_DEFAULT_PROFILES_FILE "
+                        "unset)")
             executor.shutdown()  # it keeps the node's entities alive until then (experiment_runner.py)
-            node.destroy_node()
+            for n in (*companions, node):
+                n.destroy_node()
             rclpy.try_shutdown()
         finally:
             _restore(previous)

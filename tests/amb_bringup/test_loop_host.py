@@ -1,0 +1,76 @@
+"""The in-process real-time loop (issue #28, ``amb_bringup.loop_host``) on the reference target:
+one process hosting ``amb_loop``, ``amb_stabilizer`` and ``amb_addon``, the controllers called in
+memory for each sample, the topics published decimated.
+
+The target runs at 100 samples per wall second (rate factor 0.01), so what is asserted is the
+loop's function, not its speed (``benchmarks/realtime.py`` measures that)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from test_target_graph import START_S, Target
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+PUBLISH_EVERY = 2
+
+
+def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_its_nodes_take_parameters(
+        addon_file, tmp_path):
+    """The hosted repetitive add-on pairs with the hosted stabilizer and runs; every second sample
+    is published (sensors k, the command answering k with the stabilizer's name as its source, the
+    correction for k + 1), in order and without a gap; the rotor stays within 20 um of the centre
+    (a levitated rig here is within a few um; the backup clearance is 225 um). ``amb_addon`` refuses
+    an unknown mode naming the parameter and the choices, then switches off at a sample boundary:
+    the corrections say so from then on, and the rotor stays levitated."""
+    from amb_driver.framework.node_processes import NodeGraph, NodeProcess
+    from graph_probe import GraphProbe
+    from amb_msgs.msg import BearingSensors, CoilCurrents, ReferenceCorrection
+    from amb_driver.framework.qos import MONITOR_QOS
+
+    target = Target(tmp_path / "logs", "--start-on-answer")
+    controller, design = addon_file["controller"], addon_file["path"].with_name("addon_repetitive.npz")
+    loop = NodeProcess("amb_bringup", "realtime_loop", {
+        "amb_loop:target.port": target.port, "amb_loop:target.local_port": target.host_port,
+        "amb_loop:target.timeout_s": 2.0, "amb_loop:target.late_after_s": 1.0,
+        "amb_loop:publish_every": PUBLISH_EVERY, "amb_stabilizer:controller_file": str(controller),
+        "amb_addon:mode": "repetitive", "amb_addon:design_file": str(design)})
+    probe = GraphProbe("test_loop_probe")
+    sensors: dict[int, np.ndarray] = {}
+    sources: dict[int, str] = {}
+    corrections: dict[int, str] = {}
+    probe.node.create_subscription(BearingSensors, "/amb/sensors",
+                                   lambda m: sensors.__setitem__(m.sample, np.array(m.positions)), MONITOR_QOS)
+    probe.node.create_subscription(CoilCurrents, "/amb/currents",
+                                   lambda m: sources.__setitem__(m.sample, m.source), MONITOR_QOS)
+    probe.node.create_subscription(ReferenceCorrection, "/amb/addon/correction",
+                                   lambda m: corrections.__setitem__(m.sample, m.controller), MONITOR_QOS)
+    try:
+        with NodeGraph([loop], log_dir=tmp_path / "logs") as graph:
+            assert probe.spin_until(lambda: len(sensors) >= 150, START_S), loop.log_text()
+            bad = probe.set_parameters("/amb_addon", {"mode": "bogus"})
+            assert not bad[0].successful and "mode" in bad[0].reason, bad[0].reason
+            switched_after = max(sensors)
+            good = probe.set_parameters("/amb_addon", {"mode": "off"})
+            assert good[0].successful, good[0].reason
+            assert probe.spin_until(lambda: max(sensors) >= switched_after + 100, START_S), loop.log_text()
+            graph.check_alive()
+            log = loop.log_text()
+    finally:
+        target.stop()
+        probe.close()
+    assert "real-time loop on I/O target at 127.0.0.1" in log and "paired with amb_stabilizer" in log, log
+    ks = sorted(sensors)
+    assert all(k % PUBLISH_EVERY == 0 for k in ks)
+    # In order and without a gap from the first sample heard (a reliable topic; the probe matched late).
+    assert ks == list(range(ks[0], ks[-1] + 1, PUBLISH_EVERY))
+    x = np.array([sensors[k] for k in ks])
+    assert np.abs(x).max() < 20e-6, np.abs(x).max()
+    assert {sources[k] for k in ks if k in sources} == {"/amb_stabilizer"}
+    assert set(corrections) >= {k + 1 for k in ks[:-1]} - {ks[0] + 1}
+    modes = [corrections[k + 1] for k in ks if k + 1 in corrections]
+    assert modes[0] == "repetitive" and modes[-1] == "off"
+    first_off = modes.index("off")
+    assert set(modes[first_off:]) == {"off"}  # one switch, at a sample boundary
