@@ -4,13 +4,18 @@ add-on, the fraction of samples whose command missed its deadline (it must reach
 the next tick) and the latency from a sample's send to its answer's arrival (median, 99th, 99.9th
 percentile, worst; late answers included), as the target measures them (``ReferenceTarget.report``).
 
-Each configuration runs for ``--seconds`` of wall time after the graph is up; the target's own late
-ticks (``target_overruns``: Python pacing a 100 us tick) are printed beside them. ``loop`` is the
-in-process real-time loop the issue asks for next; it is not built, so it prints null. The last
-line is one JSON object: ``rates`` keyed by the rate in Hz, each with ``graph`` (``stabilizer``,
-``repetitive``) and ``loop``.
+``loop`` is the in-process real-time loop (``ros2 run amb_bringup realtime_loop``: the stabilizer
+and the repetitive add-on hosted in one process, called in memory), measured the same way right
+after the graph at each rate (its own compute times and overruns are in its /diagnostics);
+``--loop-priority`` and ``--loop-cpu`` give its thread SCHED_FIFO and a CPU
+(the target gets the other CPU at a higher priority), ``--poll`` makes it poll for samples.
 
-Run inside ``source scripts/env.sh``: ``python benchmarks/realtime.py [--seconds 10] [--rates 10000,5000,2000]``.
+Each configuration runs for ``--seconds`` of wall time after it is up; the target's own late ticks
+(``target_overruns``) are printed beside them. The last line is one JSON object: ``rates`` keyed by
+the rate in Hz, each with ``graph`` (``stabilizer``, ``repetitive``) and ``loop``.
+
+Run inside ``source scripts/env.sh``: ``python benchmarks/realtime.py [--seconds 10] [--rates 10000,5000,2000]
+[--loop-priority 50 --loop-cpu 1 --poll]``.
 """
 
 from __future__ import annotations
@@ -37,9 +42,7 @@ def graph_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path 
     from amb_driver.framework.node_processes import NodeGraph
 
     port, host_port = free_port(), free_port()
-    target = subprocess.Popen([sys.executable, "-m", "amb_driver.reference_target", "--rate-factor",
-                               str(rate_hz / 10_000), "--port", str(port), "--host-port", str(host_port), "--report"],
-                              stdout=subprocess.PIPE, text=True)
+    target = target_process(rate_hz, port, host_port)
     definition = amb_graph(controller, addon={"design_file": str(addon), "mode": "repetitive"} if addon else None,
                            driver_parameters={"backend": "target", "mode": "realtime", "target.port": port,
                                               "target.local_port": host_port, "command_timeout_s": 600.0,
@@ -59,10 +62,54 @@ def graph_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path 
     return json.loads(out.strip().splitlines()[-1])
 
 
+def target_process(rate_hz: int, port: int, host_port: int, *more: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "amb_driver.reference_target", "--rate-factor",
+                             str(rate_hz / 10_000), "--port", str(port), "--host-port", str(host_port), "--report",
+                             *more], stdout=subprocess.PIPE, text=True)
+
+
+def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
+                   poll: bool) -> dict:
+    """The target's report of one run of the in-process loop on it, with the loop's own figures."""
+    from amb_driver.framework.node_processes import NodeProcess
+
+    port, host_port = free_port(), free_port()
+    pinned = ("--priority", str(min(priority + 10, 99)), "--cpu", str(1 - cpu)) if priority and cpu in (0, 1) else ()
+    target = target_process(rate_hz, port, host_port, "--start-on-answer", *pinned)
+    loop = NodeProcess("amb_bringup", "realtime_loop", {
+        "amb_loop:target.port": port, "amb_loop:target.local_port": host_port, "amb_loop:target.timeout_s": 5.0,
+        "amb_loop:rt_priority": priority, "amb_loop:cpu_affinity": cpu, "amb_loop:rt_poll": poll,
+        "amb_stabilizer:controller_file": str(controller), "amb_addon:mode": "repetitive",
+        "amb_addon:design_file": str(addon)}, log_dir=Path(tempfile.mkdtemp(prefix="bench_loop_")))
+    try:
+        loop.start()
+        deadline = time.monotonic() + 120.0
+        while "real-time loop on" not in loop.log_text() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(seconds)
+        if not loop.running():
+            raise RuntimeError(f"the loop stopped:\n{loop.log_text()}")
+    finally:
+        loop.stop()
+        target.terminate()
+        out, _ = target.communicate(timeout=30)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def print_row(rate: int, name: str, report: dict) -> None:
+    lat = report["latency_us"]
+    print(f"{rate:>6} Hz  {name:<18}: missed {report['missed_fraction']:.4f} of {report['samples']} "
+          f"samples; latency median {lat['median']:.0f} us, p99 {lat['p99']:.0f}, p99.9 {lat['p999']:.0f}, "
+          f"worst {lat['worst']:.0f}; target overruns {report['target_overruns']}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="wall time per configuration once running")
     parser.add_argument("--rates", default="10000,5000,2000", help="samples per wall second, comma separated")
+    parser.add_argument("--loop-priority", type=int, default=0, help="the loop thread's SCHED_FIFO priority (0: normal)")
+    parser.add_argument("--loop-cpu", type=int, default=-1, help="the loop thread's CPU (-1: any)")
+    parser.add_argument("--poll", action="store_true", help="the loop polls for samples instead of sleeping")
     args = parser.parse_args()
     from amb_bringup.experiment_designs import default_addon_pair
 
@@ -73,10 +120,10 @@ def main() -> None:
         for name, design in (("stabilizer", None), ("repetitive", addon)):
             report = graph_on_target(rate, args.seconds, controller, design)
             rates[str(rate)]["graph"][name] = report
-            lat = report["latency_us"]
-            print(f"{rate:>6} Hz  graph, {name:<10}: missed {report['missed_fraction']:.4f} of {report['samples']} "
-                  f"samples; latency median {lat['median']:.0f} us, p99 {lat['p99']:.0f}, p99.9 {lat['p999']:.0f}, "
-                  f"worst {lat['worst']:.0f}; target overruns {report['target_overruns']}", flush=True)
+            print_row(rate, f"graph, {name}", report)
+        report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu, args.poll)
+        rates[str(rate)]["loop"] = report
+        print_row(rate, "loop, repetitive", report)
     print(json.dumps({"seconds": args.seconds, "rates": rates}))
 
 
