@@ -130,3 +130,56 @@ def test_excitation_lockstep_waits_for_the_samples_excitation(controller_file, t
     expected = [ctrl.step(ys[k], applied[k]).copy() for k in range(11)]
     np.testing.assert_array_equal(np.array([answers[k] for k in range(11)]), np.array(expected))
     assert "sample 6: no excitation within excitation_timeout_s = 0.5 s" in node.log_text()
+
+
+def test_a_foreign_publisher_of_an_input_is_named_and_its_messages_refused(controller_file, tmp_path):
+    """With ``correction_source`` /amb_addon, this probe publishing /amb/addon/correction is a
+    stranger: the stabilizer names it in an error within its 0.2 s check and refuses every
+    correction while it is there, so its answers are the LQGi's without any correction, exactly;
+    its diagnostics say ERROR and name the stranger."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from amb_msgs.msg import ReferenceCorrection
+    from amb_driver.framework.diagnostics import DIAGNOSTICS_QOS
+
+    probe = GraphProbe("test_stabilizer_stranger")
+    answers: dict[int, np.ndarray] = {}
+    status: dict[str, str] = {}
+
+    def on_diagnostics(msg) -> None:
+        for s in msg.status:
+            if s.hardware_id == "amb_stabilizer":
+                status.update({kv.key: kv.value for kv in s.values}, level=s.level)
+
+    sensors_pub = probe.node.create_publisher(BearingSensors, "/amb/sensors", SAMPLE_QOS)
+    correction_pub = probe.node.create_publisher(ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
+    probe.node.create_subscription(CoilCurrents, "/amb/currents",
+                                   lambda m: answers.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, DIAGNOSTICS_QOS)
+    node = NodeProcess("amb_control", "amb_stabilizer_node", {
+        "controller_file": str(controller_file), "correction_source": "/amb_addon"}, log_dir=tmp_path)
+    node.start()
+    ys = np.random.default_rng(6).normal(scale=1e-6, size=(20, 4))
+    try:
+        assert probe.spin_until(lambda: sensors_pub.get_subscription_count() >= 1
+                                and correction_pub.get_subscription_count() >= 1
+                                and "foreign publisher /test_stabilizer_stranger" in node.log_text(), 60), \
+            node.log_text()
+        for k, y in enumerate(ys):
+            c = ReferenceCorrection(sample=k, controller="repetitive")
+            c.correction = np.full(4, 5e-6)
+            correction_pub.publish(c)
+            msg = BearingSensors(sample=k)
+            msg.positions = y
+            sensors_pub.publish(msg)
+            assert probe.spin_until(lambda k=k: k in answers, 20), f"no answer for sample {k}"
+        assert probe.spin_until(lambda: "test_stabilizer_stranger" in status.get(
+            "foreign_correction_publishers", ""), 10), status
+        assert node.running(), node.log_text()
+    finally:
+        node.stop()
+        probe.close()
+    assert status["level"] == b"\x02"  # ERROR
+    ctrl = LQGiController.from_file(controller_file)
+    expected = [ctrl.step(y, np.zeros(4)).copy() for y in ys]
+    np.testing.assert_array_equal(np.array([answers[k] for k in range(len(ys))]), np.array(expected))
+    assert "/amb/addon/correction (only /amb_addon may publish it)" in node.log_text()

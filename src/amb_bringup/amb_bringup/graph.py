@@ -172,8 +172,14 @@ def amb_graph(controller_file: Path | str, *, n_samples: int = 0, spin_hz: float
         "command_source": "/amb_stabilizer",
         "wait_for_subscribers": readers, "spin_setpoint_hz": float(spin_hz),
         **({"command_timeout_s": timeouts["driver"]} if timeouts else {}), **(driver_parameters or {})})
+    # Only the graph's own node may publish each of the stabilizer's inputs (a replay's driver
+    # publishes the recorded ones: then any is taken).
+    replaying = (driver_parameters or {}).get("backend") == "replay"
+    sources = {} if replaying else {
+        "correction_source": "/amb_addon", "excitation_source": "/amb_ident_recorder",
+        **({"reference_source": "/amb_reference"} if orbit is not None else {})}
     stabilizer = GraphNode("amb_control", "amb_stabilizer_node", "amb_stabilizer", {
-        "controller_file": str(controller_file), **sim,
+        "controller_file": str(controller_file), **sim, **sources,
         "correction_lockstep": addon is not None, "reference_lockstep": orbit is not None,
         "excitation_lockstep": excitation is not None,
         **({"input_timeout_s": timeouts["stabilizer"]} if timeouts else {}),

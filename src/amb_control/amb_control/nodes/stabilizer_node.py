@@ -40,6 +40,13 @@ waits without limit (the driver's start-up timeout judges a source that never co
 if none arrives within ``excitation_timeout_s`` (wall time) it answers with the held excitation,
 reports it, and stops waiting until the excitation source publishes again.
 
+With ``reference_source``, ``correction_source`` or ``excitation_source`` set (a node's fully
+qualified name; the graph sets them), only that node may publish the input: the node looks at the
+publisher list every 0.2 s (``framework.topic_authority``), logs an error naming any other
+publisher, reports it in diagnostics (ERROR) and refuses every message of that topic while it is
+there, the value in force standing in for it (its messages cannot be told apart from the allowed
+node's: Jazzy's rclpy gives no publisher per message here).
+
 Hosted by the in-process real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does
 not read /amb/sensors or /amb/addon/correction nor publish /amb/currents: the loop calls ``answer``
 for every sample with the add-on's correction in memory, and publishes decimated topics itself. Its
@@ -65,7 +72,7 @@ from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
 from amb_control.stabilizer import BumplessTransfer, LQGiController, file_sha256, load_controller_robust
 from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchRequest
-from amb_driver.framework.diagnostics import OK, WARN, Health, NodeDiagnostics, create_counted_publisher
+from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
 from amb_driver.framework.qos import LOCKSTEP_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.framework.wire import (CommandEncoder, decode_or_report, header_bytes, unpack_correction,
@@ -75,6 +82,7 @@ from amb_driver.framework.parameter_spec import ParameterSpec
 from amb_driver.rig import AXES
 from amb_driver.framework.lockstep_gate import GatedInput, LockstepGate, Released
 from amb_driver.framework.sample_inputs import SampleAlignedInput
+from amb_driver.framework.topic_authority import TopicAuthority
 
 SHADOW_SAMPLES = 500  # 50 ms at 10 kHz: many observer time constants of a ~50 Hz design
 # The add-on counts as active while its latest correction, from a mode other than off, is this recent.
@@ -84,6 +92,10 @@ ADDON_ACTIVE_SAMPLES = 1000
 #: The default bound on a reference: half the default rig's backup clearance, so that no reference
 #: an outside node publishes can ask the rotor into the backup bearings.
 MAX_REFERENCE_M = 112.5e-6
+
+#: The stabilizer's per-sample inputs and their topics.
+INPUT_TOPICS = {"reference": "/amb/reference", "correction": "/amb/addon/correction", "excitation": "/amb/excitation"}
+SOURCE_CHECK_S = 0.2   # how often the publisher lists of the inputs are looked at
 
 STABILIZER_PARAMETERS = [
     ParameterSpec("controller_file", str, "", "LQGi design file (npz) written by `design lqgi`"),
@@ -110,6 +122,9 @@ STABILIZER_PARAMETERS = [
     ParameterSpec("max_reference_m", float, MAX_REFERENCE_M,
                   "largest reference taken on any axis, m (half the rig's 225 um backup clearance by "
                   "default); a larger one is refused and counted, the reference in force kept", lo=1e-7, hi=1e-3),
+    *(ParameterSpec(f"{name}_source", str, "", f"the only node (fully qualified name) that may publish {topic}; "
+                    "another publisher's presence refuses the topic's messages ('' : anyone)", runtime=False)
+      for name, topic in INPUT_TOPICS.items()),
     ParameterSpec(CHANGE_REASON, str, "",
                   "why the controller_file change set in the same (atomic) call is made; reported in its "
                   "/amb/switch event and used by that change only"),
@@ -182,6 +197,12 @@ class StabilizerNode(Node):
         self.create_subscription(Excitation, "/amb/excitation", self._on_excitation, MONITOR_QOS)
         # Wall-time timer: in lockstep, simulated time stands still while the loop waits.
         self.create_timer(0.05, self._check_deferred, clock=self._steady)
+        # In a hosted loop the correction comes in memory; the host publishes the topic itself.
+        self._authorities = {name: TopicAuthority(topic, "" if hosted and name == "correction"
+                                                  else params[f"{name}_source"])
+                             for name, topic in INPUT_TOPICS.items()}
+        self.foreign_inputs = 0
+        self.create_timer(SOURCE_CHECK_S, self._check_sources, clock=self._steady)
         self.events = SwitchEvents(self, self.Ts)
         self.diagnostics = NodeDiagnostics(self, "stabilizer", self._health)
         self.get_logger().info(f"LQGi from {self.controller_file} ({controller.n_states} states)")
@@ -294,14 +315,27 @@ class StabilizerNode(Node):
             self.refused_inputs += 1
             return
         sample, correction, controller = decoded
-        self._addon_mode, self._addon_heard = controller, (time.monotonic(), sample)
+        if not self._authorities["correction"].foreign:  # a stranger's says nothing of the add-on
+            self._addon_mode, self._addon_heard = controller, (time.monotonic(), sample)
         self._on_input(sample, correction, "correction")
 
     def _on_excitation(self, m: Excitation) -> None:
         self._on_input(m.sample, m.excitation, "excitation")
 
+    def _check_sources(self) -> None:
+        for name, authority in self._authorities.items():
+            for stranger in sorted(authority.check(self)):
+                self.get_logger().error(f"foreign publisher {stranger} on {authority.topic} (only {authority.allowed} "
+                                        f"may publish it): every {name} is refused while it is there")
+
     def _on_input(self, sample: int, values, what: str) -> None:
-        v = self._checked(sample, values, what)
+        foreign = self._authorities[what].foreign
+        if foreign:
+            self.foreign_inputs += 1
+            self.get_logger().warning(f"refused {what} for sample {sample}: {', '.join(sorted(foreign))} also "
+                                      f"publishes {INPUT_TOPICS[what]}", throttle_duration_sec=1.0)
+            values = None
+        v = None if values is None else self._checked(sample, values, what)
         with self._lock:
             if v is None:
                 # A refused input never acts: the value in force stands in for it, at once, so a
@@ -414,8 +448,9 @@ class StabilizerNode(Node):
     # --- health ---------------------------------------------------------------------------------
 
     def _health(self) -> Health:
-        counts = (self.late_inputs + self.late_excitations, self.refused_inputs)
+        counts = (self.late_inputs + self.late_excitations, self.refused_inputs + self.foreign_inputs)
         troubled = counts != self._reported
+        strangers = {name: sorted(a.foreign) for name, a in self._authorities.items() if a.foreign}
         self._reported = counts
         message = f"LQGi from {self.controller_file}, sample {self.last_answered}"
         shadowing = self.transfer.pending is not None
@@ -423,7 +458,11 @@ class StabilizerNode(Node):
             message += f"; shadowing {self.pending_file} ({self.transfer.shadow_left} samples left)"
         if troubled:
             message += " (inputs late or refused)"
-        return Health(WARN if troubled else OK, message, {
+        for name, who in strangers.items():
+            message += f"; foreign publisher of {INPUT_TOPICS[name]}: {', '.join(who)}"
+        return Health(ERROR if strangers else WARN if troubled else OK, message, {
+            "foreign_inputs": self.foreign_inputs,
+            **{f"foreign_{name}_publishers": ",".join(sorted(a.foreign)) for name, a in self._authorities.items()},
             "controller_file": self.controller_file, "controller_sha256": self.controller_sha256,
             "samples_answered": self.answered, "last_sample": self.last_answered,
             "late_inputs": self.late_inputs, "late_excitations": self.late_excitations,

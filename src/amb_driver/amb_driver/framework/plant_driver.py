@@ -45,6 +45,7 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from amb_msgs.msg import FaultStatus
+from amb_driver.framework.topic_authority import TopicAuthority
 from amb_driver.framework.commands import CommandCounters, check_command
 from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.qos import CLOCK_QOS, COMMAND_QOS, EVENT_QOS, SAMPLE_QOS
@@ -130,8 +131,8 @@ class PlantDriverNode(Node):
         self.safe_state_reason = ""
         self._controller_seen = False  # controller_lost needs a controller that was there
         self.command_source = self.params["command_source"]
-        self._foreign: set[str] = set()  # foreign publishers of the command topic seen (reported once each)
         self._command_topic = command_topic
+        self._authority = TopicAuthority(command_topic, self.command_source)  # who may command
         self._reported_counts = (0, 0, 0)
         self.diagnostics = NodeDiagnostics(self, "plant driver", self._health)
 
@@ -329,25 +330,16 @@ class PlantDriverNode(Node):
 
     def _foreign_publishers(self) -> set[str]:
         """Publishers of the command topic other than ``command_source`` (none when it is empty),
-        each new one reported as a FAULT naming it. Jazzy's rclpy gives a subscriber no publisher
-        identity per message, so the graph's publisher list is where a stranger shows; its
-        commands are refused one by one only if they name their source (``decode_command``)."""
-        if not self.command_source:
-            return set()
-        names = set()
-        for info in self.get_publishers_info_by_topic(self._command_topic):
-            ns = info.node_namespace.rstrip("/")
-            names.add(f"{ns}/{info.node_name}")
-        foreign = names - {self.command_source}
-        for name in sorted(foreign - self._foreign):
+        each new one reported as a FAULT naming it (``framework.topic_authority``); their commands
+        are refused one by one only if they name their source (``decode_command``)."""
+        for name in sorted(self._authority.check(self)):
             what = "the driver does not start while it is there" if not self.started else \
                 f"its commands are refused unless they name {self.command_source} as their source"
             self.get_logger().error(f"foreign publisher {name} on {self._command_topic} (only "
                                     f"{self.command_source} may command): {what}")
-            self._fault("foreign_publisher", float(len(foreign)), 0.0,
+            self._fault("foreign_publisher", float(len(self._authority.foreign)), 0.0,
                         f"{name} publishes {self._command_topic}, where only {self.command_source} may; {what}")
-        self._foreign = foreign
-        return foreign
+        return self._authority.foreign
 
     def _check_watchdog(self) -> None:
         if self.command_source and not self.finished:
