@@ -10,9 +10,12 @@ after the graph at each rate (its own compute times and overruns are in its /dia
 ``--loop-priority`` and ``--loop-cpu`` give its thread SCHED_FIFO and a CPU
 (the target gets the other CPU at a higher priority), ``--poll`` makes it poll for samples.
 
+``bare`` is the same loop with no ROS in its process (``RealtimeLoop`` with the LQGi and the
+repetitive runtime alone, no second interpreter thread): what this machine allows any Python loop.
+
 Each configuration runs for ``--seconds`` of wall time after it is up; the target's own late ticks
 (``target_overruns``) are printed beside them. The last line is one JSON object: ``rates`` keyed by
-the rate in Hz, each with ``graph`` (``stabilizer``, ``repetitive``) and ``loop``.
+the rate in Hz, each with ``graph`` (``stabilizer``, ``repetitive``), ``loop`` and ``bare``.
 
 Run inside ``source scripts/env.sh``: ``python benchmarks/realtime.py [--seconds 10] [--rates 10000,5000,2000]
 [--loop-priority 50 --loop-cpu 1 --poll]``.
@@ -28,6 +31,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 
 def free_port() -> int:
@@ -71,16 +76,15 @@ def target_process(rate_hz: int, port: int, host_port: int, *more: str) -> subpr
 def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
                    poll: bool) -> dict:
     """The target's report of one run of the in-process loop on it, with the loop's own figures."""
-    from amb_driver.framework.node_processes import NodeProcess
+    from amb_bringup.graph import loop_host
 
     port, host_port = free_port(), free_port()
     pinned = ("--priority", str(min(priority + 10, 99)), "--cpu", str(1 - cpu)) if priority and cpu in (0, 1) else ()
     target = target_process(rate_hz, port, host_port, "--start-on-answer", *pinned)
-    loop = NodeProcess("amb_bringup", "realtime_loop", {
-        "amb_loop:target.port": port, "amb_loop:target.local_port": host_port, "amb_loop:target.timeout_s": 5.0,
-        "amb_loop:rt_priority": priority, "amb_loop:cpu_affinity": cpu, "amb_loop:rt_poll": poll,
-        "amb_stabilizer:controller_file": str(controller), "amb_addon:mode": "repetitive",
-        "amb_addon:design_file": str(addon)}, log_dir=Path(tempfile.mkdtemp(prefix="bench_loop_")))
+    loop = loop_host(controller, addon={"mode": "repetitive", "design_file": str(addon)}, target_port=port,
+                     local_port=host_port, loop_parameters={
+                         "target.timeout_s": 5.0, "rt_priority": priority, "cpu_affinity": cpu, "rt_poll": poll}).process()
+    loop.log_dir = Path(tempfile.mkdtemp(prefix="bench_loop_"))
     try:
         loop.start()
         deadline = time.monotonic() + 120.0
@@ -91,6 +95,71 @@ def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, 
             raise RuntimeError(f"the loop stopped:\n{loop.log_text()}")
     finally:
         loop.stop()
+        target.terminate()
+        out, _ = target.communicate(timeout=30)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+class BareStabilizer:
+    """The bare loop's stabilizer: the LQGi of the controller file alone, no node around it."""
+
+    def __init__(self, controller: Path) -> None:
+        from amb_control.stabilizer import BumplessTransfer, LQGiController, load_controller_robust
+
+        self.transfer = BumplessTransfer(LQGiController(load_controller_robust(str(controller), expected_Ts=1e-4)))
+        self.u = np.zeros(4)
+
+    def answer(self, k, positions, correction, addon_mode):
+        return self.transfer.step(positions, correction, out=self.u)
+
+
+class BareAddon:
+    """The bare loop's add-on: the repetitive runtime of the design file, from rest."""
+
+    def __init__(self, addon: Path) -> None:
+        from amb_control.addons.registry import addon_plugin
+
+        plugin = addon_plugin("repetitive")
+        self.runtime = plugin.runtime(plugin.load(str(addon), expected_Ts=1e-4),
+                                      {spec.name: spec.default for spec in plugin.parameters})
+        self.c = np.zeros(4)
+
+    def correct(self, sample, currents):
+        from amb_driver.closed_loop import LoopSample
+
+        loop_sample = LoopSample(sample.k, sample.encoder_angle, sample.spin_hz, currents)
+        return self.runtime.step(sample.positions, None, out=self.c, sample=loop_sample), "repetitive"
+
+
+def bare_loop(port: int, host_port: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
+              poll: bool) -> None:
+    """The child of ``bare_loop_on_target``: ``RealtimeLoop`` with the LQGi and the add-on, no ROS."""
+    import threading
+
+    from amb_driver.framework.scheduling import RealtimeScheduling
+    from amb_driver.realtime_loop import RealtimeLoop
+    from amb_driver.rig import load_rig
+    from amb_driver.target_backend import LinkSettings, TargetBackend, TargetLink
+
+    link = TargetLink(LinkSettings(port=port, local_port=host_port, timeout_s=5.0))
+    link.poll = poll
+    loop = RealtimeLoop(TargetBackend(load_rig(), link), BareStabilizer(controller), BareAddon(addon),
+                        scheduling=RealtimeScheduling(priority, (cpu,) if cpu >= 0 else ()))
+    stop = threading.Event()
+    threading.Timer(seconds, stop.set).start()
+    loop.run(stop)
+
+
+def bare_loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
+                        poll: bool) -> dict:
+    """The target's report of the loop with no ROS in its process: the floor of this machine."""
+    port, host_port = free_port(), free_port()
+    pinned = ("--priority", str(min(priority + 10, 99)), "--cpu", str(1 - cpu)) if priority and cpu in (0, 1) else ()
+    target = target_process(rate_hz, port, host_port, "--start-on-answer", *pinned)
+    try:
+        subprocess.run([sys.executable, __file__, "--bare-child", json.dumps(
+            [port, host_port, seconds, str(controller), str(addon), priority, cpu, poll])], check=True, timeout=300)
+    finally:
         target.terminate()
         out, _ = target.communicate(timeout=30)
     return json.loads(out.strip().splitlines()[-1])
@@ -110,7 +179,12 @@ def main() -> None:
     parser.add_argument("--loop-priority", type=int, default=0, help="the loop thread's SCHED_FIFO priority (0: normal)")
     parser.add_argument("--loop-cpu", type=int, default=-1, help="the loop thread's CPU (-1: any)")
     parser.add_argument("--poll", action="store_true", help="the loop polls for samples instead of sleeping")
+    parser.add_argument("--bare-child", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.bare_child:
+        port, host_port, seconds, controller, addon, priority, cpu, poll = json.loads(args.bare_child)
+        bare_loop(port, host_port, seconds, Path(controller), Path(addon), priority, cpu, poll)
+        return
     from amb_bringup.experiment_designs import default_addon_pair
 
     controller, addon = default_addon_pair()
@@ -124,6 +198,10 @@ def main() -> None:
         report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu, args.poll)
         rates[str(rate)]["loop"] = report
         print_row(rate, "loop, repetitive", report)
+        report = bare_loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
+                                     args.poll)
+        rates[str(rate)]["bare"] = report
+        print_row(rate, "bare loop (no ROS)", report)
     print(json.dumps({"seconds": args.seconds, "rates": rates}))
 
 

@@ -25,18 +25,17 @@ def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_it
     (a levitated rig here is within a few um; the backup clearance is 225 um). ``amb_addon`` refuses
     an unknown mode naming the parameter and the choices, then switches off at a sample boundary:
     the corrections say so from then on, and the rotor stays levitated."""
-    from amb_driver.framework.node_processes import NodeGraph, NodeProcess
+    from amb_bringup.graph import loop_host
+    from amb_driver.framework.node_processes import NodeGraph
     from graph_probe import GraphProbe
     from amb_msgs.msg import BearingSensors, CoilCurrents, ReferenceCorrection
     from amb_driver.framework.qos import MONITOR_QOS
 
     target = Target(tmp_path / "logs", "--start-on-answer")
     controller, design = addon_file["controller"], addon_file["path"].with_name("addon_repetitive.npz")
-    loop = NodeProcess("amb_bringup", "realtime_loop", {
-        "amb_loop:target.port": target.port, "amb_loop:target.local_port": target.host_port,
-        "amb_loop:target.timeout_s": 2.0, "amb_loop:target.late_after_s": 1.0,
-        "amb_loop:publish_every": PUBLISH_EVERY, "amb_stabilizer:controller_file": str(controller),
-        "amb_addon:mode": "repetitive", "amb_addon:design_file": str(design)})
+    loop = loop_host(controller, addon={"mode": "repetitive", "design_file": str(design)}, target_port=target.port,
+                     local_port=target.host_port, loop_parameters={
+                         "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": PUBLISH_EVERY}).process()
     probe = GraphProbe("test_loop_probe")
     sensors: dict[int, np.ndarray] = {}
     sources: dict[int, str] = {}

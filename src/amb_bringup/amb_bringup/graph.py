@@ -188,6 +188,19 @@ def amb_graph(controller_file: Path | str, *, n_samples: int = 0, spin_hz: float
     return AmbGraph(driver, stabilizer, tuple(side), recorder)
 
 
+def loop_host(controller_file: Path | str, *, addon: Mapping[str, Any] | None = None, target_port: int = 47410,
+              local_port: int = 47411, loop_parameters: Mapping[str, Any] | None = None) -> GraphNode:
+    """The in-process real-time loop (``amb_bringup.loop_host``) on a target: one process, whose
+    nodes ``amb_loop``, ``amb_stabilizer`` and ``amb_addon`` get their parameters by node name
+    (``-p amb_addon:mode:=repetitive``). ``addon``: parameters of ``amb_addon`` (off without);
+    ``loop_parameters``: of ``amb_loop``, applied last."""
+    loop = {"target.port": int(target_port), "target.local_port": int(local_port), **(loop_parameters or {})}
+    return GraphNode("amb_bringup", "realtime_loop", "amb_loop", {
+        "amb_stabilizer:controller_file": str(controller_file),
+        **{f"amb_addon:{k}": v for k, v in (addon or {}).items()},
+        **{f"amb_loop:{k}": v for k, v in loop.items()}})
+
+
 # --- the launch files ---------------------------------------------------------------------------
 
 class LaunchArgumentError(ValueError):
