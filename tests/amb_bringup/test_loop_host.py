@@ -73,3 +73,54 @@ def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_it
     assert modes[0] == "repetitive" and modes[-1] == "off"
     first_off = modes.index("off")
     assert set(modes[first_off:]) == {"off"}  # one switch, at a sample boundary
+
+
+def test_a_run_of_the_loop_recorded_in_full_replays_like_a_simulated_one(controller_file, tmp_path):
+    """With ``publish_every`` 1 the loop's topics hold every sample: the bag recorder, which the
+    loop waits for before it starts, writes samples 0..n once and in order, and replayed in
+    lockstep into a fresh stabilizer (the graph's replay) they give the recorded currents to
+    round-off (1e-12 A), as a run of the graph on the target does (``test_target_graph``)."""
+    from amb_bringup.graph import GraphNode, amb_graph, loop_host
+    from amb_driver.framework.bags import read_samples
+    from amb_driver.framework.node_processes import NodeGraph
+    from amb_driver.framework.qos import MONITOR_QOS
+    from amb_msgs.msg import BearingSensors, CoilCurrents
+    from graph_probe import GraphProbe
+
+    target = Target(tmp_path / "logs", "--start-on-answer")
+    bag = tmp_path / "loop_run"
+    loop = loop_host(controller_file, target_port=target.port, local_port=target.host_port, loop_parameters={
+        "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": 1, "wait_for_subscribers": 2})
+    recorder = GraphNode("amb_driver", "amb_bag_recorder_node", "amb_bag_recorder", {
+        "bag_path": str(bag), "description": "{}", "use_sim_time": False})
+    probe = GraphProbe("test_loop_record_probe")
+    heard: list[int] = []
+    probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: heard.append(m.sample), MONITOR_QOS)
+    try:
+        processes = [recorder.process(), loop.process()]
+        with NodeGraph(processes, log_dir=tmp_path / "logs", stop_last=1) as graph:
+            assert probe.spin_until(lambda: len(heard) >= 400, START_S), processes[1].log_text()
+            graph.check_alive()
+    finally:
+        target.stop()
+        probe.close()
+    got = read_samples(bag, "/amb/sensors", ("positions",))
+    n = len(got["positions"])
+    assert n >= 400 and not got["missing"] and not got["duplicates"], (n, got["missing"], got["duplicates"])
+    recorded = read_samples(bag, "/amb/currents", ("currents",), expected=(0, n - 1))
+    assert not recorded["missing"], recorded["missing"]
+
+    definition = amb_graph(controller_file, listeners=1, driver_parameters={"backend": "replay", "replay.bag": str(bag)})
+    probe = GraphProbe("test_loop_replay_probe")
+    again: dict[int, np.ndarray] = {}
+    probe.node.create_subscription(CoilCurrents, "/amb/currents",
+                                   lambda m: again.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
+    probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: None, MONITOR_QOS)
+    try:
+        replayed = definition.processes()
+        with NodeGraph(replayed.all, log_dir=tmp_path / "replay_logs", stop_last=definition.stop_last):
+            assert probe.spin_until(lambda: len(again) >= n, START_S), (len(again), replayed.driver.log_text())
+    finally:
+        probe.close()
+    assert sorted(again)[:n] == list(range(n))
+    assert np.max(np.abs(np.array([again[k] for k in range(n)]) - recorded["currents"])) <= 1e-12

@@ -59,6 +59,9 @@ LOOP_PARAMETERS = [
                   "normal policy); what was applied is in the log and the diagnostics", lo=0, hi=99, runtime=False),
     ParameterSpec("cpu_affinity", int, -1, "the CPU the loop thread runs on where permitted (-1: any)",
                   lo=-1, hi=1023, runtime=False),
+    ParameterSpec("wait_for_subscribers", int, 0, "start the loop once /amb/sensors has this many subscribers "
+                  "(a bag recorder that must hear sample 0); the target holds sample 0 meanwhile",
+                  lo=0, hi=1000, runtime=False),
     ParameterSpec("rt_poll", bool, False, "wait for each sample by polling the socket instead of sleeping: "
                   "no wake-up latency, at the cost of the loop thread's CPU", runtime=False),
     *TARGET.parameters,
@@ -109,12 +112,14 @@ class LoopNode(Node):
         self._thread = threading.Thread(target=self.loop.run, args=(self._stop, self._started),
                                         name="amb_loop", daemon=True)
         self._publish_every = params["publish_every"]
+        self._wait_for_subscribers = params["wait_for_subscribers"]
         self._start_timer = self.create_timer(0.05, self._start_when_ready, clock=self._steady)
 
     def _start_when_ready(self) -> None:
-        """Start the loop thread once the executor runs and the add-on's pairing is judged (its
-        start-up traffic is over): a target holds its first sample until it is answered."""
-        if self.addon.pairing == "waiting":
+        """Start the loop thread once the executor runs, the add-on's pairing is judged (its
+        start-up traffic is over) and ``wait_for_subscribers`` are matched: a target holds its first
+        sample until it is answered."""
+        if self.addon.pairing == "waiting" or self.pub_sensors.get_subscription_count() < self._wait_for_subscribers:
             return
         self._start_timer.cancel()
         self._thread.start()
