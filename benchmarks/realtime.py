@@ -1,4 +1,4 @@
-"""What the node graph does in ``mode realtime`` against the reference target (issue #28), at the
+"""What the node graph in ``mode realtime`` and the in-process loop do against the reference target (issue #28), at the
 rig's 10 kHz and at 5 and 2 kHz: per rate, with the stabilizer alone and with the repetitive
 add-on, the fraction of samples whose command missed its deadline (it must reach the target before
 the next tick) and the latency from a sample's send to its answer's arrival (median, 99th, 99.9th
@@ -10,21 +10,27 @@ after the graph at each rate (its own compute times and overruns are in its /dia
 ``--loop-priority`` and ``--loop-cpu`` give its thread SCHED_FIFO and a CPU
 (the target gets the other CPU at a higher priority), ``--poll`` makes it poll for samples.
 
-``bare`` is the same loop with no ROS in its process (``RealtimeLoop`` with the LQGi and the
+With ``--record`` the loop runs again beside the bag recorder writing every topic
+(``loop_recording``). ``bare`` is the same loop with no ROS in its process (``RealtimeLoop`` with the LQGi and the
 repetitive runtime alone, no second interpreter thread): what this machine allows any Python loop.
 
-Each configuration runs for ``--seconds`` of wall time after it is up; the target's own late ticks
-(``target_overruns``) are printed beside them. The last line is one JSON object: ``rates`` keyed by
-the rate in Hz, each with ``graph`` (``stabilizer``, ``repetitive``), ``loop`` and ``bare``.
+Each configuration runs for ``--seconds`` of wall time after it is up, and the target is stopped
+before its host, so the host's shutdown leaves no unanswered ticks in the figures (it once did: 2-4
+points of the misses at 2 kHz). The target's own late ticks (``target_overruns``: a Python process
+pacing 100 us ticks, behind its clock; the host still gets one period from each sample's send) are
+printed beside them. The last line is one JSON object: ``rates`` keyed by
+the rate in Hz, each with ``graph`` (``stabilizer``, ``repetitive``), ``loop``, ``bare`` and, with
+``--record``, ``loop_recording``.
 
 Run inside ``source scripts/env.sh``: ``python benchmarks/realtime.py [--seconds 10] [--rates 10000,5000,2000]
-[--loop-priority 50 --loop-cpu 1 --poll]``.
+[--loop-priority 50 --loop-cpu 1 --poll] [--record]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -61,9 +67,18 @@ def graph_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path 
                 time.sleep(0.2)
             time.sleep(seconds)
             graph.check_alive()
+            return target_report(target)
     finally:
+        if target.poll() is None:
+            target.kill()
+
+
+def target_report(target: subprocess.Popen) -> dict:
+    """Stop the target (SIGTERM) and return its report: before the host stops, so that the host's
+    own shutdown leaves no unanswered ticks in the figures."""
+    if target.poll() is None:
         target.terminate()
-        out, _ = target.communicate(timeout=30)
+    out, _ = target.communicate(timeout=30)
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -74,30 +89,34 @@ def target_process(rate_hz: int, port: int, host_port: int, *more: str) -> subpr
 
 
 def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
-                   poll: bool) -> dict:
-    """The target's report of one run of the in-process loop on it, with the loop's own figures."""
-    from amb_bringup.graph import loop_host
+                   poll: bool, record: bool = False) -> dict:
+    """The target's report of one run of the in-process loop on it; with ``record``, beside the bag
+    recorder writing every topic (the loop waits for it)."""
+    from amb_bringup.graph import GraphNode, loop_host
+    from amb_driver.framework.node_processes import NodeGraph
 
     port, host_port = free_port(), free_port()
     pinned = ("--priority", str(min(priority + 10, 99)), "--cpu", str(1 - cpu)) if priority and cpu in (0, 1) else ()
     target = target_process(rate_hz, port, host_port, "--start-on-answer", *pinned)
+    logs = Path(tempfile.mkdtemp(prefix="bench_loop_"))
     loop = loop_host(controller, addon={"mode": "repetitive", "design_file": str(addon)}, target_port=port,
                      local_port=host_port, loop_parameters={
-                         "target.timeout_s": 5.0, "rt_priority": priority, "cpu_affinity": cpu, "rt_poll": poll}).process()
-    loop.log_dir = Path(tempfile.mkdtemp(prefix="bench_loop_"))
+                         "target.timeout_s": 5.0, "rt_priority": priority, "cpu_affinity": cpu, "rt_poll": poll,
+                         "wait_for_subscribers": int(record)}).process()
+    recorder = [GraphNode("amb_driver", "amb_bag_recorder_node", "amb_bag_recorder", {
+        "bag_path": str(logs / "bag"), "description": "{}", "use_sim_time": False}).process()] if record else []
     try:
-        loop.start()
-        deadline = time.monotonic() + 120.0
-        while "real-time loop on" not in loop.log_text() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(seconds)
-        if not loop.running():
-            raise RuntimeError(f"the loop stopped:\n{loop.log_text()}")
+        with NodeGraph(recorder + [loop], log_dir=logs, stop_last=len(recorder)):
+            deadline = time.monotonic() + 120.0
+            while "real-time loop on" not in loop.log_text() and time.monotonic() < deadline:
+                time.sleep(0.2)
+            time.sleep(seconds)
+            if not loop.running():
+                raise RuntimeError(f"the loop stopped:\n{loop.log_text()}")
+            return target_report(target)
     finally:
-        loop.stop()
-        target.terminate()
-        out, _ = target.communicate(timeout=30)
-    return json.loads(out.strip().splitlines()[-1])
+        if target.poll() is None:
+            target.kill()
 
 
 class BareStabilizer:
@@ -145,9 +164,13 @@ def bare_loop(port: int, host_port: int, seconds: float, controller: Path, addon
     link.poll = poll
     loop = RealtimeLoop(TargetBackend(load_rig(), link), BareStabilizer(controller), BareAddon(addon),
                         scheduling=RealtimeScheduling(priority, (cpu,) if cpu >= 0 else ()))
-    stop = threading.Event()
-    threading.Timer(seconds, stop.set).start()
-    loop.run(stop)
+    stop, started = threading.Event(), threading.Event()
+    timer = threading.Timer(seconds, stop.set)
+    timer.start()
+    threading.Thread(target=lambda: started.wait() and print("started", flush=True), daemon=True).start()
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+    loop.run(stop, started)
+    timer.cancel()
 
 
 def bare_loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
@@ -156,13 +179,19 @@ def bare_loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: P
     port, host_port = free_port(), free_port()
     pinned = ("--priority", str(min(priority + 10, 99)), "--cpu", str(1 - cpu)) if priority and cpu in (0, 1) else ()
     target = target_process(rate_hz, port, host_port, "--start-on-answer", *pinned)
+    child = subprocess.Popen([sys.executable, __file__, "--bare-child", json.dumps(
+        [port, host_port, seconds + 60.0, str(controller), str(addon), priority, cpu, poll])],
+        stdout=subprocess.PIPE, text=True)
     try:
-        subprocess.run([sys.executable, __file__, "--bare-child", json.dumps(
-            [port, host_port, seconds, str(controller), str(addon), priority, cpu, poll])], check=True, timeout=300)
+        if child.stdout.readline().strip() != "started":
+            raise RuntimeError("the bare loop did not start")
+        time.sleep(seconds)
+        return target_report(target)
     finally:
-        target.terminate()
-        out, _ = target.communicate(timeout=30)
-    return json.loads(out.strip().splitlines()[-1])
+        child.terminate()
+        child.wait(timeout=30)
+        if target.poll() is None:
+            target.kill()
 
 
 def print_row(rate: int, name: str, report: dict) -> None:
@@ -179,6 +208,8 @@ def main() -> None:
     parser.add_argument("--loop-priority", type=int, default=0, help="the loop thread's SCHED_FIFO priority (0: normal)")
     parser.add_argument("--loop-cpu", type=int, default=-1, help="the loop thread's CPU (-1: any)")
     parser.add_argument("--poll", action="store_true", help="the loop polls for samples instead of sleeping")
+    parser.add_argument("--record", action="store_true",
+                        help="also the loop beside the bag recorder writing every topic (loop_recording)")
     parser.add_argument("--bare-child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.bare_child:
@@ -198,6 +229,11 @@ def main() -> None:
         report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu, args.poll)
         rates[str(rate)]["loop"] = report
         print_row(rate, "loop, repetitive", report)
+        if args.record:
+            report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
+                                    args.poll, record=True)
+            rates[str(rate)]["loop_recording"] = report
+            print_row(rate, "loop, recording", report)
         report = bare_loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
                                      args.poll)
         rates[str(rate)]["bare"] = report

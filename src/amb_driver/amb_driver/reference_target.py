@@ -11,7 +11,8 @@ The contract (what the target does whatever the host does):
   session), is late and ignored; one from another address or that fails its checks is invalid and
   ignored;
 - "came before the tick" is judged by the kernel's receive timestamp of the datagram, so the
-  target's own scheduling (a bench process, not an FPGA) does not count against its host;
+  target's own scheduling (a bench process, not an FPGA) does not count against its host; when
+  the target is behind its ticks, the host still has one period from the sample's send;
 - without one it holds the last command applied, for at most ``bias_after_samples`` samples in a
   row; from then on it applies bias current only (control currents zero) until a valid command
   comes, and says so in the status of every sample it sends.
@@ -354,14 +355,17 @@ class ReferenceTarget:
                 self.send_sample()
                 self.await_answer(time.monotonic() + 0.01)
             sent = True
-        next_tick = time.monotonic()
+        next_tick = sent_at = time.monotonic()
         while not s.max_samples or self.ticks < s.max_samples:
             if not sent:
+                sent_at = time.monotonic()
                 self.send_sample()
             sent = False
             self.sim.advance()
             next_tick += period
-            self.await_answer(next_tick)
+            # The host has a whole period from the sample's send, also when this target is behind
+            # its ticks (a bench process, not an FPGA: its own lateness is ``overruns``).
+            self.await_answer(max(next_tick, sent_at + period))
             self.step()
             self.prepare_sample(next_tick)
             delay = next_tick - time.monotonic()
