@@ -26,6 +26,7 @@ import sys
 import threading
 from typing import Any
 
+import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
@@ -43,12 +44,12 @@ from amb_driver.framework.sample_inputs import sample_stamp
 from amb_driver.framework.scheduling import RealtimeScheduling
 from amb_driver.framework.wire import CommandEncoder, CorrectionEncoder, SensorsEncoder, header_bytes, stamped_header
 from amb_driver.nodes.driver_node import spin_parameter_specs
-from amb_driver.realtime_loop import RealtimeLoop
+from amb_driver.realtime_loop import PublishedSample, RealtimeLoop
 from amb_driver.rig import load_rig
 from amb_driver.target_backend import TARGET
 
 LOOP_NODE = "amb_loop"
-PUBLISH_PERIOD_S = 0.01   # how often the executor publishes what the loop left in its outbox
+REPORT_PERIOD_S = 0.1   # how often the wire's faults and the loop's end are looked at
 
 LOOP_PARAMETERS = [
     ParameterSpec("rig_file", str, "", "rig YAML file; empty for the built-in spindle", runtime=False),
@@ -92,7 +93,7 @@ class LoopNode(Node):
         self.addon = AddonNode(hosted=True)
         self.Ts = self.rig.Ts
         self.loop = RealtimeLoop(self.backend, self.stabilizer, self.addon, publish_every=params["publish_every"],
-                                 scheduling=scheduling, timeout_s=0.02)
+                                 scheduling=scheduling, timeout_s=0.02, publish=self._publish_sample)
         self._sensors_wire = SensorsEncoder()
         self._command_wire = CommandEncoder()
         self._correction_wire = CorrectionEncoder()
@@ -103,7 +104,7 @@ class LoopNode(Node):
                                                        SAMPLE_QOS)
         self.pub_fault = create_counted_publisher(self, FaultStatus, "/amb/fault", EVENT_QOS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(PUBLISH_PERIOD_S, self._publish, clock=self._steady)
+        self.create_timer(REPORT_PERIOD_S, self._report, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "real-time loop", self._health)
         self._stop = threading.Event()
         self._started = threading.Event()
@@ -138,25 +139,27 @@ class LoopNode(Node):
         except BackendError as err:
             raise ValueError(str(err)) from err
 
-    def _publish(self) -> None:
-        """What the loop left in its outbox, on the topics; the wire's faults on /amb/fault."""
-        outbox = self.loop.outbox
-        while outbox:
-            p = outbox.popleft()
-            s = p.sample
-            sec, nanosec = sample_stamp(s.k, self.Ts)
-            raw = self._sensors_wire.pack(sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle),
-                                          float(s.spin_hz), s.housing_accel, s.tip_force, bool(s.touchdown),
-                                          float(s.injection_hz))
-            self.pub_sensors.publish(raw)
-            header = header_bytes(raw)
-            self.pub_currents.publish(self._command_wire.pack(header, s.k, p.currents, self._source))
-            self.pub_correction.publish(self._correction_wire.pack(stamped_header(*sample_stamp(s.k + 1, self.Ts)),
-                                                                   s.k + 1, p.correction, p.addon_mode or "off"))
-            if s.touchdown and not self._touchdown_reported:
-                self._touchdown_reported = True
-                self.get_logger().error(f"touchdown: the rotor touched a backup bearing (by sample {s.k})")
-                self._fault("touchdown", f"the rotor touched a backup bearing by sample {s.k}", FaultStatus.FAULT)
+    def _publish_sample(self, p: PublishedSample) -> None:
+        """One decimated sample on the topics, from the loop's thread (``RealtimeLoop``)."""
+        if not rclpy.ok():
+            return  # shutting down
+        s = p.sample
+        sec, nanosec = sample_stamp(s.k, self.Ts)
+        raw = self._sensors_wire.pack(sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle),
+                                      float(s.spin_hz), s.housing_accel, s.tip_force, bool(s.touchdown),
+                                      float(s.injection_hz))
+        self.pub_sensors.publish(raw)
+        header = header_bytes(raw)
+        self.pub_currents.publish(self._command_wire.pack(header, s.k, p.currents, self._source))
+        self.pub_correction.publish(self._correction_wire.pack(stamped_header(*sample_stamp(s.k + 1, self.Ts)),
+                                                               s.k + 1, p.correction, p.addon_mode or "off"))
+        if s.touchdown and not self._touchdown_reported:
+            self._touchdown_reported = True
+            self.get_logger().error(f"touchdown: the rotor touched a backup bearing (by sample {s.k})")
+            self._fault("touchdown", f"the rotor touched a backup bearing by sample {s.k}", FaultStatus.FAULT)
+
+    def _report(self) -> None:
+        """The wire's faults on /amb/fault, and the loop's end if it ended."""
         for kind, detail in self.backend.take_events():
             level = FaultStatus.FAULT if kind in ("silent", "restart") else FaultStatus.WARN
             self._fault(f"wire_{kind}", detail, level)
@@ -189,7 +192,7 @@ class LoopNode(Node):
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
-        self._publish()
+        self._report()
         self.backend.close()
 
 

@@ -7,9 +7,11 @@ services and diagnostics: ``amb_bringup.loop_host``) and this loop, on a thread 
 them directly for every sample: the stabilizer answers sample k (``SampleStage.answer``, the
 critical path: from the sample's arrival to the command's send), then the add-on computes the
 correction for k + 1 from y_k and u_k (``CorrectionStage.correct``), off that path. Every
-``publish_every``-th sample goes to ``outbox`` for the host's executor to publish (decimated: the
-sensor, current and correction topics keep their message types, so recording, replay and outside
-tools work unchanged, at a tenth of the rate by default).
+``publish_every``-th sample goes to ``publish``, which the loop thread calls itself, after the
+answer is out (decimated: the sensor, current and correction topics keep their message types, so
+recording, replay and outside tools work unchanged, at a tenth of the rate by default). Publishing
+from the executor's thread instead cost the loop its deadlines: every message it serialized held
+the interpreter's lock against the loop thread.
 
 Timing hygiene: the thread's scheduling (``framework.scheduling.RealtimeScheduling``) is applied
 where permitted and reported where not; the garbage collector is frozen and off while the loop
@@ -26,7 +28,7 @@ import gc
 import sys
 import threading
 import time
-from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -93,8 +95,8 @@ class LoopTiming:
 
 @dataclass
 class PublishedSample:
-    """One decimated sample for the host to publish: the sample, the command answering it and the
-    correction for the next one, copies the loop does not touch again."""
+    """One decimated sample for the host to publish, on the loop's thread: the sample, the command
+    answering it and the correction for the next one (the loop's arrays: read them at once)."""
 
     sample: SensorSample
     currents: np.ndarray
@@ -108,7 +110,7 @@ class RealtimeLoop:
 
     def __init__(self, backend: PacedBackend, stabilizer: SampleStage, addon: CorrectionStage | None = None,
                  publish_every: int = 10, scheduling: RealtimeScheduling | None = None,
-                 timeout_s: float = 0.05, outbox_size: int = 10_000) -> None:
+                 timeout_s: float = 0.05, publish: Callable[["PublishedSample"], None] | None = None) -> None:
         if isinstance(publish_every, bool) or not isinstance(publish_every, int) or publish_every < 1:
             raise ValueError(f"publish_every: {publish_every!r}; accepted: an integer >= 1")
         self.backend = backend
@@ -118,7 +120,7 @@ class RealtimeLoop:
         self.scheduling = scheduling or RealtimeScheduling()
         self.timeout_s = timeout_s
         self.timing = LoopTiming()
-        self.outbox: deque[PublishedSample] = deque(maxlen=outbox_size)
+        self.publish = publish
         self.scheduling_report: list[str] = []
         self.last_sample = -1
         self.error: BaseException | None = None
@@ -153,7 +155,8 @@ class RealtimeLoop:
                 if self.addon is not None:
                     self._c, self._mode = self.addon.correct(s, u)
                 if s.k % every == 0:
-                    self.outbox.append(PublishedSample(s, u.copy(), self._c.copy(), self._mode))
+                    if self.publish is not None:
+                        self.publish(PublishedSample(s, u, self._c, self._mode))
                     timing.gc_pending = gc.get_count()[0]
         except BaseException as err:  # noqa: BLE001 - whatever ends the loop, the coils go to bias
             self.error = err

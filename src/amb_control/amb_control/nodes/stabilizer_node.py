@@ -195,8 +195,10 @@ class StabilizerNode(Node):
                                      MONITOR_QOS, raw=True)
         self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
         self.create_subscription(Excitation, "/amb/excitation", self._on_excitation, MONITOR_QOS)
-        # Wall-time timer: in lockstep, simulated time stands still while the loop waits.
-        self.create_timer(0.05, self._check_deferred, clock=self._steady)
+        # Wall-time timer: in lockstep, simulated time stands still while the loop waits (a hosted
+        # node gates nothing, and each callback of the executor's thread costs the loop thread).
+        if not hosted:
+            self.create_timer(0.05, self._check_deferred, clock=self._steady)
         # In a hosted loop the correction comes in memory; the host publishes the topic itself.
         self._authorities = {name: TopicAuthority(topic, "" if hosted and name == "correction"
                                                   else params[f"{name}_source"])
