@@ -30,7 +30,7 @@ import select
 import socket
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -108,13 +108,8 @@ class TargetLink:
     def start_from_now(self) -> None:
         """Drop every datagram waiting (what the target sent before the host was ready: stale)
         and number the next sample 0, as the first of a new session."""
-        while True:
-            try:
-                self.sock.recvfrom(2048)
-            except (BlockingIOError, InterruptedError):
-                break
-            except ConnectionRefusedError:
-                continue
+        for _ in self._waiting():
+            pass
         self._queue.clear()
         self._seen.clear()
         self.session, self.current, self._newest = None, None, None
@@ -154,15 +149,19 @@ class TargetLink:
         """Whether a sample (or another datagram) has come after the one given last."""
         return bool(self._queue) or bool(select.select([self.sock], [], [], 0.0)[0])
 
-    def _drain(self) -> None:
-        """Every datagram waiting: new samples to the queue, the rest classified."""
+    def _waiting(self) -> Iterator[tuple[bytes, tuple]]:
+        """Every datagram waiting on the socket, with its sender, until none is left."""
         while True:
             try:
-                raw, sender = self.sock.recvfrom(2048)
+                yield self.sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 return
             except ConnectionRefusedError:
                 continue  # an ICMP error of an earlier send (no target listening yet)
+
+    def _drain(self) -> None:
+        """Every datagram waiting: new samples to the queue, the rest classified."""
+        for raw, sender in self._waiting():
             rx = time.monotonic_ns()
             if sender != self.target:
                 self._event("foreign", f"a datagram of {len(raw)} bytes from {sender[0]}:{sender[1]}, "
