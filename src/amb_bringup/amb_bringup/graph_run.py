@@ -231,7 +231,10 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
                               description=description, record_topics=record_topics, listeners=1,
                               wait_for_start=True,
                               driver_parameters={"hold_at_sample": first_hold, **(driver_parameters or {})},
-                              stabilizer_parameters=stabilizer_parameters)
+                              # This runner publishes the scheduled references beside an orbit source:
+                              # then two nodes may (the stabilizer's reference_source names one).
+                              stabilizer_parameters={**({"reference_source": ""} if reference and orbit is not None
+                                                        else {}), **(stabilizer_parameters or {})})
         processes = definition.processes()
 
         def finished_before(k: int) -> bool:
@@ -240,11 +243,12 @@ def run_on_graph(controller_file: Path, n_samples: int, spin_hz: float = 0.0, se
             return ((k - 1) in heard.currents and (addon is None or k in heard.corrs)
                     and (orbit is None or k in heard.refs))
 
-        ref_pub = runner.node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
-        for k, value in sorted((reference or {}).items()):
-            msg = PositionReference(sample=int(k))
-            msg.positions = np.asarray(value, dtype=float)
-            ref_pub.publish(msg)
+        if reference:  # only then a publisher: with an orbit source it would be a stranger
+            ref_pub = runner.node.create_publisher(PositionReference, "/amb/reference", SAMPLE_QOS)
+            for k, value in sorted(reference.items()):
+                msg = PositionReference(sample=int(k))
+                msg.positions = np.asarray(value, dtype=float)
+                ref_pub.publish(msg)
         driver, stabilizer, extra = processes.driver, processes.stabilizer, processes.side
         # Every process starts at once; the driver holds sample 0 until this runner calls its
         # ~/start, once the stabilizer has the references and the runner's links are matched. The
