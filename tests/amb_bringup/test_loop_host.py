@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from test_target_graph import START_S, Target
+from test_target_graph import START_S, Target, replayed_currents
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -80,11 +80,11 @@ def test_a_run_of_the_loop_recorded_in_full_replays_like_a_simulated_one(control
     loop waits for before it starts, writes samples 0..n once and in order, and replayed in
     lockstep into a fresh stabilizer (the graph's replay) they give the recorded currents to
     round-off (1e-12 A), as a run of the graph on the target does (``test_target_graph``)."""
-    from amb_bringup.graph import GraphNode, amb_graph, loop_host
+    from amb_bringup.graph import GraphNode, loop_host
     from amb_driver.framework.bags import read_samples
     from amb_driver.framework.node_processes import NodeGraph
     from amb_driver.framework.qos import MONITOR_QOS
-    from amb_msgs.msg import BearingSensors, CoilCurrents
+    from amb_msgs.msg import BearingSensors
     from graph_probe import GraphProbe
 
     target = Target(tmp_path / "logs", "--start-on-answer")
@@ -110,17 +110,6 @@ def test_a_run_of_the_loop_recorded_in_full_replays_like_a_simulated_one(control
     recorded = read_samples(bag, "/amb/currents", ("currents",), expected=(0, n - 1))
     assert not recorded["missing"], recorded["missing"]
 
-    definition = amb_graph(controller_file, listeners=1, driver_parameters={"backend": "replay", "replay.bag": str(bag)})
-    probe = GraphProbe("test_loop_replay_probe")
-    again: dict[int, np.ndarray] = {}
-    probe.node.create_subscription(CoilCurrents, "/amb/currents",
-                                   lambda m: again.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
-    probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: None, MONITOR_QOS)
-    try:
-        replayed = definition.processes()
-        with NodeGraph(replayed.all, log_dir=tmp_path / "replay_logs", stop_last=definition.stop_last):
-            assert probe.spin_until(lambda: len(again) >= n, START_S), (len(again), replayed.driver.log_text())
-    finally:
-        probe.close()
+    again = replayed_currents(controller_file, bag, n, tmp_path / "replay_logs", "test_loop_replay_probe")
     assert sorted(again)[:n] == list(range(n))
     assert np.max(np.abs(np.array([again[k] for k in range(n)]) - recorded["currents"])) <= 1e-12

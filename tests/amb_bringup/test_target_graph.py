@@ -53,6 +53,28 @@ class Target:
         self.process.wait(timeout=10)
 
 
+def replayed_currents(controller_file, bag: Path, n: int, log_dir: Path, probe_name: str) -> dict:
+    """The currents a fresh stabilizer answers with when ``bag`` is replayed into it in lockstep
+    (the replay backend), by sample, once ``n`` samples have been answered."""
+    NodeGraph, GraphProbe = graph_env()
+    from amb_msgs.msg import BearingSensors, CoilCurrents
+    from amb_driver.framework.qos import MONITOR_QOS
+
+    definition = amb_graph(controller_file, listeners=1, driver_parameters={"backend": "replay", "replay.bag": str(bag)})
+    probe = GraphProbe(probe_name)
+    again: dict[int, np.ndarray] = {}
+    probe.node.create_subscription(CoilCurrents, "/amb/currents",
+                                   lambda m: again.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
+    probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: None, MONITOR_QOS)
+    try:
+        processes = definition.processes()
+        with NodeGraph(processes.all, log_dir=log_dir, stop_last=definition.stop_last):
+            assert probe.spin_until(lambda: len(again) >= n, START_S), (len(again), processes.driver.log_text())
+    finally:
+        probe.close()
+    return again
+
+
 def graph_env():
     from amb_driver.framework.node_processes import NodeGraph
     from graph_probe import GraphProbe
@@ -102,20 +124,7 @@ def test_the_reference_target_levitates_and_spins_at_200_hz_and_its_recording_re
     assert np.all(rms < 10e-6) and np.abs(x).max() < 50e-6, (rms, np.abs(x).max())
 
     # The replay: lockstep, the whole recording, into a fresh stabilizer; this test hears its currents.
-    from amb_msgs.msg import CoilCurrents
-
-    definition = amb_graph(controller_file, listeners=1, driver_parameters={"backend": "replay", "replay.bag": str(bag)})
-    probe = GraphProbe("test_target_replay_probe")
-    again: dict[int, np.ndarray] = {}
-    probe.node.create_subscription(CoilCurrents, "/amb/currents",
-                                   lambda m: again.setdefault(m.sample, np.array(m.currents)), MONITOR_QOS)
-    probe.node.create_subscription(BearingSensors, "/amb/sensors", lambda m: None, MONITOR_QOS)
-    try:
-        processes = definition.processes()
-        with NodeGraph(processes.all, log_dir=tmp_path / "replay_logs", stop_last=definition.stop_last):
-            assert probe.spin_until(lambda: len(again) == 1000, START_S), (len(again), processes.driver.log_text())
-    finally:
-        probe.close()
+    again = replayed_currents(controller_file, bag, 1000, tmp_path / "replay_logs", "test_target_replay_probe")
     recorded = read_samples(bag, "/amb/currents", ("currents",), expected=(0, 999))
     assert not recorded["missing"] and sorted(again) == list(range(1000))
     assert np.max(np.abs(np.array([again[k] for k in range(1000)]) - recorded["currents"])) <= 1e-12

@@ -383,6 +383,14 @@ LATE_COMMANDS = {
 }
 
 
+def spinning_with_a_fault(rig) -> Simulator:
+    """A simulator spinning at 100 Hz with V13's actuator at half gain: every kind of setting acts."""
+    s = Simulator(rig, seed=3)
+    s.set_spin(100.0, math.inf)
+    s.inject_fault(InjectedFault("actuator_gain", 0, "V13", gain=0.5))
+    return s
+
+
 @pytest.mark.parametrize("command", LATE_COMMANDS)
 def test_a_command_after_the_measurement_takes_effect_from_the_next_sample(rig, command):
     """The node graph's timeline delivers a command for sample 20 to the driver either before or
@@ -390,9 +398,7 @@ def test_a_command_after_the_measurement_takes_effect_from_the_next_sample(rig, 
     run, bit for bit (the graph's tables equal the offline ones). The offline runner gives it
     before sample 20 is measured."""
     def run(command_at: str) -> np.ndarray:
-        s = Simulator(rig, seed=3)
-        s.set_spin(100.0, math.inf)
-        s.inject_fault(InjectedFault("actuator_gain", 0, "V13", gain=0.5))
+        s = spinning_with_a_fault(rig)
         readings = []
         for k in range(40):
             if k == 20 and command_at == "before measuring 20":
@@ -417,9 +423,7 @@ def test_advance_then_step_is_step(rig, command):
     bit for bit, with a setting given between the two, and through a touchdown (sub-stepped
     contact), which the command of 3 A on W13 from sample 25 on causes."""
     def run(split: bool) -> np.ndarray:
-        s = Simulator(rig, seed=3)
-        s.set_spin(100.0, math.inf)
-        s.inject_fault(InjectedFault("actuator_gain", 0, "V13", gain=0.5))
+        s = spinning_with_a_fault(rig)
         readings = []
         for k in range(120):
             m = s.measure()

@@ -105,6 +105,9 @@ class PacedBackend(Protocol):
     def take_events(self) -> list[tuple[str, str]]:
         """The wire's fault events since the last call, as (class, detail)."""
 
+    def sample_waiting(self) -> bool:
+        """Whether a newer sample has come after the one read (an answer sent now is late)."""
+
 
 class DriverBackend(Protocol):
     """What the driver node drives (module docstring): sensors per sample, the command answering

@@ -34,6 +34,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from amb_driver.backends import DriverBackend, PacedBackend
 from amb_driver.framework.scheduling import RealtimeScheduling
 from amb_driver.simulator import SensorSample
 
@@ -55,16 +56,8 @@ class CorrectionStage(Protocol):
     def correct(self, sample: SensorSample, currents: np.ndarray) -> tuple[np.ndarray, str]: ...
 
 
-class PacedBackend(Protocol):
-    """A backend whose samples come at the rig's pace (``amb_driver.backends.PacedBackend``), with
-    ``sample_waiting``: whether a newer sample has come already."""
-
-    def start(self) -> None: ...
-    def next_sample(self, timeout_s: float) -> bool: ...
-    def read(self) -> SensorSample: ...
-    def write(self, currents: np.ndarray) -> None: ...
-    def write_safe(self) -> None: ...
-    def sample_waiting(self) -> bool: ...
+class LoopBackend(DriverBackend, PacedBackend, Protocol):
+    """What the loop drives: a driver backend (sensors, commands, the safe state) that is paced."""
 
 
 @dataclass
@@ -74,7 +67,6 @@ class LoopTiming:
     samples: int = 0
     overruns: int = 0
     worst_ns: int = 0
-    refused_commands: int = 0
     gc_pending: int = 0
     compute_ns: np.ndarray = field(default_factory=lambda: np.zeros(_TIMING_RING, dtype=np.int64))
 
@@ -108,7 +100,7 @@ class RealtimeLoop:
     """The loop thread's work (module docstring): ``run`` until ``stop`` is set or the backend has
     no sample within ``timeout_s`` ``max_silent`` times in a row (0: never give up)."""
 
-    def __init__(self, backend: PacedBackend, stabilizer: SampleStage, addon: CorrectionStage | None = None,
+    def __init__(self, backend: LoopBackend, stabilizer: SampleStage, addon: CorrectionStage | None = None,
                  publish_every: int = 10, scheduling: RealtimeScheduling | None = None,
                  timeout_s: float = 0.05, publish: Callable[["PublishedSample"], None] | None = None) -> None:
         if isinstance(publish_every, bool) or not isinstance(publish_every, int) or publish_every < 1:

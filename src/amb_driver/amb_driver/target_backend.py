@@ -288,7 +288,6 @@ class TargetBackend:
         self.link.send(currents, self._spin)
 
     def sample_waiting(self) -> bool:
-        """Whether a newer sample has come already (``realtime_loop``: the answer was late)."""
         return self.link.waiting()
 
     def write_safe(self) -> None:
