@@ -24,12 +24,15 @@ def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_it
     correction for k + 1), in order and without a gap; the rotor stays within 20 um of the centre
     (a levitated rig here is within a few um; the backup clearance is 225 um). ``amb_addon`` refuses
     an unknown mode naming the parameter and the choices, then switches off at a sample boundary:
-    the corrections say so from then on, and the rotor stays levitated."""
+    the corrections say so from then on, and the rotor stays levitated. Then ``amb_stabilizer``
+    takes a new controller (the same design, 20 samples of shadowing) from the loop's process: its
+    ``applied`` event names the first sample the new one answers, after the ``accepted`` one, and
+    the rotor stays levitated through the takeover."""
     from amb_bringup.graph import loop_host
     from amb_driver.framework.node_processes import NodeGraph
     from graph_probe import GraphProbe
-    from amb_msgs.msg import BearingSensors, CoilCurrents, ReferenceCorrection
-    from amb_driver.framework.qos import MONITOR_QOS
+    from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, ReferenceCorrection
+    from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
 
     target = Target(tmp_path / "logs", "--start-on-answer")
     controller, design = addon_file["controller"], addon_file["path"].with_name("addon_repetitive.npz")
@@ -46,6 +49,9 @@ def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_it
                                    lambda m: sources.__setitem__(m.sample, m.source), MONITOR_QOS)
     probe.node.create_subscription(ReferenceCorrection, "/amb/addon/correction",
                                    lambda m: corrections.__setitem__(m.sample, m.controller), MONITOR_QOS)
+    swaps: list[ControllerSwitch] = []
+    probe.node.create_subscription(ControllerSwitch, "/amb/switch",
+                                   lambda m: swaps.append(m) if m.node == "amb_stabilizer" else None, EVENT_QOS)
     try:
         with NodeGraph([loop], log_dir=tmp_path / "logs") as graph:
             assert probe.spin_until(lambda: len(sensors) >= 150, START_S), loop.log_text()
@@ -55,6 +61,11 @@ def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_it
             good = probe.set_parameters("/amb_addon", {"mode": "off"})
             assert good[0].successful, good[0].reason
             assert probe.spin_until(lambda: max(sensors) >= switched_after + 100, START_S), loop.log_text()
+            swap = probe.set_parameters("/amb_stabilizer", {"shadow_samples": 20, "controller_file": str(controller)})
+            assert swap[0].successful, swap[0].reason
+            assert probe.spin_until(lambda: any(m.event == "applied" for m in swaps), START_S), loop.log_text()
+            applied_at = next(m.sample for m in swaps if m.event == "applied")
+            assert probe.spin_until(lambda: max(sensors) >= applied_at + 100, START_S), loop.log_text()
             graph.check_alive()
             log = loop.log_text()
     finally:
@@ -73,6 +84,11 @@ def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_it
     assert modes[0] == "repetitive" and modes[-1] == "off"
     first_off = modes.index("off")
     assert set(modes[first_off:]) == {"off"}  # one switch, at a sample boundary
+    accepted = next(m.sample for m in swaps if m.event == "accepted")
+    # The loop takes the request at its next sample and shadows for 20: the takeover comes 20
+    # samples after it at the soonest (the request travels to the loop's process meanwhile).
+    assert applied_at >= accepted + 20, (accepted, applied_at)
+    assert max(sensors) >= applied_at + 100
 
 
 def test_a_run_of_the_loop_recorded_in_full_replays_like_a_simulated_one(controller_file, tmp_path):

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import sys
-import threading
 from typing import Any
 
 import rclpy
@@ -33,7 +32,6 @@ from rclpy.node import Node
 from amb_msgs.msg import BearingSensors, CoilCurrents, FaultStatus, ReferenceCorrection
 from amb_control.nodes.addon_node import AddonNode
 from amb_control.nodes.stabilizer_node import StabilizerNode
-from amb_driver.backends import BackendContext
 from amb_driver.errors import BackendError, SettingError
 from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
@@ -44,12 +42,12 @@ from amb_driver.framework.sample_inputs import sample_stamp
 from amb_driver.framework.scheduling import RealtimeScheduling
 from amb_driver.framework.wire import CommandEncoder, CorrectionEncoder, SensorsEncoder, header_bytes, stamped_header
 from amb_driver.nodes.driver_node import spin_parameter_specs
-from amb_driver.realtime_loop import PublishedSample, RealtimeLoop
+from amb_driver.realtime_loop import LoopTiming
 from amb_driver.rig import load_rig
-from amb_driver.target_backend import TARGET
+from amb_driver.target_backend import TARGET, checked_spin
+from amb_bringup.loop_process import LoopProcess, LoopProcessError, LoopSpec, SampleReport, sample_reports
 
 LOOP_NODE = "amb_loop"
-REPORT_PERIOD_S = 0.1   # how often the wire's faults and the loop's end are looked at
 
 LOOP_PARAMETERS = [
     ParameterSpec("rig_file", str, "", "rig YAML file; empty for the built-in spindle", runtime=False),
@@ -70,7 +68,7 @@ LOOP_PARAMETERS = [
 
 
 class LoopNode(Node):
-    """``amb_loop``: the loop thread and what it needs of ROS (module docstring)."""
+    """``amb_loop``: the loop's process and what it needs of ROS (module docstring)."""
 
     def __init__(self) -> None:
         super().__init__(LOOP_NODE)
@@ -83,17 +81,17 @@ class LoopNode(Node):
         cpu = params["cpu_affinity"]
         try:
             scheduling = RealtimeScheduling(params["rt_priority"], () if cpu < 0 else (cpu,))
-            self.backend = TARGET.open(BackendContext(self.rig), {k: v for k, v in params.items() if k.startswith('target.')})
+            spin = checked_spin(self.rig, params["spin_setpoint_hz"], math.inf) if params["spin_setpoint_hz"] else None
         except (SettingError, BackendError) as err:
             raise StartupParameterError(str(err)) from err
-        self.backend.link.poll = params["rt_poll"]
-        if params["spin_setpoint_hz"]:
-            self.backend.set_spin(params["spin_setpoint_hz"], math.inf)
         self.stabilizer = StabilizerNode(hosted=True)
         self.addon = AddonNode(hosted=True)
         self.Ts = self.rig.Ts
-        self.loop = RealtimeLoop(self.backend, self.stabilizer, self.addon, publish_every=params["publish_every"],
-                                 scheduling=scheduling, timeout_s=0.02, publish=self._publish_sample)
+        self.timing = LoopTiming()   # the loop's, as its figures report it
+        self.figures: dict[str, Any] = {}
+        self.scheduling = ""
+        self.last_sample = -1
+        self.error = ""
         self._sensors_wire = SensorsEncoder()
         self._command_wire = CommandEncoder()
         self._correction_wire = CorrectionEncoder()
@@ -104,29 +102,32 @@ class LoopNode(Node):
                                                        SAMPLE_QOS)
         self.pub_fault = create_counted_publisher(self, FaultStatus, "/amb/fault", EVENT_QOS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(REPORT_PERIOD_S, self._report, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "real-time loop", self._health)
-        self._stop = threading.Event()
-        self._started = threading.Event()
-        self._reported_error = False
         self._touchdown_reported = False
-        self._thread = threading.Thread(target=self.loop.run, args=(self._stop, self._started),
-                                        name="amb_loop", daemon=True)
+        self._stopping = False
         self._publish_every = params["publish_every"]
         self._wait_for_subscribers = params["wait_for_subscribers"]
+        spec = LoopSpec(rig_file=params["rig_file"], target={k: v for k, v in params.items() if k.startswith("target.")},
+                        publish_every=params["publish_every"], scheduling=scheduling, poll=params["rt_poll"], spin=spin,
+                        controller=self.stabilizer.transfer.live, fade_samples=self.addon.handover.fade_samples,
+                        addon_mode=self.addon.mode)
+        try:
+            self.process = LoopProcess(spec, self._on_report)
+        except LoopProcessError as err:
+            raise StartupParameterError(str(err)) from err
+        self.description = self.process.description
+        self.stabilizer.loop = self.addon.loop = self.process
+        self.process.start_reading()
         self._start_timer = self.create_timer(0.05, self._start_when_ready, clock=self._steady)
 
     def _start_when_ready(self) -> None:
-        """Start the loop thread once the executor runs, the add-on's pairing is judged (its
-        start-up traffic is over) and ``wait_for_subscribers`` are matched: a target holds its first
-        sample until it is answered."""
+        """Start the loop once the executor runs, the add-on's pairing is judged (its start-up
+        traffic is over) and ``wait_for_subscribers`` are matched: a target holds its first sample
+        until it is answered."""
         if self.addon.pairing == "waiting" or self.pub_sensors.get_subscription_count() < self._wait_for_subscribers:
             return
         self._start_timer.cancel()
-        self._thread.start()
-        self._started.wait(5.0)
-        self.get_logger().info(f"real-time loop on {self.backend.description}: {self.loop.figures()['scheduling']}; "
-                               f"publishing one sample in {self._publish_every}")
+        self.process.send("start")
 
     def hosted_nodes(self) -> list[Node]:
         return [self.stabilizer, self.addon]
@@ -135,15 +136,53 @@ class LoopNode(Node):
         setpoint = changes.get("spin_setpoint_hz", self.get_parameter("spin_setpoint_hz").value)
         ramp = changes.get("spin_ramp_hz_per_s", self.get_parameter("spin_ramp_hz_per_s").value)
         try:
-            self.backend.set_spin(setpoint, ramp)
+            self.process.send("spin", *checked_spin(self.rig, setpoint, ramp))
         except BackendError as err:
             raise ValueError(str(err)) from err
 
-    def _publish_sample(self, p: PublishedSample) -> None:
-        """One decimated sample on the topics, from the loop's thread (``RealtimeLoop``)."""
+    # --- the loop's reports (``amb_bringup.loop_process``), on the handle's reading thread ------
+
+    def _on_report(self, report: tuple) -> None:
+        kind = report[0]
+        if kind == "samples":
+            for sample in sample_reports(report[1], report[2]):
+                self._publish_sample(sample)
+        elif kind == "switched":
+            self.stabilizer.loop_switched(report[1])
+        elif kind == "applied":
+            self.addon.loop_applied(report[1], report[2])
+        elif kind == "figures":
+            self._take_figures(report[1])
+        elif kind == "started":
+            self.scheduling = report[1]
+            self.get_logger().info(f"real-time loop on {self.description} in its own process (pid "
+                                   f"{self.process.proc.pid}): {self.scheduling}; publishing one sample in "
+                                   f"{self._publish_every}")
+        elif kind == "stopped" and report[1]:
+            self.error = report[1]
+            self.get_logger().error(f"the loop stopped: {self.error}; the target holds bias only")
+            self._fault("loop_stopped", self.error, FaultStatus.FAULT)
+        elif kind == "ended" and not self._stopping and not self.error:
+            self.error = f"the loop's process ended (exit code {report[1]})"
+            self.get_logger().error(f"{self.error}; the target holds bias only")
+            self._fault("loop_stopped", self.error, FaultStatus.FAULT)
+
+    def _take_figures(self, f: dict[str, Any]) -> None:
+        self.timing.merge(f["compute_ns"], f["overruns"], f["gc_pending"])
+        self.figures = f
+        self.last_sample = max(self.last_sample, f["last_sample"])
+        self.stabilizer.loop_report(f)
+        self.addon.loop_report(f)
+        for kind, detail in f["events"]:
+            level = FaultStatus.FAULT if kind in ("silent", "restart") else FaultStatus.WARN
+            self._fault(f"wire_{kind}", detail, level)
+
+    def _publish_sample(self, p: SampleReport) -> None:
+        """One decimated sample on the topics."""
         if not rclpy.ok():
             return  # shutting down
         s = p.sample
+        self.last_sample = s.k
         sec, nanosec = sample_stamp(s.k, self.Ts)
         raw = self._sensors_wire.pack(sec, nanosec, s.k, s.positions, s.tip, float(s.encoder_angle),
                                       float(s.spin_hz), s.housing_accel, s.tip_force, bool(s.touchdown),
@@ -158,42 +197,28 @@ class LoopNode(Node):
             self.get_logger().error(f"touchdown: the rotor touched a backup bearing (by sample {s.k})")
             self._fault("touchdown", f"the rotor touched a backup bearing by sample {s.k}", FaultStatus.FAULT)
 
-    def _report(self) -> None:
-        """The wire's faults on /amb/fault, and the loop's end if it ended."""
-        for kind, detail in self.backend.take_events():
-            level = FaultStatus.FAULT if kind in ("silent", "restart") else FaultStatus.WARN
-            self._fault(f"wire_{kind}", detail, level)
-        if self.loop.error is not None and not self._reported_error:
-            self._reported_error = True
-            err = self.loop.error
-            self.get_logger().error(f"the loop stopped: {type(err).__name__}: {err}; the target holds bias only")
-            self._fault("loop_stopped", f"{type(err).__name__}: {err}", FaultStatus.FAULT)
-
     def _fault(self, code: str, detail: str, level: int) -> None:
-        k = max(self.loop.last_sample, 0)
+        k = max(self.last_sample, 0)
         msg = FaultStatus(sample=k, level=level, code=code, source=self.get_name(), detail=detail)
         msg.header.stamp.sec, msg.header.stamp.nanosec = sample_stamp(k, self.Ts)
         self.pub_fault.publish(msg)
 
     def _health(self) -> Health:
-        f = self.loop.figures()
+        f = self.timing.figures([self.scheduling])
         c = f["compute_us"]
-        level = ERROR if self.loop.error is not None else WARN if f["overruns"] else OK
-        message = (f"sample {self.loop.last_sample}: compute median {c['median']:.1f} us, worst {c['worst']:.1f} us; "
+        level = ERROR if self.error else WARN if f["overruns"] or self.figures.get("dropped_samples") else OK
+        message = (f"sample {self.last_sample}: compute median {c['median']:.1f} us, worst {c['worst']:.1f} us; "
                    f"{f['overruns']} overruns")
         return Health(level, message, {
             "samples": f["samples"], "overruns": f["overruns"], "compute_us_median": c["median"],
             "compute_us_p99": c["p99"], "compute_us_p999": c["p999"], "compute_us_worst": c["worst"],
-            "gc_pending": f["gc_pending"], "scheduling": f["scheduling"],
-            **self.backend.health()})
+            "gc_pending": f["gc_pending"], "scheduling": f["scheduling"], "loop_pid": self.process.proc.pid,
+            "dropped_samples": self.figures.get("dropped_samples", 0), **self.figures.get("backend", {})})
 
     def stop_loop(self) -> None:
-        """End the loop thread (the target falls back to bias by its contract) and close the wire."""
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        self._report()
-        self.backend.close()
+        """End the loop's process (the target falls back to bias by its contract)."""
+        self._stopping = True
+        self.process.stop()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,6 +13,8 @@ import numpy as np
 
 from amb_control.errors import DesignError
 from amb_control.internal_model import InternalModel
+from amb_driver.closed_loop import LoopSample
+from amb_driver.framework.sample_inputs import SampleAlignedInput
 
 if TYPE_CHECKING:
     import control
@@ -159,3 +161,32 @@ class AddonHandover:
                 c += weight * buf
             self._fading = [item for item in self._fading if item[1] < n]
         return c
+
+
+class AddonCore:
+    """The add-on's work for one sample wherever it runs (the lockstep node, the real-time loop's
+    process): c_{k+1} from y_k, r_k (matched to k by index) and u_k through the handover, zero
+    while nothing is live or fading; a non-finite measurement holds the last correction
+    (``refused`` is set for the caller to report) and never reaches an add-on's state."""
+
+    def __init__(self, fade_samples: int, width: int = 4) -> None:
+        self.handover = AddonHandover(None, fade_samples)
+        self.reference = SampleAlignedInput(width)
+        self.c = np.zeros(width)
+        self.refused = False
+        self.refused_count = 0
+        self._zero = np.zeros(width)
+
+    def correct(self, k: int, s, currents) -> np.ndarray:
+        """c_{k+1} for sample k (``s``: a sensor sample with ``positions``, ``encoder_angle``,
+        ``spin_hz`` and ``injection_hz``) and u_k; the array is reused each sample."""
+        self.refused = False
+        handover = self.handover
+        if handover.active is None and not handover.fading:
+            return self._zero
+        y = np.asarray(s.positions, dtype=float)
+        if not np.isfinite(y).all():
+            self.refused, self.refused_count = True, self.refused_count + 1
+            return self.c
+        sample = LoopSample(k, s.encoder_angle, s.spin_hz, currents, s.injection_hz)
+        return handover.step(y, self.reference.at(k), out=self.c, sample=sample)

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from amb_control.errors import DesignError
+from amb_control.state_views import StateViews
 
 TWO_PI = 2.0 * math.pi
 OBJECTIVES = ("u", "y")
@@ -218,7 +219,7 @@ def gradient_map(grid: TransferGrid, settings: AfcSettings, freqs_hz, Ts: float)
     return grid.gradient_at(freqs_hz, settings.coupling) * (settings.gain * Ts)
 
 
-class AdaptiveFeedforward:
+class AdaptiveFeedforward(StateViews):
     """Runs the AFC of eq. 5.11-5.13 (discretized by eq. 5.21) one sample per ``step()``.
 
     ``step(y_k, r_k, sample=...)`` takes sample k's encoder angle and spin and, for ``e = u``, the
@@ -241,9 +242,9 @@ class AdaptiveFeedforward:
         self._rot = np.zeros((m, 1), complex)   # e^{-j h theta_k}
         self._ahead = np.zeros(m, complex)      # e^{+j h theta_{k+1}}
         self._step_re = np.zeros(2 * m * p)     # mu Ts T^H e, real and imaginary parts interleaved
-        self._step = self._step_re.view(complex).reshape(m, p)
         self._c = np.zeros(p, complex)
-        self._c_re = self._c.real
+        self._shape = (m, p)
+        self._make_views()
         self._advance = TWO_PI * self.Ts
         self.weights = np.zeros((m, p), complex)
         self._spin = math.nan            # the spin of the cached map
@@ -252,11 +253,16 @@ class AdaptiveFeedforward:
         self._M = np.zeros((2 * m * p, p))
         self._node_key: tuple = ()
         self._n_nodes, self._grid_step = len(grid.values), grid.step_hz
-        self._shape = (m, p)
         self._lo, self._hi = settings.band_hz
         self._use_u = settings.objective == "u"
         self._e = np.zeros(p)
         self.held_samples = 0            # samples outside the band (weights held)
+
+    _VIEWS = ("_step", "_c_re")
+
+    def _make_views(self) -> None:
+        self._step = self._step_re.view(complex).reshape(self._shape)
+        self._c_re = self._c.real
 
     def reset(self) -> None:
         self.weights[:] = 0.0

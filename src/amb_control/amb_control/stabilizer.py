@@ -19,6 +19,8 @@ import numpy as np
 from amb_control.analysis import closed_loop_spectral_radius, feedback_matrices_from_2dof
 from amb_control.controller_file import ControllerFile, load_controller
 from amb_control.errors import ControllerFileError, ControllerStateError
+from amb_control.state_views import StateViews
+from amb_driver.framework.sample_inputs import SampleAlignedInput
 from amb_ident.model_file import SystemMatrices
 
 if TYPE_CHECKING:
@@ -115,7 +117,7 @@ class LQGiState:
     saturated: bool = False
 
 
-class LQGiController:
+class LQGiController(StateViews):
     """Runs the LQGi of eq. 2.33, one ``step()`` per sample.
 
     Timing (eq. 2.33 exactly): ``step(y_k, r_k)`` first forms ``u_k = -K [x_hat_k; z_k; w_k]``
@@ -157,16 +159,19 @@ class LQGiController:
         self._limit = np.asarray(cf.current_limit_a, float).copy()
         self._v = np.zeros(n + p2)  # [x_k; y_k; r_k - y_k]; x_k lives in the first n entries
         self._out = np.zeros(n + m)  # [x_{k+1}; u_k]
-        self._x = self._v[:n]
-        self._y = self._v[n : n + p]
-        self._e = self._v[n + p :]
-        self._x_next = self._out[:n]
-        self._u = self._out[n:]
-        self._z_next = self._out[n_p : n_p + n_i]
-        self._hi = self._limit
+        self._make_views()
         self._lo = -self._limit
         self.saturated = False
         self.saturated_samples = 0
+
+    _VIEWS = ("_x", "_y", "_e", "_x_next", "_u", "_z_next", "_hi")
+
+    def _make_views(self) -> None:
+        n, p = self._n, self._p
+        n_p, n_i, _ = self._sizes
+        self._x, self._y, self._e = self._v[:n], self._v[n : n + p], self._v[n + p :]
+        self._x_next, self._u, self._z_next = self._out[:n], self._out[n:], self._out[n_p : n_p + n_i]
+        self._hi = self._limit
 
     # ---- construction
     @classmethod
@@ -320,3 +325,41 @@ class BumplessTransfer:
                 pending.match_output(self.live.output())
                 self.live, self.pending, self.switched = pending, None, True
         return u
+
+
+class StabilizerCore:
+    """The stabilizer's work for one sample wherever it runs (the lockstep node, the real-time loop's
+    process): u_k from y_k and r_k + c_k + x_k (eq. 2.33 through ``BumplessTransfer``), the
+    reference and the excitation matched to k by index. A non-finite measurement or correction is
+    never fed to the observer: the last command is held (``refused`` says which, for the caller to
+    report) or the correction taken as zero."""
+
+    def __init__(self, controller: LQGiController) -> None:
+        p = controller._p
+        self.transfer = BumplessTransfer(controller)
+        self.reference = SampleAlignedInput(p)
+        self.excitation = SampleAlignedInput(p)
+        self.u = np.zeros(p)
+        self.refused = ""            # what the sample just answered refused: "", "sensor" or "correction"
+        self.refused_count = 0
+        self._y = np.zeros(p)
+        self._r = np.zeros(p)
+        self._zero = np.zeros(p)
+
+    def answer(self, k: int, positions, correction: np.ndarray) -> np.ndarray:
+        """u_k (the array ``self.u``, reused each sample); ``transfer.switched`` after it says that
+        the next sample is the new controller's first."""
+        self.refused = ""
+        self.transfer.switched = False
+        y = self._y
+        y[:] = positions
+        if not np.isfinite(y).all():
+            self.refused, self.refused_count = "sensor", self.refused_count + 1
+            return self.u  # the last command, held
+        if not np.isfinite(correction).all():
+            self.refused, self.refused_count = "correction", self.refused_count + 1
+            correction = self._zero
+        r = self._r
+        np.add(self.reference.at(k), correction, out=r)
+        r += self.excitation.at(k)
+        return self.transfer.step(y, r, out=self.u)

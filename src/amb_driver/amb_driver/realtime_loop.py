@@ -76,6 +76,27 @@ class LoopTiming:
         if ns > self.worst_ns:
             self.worst_ns = ns
 
+    def since(self, samples: int) -> np.ndarray:
+        """The compute times recorded after the first ``samples`` (as many as the ring still holds)."""
+        first = max(samples, self.samples - _TIMING_RING)
+        return self.compute_ns[np.arange(first, self.samples) % _TIMING_RING]
+
+    def merge(self, compute_ns: np.ndarray, overruns: int, gc_pending: int) -> None:
+        """Another process's loop figures: its new compute times (``since``) and its totals."""
+        n = len(compute_ns)
+        if n:
+            self.compute_ns[np.arange(self.samples, self.samples + n) % _TIMING_RING] = compute_ns
+            self.samples += n
+            self.worst_ns = max(self.worst_ns, int(compute_ns.max()))
+        self.overruns, self.gc_pending = overruns, gc_pending
+
+    def figures(self, scheduling: list[str]) -> dict[str, Any]:
+        """The timing for the diagnostics and the bench."""
+        return {"samples": self.samples, "overruns": self.overruns,
+                "overrun_fraction": self.overruns / self.samples if self.samples else float("nan"),
+                "compute_us": self.percentiles_us(), "gc_pending": self.gc_pending,
+                "scheduling": "; ".join(scheduling)}
+
     def percentiles_us(self) -> dict[str, float]:
         """Median, 99th and 99.9th percentile of the recent compute times and the worst ever, us."""
         recent = self.compute_ns[:min(self.samples, _TIMING_RING)] * 1e-3
@@ -162,9 +183,5 @@ class RealtimeLoop:
             sys.setswitchinterval(previous_interval)
 
     def figures(self) -> dict[str, Any]:
-        """The timing for the diagnostics and the bench."""
-        t = self.timing
-        return {"samples": t.samples, "overruns": t.overruns,
-                "overrun_fraction": t.overruns / t.samples if t.samples else float("nan"),
-                "compute_us": t.percentiles_us(), "gc_pending": t.gc_pending,
-                "scheduling": "; ".join(self.scheduling_report)}
+        """The timing for the diagnostics and the bench (``LoopTiming.figures``)."""
+        return self.timing.figures(self.scheduling_report)

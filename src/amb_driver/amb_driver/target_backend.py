@@ -294,12 +294,7 @@ class TargetBackend:
         self.link.send((0.0, 0.0, 0.0, 0.0), self._spin)
 
     def set_spin(self, setpoint_hz: float, ramp_hz_per_s: float) -> None:
-        sp = check_number(setpoint_hz, "spin.setpoint_hz", {"lo": 0.0, "hi": self.rig.spin.max_speed_hz, "unit": "Hz"},
-                          error=BackendError)
-        ramp = ramp_hz_per_s if ramp_hz_per_s == math.inf else check_number(
-            ramp_hz_per_s, "spin.ramp_hz_per_s", {"lo": 0.0, "lo_open": True, "hi": 1e6, "unit": "Hz/s"},
-            error=BackendError)
-        self._spin = (sp, ramp)
+        self._spin = checked_spin(self.rig, setpoint_hz, ramp_hz_per_s)
 
     def take_events(self) -> list[tuple[str, str]]:
         return self.link.take_events()
@@ -317,6 +312,17 @@ class TargetBackend:
 
     def close(self) -> None:
         self.link.close()
+
+
+def checked_spin(rig: Rig, setpoint_hz: float, ramp_hz_per_s: float) -> tuple[float, float]:
+    """The spin drive's (setpoint Hz, ramp Hz/s) for the target's commands; BackendError naming the
+    field and its range when out of it (an infinite ramp: at once)."""
+    sp = check_number(setpoint_hz, "spin.setpoint_hz", {"lo": 0.0, "hi": rig.spin.max_speed_hz, "unit": "Hz"},
+                      error=BackendError)
+    ramp = ramp_hz_per_s if ramp_hz_per_s == math.inf else check_number(
+        ramp_hz_per_s, "spin.ramp_hz_per_s", {"lo": 0.0, "lo_open": True, "hi": 1e6, "unit": "Hz/s"},
+        error=BackendError)
+    return sp, ramp
 
 
 def _address(values: Mapping[str, Any], name: str) -> str:

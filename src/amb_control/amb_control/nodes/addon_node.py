@@ -64,11 +64,14 @@ the offline loop sees; after ``input_timeout_s`` (counted once the reference sou
 all) it goes on with the held reference and stops waiting until the source is back in step. Its timeout is below the
 stabilizer's, so a dead reference source does not make the stabilizer give up on the add-on too.
 
-Hosted by the in-process real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does
-not read /amb/sensors or /amb/currents nor publish /amb/addon/correction: the loop calls ``correct``
-with sample k and u_k once u_k is out, and takes c_{k+1} in memory. Parameters, pairing, events and
-diagnostics are the same; what the executor's thread changes reaches the loop's thread at a sample
-boundary (``_lock``), and a design is loaded and checked outside it.
+Hosted by the real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does not read
+/amb/sensors or /amb/currents nor publish /amb/addon/correction: the same ``AddonCore`` runs in the
+loop's own process (``amb_bringup.loop_process``), which computes c_{k+1} from sample k and u_k once
+u_k is out. Parameters, pairing, events and diagnostics are the same: a design is loaded, checked
+and paired here, and what a sample boundary would take (a switch, a retune, going live) is taken
+at once and sent to the loop as handover operations; the loop applies them at its next boundary
+and reports that sample (``loop_applied``), from which the events are published. The hosted node
+does not publish /amb/addon/estimates.
 """
 
 from __future__ import annotations
@@ -86,7 +89,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, PositionReference, ReferenceCorrection
 from amb_control.addon_file import AddonFileError, require_controller_pairing
-from amb_control.addon_runtime import AddonHandover
+from amb_control.addon_runtime import AddonCore, AddonHandover
 from amb_control.addons.plugin import AddonPlugin, AddonRuntime
 from amb_control.addons.registry import OFF, addon_kinds, addon_plugin, addon_plugins
 from amb_control.errors import AddonPluginError, AmbControlError
@@ -97,7 +100,6 @@ from amb_driver.framework.executor import run_node
 from amb_driver.framework.lockstep_gate import GatedInput, LockstepGate, Released
 from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS, SAMPLE_QOS
 from amb_driver.framework.ros_parameters import StartupParameterError, declare_specs
-from amb_driver.closed_loop import LoopSample
 from amb_driver.framework.wire import (CorrectionEncoder, decode_or_report, stamped_header, unpack_currents,
                                        unpack_reference, unpack_sensor_sample)
 from amb_driver.framework.parameter_spec import ParameterSpec
@@ -167,8 +169,12 @@ class AddonNode(Node):
     def __init__(self, hosted: bool = False) -> None:
         super().__init__("amb_addon")
         self.hosted = hosted
-        # The loop's thread (hosted) and the executor's share the handover and the pairing.
+        # The executor's thread and the host's loop reader share the handover and the pairing.
         self._lock = threading.RLock()
+        self.loop = None  # hosted: the loop process the host attaches (``send``), where the core runs
+        self._ops: list[tuple] = []       # hosted: handover operations not sent yet
+        self._awaiting: dict[int, tuple] = {}   # hosted: sent boundaries by tag, until the loop reports them
+        self._tag = 0
         try:
             specs = addon_parameters()
         except AddonPluginError as err:  # a registered plug-in that does not load: say which
@@ -192,13 +198,13 @@ class AddonNode(Node):
         self._pending: tuple[AddonConfig, SwitchRequest] | None = None  # at the next sample boundary
         self._pending_retune: tuple[dict[str, Any], SwitchRequest] | None = None   # likewise, in place
         # Nothing is live before its pairing is proven (module docstring): the handover starts empty.
-        self.handover = AddonHandover(None, max(1, int(round(params["fade_s"] / self.Ts))))
+        self.core = AddonCore(max(1, int(round(params["fade_s"] / self.Ts))), len(AXES))
         self.pairing, self.pairing_reason = "off", ""
         self._pairing_since = 0          # steady ns when the wait for the stabilizer began
         self._go_live = False            # paired: the config's add-on starts at the next sample
         self.live_from = -1              # the first sample whose correction came from the live add-on
         n = len(AXES)
-        self.reference = SampleAlignedInput(n)
+        self.reference = self.core.reference
         self.currents = SampleAlignedInput(n)
         # Samples wait here for r_k (and, for a kind that reads it, u_k), and the first one for the
         # pairing (paused meanwhile).
@@ -210,13 +216,12 @@ class AddonNode(Node):
         self.last_k = -1
         self.processed = 0
         self.refused_inputs = 0
+        self.loop_refused = 0             # hosted: non-finite samples the loop's core refused
         self.late_references = 0
         self.stale_samples = 0
         self.refused_parameter_changes = 0
         self._reported = (0, 0)  # late references, refused inputs at the last diagnostics report
         self.switches: list[tuple[int, str]] = []
-        self._c = np.zeros(n)
-        self._zero = np.zeros(n)
         self.pub = create_counted_publisher(self, ReferenceCorrection, "/amb/addon/correction", SAMPLE_QOS)
         self._estimates_pub = create_counted_publisher(self, Float64MultiArray, ESTIMATES_TOPIC, SAMPLE_QOS)
         self._wire = CorrectionEncoder()  # published serialized (amb_driver/framework/wire.py)
@@ -232,6 +237,11 @@ class AddonNode(Node):
             {"mode": self.config.mode, "design_file": self.config.design_file}), self.config.active,
             self.config.sha256)
         self._hold_for_pairing()
+
+    @property
+    def handover(self) -> AddonHandover:
+        """What is live and fading (hosted: as sent to the loop, which runs its own copies)."""
+        return self.core.handover
 
     @property
     def mode(self) -> str:
@@ -310,12 +320,13 @@ class AddonNode(Node):
         elif state == "rejected":
             self._refuse_pairing(reason)
         self._pause_for_pairing()
+        self._forward()
 
     def _refuse_pairing(self, reason: str) -> None:
         """Hold the add-on at zero for good (until asked again) and report why on /amb/switch."""
         self._go_live = False
         if self.handover.active is not None:
-            self.handover.switch(None)  # fades out from the next sample
+            self._switch_handover(None)  # fades out from the next sample
         self.get_logger().error(f"{self.config.active} held at zero: {reason}")
         self.events.publish("rejected", self.last_k, SwitchRequest.of(
             {"mode": self.mode, "design_file": self.design_file}, {}), OFF, "", reason=reason)
@@ -346,6 +357,7 @@ class AddonNode(Node):
             self.pairing_timeout_s = changes["pairing_timeout_s"]
         if "fade_s" in changes:
             self.handover.fade_samples = max(1, int(round(changes["fade_s"] / self.Ts)))
+            self._hosted_op("fade", self.handover.fade_samples)
         if "reference_lockstep" in changes:
             reference.lockstep = reference.waiting = changes["reference_lockstep"]
         if in_place is not None:
@@ -357,6 +369,7 @@ class AddonNode(Node):
             self._pending = pending
             self._gate_currents()
             self.events.publish("accepted", self.last_k, pending[1], self.config.active, self.config.sha256)
+        self._forward()
 
     def _in_place(self, changes: dict[str, Any], values: dict[str, Any]) -> dict[str, Any] | None:
         """The running kind's values when ``changes`` are only settings its runtime takes in place
@@ -413,6 +426,7 @@ class AddonNode(Node):
                                    "controller cannot be checked; set mode again once the stabilizer runs")
             self._refuse_pairing(self.pairing_reason)
             self._pause_for_pairing()
+            self._forward()
 
     # --- per sample -----------------------------------------------------------------------------
 
@@ -470,70 +484,102 @@ class AddonNode(Node):
                                         "value", throttle_duration_sec=1.0)
             self._process(r.sample, r.payload)
 
-    def correct(self, sample, currents: np.ndarray) -> tuple[np.ndarray, str]:
-        """c_{k+1} from sample k (``simulator.SensorSample``) and u_k, and the mode it came from, for
-        the hosting loop (``amb_driver.realtime_loop.CorrectionStage``); the array is reused."""
-        with self._lock:
-            c, after = self._correction(sample.k, sample, currents)
-            self._processed(sample.k, *after)
-        return c, self.mode
-
     def _process(self, k: int, s) -> None:
-        c, after = self._correction(k, s, self.currents.at(k))
+        after = self._take_boundary()
+        c = self.core.correct(k, s, self.currents.at(k))
+        if self.core.refused:
+            self.refused_inputs += 1
+            self.get_logger().error(f"sample {k}: non-finite sensor values; holding the correction",
+                                    throttle_duration_sec=1.0)
         header = stamped_header(*sample_stamp(k + 1, self.Ts))
         self.pub.publish(self._wire.pack(header, k + 1, c, self.mode))
         if k % ESTIMATES_EVERY == 0:
             self._publish_estimates(k + 1)
-        self._processed(k, *after)
+        self.last_k = k
+        self.processed += 1
+        self._boundary_done(k, *after)
 
-    def _correction(self, k: int, s, currents) -> tuple[np.ndarray, tuple]:
-        """c_{k+1} of the add-on live at this sample boundary (a pending switch or retune taken
-        first), and what ``_processed`` reports after it has gone out."""
-        y = np.array(s.positions, dtype=float)
+    def _take_boundary(self) -> tuple:
+        """What this sample boundary takes (a pending retune or switch first, then going live once
+        paired), applied to the handover; returns what ``_boundary_done`` reports once the boundary's
+        sample is known."""
         retuned = self._pending_retune
         if retuned is not None:   # in place, at this sample boundary: the same runtime goes on
             self._pending_retune = None
+            if self.handover.active is self.config.addon:
+                self._hosted_op("retune", retuned[0])
             self.config.addon.retune(retuned[0])
             self.config = replace(self.config, values=retuned[0])
         switched, state = self._pending, ""
         if switched is not None:
             self.config, self._pending = switched[0], None
             self._gate_currents()
-            self.switches.append((k, self.mode))
-            self.handover.switch(None)  # the outgoing add-on fades out; the incoming one is judged
+            self._switch_handover(None)  # the outgoing add-on fades out; the incoming one is judged
             self.pairing = "off"
             state, _ = self._pairing_of(self.config)
             self._go_live = state == "paired"
-        if self._go_live:  # proven paired: from rest at this sample boundary
+        went_live = self._go_live
+        if went_live:  # proven paired: from rest at this sample boundary
             self._go_live = False
-            self.handover.switch(self.config.addon)
-            self.live_from = k + 1
+            self._switch_handover(self.config.addon)
             self.pairing, self.pairing_reason = "paired", ""
+        return retuned, switched, state, went_live
+
+    def _switch_handover(self, runtime: AddonRuntime | None) -> None:
+        self.handover.switch(runtime)
+        self._hosted_op("switch", runtime)
+
+    def _hosted_op(self, *op) -> None:
+        """Hosted: a handover operation for the loop's copy, sent by the next ``_forward``."""
+        if self.loop is not None:
+            self._ops.append(op)
+
+    def _boundary_done(self, k: int, retuned, switched, state: str, went_live: bool) -> None:
+        """The events of the boundary at sample k (c_{k+1} the first from what it took), after its
+        correction has gone out."""
+        if switched is not None:
+            self.switches.append((k, switched[0].mode))
+        if went_live:
+            self.live_from = k + 1
             if switched is None:
                 self.get_logger().info(f"{self.config.active} paired with {STABILIZER_NODE}'s controller "
                                        f"{self._stabilizer[0]}: live from sample {k + 1}")
-        if self.handover.active is None and not self.handover.fading:
-            c = self._zero
-        elif not np.all(np.isfinite(y)):
-            self.refused_inputs += 1
-            self.get_logger().error(f"sample {k}: non-finite sensor values; holding the correction",
-                                    throttle_duration_sec=1.0)
-            c = self._c
-        else:
-            sample = LoopSample(k, s.encoder_angle, s.spin_hz, currents, s.injection_hz)
-            c = self.handover.step(y, self.reference.at(k), out=self._c, sample=sample)
-        return c, (retuned, switched, state)
-
-    def _processed(self, k: int, retuned, switched, state: str) -> None:
-        """Sample k's bookkeeping and events, after its correction has gone out."""
-        self.last_k = k
-        self.processed += 1
         if retuned is not None:
             self.events.publish("applied", k + 1, retuned[1], self.config.active, self.config.sha256)
         if switched is not None:  # after the correction: the events are not on the loop's path
             self.events.publish("applied", k + 1, switched[1], self.config.active, self.config.sha256)
             if state in ("waiting", "rejected"):
                 self._hold_for_pairing()  # starts the wait, or reports the refusal
+
+    # --- hosted by the real-time loop -----------------------------------------------------------
+
+    def _forward(self) -> None:
+        """Hosted: what the next boundary would take is taken now and sent to the loop with the
+        handover operations so far (module docstring); nothing without a loop."""
+        if self.loop is None:
+            return
+        after = self._take_boundary() if self._pending is not None or self._pending_retune is not None \
+            or self._go_live else None
+        if not self._ops and after is None:
+            return
+        ops, self._ops = self._ops, []
+        self._tag += 1
+        if after is not None:
+            self._awaiting[self._tag] = after
+        self.loop.send("addon", self._tag, ops, self.mode)
+
+    def loop_applied(self, tag: int, k: int) -> None:
+        """Hosted: the loop applied the operations sent as ``tag`` at the boundary of sample k."""
+        with self._lock:
+            after = self._awaiting.pop(tag, None)
+            if after is not None:
+                self._boundary_done(k, *after)
+
+    def loop_report(self, figures: dict[str, Any]) -> None:
+        """Hosted: the loop core's counts (about every 0.1 s)."""
+        with self._lock:
+            self.processed, self.last_k = figures["corrected"], figures["last_sample"]
+            self.loop_refused = figures["addon_refused"]
 
     def _publish_estimates(self, k: int) -> None:
         """The running add-on's estimates (``AddonRuntime.estimates``: the adaptive internal
@@ -550,7 +596,7 @@ class AddonNode(Node):
     # --- health ---------------------------------------------------------------------------------
 
     def _health(self) -> Health:
-        counts = (self.late_references, self.refused_inputs)
+        counts = (self.late_references, self.refused_inputs + self.loop_refused)
         troubled = counts != self._reported
         self._reported = counts
         message = f"{self.config.active}, sample {self.last_k}"
@@ -565,7 +611,7 @@ class AddonNode(Node):
             "mode": self.mode, "design_file": self.design_file, "design_sha256": self.config.sha256,
             "samples_processed": self.processed, "last_sample": self.last_k,
             "late_references": self.late_references, "stale_samples": self.stale_samples,
-            "refused_inputs": self.refused_inputs, "refused_parameter_changes": self.refused_parameter_changes,
+            "refused_inputs": self.refused_inputs + self.loop_refused, "refused_parameter_changes": self.refused_parameter_changes,
             "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
             "switch_pending": self._pending is not None, "stabilizer_pairing": self.pairing,
             "pairing_reason": self.pairing_reason, "live": self.handover.active is not None,
@@ -573,7 +619,7 @@ class AddonNode(Node):
 
     def _estimate_values(self) -> dict[str, str]:
         estimates = getattr(self.handover.active, "estimates", None)
-        if estimates is None:
+        if estimates is None or self.loop is not None:  # hosted: the loop's copy runs, not this one
             return {}
         return {name: ",".join(f"{x:.3f}" for x in v) for name, v in estimates().items()}
 

@@ -47,11 +47,13 @@ publisher, reports it in diagnostics (ERROR) and refuses every message of that t
 there, the value in force standing in for it (its messages cannot be told apart from the allowed
 node's: Jazzy's rclpy gives no publisher per message here).
 
-Hosted by the in-process real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does
-not read /amb/sensors or /amb/addon/correction nor publish /amb/currents: the loop calls ``answer``
-for every sample with the add-on's correction in memory, and publishes decimated topics itself. Its
-parameters, services, events and diagnostics are the same; a controller swap is loaded and checked
-on the executor's thread and handed to the loop's at a sample boundary (``_lock``).
+Hosted by the real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does not read
+/amb/sensors or /amb/addon/correction nor publish /amb/currents: the same ``StabilizerCore`` runs in
+the loop's own process (``amb_bringup.loop_process``), which answers every sample with the add-on's
+correction in memory, and the host publishes decimated topics. Its parameters, services, events and
+diagnostics are the same: a controller swap is loaded and checked here and sent to the loop, which
+starts shadowing it at its next sample and reports the sample it took over at (``loop_switched``);
+references and excitations are checked here and sent on (``loop``: the host's ``LoopProcess``).
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ from amb_msgs.msg import BearingSensors, CoilCurrents, Excitation, PositionRefer
 from amb_control.addons.registry import OFF
 from amb_control.errors import ControllerFileError
 from amb_ident.errors import ModelFileError
-from amb_control.stabilizer import BumplessTransfer, LQGiController, file_sha256, load_controller_robust
+from amb_control.stabilizer import BumplessTransfer, LQGiController, StabilizerCore, file_sha256, load_controller_robust
 from amb_control.nodes.switch_events import CHANGE_REASON, SwitchEvents, SwitchRequest
 from amb_driver.framework.diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics, create_counted_publisher
 from amb_driver.framework.executor import run_node
@@ -137,9 +139,11 @@ class StabilizerNode(Node):
     def __init__(self, hosted: bool = False) -> None:
         super().__init__("amb_stabilizer")
         self.hosted = hosted
-        # The loop's thread (hosted) and the executor's share the controller and the inputs.
+        # The executor's thread and the host's loop reader share the switch bookkeeping.
         self._lock = threading.RLock()
-        self.transfer: BumplessTransfer | None = None  # the live LQGi and a pending one shadowing it
+        self.core: StabilizerCore | None = None  # the live LQGi, a pending one shadowing it, the inputs
+        self.loop = None  # hosted: the loop process the host attaches (``send``), where the core runs
+        self.loop_figures: dict[str, Any] = {}   # hosted: the loop's latest figures of the core
         self.pending_file = ""
         self.pending_sha256 = ""
         self.pending_request: SwitchRequest | None = None
@@ -156,14 +160,14 @@ class StabilizerNode(Node):
         except ValueError as err:
             raise StartupParameterError(str(err)) from err
         self.controller_file = params["controller_file"]
-        self.transfer = BumplessTransfer(controller)
+        self.core = StabilizerCore(controller)
         self._addon_mode = ""          # the controller field of the latest add-on correction
         self._addon_heard = (0.0, 0)   # its wall time (monotonic s) and sample
 
         n = len(AXES)
-        self.reference = SampleAlignedInput(n)
+        self.reference = self.core.reference
         self.correction = SampleAlignedInput(n)
-        self.excitation = SampleAlignedInput(n)
+        self.excitation = self.core.excitation
         # The correction and the reference are computed from sample k - 1 (none for the first
         # sample); the excitation is published ahead of the loop, for every sample.
         self.gate = LockstepGate([
@@ -180,13 +184,9 @@ class StabilizerNode(Node):
         self._reported = (0, 0)  # late inputs (lockstep inputs and excitation), refused inputs
         self._told_waiting = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._u = np.zeros(n)
-        self._r = np.zeros(n)
-        self._zero_correction = np.zeros(n)
         self._wire = CommandEncoder()
         self._source = self.get_fully_qualified_name()  # what a driver's command_source checks
         self._last_answer = b""
-        self._y = np.zeros(n)
         self.pub = create_counted_publisher(self, CoilCurrents, "/amb/currents", SAMPLE_QOS)
         # The lockstep path takes and publishes serialized messages (see amb_driver/framework/wire.py).
         if not hosted:
@@ -210,6 +210,11 @@ class StabilizerNode(Node):
         self.get_logger().info(f"LQGi from {self.controller_file} ({controller.n_states} states)")
         self.events.publish("started", 0, SwitchRequest.startup({"controller_file": self.controller_file}),
                             self.controller_file, self.controller_sha256)
+
+    @property
+    def transfer(self) -> BumplessTransfer | None:
+        """The live LQGi and a pending one shadowing it (hosted: as sent to the loop)."""
+        return self.core.transfer if self.core is not None else None
 
     # --- controller files ---------------------------------------------------------------------
 
@@ -276,6 +281,8 @@ class StabilizerNode(Node):
             with self._lock:  # at a sample boundary of a hosting loop
                 controller, self.pending_file, self.pending_sha256, self.pending_request = candidate
                 self.transfer.request(controller, self.shadow_samples)
+                if self.loop is not None:
+                    self.loop.send("controller", controller, self.shadow_samples)
             self.events.publish("accepted", self.last_answered, self.pending_request, self.controller_file,
                                 self.controller_sha256)
             self.get_logger().info(f"controller_file {self.pending_file}: shadowing for "
@@ -338,6 +345,10 @@ class StabilizerNode(Node):
                                       f"publishes {INPUT_TOPICS[what]}", throttle_duration_sec=1.0)
             values = None
         v = None if values is None else self._checked(sample, values, what)
+        if self.loop is not None:  # hosted: the core in the loop's process takes it (none refused)
+            if v is not None:
+                self.loop.send("input", what, sample, v)
+            return
         with self._lock:
             if v is None:
                 # A refused input never acts: the value in force stands in for it, at once, so a
@@ -399,65 +410,65 @@ class StabilizerNode(Node):
                 self.stale_samples += 1
             return
         self._control(k, positions, self.correction.at(k))
-        self._last_answer = self._wire.pack(header_bytes(raw), k, self._u, self._source)
+        self._last_answer = self._wire.pack(header_bytes(raw), k, self.core.u, self._source)
         self.pub.publish(self._last_answer)
         self._answered_sample(k)
 
-    def answer(self, k: int, positions, correction: np.ndarray, addon_mode: str) -> np.ndarray:
-        """u_k for sample k with the add-on's c_k (from ``addon_mode``), for the hosting loop
-        (``amb_driver.realtime_loop.SampleStage``); the returned array is reused next sample."""
-        if addon_mode:
-            self._addon_mode, self._addon_heard = addon_mode, (time.monotonic(), k)
-        if not np.all(np.isfinite(correction)):  # never into the observer (module docstring)
-            self.refused_inputs += 1
-            self.get_logger().error(f"sample {k}: a non-finite correction from the add-on; refused",
-                                    throttle_duration_sec=1.0)
-            correction = self._zero_correction
-        self._control(k, positions, correction)
-        self._answered_sample(k)
-        return self._u
-
     def _control(self, k: int, positions, correction: np.ndarray) -> None:
-        """One step of the live controller on y_k and r_k + c_k + x_k into ``self._u``."""
-        y = self._y
-        y[:] = positions
-        if not np.all(np.isfinite(y)):
-            # Never feed NaN into the observer; hold the last command and let the driver's
-            # and the fault monitor's watchdogs judge the sensor.
-            self.refused_inputs += 1
-            self.get_logger().error(f"sample {k}: non-finite sensor values; holding the last command",
-                                    throttle_duration_sec=1.0)
-            return
+        """One step of the live controller on y_k and r_k + c_k + x_k into ``core.u``."""
         with self._lock:
-            r = self._r
-            np.add(self.reference.at(k), correction, out=r)
-            r += self.excitation.at(k)
-            self._step(y, r)
+            self.core.answer(k, positions, correction)
+        if self.core.refused:
+            # Never into the observer: the last command is held; the driver's and the fault
+            # monitor's watchdogs judge the sensor.
+            self.refused_inputs += 1
+            self.get_logger().error(f"sample {k}: non-finite {self.core.refused} values; holding the last "
+                                    "command", throttle_duration_sec=1.0)
+        if self.transfer.switched:  # from the next sample on the new controller answers
+            self._took_over()
+
+    def _took_over(self) -> None:
+        self.controller_file, self.controller_sha256 = self.pending_file, self.pending_sha256
+        self._switched, self.pending_request = self.pending_request, None
+
+    def loop_switched(self, k: int) -> None:
+        """Hosted: the loop's core answered sample k with the live controller's last command."""
+        with self._lock:
+            t = self.transfer
+            t.live, t.pending, t.shadow_left = t.pending, None, 0
+            self._took_over()
+            self._answered_sample(k)
 
     def _answered_sample(self, k: int) -> None:
-        self.last_answered = k
-        self.answered += 1
+        if self.loop is None:
+            self.last_answered = k
+            self.answered += 1
         if self._switched is not None:  # after the answer: the event is not on the loop's path
             request, self._switched = self._switched, None
             self.events.publish("applied", k + 1, request, self.controller_file, self.controller_sha256)
 
-    def _step(self, y: np.ndarray, r: np.ndarray) -> None:
-        self.transfer.step(y, r, out=self._u)
-        if self.transfer.switched:  # from the next sample on the new controller answers
-            self.controller_file, self.controller_sha256 = self.pending_file, self.pending_sha256
-            self._switched, self.pending_request = self.pending_request, None
+    def loop_report(self, figures: dict[str, Any]) -> None:
+        """Hosted: the loop core's counts (``amb_bringup.loop_process``, about every 0.1 s) and the
+        mode of the add-on's latest correction (what ``_addon_active`` judges a swap by)."""
+        with self._lock:
+            self.loop_figures = figures
+            self.answered, self.last_answered = figures["answered"], figures["last_sample"]
+            if figures["addon_mode"]:
+                self._addon_mode, self._addon_heard = figures["addon_mode"], (time.monotonic(), self.last_answered)
 
     # --- health ---------------------------------------------------------------------------------
 
     def _health(self) -> Health:
-        counts = (self.late_inputs + self.late_excitations, self.refused_inputs + self.foreign_inputs)
+        counts = (self.late_inputs + self.late_excitations, self.refused_inputs + self.loop_figures.get("refused", 0) + self.foreign_inputs)
         troubled = counts != self._reported
         strangers = {name: sorted(a.foreign) for name, a in self._authorities.items() if a.foreign}
         self._reported = counts
         message = f"LQGi from {self.controller_file}, sample {self.last_answered}"
         shadowing = self.transfer.pending is not None
+        shadow_left = self.loop_figures.get("shadow_left", 0) if self.loop is not None else self.transfer.shadow_left
+        refused = self.refused_inputs + self.loop_figures.get("refused", 0)
         if shadowing:
-            message += f"; shadowing {self.pending_file} ({self.transfer.shadow_left} samples left)"
+            message += f"; shadowing {self.pending_file} ({shadow_left} samples left)"
         if troubled:
             message += " (inputs late or refused)"
         for name, who in strangers.items():
@@ -468,11 +479,11 @@ class StabilizerNode(Node):
             "controller_file": self.controller_file, "controller_sha256": self.controller_sha256,
             "samples_answered": self.answered, "last_sample": self.last_answered,
             "late_inputs": self.late_inputs, "late_excitations": self.late_excitations,
-            "stale_samples": self.stale_samples + self.gate.overtaken, "refused_inputs": self.refused_inputs,
+            "stale_samples": self.stale_samples + self.gate.overtaken, "refused_inputs": refused,
             "refused_parameter_changes": self.refused_parameter_changes,
             "switches_applied": self.events.counts["applied"], "switches_rejected": self.events.counts["rejected"],
             "shadowing": shadowing, "shadow_file": self.pending_file if shadowing else "",
-            "shadow_samples_left": self.transfer.shadow_left if shadowing else 0,
+            "shadow_samples_left": shadow_left if shadowing else 0,
             "addon_active": self._addon_active() or "off"})
 
 
