@@ -1,14 +1,15 @@
-"""What the node graph in ``mode realtime`` and the in-process loop do against the reference target (issue #28), at the
+"""What the node graph in ``mode realtime`` and the real-time loop do against the reference target (issue #28), at the
 rig's 10 kHz and at 5 and 2 kHz: per rate, with the stabilizer alone and with the repetitive
 add-on, the fraction of samples whose command missed its deadline (it must reach the target before
 the next tick) and the latency from a sample's send to its answer's arrival (median, 99th, 99.9th
 percentile, worst; late answers included), as the target measures them (``ReferenceTarget.report``).
 
-``loop`` is the in-process real-time loop (``ros2 run amb_bringup realtime_loop``: the stabilizer
-and the repetitive add-on hosted in one process, called in memory), measured the same way right
-after the graph at each rate (its own compute times and overruns are in its /diagnostics);
-``--loop-priority`` and ``--loop-cpu`` give its thread SCHED_FIFO and a CPU
-(the target gets the other CPU at a higher priority), ``--poll`` makes it poll for samples.
+``loop`` is the real-time loop (``ros2 run amb_bringup realtime_loop``: the stabilizer and the
+repetitive add-on hosted as nodes in one process, their cores stepped in the loop's own process
+with no ROS in it), measured the same way right after the graph at each rate (its own compute
+times and overruns are in its /diagnostics); ``--loop-priority`` and ``--loop-cpu`` give the
+loop's thread SCHED_FIFO and a CPU (the target gets the other CPU at a higher priority), ``--poll``
+makes it poll for samples.
 
 With ``--record`` the loop runs again beside the bag recorder writing every topic
 (``loop_recording``). ``bare`` is the same loop with no ROS in its process (``RealtimeLoop`` with the LQGi and the
@@ -90,7 +91,7 @@ def target_process(rate_hz: int, port: int, host_port: int, *more: str) -> subpr
 
 def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
                    poll: bool, record: bool = False) -> dict:
-    """The target's report of one run of the in-process loop on it; with ``record``, beside the bag
+    """The target's report of one run of the real-time loop on it; with ``record``, beside the bag
     recorder writing every topic (the loop waits for it)."""
     from amb_bringup.graph import GraphNode, loop_host
     from amb_driver.framework.node_processes import NodeGraph

@@ -160,3 +160,30 @@ def test_a_params_file_is_applied_after_the_graphs_parameters(tmp_path):
     cmd = _command_line(launched[0])
     files = [path for flag, path in zip(cmd, cmd[1:]) if flag == "--params-file"]
     assert files[-1] == str(params) and len(files) == 2
+
+
+@needs_launch
+def test_the_loop_launch_file_starts_the_hosts_process_with_each_nodes_parameters(tmp_path):
+    """``realtime_loop.launch.py`` starts one process with no node-name remap (it would rename the
+    three nodes it hosts) and a parameter file with a section per node holding exactly the
+    parameters the runner passes as ``-p node:name:=value``, with their types ('off' a string);
+    a params file given comes after it; a malformed argument is refused naming it."""
+    from amb_bringup.graph import realtime_loop_arguments, realtime_loop_host, realtime_loop_launch_description
+
+    params = tmp_path / "p.yaml"
+    params.write_text("amb_loop:\n  ros__parameters:\n    target.timeout_s: 2.0\n")
+    arguments = {"controller_file": "/designs/lqgi.npz", "design_file": "/designs/addon.npz", "mode": "off",
+                 "target_port": "5000", "rt_poll": "true", "params_file": str(params)}
+    host = realtime_loop_host(read_launch_arguments(realtime_loop_arguments(), arguments))
+    (node,) = _launched(realtime_loop_launch_description(), arguments)
+    cmd = _command_line(node)
+    assert not any(part.startswith("__node:=") for part in cmd), cmd
+    files = [path for flag, path in zip(cmd, cmd[1:]) if flag == "--params-file"]
+    assert files[-1] == str(params) and len(files) == 2
+    with open(files[0]) as f:
+        sections = yaml.safe_load(f)
+    given = {f"{name}:{k}": v for name, section in sections.items() for k, v in section["ros__parameters"].items()}
+    assert given == host.parameters and all(type(given[k]) is type(v) for k, v in host.parameters.items())
+    assert given["amb_addon:mode"] == "off" and given["amb_loop:rt_poll"] is True
+    with pytest.raises(LaunchArgumentError, match="rt_poll"):
+        read_launch_arguments(realtime_loop_arguments(), {**arguments, "rt_poll": "yes"})

@@ -129,3 +129,39 @@ def test_a_run_of_the_loop_recorded_in_full_replays_like_a_simulated_one(control
     again = replayed_currents(controller_file, bag, n, tmp_path / "replay_logs", "test_loop_replay_probe")
     assert sorted(again)[:n] == list(range(n))
     assert np.max(np.abs(np.array([again[k] for k in range(n)]) - recorded["currents"])) <= 1e-12
+
+
+def test_the_hosted_adaptive_internal_model_reports_its_estimates(addon_file, adaptive_im_file, tmp_path):
+    """The live add-on runs in the loop's process; its estimates come back with the loop's figures
+    and ``amb_addon`` publishes them on /amb/addon/estimates as the lockstep node does ([sample,
+    frequencies, spreads], labelled), for samples that advance; the rotor, spinning at 150 Hz,
+    stays levitated."""
+    from amb_bringup.graph import loop_host
+    from amb_driver.framework.node_processes import NodeGraph
+    from amb_driver.framework.qos import MONITOR_QOS
+    from amb_msgs.msg import BearingSensors
+    from graph_probe import GraphProbe
+    from std_msgs.msg import Float64MultiArray
+
+    target = Target(tmp_path / "logs", "--start-on-answer", "--spin-hz", "150")
+    loop = loop_host(addon_file["controller"], addon={"mode": "adaptive_im", "design_file": str(adaptive_im_file["path"])},
+                     target_port=target.port, local_port=target.host_port, loop_parameters={
+                         "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": PUBLISH_EVERY}).process()
+    probe = GraphProbe("test_loop_estimates_probe")
+    rows: list[Float64MultiArray] = []
+    sensors: dict[int, np.ndarray] = {}
+    probe.node.create_subscription(Float64MultiArray, "/amb/addon/estimates", rows.append, MONITOR_QOS)
+    probe.node.create_subscription(BearingSensors, "/amb/sensors",
+                                   lambda m: sensors.__setitem__(m.sample, np.array(m.positions)), MONITOR_QOS)
+    try:
+        with NodeGraph([loop], log_dir=tmp_path / "logs") as graph:
+            assert probe.spin_until(lambda: len(rows) >= 10, START_S), loop.log_text()
+            graph.check_alive()
+    finally:
+        target.stop()
+        probe.close()
+    assert all([d.label for d in m.layout.dim] == ["frequency_hz", "std_hz"] for m in rows)
+    samples = [int(m.data[0]) for m in rows]
+    assert samples == sorted(samples) and samples[-1] > samples[0], samples
+    assert all(np.all(np.isfinite(m.data)) for m in rows)
+    assert np.abs(np.array(list(sensors.values()))).max() < 20e-6

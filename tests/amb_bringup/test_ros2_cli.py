@@ -287,3 +287,49 @@ def test_orbit_tracking_launch_under_the_command_line(addon_file, tmp_path):
     finally:
         launched.close()
         watch.probe.close()
+
+
+def test_realtime_loop_launch_under_the_command_line(addon_file, tmp_path):
+    """``ros2 launch amb_bringup realtime_loop.launch.py`` on the reference target (100 samples per
+    wall second, every sample published): one process whose three nodes are listed under their own
+    names, the rotor levitated with the repetitive add-on paired, a params file's section for
+    ``amb_loop`` applied, ``ros2 param set /amb_addon mode off`` taken; Ctrl-C ends it cleanly,
+    each node's final report sent."""
+    from test_target_graph import Target
+
+    target = Target(tmp_path / "logs", "--start-on-answer")
+    params = tmp_path / "loop.yaml"
+    # At 100 samples per wall second the wire's default timeouts (for 10 kHz) would call it late.
+    params.write_text("amb_loop:\n  ros__parameters:\n    target.timeout_s: 2.0\n    target.late_after_s: 1.0\n")
+    watch = Watch("test_cli_loop_probe")
+    design = addon_file["path"].with_name("addon_repetitive.npz")
+    launched = Launched("realtime_loop.launch.py", {
+        "controller_file": str(addon_file["controller"]), "design_file": str(design), "target_port": str(target.port),
+        "local_port": str(target.host_port), "publish_every": "1", "params_file": str(params)}, tmp_path / "launch.log")
+    nodes = ["amb_loop", "amb_stabilizer", "amb_addon"]
+    try:
+        assert watch.probe.spin_until(lambda: len(watch.positions) > 300, START_S), launched.text()[-3000:]
+        watch.assert_levitated()
+        expected = {f"/{n}" for n in nodes}
+        listed = ros2_seeing("node", "list", until=lambda text: expected <= set(text.split())).split()
+        assert expected <= set(listed), listed
+        assert "Double value is: 2.0" in ros2_seeing("param", "get", "/amb_loop", "target.timeout_s")
+        assert watch.probe.spin_until(lambda: watch.status.get("amb_addon", {}).get("stabilizer_pairing") == "paired",
+                                      START_S), watch.status.get("amb_addon")
+        switched = ros2_seeing("param", "set", "/amb_addon", "mode", "off")
+        assert "Set parameter successful" in switched, switched
+        before = max(watch.positions)
+        assert watch.probe.spin_until(lambda: max(watch.positions) > before + 200, START_S)
+        watch.assert_levitated()
+        assert not [f for f in watch.faults if f.level >= FaultStatus.FAULT], watch.faults
+        code = launched.ctrl_c()
+        text = launched.text()
+        watch.probe.spin_until(lambda: all(n in watch.finals for n in nodes), 10.0)
+        assert code == 0, text[-3000:]
+        assert "Traceback" not in text and "process has died" not in text, text[-3000:]
+        assert text.count("process has finished cleanly") == 1, text[-3000:]
+        assert sorted(watch.finals) == sorted(nodes), sorted(watch.finals)
+    finally:
+        launched.close()
+        watch.probe.close()
+        target.stop()

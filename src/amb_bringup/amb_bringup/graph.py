@@ -41,12 +41,15 @@ SIDE_CHANNEL_TIMEOUTS_S = {"driver": 10.0, "stabilizer": 5.0, "addon": 2.5}
 @dataclass(frozen=True)
 class GraphNode:
     """One node of the graph: the executable that runs it, its node name (the name the executable
-    gives itself, under which its parameters and diagnostics are found) and its start-up parameters."""
+    gives itself, under which its parameters and diagnostics are found) and its start-up parameters.
+    ``hosts``: a process of several nodes (the real-time loop's host), whose parameters are named
+    ``node:parameter``; launch then names no node (a ``__node`` remap would rename them all)."""
 
     package: str
     executable: str
     name: str
     parameters: Mapping[str, Any] = field(default_factory=dict)
+    hosts: tuple[str, ...] = ()
 
     def process(self) -> NodeProcess:
         """The node as a process of the in-process runner (``NodeGraph``)."""
@@ -68,11 +71,34 @@ class GraphNode:
                 return ParameterValue([str(x) for x in v], value_type=List[str])
             return v
 
-        parameters: list[Any] = [{k: value(v) for k, v in self.parameters.items()}]
+        if self.hosts:
+            parameters: list[Any] = [self.hosted_parameters_file()]
+            if params_file:
+                parameters.append(params_file)
+            return Node(package=self.package, executable=self.executable, parameters=parameters, output=output)
+        parameters = [{k: value(v) for k, v in self.parameters.items()}]
         if params_file:
             parameters.append(params_file)
         return Node(package=self.package, executable=self.executable, name=self.name,
                     parameters=parameters, output=output)
+
+    def hosted_parameters_file(self) -> str:
+        """A ROS parameters file with a section per hosted node (``node: ros__parameters: ...``),
+        written where launch_ros writes its own, for a launch of a hosting process."""
+        import tempfile
+
+        import yaml
+
+        sections: dict[str, dict] = {name: {"ros__parameters": {}} for name in self.hosts}
+        for key, v in self.parameters.items():
+            node, _, name = key.partition(":")
+            if node not in sections or not name:
+                raise ValueError(f"{self.executable}: parameter {key!r} names none of the nodes it hosts "
+                                 f"({', '.join(self.hosts)}): give it as node:parameter")
+            sections[node]["ros__parameters"][name] = list(v) if isinstance(v, tuple) else v
+        with tempfile.NamedTemporaryFile("w", prefix=f"{self.name}_", suffix=".yaml", delete=False) as f:
+            yaml.safe_dump(sections, f)  # quotes a string YAML would read as another type ('off')
+        return f.name
 
 
 @dataclass(frozen=True)
@@ -190,7 +216,7 @@ def amb_graph(controller_file: Path | str, *, n_samples: int = 0, spin_hz: float
 
 def loop_host(controller_file: Path | str, *, addon: Mapping[str, Any] | None = None, target_port: int = 47410,
               local_port: int = 47411, loop_parameters: Mapping[str, Any] | None = None) -> GraphNode:
-    """The in-process real-time loop (``amb_bringup.loop_host``) on a target: one process, whose
+    """The real-time loop's host (``amb_bringup.loop_host``) on a target: one process, whose
     nodes ``amb_loop``, ``amb_stabilizer`` and ``amb_addon`` get their parameters by node name
     (``-p amb_addon:mode:=repetitive``). ``addon``: parameters of ``amb_addon`` (off without);
     ``loop_parameters``: of ``amb_loop``, applied last."""
@@ -198,7 +224,7 @@ def loop_host(controller_file: Path | str, *, addon: Mapping[str, Any] | None = 
     return GraphNode("amb_bringup", "realtime_loop", "amb_loop", {
         "amb_stabilizer:controller_file": str(controller_file),
         **{f"amb_addon:{k}": v for k, v in (addon or {}).items()},
-        **{f"amb_loop:{k}": v for k, v in loop.items()}})
+        **{f"amb_loop:{k}": v for k, v in loop.items()}}, hosts=("amb_loop", "amb_stabilizer", "amb_addon"))
 
 
 # --- the launch files ---------------------------------------------------------------------------
@@ -260,6 +286,28 @@ def target_arguments() -> tuple[ParameterSpec, ...]:
             PARAMS_FILE)
 
 
+def realtime_loop_arguments() -> tuple[ParameterSpec, ...]:
+    """The arguments of ``realtime_loop.launch.py``: the controller and the add-on, where the
+    target is, the decimation and the loop thread's scheduling."""
+    return (CONTROLLER_FILE,
+            ParameterSpec("design_file", str, "", "add-on design file ('' for none: the add-on off)"),
+            ParameterSpec("mode", str, "repetitive", "the add-on that runs when a design_file is given: off, or a "
+                          "kind the design file holds"),
+            *target_arguments()[1:5],
+            ParameterSpec("publish_every", int, 10, "publish one sample in this many (10: 1 kHz of a 10 kHz loop)"),
+            ParameterSpec("rt_priority", int, 0, "SCHED_FIFO priority of the loop's thread where permitted (0: none)"),
+            ParameterSpec("cpu_affinity", int, -1, "the CPU of the loop's thread (-1: any)"),
+            ParameterSpec("rt_poll", bool, False, "true: the loop polls for samples (a CPU's worth) instead of "
+                          "sleeping"),
+            PARAMS_FILE)
+
+
+def _launch_bool(text: str) -> bool:
+    if text.lower() not in ("true", "false"):
+        raise ValueError(text)
+    return text.lower() == "true"
+
+
 def read_launch_arguments(specs: tuple[ParameterSpec, ...], text: Mapping[str, str]) -> dict[str, Any]:
     """The launch arguments' texts as values of their specs' kinds (a missing one: its default)."""
     values: dict[str, Any] = {}
@@ -269,7 +317,7 @@ def read_launch_arguments(specs: tuple[ParameterSpec, ...], text: Mapping[str, s
             values[spec.name] = spec.default
             continue
         try:
-            values[spec.name] = {float: float, int: int, str: str}[spec.kind](raw)
+            values[spec.name] = {float: float, int: int, str: str, bool: _launch_bool}[spec.kind](raw)
         except ValueError:
             raise LaunchArgumentError(f"{spec.name}: got {raw!r}; accepted: {spec.accepted()}") from None
     return values
@@ -300,15 +348,30 @@ def orbit_tracking_graph(values: Mapping[str, Any]) -> AmbGraph:
                  "residual_thresholds_file": values["residual_thresholds_file"]})
 
 
+def realtime_loop_host(values: Mapping[str, Any]) -> GraphNode:
+    """The process of ``realtime_loop.launch.py``: the real-time loop's host on a target, the
+    add-on running the design file's ``mode`` (off without a design file)."""
+    addon = {"design_file": values["design_file"], "mode": values["mode"]} if values["design_file"] else None
+    return loop_host(values["controller_file"], addon=addon, target_port=values["target_port"],
+                     local_port=values["local_port"], loop_parameters={
+                         "target.address": values["target_address"], "spin_setpoint_hz": values["spin_hz"],
+                         "publish_every": values["publish_every"], "rt_priority": values["rt_priority"],
+                         "cpu_affinity": values["cpu_affinity"], "rt_poll": values["rt_poll"]})
+
+
 def _launch_description(specs: tuple[ParameterSpec, ...], build) -> Any:
     """Declare ``specs`` as launch arguments; at launch time read them and start ``build(values)``'s
-    nodes, with ``params_file`` applied after the graph's parameters."""
+    nodes (a graph's, or one node's), with ``params_file`` applied after the graph's parameters."""
     from launch import LaunchDescription
     from launch.actions import DeclareLaunchArgument, OpaqueFunction
 
     def nodes(context) -> list:
         values = read_launch_arguments(specs, context.launch_configurations)
-        return build(values).launch_nodes(values.get(PARAMS_FILE.name, ""))
+        built = build(values)
+        params_file = values.get(PARAMS_FILE.name, "")
+        if isinstance(built, GraphNode):
+            return [built.launch_node(params_file)]
+        return built.launch_nodes(params_file)
 
     declared = [DeclareLaunchArgument(s.name, description=s.description,
                                       **({} if s.name in REQUIRED else {"default_value": str(s.default)}))
@@ -324,6 +387,11 @@ def levitate_launch_description() -> Any:
 def target_launch_description() -> Any:
     """What ``target.launch.py`` launches: ``target_graph`` from its arguments."""
     return _launch_description(target_arguments(), target_graph)
+
+
+def realtime_loop_launch_description() -> Any:
+    """What ``realtime_loop.launch.py`` launches: ``realtime_loop_host`` from its arguments."""
+    return _launch_description(realtime_loop_arguments(), realtime_loop_host)
 
 
 def orbit_tracking_launch_description() -> Any:

@@ -1,18 +1,20 @@
-"""The real-time loop's process (issue #28): ``ros2 run amb_bringup realtime_loop``.
+"""The real-time loop's host (issue #28): ``ros2 run amb_bringup realtime_loop``.
 
-One process hosts, as ros2_control's controller manager does, the ``amb_loop`` node (the backend of
-a real-time I/O target, the loop thread, the decimated topics, the wire's faults and the loop's
-timing in diagnostics) and the controllers as ROS 2 nodes of their own, ``amb_stabilizer`` and
-``amb_addon``, with their parameters, services, events and diagnostics unchanged, so ``ros2 param
-set /amb_addon mode repetitive`` and a stabilizer swap work as on the graph of processes. The loop
-thread (``amb_driver.realtime_loop.RealtimeLoop``) calls them in memory for every sample; the
-executor serves everything else on the main thread.
+One process hosts, as ros2_control's controller manager does, the ``amb_loop`` node (the loop's
+process, the decimated topics, the wire's faults and the loop's timing in diagnostics) and the
+controllers as ROS 2 nodes of their own, ``amb_stabilizer`` and ``amb_addon``, with their
+parameters, services, pairing, events and diagnostics unchanged, so ``ros2 param set /amb_addon
+mode repetitive`` and a stabilizer swap work as on the graph of processes. The per-sample work
+runs in a child process with no ROS in it (``amb_bringup.loop_process``: the target backend,
+``StabilizerCore``, ``AddonCore``, ``RealtimeLoop``), where no executor's callback takes the
+interpreter from the loop; the nodes here load, check and pair what goes live and send it there,
+and take its reports on a thread of the handle's.
 
-Published, at one sample in ``publish_every`` (decimated, with the message types and sample indices
-of the graph, so a recorder, a replay and ``ros2 topic echo`` work unchanged): /amb/sensors,
-/amb/currents (its ``source`` the stabilizer's name) and /amb/addon/correction (for the next
-sample, as the add-on node publishes it). Give each node its parameters by name:
-``--ros-args -p amb_stabilizer:controller_file:=FILE -p amb_addon:mode:=repetitive``.
+Published, at one sample in ``publish_every`` (decimated, in batches of ten at most, with the
+message types and sample indices of the graph, so a recorder, a replay and ``ros2 topic echo``
+work unchanged): /amb/sensors, /amb/currents (its ``source`` the stabilizer's name) and
+/amb/addon/correction (for the next sample, as the add-on node publishes it). Give each node its
+parameters by name: ``--ros-args -p amb_stabilizer:controller_file:=FILE -p amb_addon:mode:=repetitive``.
 
 The loop runs against a paced backend only: the ``target`` backend (``docs/target_protocol.md``);
 ``amb_driver.reference_target`` is the simulated rig behind it. The lockstep graph of processes

@@ -27,8 +27,9 @@ to ``SAMPLES_PER_BATCH``, each a ``SAMPLE_RECORD`` (``sample_reports`` reads the
 dropped and counted when the host does not read, an event never is; a pickle of each sample cost
 the loop 11 us, a record 2); ``("switched", k)`` when the new controller answers from
 k + 1; ``("applied", tag, k)`` when the ``addon`` operations of ``tag`` took effect at the boundary
-of sample k; ``("figures", ...)`` about every 0.1 s (the cores' counts, the compute times since the
-last, the backend's health and the wire's events); ``("stopped", error)`` at the end.
+of sample k; ``("figures", ...)`` about every 0.1 s (the cores' counts, the live add-on's
+estimates, the compute times since the last, the backend's health and the wire's events);
+``("stopped", error)`` at the end.
 
 The host's handle is ``LoopProcess``; ``python -m amb_bringup.loop_process`` is the child and
 nothing else starts it. This module does not import rclpy.
@@ -272,12 +273,13 @@ class LoopProgram:
         compute = timing.since(self._timing_sent)
         self._timing_sent = timing.samples
         transfer = self.stabilizer.transfer
+        estimates = getattr(self.addon.handover.active, "estimates", None)
         self.reporter.send(("figures", {
             "answered": timing.samples, "last_sample": self.loop.last_sample,
             "refused": self.stabilizer.refused_count,
             "shadow_left": transfer.shadow_left if transfer.pending is not None else 0,
             "corrected": self.corrected, "addon_refused": self.addon.refused_count, "addon_mode": self.mode,
-            "compute_ns": compute, "overruns": timing.overruns, "gc_pending": timing.gc_pending,
+            "estimates": None if estimates is None else estimates(), "compute_ns": compute, "overruns": timing.overruns, "gc_pending": timing.gc_pending,
             "dropped_samples": self.reporter.dropped_samples, "backend": self.backend.health(),
             "events": self.backend.take_events()}))
 

@@ -1,17 +1,15 @@
-"""The in-process real-time loop (issue #28): a paced backend's samples answered in memory.
+"""The real-time loop (issue #28): a paced backend's samples answered in memory.
 
 A ROS 2 process per node exchanging one message per sample keeps about 2,000 round trips a second
 here; a 10 kHz rig needs one answer every 100 us. So, as ros2_control's controller manager does,
-one process hosts the controllers (each still a ROS 2 node of its own, with its parameters,
-services and diagnostics: ``amb_bringup.loop_host``) and this loop, on a thread of its own, calls
-them directly for every sample: the stabilizer answers sample k (``SampleStage.answer``, the
-critical path: from the sample's arrival to the command's send), then the add-on computes the
-correction for k + 1 from y_k and u_k (``CorrectionStage.correct``), off that path. Every
-``publish_every``-th sample goes to ``publish``, which the loop thread calls itself, after the
-answer is out (decimated: the sensor, current and correction topics keep their message types, so
-recording, replay and outside tools work unchanged, at a tenth of the rate by default). Publishing
-from the executor's thread instead cost the loop its deadlines: every message it serialized held
-the interpreter's lock against the loop thread.
+one process hosts the controllers as ROS 2 nodes (``amb_bringup.loop_host``), and this loop calls
+their per-sample cores directly, in a process of its own with no ROS in it
+(``amb_bringup.loop_process``; ``benchmarks/realtime.py`` runs it bare too): the stabilizer
+answers sample k (``SampleStage.answer``, the critical path: from the sample's arrival to the
+command's send), then the add-on computes the correction for k + 1 from y_k and u_k
+(``CorrectionStage.correct``), off that path. Every ``publish_every``-th sample goes to
+``publish`` after the answer is out (decimated: the host publishes the sensor, current and
+correction topics with their message types, at a tenth of the rate by default).
 
 Timing hygiene: the thread's scheduling (``framework.scheduling.RealtimeScheduling``) is applied
 where permitted and reported where not; the garbage collector is frozen and off while the loop

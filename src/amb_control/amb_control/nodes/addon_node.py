@@ -70,8 +70,8 @@ loop's own process (``amb_bringup.loop_process``), which computes c_{k+1} from s
 u_k is out. Parameters, pairing, events and diagnostics are the same: a design is loaded, checked
 and paired here, and what a sample boundary would take (a switch, a retune, going live) is taken
 at once and sent to the loop as handover operations; the loop applies them at its next boundary
-and reports that sample (``loop_applied``), from which the events are published. The hosted node
-does not publish /amb/addon/estimates.
+and reports that sample (``loop_applied``), from which the events are published; the live add-on's
+estimates come with the loop's figures and go out on /amb/addon/estimates with each (0.1 s).
 """
 
 from __future__ import annotations
@@ -217,6 +217,7 @@ class AddonNode(Node):
         self.processed = 0
         self.refused_inputs = 0
         self.loop_refused = 0             # hosted: non-finite samples the loop's core refused
+        self._loop_estimates: dict | None = None   # hosted: the live add-on's, as the loop reported them
         self.late_references = 0
         self.stale_samples = 0
         self.refused_parameter_changes = 0
@@ -580,14 +581,23 @@ class AddonNode(Node):
         with self._lock:
             self.processed, self.last_k = figures["corrected"], figures["last_sample"]
             self.loop_refused = figures["addon_refused"]
+            self._loop_estimates = figures["estimates"]
+        if self._loop_estimates is not None:  # every report (0.1 s), not every ESTIMATES_EVERY samples
+            self._publish_estimates(self.last_k + 1)
+
+    def _estimates(self) -> dict | None:
+        """The running add-on's estimates (``AddonRuntime.estimates``: the adaptive internal
+        model's frequencies and their spreads); hosted, as the loop last reported them."""
+        if self.loop is not None:
+            return self._loop_estimates
+        estimates = getattr(self.handover.active, "estimates", None)
+        return None if estimates is None else estimates()
 
     def _publish_estimates(self, k: int) -> None:
-        """The running add-on's estimates (``AddonRuntime.estimates``: the adaptive internal
-        model's frequencies and their spreads), for sample k, on /amb/addon/estimates."""
-        estimates = getattr(self.handover.active, "estimates", None)
-        if estimates is None:
+        """The running add-on's estimates for sample k on /amb/addon/estimates."""
+        values = self._estimates()
+        if values is None:
             return
-        values = estimates()
         msg = Float64MultiArray()
         msg.layout.dim = [MultiArrayDimension(label=name, size=len(v), stride=len(v)) for name, v in values.items()]
         msg.data = [float(k)] + [float(x) for v in values.values() for x in v]
@@ -618,10 +628,8 @@ class AddonNode(Node):
             "live_from_sample": self.live_from, **self._estimate_values()})
 
     def _estimate_values(self) -> dict[str, str]:
-        estimates = getattr(self.handover.active, "estimates", None)
-        if estimates is None or self.loop is not None:  # hosted: the loop's copy runs, not this one
-            return {}
-        return {name: ",".join(f"{x:.3f}" for x in v) for name, v in estimates().items()}
+        values = self._estimates()
+        return {} if values is None else {name: ",".join(f"{x:.3f}" for x in v) for name, v in values.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
