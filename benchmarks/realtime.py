@@ -83,10 +83,14 @@ def target_report(target: subprocess.Popen) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+#: The reference target's final-poll window (``--target-spin-us``), us: set by ``main``.
+TARGET_SPIN_US = 10.0
+
+
 def target_process(rate_hz: int, port: int, host_port: int, *more: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "amb_driver.reference_target", "--rate-factor",
                              str(rate_hz / 10_000), "--port", str(port), "--host-port", str(host_port), "--report",
-                             *more], stdout=subprocess.PIPE, text=True)
+                             "--spin-us", str(TARGET_SPIN_US), *more], stdout=subprocess.PIPE, text=True)
 
 
 def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
@@ -203,6 +207,7 @@ def print_row(rate: int, name: str, report: dict) -> None:
 
 
 def main() -> None:
+    global TARGET_SPIN_US
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="wall time per configuration once running")
     parser.add_argument("--rates", default="10000,5000,2000", help="samples per wall second, comma separated")
@@ -211,8 +216,11 @@ def main() -> None:
     parser.add_argument("--poll", action="store_true", help="the loop polls for samples instead of sleeping")
     parser.add_argument("--record", action="store_true",
                         help="also the loop beside the bag recorder writing every topic (loop_recording)")
+    parser.add_argument("--target-spin-us", type=float, default=TARGET_SPIN_US,
+                        help="how long before its tick the reference target polls instead of sleeping, us")
     parser.add_argument("--bare-child", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    TARGET_SPIN_US = args.target_spin_us
     if args.bare_child:
         port, host_port, seconds, controller, addon, priority, cpu, poll = json.loads(args.bare_child)
         bare_loop(port, host_port, seconds, Path(controller), Path(addon), priority, cpu, poll)

@@ -118,6 +118,9 @@ class LoopNode(Node):
         except LoopProcessError as err:
             raise StartupParameterError(str(err)) from err
         self.description = self.process.description
+        # This process's threads (the executor's, the middleware's, the reports' reader) off the
+        # loop's CPU: each wake-up of one there would interrupt the loop.
+        self.get_logger().info(f"host: {scheduling.keep_others_off()}")
         self.stabilizer.loop = self.addon.loop = self.process
         self.process.start_reading()
         self._start_timer = self.create_timer(0.05, self._start_when_ready, clock=self._steady)

@@ -182,6 +182,7 @@ class LoopProgram:
         self.reporter = reporter
         self.commands: deque[tuple] = deque()
         self.loop: RealtimeLoop | None = None
+        self.others = ""   # where this process's other threads run (``keep_others_off``)
         self.corrected = 0
         self.last_sample = -1
         self._switched_at = -1
@@ -202,7 +203,7 @@ class LoopProgram:
         k = sample.k
         if not self._started:
             self._started = True
-            self.reporter.send(("started", "; ".join(self.loop.scheduling_report)))
+            self.reporter.send(("started", "; ".join(self.loop.scheduling_report + [self.others])))
         if self._switched_at >= 0:
             self.reporter.send(("switched", self._switched_at))
             self._switched_at = -1
@@ -326,6 +327,9 @@ def main() -> int:
     loop = RealtimeLoop(backend, program, program, publish_every=spec.publish_every, scheduling=spec.scheduling,
                         timeout_s=0.02, publish=program.publish)
     program.loop = loop
+    # The commands' thread (started here, inheriting it) off the loop's CPU; the loop's thread
+    # takes its own request when it runs.
+    program.others = spec.scheduling.keep_others_off()
     start, stop = threading.Event(), threading.Event()
     threading.Thread(target=_read_commands, args=(commands, program, start, stop), name="commands",
                      daemon=True).start()

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from amb_driver.errors import SettingError
-from amb_driver.framework.scheduling import RealtimeScheduling, wait_readable, wait_until
+from amb_driver.framework.scheduling import SPIN_S, RealtimeScheduling, wait_readable, wait_until
 from amb_driver.rig import Rig, load_rig
 from amb_driver.simulator import Simulator
 from amb_driver.target_protocol import (COMMAND_SPIN, STATUS_BIAS_ONLY, STATUS_TOUCHDOWN, DatagramError,
@@ -111,6 +111,9 @@ class TargetSettings:
     start_on_answer: bool = False     # hold sample 0 (sent every 10 ms) until the host answers it
     faults: WireFaults = field(default_factory=WireFaults)
     scheduling: RealtimeScheduling = field(default_factory=RealtimeScheduling)  # of ``run``'s thread
+    # How long before a tick (or an answer's deadline) the target stops sleeping and polls: on time
+    # within microseconds, at a CPU's worth; a shorter window leaves the machine's CPUs idle more.
+    spin_s: float = SPIN_S
 
     def __post_init__(self) -> None:
         for name in ("port", "host_port"):
@@ -119,6 +122,8 @@ class TargetSettings:
                 raise SettingError(f"target.{name}", f"{value!r} is outside the accepted range [0, 65535]")
         if not (isinstance(self.rate_factor, (int, float)) and 1e-4 <= self.rate_factor <= 10.0):
             raise SettingError("target.rate_factor", f"{self.rate_factor!r} is outside the accepted range [1e-4, 10]")
+        if not (isinstance(self.spin_s, (int, float)) and 0.0 <= self.spin_s <= 0.01):
+            raise SettingError("target.spin_s", f"{self.spin_s!r} is outside the accepted range [0, 0.01] s")
         if isinstance(self.bias_after_samples, bool) or not isinstance(self.bias_after_samples, int) \
                 or not 1 <= self.bias_after_samples <= 10_000:
             raise SettingError("target.bias_after_samples",
@@ -312,7 +317,7 @@ class ReferenceTarget:
             if self.answer is not None or now >= deadline:
                 self._deadline_ns = None
                 return
-            wait_readable(self.sock, min([deadline] + [d[0] for d in self._delayed]))
+            wait_readable(self.sock, min([deadline] + [d[0] for d in self._delayed]), self.settings.spin_s)
 
     def step(self) -> None:
         """Apply over [t_k, t_{k+1}] what the contract says, and go to sample k + 1 (or reboot
@@ -370,7 +375,7 @@ class ReferenceTarget:
             self.prepare_sample(next_tick)
             delay = next_tick - time.monotonic()
             if delay > 0:
-                wait_until(next_tick)
+                wait_until(next_tick, s.spin_s)
             elif delay < -0.5 * period:
                 self.overruns += 1  # the next sample goes out half a period late or more
                 if delay < -0.5:
@@ -428,6 +433,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="SCHED_FIFO priority 1-99 of the ticking thread where permitted (0: normal scheduling)")
     parser.add_argument("--cpu", type=int, action="append", default=[],
                         help="a CPU the ticking thread may run on (repeat for several; default: any)")
+    parser.add_argument("--spin-us", type=float, default=SPIN_S * 1e6,
+                        help="how long before a tick the target stops sleeping and polls, us (default "
+                             f"{SPIN_S * 1e6:g}: ticks on time to microseconds at a CPU's worth; less leaves the "
+                             "machine's CPUs idle more, ticks later by the wake-up)")
     parser.add_argument("--report", action="store_true",
                         help="print the bench's figures as one JSON line at the end (ReferenceTarget.report)")
     a = parser.parse_args(argv)
@@ -438,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
         settings = TargetSettings(address=a.address, port=a.port, host_address=a.host_address,
                                   host_port=a.host_port, rate_factor=a.rate_factor,
                                   bias_after_samples=a.bias_after_samples, max_samples=a.max_samples,
-                                  seed=a.seed, spin_hz=a.spin_hz, start_on_answer=a.start_on_answer, faults=faults,
+                                  seed=a.seed, spin_hz=a.spin_hz, start_on_answer=a.start_on_answer, faults=faults, spin_s=a.spin_us * 1e-6,
                                   scheduling=RealtimeScheduling(a.priority, tuple(a.cpu)))
         target = ReferenceTarget(settings)
     except (SettingError, OSError) as err:

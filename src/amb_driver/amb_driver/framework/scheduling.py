@@ -60,6 +60,28 @@ class RealtimeScheduling:
         return report
 
 
+    def keep_others_off(self) -> str:
+        """Every thread of this process (the threads it starts later too, which inherit the
+        caller's) onto the CPUs other than ``cpus``, so that none competes with the real-time
+        thread or is woken on its CPU (each wake-up there interrupts it); the caller applies its
+        own request after. Nothing without ``cpus`` or with no CPU left; a report line."""
+        if not self.cpus or not hasattr(os, "sched_setaffinity"):
+            return "other threads: on any CPU"
+        others = set(range(os.cpu_count() or 1)) - set(self.cpus)
+        if not others:
+            return f"other threads: no CPU besides {sorted(self.cpus)}; on any CPU"
+        try:
+            threads = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            threads = [0]
+        try:
+            for tid in threads:
+                os.sched_setaffinity(tid, others)
+        except OSError as err:
+            return f"other threads on CPUs {sorted(others)} not permitted ({err})"
+        return f"other threads on CPUs {sorted(others)}"
+
+
 def set_timer_slack(ns: int) -> str:
     """The calling thread's timer slack (Linux: 50 us by default, which every sleep may add)."""
     if not sys.platform.startswith("linux"):
@@ -73,21 +95,21 @@ def set_timer_slack(ns: int) -> str:
     return f"timer slack {ns} ns"
 
 
-def wait_readable(sock: socket.socket, deadline: float) -> bool:
+def wait_readable(sock: socket.socket, deadline: float, spin_s: float = SPIN_S) -> bool:
     """Whether ``sock`` has a datagram before the monotonic ``deadline``: sleeps in select while more
-    than ``SPIN_S`` is left, then polls, so the wait ends within microseconds of the deadline."""
+    than ``spin_s`` is left, then polls, so the wait ends within microseconds of the deadline."""
     while True:
         left = deadline - time.monotonic()
         if left <= 0.0:
             return bool(select.select([sock], [], [], 0.0)[0])
-        if select.select([sock], [], [], left - SPIN_S if left > SPIN_S else 0.0)[0]:
+        if select.select([sock], [], [], left - spin_s if left > spin_s else 0.0)[0]:
             return True
 
 
-def wait_until(deadline: float) -> None:
-    """Return at the monotonic ``deadline``: sleep while more than ``SPIN_S`` is left, then poll."""
+def wait_until(deadline: float, spin_s: float = SPIN_S) -> None:
+    """Return at the monotonic ``deadline``: sleep while more than ``spin_s`` is left, then poll."""
     left = deadline - time.monotonic()
-    if left > SPIN_S:
-        time.sleep(left - SPIN_S)
+    if left > spin_s:
+        time.sleep(left - spin_s)
     while time.monotonic() < deadline:
         pass
