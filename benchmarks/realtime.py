@@ -216,6 +216,8 @@ def main() -> None:
     parser.add_argument("--poll", action="store_true", help="the loop polls for samples instead of sleeping")
     parser.add_argument("--record", action="store_true",
                         help="also the loop beside the bag recorder writing every topic (loop_recording)")
+    parser.add_argument("--only", default="graph,loop,bare",
+                        help="which configurations to run, comma separated, of graph, loop and bare")
     parser.add_argument("--target-spin-us", type=float, default=TARGET_SPIN_US,
                         help="how long before its tick the reference target polls instead of sleeping, us")
     parser.add_argument("--bare-child", help=argparse.SUPPRESS)
@@ -228,26 +230,32 @@ def main() -> None:
     from amb_bringup.experiment_designs import default_addon_pair
 
     controller, addon = default_addon_pair()
+    only = set(args.only.split(","))
+    if not only <= {"graph", "loop", "bare"}:
+        parser.error(f"--only: {args.only!r}; accepted: graph, loop and bare, comma separated")
     rates = {}
     for rate in (int(r) for r in args.rates.split(",")):
-        rates[str(rate)] = {"graph": {}, "loop": None}
-        for name, design in (("stabilizer", None), ("repetitive", addon)):
+        rates[str(rate)] = {}
+        for name, design in (("stabilizer", None), ("repetitive", addon)) if "graph" in only else ():
             report = graph_on_target(rate, args.seconds, controller, design)
-            rates[str(rate)]["graph"][name] = report
+            rates[str(rate)].setdefault("graph", {})[name] = report
             print_row(rate, f"graph, {name}", report)
-        report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu, args.poll)
-        rates[str(rate)]["loop"] = report
-        print_row(rate, "loop, repetitive", report)
-        if args.record:
+        if "loop" in only:
+            report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
+                                    args.poll)
+            rates[str(rate)]["loop"] = report
+            print_row(rate, "loop, repetitive", report)
+        if args.record and "loop" in only:
             report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
                                     args.poll, record=True)
             rates[str(rate)]["loop_recording"] = report
             print_row(rate, "loop, recording", report)
-        report = bare_loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
-                                     args.poll)
-        rates[str(rate)]["bare"] = report
-        print_row(rate, "bare loop (no ROS)", report)
-    print(json.dumps({"seconds": args.seconds, "rates": rates}))
+        if "bare" in only:
+            report = bare_loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
+                                         args.poll)
+            rates[str(rate)]["bare"] = report
+            print_row(rate, "bare loop (no ROS)", report)
+    print(json.dumps({"seconds": args.seconds, "target_spin_us": TARGET_SPIN_US, "rates": rates}))
 
 
 if __name__ == "__main__":

@@ -148,6 +148,13 @@ class LoopNode(Node):
     # --- the loop's reports (``amb_bringup.loop_process``), on the handle's reading thread ------
 
     def _on_report(self, report: tuple) -> None:
+        try:
+            self._take_report(report)
+        except Exception as err:  # noqa: BLE001 - the reader must live on: the next reports count
+            self.get_logger().error(f"a report of the loop ({report[0]!r}) could not be taken: "
+                                    f"{type(err).__name__}: {err}", throttle_duration_sec=1.0)
+
+    def _take_report(self, report: tuple) -> None:
         kind = report[0]
         if kind == "samples":
             for sample in sample_reports(report[1], report[2]):

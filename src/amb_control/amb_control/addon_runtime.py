@@ -185,7 +185,7 @@ class AddonCore:
         if handover.active is None and not handover.fading:
             return self._zero
         y = np.asarray(s.positions, dtype=float)
-        if not np.isfinite(y).all():
+        if not math.isfinite(y.dot(y)):  # NaN or infinity (StabilizerCore.answer)
             self.refused, self.refused_count = True, self.refused_count + 1
             return self.c
         sample = LoopSample(k, s.encoder_angle, s.spin_hz, currents, s.injection_hz)

@@ -9,6 +9,7 @@ that hosts it never imports python-control. The design (eq. 2.25-2.32) is ``amb_
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -353,10 +354,12 @@ class StabilizerCore:
         self.transfer.switched = False
         y = self._y
         y[:] = positions
-        if not np.isfinite(y).all():
+        # A NaN or an infinity makes the sum of squares non-finite (so would |y| > 1e154 m): one
+        # dot product, a third of np.isfinite(y).all() on the loop's critical path.
+        if not math.isfinite(y.dot(y)):
             self.refused, self.refused_count = "sensor", self.refused_count + 1
             return self.u  # the last command, held
-        if not np.isfinite(correction).all():
+        if not math.isfinite(correction.dot(correction)):
             self.refused, self.refused_count = "correction", self.refused_count + 1
             correction = self._zero
         r = self._r

@@ -65,7 +65,8 @@ all) it goes on with the held reference and stops waiting until the source is ba
 stabilizer's, so a dead reference source does not make the stabilizer give up on the add-on too.
 
 Hosted by the real-time loop (``amb_bringup.loop_host``, ``hosted=True``), the node does not read
-/amb/sensors or /amb/currents nor publish /amb/addon/correction: the same ``AddonCore`` runs in the
+/amb/sensors, /amb/currents or /amb/reference (the stabilizer checks the references and sends them
+to the loop, whose cores both take them) nor publish /amb/addon/correction: the same ``AddonCore`` runs in the
 loop's own process (``amb_bringup.loop_process``), which computes c_{k+1} from sample k and u_k once
 u_k is out. Parameters, pairing, events and diagnostics are the same: a design is loaded, checked
 and paired here, and what a sample boundary would take (a switch, a retune, going live) is taken
@@ -227,10 +228,10 @@ class AddonNode(Node):
         self._estimates_pub = create_counted_publisher(self, Float64MultiArray, ESTIMATES_TOPIC, SAMPLE_QOS)
         self._wire = CorrectionEncoder()  # published serialized (amb_driver/framework/wire.py)
         self.events = SwitchEvents(self, self.Ts)
-        if not hosted:
+        if not hosted:  # hosted, the loop's cores take these (the references from the stabilizer)
             self.create_subscription(BearingSensors, "/amb/sensors", self._on_sensors, MONITOR_QOS, raw=True)
             self.create_subscription(CoilCurrents, "/amb/currents", self._on_currents, MONITOR_QOS, raw=True)
-        self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
+            self.create_subscription(PositionReference, "/amb/reference", self._on_reference, MONITOR_QOS, raw=True)
         self.create_subscription(ControllerSwitch, SWITCH_TOPIC, self._on_switch, EVENT_QOS)
         self.create_timer(0.05, self._check_timeouts, clock=self._steady)
         self.diagnostics = NodeDiagnostics(self, "add-on", self._health)
