@@ -94,7 +94,7 @@ def target_process(rate_hz: int, port: int, host_port: int, *more: str) -> subpr
 
 
 def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
-                   poll: bool, record: bool = False) -> dict:
+                   poll: bool, record: bool = False, poll_window_us: int = 0) -> dict:
     """The target's report of one run of the real-time loop on it; with ``record``, beside the bag
     recorder writing every topic (the loop waits for it)."""
     from amb_bringup.graph import GraphNode, loop_host
@@ -107,6 +107,7 @@ def loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, 
     loop = loop_host(controller, addon={"mode": "repetitive", "design_file": str(addon)}, target_port=port,
                      local_port=host_port, loop_parameters={
                          "target.timeout_s": 5.0, "rt_priority": priority, "cpu_affinity": cpu, "rt_poll": poll,
+                         "rt_poll_window_us": poll_window_us,
                          "wait_for_subscribers": int(record)}).process()
     recorder = [GraphNode("amb_driver", "amb_bag_recorder_node", "amb_bag_recorder", {
         "bag_path": str(logs / "bag"), "description": "{}", "use_sim_time": False}).process()] if record else []
@@ -156,7 +157,7 @@ class BareAddon:
 
 
 def bare_loop(port: int, host_port: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
-              poll: bool) -> None:
+              poll: bool, poll_window_us: int = 0) -> None:
     """The child of ``bare_loop_on_target``: ``RealtimeLoop`` with the LQGi and the add-on, no ROS."""
     import threading
 
@@ -166,7 +167,7 @@ def bare_loop(port: int, host_port: int, seconds: float, controller: Path, addon
     from amb_driver.target_backend import LinkSettings, TargetBackend, TargetLink
 
     link = TargetLink(LinkSettings(port=port, local_port=host_port, timeout_s=5.0))
-    link.poll = poll
+    link.poll, link.poll_window_s = poll, poll_window_us * 1e-6 or None
     loop = RealtimeLoop(TargetBackend(load_rig(), link), BareStabilizer(controller), BareAddon(addon),
                         scheduling=RealtimeScheduling(priority, (cpu,) if cpu >= 0 else ()))
     stop, started = threading.Event(), threading.Event()
@@ -179,13 +180,13 @@ def bare_loop(port: int, host_port: int, seconds: float, controller: Path, addon
 
 
 def bare_loop_on_target(rate_hz: int, seconds: float, controller: Path, addon: Path, priority: int, cpu: int,
-                        poll: bool) -> dict:
+                        poll: bool, poll_window_us: int = 0) -> dict:
     """The target's report of the loop with no ROS in its process: the floor of this machine."""
     port, host_port = free_port(), free_port()
     pinned = ("--priority", str(min(priority + 10, 99)), "--cpu", str(1 - cpu)) if priority and cpu in (0, 1) else ()
     target = target_process(rate_hz, port, host_port, "--start-on-answer", *pinned)
     child = subprocess.Popen([sys.executable, __file__, "--bare-child", json.dumps(
-        [port, host_port, seconds + 60.0, str(controller), str(addon), priority, cpu, poll])],
+        [port, host_port, seconds + 60.0, str(controller), str(addon), priority, cpu, poll, poll_window_us])],
         stdout=subprocess.PIPE, text=True)
     try:
         if child.stdout.readline().strip() != "started":
@@ -216,6 +217,9 @@ def main() -> None:
     parser.add_argument("--poll", action="store_true", help="the loop polls for samples instead of sleeping")
     parser.add_argument("--record", action="store_true",
                         help="also the loop beside the bag recorder writing every topic (loop_recording)")
+    parser.add_argument("--poll-window-us", type=int, default=0,
+                        help="with --poll: the loop sleeps until this long before the next sample is due, then "
+                             "polls (0: polls throughout)")
     parser.add_argument("--only", default="graph,loop,bare",
                         help="which configurations to run, comma separated, of graph, loop and bare")
     parser.add_argument("--target-spin-us", type=float, default=TARGET_SPIN_US,
@@ -224,8 +228,8 @@ def main() -> None:
     args = parser.parse_args()
     TARGET_SPIN_US = args.target_spin_us
     if args.bare_child:
-        port, host_port, seconds, controller, addon, priority, cpu, poll = json.loads(args.bare_child)
-        bare_loop(port, host_port, seconds, Path(controller), Path(addon), priority, cpu, poll)
+        port, host_port, seconds, controller, addon, priority, cpu, poll, window = json.loads(args.bare_child)
+        bare_loop(port, host_port, seconds, Path(controller), Path(addon), priority, cpu, poll, window)
         return
     from amb_bringup.experiment_designs import default_addon_pair
 
@@ -242,17 +246,17 @@ def main() -> None:
             print_row(rate, f"graph, {name}", report)
         if "loop" in only:
             report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
-                                    args.poll)
+                                    args.poll, poll_window_us=args.poll_window_us)
             rates[str(rate)]["loop"] = report
             print_row(rate, "loop, repetitive", report)
         if args.record and "loop" in only:
             report = loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
-                                    args.poll, record=True)
+                                    args.poll, record=True, poll_window_us=args.poll_window_us)
             rates[str(rate)]["loop_recording"] = report
             print_row(rate, "loop, recording", report)
         if "bare" in only:
             report = bare_loop_on_target(rate, args.seconds, controller, addon, args.loop_priority, args.loop_cpu,
-                                         args.poll)
+                                         args.poll, args.poll_window_us)
             rates[str(rate)]["bare"] = report
             print_row(rate, "bare loop (no ROS)", report)
     print(json.dumps({"seconds": args.seconds, "target_spin_us": TARGET_SPIN_US, "rates": rates}))

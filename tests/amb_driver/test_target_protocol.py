@@ -179,6 +179,41 @@ def test_the_host_answers_the_newest_sample_with_its_session_and_spin(wire):
         9, 41, (0.1, 0.2, 0.3, 0.4), 150.0, 500.0, COMMAND_SPIN)
 
 
+def test_a_polling_host_with_a_window_sleeps_until_the_next_sample_is_nearly_due(wire):
+    """With ``poll`` and ``poll_window_s`` the host sleeps until the window before the next sample is
+    due (the last one's arrival plus the target's period) and polls only from there; a sample that
+    comes before the window still ends the sleep at once. Period 200 ms, window 20 ms: of a wait of
+    about 200 ms at least 120 are asleep (polling throughout, none are; the margin covers a machine
+    that delays the sleep's end or the sender), and an early sample is taken within 100 ms of its
+    send (the window would come 130 ms after it)."""
+    import threading
+
+    link, target = wire
+    link.poll, link.poll_window_s = True, 0.02
+    period = 200_000_000
+    send(target, link, encode_sample(sample(0, period_ns=period)))
+    assert link.next_sample(0.5) is not None
+    timer = threading.Timer(0.2, send, (target, link, encode_sample(sample(1, period_ns=period))))
+    timer.start()
+    cpu, wall = time.thread_time(), time.monotonic()
+    assert link.next_sample(2.0) is not None and link.k == 1
+    cpu, wall = time.thread_time() - cpu, time.monotonic() - wall
+    timer.join()
+    assert wall - cpu > 0.12, (wall, cpu)
+    sent: list[float] = []
+
+    def send_early() -> None:
+        sent.append(time.monotonic())
+        send(target, link, encode_sample(sample(2, period_ns=period)))
+
+    early = threading.Timer(0.05, send_early)
+    early.start()
+    assert link.next_sample(2.0) is not None and link.k == 2
+    taken = time.monotonic()
+    early.join()
+    assert taken - sent[0] < 0.1, taken - sent[0]
+
+
 def test_target_parameters_are_checked_naming_the_parameter():
     context = BackendContext(load_rig())
     for values, pattern in (({"target.address": "localhost"}, r"target\.address: 'localhost' is not an IPv4"),

@@ -65,6 +65,9 @@ LOOP_PARAMETERS = [
                   lo=0, hi=1000, runtime=False),
     ParameterSpec("rt_poll", bool, False, "wait for each sample by polling the socket instead of sleeping: "
                   "no wake-up latency, at the cost of the loop thread's CPU", runtime=False),
+    ParameterSpec("rt_poll_window_us", int, 0, "with rt_poll: sleep until this long before the next sample is "
+                  "due (the last one's arrival plus the target's period) and poll from there, leaving the CPU "
+                  "idle meanwhile (0: poll throughout)", lo=0, hi=1_000_000, runtime=False),
     *TARGET.parameters,
 ]
 
@@ -110,7 +113,8 @@ class LoopNode(Node):
         self._publish_every = params["publish_every"]
         self._wait_for_subscribers = params["wait_for_subscribers"]
         spec = LoopSpec(rig_file=params["rig_file"], target={k: v for k, v in params.items() if k.startswith("target.")},
-                        publish_every=params["publish_every"], scheduling=scheduling, poll=params["rt_poll"], spin=spin,
+                        publish_every=params["publish_every"], scheduling=scheduling, poll=params["rt_poll"],
+                        poll_window_s=params["rt_poll_window_us"] * 1e-6 or None, spin=spin,
                         controller=self.stabilizer.transfer.live, fade_samples=self.addon.handover.fade_samples,
                         addon_mode=self.addon.mode)
         try:

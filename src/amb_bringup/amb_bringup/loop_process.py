@@ -91,6 +91,7 @@ class LoopSpec:
     controller: LQGiController
     fade_samples: int
     addon_mode: str
+    poll_window_s: float | None = None   # with ``poll``: ``TargetLink.poll_window_s``
 
 
 class SampleReport(NamedTuple):
@@ -316,7 +317,7 @@ def main() -> int:
     try:
         rig = load_rig(spec.rig_file or None)
         backend = TARGET.open(BackendContext(rig), spec.target)
-        backend.link.poll = spec.poll
+        backend.link.poll, backend.link.poll_window_s = spec.poll, spec.poll_window_s
         if spec.spin is not None:
             backend.set_spin(*spec.spin)
     except (SettingError, BackendError, OSError) as err:

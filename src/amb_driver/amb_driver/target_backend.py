@@ -104,6 +104,9 @@ class TargetLink:
         self._last_sample_at = time.monotonic()
         self._sequence = 0
         self.poll = False   # wait for a sample by polling the socket, not sleeping in select (a CPU's worth)
+        # With ``poll``: sleep until this long before the next sample is due (the last one's arrival
+        # plus the target's period), poll from there; None: poll throughout.
+        self.poll_window_s: float | None = None
 
     def start_from_now(self) -> None:
         """Drop every datagram waiting (what the target sent before the host was ready: stale)
@@ -144,6 +147,10 @@ class TargetLink:
                 return None
             if not self.poll:
                 select.select([self.sock], [], [], end - now)
+            elif self.poll_window_s is not None and self.current is not None:
+                wake = self._last_sample_at + self.current.period_ns * 1e-9 - self.poll_window_s
+                if wake > now:  # a sample that comes sooner ends the sleep
+                    select.select([self.sock], [], [], min(wake, end) - now)
 
     def waiting(self) -> bool:
         """Whether a sample (or another datagram) has come after the one given last."""
