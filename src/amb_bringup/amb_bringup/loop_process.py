@@ -68,6 +68,7 @@ _LENGTH = struct.Struct("<I")
 SAMPLE_RECORD = struct.Struct("<q4d2ddd2d2d?d4d4d")
 SAMPLES_PER_BATCH = 10
 FIGURES_EVERY_S = 0.1          # how often the loop reports its figures
+STARTUP_TIMEOUT_S = 120.0      # for the loop's process to import, open its target and say so
 _CLOCK_EVERY = 64              # samples between looks at the clock for that
 _REPORT_BACKLOG = 1 << 20      # bytes of reports waiting for the host beyond which samples are dropped
 
@@ -359,7 +360,8 @@ class LoopProcess:
         self._send_lock = threading.Lock()
         self.on_report = on_report
         self.send_message(spec)
-        first = read_frame(self.proc.stdout)
+        ready = select.select([self.proc.stdout], [], [], STARTUP_TIMEOUT_S)[0]
+        first = read_frame(self.proc.stdout) if ready else ("failed", f"no answer within {STARTUP_TIMEOUT_S:g} s")
         if first is None or first[0] != "ready":
             self.proc.kill()
             self.proc.wait()
