@@ -165,3 +165,40 @@ def test_the_hosted_adaptive_internal_model_reports_its_estimates(addon_file, ad
     assert samples == sorted(samples) and samples[-1] > samples[0], samples
     assert all(np.all(np.isfinite(m.data)) for m in rows)
     assert np.abs(np.array(list(sensors.values()))).max() < 20e-6
+
+
+def test_a_failed_probe_channel_is_refused_by_the_loop_and_reported_once(controller_file, tmp_path):
+    """The target sends every 25th sample with a NaN on the first probe, in a valid datagram (a
+    failed channel). The loop's stabilizer never feeds it to its observer (it holds the last
+    command for that sample), ``amb_loop`` reports it once as a FAULT ``non_finite_state``, as the
+    lockstep driver does, and the rotor stays within 20 um between the failures (the probes of the
+    other samples; a held command for one sample in 25 is nothing to a levitated rotor)."""
+    from amb_bringup.graph import loop_host
+    from amb_driver.framework.node_processes import NodeGraph
+    from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
+    from amb_msgs.msg import BearingSensors, FaultStatus
+    from graph_probe import GraphProbe
+
+    target = Target(tmp_path / "logs", "--start-on-answer", "--nan-every", "25")
+    loop = loop_host(controller_file, target_port=target.port, local_port=target.host_port, loop_parameters={
+        "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": 1}).process()
+    probe = GraphProbe("test_loop_nan_probe")
+    faults: list[FaultStatus] = []
+    sensors: dict[int, np.ndarray] = {}
+    probe.node.create_subscription(FaultStatus, "/amb/fault", faults.append, EVENT_QOS)
+    probe.node.create_subscription(BearingSensors, "/amb/sensors",
+                                   lambda m: sensors.__setitem__(m.sample, np.array(m.positions)), MONITOR_QOS)
+    try:
+        with NodeGraph([loop], log_dir=tmp_path / "logs") as graph:
+            assert probe.spin_until(lambda: any(f.code == "non_finite_state" for f in faults) and len(sensors) > 300,
+                                    START_S), loop.log_text()
+            graph.check_alive()
+    finally:
+        target.stop()
+        probe.close()
+    reported = [f for f in faults if f.code == "non_finite_state"]
+    assert len(reported) == 1 and reported[0].level == FaultStatus.FAULT and reported[0].source == "amb_loop"
+    x = np.array(list(sensors.values()))
+    failed = np.isnan(x[:, 0])
+    assert failed.sum() >= 10 and np.isfinite(x[~failed]).all()
+    assert np.abs(x[~failed]).max() < 20e-6 and np.abs(x[failed][:, 1:]).max() < 20e-6

@@ -108,7 +108,7 @@ class LoopNode(Node):
         self.pub_fault = create_counted_publisher(self, FaultStatus, "/amb/fault", EVENT_QOS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.diagnostics = NodeDiagnostics(self, "real-time loop", self._health)
-        self._touchdown_reported = False
+        self._touchdown_reported = self._non_finite_reported = False  # each a FAULT once per run, as the driver's
         self._stopping = False
         self._publish_every = params["publish_every"]
         self._wait_for_subscribers = params["wait_for_subscribers"]
@@ -189,6 +189,12 @@ class LoopNode(Node):
         self.last_sample = max(self.last_sample, f["last_sample"])
         self.stabilizer.loop_report(f)
         self.addon.loop_report(f)
+        if f["refused"] and not self._non_finite_reported:
+            self._non_finite_reported = True
+            detail = (f"the loop's stabilizer refused {f['refused']} sample(s) with non-finite sensor values or "
+                      f"corrections by sample {f['last_sample']}, holding the last command for each")
+            self.get_logger().error(detail)
+            self._fault("non_finite_state", detail, FaultStatus.FAULT)
         for kind, detail in f["events"]:
             level = FaultStatus.FAULT if kind in ("silent", "restart") else FaultStatus.WARN
             self._fault(f"wire_{kind}", detail, level)

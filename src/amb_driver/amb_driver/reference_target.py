@@ -77,13 +77,14 @@ class WireFaults:
     delay_s: float = 0.0
     truncate_every: int = 0
     corrupt_every: int = 0
+    nan_every: int = 0            # sample k's first probe reads NaN in a valid datagram (a failed channel)
     first_sample: int = 0
     silent_after: int = 0
     restart_at: int = 0
 
     def __post_init__(self) -> None:
         for name in ("lose_every", "duplicate_every", "reorder_every", "delay_every", "truncate_every",
-                     "corrupt_every", "first_sample", "silent_after", "restart_at"):
+                     "corrupt_every", "nan_every", "first_sample", "silent_after", "restart_at"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise SettingError(f"wire_faults.{name}", f"expected an integer >= 0, got {value!r}")
@@ -177,10 +178,13 @@ class ReferenceTarget:
         m = self.sim.measure()
         status = (STATUS_BIAS_ONLY if self.bias_only else 0) | (STATUS_TOUCHDOWN if m.touchdown else 0)
         counts = self.sim.rig.encoder.counts_per_rev
+        probes = tuple(m.positions)
+        if self.settings.faults.hits(self.settings.faults.nan_every, self.schedule_sample):
+            probes = (math.nan,) + probes[1:]
         return encode_sample(SampleDatagram(
             session=self.session, sample=self.k, period_ns=self._period_ns,
             target_time_ns=time.monotonic_ns() if stamp_ns is None else stamp_ns,
-            probes=tuple(m.positions), tip=tuple(m.tip), encoder_angle=m.encoder_angle,
+            probes=probes, tip=tuple(m.tip), encoder_angle=m.encoder_angle,
             encoder_count=int(round(m.encoder_angle / (2 * math.pi) * counts)) % counts, spin_hz=m.spin_hz,
             housing_accel=tuple(m.housing_accel), load_cell=tuple(m.tip_force), status=status,
             commands_applied=self.commands_applied & 0xFFFFFFFF, commands_late=self.commands_late & 0xFFFFFFFF,
@@ -425,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
                              "rotor does not fall before the host is up (in contact the simulator's sub-steps "
                              "cannot keep a 10 kHz tick)")
     for name in ("lose_every", "duplicate_every", "reorder_every", "delay_every", "truncate_every",
-                 "corrupt_every", "first_sample", "silent_after", "restart_at"):
+                 "corrupt_every", "nan_every", "first_sample", "silent_after", "restart_at"):
         parser.add_argument(f"--{name.replace('_', '-')}", type=int, default=0,
                             help=f"wire fault: {name} (samples counted from the first the host answers)")
     parser.add_argument("--delay-s", type=float, default=0.0, help="wire fault: how late a delayed sample goes out")
@@ -443,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         faults = WireFaults(**{n: getattr(a, n) for n in (
             "lose_every", "duplicate_every", "reorder_every", "delay_every", "delay_s", "truncate_every",
-            "corrupt_every", "first_sample", "silent_after", "restart_at")})
+            "corrupt_every", "nan_every", "first_sample", "silent_after", "restart_at")})
         settings = TargetSettings(address=a.address, port=a.port, host_address=a.host_address,
                                   host_port=a.host_port, rate_factor=a.rate_factor,
                                   bias_after_samples=a.bias_after_samples, max_samples=a.max_samples,
