@@ -148,3 +148,45 @@ def test_a_loop_that_cannot_open_its_target_says_why(addon_file):
     with pytest.raises(LoopProcessError, match="target.port") as err:
         LoopProcess(spec, lambda report: None)
     assert "65535" in str(err.value)
+
+
+def test_a_command_the_loop_cannot_take_is_refused_and_the_loop_goes_on(addon_file):
+    """A controller request with a shadow of 0 samples (the host checks it; here it is sent as is)
+    is refused with the reason, reported, and the loop answers the next samples as before."""
+    from amb_bringup.loop_process import LoopProgram, LoopSpec, Reporter, read_frame
+    from amb_control.stabilizer import LQGiController, load_controller_robust
+    from amb_driver.backends import BackendContext
+    from amb_driver.framework.scheduling import RealtimeScheduling
+    from amb_driver.realtime_loop import RealtimeLoop
+    from amb_driver.rig import load_rig
+    from amb_driver.simulator import SensorSample
+    from amb_driver.target_backend import TARGET
+    from test_target_graph import free_port
+
+    def controller():
+        return LQGiController(load_controller_robust(str(addon_file["controller"]), expected_Ts=1e-4))
+
+    r, w = os.pipe()
+    spec = LoopSpec(rig_file="", target={}, publish_every=10, scheduling=RealtimeScheduling(), poll=False,
+                    spin=None, controller=controller(), fade_samples=200, addon_mode="off")
+    backend = TARGET.open(BackendContext(load_rig()), {"target.port": free_port(), "target.local_port": free_port()})
+    program = LoopProgram(spec, backend, Reporter(w))
+    program.loop = RealtimeLoop(backend, program, program)  # its stages, stepped here by hand
+    y, _ = _measurements(3)
+    for k in range(3):
+        s = SensorSample(k=k, positions=y[k], tip=np.zeros(2), encoder_angle=0.0, spin_hz=0.0,
+                         housing_accel=np.zeros(2), touchdown=False)
+        if k == 1:
+            program.commands.append(("controller", controller(), 0))
+        u = program.answer(k, s.positions, np.zeros(4), "off").copy()
+        program.correct(s, u)
+        assert np.all(np.isfinite(u)) and (k == 0 or np.abs(u).max() > 0)  # u_0 is the state's at rest
+    backend.close()
+    os.close(w)
+    with os.fdopen(r, "rb") as stream:
+        reports = []
+        while (report := read_frame(stream)) is not None:
+            reports.append(report)
+    (refused,) = [report for report in reports if report[0] == "refused"]
+    assert refused[:2] == ("refused", "controller") and "shadow_samples" in refused[2], refused
+    assert program.stabilizer.transfer.pending is None

@@ -174,6 +174,9 @@ class LoopNode(Node):
             self.get_logger().info(f"real-time loop on {self.description} in its own process (pid "
                                    f"{self.process.proc.pid}): {self.scheduling}; publishing one sample in "
                                    f"{self._publish_every}")
+        elif kind == "refused":
+            self.get_logger().error(f"the loop refused a {report[1]!r} command: {report[2]}")
+            self._fault("loop_refused_command", f"{report[1]}: {report[2]}", FaultStatus.WARN)
         elif kind == "stopped" and report[1]:
             self.error = report[1]
             self.get_logger().error(f"the loop stopped: {self.error}; the target holds bias only")

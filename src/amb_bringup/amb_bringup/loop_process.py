@@ -29,7 +29,8 @@ the loop 11 us, a record 2); ``("switched", k)`` when the new controller answers
 k + 1; ``("applied", tag, k)`` when the ``addon`` operations of ``tag`` took effect at the boundary
 of sample k; ``("figures", ...)`` about every 0.1 s (the cores' counts, the live add-on's
 estimates, the compute times since the last, the backend's health and the wire's events);
-``("stopped", error)`` at the end.
+``("refused", command, reason)`` for a command that could not be taken (the loop goes on without
+it); ``("stopped", error)`` at the end.
 
 The host's handle is ``LoopProcess``; ``python -m amb_bringup.loop_process`` is the child and
 nothing else starts it. This module does not import rclpy.
@@ -210,7 +211,11 @@ class LoopProgram:
             self.reporter.send(("switched", self._switched_at))
             self._switched_at = -1
         while self.commands:
-            self._take(self.commands.popleft(), k)
+            command = self.commands.popleft()
+            try:
+                self._take(command, k)
+            except Exception as err:  # noqa: BLE001 - a command the host should not have sent never ends the loop
+                self.reporter.send(("refused", str(command[0]), f"{type(err).__name__}: {err}"))
         c = self.addon.correct(k, sample, currents)
         self.corrected += 1
         self.last_sample = k
