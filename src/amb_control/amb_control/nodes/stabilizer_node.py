@@ -422,8 +422,9 @@ class StabilizerNode(Node):
             # Never into the observer: the last command is held; the driver's and the fault
             # monitor's watchdogs judge the sensor.
             self.refused_inputs += 1
-            self.get_logger().error(f"sample {k}: non-finite {self.core.refused} values; holding the last "
-                                    "command", throttle_duration_sec=1.0)
+            what = ("non-finite sensor values; holding the last command" if self.core.refused == "sensor"
+                    else "a non-finite correction; taken as zero")
+            self.get_logger().error(f"sample {k}: {what}", throttle_duration_sec=1.0)
         if self.transfer.switched:  # from the next sample on the new controller answers
             self._took_over()
 
