@@ -17,6 +17,26 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 PUBLISH_EVERY = 2
 
 
+def loop_on(target: Target, controller, addon: dict | None = None, **parameters):
+    """The loop's host on ``target`` with the wire's timeouts of a target at 100 samples per wall
+    second (the defaults are for 10 kHz) and ``parameters`` of ``amb_loop``."""
+    from amb_bringup.graph import loop_host
+
+    return loop_host(controller, addon=addon, target_port=target.port, local_port=target.host_port,
+                     loop_parameters={"target.timeout_s": 2.0, "target.late_after_s": 1.0, **parameters})
+
+
+def positions_heard(probe) -> dict[int, np.ndarray]:
+    """The probe's view of /amb/sensors: the positions by sample, filled as it spins."""
+    from amb_driver.framework.qos import MONITOR_QOS
+    from amb_msgs.msg import BearingSensors
+
+    sensors: dict[int, np.ndarray] = {}
+    probe.node.create_subscription(BearingSensors, "/amb/sensors",
+                                   lambda m: sensors.__setitem__(m.sample, np.array(m.positions)), MONITOR_QOS)
+    return sensors
+
+
 def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_its_nodes_take_parameters(
         addon_file, tmp_path):
     """The hosted repetitive add-on pairs with the hosted stabilizer and runs; every second sample
@@ -28,23 +48,19 @@ def test_the_loop_levitates_with_the_repetitive_addon_publishes_decimated_and_it
     takes a new controller (the same design, 20 samples of shadowing) from the loop's process: its
     ``applied`` event names the first sample the new one answers, after the ``accepted`` one, and
     the rotor stays levitated through the takeover."""
-    from amb_bringup.graph import loop_host
     from amb_driver.framework.node_processes import NodeGraph
     from graph_probe import GraphProbe
-    from amb_msgs.msg import BearingSensors, CoilCurrents, ControllerSwitch, ReferenceCorrection
+    from amb_msgs.msg import CoilCurrents, ControllerSwitch, ReferenceCorrection
     from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
 
     target = Target(tmp_path / "logs", "--start-on-answer")
     controller, design = addon_file["controller"], addon_file["path"].with_name("addon_repetitive.npz")
-    loop = loop_host(controller, addon={"mode": "repetitive", "design_file": str(design)}, target_port=target.port,
-                     local_port=target.host_port, loop_parameters={
-                         "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": PUBLISH_EVERY}).process()
+    loop = loop_on(target, controller, {"mode": "repetitive", "design_file": str(design)},
+                   publish_every=PUBLISH_EVERY).process()
     probe = GraphProbe("test_loop_probe")
-    sensors: dict[int, np.ndarray] = {}
+    sensors = positions_heard(probe)
     sources: dict[int, str] = {}
     corrections: dict[int, str] = {}
-    probe.node.create_subscription(BearingSensors, "/amb/sensors",
-                                   lambda m: sensors.__setitem__(m.sample, np.array(m.positions)), MONITOR_QOS)
     probe.node.create_subscription(CoilCurrents, "/amb/currents",
                                    lambda m: sources.__setitem__(m.sample, m.source), MONITOR_QOS)
     probe.node.create_subscription(ReferenceCorrection, "/amb/addon/correction",
@@ -99,7 +115,7 @@ def test_a_run_of_the_loop_recorded_in_full_replays_like_a_simulated_one(control
     loop waits for before it starts, writes samples 0..n once and in order, and replayed in
     lockstep into a fresh stabilizer (the graph's replay) they give the recorded currents to
     round-off (1e-12 A), as a run of the graph on the target does (``test_target_graph``)."""
-    from amb_bringup.graph import GraphNode, loop_host
+    from amb_bringup.graph import GraphNode
     from amb_driver.framework.bags import read_samples
     from amb_driver.framework.node_processes import NodeGraph
     from amb_driver.framework.qos import MONITOR_QOS
@@ -108,8 +124,7 @@ def test_a_run_of_the_loop_recorded_in_full_replays_like_a_simulated_one(control
 
     target = Target(tmp_path / "logs", "--start-on-answer")
     bag = tmp_path / "loop_run"
-    loop = loop_host(controller_file, target_port=target.port, local_port=target.host_port, loop_parameters={
-        "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": 1, "wait_for_subscribers": 2})
+    loop = loop_on(target, controller_file, publish_every=1, wait_for_subscribers=2)
     recorder = GraphNode("amb_driver", "amb_bag_recorder_node", "amb_bag_recorder", {
         "bag_path": str(bag), "description": "{}", "use_sim_time": False})
     probe = GraphProbe("test_loop_record_probe")
@@ -139,23 +154,18 @@ def test_the_hosted_adaptive_internal_model_reports_its_estimates(addon_file, ad
     and ``amb_addon`` publishes them on /amb/addon/estimates as the lockstep node does ([sample,
     frequencies, spreads], labelled), for samples that advance; the rotor, spinning at 150 Hz,
     stays levitated."""
-    from amb_bringup.graph import loop_host
     from amb_driver.framework.node_processes import NodeGraph
     from amb_driver.framework.qos import MONITOR_QOS
-    from amb_msgs.msg import BearingSensors
     from graph_probe import GraphProbe
     from std_msgs.msg import Float64MultiArray
 
     target = Target(tmp_path / "logs", "--start-on-answer", "--spin-hz", "150")
-    loop = loop_host(addon_file["controller"], addon={"mode": "adaptive_im", "design_file": str(adaptive_im_file["path"])},
-                     target_port=target.port, local_port=target.host_port, loop_parameters={
-                         "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": PUBLISH_EVERY}).process()
+    loop = loop_on(target, addon_file["controller"], {"mode": "adaptive_im", "design_file": str(adaptive_im_file["path"])},
+                   publish_every=PUBLISH_EVERY).process()
     probe = GraphProbe("test_loop_estimates_probe")
     rows: list[Float64MultiArray] = []
-    sensors: dict[int, np.ndarray] = {}
+    sensors = positions_heard(probe)
     probe.node.create_subscription(Float64MultiArray, "/amb/addon/estimates", rows.append, MONITOR_QOS)
-    probe.node.create_subscription(BearingSensors, "/amb/sensors",
-                                   lambda m: sensors.__setitem__(m.sample, np.array(m.positions)), MONITOR_QOS)
     try:
         with NodeGraph([loop], log_dir=tmp_path / "logs") as graph:
             assert probe.spin_until(lambda: len(rows) >= 10, START_S), loop.log_text()
@@ -176,21 +186,17 @@ def test_a_failed_probe_channel_is_refused_by_the_loop_and_reported_once(control
     command for that sample), ``amb_loop`` reports it once as a FAULT ``non_finite_state``, as the
     lockstep driver does, and the rotor stays within 20 um between the failures (the probes of the
     other samples; a held command for one sample in 25 is nothing to a levitated rotor)."""
-    from amb_bringup.graph import loop_host
     from amb_driver.framework.node_processes import NodeGraph
-    from amb_driver.framework.qos import EVENT_QOS, MONITOR_QOS
-    from amb_msgs.msg import BearingSensors, FaultStatus
+    from amb_driver.framework.qos import EVENT_QOS
+    from amb_msgs.msg import FaultStatus
     from graph_probe import GraphProbe
 
     target = Target(tmp_path / "logs", "--start-on-answer", "--nan-every", "25")
-    loop = loop_host(controller_file, target_port=target.port, local_port=target.host_port, loop_parameters={
-        "target.timeout_s": 2.0, "target.late_after_s": 1.0, "publish_every": 1}).process()
+    loop = loop_on(target, controller_file, publish_every=1).process()
     probe = GraphProbe("test_loop_nan_probe")
     faults: list[FaultStatus] = []
-    sensors: dict[int, np.ndarray] = {}
+    sensors = positions_heard(probe)
     probe.node.create_subscription(FaultStatus, "/amb/fault", faults.append, EVENT_QOS)
-    probe.node.create_subscription(BearingSensors, "/amb/sensors",
-                                   lambda m: sensors.__setitem__(m.sample, np.array(m.positions)), MONITOR_QOS)
     try:
         with NodeGraph([loop], log_dir=tmp_path / "logs") as graph:
             assert probe.spin_until(lambda: any(f.code == "non_finite_state" for f in faults) and len(sensors) > 300,
